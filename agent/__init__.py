@@ -1,0 +1,1 @@
+"""The robot's onboard runtime: configuration, controller, guard, link, loop."""

@@ -1,0 +1,157 @@
+"""Load nested dataclasses from YAML mappings, strictly.
+
+Why not a schema library: the rules we need are few (types, unknown keys are
+errors, a path in every message, a ``validate()`` hook per section) and the
+error text must be one precise line, so a hundred lines here beat a dependency.
+
+Every error is a :class:`ConfigError` carrying the field path (``a.b[2].c``),
+the offending value and the reason; the CLI prints it as one line.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from typing import Any, Literal, get_args, get_origin, get_type_hints
+
+
+class ConfigError(ValueError):
+    """A configuration problem, located by file and field path."""
+
+    def __init__(self, path: str, value: Any, reason: str, file: str = "") -> None:
+        self.path = path
+        self.value = value
+        self.reason = reason
+        self.file = file
+        super().__init__(self.one_line())
+
+    def one_line(self) -> str:
+        where = f"{self.file}: " if self.file else ""
+        field = self.path or "<root>"
+        return f"{where}{field} = {self.value!r}: {self.reason}"
+
+    def in_file(self, file: str) -> ConfigError:
+        return ConfigError(self.path, self.value, self.reason, file)
+
+
+def _join(path: str, key: str | int) -> str:
+    if isinstance(key, int):
+        return f"{path}[{key}]"
+    return f"{path}.{key}" if path else key
+
+
+def _is_optional(tp: Any) -> tuple[bool, Any]:
+    if get_origin(tp) in (typing.Union, types.UnionType):
+        args = [a for a in get_args(tp) if a is not type(None)]
+        if len(args) == 1 and len(get_args(tp)) == 2:
+            return True, args[0]
+    return False, tp
+
+
+def convert(tp: Any, value: Any, path: str) -> Any:
+    """Convert a YAML value to type ``tp`` or raise :class:`ConfigError`."""
+    optional, inner = _is_optional(tp)
+    if value is None:
+        if optional:
+            return None
+        raise ConfigError(path, value, "a value is required")
+    tp = inner
+    origin = get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        return load_dataclass(tp, value, path)
+    if origin is Literal:
+        choices = get_args(tp)
+        if value not in choices:
+            raise ConfigError(path, value, f"must be one of {', '.join(map(str, choices))}")
+        return value
+    if origin in (list, tuple):
+        if not isinstance(value, list | tuple):
+            raise ConfigError(path, value, "must be a list")
+        args = get_args(tp)
+        if origin is tuple and args and args[-1] is not Ellipsis:
+            if len(value) != len(args):
+                raise ConfigError(path, value, f"must have exactly {len(args)} items")
+            return tuple(convert(a, v, _join(path, i)) for i, (a, v) in enumerate(zip(args, value, strict=True)))
+        item = args[0] if args else Any
+        out = [convert(item, v, _join(path, i)) for i, v in enumerate(value)]
+        return tuple(out) if origin is tuple else out
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(path, value, "must be a mapping")
+        _, vt = get_args(tp) or (str, Any)
+        return {str(k): convert(vt, v, _join(path, str(k))) for k, v in value.items()}
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(path, value, "must be true or false")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(path, value, "must be an integer")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(path, value, "must be a number")
+        if not math.isfinite(float(value)):
+            raise ConfigError(path, value, "must be finite")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(path, value, "must be a string")
+        return value
+    if tp is Any:
+        return value
+    raise ConfigError(path, value, f"unsupported field type {tp!r}")  # pragma: no cover
+
+
+def load_dataclass(cls: type, data: Any, path: str = "") -> Any:
+    """Build ``cls`` from a mapping; unknown keys and wrong types are errors.
+
+    After construction, a ``validate()`` method on the dataclass (if any) is
+    called; it raises ``ConfigError`` with a path relative to this section,
+    which is re-rooted here.
+    """
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(path, data, "must be a mapping")
+    hints = get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    for key in data:
+        if key not in fields:
+            known = ", ".join(sorted(fields))
+            raise ConfigError(_join(path, str(key)), data[key], f"unknown key (known: {known})")
+    kwargs: dict[str, Any] = {}
+    for name, f in fields.items():
+        if name in data:
+            kwargs[name] = convert(hints[name], data[name], _join(path, name))
+        elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            raise ConfigError(_join(path, name), None, "missing required field")
+    obj = cls(**kwargs)
+    validate = getattr(obj, "validate", None)
+    if callable(validate):
+        try:
+            validate()
+        except ConfigError as exc:
+            sub = exc.path
+            full = f"{path}.{sub}" if path and sub and not sub.startswith("[") else f"{path}{sub}"
+            raise ConfigError(full if sub else path, exc.value, exc.reason) from None
+    return obj
+
+
+def to_dict(obj: Any) -> Any:
+    """Inverse of :func:`load_dataclass` (for dumping the effective config)."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, list | tuple):
+        return [to_dict(v) for v in obj]
+    if isinstance(obj, dict):
+        return {k: to_dict(v) for k, v in obj.items()}
+    return obj
+
+
+def require(cond: bool, path: str, value: Any, reason: str) -> None:
+    """Raise ``ConfigError(path, value, reason)`` unless ``cond``."""
+    if not cond:
+        raise ConfigError(path, value, reason)

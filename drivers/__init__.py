@@ -1,0 +1,7 @@
+"""Device drivers: motor boards, range sensors, predecessor sensors.
+
+This layer imports nothing else of ``platoon``: drivers talk to devices and
+hand time-stamped measurements up through the interfaces in
+:mod:`drivers.interfaces`. The agent picks an implementation by the ``type``
+field of the driver's section in the robot's YAML.
+"""
