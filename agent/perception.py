@@ -1,0 +1,94 @@
+"""Perception geometry: from a scan and the camera's estimate to the inputs of
+the control law (eq. 3 and the obstacle distances below eq. 29).
+
+* ``d = |p~|``, ``beta = atan2(y~, x~)`` (eq. 3, body frame, so theta is 0).
+* The LOS is the segment from the follower's centre to the predecessor's
+  estimated centre. Each obstacle point is left of it when the cross product
+  ``p~ x o`` is >= 0 (the "signed line distance" of Sec. 3).
+* ``d_l, d_r``: least distance from points on each side to the LOS *segment*.
+* ``d_Wl, d_Wr``: least distance from the robot to points on each side.
+* Points within ``mask_radius`` of the predecessor's estimate are the
+  predecessor itself (it shows up in a real scan) and are ignored.
+
+Vectorised over a leading robot axis: ``points`` has shape (M, K, 2) with NaN
+rows for missing returns (scans of different lengths are padded); a single
+robot passes (K, 2) and gets scalars back.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+Array = np.ndarray
+
+
+def range_bearing(rel: Array) -> tuple[Array, Array]:
+    """Eq. (3) in the body frame: ``d = |p~|``, ``beta = atan2(y~, x~)``."""
+    rel = np.asarray(rel, dtype=float)
+    return np.hypot(rel[..., 0], rel[..., 1]), np.arctan2(rel[..., 1], rel[..., 0])
+
+
+def pad_scans(scans: list[Array], k: int | None = None) -> Array:
+    """Stack variable-length (K_i, 2) scans into (M, K, 2) padded with NaN."""
+    k = max((len(s) for s in scans), default=0) if k is None else k
+    out = np.full((len(scans), max(k, 1), 2), np.nan)
+    for i, s in enumerate(scans):
+        n = min(len(s), k)
+        if n:
+            out[i, :n] = s[:n]
+    return out
+
+
+def obstacle_distances(points: Array, pred: Array, mask_radius: float | Array
+                       ) -> tuple[Array, Array, Array, Array]:
+    """``(d_l, d_r, d_wl, d_wr)``; ``inf`` where a side has no obstacle point."""
+    pts = np.asarray(points, dtype=float)
+    single = pts.ndim == 2
+    if single:
+        pts = pts[None]
+    pr = np.asarray(pred, dtype=float).reshape(-1, 2)
+    px, py = pr[:, 0:1], pr[:, 1:2]
+    ox, oy = pts[..., 0], pts[..., 1]
+    ok = np.isfinite(ox) & np.isfinite(oy)
+    # Mask the predecessor's own returns.
+    mr = np.asarray(mask_radius, dtype=float).reshape(-1, 1)
+    ok &= np.hypot(ox - px, oy - py) > mr
+    cross = px * oy - py * ox
+    left = ok & (cross >= 0)
+    right = ok & (cross < 0)
+    pp = np.maximum(px * px + py * py, 1e-12)
+    t = np.clip((ox * px + oy * py) / pp, 0.0, 1.0)
+    seg = np.hypot(ox - t * px, oy - t * py)
+    rng = np.hypot(ox, oy)
+    inf = np.inf
+
+    def least(vals: Array, mask: Array) -> Array:
+        return np.min(np.where(mask, vals, inf), axis=-1) if vals.shape[-1] else np.full(
+            vals.shape[0], inf)
+
+    out = (least(seg, left), least(seg, right), least(rng, left), least(rng, right))
+    if single:
+        return tuple(float(v[0]) for v in out)  # type: ignore[return-value]
+    return out
+
+
+def compensate_motion(points: Array, pose_at_scan: Array, pose_now: Array) -> Array:
+    """Re-express scan points taken at ``pose_at_scan`` in the frame of
+    ``pose_now`` (both from odometry, (x, y, theta)). A LiDAR runs at 5-10 Hz
+    while the loop runs at 50-100 Hz: without this a 0.1 s old scan is off by
+    5 cm at 0.5 m/s. Works on (K, 2) or (M, K, 2) with poses (3,) or (M, 3)."""
+    pts = np.asarray(points, dtype=float)
+    a = np.asarray(pose_at_scan, dtype=float)
+    b = np.asarray(pose_now, dtype=float)
+    if pts.ndim == 2:
+        pts, a, b = pts[None], a[None], b[None]
+        squeeze = True
+    else:
+        squeeze = False
+    ca, sa = np.cos(a[:, 2:3]), np.sin(a[:, 2:3])
+    wx = a[:, 0:1] + ca * pts[..., 0] - sa * pts[..., 1]
+    wy = a[:, 1:2] + sa * pts[..., 0] + ca * pts[..., 1]
+    cb, sb = np.cos(b[:, 2:3]), np.sin(b[:, 2:3])
+    dx, dy = wx - b[:, 0:1], wy - b[:, 1:2]
+    out = np.stack([cb * dx + sb * dy, -sb * dx + cb * dy], axis=-1)
+    return out[0] if squeeze else out
