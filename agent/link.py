@@ -1,0 +1,449 @@
+"""The robot's Zenoh link: q to the predecessor, q from the follower, liveliness, e-stop.
+
+Why this shape: Zenoh callbacks run on Zenoh's own threads, so each callback
+only decodes, checks order and latches the newest value under a lock; it never
+blocks and never raises (a malformed payload is counted per key and dropped,
+see :mod:`agent.wire`). The control loop reads the latched values with the
+receive time from the injected clock (sim time in simulation, monotonic on
+hardware) and decides staleness itself.
+
+Who publishes where (keys in :mod:`agent.keys`): a robot publishes its q on
+its OWN q key; its predecessor subscribes to that key. So a robot subscribes to
+its follower's q key and to its follower's liveliness token. The last robot
+has no follower (``follower_id=None``) and uses q = 1 (control-law.md).
+
+Liveliness (Zenoh lease): a robot's token disappears (a DELETE sample at the
+subscriber) when its session closes (measured: ~1 ms on loopback), when its
+transport drops (TCP reset when the process dies), or, when the peer goes
+silent without closing (power loss, cable pulled, frozen process), once the
+link lease expires: the peer hears nothing for ``lease_ms``. Keep-alives are
+sent ``keep_alive`` times per lease. Each side announces its own lease in the
+Zenoh handshake, so every session of a fleet should use the same value.
+Measured numbers are in docs/link.md.
+
+The session must be closed on every exit path: a callback subscriber left
+declared keeps the interpreter alive. :meth:`Link.close` is idempotent and the
+Link is a context manager.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import re
+import threading
+from dataclasses import dataclass, field
+from typing import Generic, Literal, TypeVar
+
+import zenoh
+
+from agent.keys import DEFAULT_PREFIX, FleetKeys, validate_id, validate_prefix
+from agent.wire import (
+    DropCounter,
+    EstopMsg,
+    Flags,
+    PoseMsg,
+    QMsg,
+    StatusMsg,
+    TeleopMsg,
+    decode_estop,
+    decode_pose,
+    decode_q,
+    decode_teleop,
+)
+from drivers.interfaces import Clock, monotonic_clock
+
+T = TypeVar("T")
+M = TypeVar("M", QMsg, EstopMsg, StatusMsg)
+
+_ENDPOINT = re.compile(r"^[a-z][a-z0-9-]*/\S+$")
+
+
+@dataclass
+class LinkConfig:
+    """The robot's Zenoh session settings (the ``link:`` section of its YAML).
+
+    ``lease_ms``: a peer that hears nothing on a link for this long declares it
+    dead, which removes the remote's liveliness tokens (so a frozen or
+    unplugged follower reads as dead after at most about ``lease_ms``; a closed
+    or crashed one much sooner). Zenoh's default is 10000 ms; 1000 ms suits a
+    platoon that must stop soon after losing a neighbour.
+    ``seq_reset_s``: a message whose seq is not newer than the latched one is
+    dropped, unless the latched one is older than this (the sender restarted
+    and counts from 0 again); its follower's liveliness loss resets it too.
+    """
+
+    mode: Literal["peer", "client"] = "peer"
+    listen: list[str] = field(default_factory=list)
+    connect: list[str] = field(default_factory=list)
+    multicast_scouting: bool = False
+    gossip_scouting: bool = True
+    lease_ms: int = 1000
+    keep_alive: int = 4
+    prefix: str = DEFAULT_PREFIX
+    seq_reset_s: float = 2.0
+
+    def validate(self) -> None:
+        if self.mode not in ("peer", "client"):
+            raise ValueError("mode: must be peer or client")
+        for name in ("listen", "connect"):
+            for i, ep in enumerate(getattr(self, name)):
+                if not isinstance(ep, str) or not _ENDPOINT.match(ep):
+                    raise ValueError(f"{name}[{i}]: {ep!r} is not <proto>/<address>")
+        if self.mode == "client" and not self.connect and not self.multicast_scouting:
+            raise ValueError("connect: a client needs at least one router endpoint")
+        if not (self.listen or self.connect or self.multicast_scouting):
+            raise ValueError("listen: a peer without listen, connect or scouting is alone")
+        if not isinstance(self.lease_ms, int) or not 100 <= self.lease_ms <= 600_000:
+            raise ValueError("lease_ms: must be an integer in [100, 600000]")
+        if not isinstance(self.keep_alive, int) or not 1 <= self.keep_alive <= 100:
+            raise ValueError("keep_alive: must be an integer in [1, 100]")
+        try:
+            validate_prefix(self.prefix)
+        except ValueError as exc:
+            raise ValueError(f"prefix: {exc}") from None
+        if not math.isfinite(self.seq_reset_s) or self.seq_reset_s <= 0:
+            raise ValueError("seq_reset_s: must be a positive number")
+
+
+def make_zenoh_config(cfg: LinkConfig) -> zenoh.Config:
+    """A zenoh.Config with explicit endpoints and no multicast unless asked.
+
+    A peer whose ``connect`` endpoint is not up yet still opens (after about
+    0.5 s, measured) and keeps retrying in the background, so robots and the
+    sim bridge may start in any order.
+    """
+    cfg.validate()
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps(cfg.mode))
+    c.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
+    c.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
+    c.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
+    c.insert_json5("scouting/gossip/enabled", json.dumps(cfg.gossip_scouting))
+    c.insert_json5("transport/link/tx/lease", json.dumps(cfg.lease_ms))
+    c.insert_json5("transport/link/tx/keep_alive", json.dumps(cfg.keep_alive))
+    return c
+
+
+@dataclass(frozen=True)
+class Received(Generic[T]):
+    """A latched message and when we received it (injected clock)."""
+
+    msg: T
+    rx_stamp: float
+
+
+@dataclass
+class _OperatorEstop:
+    engaged: bool
+    engage_seq: int
+    stamp: float
+
+
+class Link:
+    """One robot's link. See the module docstring for the topology.
+
+    ``session``: use this open session (the caller keeps ownership and closes
+    it); otherwise a session is opened from ``cfg`` and closed by :meth:`close`.
+    """
+
+    def __init__(
+        self,
+        cfg: LinkConfig,
+        fleet: str,
+        robot_id: str,
+        follower_id: str | None,
+        *,
+        clock: Clock = monotonic_clock,
+        session: zenoh.Session | None = None,
+        teleop: bool = False,
+        pose_ext: bool = False,
+    ) -> None:
+        cfg.validate()
+        self.cfg = cfg
+        self.keys = FleetKeys(fleet, cfg.prefix)
+        self.robot_id = validate_id(robot_id, "robot_id")
+        self.follower_id = None if follower_id is None else validate_id(follower_id, "follower")
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._closed = False
+        self._entities: list[object] = []
+        self._counters: dict[str, DropCounter] = {}
+        self._q: Received[QMsg] | None = None
+        self._q_reset = False
+        self._alive: bool | None = None
+        self._alive_stamp: float | None = None
+        self._estop: dict[str, _OperatorEstop] = {}
+        self._teleop: Received[TeleopMsg] | None = None
+        self._pose: Received[PoseMsg] | None = None
+        self._q_seq = 0
+        self._estop_seq = 0
+        self._status_seq = 0
+        self._owns_session = session is None
+        self.session = session if session is not None else zenoh.open(make_zenoh_config(cfg))
+        try:
+            self._declare(teleop, pose_ext)
+        except BaseException:
+            self.close()
+            raise
+
+    # -- declarations ------------------------------------------------------
+
+    def _declare(self, teleop: bool, pose_ext: bool) -> None:
+        s, k = self.session, self.keys
+        self._pub_q = self._keep(
+            s.declare_publisher(
+                k.q(self.robot_id), priority=zenoh.Priority.INTERACTIVE_HIGH, express=True
+            )
+        )
+        self._pub_estop = self._keep(
+            s.declare_publisher(
+                k.estop(),
+                priority=zenoh.Priority.REAL_TIME,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                express=True,
+            )
+        )
+        self._pub_status = self._keep(
+            s.declare_publisher(k.status(self.robot_id), priority=zenoh.Priority.DATA_LOW)
+        )
+        self._keep(s.liveliness().declare_token(k.alive(self.robot_id)))
+        self._subscribe(k.estop(), self._on_estop)
+        if self.follower_id is not None:
+            self._subscribe(k.q(self.follower_id), self._on_q)
+            key = k.alive(self.follower_id)
+            self._counters[key] = DropCounter(key)
+            on_alive = self._guarded(key, self._on_alive)
+            self._keep(s.liveliness().declare_subscriber(key, on_alive, history=True))
+        if teleop:
+            self._subscribe(k.teleop(self.robot_id), self._on_teleop)
+        if pose_ext:
+            self._subscribe(k.pose_ext(self.robot_id), self._on_pose)
+
+    def _keep(self, entity: T) -> T:
+        self._entities.append(entity)
+        return entity
+
+    def _subscribe(self, key: str, handler) -> None:
+        self._counters[key] = DropCounter(key)
+        self._keep(self.session.declare_subscriber(key, self._guarded(key, handler)))
+
+    def _guarded(self, key: str, handler):
+        """Wrap a handler so nothing escapes into Zenoh's thread; tally the outcome."""
+        counter = self._counters[key]
+
+        def callback(sample: zenoh.Sample) -> None:
+            try:
+                outcome = handler(sample)
+            except Exception:
+                outcome = "errors"
+            counter.count(outcome)
+
+        return callback
+
+    # -- callbacks: decode, order, latch; return the outcome to tally ---------
+
+    def _fresh(self, last: Received | None, newer: bool, now: float) -> bool:
+        return last is None or newer or now - last.rx_stamp > self.cfg.seq_reset_s
+
+    def _on_q(self, sample: zenoh.Sample) -> str:
+        msg = decode_q(sample.payload.to_bytes())
+        if msg is None or msg.sender != self.follower_id:
+            return "malformed"
+        now = self._clock()
+        with self._lock:
+            last = self._q
+            newer = last is None or msg.seq > last.msg.seq or self._q_reset
+            if not self._fresh(last, newer, now):
+                return "out_of_order"
+            self._q = Received(msg, now)
+            self._q_reset = False
+        return "accepted"
+
+    def _on_alive(self, sample: zenoh.Sample) -> str:
+        now = self._clock()
+        alive = sample.kind == zenoh.SampleKind.PUT
+        with self._lock:
+            self._alive = alive
+            self._alive_stamp = now
+            if not alive:
+                self._q_reset = True  # a restarted follower counts seq from 0 again
+        return "accepted"
+
+    def _on_estop(self, sample: zenoh.Sample) -> str:
+        """Engage is always accepted (it is the safe direction); a release
+        clears only its own operator's engage and only if its seq is newer than
+        that engage's. Net: engaged while any operator holds it."""
+        msg = decode_estop(sample.payload.to_bytes())
+        if msg is None:
+            return "malformed"
+        with self._lock:
+            held = self._estop.get(msg.operator)
+            if msg.engaged:
+                self._estop[msg.operator] = _OperatorEstop(True, msg.seq, msg.stamp)
+                return "accepted"
+            if held is None or not held.engaged:
+                return "accepted"  # releasing nothing: harmless
+            if msg.seq <= held.engage_seq:
+                return "out_of_order"
+            self._estop[msg.operator] = _OperatorEstop(False, msg.seq, msg.stamp)
+        return "accepted"
+
+    def _on_teleop(self, sample: zenoh.Sample) -> str:
+        msg = decode_teleop(sample.payload.to_bytes())
+        if msg is None:
+            return "malformed"
+        now = self._clock()
+        with self._lock:
+            last = self._teleop
+            if not self._fresh(last, last is None or msg.seq > last.msg.seq, now):
+                return "out_of_order"
+            self._teleop = Received(msg, now)
+        return "accepted"
+
+    def _on_pose(self, sample: zenoh.Sample) -> str:
+        msg = decode_pose(sample.payload.to_bytes())
+        if msg is None:
+            return "malformed"
+        now = self._clock()
+        with self._lock:
+            last = self._pose
+            if not self._fresh(last, last is None or msg.stamp > last.msg.stamp, now):
+                return "out_of_order"
+            self._pose = Received(msg, now)
+        return "accepted"
+
+    # -- the control loop's side ------------------------------------------
+
+    def latest_q(self) -> Received[QMsg] | None:
+        """The newest q from the follower, or None (none yet / no follower)."""
+        with self._lock:
+            return self._q
+
+    def follower_alive(self) -> bool | None:
+        """True/False from the follower's liveliness token; None: nothing heard yet."""
+        with self._lock:
+            return self._alive
+
+    def follower_alive_since(self) -> float | None:
+        """When (injected clock) the follower's liveliness last changed."""
+        with self._lock:
+            return self._alive_stamp
+
+    def estop_engaged(self) -> bool:
+        with self._lock:
+            return any(op.engaged for op in self._estop.values())
+
+    def estop_holders(self) -> list[str]:
+        """Operators whose engage is latched (for status / the operator's screen)."""
+        with self._lock:
+            return sorted(name for name, op in self._estop.items() if op.engaged)
+
+    def latest_teleop(self) -> Received[TeleopMsg] | None:
+        with self._lock:
+            return self._teleop
+
+    def latest_pose_ext(self) -> Received[PoseMsg] | None:
+        with self._lock:
+            return self._pose
+
+    def publish_q(self, q: float, stamp: float | None = None) -> QMsg | None:
+        """Send q to the predecessor. Raises ValueError for q outside [0, 1] or
+        non-finite (we never publish what receivers would drop); None after close."""
+        with self._lock:
+            if self._closed:
+                return None
+            self._q_seq += 1
+            msg = QMsg(self.robot_id, self._q_seq, self._now(stamp), float(q))
+        return self._put(self._pub_q, msg)
+
+    def publish_estop(self, engaged: bool, operator: str | None = None) -> EstopMsg | None:
+        """Engage or release the fleet e-stop as ``operator`` (default: this robot).
+        Our own subscriber latches it too."""
+        with self._lock:
+            if self._closed:
+                return None
+            self._estop_seq += 1
+            who = operator or self.robot_id
+            msg = EstopMsg(bool(engaged), self._estop_seq, self._now(None), who)
+        return self._put(self._pub_estop, msg)
+
+    def publish_status(
+        self,
+        mode: str,
+        q_in: float,
+        q_out: float,
+        d: float | None,
+        beta: float | None,
+        u: float,
+        omega: float,
+        flags: int = 0,
+        stamp: float | None = None,
+    ) -> StatusMsg | None:
+        """Publish telemetry. ``d``/``beta`` None (no detection) travel as 0 with
+        DETECTION_STALE set. Raises ValueError on out-of-range fields."""
+        if d is None or beta is None:
+            d, beta, flags = 0.0, 0.0, flags | Flags.DETECTION_STALE
+        with self._lock:
+            if self._closed:
+                return None
+            self._status_seq += 1
+            msg = StatusMsg(
+                self.robot_id,
+                self._status_seq,
+                self._now(stamp),
+                mode,
+                float(q_in),
+                float(q_out),
+                float(d),
+                float(beta),
+                float(u),
+                float(omega),
+                int(flags),
+            )
+        return self._put(self._pub_status, msg)
+
+    def _put(self, publisher: zenoh.Publisher, msg: M) -> M | None:
+        payload = msg.encode()
+        try:
+            publisher.put(payload)
+        except zenoh.ZError:
+            if self._closed:
+                return None  # close() raced us: publishing after close is a no-op
+            raise
+        return msg
+
+    def _now(self, stamp: float | None) -> float:
+        return self._clock() if stamp is None else float(stamp)
+
+    def counters(self) -> dict[str, dict[str, int]]:
+        """Per subscribed key: received / accepted / malformed / out_of_order / errors."""
+        return {key: c.snapshot() for key, c in self._counters.items()}
+
+    # -- shutdown --------------------------------------------------------------
+
+    def close(self) -> None:
+        """Undeclare everything and close the session if we opened it. Idempotent."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            entities, self._entities = self._entities, []
+        for entity in reversed(entities):
+            # closing must go on whatever fails: the session close undeclares too
+            with contextlib.suppress(Exception):
+                entity.undeclare()
+        if self._owns_session:
+            with contextlib.suppress(Exception):
+                self.session.close()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def __enter__(self) -> Link:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
