@@ -1,0 +1,1 @@
+"""Fake devices that speak the real protocols, for driver tests (no mocks)."""
