@@ -82,13 +82,28 @@ class ApcParams:
     def from_config(cls, ctrl: Any, radius: float) -> ApcParams:
         """From an :class:`agent.config.ControllerConfig`."""
         return cls(
-            d_des=ctrl.d_des, d_col=ctrl.d_col, d_con=ctrl.d_con, beta_con=ctrl.beta_con,
-            lam=ctrl.lam, rho_inf_d=ctrl.rho_inf_d, rho_inf_b=ctrl.rho_inf_beta,
-            k_d=ctrl.k_d, k_beta=ctrl.k_beta, delta=ctrl.delta, eps=ctrl.eps,
-            u_max=ctrl.u_max, w_max=ctrl.w_max, zeta_d=ctrl.zeta_d, zeta_b=ctrl.zeta_beta,
-            radius=radius, guard_margin_d=ctrl.guard_margin_d,
-            guard_margin_b=ctrl.guard_margin_beta, eta=ctrl.envelope_margin,
-            min_gap=ctrl.min_gap, f_max=ctrl.f_max, q_reading=ctrl.q_reading,
+            d_des=ctrl.d_des,
+            d_col=ctrl.d_col,
+            d_con=ctrl.d_con,
+            beta_con=ctrl.beta_con,
+            lam=ctrl.lam,
+            rho_inf_d=ctrl.rho_inf_d,
+            rho_inf_b=ctrl.rho_inf_beta,
+            k_d=ctrl.k_d,
+            k_beta=ctrl.k_beta,
+            delta=ctrl.delta,
+            eps=ctrl.eps,
+            u_max=ctrl.u_max,
+            w_max=ctrl.w_max,
+            zeta_d=ctrl.zeta_d,
+            zeta_b=ctrl.zeta_beta,
+            radius=radius,
+            guard_margin_d=ctrl.guard_margin_d,
+            guard_margin_b=ctrl.guard_margin_beta,
+            eta=ctrl.envelope_margin,
+            min_gap=ctrl.min_gap,
+            f_max=ctrl.f_max,
+            q_reading=ctrl.q_reading,
             obstacle_sign=ctrl.obstacle_sign,
         )
 
@@ -167,7 +182,8 @@ class ApcOutput:
 
 def bump(x: Array, r: Any) -> Array:
     """S(x; r) of eq. (25): 1 - x/r on [0, r], 0 beyond (and 1 below 0)."""
-    return np.clip(1.0 - np.asarray(x) / r, 0.0, 1.0)
+    with np.errstate(over="ignore", invalid="ignore"):
+        return np.clip(1.0 - np.asarray(x) / r, 0.0, 1.0)
 
 
 def wrap_angle(a: Array) -> Array:
@@ -188,8 +204,9 @@ def transformed_error(e: Array, lo: Array, hi: Array, eta: float) -> tuple[Array
     return np.log(xc / (1.0 - xc)), xi, exited
 
 
-def desired_velocities(eps_d: Array, eps_b: Array, d: Array, beta: Array,
-                       p: ApcParams) -> tuple[Array, Array]:
+def desired_velocities(
+    eps_d: Array, eps_b: Array, d: Array, beta: Array, p: ApcParams
+) -> tuple[Array, Array]:
     """Eqs. (20, 21): u_d = k_d eps_d / cos(beta);
     w_d = clip(u_d, +-u_max) sin(beta) / d + k_beta eps_beta."""
     cos_b = np.maximum(np.cos(beta), _COS_MIN)
@@ -212,14 +229,16 @@ def saturate_diamond(u_d: Array, w_d: Array, u_max: Any, w_max: Any) -> tuple[Ar
     return u_d * scale, w_d * scale, sat
 
 
-def obstacle_terms(d_l: Array, d_r: Array, d_wl: Array, d_wr: Array,
-                   p: ApcParams) -> tuple[Array, Array, Array]:
+def obstacle_terms(
+    d_l: Array, d_r: Array, d_wl: Array, d_wr: Array, p: ApcParams
+) -> tuple[Array, Array, Array]:
     """f_l, f_r, f_d below eq. (29).
 
     ``m = min(d_side - r, d_W_side - r)``; ``f = S(m; delta)/m``, which grows
     without bound as m -> 0; it is capped at ``f_max`` (m <= 0 means the
     clearance is already gone: the cap applies).
     """
+
     def one(ds: Array, dw: Array) -> Array:
         m = np.minimum(ds, dw) - p.radius
         m = np.where(np.isnan(m), -1.0, m)
@@ -266,24 +285,29 @@ def q_signal(reading: str, st: ApcState, e_d: Array, beta: Array, p: ApcParams) 
     """
     if reading == "printed":
         return bump(np.maximum(0.0, st.rho_hi_d), p.zeta_d) * bump(
-            np.maximum(0.0, st.rho_hi_b), p.zeta_b)
+            np.maximum(0.0, st.rho_hi_b), p.zeta_b
+        )
     if reading == "excess":
-        return bump(np.maximum(0.0, st.rho_hi_d - p.rho_inf_d),
-                    np.asarray(p.zeta_d) - p.rho_inf_d) * bump(
-            np.maximum(0.0, st.rho_hi_b - p.rho_inf_b), np.asarray(p.zeta_b) - p.rho_inf_b)
-    width = bump(np.maximum(0.0, (st.rho_hi_d - st.rho_lo_d) - 2 * np.asarray(p.rho_inf_d)),
-                 p.zeta_d) * bump(
-        np.maximum(0.0, (st.rho_hi_b - st.rho_lo_b) - 2 * np.asarray(p.rho_inf_b)), p.zeta_b)
+        return bump(
+            np.maximum(0.0, st.rho_hi_d - p.rho_inf_d), np.asarray(p.zeta_d) - p.rho_inf_d
+        ) * bump(np.maximum(0.0, st.rho_hi_b - p.rho_inf_b), np.asarray(p.zeta_b) - p.rho_inf_b)
+    width = bump(
+        np.maximum(0.0, (st.rho_hi_d - st.rho_lo_d) - 2 * np.asarray(p.rho_inf_d)), p.zeta_d
+    ) * bump(np.maximum(0.0, (st.rho_hi_b - st.rho_lo_b) - 2 * np.asarray(p.rho_inf_b)), p.zeta_b)
     if reading == "width":
         return width
     d = e_d + p.d_des
     g_d = bump(np.maximum(0.0, d - (np.asarray(p.d_con) - p.guard_margin_d)), p.guard_margin_d)
-    g_b = bump(np.maximum(0.0, np.abs(beta) - (np.asarray(p.beta_con) - p.guard_margin_b)),
-               p.guard_margin_b)
+    g_b = bump(
+        np.maximum(0.0, np.abs(beta) - (np.asarray(p.beta_con) - p.guard_margin_b)),
+        p.guard_margin_b,
+    )
     return width * g_d * g_b
 
 
-def _enforce_order(lo: Array, hi: Array, gap: Any, lo_iv: tuple, hi_iv: tuple) -> tuple[Array, Array]:
+def _enforce_order(
+    lo: Array, hi: Array, gap: Any, lo_iv: tuple, hi_iv: tuple
+) -> tuple[Array, Array]:
     """Clip each bound to its interval and keep ``hi - lo >= gap``."""
     lo = np.clip(lo, *lo_iv)
     hi = np.clip(hi, *hi_iv)
@@ -340,10 +364,12 @@ def apc_step(p: ApcParams, st: ApcState, x: ApcInput, dt: float) -> ApcOutput:
     r_hi_d = projection(r_hi_d, st.rho_hi_d, *iv["hi_d"], p.eps)
     r_lo_b = projection(r_lo_b, st.rho_lo_b, *iv["lo_b"], p.eps)
     r_hi_b = projection(r_hi_b, st.rho_hi_b, *iv["hi_b"], p.eps)
-    lo_d, hi_d = _enforce_order(st.rho_lo_d + dt * r_lo_d, st.rho_hi_d + dt * r_hi_d,
-                                p.min_gap, iv["lo_d"], iv["hi_d"])
-    lo_b, hi_b = _enforce_order(st.rho_lo_b + dt * r_lo_b, st.rho_hi_b + dt * r_hi_b,
-                                p.min_gap, iv["lo_b"], iv["hi_b"])
+    lo_d, hi_d = _enforce_order(
+        st.rho_lo_d + dt * r_lo_d, st.rho_hi_d + dt * r_hi_d, p.min_gap, iv["lo_d"], iv["hi_d"]
+    )
+    lo_b, hi_b = _enforce_order(
+        st.rho_lo_b + dt * r_lo_b, st.rho_hi_b + dt * r_hi_b, p.min_gap, iv["lo_b"], iv["hi_b"]
+    )
     # Invalid measurement: hold the envelope, command zero, ask for a stop.
     lo_d = np.where(valid, lo_d, st.rho_lo_d)
     hi_d = np.where(valid, hi_d, st.rho_hi_d)
@@ -356,11 +382,34 @@ def apc_step(p: ApcParams, st: ApcState, x: ApcInput, dt: float) -> ApcOutput:
     u = np.where(valid, u, 0.0)
     w = np.where(valid, w, 0.0)
     diag = {
-        "valid": valid, "d": d, "beta": beta, "e_d": e_d, "e_beta": e_b,
-        "eps_d": eps_d, "eps_beta": eps_b, "xi_d": np.nan_to_num(xi_d), "xi_beta": np.nan_to_num(xi_b),
-        "rho_lo_d": lo_d, "rho_hi_d": hi_d, "rho_lo_b": lo_b, "rho_hi_b": hi_b,
-        "u_d": u_d, "w_d": w_d, "u_s": u_s, "w_s": w_s, "u": u, "w": w,
-        "q_in": q_in, "q_out": q_out, "f_l": f_l, "f_r": f_r, "f_d": f_d, "f_u": f_u, "f_w": f_w,
-        "saturated": sat, "exit_d": exit_d, "exit_b": exit_b,
+        "valid": valid,
+        "d": d,
+        "beta": beta,
+        "e_d": e_d,
+        "e_beta": e_b,
+        "eps_d": eps_d,
+        "eps_beta": eps_b,
+        "xi_d": np.nan_to_num(xi_d),
+        "xi_beta": np.nan_to_num(xi_b),
+        "rho_lo_d": lo_d,
+        "rho_hi_d": hi_d,
+        "rho_lo_b": lo_b,
+        "rho_hi_b": hi_b,
+        "u_d": u_d,
+        "w_d": w_d,
+        "u_s": u_s,
+        "w_s": w_s,
+        "u": u,
+        "w": w,
+        "q_in": q_in,
+        "q_out": q_out,
+        "f_l": f_l,
+        "f_r": f_r,
+        "f_d": f_d,
+        "f_u": f_u,
+        "f_w": f_w,
+        "saturated": sat,
+        "exit_d": exit_d,
+        "exit_b": exit_b,
     }
     return ApcOutput(u=u, w=w, q_out=q_out, state=new, diag=diag)

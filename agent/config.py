@@ -45,16 +45,32 @@ class RobotIdentity:
             v = getattr(self, name)
             if v is None:
                 continue
-            require(v != "" and not any(c in v for c in "/*$#? "), name, v,
-                    "must be a non-empty id without '/', '*', '$', '#', '?' or spaces")
+            require(
+                v != "" and not any(c in v for c in "/*$#? "),
+                name,
+                v,
+                "must be a non-empty id without '/', '*', '$', '#', '?' or spaces",
+            )
         if self.role == "follower":
-            require(self.predecessor is not None, "predecessor", None,
-                    "a follower needs a predecessor id")
+            require(
+                self.predecessor is not None,
+                "predecessor",
+                None,
+                "a follower needs a predecessor id",
+            )
         else:
-            require(self.predecessor is None, "predecessor", self.predecessor,
-                    "the leader has no predecessor")
-        require(self.predecessor != self.id, "predecessor", self.predecessor,
-                "a robot cannot follow itself")
+            require(
+                self.predecessor is None,
+                "predecessor",
+                self.predecessor,
+                "the leader has no predecessor",
+            )
+        require(
+            self.predecessor != self.id,
+            "predecessor",
+            self.predecessor,
+            "a robot cannot follow itself",
+        )
 
 
 @dataclass
@@ -117,33 +133,90 @@ class ControllerConfig:
             self.min_gap = min(self.rho_inf_d, self.rho_inf_beta)
 
     def validate(self) -> None:
-        positive = ("d_des", "d_col", "d_con", "beta_con", "lam", "rho_inf_d", "rho_inf_beta",
-                    "k_d", "k_beta", "delta", "u_max", "w_max", "zeta_d", "zeta_beta",
-                    "guard_margin_d", "guard_margin_beta", "f_max", "envelope_margin")
+        positive = (
+            "d_des",
+            "d_col",
+            "d_con",
+            "beta_con",
+            "lam",
+            "rho_inf_d",
+            "rho_inf_beta",
+            "k_d",
+            "k_beta",
+            "delta",
+            "u_max",
+            "w_max",
+            "zeta_d",
+            "zeta_beta",
+            "guard_margin_d",
+            "guard_margin_beta",
+            "f_max",
+            "envelope_margin",
+        )
         for name in positive:
             require(getattr(self, name) > 0, name, getattr(self, name), "must be > 0")
         require(self.mask_margin >= 0, "mask_margin", self.mask_margin, "must be >= 0")
-        require(self.d_col < self.d_des, "d_des", self.d_des,
-                f"must exceed d_col = {self.d_col} (d_col < d_des < d_con)")
-        require(self.d_des < self.d_con, "d_des", self.d_des,
-                f"must be below d_con = {self.d_con} (d_col < d_des < d_con)")
-        require(self.beta_con < math.pi / 2, "beta_con", self.beta_con,
-                "must be in (0, pi/2): eq. 20 divides by cos(beta)")
-        require(self.zeta_d < self.d_con, "zeta_d", self.zeta_d,
-                f"must be below d_con = {self.d_con} (eq. 25)")
-        require(self.zeta_beta < self.beta_con, "zeta_beta", self.zeta_beta,
-                f"must be below beta_con = {self.beta_con} (eq. 25)")
-        require(0 < self.eps < 1, "eps", self.eps, "projection parameter must be in (0, 1) (eq. 30)")
-        require(self.envelope_margin < 0.1, "envelope_margin", self.envelope_margin, "must be < 0.1")
+        require(
+            self.d_col < self.d_des,
+            "d_des",
+            self.d_des,
+            f"must exceed d_col = {self.d_col} (d_col < d_des < d_con)",
+        )
+        require(
+            self.d_des < self.d_con,
+            "d_des",
+            self.d_des,
+            f"must be below d_con = {self.d_con} (d_col < d_des < d_con)",
+        )
+        require(
+            self.beta_con < math.pi / 2,
+            "beta_con",
+            self.beta_con,
+            "must be in (0, pi/2): eq. 20 divides by cos(beta)",
+        )
+        require(
+            self.zeta_d < self.d_con,
+            "zeta_d",
+            self.zeta_d,
+            f"must be below d_con = {self.d_con} (eq. 25)",
+        )
+        require(
+            self.zeta_beta < self.beta_con,
+            "zeta_beta",
+            self.zeta_beta,
+            f"must be below beta_con = {self.beta_con} (eq. 25)",
+        )
+        require(
+            0 < self.eps < 1, "eps", self.eps, "projection parameter must be in (0, 1) (eq. 30)"
+        )
+        require(
+            self.envelope_margin < 0.1, "envelope_margin", self.envelope_margin, "must be < 0.1"
+        )
         # The projection intervals of eq. (30) must be non-empty.
-        require(2 * self.rho_inf_d < self.d_con - self.d_col, "rho_inf_d", self.rho_inf_d,
-                "2 rho_inf_d must be below d_con - d_col (eq. 30 intervals)")
-        require(2 * self.rho_inf_beta < 2 * self.beta_con, "rho_inf_beta", self.rho_inf_beta,
-                "rho_inf_beta must be below beta_con (eq. 30 intervals)")
-        require(self.rho_inf_d < self.d_des - self.d_col, "rho_inf_d", self.rho_inf_d,
-                "the steady envelope (-rho_inf, rho_inf) must fit above d_col")
-        require(0 < self.min_gap <= 2 * min(self.rho_inf_d, self.rho_inf_beta), "min_gap",
-                self.min_gap, "must be in (0, 2 rho_inf]")
+        require(
+            2 * self.rho_inf_d < self.d_con - self.d_col,
+            "rho_inf_d",
+            self.rho_inf_d,
+            "2 rho_inf_d must be below d_con - d_col (eq. 30 intervals)",
+        )
+        require(
+            2 * self.rho_inf_beta < 2 * self.beta_con,
+            "rho_inf_beta",
+            self.rho_inf_beta,
+            "rho_inf_beta must be below beta_con (eq. 30 intervals)",
+        )
+        require(
+            self.rho_inf_d < self.d_des - self.d_col,
+            "rho_inf_d",
+            self.rho_inf_d,
+            "the steady envelope (-rho_inf, rho_inf) must fit above d_col",
+        )
+        require(
+            0 < self.min_gap <= 2 * min(self.rho_inf_d, self.rho_inf_beta),
+            "min_gap",
+            self.min_gap,
+            "must be in (0, 2 rho_inf]",
+        )
 
 
 @dataclass
@@ -162,8 +235,14 @@ class LeaderConfig:
     teleop_timeout: float = 0.5
 
     def validate(self) -> None:
-        for name in ("cruise_speed", "k_p", "k_a", "goal_tolerance", "waypoint_tolerance",
-                     "teleop_timeout"):
+        for name in (
+            "cruise_speed",
+            "k_p",
+            "k_a",
+            "goal_tolerance",
+            "waypoint_tolerance",
+            "teleop_timeout",
+        ):
             require(getattr(self, name) > 0, name, getattr(self, name), "must be > 0")
         for i, wp in enumerate(self.waypoints):
             require(len(wp) == 2, f"waypoints[{i}]", wp, "a waypoint is [x, y]")
@@ -192,8 +271,13 @@ class SafetyConfig:
     motor_status_timeout: float = 1.0
 
     def validate(self) -> None:
-        for name in ("detection_timeout", "scan_timeout", "q_timeout", "pose_timeout",
-                     "motor_status_timeout"):
+        for name in (
+            "detection_timeout",
+            "scan_timeout",
+            "q_timeout",
+            "pose_timeout",
+            "motor_status_timeout",
+        ):
             require(getattr(self, name) > 0, name, getattr(self, name), "must be > 0")
 
 
@@ -215,14 +299,26 @@ class RobotConfig:
 
     def validate(self) -> None:
         c, g = self.controller, self.geometry
-        require(c.d_col > g.radius + g.predecessor_radius, "controller.d_col", c.d_col,
-                f"must exceed radius + predecessor_radius = {g.radius + g.predecessor_radius:g}"
-                " (no collision with the predecessor)")
-        require(c.u_max <= g.max_wheel_speed + 1e-12, "controller.u_max", c.u_max,
-                f"must be <= geometry.max_wheel_speed = {g.max_wheel_speed:g} (eq. 2)")
+        require(
+            c.d_col > g.radius + g.predecessor_radius,
+            "controller.d_col",
+            c.d_col,
+            f"must exceed radius + predecessor_radius = {g.radius + g.predecessor_radius:g}"
+            " (no collision with the predecessor)",
+        )
+        require(
+            c.u_max <= g.max_wheel_speed + 1e-12,
+            "controller.u_max",
+            c.u_max,
+            f"must be <= geometry.max_wheel_speed = {g.max_wheel_speed:g} (eq. 2)",
+        )
         w_lim = g.max_wheel_speed / g.half_wheelbase
-        require(c.w_max <= w_lim + 1e-12, "controller.w_max", c.w_max,
-                f"must be <= max_wheel_speed / half_wheelbase = {w_lim:g} (eq. 2)")
+        require(
+            c.w_max <= w_lim + 1e-12,
+            "controller.w_max",
+            c.w_max,
+            f"must be <= max_wheel_speed / half_wheelbase = {w_lim:g} (eq. 2)",
+        )
 
 
 def _read_yaml(path: Path) -> Any:
@@ -235,8 +331,9 @@ def _read_yaml(path: Path) -> Any:
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}" if mark else "?"
-        raise ConfigError("", where, f"invalid YAML: {getattr(exc, 'problem', exc)}",
-                          str(path)) from None
+        raise ConfigError(
+            "", where, f"invalid YAML: {getattr(exc, 'problem', exc)}", str(path)
+        ) from None
 
 
 def set_path(data: dict[str, Any], dotted: str, value: Any) -> None:

@@ -65,8 +65,11 @@ def load_driver_config(section: str, data: dict[str, Any], path: str) -> Any:
 def validate_sections(cfg: Any) -> None:
     """Validate drivers/link/telemetry sections that have a known schema."""
     for section, data in cfg.drivers.items():
-        module_known = section in REGISTRY and isinstance(data, dict) and data.get("type") in (
-            REGISTRY.get(section, {}))
+        module_known = (
+            section in REGISTRY
+            and isinstance(data, dict)
+            and data.get("type") in (REGISTRY.get(section, {}))
+        )
         if module_known:
             mod, _, _ = REGISTRY[section][data["type"]]
             try:
@@ -74,8 +77,10 @@ def validate_sections(cfg: Any) -> None:
             except ImportError:
                 continue  # driver not installed in this build; the agent will refuse to start it
         load_driver_config(section, data, f"drivers.{section}")
-    for section, (mod, cls_name) in {"link": ("agent.link", "LinkConfig"),
-                                     "telemetry": ("agent.telemetry", "TelemetryConfig")}.items():
+    for section, (mod, cls_name) in {
+        "link": ("agent.link", "LinkConfig"),
+        "telemetry": ("agent.telemetry", "TelemetryConfig"),
+    }.items():
         try:
             cls = _load_class(mod, cls_name)
         except (ImportError, AttributeError):
@@ -92,8 +97,10 @@ def validate_sections(cfg: Any) -> None:
 
 def build_section(cfg: Any, section: str) -> Any:
     """Instantiate the config dataclass of a section (``link``/``telemetry``)."""
-    mod, cls_name = {"link": ("agent.link", "LinkConfig"),
-                     "telemetry": ("agent.telemetry", "TelemetryConfig")}[section]
+    mod, cls_name = {
+        "link": ("agent.link", "LinkConfig"),
+        "telemetry": ("agent.telemetry", "TelemetryConfig"),
+    }[section]
     return load_dataclass(_load_class(mod, cls_name), getattr(cfg, section), section)
 
 

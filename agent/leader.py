@@ -51,8 +51,9 @@ class LeaderOutput:
     target: tuple[float, float] | None
 
 
-def vfo_step(p: VfoParams, st: LeaderState, pose: np.ndarray, waypoints: np.ndarray,
-             q_in: float) -> LeaderOutput:
+def vfo_step(
+    p: VfoParams, st: LeaderState, pose: np.ndarray, waypoints: np.ndarray, q_in: float
+) -> LeaderOutput:
     """One tick of the waypoint follower; ``pose`` is (x, y, theta) in the world."""
     wps = np.asarray(waypoints, dtype=float).reshape(-1, 2)
     q = float(np.clip(q_in, 0.0, 1.0)) if np.isfinite(q_in) else 0.0

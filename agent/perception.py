@@ -39,8 +39,9 @@ def pad_scans(scans: list[Array], k: int | None = None) -> Array:
     return out
 
 
-def obstacle_distances(points: Array, pred: Array, mask_radius: float | Array
-                       ) -> tuple[Array, Array, Array, Array]:
+def obstacle_distances(
+    points: Array, pred: Array, mask_radius: float | Array
+) -> tuple[Array, Array, Array, Array]:
     """``(d_l, d_r, d_wl, d_wr)``; ``inf`` where a side has no obstacle point."""
     pts = np.asarray(points, dtype=float)
     single = pts.ndim == 2
@@ -63,8 +64,11 @@ def obstacle_distances(points: Array, pred: Array, mask_radius: float | Array
     inf = np.inf
 
     def least(vals: Array, mask: Array) -> Array:
-        return np.min(np.where(mask, vals, inf), axis=-1) if vals.shape[-1] else np.full(
-            vals.shape[0], inf)
+        return (
+            np.min(np.where(mask, vals, inf), axis=-1)
+            if vals.shape[-1]
+            else np.full(vals.shape[0], inf)
+        )
 
     out = (least(seg, left), least(seg, right), least(rng, left), least(rng, right))
     if single:

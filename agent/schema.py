@@ -73,7 +73,10 @@ def convert(tp: Any, value: Any, path: str) -> Any:
         if origin is tuple and args and args[-1] is not Ellipsis:
             if len(value) != len(args):
                 raise ConfigError(path, value, f"must have exactly {len(args)} items")
-            return tuple(convert(a, v, _join(path, i)) for i, (a, v) in enumerate(zip(args, value, strict=True)))
+            return tuple(
+                convert(a, v, _join(path, i))
+                for i, (a, v) in enumerate(zip(args, value, strict=True))
+            )
         item = args[0] if args else Any
         out = [convert(item, v, _join(path, i)) for i, v in enumerate(value)]
         return tuple(out) if origin is tuple else out

@@ -1,0 +1,156 @@
+"""``platoon-sim``: run a simulated platoon on a scenario and judge it.
+
+With no arguments it runs the default scenario (the Study A course) with the
+multi-process backend: a sim bridge plus one ``platoon-agent`` process per
+robot over Zenoh on loopback. ``--backend inprocess`` runs the same controller
+in one numpy loop (fast; for studies and tests).
+
+Writes ``OUT/summary.json`` and prints a table; exit status 0 only when no
+hard constraint broke and the leader reached its goal (2: bad config,
+1: a constraint broke, the goal was missed, or a process died).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from agent.schema import ConfigError
+from sim_bridge.paths import DEFAULT_SCENARIO
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="platoon-sim",
+        description="Simulate a platoon of camera-following unicycle robots on a scenario, "
+        "check every step against the paper's constraints, write OUT/summary.json.",
+        epilog="Examples:\n  platoon-sim                       # Study A course, multi-process\n"
+        "  platoon-sim --backend inprocess --scenario configs/scenarios/slalom.yaml\n"
+        "  platoon-sim --set controller.q_reading=printed --out runs/printed\n"
+        "Exit status: 0 pass, 1 constraint broken / goal missed / process died, "
+        "2 bad configuration.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ap.add_argument(
+        "--scenario",
+        type=Path,
+        default=DEFAULT_SCENARIO,
+        help=f"scenario YAML (default: {DEFAULT_SCENARIO.name})",
+    )
+    ap.add_argument(
+        "--backend",
+        choices=("multiprocess", "inprocess"),
+        default="multiprocess",
+        help="multiprocess: bridge + one agent process per robot over Zenoh "
+        "(default); inprocess: one numpy loop",
+    )
+    ap.add_argument(
+        "--out", type=Path, default=None, help="output directory (default: runs/<scenario>-<time>)"
+    )
+    ap.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="PATH=VALUE",
+        help="override a robot config field for every robot, e.g. "
+        "controller.q_reading=printed (repeatable)",
+    )
+    ap.add_argument(
+        "--duration", type=float, default=None, help="override the scenario duration (s)"
+    )
+    ap.add_argument("--seed", type=int, default=None, help="override the scenario seed")
+    ap.add_argument(
+        "--viewer",
+        action="store_true",
+        help="stream telemetry to a Rerun viewer (started if needed) as well",
+    )
+    ap.add_argument("--no-record", action="store_true", help="do not save a .rrd recording")
+    ap.add_argument("--quiet", action="store_true", help="no progress lines")
+    ap.add_argument(
+        "--plots",
+        action="store_true",
+        help="write PNG plots of errors against their bounds (in-process backend)",
+    )
+    ap.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        metavar="SPEC",
+        help="inject a fault (multi-process backend), see docs/safety.md",
+    )
+    return ap
+
+
+def _progress(quiet: bool, duration: float):
+    def report(t: float, info: dict[str, Any]) -> None:
+        if quiet:
+            return
+        bits = " ".join(f"{k}={v}" for k, v in info.items())
+        print(f"[platoon-sim] t = {t:6.1f} / {duration:.0f} s  {bits}", flush=True)
+
+    return report
+
+
+def run_inprocess(args: argparse.Namespace, ls: Any, out: Path) -> dict[str, Any]:
+    from sim_bridge.inprocess import BatchSim
+
+    sim = BatchSim(ls)
+    summary = sim.run(_progress(args.quiet, ls.scenario.duration))
+    sim.trace.save(out / "trace.npz")
+    if args.plots:
+        from sim_bridge.plots import plot_trace
+
+        plot_trace(out / "trace.npz", out, title=ls.scenario.name)
+    if not args.no_record:
+        try:
+            from sim_bridge.record import record_trace
+
+            record_trace(ls, out / "trace.npz", out / "recording.rrd")
+            summary["recording"] = str(out / "recording.rrd")
+        except ImportError:
+            pass
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from sim_bridge.scenario import load_scenario
+
+    overrides = list(args.overrides)
+    try:
+        ls = load_scenario(args.scenario, overrides)
+    except ConfigError as exc:
+        print(f"platoon-sim: {exc.one_line()}", file=sys.stderr)
+        return 2
+    if args.duration is not None:
+        ls.scenario.duration = args.duration
+    if args.seed is not None:
+        ls.scenario.seed = args.seed
+    out = args.out or Path("runs") / f"{ls.scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    out.mkdir(parents=True, exist_ok=True)
+    if args.backend == "inprocess":
+        summary = run_inprocess(args, ls, out)
+    else:
+        from sim_bridge.multiproc import run_multiprocess
+
+        summary = run_multiprocess(args, ls, out)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    from sim_bridge.monitor import format_table
+
+    print(
+        f"scenario {ls.scenario.name} ({summary.get('backend')}), "
+        f"q reading {summary.get('q_reading')}, obstacle sign {summary.get('obstacle_sign')}"
+    )
+    print(format_table(summary))
+    print(f"summary: {out / 'summary.json'}")
+    fleet = summary["fleet"]
+    return 0 if fleet["passed"] and not summary.get("process_failures") else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,238 @@
+"""The in-process batch simulator: the same controller, perception, leader and
+guard as the agents, stepping every robot of a platoon in one numpy loop.
+
+For parameter studies, large fleets and fast tests. The multi-process backend
+(``platoon-sim`` default) runs the identical step logic split across processes
+over Zenoh; both feed :class:`sim_bridge.monitor.Monitor`.
+
+Timing within one step k (shared with the agents' lockstep loop): every
+follower measures at t_k, uses the q its follower sent at step k-1 (one step
+of link delay, as over a real network), computes its command; the leader
+does the same; the world integrates exactly over dt.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from agent.apc import ApcInput, ApcParams, ApcState, apc_step
+from agent.guard import clamp_command
+from agent.leader import LeaderState, VfoParams, vfo_step
+from agent.perception import compensate_motion, obstacle_distances, pad_scans, range_bearing
+from sim_bridge.kinematics import integrate_unicycle
+from sim_bridge.monitor import Monitor
+from sim_bridge.scenario import LoadedScenario
+from sim_bridge.sensors import simulate_detection, simulate_scan
+
+TRACE_KEYS = (
+    "e_d",
+    "e_beta",
+    "rho_lo_d",
+    "rho_hi_d",
+    "rho_lo_b",
+    "rho_hi_b",
+    "u_d",
+    "w_d",
+    "u",
+    "w",
+    "q_in",
+    "q_out",
+    "f_l",
+    "f_r",
+    "saturated",
+    "valid",
+)
+
+
+def stack_params(configs: list[Any]) -> ApcParams:
+    """One ApcParams whose fields are (M,) arrays, from per-follower configs."""
+    ps = [ApcParams.from_config(c.controller, c.geometry.radius) for c in configs]
+    first = ps[0]
+    kw: dict[str, Any] = {}
+    for name in first.__dataclass_fields__:
+        vals = [getattr(p, name) for p in ps]
+        if isinstance(vals[0], str):
+            if len(set(vals)) != 1:
+                raise ValueError(f"{name}: every follower of one batch must use the same choice")
+            kw[name] = vals[0]
+        elif name == "eta":
+            kw[name] = float(vals[0])
+        else:
+            arr = np.asarray(vals, dtype=float)
+            kw[name] = float(arr[0]) if np.all(arr == arr[0]) else arr
+    return ApcParams(**kw)
+
+
+@dataclass
+class Trace:
+    """Time series of a run (decimated), for plots and tests."""
+
+    every: int
+    t: list[float] = field(default_factory=list)
+    poses: list[np.ndarray] = field(default_factory=list)
+    leader_u: list[float] = field(default_factory=list)
+    leader_q: list[float] = field(default_factory=list)
+    diag: dict[str, list[np.ndarray]] = field(default_factory=lambda: {k: [] for k in TRACE_KEYS})
+
+    def add(
+        self, t: float, poses: np.ndarray, diag: dict[str, np.ndarray], lu: float, lq: float
+    ) -> None:
+        self.t.append(t)
+        self.poses.append(poses.copy())
+        self.leader_u.append(lu)
+        self.leader_q.append(lq)
+        for k in TRACE_KEYS:
+            self.diag[k].append(np.asarray(diag[k], dtype=float).copy())
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = {
+            "t": np.asarray(self.t),
+            "poses": np.asarray(self.poses),
+            "leader_u": np.asarray(self.leader_u),
+            "leader_q": np.asarray(self.leader_q),
+        }
+        out.update({k: np.asarray(v) for k, v in self.diag.items()})
+        return out
+
+    def save(self, path: Any) -> None:
+        np.savez_compressed(path, **self.arrays())
+
+
+class BatchSim:
+    """Step a whole platoon in one process."""
+
+    def __init__(self, ls: LoadedScenario, trace_every: int = 10) -> None:
+        self.ls = ls
+        sc = ls.scenario
+        self.dt = sc.dt
+        self.world = ls.world
+        self.rng = np.random.default_rng(sc.seed)
+        self.poses = ls.start_poses()
+        self.m = len(self.poses)
+        self.radii = np.array([c.geometry.radius for c in ls.configs])
+        fcfg = ls.configs[1:]
+        self.params = stack_params(fcfg)
+        self.state = ApcState.initial(self.params, self.m - 1)
+        self.mask_r = np.array(
+            [c.geometry.predecessor_radius + c.controller.mask_margin for c in fcfg]
+        )
+        self.beta_con = np.array([c.controller.beta_con for c in fcfg])
+        self.d_con = np.array([c.controller.d_con for c in fcfg])
+        lc = ls.configs[0]
+        self.vfo = VfoParams(
+            cruise_speed=lc.leader.cruise_speed,
+            k_p=lc.leader.k_p,
+            k_a=lc.leader.k_a,
+            u_max=lc.controller.u_max,
+            w_max=lc.controller.w_max,
+            goal_tolerance=lc.leader.goal_tolerance,
+            waypoint_tolerance=lc.leader.waypoint_tolerance,
+        )
+        self.waypoints = np.asarray(lc.leader.waypoints, dtype=float)
+        self.leader = LeaderState()
+        self.u_max = np.array([c.controller.u_max for c in ls.configs])
+        self.w_max = np.array([c.controller.w_max for c in ls.configs])
+        self.q_prev = np.zeros(self.m - 1)  # q sent by follower j to its predecessor, last step
+        self.lidar_every = max(1, round(1.0 / (sc.lidar.rate_hz * self.dt)))
+        self.scan: np.ndarray | None = None
+        self.scan_pose = self.poses.copy()
+        self.k = 0
+        self.monitor = Monitor(
+            ls.world,
+            ls.ids,
+            self.radii,
+            np.array([c.controller.d_col for c in fcfg]),
+            self.d_con,
+            self.beta_con,
+            sc.monitor.stall_seconds,
+            sc.monitor.stall_distance,
+        )
+        self.trace = Trace(trace_every)
+        self.lost = np.zeros(self.m - 1, dtype=bool)
+
+    def step(self) -> dict[str, np.ndarray]:
+        sc = self.ls.scenario
+        t = self.k * self.dt
+        P = self.poses
+        if self.k % self.lidar_every == 0 or self.scan is None:
+            self.scan = pad_scans(
+                simulate_scan(self.world, P, self.radii, sc.lidar, self.rng), sc.lidar.beams
+            )
+            self.scan_pose = P.copy()
+        rel, visible = simulate_detection(
+            self.world, P[1:], P[:-1], self.beta_con, self.d_con, sc.camera, self.rng
+        )
+        pts = compensate_motion(self.scan[1:], self.scan_pose[1:], P[1:])
+        d, beta = range_bearing(rel)
+        d_l, d_r, d_wl, d_wr = obstacle_distances(pts, rel, self.mask_r)
+        # Lost predecessor: stop translating, send q = 0 (docs/safety.md).
+        d = np.where(visible, d, np.nan)
+        q_in = np.append(self.q_prev[1:], 1.0)
+        out = apc_step(
+            self.params, self.state, ApcInput(d, beta, d_l, d_r, d_wl, d_wr, q_in), self.dt
+        )
+        newly_lost = ~visible & ~self.lost
+        for j in np.flatnonzero(newly_lost):
+            self.monitor.event(t, self.ls.ids[j + 1], "lost_predecessor", "predecessor not seen")
+        self.lost = ~visible
+        self.state = out.state
+        lead = vfo_step(self.vfo, self.leader, P[0], self.waypoints, float(self.q_prev[0]))
+        self.leader = lead.state
+        u = np.concatenate([[lead.u], out.u])
+        w = np.concatenate([[lead.w], out.w])
+        u, w = clamp_command(u, w, self.u_max, self.w_max)
+        self.q_prev = out.q_out
+        self.poses = integrate_unicycle(P, u, w, self.dt)
+        self.k += 1
+        if self.k % self.trace.every == 0:
+            self.trace.add(t, P, out.diag, float(u[0]), float(q_in[0] if self.m > 1 else 1.0))
+        self.monitor.update(t + self.dt, self.poses, out.diag, self.leader.done)
+        return out.diag
+
+    def run(
+        self,
+        progress: Callable[[float, dict[str, Any]], None] | None = None,
+        progress_every: float = 5.0,
+    ) -> dict[str, Any]:
+        sc = self.ls.scenario
+        n = round(sc.duration / self.dt)
+        t0 = time.perf_counter()
+        next_report = progress_every
+        for _ in range(n):
+            self.step()
+            mon = self.monitor
+            if progress is not None and mon.t >= next_report:
+                next_report += progress_every
+                progress(
+                    mon.t,
+                    {
+                        "leader_done": self.leader.done,
+                        "waypoint": self.leader.waypoint,
+                        "violations": sum(f.violations for f in mon.followers),
+                        "q_leader": float(self.q_prev[0]),
+                    },
+                )
+            if mon.stalled or (
+                mon.goal_reached and mon.t - mon.goal_time >= sc.monitor.settle_seconds
+            ):
+                break
+        wall = time.perf_counter() - t0
+        return self.monitor.summary(
+            wall,
+            {
+                "scenario": sc.name,
+                "backend": "inprocess",
+                "robots": self.ls.ids,
+                "q_reading": self.params.q_reading,
+                "obstacle_sign": self.params.obstacle_sign,
+                "dt": self.dt,
+                "seed": sc.seed,
+                "expect": sc.expect,
+                "realtime_factor": round(self.monitor.t / max(wall, 1e-9), 2),
+            },
+        )

@@ -1,0 +1,91 @@
+"""PNG plots of a recorded run: each follower's distance and bearing errors
+against their adaptive bounds (the paper's Fig. 5, red upper, blue lower,
+black error), velocities desired vs applied (Fig. 6) and the q signals."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def plot_trace(
+    trace_path: Path, out_dir: Path, title: str = "", ids: list[str] | None = None
+) -> list[Path]:
+    """Write ``errors.png``, ``velocities.png``, ``q.png`` and ``paths.png``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tr = np.load(trace_path)
+    t = tr["t"]
+    n = tr["e_d"].shape[1]
+    ids = ids or [f"f{j + 1}" for j in range(n)]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+
+    fig, axes = plt.subplots(n, 2, figsize=(11, 2.1 * n + 0.6), sharex=True, squeeze=False)
+    for j in range(n):
+        ax = axes[j, 0]
+        ax.plot(t, tr["rho_hi_d"][:, j], "r", lw=1, label="upper bound")
+        ax.plot(t, tr["rho_lo_d"][:, j], "b", lw=1, label="lower bound")
+        ax.plot(t, tr["e_d"][:, j], "k", lw=1, label="e_d")
+        ax.set_ylabel(f"{ids[j]}\ne_d [m]")
+        ax = axes[j, 1]
+        ax.plot(t, tr["rho_hi_b"][:, j], "r", lw=1)
+        ax.plot(t, tr["rho_lo_b"][:, j], "b", lw=1)
+        ax.plot(t, tr["e_beta"][:, j], "k", lw=1)
+        ax.set_ylabel("e_beta [rad]")
+    axes[0, 0].legend(loc="upper right", fontsize=7)
+    axes[-1, 0].set_xlabel("t [s]")
+    axes[-1, 1].set_xlabel("t [s]")
+    fig.suptitle(f"{title}: errors and their adaptive performance bounds")
+    fig.tight_layout()
+    p = out_dir / "errors.png"
+    fig.savefig(p, dpi=80)
+    plt.close(fig)
+    written.append(p)
+
+    fig, axes = plt.subplots(n, 2, figsize=(11, 2.1 * n + 0.6), sharex=True, squeeze=False)
+    for j in range(n):
+        axes[j, 0].plot(t, np.clip(tr["u_d"][:, j], -1, 1), "b", lw=0.8, label="desired")
+        axes[j, 0].plot(t, tr["u"][:, j], "r", lw=1, label="applied")
+        axes[j, 0].set_ylabel(f"{ids[j]}\nu [m/s]")
+        axes[j, 1].plot(t, np.clip(tr["w_d"][:, j], -2, 2), "b", lw=0.8)
+        axes[j, 1].plot(t, tr["w"][:, j], "r", lw=1)
+        axes[j, 1].set_ylabel("w [rad/s]")
+    axes[0, 0].legend(loc="upper right", fontsize=7)
+    fig.suptitle(f"{title}: desired (blue, clipped for display) and applied (red) velocities")
+    fig.tight_layout()
+    p = out_dir / "velocities.png"
+    fig.savefig(p, dpi=80)
+    plt.close(fig)
+    written.append(p)
+
+    fig, ax = plt.subplots(figsize=(9, 3))
+    for j in range(n):
+        ax.plot(t, tr["q_out"][:, j], lw=1, label=f"q from {ids[j]}")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("q")
+    ax.set_ylim(-0.05, 1.05)
+    ax.legend(fontsize=7, ncol=min(n, 5))
+    ax.set_title(f"{title}: slow-down signals (eq. 23)")
+    fig.tight_layout()
+    p = out_dir / "q.png"
+    fig.savefig(p, dpi=80)
+    plt.close(fig)
+    written.append(p)
+
+    poses = tr["poses"]
+    fig, ax = plt.subplots(figsize=(8, 6))
+    for i in range(poses.shape[1]):
+        ax.plot(poses[:, i, 0], poses[:, i, 1], lw=1, color="red" if i == 0 else None)
+    ax.set_aspect("equal")
+    ax.set_title(f"{title}: paths (leader red)")
+    fig.tight_layout()
+    p = out_dir / "paths.png"
+    fig.savefig(p, dpi=80)
+    plt.close(fig)
+    written.append(p)
+    return written

@@ -1,0 +1,208 @@
+"""Simulation scenarios: one YAML per course (world, robots, leader, sensors).
+
+A scenario names a robot parameter set (a robot YAML under ``configs/``) that
+every robot of the platoon shares; the first robot listed is the leader, each
+next one follows the one before it. ``overrides`` (dotted paths) are applied
+to every robot's config, e.g. ``controller.q_reading: printed``.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import yaml
+
+from agent.config import RobotConfig, _read_yaml, robot_config_from_dict, set_path
+from agent.schema import ConfigError, load_dataclass, require
+from sim_bridge.sensors import CameraConfig, LidarConfig
+from sim_bridge.world import World, WorldConfig
+
+
+@dataclass
+class RobotStart:
+    id: str
+    pose: list[float]
+
+    def validate(self) -> None:
+        require(len(self.pose) == 3, "pose", self.pose, "a start pose is [x, y, theta]")
+
+
+@dataclass
+class ScenarioLeader:
+    waypoints: list[list[float]] = field(default_factory=list)
+    cruise_speed: float | None = None
+
+    def validate(self) -> None:
+        require(len(self.waypoints) >= 1, "waypoints", self.waypoints, "need at least one")
+        for i, wp in enumerate(self.waypoints):
+            require(len(wp) == 2, f"waypoints[{i}]", wp, "a waypoint is [x, y]")
+
+
+@dataclass
+class MonitorConfig:
+    stall_seconds: float = 30.0
+    """The leader short of its goal and moving less than stall_distance in this
+    long is a stall: reported, and the run ends (not waited out)."""
+    stall_distance: float = 0.05
+    settle_seconds: float = 10.0
+    """After the leader reaches its goal the run goes on this long, so the
+    followers' last passages are checked too."""
+
+    def validate(self) -> None:
+        require(self.stall_seconds > 0, "stall_seconds", self.stall_seconds, "must be > 0")
+        require(self.stall_distance > 0, "stall_distance", self.stall_distance, "must be > 0")
+
+
+@dataclass
+class Scenario:
+    name: str
+    world: WorldConfig
+    robots: list[RobotStart]
+    leader: ScenarioLeader
+    description: str = ""
+    robot_config: str = "../study_a.yaml"
+    fleet: str = "sim"
+    overrides: dict[str, Any] = field(default_factory=dict)
+    duration: float = 120.0
+    dt: float = 0.01
+    seed: int = 0
+    lidar: LidarConfig = field(default_factory=LidarConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    monitor: MonitorConfig = field(default_factory=MonitorConfig)
+    expect: Literal["pass", "stall"] = "pass"
+    """``stall``: a shipped known-limitation course (documented in docs)."""
+    faults: list[dict[str, Any]] = field(default_factory=list)
+
+    def validate(self) -> None:
+        require(self.duration > 0, "duration", self.duration, "must be > 0")
+        require(0 < self.dt <= 0.1, "dt", self.dt, "must be in (0, 0.1]")
+        require(len(self.robots) >= 2, "robots", len(self.robots), "a platoon needs >= 2 robots")
+        ids = [r.id for r in self.robots]
+        require(len(set(ids)) == len(ids), "robots", ids, "robot ids must be unique")
+
+
+@dataclass
+class LoadedScenario:
+    """A validated scenario with its world and one validated config per robot."""
+
+    scenario: Scenario
+    path: Path
+    world: World
+    configs: list[RobotConfig]
+
+    @property
+    def ids(self) -> list[str]:
+        return [r.id for r in self.scenario.robots]
+
+    def start_poses(self) -> np.ndarray:
+        return np.array([r.pose for r in self.scenario.robots], dtype=float)
+
+
+def robot_dict_for(base: dict[str, Any], sc: Scenario, i: int) -> dict[str, Any]:
+    """The raw robot config of robot i of the platoon (before validation)."""
+    data = copy.deepcopy(base)
+    ids = [r.id for r in sc.robots]
+    ident = data.setdefault("robot", {})
+    ident.update(
+        {
+            "id": ids[i],
+            "fleet": sc.fleet,
+            "role": "leader" if i == 0 else "follower",
+            "predecessor": None if i == 0 else ids[i - 1],
+            "follower": ids[i + 1] if i + 1 < len(ids) else None,
+        }
+    )
+    lead = data.setdefault("leader", {})
+    lead["waypoints"] = [list(w) for w in sc.leader.waypoints]
+    if sc.leader.cruise_speed is not None:
+        lead["cruise_speed"] = sc.leader.cruise_speed
+    for k, v in sc.overrides.items():
+        set_path(data, k, v)
+    return data
+
+
+def check_start(ls: LoadedScenario) -> None:
+    """Conditions (6, 7): every follower starts with its predecessor in view,
+    inside (d_col, d_con), with a clear LOS, and every robot clear of obstacles."""
+    poses = ls.start_poses()
+    for i, cfg in enumerate(ls.configs):
+        r = cfg.geometry.radius
+        cl = float(ls.world.clearance(poses[i : i + 1, :2])[0])
+        require(
+            cl > r,
+            f"robots[{i}].pose",
+            list(poses[i]),
+            f"starts {cl:.3f} m from an obstacle, radius is {r} (eq. 7)",
+        )
+        if i == 0:
+            continue
+        c = cfg.controller
+        dx, dy = poses[i - 1, :2] - poses[i, :2]
+        d = math.hypot(dx, dy)
+        beta = math.atan2(
+            math.sin(math.atan2(dy, dx) - poses[i, 2]), math.cos(math.atan2(dy, dx) - poses[i, 2])
+        )
+        require(
+            c.d_col < d < c.d_con,
+            f"robots[{i}].pose",
+            list(poses[i]),
+            f"distance to predecessor {d:.3f} m not in "
+            f"(d_col, d_con) = ({c.d_col}, {c.d_con}) (eq. 6)",
+        )
+        require(
+            abs(beta) < c.beta_con,
+            f"robots[{i}].pose",
+            list(poses[i]),
+            f"bearing to predecessor {beta:.3f} rad not within beta_con = {c.beta_con} (eq. 6)",
+        )
+        los = float(ls.world.segment_clearance(poses[i : i + 1, :2], poses[i - 1 : i, :2])[0])
+        require(los > 0, f"robots[{i}].pose", list(poses[i]), "line of sight blocked (eq. 7)")
+
+
+def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> LoadedScenario:
+    """Read and validate a scenario and the configs of all its robots."""
+    p = Path(path)
+    data = _read_yaml(p)
+    if not isinstance(data, dict):
+        raise ConfigError("", data, "the top level must be a mapping", str(p))
+    for item in overrides:
+        from agent.config import parse_override
+
+        k, v = parse_override(item)
+        data.setdefault("overrides", {})[k] = v
+    try:
+        sc = load_dataclass(Scenario, data)
+        world = World.from_config(sc.world)
+    except ConfigError as exc:
+        raise exc.in_file(str(p)) from None
+    except ValueError as exc:
+        fld, _, reason = str(exc).partition(": ")
+        raise ConfigError(f"world.{fld}", None, reason or str(exc), str(p)) from None
+    base_path = (p.parent / sc.robot_config).resolve()
+    base = _read_yaml(base_path) or {}
+    configs = []
+    for i in range(len(sc.robots)):
+        configs.append(robot_config_from_dict(robot_dict_for(base, sc, i), f"{p} (robot {i})"))
+    ls = LoadedScenario(sc, p, world, configs)
+    try:
+        check_start(ls)
+    except ConfigError as exc:
+        raise exc.in_file(str(p)) from None
+    return ls
+
+
+def dump_robot_configs(ls: LoadedScenario, out_dir: Path) -> list[Path]:
+    """Write one robot YAML per robot (what each agent process is started with)."""
+    base = _read_yaml((ls.path.parent / ls.scenario.robot_config).resolve()) or {}
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for i, rid in enumerate(ls.ids):
+        path = out_dir / f"{rid}.yaml"
+        path.write_text(yaml.safe_dump(robot_dict_for(base, ls.scenario, i), sort_keys=False))
+        paths.append(path)
+    return paths
