@@ -1,0 +1,367 @@
+"""Slamtec RPLIDAR A1/A2 serial protocol: pure byte encoding and decoding, no I/O.
+
+Facts (Slamtec "RPLIDAR Interface Protocol and Application Notes", the public
+rplidar SDK; summarised in design/protocols.md):
+
+* Request: ``A5 cmd``; a request with payload is
+  ``A5 cmd size payload... checksum`` where checksum is the XOR of every byte
+  before it (``A5``, ``cmd``, ``size`` and the payload).
+* Response descriptor (7 bytes): ``A5 5A``, a little-endian u32 whose low 30
+  bits are the response length and whose top 2 bits are the send mode
+  (1 = multiple responses, i.e. a stream), then a data-type byte.
+* Scan node (5 bytes): b0 bit 0 = S (first node of a new rotation), bit 1 = not S,
+  bits 2..7 quality; b1..b2 little-endian u16 with bit 0 = check bit (always 1)
+  and bits 1..15 = angle in 1/64 degree; b3..b4 distance in 1/4 mm (0 = no return).
+  Angles grow clockwise seen from above.
+
+The stream parser never trusts the byte alignment: a 5-byte window that fails
+the two consistency checks is rejected by sliding one byte, the resync the SDK
+and the protocol notes recommend. It never raises on bad bytes, because a noisy
+cable must cost points, not the driver thread.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+SYNC_BYTE = 0xA5
+SYNC_BYTE2 = 0x5A
+
+CMD_STOP = 0x25
+CMD_RESET = 0x40
+CMD_SCAN = 0x20
+CMD_FORCE_SCAN = 0x21
+CMD_GET_INFO = 0x50
+CMD_GET_HEALTH = 0x52
+CMD_SET_MOTOR_PWM = 0xF0
+
+DESCRIPTOR_LEN = 7
+SEND_MODE_SINGLE = 0
+SEND_MODE_MULTI = 1
+
+TYPE_INFO = 0x04
+TYPE_HEALTH = 0x06
+TYPE_SCAN = 0x81
+
+INFO_LEN = 20
+HEALTH_LEN = 3
+NODE_LEN = 5
+
+HEALTH_GOOD = 0
+HEALTH_WARNING = 1
+HEALTH_ERROR = 2
+
+MAX_MOTOR_PWM = 1023  # A2 motor PWM range 0..1023 (Slamtec protocol notes).
+
+_ANGLE_Q6_LIMIT = 360 * 64  # a real device never reports >= 360 deg
+
+
+def encode_request(cmd: int, payload: bytes = b"") -> bytes:
+    """Frame a request: ``A5 cmd`` or ``A5 cmd size payload xor``."""
+    if not 0 <= cmd <= 0xFF:
+        raise ValueError(f"cmd: {cmd} is not a byte")
+    if not payload:
+        return bytes((SYNC_BYTE, cmd))
+    if len(payload) > 0xFF:
+        raise ValueError(f"payload: {len(payload)} bytes, at most 255")
+    body = bytes((SYNC_BYTE, cmd, len(payload))) + bytes(payload)
+    checksum = 0
+    for b in body:
+        checksum ^= b
+    return body + bytes((checksum,))
+
+
+def stop_request() -> bytes:
+    return encode_request(CMD_STOP)
+
+
+def scan_request() -> bytes:
+    return encode_request(CMD_SCAN)
+
+
+def get_info_request() -> bytes:
+    return encode_request(CMD_GET_INFO)
+
+
+def get_health_request() -> bytes:
+    return encode_request(CMD_GET_HEALTH)
+
+
+def set_motor_pwm_request(pwm: int) -> bytes:
+    """A2 only: motor PWM 0..1023 as a u16 LE payload (0 stops the motor)."""
+    if not 0 <= pwm <= MAX_MOTOR_PWM:
+        raise ValueError(f"pwm: {pwm} outside 0..{MAX_MOTOR_PWM}")
+    return encode_request(CMD_SET_MOTOR_PWM, struct.pack("<H", pwm))
+
+
+@dataclass(frozen=True)
+class Request:
+    """A request decoded from bytes (used by the fake device)."""
+
+    cmd: int
+    payload: bytes = b""
+
+
+def decode_requests(buffer: bytearray) -> list[Request]:
+    """Pop every complete request from the front of ``buffer`` (device side).
+
+    Commands >= 0x80 carry a payload (protocol notes: the top bit of the command
+    byte says so). Bytes before an ``A5`` and payload frames with a wrong
+    checksum are dropped.
+    """
+    out: list[Request] = []
+    while buffer:
+        if buffer[0] != SYNC_BYTE:
+            del buffer[0]
+            continue
+        if len(buffer) < 2:
+            break
+        cmd = buffer[1]
+        if cmd < 0x80:
+            out.append(Request(cmd))
+            del buffer[:2]
+            continue
+        if len(buffer) < 3:
+            break
+        size = buffer[2]
+        if len(buffer) < 4 + size:
+            break
+        frame = bytes(buffer[: 4 + size])
+        del buffer[: 4 + size]
+        if encode_request(cmd, frame[3 : 3 + size]) == frame:
+            out.append(Request(cmd, frame[3 : 3 + size]))
+    return out
+
+
+@dataclass(frozen=True)
+class ResponseDescriptor:
+    length: int
+    send_mode: int
+    data_type: int
+
+
+def encode_descriptor(length: int, send_mode: int, data_type: int) -> bytes:
+    word = (length & 0x3FFFFFFF) | ((send_mode & 0x3) << 30)
+    return bytes((SYNC_BYTE, SYNC_BYTE2)) + struct.pack("<IB", word, data_type)
+
+
+def parse_descriptor(data: bytes) -> ResponseDescriptor:
+    """Decode a 7-byte response descriptor; ValueError if it is not one."""
+    if len(data) != DESCRIPTOR_LEN:
+        raise ValueError(f"descriptor: {len(data)} bytes, expected {DESCRIPTOR_LEN}")
+    if data[0] != SYNC_BYTE or data[1] != SYNC_BYTE2:
+        raise ValueError(f"descriptor: bad sync {data[:2].hex(' ')}")
+    word, data_type = struct.unpack("<IB", data[2:7])
+    return ResponseDescriptor(word & 0x3FFFFFFF, word >> 30, data_type)
+
+
+INFO_DESCRIPTOR = ResponseDescriptor(INFO_LEN, SEND_MODE_SINGLE, TYPE_INFO)
+HEALTH_DESCRIPTOR = ResponseDescriptor(HEALTH_LEN, SEND_MODE_SINGLE, TYPE_HEALTH)
+SCAN_DESCRIPTOR = ResponseDescriptor(NODE_LEN, SEND_MODE_MULTI, TYPE_SCAN)
+
+
+@dataclass(frozen=True)
+class DeviceInfo:
+    model: int
+    firmware_major: int
+    firmware_minor: int
+    hardware: int
+    serial: str  # 16 bytes as 32 upper-case hex digits, as Slamtec's tools print it
+
+    @property
+    def firmware(self) -> str:
+        return f"{self.firmware_major}.{self.firmware_minor:02d}"
+
+
+def encode_info(model: int, firmware: tuple[int, int], hardware: int, serial: bytes) -> bytes:
+    if len(serial) != 16:
+        raise ValueError("serial: must be 16 bytes")
+    major, minor = firmware
+    return struct.pack("<BHB", model, (major << 8) | minor, hardware) + serial
+
+
+def parse_info(data: bytes) -> DeviceInfo:
+    """INFO payload: model u8, firmware u16 LE (major = high byte), hardware u8, serial[16]."""
+    if len(data) != INFO_LEN:
+        raise ValueError(f"info: {len(data)} bytes, expected {INFO_LEN}")
+    model, firmware, hardware = struct.unpack("<BHB", data[:4])
+    return DeviceInfo(model, firmware >> 8, firmware & 0xFF, hardware, data[4:].hex().upper())
+
+
+@dataclass(frozen=True)
+class HealthInfo:
+    status: int  # 0 good, 1 warning, 2 error
+    error_code: int
+
+    @property
+    def status_name(self) -> str:
+        return {0: "good", 1: "warning", 2: "error"}.get(self.status, f"unknown({self.status})")
+
+
+def encode_health(status: int, error_code: int) -> bytes:
+    return struct.pack("<BH", status, error_code)
+
+
+def parse_health(data: bytes) -> HealthInfo:
+    if len(data) != HEALTH_LEN:
+        raise ValueError(f"health: {len(data)} bytes, expected {HEALTH_LEN}")
+    status, code = struct.unpack("<BH", data)
+    return HealthInfo(status, code)
+
+
+@dataclass(frozen=True)
+class ScanNode:
+    """One measurement as the device reports it (clockwise degrees, millimetres)."""
+
+    start: bool
+    quality: int
+    angle_deg: float
+    distance_mm: float
+
+
+def encode_node(start: bool, quality: int, angle_deg: float, distance_mm: float) -> bytes:
+    """Device side: quantise to q6 degrees and q2 millimetres."""
+    angle_q6 = round(angle_deg * 64.0) % _ANGLE_Q6_LIMIT
+    dist_q2 = min(max(round(distance_mm * 4.0), 0), 0xFFFF)
+    b0 = ((quality & 0x3F) << 2) | (0b01 if start else 0b10)
+    return struct.pack("<BHH", b0, (angle_q6 << 1) | 1, dist_q2)
+
+
+def node_is_valid(window: bytes | bytearray | memoryview) -> bool:
+    """The two checks the protocol provides: S != not-S, and the check bit set.
+
+    Angles >= 360 deg are also rejected: the device never sends them, so such a
+    window is misaligned and sliding is the right reaction.
+    """
+    b0, b1, b2 = window[0], window[1], window[2]
+    if ((b0 ^ (b0 >> 1)) & 1) == 0:
+        return False
+    if (b1 & 1) == 0:
+        return False
+    return ((b1 | (b2 << 8)) >> 1) < _ANGLE_Q6_LIMIT
+
+
+def decode_node(window: bytes | bytearray | memoryview) -> ScanNode:
+    b0, word, dist_q2 = struct.unpack("<BHH", bytes(window[:NODE_LEN]))
+    return ScanNode(bool(b0 & 1), b0 >> 2, (word >> 1) / 64.0, dist_q2 / 4.0)
+
+
+class ScanNodeParser:
+    """Streaming scan-node decoder with one-byte-slide resync.
+
+    ``feed`` accepts arbitrary chunks (partial nodes are kept for the next call)
+    and returns the nodes that passed validation. It never raises on content.
+    """
+
+    def __init__(self) -> None:
+        self._buf = bytearray()
+        self.nodes_ok = 0
+        self.bytes_skipped = 0
+
+    def reset(self) -> None:
+        self._buf.clear()
+
+    def feed(self, data: bytes | bytearray) -> list[ScanNode]:
+        self._buf += data
+        buf = self._buf
+        out: list[ScanNode] = []
+        i = 0
+        end = len(buf) - NODE_LEN
+        while i <= end:
+            window = buf[i : i + NODE_LEN]
+            if node_is_valid(window):
+                out.append(decode_node(window))
+                i += NODE_LEN
+            else:
+                i += 1
+                self.bytes_skipped += 1
+        del buf[:i]
+        self.nodes_ok += len(out)
+        return out
+
+
+MIN_ROTATION_SPAN_DEG = 180.0
+"""A rotation boundary is only taken once the current rotation swept this much."""
+
+MAX_NODE_STEP_DEG = 5.0
+"""Largest forward angle step between consecutive nodes that is believed.
+
+Nodes come in increasing (clockwise) angle order, about 1 degree apart on an
+A1/A2 (2-4 kHz samples at 5.5-10 Hz), no-returns included. A node that jumps
+further is almost always a misaligned window after corruption, and is dropped.
+"""
+
+MAX_REJECTS_IN_A_ROW = 3
+"""After this many consecutive out-of-order nodes, believe the new angle (a real gap)."""
+
+
+class RotationAssembler:
+    """Groups nodes into full rotations.
+
+    A rotation begins at the node with S = 1 or, should that node be lost to
+    corruption, at the angle wrap-around (the next node past 0 degrees). A
+    boundary is only taken once the current rotation has swept at least
+    :data:`MIN_ROTATION_SPAN_DEG`. Nodes whose angle does not follow the previous
+    one within :data:`MAX_NODE_STEP_DEG` are dropped as misaligned windows. Nodes
+    before the first boundary belong to a partial sweep and are dropped too.
+    ``push`` returns a completed rotation (list of nodes) or None.
+    """
+
+    def __init__(
+        self,
+        min_span_deg: float = MIN_ROTATION_SPAN_DEG,
+        max_step_deg: float = MAX_NODE_STEP_DEG,
+    ) -> None:
+        self._min_span = min_span_deg
+        self._max_step = max_step_deg
+        self._current: list[ScanNode] | None = None
+        self._last: float | None = None
+        self._swept = 0.0  # degrees swept by believed steps since the rotation began
+        self._rejects = 0
+        self.nodes_rejected = 0
+
+    def reset(self) -> None:
+        self._current = None
+        self._last = None
+        self._rejects = 0
+
+    def push(self, node: ScanNode) -> list[ScanNode] | None:
+        a = node.angle_deg
+        if self._last is None:
+            self._last = a
+            return None
+        step = (a - self._last) % 360.0
+        if step <= self._max_step:
+            wrapped = a < self._last  # crossed 360 -> 0 in a normal step
+            swept = step
+        else:
+            self._rejects += 1
+            self.nodes_rejected += 1
+            if self._rejects < MAX_REJECTS_IN_A_ROW:
+                return None
+            # A real gap (lost bytes): believe the new angle; it wrapped if it fell far back.
+            wrapped = self._last - a > 180.0
+            swept = 0.0
+        self._rejects = 0
+        self._last = a
+        # S = 1 alone is not trusted: one inserted byte can stand in for b0 and carry
+        # a random S with an otherwise correct angle. The real S node is the first
+        # one past 0 degrees, so it is honoured only there.
+        near_zero = a <= self._max_step or a >= 360.0 - self._max_step
+        boundary = wrapped or (node.start and near_zero)
+        if self._current is None:
+            if boundary:
+                self._current, self._swept = [node], 0.0
+            return None
+        if boundary and self._swept >= self._min_span:
+            done = self._current
+            self._current, self._swept = [node], 0.0
+            return done
+        self._current.append(node)
+        self._swept += swept
+        return None
+
+    def push_many(self, nodes: Iterable[ScanNode]) -> list[list[ScanNode]]:
+        return [r for r in (self.push(n) for n in nodes) if r is not None]

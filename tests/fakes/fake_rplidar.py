@@ -1,0 +1,192 @@
+"""A fake RPLIDAR A1/A2 on a pseudo-terminal, speaking the real protocol bytes.
+
+The device sits in a rectangular room at a given pose and streams scan nodes of
+the true ranges (ray to the room's walls) at a realistic rate: ``nodes_per_rotation``
+nodes per rotation at ``rotation_hz``. Lidar angles grow clockwise, as on the real
+device. Optionally inserts random bytes into the stream to exercise resync.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import random
+import select
+import threading
+import time
+import tty
+from dataclasses import dataclass
+
+from drivers import rplidar_protocol as proto
+
+
+@dataclass(frozen=True)
+class RectRoom:
+    """Axis-aligned walls x0 <= x <= x1, y0 <= y <= y1 (world frame, metres)."""
+
+    x0: float
+    y0: float
+    x1: float
+    y1: float
+
+    def range_from(self, x: float, y: float, heading: float) -> float:
+        """Distance from an inside point to the wall along ``heading`` (CCW, rad)."""
+        c, s = math.cos(heading), math.sin(heading)
+        ts = []
+        if c > 1e-12:
+            ts.append((self.x1 - x) / c)
+        elif c < -1e-12:
+            ts.append((self.x0 - x) / c)
+        if s > 1e-12:
+            ts.append((self.y1 - y) / s)
+        elif s < -1e-12:
+            ts.append((self.y0 - y) / s)
+        return min(ts)
+
+    def wall_distance(self, x: float, y: float) -> float:
+        """Distance of a point to the nearest wall segment (inside or outside)."""
+        dx = max(self.x0 - x, 0.0, x - self.x1)
+        dy = max(self.y0 - y, 0.0, y - self.y1)
+        if dx == 0.0 and dy == 0.0:
+            return min(x - self.x0, self.x1 - x, y - self.y0, self.y1 - y)
+        return math.hypot(dx, dy)
+
+
+class FakeRplidar:
+    """Device side of the pty; the driver opens :attr:`port`."""
+
+    def __init__(
+        self,
+        room: RectRoom,
+        pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        *,
+        health_status: int = proto.HEALTH_GOOD,
+        health_code: int = 0,
+        rotation_hz: float = 5.5,
+        nodes_per_rotation: int = 360,
+        device_max_range_m: float = 12.0,
+        corrupt_rate: float = 0.0,
+        seed: int = 1,
+        streaming_at_start: bool = False,
+        model: int = 0x18,
+        firmware: tuple[int, int] = (1, 29),
+        hardware: int = 7,
+        serial: bytes = bytes(range(0x10, 0x20)),
+    ) -> None:
+        self.room = room
+        self.pose = pose  # lidar centre x, y and its 0-degree direction (CCW rad) in the room
+        self.health_status = health_status
+        self.health_code = health_code
+        self.rotation_hz = rotation_hz
+        self.nodes_per_rotation = nodes_per_rotation
+        self.device_max_range_m = device_max_range_m
+        self.corrupt_rate = corrupt_rate
+        self.model, self.firmware, self.hardware, self.serial = model, firmware, hardware, serial
+        self._rng = random.Random(seed)
+        self.requests: list[proto.Request] = []
+        self.motor_pwm: int | None = None
+        self.corrupt_bytes_inserted = 0
+        self.rotations_sent = 0
+        self.scanning = streaming_at_start
+        self.mute = False  # True: stop streaming silently (simulates a glitch)
+        self._node_index = 0
+        self._master, self._slave = os.openpty()
+        tty.setraw(self._slave)
+        tty.setraw(self._master)
+        os.set_blocking(self._master, False)
+        self.port = os.ttyname(self._slave)
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._thread = threading.Thread(target=self._run, name="fake-rplidar", daemon=True)
+        self._thread.start()
+
+    # -------------------------------------------------------------- geometry
+    def true_node(self, index: int) -> tuple[bool, float, float]:
+        """(start, clockwise angle deg, distance mm) of node ``index`` of the endless sweep."""
+        k = index % self.nodes_per_rotation
+        step = 360.0 / self.nodes_per_rotation
+        angle_cw = (k + 0.25) * step
+        x, y, yaw = self.pose
+        rng = self.room.range_from(x, y, yaw - math.radians(angle_cw))
+        dist_mm = rng * 1000.0 if rng <= self.device_max_range_m else 0.0
+        return k == 0, angle_cw, dist_mm
+
+    # -------------------------------------------------------------- device loop
+    def _send(self, data: bytes) -> None:
+        """Write without blocking; a UART without flow control loses what does not fit."""
+        with contextlib.suppress(OSError):  # BlockingIOError included
+            os.write(self._master, data)
+
+    def _handle(self, req: proto.Request) -> None:
+        self.requests.append(req)
+        if req.cmd in (proto.CMD_STOP, proto.CMD_RESET):
+            self.scanning = False
+        elif req.cmd == proto.CMD_GET_INFO:
+            self._send(
+                proto.encode_descriptor(proto.INFO_LEN, proto.SEND_MODE_SINGLE, proto.TYPE_INFO)
+                + proto.encode_info(self.model, self.firmware, self.hardware, self.serial)
+            )
+        elif req.cmd == proto.CMD_GET_HEALTH:
+            self._send(
+                proto.encode_descriptor(proto.HEALTH_LEN, proto.SEND_MODE_SINGLE, proto.TYPE_HEALTH)
+                + proto.encode_health(self.health_status, self.health_code)
+            )
+        elif req.cmd in (proto.CMD_SCAN, proto.CMD_FORCE_SCAN):
+            self._send(
+                proto.encode_descriptor(proto.NODE_LEN, proto.SEND_MODE_MULTI, proto.TYPE_SCAN)
+            )
+            self.scanning = True
+            self.mute = False
+        elif req.cmd == proto.CMD_SET_MOTOR_PWM and len(req.payload) == 2:
+            self.motor_pwm = int.from_bytes(req.payload, "little")
+
+    def _stream_chunk(self, n_nodes: int) -> None:
+        out = bytearray()
+        for _ in range(n_nodes):
+            start, angle, dist = self.true_node(self._node_index)
+            if start:
+                self.rotations_sent += 1
+            self._node_index += 1
+            quality = 47 if dist > 0 else 0
+            node = bytearray(proto.encode_node(start, quality, angle, dist))
+            if self.corrupt_rate > 0 and self._rng.random() < self.corrupt_rate:
+                node.insert(self._rng.randrange(0, proto.NODE_LEN + 1), self._rng.randrange(256))
+                self.corrupt_bytes_inserted += 1
+            out += node
+        self._send(bytes(out))
+
+    def _run(self) -> None:
+        rx = bytearray()
+        period = 0.005
+        credit = 0.0
+        last = time.monotonic()
+        while not self._stop.is_set():
+            r, _, _ = select.select([self._master], [], [], period)
+            if r:
+                with contextlib.suppress(OSError):
+                    rx += os.read(self._master, 4096)
+                with self._lock:
+                    for req in proto.decode_requests(rx):
+                        self._handle(req)
+            now = time.monotonic()
+            credit += (now - last) * self.rotation_hz * self.nodes_per_rotation
+            last = now
+            if self.scanning and not self.mute:
+                n = int(credit)
+                if n:
+                    credit -= n
+                    with self._lock:
+                        self._stream_chunk(n)
+            else:
+                credit = 0.0
+
+    def commands(self) -> list[int]:
+        return [r.cmd for r in self.requests]
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        for fd in (self._master, self._slave):
+            with contextlib.suppress(OSError):
+                os.close(fd)
