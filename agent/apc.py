@@ -42,6 +42,8 @@ _COS_MIN = 0.05
 but a raw measurement can be anything; 1/0.05 bounds the gain at 20 k_d."""
 _D_MIN = 1e-3
 """Floor of d in eq. (21) so the cross term stays finite as d -> 0."""
+_D_SANE = 1e3
+"""A predecessor range beyond 1 km is not a measurement: treated as invalid."""
 
 
 @dataclass(frozen=True)
@@ -111,6 +113,31 @@ class ApcParams:
         return replace(self, **kw)
 
     # Projection intervals of eq. (30) -------------------------------------
+    def stacked_intervals(self) -> tuple[Array, Array]:
+        """(lower ends, upper ends) of the four intervals, shape (4, 1) or (4, M),
+        in the order (lo_d, hi_d, lo_b, hi_b); computed once per parameter set."""
+        cached = self.__dict__.get("_stacked")
+        if cached is None:
+            iv = self.intervals()
+            keys = ("lo_d", "hi_d", "lo_b", "hi_b")
+            lo = np.stack(
+                [
+                    np.broadcast_to(np.asarray(iv[k][0], float), np.shape(iv["lo_d"][0]))
+                    for k in keys
+                ]
+            )
+            hi = np.stack(
+                [
+                    np.broadcast_to(np.asarray(iv[k][1], float), np.shape(iv["lo_d"][0]))
+                    for k in keys
+                ]
+            )
+            if lo.ndim == 1:
+                lo, hi = lo[:, None], hi[:, None]
+            cached = (lo, hi)
+            object.__setattr__(self, "_stacked", cached)
+        return cached
+
     def intervals(self) -> dict[str, tuple[Any, Any]]:
         lo_d = -(np.asarray(self.d_des) - self.d_col)
         hi_d = np.asarray(self.d_con) - self.d_des
@@ -180,10 +207,14 @@ class ApcOutput:
     diag: dict[str, Array]
 
 
+def _clip(x: Array, lo: Any, hi: Any) -> Array:
+    """np.clip without its dispatch overhead (a few us per call on tiny arrays)."""
+    return np.minimum(np.maximum(x, lo), hi)
+
+
 def bump(x: Array, r: Any) -> Array:
     """S(x; r) of eq. (25): 1 - x/r on [0, r], 0 beyond (and 1 below 0)."""
-    with np.errstate(over="ignore", invalid="ignore"):
-        return np.clip(1.0 - np.asarray(x) / r, 0.0, 1.0)
+    return _clip(1.0 - np.asarray(x) / r, 0.0, 1.0)
 
 
 def wrap_angle(a: Array) -> Array:
@@ -200,7 +231,7 @@ def transformed_error(e: Array, lo: Array, hi: Array, eta: float) -> tuple[Array
     width = np.maximum(hi - lo, 1e-12)
     xi = (e - lo) / width
     exited = (xi <= 0.0) | (xi >= 1.0)
-    xc = np.clip(xi, eta, 1.0 - eta)
+    xc = _clip(xi, eta, 1.0 - eta)
     return np.log(xc / (1.0 - xc)), xi, exited
 
 
@@ -211,7 +242,7 @@ def desired_velocities(
     w_d = clip(u_d, +-u_max) sin(beta) / d + k_beta eps_beta."""
     cos_b = np.maximum(np.cos(beta), _COS_MIN)
     u_d = p.k_d * eps_d / cos_b
-    w_d = np.clip(u_d, -np.asarray(p.u_max), p.u_max) * np.sin(beta) / np.maximum(d, _D_MIN)
+    w_d = _clip(u_d, -np.asarray(p.u_max), p.u_max) * np.sin(beta) / np.maximum(d, _D_MIN)
     w_d = w_d + p.k_beta * eps_b
     return u_d, w_d
 
@@ -263,7 +294,7 @@ def projection(rate: Array, rho: Array, lo: Any, hi: Any, eps: Any) -> Array:
     z = (2.0 * rho - (np.asarray(hi) + lo)) / span
     w = (z * z - np.asarray(eps) ** 2) / (1.0 - np.asarray(eps) ** 2)
     outward = (w > 0) & (rate * z > 0)
-    return np.where(outward, rate * np.clip(1.0 - w, 0.0, 1.0), rate)
+    return np.where(outward, rate * _clip(1.0 - w, 0.0, 1.0), rate)
 
 
 def q_signal(reading: str, st: ApcState, e_d: Array, beta: Array, p: ApcParams) -> Array:
@@ -305,20 +336,15 @@ def q_signal(reading: str, st: ApcState, e_d: Array, beta: Array, p: ApcParams) 
     return width * g_d * g_b
 
 
-def _enforce_order(
-    lo: Array, hi: Array, gap: Any, lo_iv: tuple, hi_iv: tuple
-) -> tuple[Array, Array]:
-    """Clip each bound to its interval and keep ``hi - lo >= gap``."""
-    lo = np.clip(lo, *lo_iv)
-    hi = np.clip(hi, *hi_iv)
+def _enforce_order(lo: Array, hi: Array, gap: Any, floor: Any, ceil: Any) -> tuple[Array, Array]:
+    """Keep ``hi - lo >= gap`` (bounds already clipped to their intervals):
+    a too-short envelope is re-centred on its midpoint, inside [floor, ceil]."""
     short = hi - lo < gap
-    if np.any(short):
+    if short.any():
         mid = 0.5 * (lo + hi)
-        # Centre the minimum gap on the midpoint, then respect the intervals.
-        new_lo = np.clip(mid - 0.5 * gap, lo_iv[0], np.asarray(hi_iv[1]) - gap)
-        new_hi = new_lo + gap
+        new_lo = _clip(mid - 0.5 * gap, floor, np.asarray(ceil) - gap)
         lo = np.where(short, new_lo, lo)
-        hi = np.where(short, new_hi, hi)
+        hi = np.where(short, new_lo + gap, hi)
     return lo, hi
 
 
@@ -328,12 +354,12 @@ def apc_step(p: ApcParams, st: ApcState, x: ApcInput, dt: float) -> ApcOutput:
     beta_raw = np.asarray(x.beta, dtype=float)
     q_in = np.asarray(x.q_in, dtype=float)
     obst = [np.asarray(v, dtype=float) for v in (x.d_l, x.d_r, x.d_wl, x.d_wr)]
-    valid = np.isfinite(d) & np.isfinite(beta_raw) & (d >= 0)
+    valid = np.isfinite(d) & np.isfinite(beta_raw) & (d >= 0) & (d < _D_SANE)
     for o in obst:
         valid &= ~np.isnan(o)
     d = np.where(valid, d, p.d_des * np.ones_like(d))
     beta = wrap_angle(np.where(valid, beta_raw, 0.0))
-    q_in = np.clip(np.where(np.isfinite(q_in), q_in, 0.0), 0.0, 1.0)
+    q_in = _clip(np.where(np.isfinite(q_in), q_in, 0.0), 0.0, 1.0)
     obst = [np.where(valid, o, np.inf) for o in obst]
 
     # Step 1, eqs. (8, 9)
@@ -358,18 +384,14 @@ def apc_step(p: ApcParams, st: ApcState, x: ApcInput, dt: float) -> ApcOutput:
     r_hi_d = -lam * (st.rho_hi_d - p.rho_inf_d) + shift_d + f_u
     r_lo_b = -lam * (st.rho_lo_b + p.rho_inf_b) - f_r + f_l - f_w
     r_hi_b = -lam * (st.rho_hi_b - p.rho_inf_b) - f_r + f_l + f_w
-    # Projection, eq. (30), then one Euler step and the ordering invariant.
-    iv = p.intervals()
-    r_lo_d = projection(r_lo_d, st.rho_lo_d, *iv["lo_d"], p.eps)
-    r_hi_d = projection(r_hi_d, st.rho_hi_d, *iv["hi_d"], p.eps)
-    r_lo_b = projection(r_lo_b, st.rho_lo_b, *iv["lo_b"], p.eps)
-    r_hi_b = projection(r_hi_b, st.rho_hi_b, *iv["hi_b"], p.eps)
-    lo_d, hi_d = _enforce_order(
-        st.rho_lo_d + dt * r_lo_d, st.rho_hi_d + dt * r_hi_d, p.min_gap, iv["lo_d"], iv["hi_d"]
-    )
-    lo_b, hi_b = _enforce_order(
-        st.rho_lo_b + dt * r_lo_b, st.rho_hi_b + dt * r_hi_b, p.min_gap, iv["lo_b"], iv["hi_b"]
-    )
+    # Projection, eq. (30), on the four bounds stacked (lo_d, hi_d, lo_b, hi_b),
+    # then one Euler step and the ordering invariant.
+    iv_lo, iv_hi = p.stacked_intervals()
+    rho = np.stack([st.rho_lo_d, st.rho_hi_d, st.rho_lo_b, st.rho_hi_b])
+    rate = projection(np.stack([r_lo_d, r_hi_d, r_lo_b, r_hi_b]), rho, iv_lo, iv_hi, p.eps)
+    nxt = _clip(rho + dt * rate, iv_lo, iv_hi)
+    lo_d, hi_d = _enforce_order(nxt[0], nxt[1], p.min_gap, iv_lo[0], iv_hi[1])
+    lo_b, hi_b = _enforce_order(nxt[2], nxt[3], p.min_gap, iv_lo[2], iv_hi[3])
     # Invalid measurement: hold the envelope, command zero, ask for a stop.
     lo_d = np.where(valid, lo_d, st.rho_lo_d)
     hi_d = np.where(valid, hi_d, st.rho_hi_d)
@@ -389,8 +411,8 @@ def apc_step(p: ApcParams, st: ApcState, x: ApcInput, dt: float) -> ApcOutput:
         "e_beta": e_b,
         "eps_d": eps_d,
         "eps_beta": eps_b,
-        "xi_d": np.nan_to_num(xi_d),
-        "xi_beta": np.nan_to_num(xi_b),
+        "xi_d": xi_d,
+        "xi_beta": xi_b,
         "rho_lo_d": lo_d,
         "rho_hi_d": hi_d,
         "rho_lo_b": lo_b,
