@@ -1,0 +1,1 @@
+"""Simulator: world geometry, synthetic sensors, unicycle kinematics and the bridge."""
