@@ -414,8 +414,9 @@ class Telemetry:
         self._style_once(
             path,
             colour,
-            rr.Ellipses2D.from_fields(colors=[colour], line_radii=[0.015], labels=[str(robot_id)]),
-            rr.Arrows2D.from_fields(colors=[colour], radii=[0.015]),
+            rr.Ellipses2D.from_fields(colors=[colour], line_radii=[0.015]),
+            # The label sits on the arrow: ellipse labels ignore the map's y-flip in 0.41.
+            rr.Arrows2D.from_fields(colors=[colour], radii=[0.015], labels=[str(robot_id)]),
         )
         r = abs(float(radius))
         centre = [[float(x), float(y)]]
@@ -686,6 +687,29 @@ def count_rows(rrd_path: str | Path, entity_path: str) -> int:
     return total
 
 
+def rerun_cli() -> list[str]:
+    """The Rerun CLI of the installed SDK (``rerun`` on PATH, else ``python -m rerun``)."""
+    exe = shutil.which("rerun")
+    return [exe] if exe else [sys.executable, "-m", "rerun"]
+
+
+def merge_recordings(
+    inputs: Sequence[str | Path], output: str | Path, timeout_s: float = 300.0
+) -> Path:
+    """Merge the per-process .rrd files of one run into one compacted file.
+
+    ``rerun rrd optimize a.rrd b.rrd -o run.rrd``: rows of the same recording
+    id land in one recording, and small chunks written live are compacted
+    (about 2.5x smaller than the sum of the inputs, see docs/telemetry.md).
+    Raises ``subprocess.CalledProcessError`` with the CLI's stderr on failure.
+    """
+    out = Path(output)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cmd = [*rerun_cli(), "rrd", "optimize", *map(str, inputs), "-o", str(out)]
+    subprocess.run(cmd, check=True, capture_output=True, timeout=timeout_s)
+    return out
+
+
 def spawn_viewer(config: TelemetryConfig) -> subprocess.Popen[bytes] | None:
     """Start a Rerun viewer listening where ``config.url`` points (for ``--viewer``).
 
@@ -695,11 +719,9 @@ def spawn_viewer(config: TelemetryConfig) -> subprocess.Popen[bytes] | None:
     """
     match = re.match(r"^rerun(?:\+https?)?://[^/:]+:(\d+)/proxy$", config.url)
     port = match.group(1) if match else "9876"
-    exe = shutil.which("rerun")
-    cmd = [exe] if exe else [sys.executable, "-m", "rerun"]
     try:
         return subprocess.Popen(
-            [*cmd, "--port", port, "--memory-limit", config.memory_limit],
+            [*rerun_cli(), "--port", port, "--memory-limit", config.memory_limit],
             stdin=subprocess.DEVNULL,
         )
     except OSError as exc:
@@ -826,8 +848,10 @@ __all__ = [
     "TelemetryConfig",
     "count_rows",
     "default_blueprint",
+    "merge_recordings",
     "new_recording_id",
     "read_entity_paths",
+    "rerun_cli",
     "robot_colour",
     "spawn_viewer",
 ]

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -24,7 +23,9 @@ from agent.telemetry import (
     _RateGate,
     count_rows,
     default_blueprint,
+    merge_recordings,
     read_entity_paths,
+    rerun_cli,
 )
 
 FULL_DIAG = {
@@ -127,24 +128,18 @@ def test_two_writers_share_one_recording_and_merge(tmp_path: Path) -> None:
 
     merged = tmp_path / "merged.rrd"
     subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "rerun",
-            "rrd",
-            "merge",
-            str(a_path),
-            str(b_path),
-            "-o",
-            str(merged),
-        ],
+        [*rerun_cli(), "rrd", "merge", str(a_path), str(b_path), "-o", str(merged)],
         check=True,
         capture_output=True,
         timeout=60,
     )
-    assert len(RrdReader(str(merged)).recordings()) == 1
-    assert paths_a | paths_b <= read_entity_paths(merged)
-    assert count_rows(merged, "plots/r2/distance/e_d") == 5
+    compact = merge_recordings([a_path, b_path], tmp_path / "run.rrd")
+    for path in (merged, compact):
+        (entry,) = RrdReader(str(path)).recordings()
+        assert entry.recording_id == "shared"
+        assert paths_a | paths_b <= read_entity_paths(path)
+        assert count_rows(path, "plots/r2/distance/e_d") == 5
+        assert count_rows(path, "world/robots/r1") == 5
 
 
 def test_rate_limit_keeps_ten_hz_of_a_hundred_hz_loop(tmp_path: Path) -> None:
