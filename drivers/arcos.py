@@ -184,6 +184,7 @@ class DriverStats:
     """Counters for diagnosis (not thread-synchronised; read for display only)."""
 
     connects: int = 0
+    connect_failures: int = 0
     faults: int = 0
     left_open_closed: int = 0
     non_finite_commands: int = 0
@@ -463,6 +464,7 @@ class ArcosMotorBoard(MotorBoard):
                     if self._stop_evt.is_set():
                         break  # the finally clause says STOP/CLOSE and closes the port
                     self._close_port()
+                    self.stats.connect_failures += 1
                     self._set_disconnected(str(exc))
                     log.warning("ARCOS connect failed: %s (retry in %.1f s)", exc, backoff)
                     self._stop_evt.wait(backoff)
@@ -570,6 +572,11 @@ class ArcosMotorBoard(MotorBoard):
         except OSError as exc:
             raise ConnectError(f"cannot use {cfg.port}: {exc}") from exc
         self._receiver.reset()
+        # First frame on a fresh port: STOP. A robot still open from before
+        # (ours or an earlier client's) resumes its last setpoint on the next
+        # frame it gets after its watchdog; STOP makes that setpoint zero. A
+        # robot that is not open ignores it while it waits for SYNC0.
+        self._write(ap.command(ap.Cmd.STOP))
         ident = self._sync(ser)
         self._identity = ident
         if ident.subtype.lower() != cfg.robot_params:

@@ -116,10 +116,10 @@ def frame(data: bytes) -> bytes:
 def int_arg(value: int) -> bytes:
     """Signed integer argument: type byte then magnitude, little-endian.
 
-    The robot reads the magnitude as a 16-bit signed quantity, so it is kept
-    within +-32767 (ARIA's ``comInt`` takes a ``short``).
+    ARIA's ``comInt`` takes a ``short``, so the range is -32768..32767
+    (-32768 travels as ``0x1B 00 80``).
     """
-    if not -0x7FFF <= value <= 0x7FFF:
+    if not -0x8000 <= value <= 0x7FFF:
         raise ValueError(f"integer argument out of range: {value}")
     kind = INTARG if value >= 0 else NINTARG
     return bytes([kind]) + struct.pack("<H", abs(value))
@@ -312,27 +312,26 @@ class PacketReceiver:
 
     def feed(self, chunk: bytes, now: float | None = None) -> list[bytes]:
         """Add received bytes; return the data of every complete valid packet."""
-        if now is not None and self._buf and now - self._last_rx > self.body_timeout:
-            self._expire()
+        out = self.poll(now) if now is not None else []
         if chunk:
             self._buf += chunk
             if now is not None:
                 self._last_rx = now
-        return self._drain()
+        return out + self._drain()
 
     def poll(self, now: float) -> list[bytes]:
-        """Apply the inter-byte timeout when no bytes arrived; may release packets behind."""
-        if self._buf and now - self._last_rx > self.body_timeout:
-            self._expire()
-            return self._drain()
-        return []
+        """Apply the inter-byte timeout when no bytes arrived; may release packets behind.
 
-    def _expire(self) -> None:
-        if self._buf[:2] == HEADER:
+        Every buffered byte is older than the timeout here, so each incomplete
+        candidate in turn is dropped (one byte, then re-hunt) until none is left.
+        """
+        out: list[bytes] = []
+        while len(self._buf) >= 2 and now - self._last_rx > self.body_timeout:
             self.stats.timeouts += 1
             self.stats.garbage_bytes += 1
             del self._buf[:1]  # resume the hunt inside the stale bytes
-        # _drain() re-hunts; anything left that is a partial frame stays
+            out += self._drain()
+        return out
 
     def _drain(self) -> list[bytes]:
         out: list[bytes] = []

@@ -156,6 +156,7 @@ class FakeArcos:
         self.watchdog_resumes = 0
         self.hostbaud: int | None = None
         self.muted = False
+        self.last_moving_t = -math.inf  # monotonic time the wheels last turned
         self.bad_frames = 0
         self.dropped_out = 0
         self.sips_sent = 0
@@ -318,6 +319,8 @@ class FakeArcos:
 
     def _integrate(self, dt: float) -> None:
         v_left, v_right = self.wheel_speeds()
+        if v_left or v_right:
+            self.last_moving_t = time.monotonic()
         v = (v_left + v_right) / 2.0
         w = (v_right - v_left) * float(self.conv["diff"]) / 2.0
         self.x_mm += v * math.cos(self.th) * dt
