@@ -331,6 +331,14 @@ class Link:
         with self._lock:
             return self._alive_stamp
 
+    def q_has_subscriber(self) -> bool:
+        """Whether Zenoh knows a subscriber for our q (our predecessor is listening).
+        Right after connecting this lags: a put before it is True is not delivered."""
+        try:
+            return bool(self._pub_q.matching_status.matching)
+        except zenoh.ZError:
+            return False
+
     def estop_engaged(self) -> bool:
         with self._lock:
             return any(op.engaged for op in self._estop.values())
