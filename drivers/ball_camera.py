@@ -236,12 +236,13 @@ class BallCamera(PredecessorSensor):
     def wait_finished(self, timeout: float) -> bool:
         """For replays: wait until the last frame has been processed."""
         deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
+        while True:
             with self._lock:
                 if self._finished and self._pending is None and not self._busy:
                     return True
+            if time.monotonic() >= deadline:
+                return False
             time.sleep(0.005)
-        return False
 
     # -- frame plumbing ----------------------------------------------------------------
 

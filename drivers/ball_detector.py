@@ -218,15 +218,18 @@ class CameraCalibration:
 def _read_matrix(node: cv2.FileNode) -> np.ndarray | None:
     if node.empty():
         return None
-    mat = node.mat()
-    if mat is not None:
-        return np.asarray(mat, dtype=np.float64)
-    if node.isMap() and not node.getNode("data").empty():  # ROS camera_info style
+    if node.isMap() and node.getNode("dt").empty():  # ROS camera_info style: rows/cols/data
         data = node.getNode("data")
+        if data.empty() or not data.isSeq():
+            return None
         return np.array([data.at(i).real() for i in range(data.size())], dtype=np.float64)
     if node.isSeq():
         return np.array([node.at(i).real() for i in range(node.size())], dtype=np.float64)
-    return None
+    try:
+        mat = node.mat()
+    except cv2.error:
+        return None
+    return None if mat is None else np.asarray(mat, dtype=np.float64)
 
 
 @dataclass(frozen=True)
@@ -336,7 +339,7 @@ def _polygon_moments(pts: np.ndarray) -> tuple[float, float, float, np.ndarray]:
     iyy = ((y * y + y * y1 + y1 * y1) * cross).sum() / (12.0 * area)
     ixy = ((x * y1 + 2 * x * y + 2 * x1 * y1 + x1 * y) * cross).sum() / (24.0 * area)
     cov = np.array([[ixx - cx * cx, ixy - cx * cy], [ixy - cx * cy, iyy - cy * cy]])
-    return abs(area), cx, cy, cov
+    return float(abs(area)), float(cx), float(cy), cov
 
 
 def _solve_cone(area_n: float, rho_n: float) -> tuple[float, float]:

@@ -55,7 +55,8 @@ def find_corners(gray: np.ndarray, rows: int, cols: int) -> np.ndarray | None:
     found, corners = cv2.findChessboardCorners(gray, (cols, rows), flags=flags)
     if not found:
         return None
-    return cv2.cornerSubPix(gray, corners, (5, 5), (-1, -1), _SUBPIX_CRITERIA)
+    corners = cv2.cornerSubPix(gray, corners, (5, 5), (-1, -1), _SUBPIX_CRITERIA)
+    return np.asarray(corners, np.float32).reshape(-1, 1, 2)  # OpenCV 4 and 5 shapes differ
 
 
 def _gray(img: np.ndarray) -> np.ndarray:
