@@ -196,6 +196,14 @@ class SimConnection:
                 return self._in_hand
             return None if self._sense is None else self._sense.step
 
+    def bridge_listening(self) -> bool:
+        """Whether Zenoh knows the bridge's cmd_vel subscriber (commands put
+        before that are lost: wait for it at start-up)."""
+        try:
+            return bool(self._pub.matching_status.matching)
+        except zenoh.ZError:
+            return False
+
     def connected(self) -> bool:
         with self._cond:
             rx = self._rx_wall
