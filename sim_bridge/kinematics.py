@@ -23,11 +23,12 @@ _SERIES_BELOW = 1e-4
 
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray:
-    """Wrap angles to (-pi, pi]."""
+    """Wrap angles to (-pi, pi]; angles already in range are returned bit-for-bit."""
     a = np.asarray(a, dtype=float)
     out = np.pi - np.mod(np.pi - a, 2.0 * np.pi)
     # np.mod can round a tiny negative up to exactly 2 pi, which would give -pi.
-    return np.where(out <= -np.pi, out + 2.0 * np.pi, out)
+    out = np.where(out <= -np.pi, out + 2.0 * np.pi, out)
+    return np.where((a > -np.pi) & (a <= np.pi), a, out)
 
 
 def _sinc(h: np.ndarray) -> np.ndarray:
