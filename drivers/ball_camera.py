@@ -85,7 +85,23 @@ class BallCameraConfig:
             raise ValueError("max_age_s: must be positive")
         if not (0 < self.reopen_backoff_s <= self.max_backoff_s):
             raise ValueError("reopen_backoff_s: must be positive and <= max_backoff_s")
-        self.detector.validate()
+        try:
+            self.detector.validate()
+        except ValueError as exc:
+            raise ValueError(f"detector.{exc}") from None
+
+
+def resolve_calibration_path(path: str) -> Path:
+    """As given (absolute or relative to the working directory), else relative to the repo.
+
+    The shipped nominal files live in ``configs/camera/`` of the source tree, so a
+    robot YAML can name them the same way whatever directory the agent starts in.
+    """
+    p = Path(path).expanduser()
+    if p.is_absolute() or p.exists():
+        return p
+    repo = Path(__file__).resolve().parents[1] / p
+    return repo if repo.exists() else p
 
 
 @dataclass(frozen=True)
@@ -103,6 +119,7 @@ class BallCameraStats:
     size_mismatches: int = 0
     fault: str = ""
     finished: bool = False
+    mode: str = ""
     rejection_reasons: dict = field(default_factory=dict)
 
 
@@ -131,7 +148,18 @@ def open_v4l2(source: str, width: int, height: int, fps: float, fourcc: str) -> 
         cap.set(cv2.CAP_PROP_FRAME_HEIGHT, height)
         cap.set(cv2.CAP_PROP_FPS, fps)
         cap.set(cv2.CAP_PROP_BUFFERSIZE, 1)
+        if hasattr(cv2, "CAP_PROP_READ_TIMEOUT_MSEC"):  # a hung camera fails the read
+            cap.set(cv2.CAP_PROP_READ_TIMEOUT_MSEC, 2000)
     return cap
+
+
+def negotiated_mode(cap: cv2.VideoCapture) -> str:
+    """What the driver actually granted, e.g. ``1280x720 MJPG 30.0fps``."""
+    code = int(cap.get(cv2.CAP_PROP_FOURCC)) & 0xFFFFFFFF
+    fourcc = "".join(chr((code >> (8 * i)) & 0xFF) for i in range(4)).strip("\x00") or "?"
+    w = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH))
+    h = int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+    return f"{w}x{h} {fourcc} {cap.get(cv2.CAP_PROP_FPS):.1f}fps"
 
 
 class BallCamera(PredecessorSensor):
@@ -147,9 +175,9 @@ class BallCamera(PredecessorSensor):
         cfg.validate()
         self._cfg = cfg
         self._clock = clock
-        self._calib = (
-            calibration if calibration is not None else CameraCalibration.load(cfg.calibration_file)
-        )
+        if calibration is None:
+            calibration = CameraCalibration.load(resolve_calibration_path(cfg.calibration_file))
+        self._calib = calibration
         self._listener = listener
         c, s = math.cos(cfg.mount_yaw_rad), math.sin(cfg.mount_yaw_rad)
         self._rot = np.array([[c, -s], [s, c]])
@@ -177,6 +205,7 @@ class BallCamera(PredecessorSensor):
         self._fault = ""
         self._finished = False
         self._busy = False
+        self._mode = ""
 
     @property
     def calibration(self) -> CameraCalibration:
@@ -281,6 +310,8 @@ class BallCamera(PredecessorSensor):
                 backoff = min(backoff * 2.0, cfg.max_backoff_s)
                 continue
             self._set_fault("")
+            with self._lock:
+                self._mode = negotiated_mode(cap)
             while not self._stop.is_set():
                 ok, frame = cap.read()
                 if not ok or frame is None:

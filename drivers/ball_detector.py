@@ -75,7 +75,7 @@ class BallDetectorConfig:
     at a known distance (docs/camera.md).
     """
 
-    hsv_ranges: list = field(default_factory=lambda: [list(GREEN_HSV)])
+    hsv_ranges: list[list[int]] = field(default_factory=lambda: [list(GREEN_HSV)])
     ball_radius_m: float = 0.05
     min_radius_px: float = 4.0
     max_elongation: float = 1.2

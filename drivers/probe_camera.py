@@ -64,6 +64,10 @@ def probe_camera(
         f"{st.frames / elapsed:.1f} fps"
         f" (processed {st.processed}, dropped {st.dropped}, read failures {st.read_failures})"
     )
+    if st.mode:
+        out(
+            f"camera: mode {st.mode} (asked for {cfg.width}x{cfg.height} {cfg.fourcc} {cfg.fps}fps)"
+        )
     if st.fault:
         out(f"camera: warning: {st.fault}")
     if not dets:

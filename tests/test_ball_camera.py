@@ -234,14 +234,15 @@ def test_config_validation() -> None:
         BallCameraConfig(fps=0).validate()
     with pytest.raises(ValueError, match=r"^mount_yaw_rad"):
         BallCameraConfig(mount_yaw_rad=float("nan")).validate()
-    with pytest.raises(ValueError, match=r"^hsv_ranges"):
+    with pytest.raises(ValueError, match=r"^detector\.hsv_ranges"):
         BallCameraConfig(detector=BallDetectorConfig(hsv_ranges=[])).validate()
     with pytest.raises(ValueError, match=r"^calibration_file"):
         BallCamera(BallCameraConfig(calibration_file="/nonexistent/calib.yaml"))
     BallCameraConfig().validate()
 
 
-def test_default_calibration_file_matches_default_mode() -> None:
+def test_default_calibration_file_matches_default_mode(tmp_path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)  # the shipped file is found from any working directory
     cfg = BallCameraConfig()
     cam = BallCamera(cfg)
     assert (cam.calibration.width, cam.calibration.height) == (cfg.width, cfg.height)

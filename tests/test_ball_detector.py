@@ -68,13 +68,21 @@ def _range_tol_vga(r: float) -> float:
     return 0.03 if r <= 3.0 else 0.04
 
 
-@pytest.mark.parametrize("rng_m", [0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0])
-@pytest.mark.parametrize("bearing", [-0.33, -0.15, 0.0, 0.15, 0.33])
-@pytest.mark.parametrize("z", [-0.04, 0.06])
+def _in_frame(rng_m: float, bearing: float) -> bool:
+    return not (rng_m < 0.8 and abs(bearing) > 0.3)  # nearer, a wide-bearing ball leaves the frame
+
+
+VGA_GRID = [
+    (r, b, z)
+    for r in (0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0)
+    for b in (-0.33, -0.15, 0.0, 0.15, 0.33)
+    for z in (-0.04, 0.06)
+    if _in_frame(r, b)
+]
+
+
+@pytest.mark.parametrize("rng_m, bearing, z", VGA_GRID)
 def test_range_and_bearing_grid_vga(rng_m: float, bearing: float, z: float) -> None:
-    half_fov = math.atan(320 / 710)
-    if rng_m < 0.8 and abs(bearing) > half_fov - 0.12:
-        pytest.skip("ball partly outside the frame at this range")
     obs = _detect_at(VGA, rng_m, bearing, z=z, seed=int(rng_m * 100 + bearing * 10))
     assert obs is not None and obs.accepted, obs
     assert abs(obs.range_m - rng_m) / rng_m <= _range_tol_vga(rng_m)
@@ -83,11 +91,13 @@ def test_range_and_bearing_grid_vga(rng_m: float, bearing: float, z: float) -> N
     assert 0.0 < obs.confidence <= 1.0
 
 
-@pytest.mark.parametrize("rng_m", [0.5, 1.0, 2.0, 3.0, 4.0])
-@pytest.mark.parametrize("bearing", [-0.3, 0.0, 0.3])
+HD_GRID = [
+    (r, b) for r in (0.5, 1.0, 2.0, 3.0, 4.0) for b in (-0.3, 0.0, 0.3) if _in_frame(r, b * 1.1)
+]
+
+
+@pytest.mark.parametrize("rng_m, bearing", HD_GRID)
 def test_range_and_bearing_grid_hd(rng_m: float, bearing: float) -> None:
-    if rng_m < 0.8 and abs(bearing) > 0.25:
-        pytest.skip("ball partly outside the frame at this range")
     obs = _detect_at(HD, rng_m, bearing, seed=7)
     assert obs is not None and obs.accepted, obs
     assert abs(obs.range_m - rng_m) / rng_m <= 0.025
