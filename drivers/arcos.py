@@ -418,7 +418,7 @@ class ArcosMotorBoard(MotorBoard):
     def _write(self, data: bytes, best_effort: bool = False) -> None:
         """Write under the lock; a lock timeout writes anyway (a stuck holder must
         not keep STOP off the wire, and the robot's receiver resyncs)."""
-        got = self._write_lock.acquire(timeout=_LOCK_TIMEOUT)
+        got = self._write_lock.acquire(timeout=self._lock_timeout())
         try:
             ser = self._ser
             if ser is None:
@@ -436,8 +436,13 @@ class ArcosMotorBoard(MotorBoard):
             if got:
                 self._write_lock.release()
 
+    def _lock_timeout(self) -> float:
+        # Closing (perhaps from a signal handler that interrupted the lock's
+        # holder): do not wait long, the goodbye frames matter more.
+        return 0.05 if self._stop_evt.is_set() else _LOCK_TIMEOUT
+
     def _close_port(self) -> None:
-        got = self._write_lock.acquire(timeout=_LOCK_TIMEOUT)
+        got = self._write_lock.acquire(timeout=self._lock_timeout())
         try:
             ser, self._ser = self._ser, None
         finally:
