@@ -370,3 +370,12 @@ def test_link_config_validation_and_zenoh_config():
     for cfg, field in bad:
         with pytest.raises(ValueError, match=f"^{field}"):
             cfg.validate()
+
+
+def test_link_bench_runs_and_receives_everything():
+    """The benchmark runner's entry points work (numbers are reported, not asserted)."""
+    from agent.link_bench import measure_plain_ping, measure_q_latency
+
+    for result in (measure_q_latency(20), measure_plain_ping(20)):
+        assert result["received"] == 20
+        assert 0 < result["min_us"] <= result["p50_us"] <= result["max_us"]
