@@ -357,13 +357,15 @@ class World:
 
         ``angles`` are world-frame ray directions per robot. ``extra_discs`` (E, 3) are moving
         discs (the other robots); ``exclude[m]`` is the index into ``extra_discs`` that robot
-        ``m`` must not see (its own body), -1 for none. A ray starting inside a disc reports
-        the exit point, like a sensor looking out through its own housing would not; callers
-        exclude the own disc instead.
+        ``m`` must not see (its own body), -1 for none. A ray that starts inside a disc or
+        a solid reports where it leaves it (a robot pushed into a wall still gets ranges).
 
-        Per chunk of robots, shapes farther than ``max_range`` from every origin of the chunk
-        robot are culled and the rest padded to a common count, so the dense
-        (robots x beams x shapes) kernel only touches shapes in range.
+        Cost is kept down three ways, all loop-free: per robot, shapes beyond ``max_range``
+        and outline edges facing away from the origin are culled and the survivors padded
+        to a common count (:func:`_compact`); the dense (robots x shapes x beams) search runs
+        in float32 and only the winner is recomputed in float64; robots are processed in
+        chunks so temporaries stay near ``_CHUNK_ELEMS`` elements and time grows linearly
+        with M.
         """
         org = np.asarray(origins, dtype=float).reshape(-1, 2)
         ang = np.asarray(angles, dtype=float)
@@ -378,7 +380,9 @@ class World:
             extra = np.asarray(extra_discs, dtype=float).reshape(-1, 3)
             discs = np.concatenate([self.discs, extra])
             if exclude is not None:
-                ex = np.asarray(exclude, dtype=np.intp).reshape(m_count)
+                ex = np.asarray(exclude, dtype=np.intp)
+                if ex.shape != (m_count,):
+                    raise ValueError(f"exclude: expected shape ({m_count},), got {ex.shape}")
                 own = np.where(ex >= 0, ex + len(self.discs), -1)
         out = np.full((m_count, k_count), np.inf)
         # Budget by the static shapes plus a typical neighbourhood; a crowd denser than that is
