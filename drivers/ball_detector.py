@@ -56,7 +56,6 @@ RED_HSV = [[0, 100, 50, 10, 255, 255], [170, 100, 50, 179, 255, 255]]
 """Red straddles hue 0/180, so it needs two ranges."""
 
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-4)
-_MAX_CANDIDATES = 5
 
 
 @dataclass
@@ -73,6 +72,10 @@ class BallDetectorConfig:
     partly covered by the ball still pass the saturation threshold); subtracted
     from the blob radius. Synthetic images show ~0.3 px; measure yours with a ball
     at a known distance (docs/camera.md).
+    ``max_candidates``: how many blobs to try, largest first. 1 by default: when
+    every robot carries the same colour, the next blob after a rejected (occluded)
+    predecessor ball is usually the robot two ahead, and tracking it would double
+    the range without any sign of trouble. Raise it only with one ball per colour.
     """
 
     hsv_ranges: list[list[int]] = field(default_factory=lambda: [list(GREEN_HSV)])
@@ -82,6 +85,7 @@ class BallDetectorConfig:
     min_fill_ratio: float = 0.75
     border_margin_px: int = 2
     edge_bias_px: float = 0.0
+    max_candidates: int = 1
     blur_kernel_px: int = 5
     morph_kernel_px: int = 5
 
@@ -106,6 +110,8 @@ class BallDetectorConfig:
             raise ValueError("min_fill_ratio: must be in [0, 1)")
         if not (-2.0 <= self.edge_bias_px <= 2.0):
             raise ValueError("edge_bias_px: must be within [-2, 2] pixels")
+        if not (1 <= self.max_candidates <= 20):
+            raise ValueError("max_candidates: must be in [1, 20]")
         if self.border_margin_px < 0:
             raise ValueError("border_margin_px: must be >= 0")
         for name in ("blur_kernel_px", "morph_kernel_px"):
@@ -291,9 +297,9 @@ def detect_ball(
 ) -> BallObservation | None:
     """Find and range the ball; ``None`` when nothing ball-coloured is in view.
 
-    Candidates are tried largest first; the first that passes every check is
-    returned. If none passes, the largest candidate is returned with its
-    ``rejection`` reason, so callers can count and report why.
+    Up to ``cfg.max_candidates`` blobs are tried, largest first; the first that
+    passes every check is returned. If none passes, the largest is returned with
+    its ``rejection`` reason, so callers can count and report why.
     """
     if image_bgr is None or image_bgr.ndim != 3 or image_bgr.shape[2] != 3:
         raise ValueError("image_bgr: need an HxWx3 BGR image")
@@ -306,7 +312,7 @@ def detect_ball(
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     if not contours:
         return None
-    contours = sorted(contours, key=cv2.contourArea, reverse=True)[:_MAX_CANDIDATES]
+    contours = sorted(contours, key=cv2.contourArea, reverse=True)[: cfg.max_candidates]
     first: BallObservation | None = None
     for contour in contours:
         obs = _evaluate(contour, (w, h), cfg, calib)

@@ -209,6 +209,21 @@ def test_other_coloured_balls_do_not_fool_it() -> None:
     assert abs(red.bearing_rad - math.atan2(0.25, 1.2)) <= 0.003
 
 
+def test_occluded_predecessor_is_not_swapped_for_the_robot_two_ahead() -> None:
+    """Same-coloured balls: the near one 40 % occluded must not hand over to the far one."""
+    near, far = (1.0, 0.05), (2.2, 0.3)
+    u, _ = project_point(VGA, near[0], near[1], 0.0)
+    r_px = VGA.fx * R_BALL / math.hypot(*near)
+    occ = [(u + r_px - 0.8 * r_px, 0, 640, 480, (80, 80, 80))]
+    balls = [(*near, 0.0, R_BALL, GREEN_BGR), (*far, 0.0, R_BALL, GREEN_BGR)]
+    img = render_ball_view(VGA, balls, 3.0, np.random.default_rng(4), occluders=occ)
+    obs = detect_ball(img, CFG, VGA)
+    assert obs is not None and not obs.accepted  # the predecessor's ball, rejected
+    # Opting in to more candidates (one ball per colour) does fall through to the next blob.
+    other = detect_ball(img, BallDetectorConfig(max_candidates=3), VGA)
+    assert other.accepted and abs(other.range_m - math.hypot(*far)) < 0.07
+
+
 def test_no_ball_gives_none() -> None:
     rng = np.random.default_rng(9)
     assert detect_ball(render_ball_view(VGA, [], 6.0, rng, clutter=30), CFG, VGA) is None
@@ -277,6 +292,8 @@ def test_wrong_image_size_raises() -> None:
         ({"min_fill_ratio": 1.0}, "min_fill_ratio"),
         ({"blur_kernel_px": 4}, "blur_kernel_px"),
         ({"morph_kernel_px": -1}, "morph_kernel_px"),
+        ({"max_candidates": 0}, "max_candidates"),
+        ({"edge_bias_px": 3.0}, "edge_bias_px"),
     ],
 )
 def test_config_validation_names_the_field(kwargs: dict, field: str) -> None:
