@@ -18,8 +18,11 @@ transport drops (TCP reset when the process dies), or, when the peer goes
 silent without closing (power loss, cable pulled, frozen process), once the
 link lease expires: the peer hears nothing for ``lease_ms``. Keep-alives are
 sent ``keep_alive`` times per lease. Each side announces its own lease in the
-Zenoh handshake, so every session of a fleet should use the same value.
-Measured numbers are in docs/link.md.
+Zenoh handshake and the OTHER side enforces it (measured: a frozen follower
+with lease 1000 ms is seen dead after ~0.95 s by a predecessor configured with
+10000 ms, and after ~9.7 s the other way round), so the lease a robot
+configures bounds how soon the others notice its silence: give every session
+of a fleet the same value. Measured numbers are in docs/link.md.
 
 The session must be closed on every exit path: a callback subscriber left
 declared keeps the interpreter alive. :meth:`Link.close` is idempotent and the
@@ -64,11 +67,13 @@ _ENDPOINT = re.compile(r"^[a-z][a-z0-9-]*/\S+$")
 class LinkConfig:
     """The robot's Zenoh session settings (the ``link:`` section of its YAML).
 
-    ``lease_ms``: a peer that hears nothing on a link for this long declares it
-    dead, which removes the remote's liveliness tokens (so a frozen or
-    unplugged follower reads as dead after at most about ``lease_ms``; a closed
-    or crashed one much sooner). Zenoh's default is 10000 ms; 1000 ms suits a
-    platoon that must stop soon after losing a neighbour.
+    ``lease_ms``: the lease this session announces to its peers: a peer that
+    hears nothing from us for this long declares the link dead and drops our
+    liveliness token (so a frozen or unplugged robot reads as dead after at
+    most about ``lease_ms``, measured 0.93-0.97 s for 1000 ms; a closed or
+    killed one within a few ms). Zenoh's default is 10000 ms; 1000 ms suits a
+    platoon that must stop soon after losing a neighbour. ``keep_alive``: how
+    many keep-alives we send per lease period (Zenoh default 4).
     ``seq_reset_s``: a message whose seq is not newer than the latched one is
     dropped, unless the latched one is older than this (the sender restarted
     and counts from 0 again); its follower's liveliness loss resets it too.
