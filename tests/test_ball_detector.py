@@ -5,9 +5,10 @@ Measured tolerances (asserted below, quoted in docs/camera.md), 10 cm ball:
   <= 3 % up to 3 m, <= 4 % at 4 m (radius 9 px; the colour mask ends ~0.3 px
   outside the true edge, which reads ~3 % short there); bearing <= 3 mrad.
 - 1280x720, f = 1420 px (C270 720p): range <= 2.5 % from 0.5 to 4 m.
-- partial occlusion from the side: accepted only while the range error stays
-  <= 8 % and the bearing error <= 10 mrad; from 30 % of the diameter on it is
-  rejected.
+- partial occlusion from the side (a bar covering a fraction of the diameter):
+  accepted up to 10-15 % (range reads up to ~5 % long, bearing ~5 mrad off),
+  around 20 % the elongation check (max 1.2) trips; asserted: accepted results
+  stay within 9 % / 8 mrad and from 25 % on the ball is always rejected.
 """
 
 from __future__ import annotations
@@ -170,18 +171,20 @@ def test_partial_occlusion_is_bounded_or_rejected(rng_m: float) -> None:
     u, _ = project_point(VGA, x, y, 0.0)
     r_px = VGA.fx * R_BALL / true_r
     confidences = []
-    for frac in (0.0, 0.1, 0.2, 0.3, 0.4, 0.5):
+    for frac in (0.0, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5):
         occ = [(u + r_px - 2 * r_px * frac, 0, 640, 480, (90, 90, 90))] if frac else []
         rng = np.random.default_rng(int(frac * 100))
         img = render_ball_view(VGA, [(x, y, 0.0, R_BALL, GREEN_BGR)], 3.0, rng, occluders=occ)
         obs = detect_ball(img, CFG, VGA)
         assert obs is not None
-        if frac >= 0.3:
+        if frac >= 0.25:
             assert obs.rejection == REJECT_TOO_ELONGATED, (frac, obs)
             continue
+        if frac <= 0.1:
+            assert obs.accepted, (frac, obs)
         if obs.accepted:
-            assert abs(obs.range_m - true_r) / true_r <= 0.08, (frac, obs)
-            assert abs(obs.bearing_rad - true_b) <= 0.010, (frac, obs)
+            assert abs(obs.range_m - true_r) / true_r <= 0.09, (frac, obs)
+            assert abs(obs.bearing_rad - true_b) <= 0.008, (frac, obs)
             confidences.append(obs.confidence)
     assert len(confidences) >= 2
     assert confidences[-1] < confidences[0] - 0.1  # occlusion shows in the confidence
