@@ -204,6 +204,11 @@ class SimConnection:
         except zenoh.ZError:
             return False
 
+    def counters(self) -> dict[str, int]:
+        """Sense messages received / accepted / malformed / out_of_order / errors."""
+        with self._cond:
+            return dict(self.counts)
+
     def connected(self) -> bool:
         with self._cond:
             rx = self._rx_wall

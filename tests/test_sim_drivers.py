@@ -150,8 +150,8 @@ def test_malformed_and_stale_sense_dropped_and_counted(rig):
     for payload in (b"", b"\x02" + bad[1:], bad[:-1], bad + b"\x00", b"\x01" + b"\xff" * 20):
         bridge.send(payload)
     bridge.send(SenseMsg(4, 0.04, detection=(3.0, 0.0, 1.0)))  # older step
-    wait_until(lambda: conn.counts["received"] == 7)
-    assert conn.counts == {
+    wait_until(lambda: conn.counters()["received"] == 7)
+    assert conn.counters() == {
         "received": 7,
         "accepted": 1,
         "malformed": 5,
