@@ -206,6 +206,7 @@ class BallCamera(PredecessorSensor):
         self._finished = False
         self._busy = False
         self._mode = ""
+        self._lossless = cfg.replay_lossless and source_kind(cfg.source) != "device"
 
     @property
     def calibration(self) -> CameraCalibration:
@@ -276,11 +277,11 @@ class BallCamera(PredecessorSensor):
     # -- frame plumbing ----------------------------------------------------------------
 
     def _publish_frame(self, frame: np.ndarray) -> None:
-        stamp = self._clock()
         with self._lock:
-            if self._cfg.replay_lossless and source_kind(self._cfg.source) != "device":
+            if self._lossless:
                 while self._pending is not None and not self._stop.is_set():
                     self._frame_consumed.wait(0.1)
+            stamp = self._clock()  # when the frame became available to the detector
             if self._pending is not None:
                 self._counts["dropped"] += 1
             self._pending = (stamp, frame)

@@ -18,7 +18,7 @@ import math
 import cv2
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from drivers.ball_detector import (
@@ -117,8 +117,7 @@ def test_range_and_bearing_random_positions(rng_m, bearing, z, noise, seed) -> N
     x, y = rng_m * math.cos(bearing), rng_m * math.sin(bearing)
     u, v = project_point(VGA, x, y, z)
     r_px = VGA.fx * R_BALL / rng_m
-    if not (r_px + 6 < u < 640 - r_px - 6 and r_px + 6 < v < 480 - r_px - 6):
-        return  # not wholly in view: the border test covers it
+    assume(r_px + 6 < u < 640 - r_px - 6 and r_px + 6 < v < 480 - r_px - 6)  # wholly in view
     obs = _detect_at(VGA, rng_m, bearing, z=z, noise=noise, seed=seed)
     assert obs is not None and obs.accepted, obs
     assert abs(obs.range_m - rng_m) / rng_m <= _range_tol_vga(rng_m)
