@@ -170,6 +170,8 @@ class Link:
         self.keys = FleetKeys(fleet, cfg.prefix)
         self.robot_id = validate_id(robot_id, "robot_id")
         self.follower_id = None if follower_id is None else validate_id(follower_id, "follower")
+        if self.follower_id == self.robot_id:
+            raise ValueError("follower: a robot cannot follow itself")
         self._clock = clock
         self._lock = threading.Lock()
         self._closed = False

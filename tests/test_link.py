@@ -370,6 +370,11 @@ def test_link_config_validation_and_zenoh_config():
     for cfg, field in bad:
         with pytest.raises(ValueError, match=f"^{field}"):
             cfg.validate()
+    # rejected before any session is opened
+    with pytest.raises(ValueError, match=r"^follower"):
+        Link(LinkConfig(listen=["tcp/127.0.0.1:1"]), FLEET, "r1", "r1")
+    with pytest.raises(ValueError, match=r"^robot_id"):
+        Link(LinkConfig(listen=["tcp/127.0.0.1:1"]), FLEET, "r/1", None)
 
 
 def test_link_bench_runs_and_receives_everything():
