@@ -22,13 +22,12 @@ continuous across reconnects (the robot may reset its own pose on OPEN).
 from __future__ import annotations
 
 import contextlib
-import itertools
 import logging
 import math
 import os
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal
 
 import serial
@@ -304,12 +303,20 @@ _LOCK_TIMEOUT = 0.5
 """Every lock is taken with a timeout, so close() from a signal handler never deadlocks."""
 
 
-@dataclass
+@dataclass(frozen=True)
 class _Setpoint:
-    seq: int
+    """One command() call. Replaced whole (an atomic assignment), never edited,
+    so command(), stop() and the I/O thread need no lock between them."""
+
     u: float
     omega: float
-    t: float = field(default=0.0)
+    t: float
+    latched: bool = False
+    """True: a zero the driver imposed (stop, fault, reconnect, stale); only a
+    later command() replaces it."""
+
+
+_LATCHED_ZERO = _Setpoint(0.0, 0.0, 0.0, latched=True)
 
 
 class ArcosMotorBoard(MotorBoard):
@@ -324,9 +331,7 @@ class ArcosMotorBoard(MotorBoard):
         self._cfg = cfg
         self._clock = clock
         self._params = cfg.params
-        self._seq = itertools.count(1)
-        self._setpoint: _Setpoint | None = None
-        self._barrier = 0  # setpoints with seq <= barrier are latched to zero
+        self._setpoint = _LATCHED_ZERO
         self._write_lock = threading.Lock()
         self._ser: serial.Serial | None = None
         self._stop_evt = threading.Event()
@@ -338,6 +343,7 @@ class ArcosMotorBoard(MotorBoard):
         self._odom: Odometry | None = None
         self._status: MotorStatus = MotorStatus(stamp=clock(), connected=False, fault="not started")
         self._identity: RobotIdentity | None = None
+        self._baud_turn = 0
         self.stats = DriverStats()
 
     # ---------------------------------------------------------------- public API
@@ -350,11 +356,14 @@ class ArcosMotorBoard(MotorBoard):
 
     def command(self, u: float, omega: float) -> None:
         """Store the newest setpoint (m/s, rad/s); the I/O thread sends it."""
-        u, omega = float(u), float(omega)
+        try:
+            u, omega = float(u), float(omega)
+        except (TypeError, ValueError):
+            u = omega = math.nan
         if not (math.isfinite(u) and math.isfinite(omega)):
             self.stats.non_finite_commands += 1
             u = omega = 0.0
-        self._setpoint = _Setpoint(next(self._seq), u, omega, time.monotonic())
+        self._setpoint = _Setpoint(u, omega, time.monotonic())
 
     def stop(self) -> None:
         """Latch zero and send STOP plus a zero setpoint now, from the caller's thread."""
@@ -398,18 +407,18 @@ class ArcosMotorBoard(MotorBoard):
     # ------------------------------------------------------------- setpoints
 
     def _latch_zero(self) -> None:
-        sp = self._setpoint
-        if sp is not None:
-            self._barrier = max(self._barrier, sp.seq)
+        # Racing a command() is fine either way: the zero wins, or the command
+        # came after it. The guard re-issues its command every cycle.
+        self._setpoint = _LATCHED_ZERO
 
     def _target(self, now: float) -> tuple[float, float]:
         sp = self._setpoint
-        if sp is None or sp.seq <= self._barrier:
+        if sp.latched:
             return 0.0, 0.0
         if now - sp.t > self._cfg.watchdog_s:
             self.stats.stale_commands += 1
             log.warning("setpoint older than %.1f s: latching zero", self._cfg.watchdog_s)
-            self._barrier = max(self._barrier, sp.seq)
+            self._latch_zero()
             return 0.0, 0.0
         return sp.u, sp.omega
 
@@ -502,14 +511,14 @@ class ArcosMotorBoard(MotorBoard):
         self._connected_evt.clear()
         self._tracker.new_link()
 
-    def _open_port(self) -> serial.Serial:
+    def _open_port(self, baud: int) -> serial.Serial:
         port = self._cfg.port
         if not os.path.exists(port):
             raise ConnectError(f"port missing: {port}")
         try:
             ser = serial.Serial(
                 port,
-                self._cfg.baud,
+                baud,
                 timeout=self._cfg.read_timeout,
                 write_timeout=1.0,
                 exclusive=True,
@@ -542,7 +551,7 @@ class ArcosMotorBoard(MotorBoard):
                     return data
         return None
 
-    def _sync(self, ser: serial.Serial) -> RobotIdentity:
+    def _sync(self, ser: serial.Serial, baud: int) -> RobotIdentity:
         timeout = self._cfg.sync_timeout
         for _ in range(self._cfg.sync_attempts):
             reply: bytes | str | None = None
@@ -562,12 +571,32 @@ class ArcosMotorBoard(MotorBoard):
                 ser.reset_input_buffer()
                 self._receiver.reset()
                 continue
-            raise ConnectError(f"no answer to SYNC{step} within {timeout:g} s")
+            raise ConnectError(f"no answer to SYNC{step} within {timeout:g} s at {baud} baud")
         raise ConnectError(f"robot kept streaming after CLOSE ({self._cfg.sync_attempts} tries)")
 
-    def _connect(self) -> None:
+    @property
+    def sync_bauds(self) -> list[int]:
+        """Rates the sync is tried at, in turn: ``baud``, then ``host_baud``
+        (a robot still open from an earlier session may be listening there)."""
         cfg = self._cfg
-        ser = self._open_port()
+        if cfg.host_baud is None or cfg.host_baud == cfg.baud:
+            return [cfg.baud]
+        return [cfg.baud, cfg.host_baud]
+
+    def _connect(self) -> None:
+        bauds = self.sync_bauds
+        baud = bauds[self._baud_turn % len(bauds)]
+        try:
+            self._connect_at(baud)
+        except ConnectError as exc:
+            if str(exc).startswith("no answer"):
+                self._baud_turn += 1
+            raise
+        self._baud_turn = 0
+
+    def _connect_at(self, baud: int) -> None:
+        cfg = self._cfg
+        ser = self._open_port(baud)
         got = self._write_lock.acquire(timeout=_LOCK_TIMEOUT)
         self._ser = ser
         if got:
@@ -582,7 +611,7 @@ class ArcosMotorBoard(MotorBoard):
         # frame it gets after its watchdog; STOP makes that setpoint zero. A
         # robot that is not open ignores it while it waits for SYNC0.
         self._write(ap.command(ap.Cmd.STOP))
-        ident = self._sync(ser)
+        ident = self._sync(ser, baud)
         self._identity = ident
         if ident.subtype.lower() != cfg.robot_params:
             log.warning(
@@ -592,7 +621,7 @@ class ArcosMotorBoard(MotorBoard):
             )
         self._write(ap.command(ap.Cmd.OPEN))
         self._write(ap.command(ap.Cmd.PULSE))
-        if cfg.host_baud is not None and cfg.host_baud != cfg.baud:
+        if cfg.host_baud is not None and cfg.host_baud != baud:
             self._write(ap.command(ap.Cmd.HOSTBAUD, ap.HOSTBAUD_INDEX[cfg.host_baud]))
             self._stop_evt.wait(0.05)  # let the frame leave at the old rate
             try:

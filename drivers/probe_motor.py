@@ -36,11 +36,13 @@ def probe_motor(cfg: ArcosConfig, seconds: float, out: Callable[[str], object] =
     board = ArcosMotorBoard(cfg)
     board.start()
     try:
-        # One connection attempt: three sync steps per round, a round per attempt.
-        budget = 3 * cfg.sync_timeout * cfg.sync_attempts + 1.0
-        deadline = time.monotonic() + budget
+        # One connection attempt per sync baud rate (three sync steps a round,
+        # sync_attempts rounds), plus the back-off between them.
+        tries = len(board.sync_bauds)
+        per_try = 3 * cfg.sync_timeout * cfg.sync_attempts + cfg.reconnect_backoff_max
+        deadline = time.monotonic() + tries * per_try + 1.0
         while not board.wait_connected(0.05):
-            if board.stats.connect_failures or time.monotonic() > deadline:
+            if board.stats.connect_failures >= tries or time.monotonic() > deadline:
                 status = board.status()
                 reason = status.fault if status is not None and status.fault else "no answer"
                 out(f"arcos probe: {reason}")

@@ -9,6 +9,7 @@ import os
 import signal
 import subprocess
 import sys
+import termios
 import threading
 import time
 from collections.abc import Iterator
@@ -234,7 +235,27 @@ def test_no_answer_to_sync_is_a_one_line_fault(boards) -> None:
         while board.stats.connect_failures == 0 and time.monotonic() < deadline:
             time.sleep(0.01)
         st = board.status()
-        assert not st.connected and st.fault == "no answer to SYNC0 within 0.1 s"
+        assert not st.connected and st.fault == "no answer to SYNC0 within 0.1 s at 9600 baud"
+    finally:
+        boards[-1].close()
+        os.close(master)
+        os.close(slave)
+
+
+def test_sync_alternates_between_baud_and_host_baud(boards) -> None:
+    """A robot still open at 38400 from an earlier session does not hear 9600."""
+    master, slave = os.openpty()
+    seen: set[int] = set()
+    try:
+        board = ArcosMotorBoard(fast_cfg(os.ttyname(slave), sync_timeout=0.05))
+        boards.append(board)
+        board.start()
+        deadline = time.monotonic() + 2.0
+        while board.stats.connect_failures < 3 and time.monotonic() < deadline:
+            seen.add(termios.tcgetattr(master)[4])  # the pty's speed, as the client set it
+            time.sleep(0.005)
+        assert {termios.B9600, termios.B38400} <= seen
+        assert "at 38400 baud" in board.status().fault or "at 9600 baud" in board.status().fault
     finally:
         boards[-1].close()
         os.close(master)
@@ -249,21 +270,25 @@ def test_sips_become_odometry_with_the_robots_factors(boards) -> None:
         ticks = itertools.count()
         board = connect(boards, fast_cfg(fake.path), clock=lambda: 1000.0 + next(ticks))
         assert fake.wait_for(lambda: board.odometry() is not None)
-        x0 = fake.x_mm
+        assert (fake.x_mm, fake.y_mm, fake.th) == (0.0, 0.0, 0.0)
         board.command(0.3, 0.0)
-        assert fake.wait_for(lambda: fake.x_mm - x0 > 150, timeout=2.0)
-        time.sleep(0.25)
-        odo = board.odometry()
-        # Against the fake's integrated pose (encoded with the H8's DistConvFactor 0.5083).
-        assert odo.x == pytest.approx((fake.x_mm - x0) / 1000, abs=0.04)
-        assert odo.u == pytest.approx(0.3, abs=0.002)
-        assert odo.stamp > 1000.0  # stamped with the injected clock
-        board.command(0.0, 0.5)
+        assert fake.wait_for(lambda: abs(board.odometry().u - 0.3) < 0.002)
+        assert board.odometry().stamp > 1000.0  # stamped with the injected clock
+        time.sleep(0.3)
+        board.command(0.0, 0.5)  # RVEL 29 deg/s
         assert fake.wait_for(lambda: abs(board.odometry().omega - math.radians(29)) < 0.01)
-        th0 = board.odometry().theta
-        time.sleep(0.5)
-        turned = board.odometry().theta - th0
-        assert turned == pytest.approx(math.radians(29) * 0.5, abs=0.05)  # RVEL 29 deg/s
+        time.sleep(0.3)
+        board.command(0.0, 0.0)
+        assert fake.wait_for(lambda: fake.wheel_speeds() == (0.0, 0.0))
+        # A SIP at rest was sent after the stop, so it carries the final pose.
+        assert fake.wait_for(lambda: (board.odometry().u, board.odometry().omega) == (0, 0))
+        odo = board.odometry()
+        # The fake integrated the pose and encoded it with the H8's factors
+        # (DistConvFactor 0.5083 mm, AngleConvFactor 0.001534 rad per unit).
+        assert fake.x_mm > 100 and fake.th > 0.1
+        assert odo.x == pytest.approx(fake.x_mm / 1000, abs=0.001)
+        assert odo.y == pytest.approx(fake.y_mm / 1000, abs=0.001)
+        assert odo.theta == pytest.approx(fake.th, abs=0.002)
 
 
 def test_status_flags_from_sips(fake, boards) -> None:
@@ -300,7 +325,7 @@ def test_resend_and_pulse_keep_the_robot_watchdog_fed(fake, boards) -> None:
     sent = fake.frames(ap.Cmd.VEL, since=t0)
     assert [f.arg for f in sent].count(200) >= 5
     gaps = [b.t - a.t for a, b in itertools.pairwise(sent)]
-    assert max(gaps) < 0.25
+    assert max(gaps) < 0.35  # resend_period 0.1 s, well inside the 1 s watchdog
     assert fake.watchdog_trips == 0
 
 
@@ -348,8 +373,9 @@ def test_port_vanishing_mid_run_latches_zero_and_never_resumes(boards) -> None:
         fake.vanish()
         assert fake.wait_for(lambda: not board.status().connected, timeout=1.0)
         assert "read failed" in board.status().fault or "write failed" in board.status().fault
-        time.sleep(0.4)  # the robot's own watchdog stops it, remembering 300 mm/s
-        assert fake.watchdog_trips == 1 and fake.set_vel == 300.0
+        # The robot's own watchdog stops it, remembering 300 mm/s.
+        assert fake.wait_for(lambda: fake.watchdog_trips == 1)
+        assert fake.set_vel == 300.0
         t_back = time.monotonic()
         fake.reappear()  # same robot, still open: like a USB adapter replugged
         assert board.wait_connected(3.0)
@@ -376,7 +402,8 @@ def test_silent_port_faults_and_recovers_with_zero(fake, boards) -> None:
     t = time.monotonic()
     fake.mute(False)
     assert board.wait_connected(3.0)
-    time.sleep(0.1)
+    assert fake.wait_for(lambda: vel_args(fake, since=t))
+    time.sleep(0.3)
     assert set(vel_args(fake, since=t)) == {0}
     board.command(0.15, 0.0)
     assert fake.wait_for(lambda: fake.set_vel == 150.0)
@@ -388,10 +415,9 @@ def test_garbage_and_bad_checksums_are_survived(fake, boards) -> None:
     fake.garbage_before_sips(b"\xfa\xfb\x30\x00\x11\xfa")
     fake.corrupt_next_sips(3)
     n = board.stats.sips
-    time.sleep(0.8)
     rs = board.receiver_stats
-    assert rs.bad_checksum >= 3 and rs.garbage_bytes > 0
-    assert board.stats.sips >= n + 3 and board.status().connected
+    assert fake.wait_for(lambda: rs.bad_checksum >= 3 and board.stats.sips >= n + 3)
+    assert rs.garbage_bytes > 0 and board.status().connected
     assert board.stats.faults == 0
 
 
@@ -459,7 +485,9 @@ def test_fake_as_a_process_logs_frames_as_json_lines(tmp_path, boards) -> None:
         while time.monotonic() < deadline and '"arg": 200' not in logf.read_text():
             time.sleep(0.02)
         board.close()
-        time.sleep(0.1)
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline and '"CLOSE"' not in logf.read_text()[-200:]:
+            time.sleep(0.02)
     finally:
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=5) == 0
@@ -504,7 +532,7 @@ def test_probe_no_answer() -> None:
             fast_cfg(os.ttyname(slave), sync_timeout=0.1), seconds=0.1, out=lines.append
         )
         assert rc != 0 and time.monotonic() - t < 2.0
-        assert lines == ["arcos probe: no answer to SYNC0 within 0.1 s"]
+        assert lines == ["arcos probe: no answer to SYNC0 within 0.1 s at 38400 baud"]
     finally:
         os.close(master)
         os.close(slave)
