@@ -19,6 +19,7 @@ halts when its follower asks. Pure: the pose comes in, a command goes out.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -34,6 +35,20 @@ class VfoParams:
     w_max: float = 0.56
     goal_tolerance: float = 0.3
     waypoint_tolerance: float = 0.5
+
+
+def vfo_params(cfg: Any) -> VfoParams:
+    """From a :class:`agent.config.RobotConfig` (leader section + input set)."""
+    ld, c = cfg.leader, cfg.controller
+    return VfoParams(
+        cruise_speed=ld.cruise_speed,
+        k_p=ld.k_p,
+        k_a=ld.k_a,
+        u_max=c.u_max,
+        w_max=c.w_max,
+        goal_tolerance=ld.goal_tolerance,
+        waypoint_tolerance=ld.waypoint_tolerance,
+    )
 
 
 @dataclass(frozen=True)

@@ -136,7 +136,13 @@ def load_dataclass(cls: type, data: Any, path: str = "") -> Any:
     if callable(validate):
         try:
             validate()
-        except ConfigError as exc:
+        except ValueError as exc:
+            if not isinstance(exc, ConfigError):
+                # A section of a module that cannot import us (drivers/, the
+                # world) says "field: reason"; locate it here.
+                fld, _, reason = str(exc).partition(": ")
+                value = data.get(fld.split(".")[0].split("[")[0]) if reason else data
+                exc = ConfigError(fld if reason else "", value, reason or str(exc))
             sub = exc.path
             full = f"{path}.{sub}" if path and sub and not sub.startswith("[") else f"{path}{sub}"
             raise ConfigError(full if sub else path, exc.value, exc.reason) from None

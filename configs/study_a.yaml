@@ -35,3 +35,8 @@ leader:
   waypoint_tolerance: 0.6
 loop:
   rate_hz: 100
+link:
+  # Loopback placeholder for a lone simulated robot; platoon-sim gives every
+  # agent its own endpoints. On real robots see configs/amigobot.yaml.
+  mode: peer
+  listen: ["tcp/127.0.0.1:7447"]

@@ -29,3 +29,8 @@ leader:
   cruise_speed: 0.5           # "the commanded speed of the leader robot"
 loop:
   rate_hz: 50
+link:
+  # Loopback placeholder for a lone simulated robot; platoon-sim gives every
+  # agent its own endpoints. On real robots see configs/amigobot.yaml.
+  mode: peer
+  listen: ["tcp/127.0.0.1:7447"]

@@ -22,12 +22,11 @@ import numpy as np
 
 from agent.apc import ApcInput, ApcParams, ApcState, apc_step
 from agent.guard import clamp_command
-from agent.leader import LeaderState, VfoParams, vfo_step
+from agent.leader import LeaderState, vfo_params, vfo_step
 from agent.perception import compensate_motion, obstacle_distances, pad_scans, range_bearing
-from sim_bridge.kinematics import integrate_unicycle
 from sim_bridge.monitor import Monitor
 from sim_bridge.scenario import LoadedScenario
-from sim_bridge.sensors import simulate_detection, simulate_scan
+from sim_bridge.stepper import WorldStepper
 
 TRACE_KEYS = (
     "e_d",
@@ -110,76 +109,55 @@ class BatchSim:
         self.ls = ls
         sc = ls.scenario
         self.dt = sc.dt
-        self.world = ls.world
-        self.rng = np.random.default_rng(sc.seed)
-        self.poses = ls.start_poses()
-        self.m = len(self.poses)
-        self.radii = np.array([c.geometry.radius for c in ls.configs])
+        self.world = WorldStepper(ls)
+        self.m = len(ls.configs)
         fcfg = ls.configs[1:]
         self.params = stack_params(fcfg)
         self.state = ApcState.initial(self.params, self.m - 1)
         self.mask_r = np.array(
             [c.geometry.predecessor_radius + c.controller.mask_margin for c in fcfg]
         )
-        self.beta_con = np.array([c.controller.beta_con for c in fcfg])
-        self.d_con = np.array([c.controller.d_con for c in fcfg])
-        lc = ls.configs[0]
-        self.vfo = VfoParams(
-            cruise_speed=lc.leader.cruise_speed,
-            k_p=lc.leader.k_p,
-            k_a=lc.leader.k_a,
-            u_max=lc.controller.u_max,
-            w_max=lc.controller.w_max,
-            goal_tolerance=lc.leader.goal_tolerance,
-            waypoint_tolerance=lc.leader.waypoint_tolerance,
-        )
-        self.waypoints = np.asarray(lc.leader.waypoints, dtype=float)
+        self.vfo = vfo_params(ls.configs[0])
+        self.waypoints = np.asarray(ls.configs[0].leader.waypoints, dtype=float)
         self.leader = LeaderState()
         self.u_max = np.array([c.controller.u_max for c in ls.configs])
         self.w_max = np.array([c.controller.w_max for c in ls.configs])
         self.q_prev = np.zeros(self.m - 1)  # q sent by follower j to its predecessor, last step
-        self.lidar_every = max(1, round(1.0 / (sc.lidar.rate_hz * self.dt)))
-        self.scan: np.ndarray | None = None
-        self.scan_pose = self.poses.copy()
-        self.k = 0
         self.monitor = Monitor(
             ls.world,
             ls.ids,
-            self.radii,
+            self.world.radii,
             np.array([c.controller.d_col for c in fcfg]),
-            self.d_con,
-            self.beta_con,
+            self.world.d_con,
+            self.world.beta_con,
             sc.monitor.stall_seconds,
             sc.monitor.stall_distance,
         )
         self.trace = Trace(trace_every)
         self.lost = np.zeros(self.m - 1, dtype=bool)
 
+    @property
+    def poses(self) -> np.ndarray:
+        return self.world.poses
+
     def step(self) -> dict[str, np.ndarray]:
-        sc = self.ls.scenario
-        t = self.k * self.dt
-        P = self.poses
-        if self.k % self.lidar_every == 0 or self.scan is None:
-            self.scan = pad_scans(
-                simulate_scan(self.world, P, self.radii, sc.lidar, self.rng), sc.lidar.beams
-            )
-            self.scan_pose = P.copy()
-        rel, visible = simulate_detection(
-            self.world, P[1:], P[:-1], self.beta_con, self.d_con, sc.camera, self.rng
+        P = self.world.poses
+        sen = self.world.sense()
+        t = sen.t
+        pts = compensate_motion(
+            pad_scans(sen.scans[1:], self.ls.scenario.lidar.beams), sen.scan_poses[1:], P[1:]
         )
-        pts = compensate_motion(self.scan[1:], self.scan_pose[1:], P[1:])
-        d, beta = range_bearing(rel)
-        d_l, d_r, d_wl, d_wr = obstacle_distances(pts, rel, self.mask_r)
+        d, beta = range_bearing(sen.rel)
+        d_l, d_r, d_wl, d_wr = obstacle_distances(pts, sen.rel, self.mask_r)
         # Lost predecessor: stop translating, send q = 0 (docs/safety.md).
-        d = np.where(visible, d, np.nan)
+        d = np.where(sen.visible, d, np.nan)
         q_in = np.append(self.q_prev[1:], 1.0)
         out = apc_step(
             self.params, self.state, ApcInput(d, beta, d_l, d_r, d_wl, d_wr, q_in), self.dt
         )
-        newly_lost = ~visible & ~self.lost
-        for j in np.flatnonzero(newly_lost):
+        for j in np.flatnonzero(~sen.visible & ~self.lost):
             self.monitor.event(t, self.ls.ids[j + 1], "lost_predecessor", "predecessor not seen")
-        self.lost = ~visible
+        self.lost = ~sen.visible
         self.state = out.state
         lead = vfo_step(self.vfo, self.leader, P[0], self.waypoints, float(self.q_prev[0]))
         self.leader = lead.state
@@ -187,11 +165,10 @@ class BatchSim:
         w = np.concatenate([[lead.w], out.w])
         u, w = clamp_command(u, w, self.u_max, self.w_max)
         self.q_prev = out.q_out
-        self.poses = integrate_unicycle(P, u, w, self.dt)
-        self.k += 1
-        if self.k % self.trace.every == 0:
+        new = self.world.advance(u, w)
+        if self.world.k % self.trace.every == 0:
             self.trace.add(t, P, out.diag, float(u[0]), float(q_in[0] if self.m > 1 else 1.0))
-        self.monitor.update(t + self.dt, self.poses, out.diag, self.leader.done)
+        self.monitor.update(t + self.dt, new, out.diag, self.leader.done)
         return out.diag
 
     def run(

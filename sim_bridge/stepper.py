@@ -1,0 +1,85 @@
+"""The simulated world's side of a step, shared by both backends.
+
+:class:`WorldStepper` owns the true poses, the random generator and the
+LiDAR cadence; :meth:`sense` produces every robot's sensors for the current
+step (scans at the LiDAR rate, camera detections every step) and
+:meth:`advance` integrates the commands exactly. The in-process backend and
+the sim bridge call the same methods in the same order with the same seed,
+which is why their runs agree (the bridge packs scans as float32 on the
+wire; that is the only difference).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim_bridge.kinematics import integrate_unicycle
+from sim_bridge.scenario import LoadedScenario
+from sim_bridge.sensors import simulate_detection, simulate_scan
+
+
+@dataclass
+class Senses:
+    step: int
+    t: float
+    new_scan: bool
+    scans: list[np.ndarray]
+    """Per robot (K_i, 2) body-frame points of the newest scan."""
+    scan_poses: np.ndarray
+    """True poses at which the newest scans were taken (odometry in the sim is exact)."""
+    rel: np.ndarray
+    """(M-1, 2) predecessor in each follower's body frame; NaN rows when not visible."""
+    visible: np.ndarray
+
+
+class WorldStepper:
+    def __init__(self, ls: LoadedScenario) -> None:
+        sc = ls.scenario
+        self.ls = ls
+        self.world = ls.world
+        self.dt = sc.dt
+        self.rng = np.random.default_rng(sc.seed)
+        self.poses = ls.start_poses()
+        self.start = self.poses.copy()
+        self.radii = np.array([c.geometry.radius for c in ls.configs])
+        self.beta_con = np.array([c.controller.beta_con for c in ls.configs[1:]])
+        self.d_con = np.array([c.controller.d_con for c in ls.configs[1:]])
+        self.lidar_every = max(1, round(1.0 / (sc.lidar.rate_hz * self.dt)))
+        self.k = 0
+        self.scans: list[np.ndarray] | None = None
+        self.scan_poses = self.poses.copy()
+        self.last_u = np.zeros(len(self.poses))
+        self.last_w = np.zeros(len(self.poses))
+
+    @property
+    def t(self) -> float:
+        return self.k * self.dt
+
+    def sense(self) -> Senses:
+        sc = self.ls.scenario
+        P = self.poses
+        new_scan = self.k % self.lidar_every == 0 or self.scans is None
+        if new_scan:
+            self.scans = simulate_scan(self.world, P, self.radii, sc.lidar, self.rng)
+            self.scan_poses = P.copy()
+        rel, visible = simulate_detection(
+            self.world, P[1:], P[:-1], self.beta_con, self.d_con, sc.camera, self.rng
+        )
+        assert self.scans is not None
+        return Senses(self.k, self.t, new_scan, self.scans, self.scan_poses, rel, visible)
+
+    def odometry(self) -> np.ndarray:
+        """(M, 5) x, y, theta, u, omega in each robot's start frame (exact)."""
+        s = self.start
+        dx, dy = self.poses[:, 0] - s[:, 0], self.poses[:, 1] - s[:, 1]
+        c, sn = np.cos(s[:, 2]), np.sin(s[:, 2])
+        th = np.arctan2(np.sin(self.poses[:, 2] - s[:, 2]), np.cos(self.poses[:, 2] - s[:, 2]))
+        return np.column_stack([c * dx + sn * dy, -sn * dx + c * dy, th, self.last_u, self.last_w])
+
+    def advance(self, u: np.ndarray, w: np.ndarray) -> np.ndarray:
+        self.poses = integrate_unicycle(self.poses, u, w, self.dt)
+        self.last_u, self.last_w = np.asarray(u, float), np.asarray(w, float)
+        self.k += 1
+        return self.poses
