@@ -366,9 +366,16 @@ class ArcosMotorBoard(MotorBoard):
         self._setpoint = _Setpoint(u, omega, time.monotonic())
 
     def stop(self) -> None:
-        """Latch zero and send STOP plus a zero setpoint now, from the caller's thread."""
+        """Latch zero and send STOP plus a zero setpoint now, from the caller's thread.
+
+        While the link is down or still syncing only the latch applies (a
+        motion frame in the middle of the sync would derail it); the handshake
+        ends with an explicit zero anyway.
+        """
         self._latch_zero()
-        self._write(ap.command(ap.Cmd.STOP) + motion_frames(self._cfg, 0.0, 0.0), best_effort=True)
+        if self._connected_evt.is_set():
+            zero = ap.command(ap.Cmd.STOP) + motion_frames(self._cfg, 0.0, 0.0)
+            self._write(zero, best_effort=True)
 
     def close(self) -> None:
         """STOP then CLOSE, release the port. Idempotent; safe in a signal handler."""

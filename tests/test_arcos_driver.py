@@ -16,9 +16,11 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from drivers import arcos_packets as ap
-from drivers.arcos import PARAM_SETS, ArcosConfig, ArcosMotorBoard, OdometryTracker
+from drivers.arcos import PARAM_SETS, ArcosConfig, ArcosMotorBoard, OdometryTracker, motion_frames
 from drivers.probe_motor import probe_motor
 from tests.fakes.fake_arcos import FakeArcos
 
@@ -109,6 +111,29 @@ def test_config_defaults_and_validation() -> None:
     for kwargs, prefix in bad:
         with pytest.raises(ValueError, match=f"^{prefix}"):
             ArcosConfig(**kwargs).validate()  # type: ignore[arg-type]
+
+
+@settings(max_examples=300)
+@given(
+    u=st.floats(allow_nan=False, allow_infinity=False),
+    omega=st.floats(allow_nan=False, allow_infinity=False),
+    mode=st.sampled_from(["vel_rvel", "vel2"]),
+)
+def test_motion_frames_stay_inside_the_device_limits(u: float, omega: float, mode: str) -> None:
+    cfg = ArcosConfig(command=mode, max_wheel_speed=0.8, max_rot_speed=2.0)  # type: ignore[arg-type]
+    raw = motion_frames(cfg, u, omega)
+    rx = ap.PacketReceiver()
+    packets = rx.feed(raw)
+    assert b"".join(ap.frame(p) for p in packets) == raw
+    for data in packets:
+        arg = ap.decode_int_arg(data)
+        if data[0] == ap.Cmd.VEL:
+            assert abs(arg) <= 800 and (arg == 0 or (arg > 0) == (u > 0))
+        elif data[0] == ap.Cmd.RVEL:
+            assert abs(arg) <= round(math.degrees(2.0))
+        else:
+            left, right = ap.vel2_wheels(arg)
+            assert max(abs(left), abs(right)) <= 40  # 0.8 m/s in 20 mm/s units
 
 
 # ---------------------------------------------------------------- odometry (pure)
@@ -363,6 +388,24 @@ def test_stale_setpoint_goes_to_zero_after_the_watchdog(fake, boards) -> None:
 
 
 # ---------------------------------------------------------------- faults
+
+
+def test_robot_reset_packet_is_a_fault_then_reconnect(fake, boards) -> None:
+    board = connect(boards, fast_cfg(fake.path))
+    board.command(0.2, 0.0)
+    assert fake.wait_for(lambda: fake.set_vel == 200.0)
+    t = time.monotonic()
+    fake.inject(bytes.fromhex("FA FB 03 FF 00 FF"))  # 0xFF: the robot was reset
+    assert fake.wait_for(lambda: board.stats.faults == 1)
+    assert board.wait_connected(3.0) and board.stats.connects == 2
+    assert fake.wait_for(lambda: vel_args(fake, since=t))
+    assert set(vel_args(fake, since=t)) == {0}
+
+
+def test_subtype_mismatch_is_warned(boards, caplog) -> None:
+    with FakeArcos(robot="amigo-sh") as fake:
+        connect(boards, fast_cfg(fake.path, robot_params="amigo"))
+        assert "reports subtype 'amigo-sh' but robot_params is 'amigo'" in caplog.text
 
 
 def test_port_vanishing_mid_run_latches_zero_and_never_resumes(boards) -> None:
