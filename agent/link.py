@@ -25,8 +25,12 @@ configures bounds how soon the others notice its silence: give every session
 of a fleet the same value. Measured numbers are in docs/link.md.
 
 The session must be closed on every exit path: a callback subscriber left
-declared keeps the interpreter alive. :meth:`Link.close` is idempotent and the
-Link is a context manager.
+declared keeps the interpreter alive (measured with eclipse-zenoh 1.10.2:
+zenoh-python runs callbacks on non-daemon ``pyo3-closure`` threads, and the
+interpreter joins those before ``atexit`` handlers run, so an ``atexit`` close
+never gets called). :meth:`Link.close` is idempotent and the Link is a context
+manager. As a safety net only, every open Link is also closed by a
+``threading._register_atexit`` hook, which runs before that join.
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ import json
 import math
 import re
 import threading
+import weakref
 from dataclasses import dataclass, field
 from typing import Generic, Literal, TypeVar
 
@@ -61,6 +66,21 @@ T = TypeVar("T")
 M = TypeVar("M", QMsg, EstopMsg, StatusMsg)
 
 _ENDPOINT = re.compile(r"^[a-z][a-z0-9-]*/\S+$")
+
+
+_OPEN_LINKS: weakref.WeakSet[Link] = weakref.WeakSet()
+
+
+def _close_open_links() -> None:
+    """Interpreter shutdown: close what the program forgot to (see module doc)."""
+    for link in list(_OPEN_LINKS):
+        with contextlib.suppress(Exception):
+            link.close()
+
+
+_register_before_thread_join = getattr(threading, "_register_atexit", None)
+if _register_before_thread_join is not None:  # private but stable since Python 3.9
+    _register_before_thread_join(_close_open_links)
 
 
 @dataclass
@@ -189,6 +209,7 @@ class Link:
         self._status_seq = 0
         self._owns_session = session is None
         self.session = session if session is not None else zenoh.open(make_zenoh_config(cfg))
+        _OPEN_LINKS.add(self)
         try:
             self._declare(teleop, pose_ext)
         except BaseException:
@@ -445,6 +466,7 @@ class Link:
                 return
             self._closed = True
             entities, self._entities = self._entities, []
+        _OPEN_LINKS.discard(self)
         for entity in reversed(entities):
             # closing must go on whatever fails: the session close undeclares too
             with contextlib.suppress(Exception):

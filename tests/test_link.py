@@ -335,6 +335,18 @@ def test_close_is_idempotent_and_leaves_a_given_session_open(port):
     assert ctx.session.is_closed()
 
 
+def test_forgotten_link_does_not_keep_the_interpreter_alive():
+    """Without the shutdown hook this process never exits (zenoh's callback
+    threads are non-daemon and are joined before atexit runs)."""
+    code = (
+        f"import sys; sys.path.insert(0, {str(ROOT)!r})\n"
+        "from agent.link import Link, LinkConfig\n"
+        f"Link(LinkConfig(listen=['tcp/127.0.0.1:{free_port()}']), 't', 'r1', 'r2')\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], timeout=20, capture_output=True)
+    assert proc.returncode == 0, proc.stderr
+
+
 def test_link_config_validation_and_zenoh_config():
     cfg = LinkConfig(connect=["tcp/10.0.0.2:7447"], lease_ms=1500, gossip_scouting=False)
     zc = make_zenoh_config(cfg)
