@@ -66,6 +66,22 @@ class LeaderOutput:
     target: tuple[float, float] | None
 
 
+def waypoint_progress(
+    p: VfoParams, i: int, x: float, y: float, wps: np.ndarray
+) -> tuple[int, bool]:
+    """Skip waypoints already reached (the last one needs ``goal_tolerance``);
+    returns (current waypoint index, goal reached). Shared with the sim bridge,
+    which judges the leader's goal from ground truth with the same rule."""
+    while True:
+        last = i >= len(wps) - 1
+        tol = p.goal_tolerance if last else p.waypoint_tolerance
+        if np.hypot(wps[i, 0] - x, wps[i, 1] - y) > tol:
+            return i, False
+        if last:
+            return i, True
+        i += 1
+
+
 def vfo_step(
     p: VfoParams, st: LeaderState, pose: np.ndarray, waypoints: np.ndarray, q_in: float
 ) -> LeaderOutput:
@@ -74,17 +90,10 @@ def vfo_step(
     q = float(np.clip(q_in, 0.0, 1.0)) if np.isfinite(q_in) else 0.0
     if st.done or len(wps) == 0 or not np.all(np.isfinite(pose)):
         return LeaderOutput(0.0, 0.0, LeaderState(st.waypoint, st.done or len(wps) == 0), None)
-    i = st.waypoint
     x, y, th = (float(v) for v in pose)
-    # Advance through waypoints already reached (the last one needs goal_tolerance).
-    while True:
-        last = i >= len(wps) - 1
-        tol = p.goal_tolerance if last else p.waypoint_tolerance
-        if np.hypot(wps[i, 0] - x, wps[i, 1] - y) > tol:
-            break
-        if last:
-            return LeaderOutput(0.0, 0.0, LeaderState(i, True), None)
-        i += 1
+    i, done = waypoint_progress(p, st.waypoint, x, y, wps)
+    if done:
+        return LeaderOutput(0.0, 0.0, LeaderState(i, True), None)
     gx, gy = wps[i]
     ex, ey = gx - x, gy - y
     dist = float(np.hypot(ex, ey))

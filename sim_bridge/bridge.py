@@ -1,0 +1,304 @@
+"""The sim bridge: owns the world and the clock, plays every robot's devices.
+
+Each step k it publishes one sense message per robot on
+``sim/<fleet>/<robot>/sense`` (the drivers' wire format, drivers/sim_wire.py):
+the LiDAR scan when one is due, the camera's detection of the predecessor
+(FOV, occlusion, noise; nothing when not visible), exact odometry, and the
+leader's world pose (only the leader may localise). In lockstep it then waits
+until every robot has answered step k on ``.../cmd_vel`` (a timeout counts a
+miss and the missing robot's command is zero: its motors' watchdog), integrates
+exactly and checks the step with the same :class:`~sim_bridge.monitor.Monitor`
+as the in-process backend. It also listens to the robots' q signals so the
+summary reports them.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from agent.keys import FleetKeys
+from agent.leader import vfo_params, waypoint_progress
+from agent.wire import decode_q
+from drivers.sim_wire import CmdVelMsg, SenseMsg, SimKeys, decode_cmd_vel
+from sim_bridge.monitor import Monitor
+from sim_bridge.scenario import LoadedScenario
+from sim_bridge.stepper import WorldStepper
+
+
+def bridge_zenoh_config(listen: str) -> zenoh.Config:
+    """A router on one loopback endpoint, multicast scouting off."""
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps("router"))
+    c.insert_json5("listen/endpoints", json.dumps([listen]))
+    c.insert_json5("scouting/multicast/enabled", "false")
+    return c
+
+
+class Bridge:
+    def __init__(
+        self,
+        ls: LoadedScenario,
+        session: zenoh.Session,
+        telemetry: Any = None,
+        step_timeout: float = 2.0,
+        startup_timeout: float = 60.0,
+    ) -> None:
+        self.ls = ls
+        self.session = session
+        self.telemetry = telemetry
+        self.step_timeout = step_timeout
+        self.startup_timeout = startup_timeout
+        self.stepper = WorldStepper(ls)
+        self.ids = ls.ids
+        self.index = {rid: i for i, rid in enumerate(self.ids)}
+        sc = ls.scenario
+        fleet = ls.configs[0].robot.fleet
+        self.keys = SimKeys(fleet)
+        fcfg = ls.configs[1:]
+        self.monitor = Monitor(
+            ls.world,
+            self.ids,
+            self.stepper.radii,
+            np.array([c.controller.d_col for c in fcfg]),
+            self.stepper.d_con,
+            self.stepper.beta_con,
+            sc.monitor.stall_seconds,
+            sc.monitor.stall_distance,
+        )
+        self.vfo = vfo_params(ls.configs[0])
+        self.waypoints = np.asarray(ls.configs[0].leader.waypoints, dtype=float).reshape(-1, 2)
+        self.wp = 0
+        self.leader_done = False
+        m = len(self.ids)
+        self._cond = threading.Condition()
+        self._cmd: dict[int, CmdVelMsg] = {}
+        self._step = 0
+        self.q_latest = np.zeros(m - 1)
+        self.misses = np.zeros(m, dtype=int)
+        self.malformed = 0
+        self._pubs = [session.declare_publisher(self.keys.sense(r), express=True) for r in self.ids]
+        self._subs = [session.declare_subscriber(self.keys.all_cmd_vel(), self._on_cmd)]
+        fk = FleetKeys(fleet)
+        for j, rid in enumerate(self.ids[1:]):
+            self._subs.append(session.declare_subscriber(fk.q(rid), self._q_handler(j)))
+
+    # -- zenoh callbacks (latch only) ------------------------------------------
+
+    def _on_cmd(self, sample: zenoh.Sample) -> None:
+        try:
+            robot = str(sample.key_expr).split("/")[-2]
+            msg = decode_cmd_vel(sample.payload.to_bytes())
+            i = self.index.get(robot)
+            with self._cond:
+                if msg is None or i is None:
+                    self.malformed += 1
+                    return
+                if msg.step == self._step:
+                    self._cmd[i] = msg
+                    self._cond.notify_all()
+        except Exception:
+            self.malformed += 1
+
+    def _q_handler(self, j: int) -> Callable[[zenoh.Sample], None]:
+        def cb(sample: zenoh.Sample) -> None:
+            try:
+                msg = decode_q(sample.payload.to_bytes())
+                if msg is not None:
+                    self.q_latest[j] = msg.q
+            except Exception:
+                pass
+
+        return cb
+
+    # -- one step ---------------------------------------------------------------
+
+    def _publish(self) -> None:
+        st = self.stepper
+        sen = st.sense()
+        odo = st.odometry()
+        P = st.poses
+        for i, pub in enumerate(self._pubs):
+            det = None
+            if i > 0 and sen.visible[i - 1]:
+                det = (float(sen.rel[i - 1, 0]), float(sen.rel[i - 1, 1]), 1.0)
+            msg = SenseMsg(
+                step=sen.step,
+                sim_time=sen.t,
+                odom=tuple(float(v) for v in odo[i]),
+                leader_pose=tuple(float(v) for v in P[0]) if i == 0 else None,
+                detection=det,
+                scan=sen.scans[i] if sen.new_scan else None,
+            )
+            pub.put(msg.encode())
+        self._last_senses = sen
+
+    def _collect(self, timeout: float, resend: float | None = None) -> dict[int, CmdVelMsg]:
+        deadline = time.monotonic() + timeout
+        next_resend = time.monotonic() + (resend or timeout)
+        with self._cond:
+            while len(self._cmd) < len(self.ids):
+                now = time.monotonic()
+                if now >= deadline:
+                    break
+                if resend is not None and now >= next_resend:
+                    self._cond.release()
+                    try:
+                        self._republish()
+                    finally:
+                        self._cond.acquire()
+                    next_resend = now + resend
+                self._cond.wait(min(deadline, next_resend) - now)
+            got = dict(self._cmd)
+        return got
+
+    def _republish(self) -> None:
+        """Start-up: agents may subscribe late; re-send step 0 unchanged."""
+        st = self.stepper
+        sen = self._last_senses
+        odo = st.odometry()
+        for i, pub in enumerate(self._pubs):
+            det = None
+            if i > 0 and sen.visible[i - 1]:
+                det = (float(sen.rel[i - 1, 0]), float(sen.rel[i - 1, 1]), 1.0)
+            msg = SenseMsg(
+                step=sen.step,
+                sim_time=sen.t,
+                odom=tuple(float(v) for v in odo[i]),
+                leader_pose=tuple(float(v) for v in st.poses[0]) if i == 0 else None,
+                detection=det,
+                scan=sen.scans[i] if sen.new_scan else None,
+            )
+            pub.put(msg.encode())
+
+    def step(self) -> bool:
+        """Advance one step; False when the start-up handshake failed."""
+        st = self.stepper
+        k = st.k
+        with self._cond:
+            self._step = k
+            self._cmd = {}
+        P = st.poses.copy()
+        self._publish()
+        if k == 0:
+            got = self._collect(self.startup_timeout, resend=0.1)
+            if len(got) < len(self.ids):
+                return False
+        else:
+            got = self._collect(self.step_timeout)
+        u = np.zeros(len(self.ids))
+        w = np.zeros(len(self.ids))
+        for i in range(len(self.ids)):
+            if i in got:
+                u[i], w[i] = got[i].u, got[i].omega
+            else:
+                self.misses[i] += 1
+        self.wp, done = waypoint_progress(self.vfo, self.wp, P[0, 0], P[0, 1], self.waypoints)
+        self.leader_done = self.leader_done or done
+        new = st.advance(u, w)
+        diag = {
+            "exit_d": np.zeros(len(self.ids) - 1, bool),
+            "exit_b": np.zeros(len(self.ids) - 1, bool),
+            "q_out": self.q_latest.copy(),
+        }
+        self.monitor.update(st.t, new, diag, self.leader_done)
+        if self.telemetry is not None:
+            self._log(P)
+        return True
+
+    def _log(self, P: np.ndarray) -> None:
+        from sim_bridge.sensors import camera_sector_polygon
+
+        tel = self.telemetry
+        t = self.stepper.t
+        sen = self._last_senses
+        for i, rid in enumerate(self.ids):
+            tel.log_robot_pose(
+                rid,
+                t,
+                float(P[i, 0]),
+                float(P[i, 1]),
+                float(P[i, 2]),
+                float(self.stepper.radii[i]),
+                i == 0,
+            )
+            if i > 0:
+                c = self.ls.configs[i].controller
+                los = P[[i, i - 1], :2] if sen.visible[i - 1] else None
+                tel.log_camera(rid, t, camera_sector_polygon(P[i], c.beta_con, c.d_con), los)
+            if sen.new_scan and len(sen.scans[i]):
+                pts = sen.scans[i]
+                cth, sth = np.cos(sen.scan_poses[i, 2]), np.sin(sen.scan_poses[i, 2])
+                wx = sen.scan_poses[i, 0] + cth * pts[:, 0] - sth * pts[:, 1]
+                wy = sen.scan_poses[i, 1] + sth * pts[:, 0] + cth * pts[:, 1]
+                tel.log_scan(rid, t, np.column_stack([wx, wy]))
+
+    def run(
+        self,
+        progress: Callable[[float, dict[str, Any]], None] | None = None,
+        progress_every: float = 5.0,
+    ) -> dict[str, Any]:
+        sc = self.ls.scenario
+        n = round(sc.duration / sc.dt)
+        t0 = time.perf_counter()
+        handshake_ok = True
+        next_report = progress_every
+        if self.telemetry is not None:
+            g = self.ls.world.as_geometry()
+            self.telemetry.log_world(
+                np.asarray(g.segments).reshape(-1, 2, 2),
+                np.asarray(g.discs).reshape(-1, 3),
+                g.polygons,
+            )
+        for _ in range(n):
+            if not self.step():
+                handshake_ok = False
+                break
+            mon = self.monitor
+            if progress is not None and mon.t >= next_report:
+                next_report += progress_every
+                progress(
+                    mon.t,
+                    {
+                        "waypoint": self.wp,
+                        "leader_done": self.leader_done,
+                        "violations": sum(f.violations for f in mon.followers),
+                        "q_leader": round(float(self.q_latest[0]), 3),
+                        "misses": int(self.misses.sum()),
+                    },
+                )
+            if mon.stalled or (
+                mon.goal_reached and mon.t - mon.goal_time >= sc.monitor.settle_seconds
+            ):
+                break
+        wall = time.perf_counter() - t0
+        return self.monitor.summary(
+            wall,
+            {
+                "scenario": sc.name,
+                "backend": "multiprocess",
+                "robots": self.ids,
+                "q_reading": self.ls.configs[1].controller.q_reading,
+                "obstacle_sign": self.ls.configs[1].controller.obstacle_sign,
+                "dt": sc.dt,
+                "seed": sc.seed,
+                "expect": sc.expect,
+                "realtime_factor": round(self.monitor.t / max(wall, 1e-9), 2),
+                "handshake_ok": handshake_ok,
+                "lockstep_misses": {r: int(m) for r, m in zip(self.ids, self.misses, strict=True)},
+                "bridge_malformed": self.malformed,
+                "final_poses": self.stepper.poses.round(6).tolist(),
+            },
+        )
+
+    def close(self) -> None:
+        for e in self._subs + self._pubs:
+            with contextlib.suppress(Exception):
+                e.undeclare()

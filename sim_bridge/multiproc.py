@@ -1,0 +1,295 @@
+"""The multi-process backend of ``platoon-sim``: a bridge process plus one
+``platoon-agent`` process per robot, each with its own Zenoh session on
+loopback (explicit endpoints, no multicast).
+
+Processes are started with :mod:`subprocess` (never a fork after
+``zenoh.open``), each in its own process group, and none outlives the run:
+a ``finally`` sends SIGTERM, waits, then SIGKILLs, whether the run ended,
+failed or was interrupted. An agent that dies before the bridge finishes is
+reported in ``process_failures`` and fails the run.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from sim_bridge.scenario import LoadedScenario, robot_dict_for
+
+TERM_GRACE_S = 5.0
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def agent_configs(
+    ls: LoadedScenario,
+    out: Path,
+    bridge_ep: str,
+    rrd_dir: Path | None,
+    recording_id: str,
+    viewer_url: str | None,
+) -> list[Path]:
+    """Write each robot's YAML: the scenario's robot config with sim drivers,
+    lockstep at the scenario's step, loopback endpoints and telemetry."""
+    from agent.config import _read_yaml
+
+    base = _read_yaml((ls.path.parent / ls.scenario.robot_config).resolve()) or {}
+    cfg_dir = out / "configs"
+    cfg_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    dt = ls.scenario.dt
+    for i, rid in enumerate(ls.ids):
+        data = robot_dict_for(base, ls.scenario, i)
+        sim = {"type": "sim"}
+        data["drivers"] = (
+            {"motor": sim, "pose": sim} if i == 0 else {"motor": sim, "lidar": sim, "camera": sim}
+        )
+        data["loop"] = {**data.get("loop", {}), "rate_hz": 1.0 / dt, "lockstep": True}
+        data["safety"] = {
+            **data.get("safety", {}),
+            # the sim camera reports every step: one missed step is "not seen",
+            # exactly as the in-process backend treats it
+            "detection_timeout": 0.5 * dt,
+        }
+        data["link"] = {
+            "mode": "peer",
+            "listen": [f"tcp/127.0.0.1:{free_port()}"],
+            "connect": [bridge_ep],
+            "multicast_scouting": False,
+        }
+        tel: dict[str, Any] = {"recording_id": recording_id}
+        if viewer_url:
+            tel.update(sink="grpc", url=viewer_url)
+        elif rrd_dir is not None:
+            tel.update(sink="file", path=str(rrd_dir / f"{rid}.rrd"))
+        else:
+            tel.update(enabled=False)
+        data["telemetry"] = tel
+        p = cfg_dir / f"{rid}.yaml"
+        p.write_text(yaml.safe_dump(data, sort_keys=False))
+        paths.append(p)
+    return paths
+
+
+def _terminate(procs: dict[str, subprocess.Popen]) -> dict[str, int | None]:
+    for p in procs.values():
+        if p.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(p.pid, signal.SIGTERM)
+    deadline = time.monotonic() + TERM_GRACE_S
+    codes: dict[str, int | None] = {}
+    for name, p in procs.items():
+        try:
+            codes[name] = p.wait(max(0.05, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(p.pid, signal.SIGKILL)
+            codes[name] = p.wait()
+    return codes
+
+
+def run_multiprocess(args: Any, ls: LoadedScenario, out: Path) -> dict[str, Any]:
+    out.mkdir(parents=True, exist_ok=True)
+    bridge_ep = f"tcp/127.0.0.1:{free_port()}"
+    recording_id = str(uuid.uuid4())
+    rrd_dir = None if getattr(args, "no_record", False) else out / "rrd"
+    if rrd_dir is not None:
+        rrd_dir.mkdir(parents=True, exist_ok=True)
+    viewer_url = None
+    if getattr(args, "viewer", False):
+        from sim_bridge.viewer import ensure_viewer
+
+        viewer_url = ensure_viewer()
+    paths = agent_configs(ls, out, bridge_ep, rrd_dir, recording_id, viewer_url)
+    stats_dir = out / "stats"
+    stats_dir.mkdir(exist_ok=True)
+    logs = out / "logs"
+    logs.mkdir(exist_ok=True)
+    py = sys.executable
+    bridge_cmd = [
+        py,
+        "-m",
+        "sim_bridge.bridge_cli",
+        "--scenario",
+        str(ls.path),
+        "--listen",
+        bridge_ep,
+        "--summary",
+        str(out / "bridge_summary.json"),
+        "--recording-id",
+        recording_id,
+        "--duration",
+        str(ls.scenario.duration),
+        "--seed",
+        str(ls.scenario.seed),
+    ]
+    for o in getattr(args, "overrides", []):
+        bridge_cmd += ["--set", o]
+    if rrd_dir is not None and not viewer_url:
+        bridge_cmd += ["--rrd", str(rrd_dir / "bridge.rrd")]
+    if viewer_url:
+        bridge_cmd += ["--viewer-url", viewer_url]
+    if getattr(args, "quiet", False):
+        bridge_cmd.append("--quiet")
+    procs: dict[str, subprocess.Popen] = {}
+    failures: list[dict[str, Any]] = []
+    t0 = time.perf_counter()
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    files = contextlib.ExitStack()
+
+    def log(name: str) -> Any:
+        return files.enter_context(open(logs / name, "w"))
+
+    try:
+        procs["bridge"] = subprocess.Popen(
+            bridge_cmd,
+            stdout=subprocess.PIPE,
+            stderr=log("bridge.err"),
+            text=True,
+            start_new_session=True,
+            env=env,
+        )
+        for rid, p in zip(ls.ids, paths, strict=True):
+            procs[rid] = subprocess.Popen(
+                [
+                    py,
+                    "-m",
+                    "agent.cli",
+                    "--config",
+                    str(p),
+                    "--stats-out",
+                    str(stats_dir / f"{rid}.json"),
+                ],
+                stdout=log(f"{rid}.out"),
+                stderr=log(f"{rid}.err"),
+                start_new_session=True,
+                env=env,
+            )
+
+        def relay() -> None:
+            assert procs["bridge"].stdout is not None
+            for line in procs["bridge"].stdout:
+                print(line.rstrip(), flush=True)
+
+        th = threading.Thread(target=relay, daemon=True)
+        th.start()
+        while procs["bridge"].poll() is None:
+            for rid in ls.ids:
+                code = procs[rid].poll()
+                if code is not None and not any(f["process"] == rid for f in failures):
+                    failures.append(
+                        {
+                            "process": rid,
+                            "exit_code": code,
+                            "stderr_tail": _tail(logs / f"{rid}.err"),
+                        }
+                    )
+                    print(
+                        f"[platoon-sim] agent {rid} died (exit {code}); stopping the run",
+                        flush=True,
+                    )
+            if failures:
+                break
+            time.sleep(0.1)
+        th.join(timeout=2.0)
+    finally:
+        codes = _terminate(procs)
+        files.close()
+    bridge_code = codes.get("bridge")
+    summary_path = out / "bridge_summary.json"
+    if summary_path.exists() and not failures:
+        summary = json.loads(summary_path.read_text())
+    else:
+        summary = _failed_summary(ls, failures)
+        if bridge_code not in (0, None) and not failures:
+            failures.append(
+                {
+                    "process": "bridge",
+                    "exit_code": bridge_code,
+                    "stderr_tail": _tail(logs / "bridge.err"),
+                }
+            )
+    for rid, code in codes.items():
+        if (
+            rid != "bridge"
+            and code not in (0, None, -signal.SIGTERM)
+            and not any(f["process"] == rid for f in failures)
+        ):
+            failures.append(
+                {"process": rid, "exit_code": code, "stderr_tail": _tail(logs / f"{rid}.err")}
+            )
+    _merge_stats(summary, stats_dir, ls)
+    summary["process_failures"] = failures
+    summary["exit_codes"] = codes
+    summary["wall_time_total"] = round(time.perf_counter() - t0, 3)
+    if rrd_dir is not None:
+        summary["recordings"] = sorted(str(p) for p in rrd_dir.glob("*.rrd"))
+        summary["recording_id"] = recording_id
+    if failures:
+        summary["fleet"]["passed"] = False
+    return summary
+
+
+def _tail(path: Path, n: int = 5) -> str:
+    try:
+        return "\n".join(path.read_text().splitlines()[-n:])
+    except OSError:
+        return ""
+
+
+def _failed_summary(ls: LoadedScenario, failures: list[dict[str, Any]]) -> dict[str, Any]:
+    return {
+        "fleet": {
+            "collisions": None,
+            "visibility_breaks": None,
+            "constraint_violations": None,
+            "envelope_exits": None,
+            "reached_goal": False,
+            "goal_time": None,
+            "stall": False,
+            "sim_time": None,
+            "wall_time": None,
+            "passed": False,
+            "hard_constraints_ok": None,
+        },
+        "followers": [],
+        "events": [],
+        "scenario": ls.scenario.name,
+        "backend": "multiprocess",
+        "robots": ls.ids,
+    }
+
+
+def _merge_stats(summary: dict[str, Any], stats_dir: Path, ls: LoadedScenario) -> None:
+    """Envelope exits are counted by the agents (the bridge never sees their bounds)."""
+    agents = {}
+    for rid in ls.ids:
+        p = stats_dir / f"{rid}.json"
+        with contextlib.suppress(OSError, ValueError):
+            agents[rid] = json.loads(p.read_text())
+    summary["agents"] = agents
+    total = 0
+    for f in summary.get("followers", []):
+        st = agents.get(f["id"])
+        if st:
+            f["envelope_exits_d"] = st["envelope_exits_d"]
+            f["envelope_exits_beta"] = st["envelope_exits_beta"]
+            total += st["envelope_exits_d"] + st["envelope_exits_beta"]
+    if summary.get("followers"):
+        summary["fleet"]["envelope_exits"] = total
