@@ -327,7 +327,8 @@ class OdriveMotorBoard(MotorBoard):
             assert ax.pos is not None
             if ax.pos_used is None or abs(ax.pos - ax.pos_used) > jump:
                 if ax.pos_used is not None:
-                    log.warning("%s encoder jumped %.1f turns; re-basing", ax.name, ax.pos)
+                    jumped = ax.pos - ax.pos_used
+                    log.warning("%s encoder jumped %.1f turns; re-basing", ax.name, jumped)
                 ax.pos_used = ax.pos
             moved.append(ax.sign * (ax.pos - ax.pos_used) * circ)
             ax.pos_used = ax.pos

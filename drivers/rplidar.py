@@ -7,7 +7,10 @@ which needs a power cycle or RESET), start the motor (A1: DTR low; A2:
 SET_MOTOR_PWM), then SCAN. An I/O thread parses nodes, groups them into
 rotations and publishes each full rotation as a :class:`Scan` in the robot's
 body frame. If the stream stalls (USB glitch, lidar reset) the thread restarts
-the scan with the same STOP/flush/SCAN sequence.
+the scan with the same STOP/flush/SCAN sequence; if the port itself fails (USB
+unplugged) it closes it and retries opening it every ``reopen_period_s`` (a udev
+symlink such as /dev/rplidar then finds the device again). ``error`` says why
+no new scans arrive; ``latest()`` keeps the last scan, whose stamp shows its age.
 
 Frames: the lidar reports clockwise angles; the body frame is counter-clockwise,
 so a node at lidar angle ``a`` (deg) and range ``d`` is at
@@ -57,6 +60,7 @@ class RplidarConfig:
     motor_spinup_s: float = 0.5  # SDK waits 500 ms after starting the motor
     response_timeout_s: float = 1.0  # for INFO / HEALTH / SCAN descriptors
     stall_timeout_s: float = 2.0  # no node for this long -> restart the scan
+    reopen_period_s: float = 1.0  # after a port error (USB unplugged), retry this often
 
     def validate(self) -> None:
         if not self.port:
@@ -79,7 +83,7 @@ class RplidarConfig:
         for name in ("stop_settle_s", "motor_spinup_s"):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"{name}: must be >= 0")
-        for name in ("response_timeout_s", "stall_timeout_s"):
+        for name in ("response_timeout_s", "stall_timeout_s", "reopen_period_s"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name}: must be > 0")
 
@@ -244,24 +248,32 @@ class RplidarSensor(RangeSensor):
 
     # ---------------------------------------------------------------- I/O thread
     def _run(self) -> None:
-        assert self._ser is not None
         assembler = proto.RotationAssembler()
         last_node = time.monotonic()
         while not self._stop_evt.is_set():
+            ser = self._ser
+            if ser is None:  # lost the port: wait, reopen (a udev symlink may point anew)
+                if self._stop_evt.wait(self.cfg.reopen_period_s):
+                    return
+                self._reopen()
+                assembler.reset()
+                last_node = time.monotonic()
+                continue
             try:
-                data = self._ser.read(max(1, self._ser.in_waiting))
+                data = ser.read(max(1, ser.in_waiting))
             except (serial.SerialException, OSError) as e:
                 if self._stop_evt.is_set():
                     return
                 self.error = f"read failed: {e}"
-                log.error("RPLIDAR on %s: %s", self.cfg.port, self.error)
-                self._stop_evt.wait(0.5)
+                log.error("RPLIDAR on %s: %s; will reopen", self.cfg.port, self.error)
+                self._drop_port()
                 continue
             now = time.monotonic()
             nodes = self.parser.feed(data) if data else []
             if nodes:
                 last_node = now
             for rotation in assembler.push_many(nodes):
+                # Stamped as the rotation completes; its first node is ~1/rate older.
                 scan = Scan(stamp=self._clock(), points=nodes_to_points(rotation, self.cfg))
                 with self._lock:
                     self._latest = scan
@@ -282,6 +294,35 @@ class RplidarSensor(RangeSensor):
         except (RplidarError, ValueError, serial.SerialException, OSError) as e:
             self.error = f"scan restart failed: {e}"
             log.error("RPLIDAR on %s: %s", self.cfg.port, self.error)
+
+    def _drop_port(self) -> None:
+        ser, self._ser = self._ser, None
+        if ser is not None:
+            try:
+                ser.close()
+            except (serial.SerialException, OSError) as e:
+                log.debug("RPLIDAR close after error: %s", e)
+
+    def _reopen(self) -> None:
+        cfg = self.cfg
+        try:
+            self._ser = serial.Serial(cfg.port, cfg.baud, timeout=0.05, write_timeout=1.0)
+            self._stop_and_flush()
+            self.health = self._get_health()
+            if self.health.status == proto.HEALTH_ERROR:
+                raise RplidarHealthError(
+                    f"health ERROR (error code 0x{self.health.error_code:04X}) after reopen"
+                )
+            self._motor(True)
+            self._start_scan()
+        except (RplidarError, ValueError, serial.SerialException, OSError) as e:
+            self.error = f"reopen failed: {e}"
+            log.debug("RPLIDAR on %s: %s", cfg.port, self.error)
+            self._drop_port()
+            return
+        self.restarts += 1
+        self.error = ""
+        log.warning("RPLIDAR on %s: port reopened, scanning again", cfg.port)
 
     # ---------------------------------------------------------------- interface
     def latest(self) -> Scan | None:

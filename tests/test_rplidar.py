@@ -351,6 +351,28 @@ def test_stalled_stream_is_restarted(fakes):
     assert f.commands().count(proto.CMD_SCAN) >= 2
 
 
+def test_unplugged_lidar_is_reopened_through_its_symlink(fakes, tmp_path):
+    link = tmp_path / "rplidar"  # like a udev rule's /dev/rplidar
+    first = fakes()
+    link.symlink_to(first.port)
+    s = RplidarSensor(make_cfg(first, port=str(link), reopen_period_s=0.1))
+    fakes.sensors.append(s)
+    s.start()
+    wait_scans(s, 2)
+    first.close()  # unplugged: reads fail with EIO
+    wait_for_error = time.monotonic() + 2.0
+    while not s.error and time.monotonic() < wait_for_error:
+        time.sleep(0.01)
+    assert "failed" in s.error
+    stale = s.scans_completed
+    second = fakes()  # plugged back in, new tty name
+    link.unlink()
+    link.symlink_to(second.port)
+    wait_scans(s, stale + 2)
+    assert s.error == "" and s.restarts >= 1
+    assert proto.CMD_SCAN in second.commands()
+
+
 def test_config_validation():
     RplidarConfig().validate()
     for kw, field in [
