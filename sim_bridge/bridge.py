@@ -202,13 +202,13 @@ class Bridge:
                 self.misses[i] += 1
         self.wp, done = waypoint_progress(self.vfo, self.wp, P[0, 0], P[0, 1], self.waypoints)
         self.leader_done = self.leader_done or done
-        new = st.advance(u, w)
         diag = {
             "exit_d": np.zeros(len(self.ids) - 1, bool),
             "exit_b": np.zeros(len(self.ids) - 1, bool),
             "q_out": self.q_latest.copy(),
         }
-        self.monitor.update(st.t, new, diag, self.leader_done)
+        self.monitor.update(st.t, P, diag, self.leader_done, los=self._last_senses.los_clearance)
+        st.advance(u, w)
         if self.telemetry is not None:
             self._log(P)
         return True

@@ -24,6 +24,7 @@ from agent.apc import ApcInput, ApcParams, ApcState, apc_step
 from agent.guard import clamp_command
 from agent.leader import LeaderState, vfo_params, vfo_step
 from agent.perception import compensate_motion, obstacle_distances, pad_scans, range_bearing
+from sim_bridge.faults import active
 from sim_bridge.monitor import Monitor
 from sim_bridge.scenario import LoadedScenario
 from sim_bridge.stepper import WorldStepper
@@ -150,14 +151,17 @@ class BatchSim:
         d, beta = range_bearing(sen.rel)
         d_l, d_r, d_wl, d_wr = obstacle_distances(pts, sen.rel, self.mask_r)
         # Lost predecessor: stop translating, send q = 0 (docs/safety.md).
-        d = np.where(sen.visible, d, np.nan)
+        faults = self.ls.scenario.faults
+        blind = active(faults, "camera_blind", self.ls.ids, t)[1:] if faults else None
+        visible = sen.visible & ~blind if blind is not None else sen.visible
+        d = np.where(visible, d, np.nan)
         q_in = np.append(self.q_prev[1:], 1.0)
         out = apc_step(
             self.params, self.state, ApcInput(d, beta, d_l, d_r, d_wl, d_wr, q_in), self.dt
         )
-        for j in np.flatnonzero(~sen.visible & ~self.lost):
+        for j in np.flatnonzero(~visible & ~self.lost):
             self.monitor.event(t, self.ls.ids[j + 1], "lost_predecessor", "predecessor not seen")
-        self.lost = ~sen.visible
+        self.lost = ~visible
         self.state = out.state
         lead = vfo_step(self.vfo, self.leader, P[0], self.waypoints, float(self.q_prev[0]))
         self.leader = lead.state
@@ -165,10 +169,13 @@ class BatchSim:
         w = np.concatenate([[lead.w], out.w])
         u, w = clamp_command(u, w, self.u_max, self.w_max)
         self.q_prev = out.q_out
-        new = self.world.advance(u, w)
+        self.monitor.update(t, P, out.diag, self.leader.done, los=sen.los_clearance)
+        if faults:
+            stuck = active(faults, "motor_stuck", self.ls.ids, t)
+            u, w = np.where(stuck, 0.0, u), np.where(stuck, 0.0, w)
+        self.world.advance(u, w)
         if self.world.k % self.trace.every == 0:
             self.trace.add(t, P, out.diag, float(u[0]), float(q_in[0] if self.m > 1 else 1.0))
-        self.monitor.update(t + self.dt, new, out.diag, self.leader.done)
         return out.diag
 
     def run(

@@ -74,9 +74,15 @@ class Monitor:
             self.events.append({"t": round(t, 3), "robot": robot, "kind": kind, "text": text})
 
     def update(
-        self, t: float, poses: np.ndarray, diag: dict[str, np.ndarray] | None, leader_done: bool
+        self,
+        t: float,
+        poses: np.ndarray,
+        diag: dict[str, np.ndarray] | None,
+        leader_done: bool,
+        los: np.ndarray | None = None,
     ) -> None:
-        """Check one step. ``poses`` (M,3) true; ``diag`` the controller's (M-1,)."""
+        """Check one step. ``poses`` (M,3) true; ``diag`` the controller's (M-1,)
+        at these poses; ``los`` the LOS clearances if the caller has them."""
         self.t = t
         self.steps += 1
         p = poses[:, :2]
@@ -85,7 +91,7 @@ class Monitor:
         d = np.hypot(rel[:, 0], rel[:, 1])
         beta = np.arctan2(rel[:, 1], rel[:, 0]) - poses[1:, 2]
         beta = np.abs(np.arctan2(np.sin(beta), np.cos(beta)))
-        los = self.world.segment_clearance(p[1:], p[:-1])
+        los = self.world.segment_clearance(p[1:], p[:-1]) if los is None else los
         # Robot-robot collisions (all pairs: eq. 16 is only for neighbours).
         diff = p[:, None, :] - p[None, :, :]
         dist = np.hypot(diff[..., 0], diff[..., 1])

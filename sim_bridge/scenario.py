@@ -19,6 +19,7 @@ import yaml
 
 from agent.config import RobotConfig, _read_yaml, robot_config_from_dict, set_path
 from agent.schema import ConfigError, load_dataclass, require
+from sim_bridge.faults import FaultSpec
 from sim_bridge.sensors import CameraConfig, LidarConfig
 from sim_bridge.world import World, WorldConfig
 
@@ -76,7 +77,7 @@ class Scenario:
     monitor: MonitorConfig = field(default_factory=MonitorConfig)
     expect: Literal["pass", "stall"] = "pass"
     """``stall``: a shipped known-limitation course (documented in docs)."""
-    faults: list[dict[str, Any]] = field(default_factory=list)
+    faults: list[FaultSpec] = field(default_factory=list)
 
     def validate(self) -> None:
         require(self.duration > 0, "duration", self.duration, "must be > 0")
@@ -84,6 +85,8 @@ class Scenario:
         require(len(self.robots) >= 2, "robots", len(self.robots), "a platoon needs >= 2 robots")
         ids = [r.id for r in self.robots]
         require(len(set(ids)) == len(ids), "robots", ids, "robot ids must be unique")
+        for i, f in enumerate(self.faults):
+            require(f.robot in ids, f"faults[{i}].robot", f.robot, "no such robot")
 
 
 @dataclass

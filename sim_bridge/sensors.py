@@ -139,6 +139,7 @@ def simulate_detection(
     rng: np.random.Generator,
     robot_discs: np.ndarray | None = None,
     ignore: np.ndarray | None = None,
+    los_clearance: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Camera detections: ``(rel (M, 2), visible (M,))``.
 
@@ -170,7 +171,9 @@ def simulate_detection(
     bearing = np.arctan2(by, bx)  # eq. (3), already wrapped to (-pi, pi]
 
     visible = (np.abs(bearing) < beta) & (dist < dcon)
-    visible &= world.segment_clearance(fol[:, :2], pre[:, :2]) > 0
+    if los_clearance is None:  # the caller may have it already (the monitor needs it too)
+        los_clearance = world.segment_clearance(fol[:, :2], pre[:, :2])
+    visible &= np.asarray(los_clearance) > 0
     if cfg.robots_occlude:
         visible &= ~_robots_block(fol[:, :2], pre[:, :2], robot_discs, ignore)
 

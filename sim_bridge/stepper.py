@@ -32,6 +32,8 @@ class Senses:
     rel: np.ndarray
     """(M-1, 2) predecessor in each follower's body frame; NaN rows when not visible."""
     visible: np.ndarray
+    los_clearance: np.ndarray
+    """(M-1,) true clearance of each follower's line of sight (for the monitor too)."""
 
 
 class WorldStepper:
@@ -64,11 +66,19 @@ class WorldStepper:
         if new_scan:
             self.scans = simulate_scan(self.world, P, self.radii, sc.lidar, self.rng)
             self.scan_poses = P.copy()
+        los = self.world.segment_clearance(P[1:, :2], P[:-1, :2])
         rel, visible = simulate_detection(
-            self.world, P[1:], P[:-1], self.beta_con, self.d_con, sc.camera, self.rng
+            self.world,
+            P[1:],
+            P[:-1],
+            self.beta_con,
+            self.d_con,
+            sc.camera,
+            self.rng,
+            los_clearance=los,
         )
         assert self.scans is not None
-        return Senses(self.k, self.t, new_scan, self.scans, self.scan_poses, rel, visible)
+        return Senses(self.k, self.t, new_scan, self.scans, self.scan_poses, rel, visible, los)
 
     def odometry(self) -> np.ndarray:
         """(M, 5) x, y, theta, u, omega in each robot's start frame (exact)."""

@@ -1,13 +1,14 @@
 name: narrow_gap
 description: >
-  Known limitation: a 0.8 m gap between two discs, narrower than 2 (r + delta)
-  = 1.4 m, where the obstacle terms never switch off. The printed law
-  deadlocks here (control-law.md); kept to show what the runtime does.
+  A 0.8 m gap between two discs, narrower than 2 (r + delta) = 1.4 m, where
+  the obstacle terms never switch off. The printed and "excess" q readings
+  deadlock here (control-law.md, docs/results.md); the default "guarded"
+  reading passes. Run it with --set controller.q_reading=printed to see the
+  stall detected and reported.
 robot_config: ../study_a.yaml
 duration: 150
 dt: 0.01
 seed: 6
-expect: stall
 monitor:
   stall_seconds: 30
 world:
