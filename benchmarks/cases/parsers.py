@@ -1,0 +1,175 @@
+"""Serial protocol parsing throughput: ARCOS SIPs and RPLIDAR scan nodes.
+
+Streams are built with the drivers' own encoders (``arcos_packets.frame``,
+``rplidar_protocol.encode_node``), so the bytes are the real protocol's. Each
+sample parses the whole stream with a fresh parser, fed the way the drivers'
+I/O threads feed it (``ser.read(in_waiting)`` chunks).
+
+Two ratios per parser: against the device's real rate (SIPs arrive at 10 Hz;
+an RPLIDAR A1 delivers about 8000 samples/s at most), which says how much of a
+core the parser needs, and against a plain ``struct`` decode of the same bytes
+measured in the same run (the floor any Python parser pays), which says how
+much the validation and resync logic cost.
+"""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+
+from benchmarks.cases.common import Baseline, Ctx, Result, make_result, paired
+from drivers import arcos_packets as ap
+from drivers import rplidar_protocol as rp
+
+SIP_RATE_HZ = 10.0
+RPLIDAR_A1_SAMPLES_PER_S = 8000.0
+
+
+def sip_stream(count: int) -> list[bytes]:
+    """``count`` framed standard SIPs with 4 sonar readings and 7 trailing bytes."""
+    frames = []
+    for i in range(count):
+        data = bytes([ap.SIP_MOVING if i % 3 else ap.SIP_STOPPED])
+        data += struct.pack("<HHh", (1000 + 7 * i) & 0x7FFF, (2000 + 3 * i) & 0x7FFF, i % 4096)
+        data += struct.pack("<hh", 300 - i % 50, 310 - i % 40)
+        data += struct.pack("<B", 125)
+        data += struct.pack("<HhH", 0, 0, 0x0001)
+        data += struct.pack("<BB", 0, 4)
+        for s in range(4):
+            data += struct.pack("<BH", (i + s) % 16, 500 + 10 * s + i % 100)
+        data += bytes([0, 0, 0, 0, 0, 125, 0])
+        frames.append(ap.frame(data))
+    return frames
+
+
+def sip(ctx: Ctx) -> list[Result]:
+    """Receiver + parse_sip per packet; no target in the brief (headroom is stated)."""
+    count = 200
+    frames = sip_stream(count)
+    datas = [ap.parse_frame(f) for f in frames]
+    stream = b"".join(frames)
+    chunks32 = [stream[i : i + 32] for i in range(0, len(stream), 32)]
+    head = ap._SIP_HEAD  # the struct the parser itself uses: the plain-decode floor
+
+    def one_per_read() -> int:
+        rx = ap.PacketReceiver()
+        n = 0
+        for i, f in enumerate(frames):
+            for data in rx.feed(f, now=i * 0.1):
+                ap.parse_sip(data)
+                n += 1
+        return n
+
+    def chunked() -> int:
+        rx = ap.PacketReceiver()
+        n = 0
+        for i, c in enumerate(chunks32):
+            for data in rx.feed(c, now=i * 0.003):
+                ap.parse_sip(data)
+                n += 1
+        return n
+
+    def plain() -> None:
+        for d in datas:
+            head.unpack_from(d)
+
+    assert one_per_read() == count and chunked() == count
+    samples = ctx.pick(60, 10)
+    f_ns, b_ns = paired(one_per_read, plain, samples=samples, warmup=3)
+    c_ns, _ = paired(chunked, lambda: None, samples=samples, warmup=3)
+    per_pkt_us = f_ns / count / 1e3
+    pps = 1e6 / float(np.median(per_pkt_us))
+    pps_chunked = count / (float(np.median(c_ns)) / 1e9)
+    return [
+        make_result(
+            name="sip.parse",
+            title="ARCOS: PacketReceiver.feed + parse_sip, one SIP per read",
+            unit="us/packet",
+            samples=per_pkt_us,
+            baseline=Baseline(
+                "struct_unpack_sip_head",
+                "struct.unpack_from of the SIP's fixed header (no framing, no checksum)",
+                float(np.median(b_ns)) / count / 1e3,
+                "us/packet",
+            ),
+            ratio_meaning="parse time per packet over a bare struct unpack of its header",
+            extra={
+                "packets_per_s": pps,
+                "device_rate_hz": SIP_RATE_HZ,
+                "device_ratio": pps / SIP_RATE_HZ,
+                "core_share_at_device_rate": SIP_RATE_HZ / pps,
+                "packets_per_s_32B_chunks": pps_chunked,
+                "sip_bytes": len(frames[0]),
+                "headline": f"{pps:,.0f} packets/s = {pps / SIP_RATE_HZ:,.0f}x the 10 Hz SIP rate",
+            },
+        )
+    ]
+
+
+def node_stream(rotations: int, per_rotation: int = 360) -> bytes:
+    out = bytearray()
+    for r in range(rotations):
+        for k in range(per_rotation):
+            angle = (k + 0.37 * r) * 360.0 / per_rotation % 360.0
+            dist = 0.0 if k % 17 == 0 else 500.0 + 3000.0 * abs(np.sin(k / 40.0))
+            out += rp.encode_node(k == 0, 15 + k % 40, angle, dist)
+    return bytes(out)
+
+
+def rplidar(ctx: Ctx) -> list[Result]:
+    """ScanNodeParser.feed throughput in nodes/s (plus the rotation assembler)."""
+    rotations, per_rot = 5, 360
+    stream = node_stream(rotations, per_rot)
+    total = rotations * per_rot
+    chunk = 250  # 50 nodes: ~6 ms of A1 output at 8 kS/s, a typical in_waiting
+    chunks = [stream[i : i + chunk] for i in range(0, len(stream), chunk)]
+
+    def parse() -> int:
+        p = rp.ScanNodeParser()
+        return sum(len(p.feed(c)) for c in chunks)
+
+    def parse_assemble() -> int:
+        p = rp.ScanNodeParser()
+        a = rp.RotationAssembler()
+        n = 0
+        for c in chunks:
+            n += len(a.push_many(p.feed(c)))
+        return n
+
+    def plain() -> None:
+        list(struct.iter_unpack("<BHH", stream))
+
+    assert parse() == total
+    samples = ctx.pick(60, 10)
+    f_ns, b_ns = paired(parse, plain, samples=samples, warmup=3)
+    a_ns, _ = paired(parse_assemble, lambda: None, samples=samples, warmup=3)
+    per_node_us = f_ns / total / 1e3
+    nps = 1e6 / float(np.median(per_node_us))
+    nps_asm = total / (float(np.median(a_ns)) / 1e9)
+    return [
+        make_result(
+            name="rplidar.parse",
+            title="RPLIDAR: ScanNodeParser.feed, 250-byte reads",
+            unit="us/node",
+            samples=per_node_us,
+            baseline=Baseline(
+                "struct_iter_unpack_nodes",
+                "list(struct.iter_unpack('<BHH', stream)) over the same bytes (no checks)",
+                float(np.median(b_ns)) / total / 1e3,
+                "us/node",
+            ),
+            ratio_meaning="parse time per node over a bare struct decode of the node",
+            extra={
+                "nodes_per_s": nps,
+                "device_rate_per_s": RPLIDAR_A1_SAMPLES_PER_S,
+                "device_ratio": nps / RPLIDAR_A1_SAMPLES_PER_S,
+                "core_share_at_device_rate": RPLIDAR_A1_SAMPLES_PER_S / nps,
+                "nodes_per_s_with_rotation_assembler": nps_asm,
+                "device_ratio_with_rotation_assembler": nps_asm / RPLIDAR_A1_SAMPLES_PER_S,
+                "headline": (
+                    f"{nps:,.0f} nodes/s = {nps / RPLIDAR_A1_SAMPLES_PER_S:.0f}x an A1's 8 kS/s"
+                ),
+            },
+        )
+    ]

@@ -1,0 +1,398 @@
+"""The in-process batch simulator (``sim_bridge.inprocess.BatchSim``).
+
+Two questions: how fast does Study A's course run at a 100 Hz step (target
+>= 50x real time), and how does the cost grow with the fleet (target: close to
+linear in N)? Growth is measured on synthetic scenarios written to a temporary
+directory: an obstacle-free straight column of N robots 1 m apart (the shipped
+robot config, d_des = 1 m, so every follower starts on its set point), loaded
+through the ordinary :func:`sim_bridge.scenario.load_scenario`.
+
+Step times are taken around ``BatchSim.step()`` itself; scenario loading is not
+timed. A LiDAR scan is simulated every ``lidar_every`` steps (10 at 10 Hz and
+100 Hz), so windows of whole multiples of 10 steps are timed and the expensive
+scan steps are counted at their true share.
+
+The breakdown runs a further window of steps with the functions ``BatchSim.step``
+calls wrapped in timers (see :class:`_Instrument`), so "where the time goes" is
+measured on the code as it is; the remainder is the glue in ``step`` itself.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib
+import math
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from benchmarks.cases.common import (
+    ROOT,
+    Baseline,
+    Ctx,
+    Result,
+    Target,
+    make_result,
+    numpy_add_baseline,
+)
+from sim_bridge.inprocess import BatchSim
+from sim_bridge.scenario import load_scenario
+
+STUDY_A = ROOT / "configs" / "scenarios" / "study_a.yaml"
+ROBOT_CONFIG = ROOT / "configs" / "study_a.yaml"
+
+
+def column_scenario(n: int, directory: Path, spacing: float = 1.0) -> Path:
+    """Write an obstacle-free straight column of ``n`` robots ``spacing`` m apart."""
+    data = {
+        "name": f"column_{n}",
+        "description": f"benchmark: {n} robots in a straight column, no obstacles",
+        "robot_config": str(ROBOT_CONFIG),
+        "duration": 60.0,
+        "dt": 0.01,
+        "seed": 1,
+        "world": {},
+        "robots": [{"id": f"r{i}", "pose": [-spacing * i, 0.0, 0.0]} for i in range(n)],
+        "leader": {"waypoints": [[spacing * n + 50.0, 0.0]]},
+    }
+    path = directory / f"column_{n}.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def _run_steps(
+    sim: BatchSim, steps: int, base: Callable[[], Any], inner_base: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-step ns of ``sim.step()`` and of the baseline, interleaved."""
+    ns = time.perf_counter_ns
+    out_s = np.empty(steps)
+    out_b = np.empty(steps)
+    rb = range(inner_base)
+    for i in range(steps):
+        t0 = ns()
+        for _ in rb:
+            base()
+        t1 = ns()
+        sim.step()
+        t2 = ns()
+        out_b[i] = (t1 - t0) / inner_base
+        out_s[i] = t2 - t1
+    return out_s, out_b
+
+
+def _cadence(sim: BatchSim) -> tuple[int, int]:
+    """(step counter, steps per LiDAR scan), wherever this version of BatchSim keeps them."""
+    for owner in (sim.world, sim):
+        if hasattr(owner, "k") and hasattr(owner, "lidar_every"):
+            return int(owner.k), int(owner.lidar_every)
+    return 0, 1
+
+
+STAGES: list[tuple[str, str, str, str]] = [
+    # (key, module, attribute, what it is); "Class.method" patches the class.
+    ("sense", "sim_bridge.stepper", "WorldStepper.sense", "sensors: WorldStepper.sense"),
+    ("pad_scans", "sim_bridge.inprocess", "pad_scans", "perception: pad_scans"),
+    (
+        "compensate_motion",
+        "sim_bridge.inprocess",
+        "compensate_motion",
+        "perception: compensate_motion",
+    ),
+    ("range_bearing", "sim_bridge.inprocess", "range_bearing", "perception: range_bearing"),
+    (
+        "obstacle_distances",
+        "sim_bridge.inprocess",
+        "obstacle_distances",
+        "perception: obstacle_distances",
+    ),
+    ("apc_step", "sim_bridge.inprocess", "apc_step", "control: apc_step (all followers)"),
+    ("vfo_step", "sim_bridge.inprocess", "vfo_step", "leader: vfo_step"),
+    ("clamp_command", "sim_bridge.inprocess", "clamp_command", "guard: clamp_command"),
+    ("advance", "sim_bridge.stepper", "WorldStepper.advance", "world: WorldStepper.advance"),
+    ("monitor_update", "sim_bridge.monitor", "Monitor.update", "monitor: Monitor.update"),
+    ("trace_add", "sim_bridge.inprocess", "Trace.add", "trace: Trace.add"),
+]
+"""The stages of one BatchSim step, timed by wrapping the names BatchSim calls."""
+
+NESTED: list[tuple[str, str, str, str]] = [
+    ("simulate_scan", "sim_bridge.stepper", "simulate_scan", "of sense: simulate_scan (LiDAR)"),
+    (
+        "simulate_detection",
+        "sim_bridge.stepper",
+        "simulate_detection",
+        "of sense: simulate_detection (camera)",
+    ),
+    ("world_raycast", "sim_bridge.world", "World.raycast", "of simulate_scan: World.raycast"),
+    (
+        "world_segment_clearance",
+        "sim_bridge.world",
+        "World.segment_clearance",
+        "of sense + monitor: World.segment_clearance (LOS)",
+    ),
+    ("world_clearance", "sim_bridge.world", "World.clearance", "of monitor: World.clearance"),
+]
+"""Calls inside the stages above (their time is part of those stages too)."""
+
+
+class _Instrument:
+    """Wrap named functions with perf_counter_ns accumulators; undo on exit.
+
+    Why wrapping rather than mirroring ``BatchSim.step``'s calls here: the step
+    is being reworked by others, and a mirror would silently drift from it.
+    Wrapping the names it actually calls measures whatever the current code
+    does; a stage the current code no longer calls shows as absent. Overhead is
+    one Python call per wrapped call (~0.3 us), negligible beside the stages.
+    """
+
+    def __init__(self, specs: list[tuple[str, str, str, str]]) -> None:
+        self.specs = specs
+        self.durations: dict[str, list[int]] = {}
+        self.top_level_ns = [0]
+        """Running sum of top-level (non-nested) stage time, for the per-step glue."""
+        self._undo: list[tuple[Any, str, Any]] = []
+
+    def __enter__(self) -> _Instrument:
+        nested = {k for k, *_ in NESTED}
+        for key, mod_name, attr, _ in self.specs:
+            try:
+                owner: Any = importlib.import_module(mod_name)
+            except ImportError:
+                continue
+            *path, name = attr.split(".")
+            for part in path:
+                owner = getattr(owner, part, None)
+            if owner is None or not hasattr(owner, name):
+                continue
+            orig = getattr(owner, name)
+            self.durations[key] = []
+            acc = None if key in nested else self.top_level_ns
+            setattr(owner, name, self._wrap(self.durations[key], orig, acc))
+            self._undo.append((owner, name, orig))
+        return self
+
+    @staticmethod
+    def _wrap(sink: list[int], fn: Callable[..., Any], acc: list[int] | None) -> Callable[..., Any]:
+        ns = time.perf_counter_ns
+
+        @functools.wraps(fn)
+        def timed(*a: Any, **kw: Any) -> Any:
+            t0 = ns()
+            try:
+                return fn(*a, **kw)
+            finally:
+                dt = ns() - t0
+                sink.append(dt)
+                if acc is not None:
+                    acc[0] += dt
+
+        return timed
+
+    def __exit__(self, *exc: object) -> None:
+        for owner, name, orig in reversed(self._undo):
+            setattr(owner, name, orig)
+        self._undo.clear()
+
+
+def _breakdown_results(prefix: str, sim: BatchSim, steps: int) -> list[Result]:
+    """Run ``steps`` more steps with the stages instrumented; one result per stage.
+
+    The instrumented window is separate from the timed one, so the headline
+    step times carry no wrapper overhead. On a loaded machine a preemption
+    lands in whichever stage happens to run and a mean would smear it there,
+    so each stage is its *median* call time times its calls per step, and the
+    step itself is the median over whole LiDAR cycles of the cycle's time.
+    """
+    _, every = _cadence(sim)
+    steps = max(every, steps - steps % every)
+    step_ns = np.empty(steps)
+    glue_ns = np.empty(steps)
+    with _Instrument(STAGES + NESTED) as ins:
+        for i in range(steps):
+            s0 = ins.top_level_ns[0]
+            t0 = time.perf_counter_ns()
+            sim.step()
+            step_ns[i] = time.perf_counter_ns() - t0
+            glue_ns[i] = step_ns[i] - (ins.top_level_ns[0] - s0)
+    cycle_step = float(np.median(step_ns.reshape(-1, every).sum(axis=1))) / every
+    labels = {k: label for k, _, _, label in STAGES + NESTED}
+    nested = {k for k, *_ in NESTED}
+    est: dict[str, float] = {}
+    for key, d in ins.durations.items():
+        est[key] = float(np.median(d)) * len(d) / steps if d else 0.0
+    top = [k for k, *_ in STAGES if k in est]
+    order = sorted(top, key=lambda k: -est[k]) + [k for k, *_ in NESTED if k in est]
+    glue = float(np.median(glue_ns))
+    typical = sum(est[k] for k in top) + glue
+    base = Baseline(
+        "sim_step_parts",
+        "a typical BatchSim.step(): sum of the median-based stage times and glue below",
+        typical / 1e3,
+        "us",
+    )
+    results = []
+    for key in order:
+        d = ins.durations[key]
+        results.append(
+            make_result(
+                name=f"{prefix}.stage.{key}",
+                title=f"{prefix}: {labels[key]}",
+                unit="us/step",
+                samples=[est[key] / 1e3],
+                baseline=base,
+                ratio_meaning="share of a typical step",
+                extra={
+                    "calls_per_step": len(d) / steps,
+                    "median_call_us": float(np.median(d)) / 1e3 if d else None,
+                    "mean_us_per_step": float(np.sum(d)) / steps / 1e3,
+                    "nested": key in nested,
+                },
+            )
+        )
+    results.append(
+        make_result(
+            name=f"{prefix}.stage.glue",
+            title=f"{prefix}: rest of BatchSim.step (median over steps of step - its stages)",
+            unit="us/step",
+            samples=[glue / 1e3],
+            baseline=base,
+            ratio_meaning="share of a typical step",
+            extra={
+                "steps": steps,
+                "mean_step_us": float(step_ns.mean()) / 1e3,
+                "median_step_us": float(np.median(step_ns)) / 1e3,
+                "median_over_lidar_cycles_step_us": cycle_step / 1e3,
+            },
+        )
+    )
+    return results
+
+
+def sim_study_a(ctx: Ctx) -> list[Result]:
+    """Study A's course, 100 Hz step; target >= 50x real time."""
+    sim_seconds = 20.0 if not ctx.quick else 1.0
+    ls = load_scenario(STUDY_A)
+    sim = BatchSim(ls)
+    steps = round(sim_seconds / sim.dt)
+    beams = ls.scenario.lidar.beams
+    base, base_desc = numpy_add_baseline((sim.m, beams))
+    _run_steps(sim, 10, base, 20)  # warm-up: one lidar cycle
+    step_ns, base_ns = _run_steps(sim, steps, base, 20)
+    wall = float(step_ns.sum()) / 1e9
+    rtf = steps * sim.dt / wall
+    res = make_result(
+        name="sim.study_a.step",
+        title=f"BatchSim study_a ({sim.m} robots, dt {sim.dt} s), {steps * sim.dt:g} s of sim time",
+        unit="ms",
+        samples=step_ns / 1e6,
+        baseline=Baseline("numpy_add", base_desc, float(np.median(base_ns)) / 1e6, "ms"),
+        ratio_meaning="median step time in units of one numpy add over the (robots, beams) array",
+        target=Target(">=", 50.0, "x real time", stat="value"),
+        value=rtf,
+        extra={
+            "realtime_factor": rtf,
+            "sim_seconds": steps * sim.dt,
+            "wall_seconds": wall,
+            "steps": steps,
+            "robots": sim.m,
+            "realtime_factor_from_median_step": sim.dt / (float(np.median(step_ns)) / 1e9),
+            "headline": f"{rtf:.1f}x real time",
+            "leader_waypoint_reached": int(sim.leader.waypoint),
+        },
+    )
+    return [res, *_breakdown_results("sim.study_a", sim, ctx.pick(500, 50))]
+
+
+def _fit_exponent(ns_: list[int], times: list[float]) -> float:
+    if len(ns_) < 2:
+        return math.nan
+    slope, _ = np.polyfit(np.log(ns_), np.log(times), 1)
+    return float(slope)
+
+
+def sim_scaling(ctx: Ctx) -> list[Result]:
+    """Time per robot-step for N = 5, 50, 200, 1000 on an obstacle-free column.
+
+    Target ("close to linear"): step time ~ N^k with k <= 1.1 over N >= 50, i.e.
+    the cost per robot-step at N = 1000 at most ~1.35x the cost at N = 50.
+    """
+    sizes = [5, 50, 200] if ctx.quick else [5, 50, 200, 1000]
+    results: list[Result] = []
+    per_robot: dict[int, float] = {}
+    step_med: dict[int, float] = {}
+    last_sim: BatchSim | None = None
+    with tempfile.TemporaryDirectory(prefix="platoon-bench-") as tmp:
+        for n in sizes:
+            ls = load_scenario(column_scenario(n, Path(tmp)))
+            sim = BatchSim(ls)
+            beams = ls.scenario.lidar.beams
+            base, base_desc = numpy_add_baseline((n, beams))
+            steps = 10 if ctx.quick else (50 if n <= 50 else (20 if n <= 200 else 10))
+            _run_steps(sim, 2, base, 3)
+            # Align the window to whole lidar cycles.
+            while _cadence(sim)[0] % _cadence(sim)[1]:
+                sim.step()
+            step_ns, base_ns = _run_steps(sim, steps, base, 3)
+            # Mean over whole lidar cycles is the honest per-step cost; the median
+            # would hide the scan step.
+            per_step = float(step_ns.mean())
+            per_robot[n] = per_step / n
+            step_med[n] = per_step
+            base_med = float(np.median(base_ns))
+            results.append(
+                make_result(
+                    name=f"sim.scaling.n{n}",
+                    title=f"BatchSim column of {n} robots: time per robot-step",
+                    unit="us",
+                    samples=step_ns / n / 1e3,
+                    baseline=Baseline("numpy_add", base_desc, base_med / n / 1e3, "us"),
+                    ratio_meaning=(
+                        "mean step time over the numpy add over the (N, beams) array "
+                        "(both per robot)"
+                    ),
+                    ratio=per_step / base_med,
+                    extra={
+                        "robots": n,
+                        "steps": steps,
+                        "mean_step_ms": per_step / 1e6,
+                        "mean_per_robot_step_us": per_step / n / 1e3,
+                        "headline": f"{per_step / n / 1e3:.1f} us/robot-step (mean)",
+                    },
+                )
+            )
+            last_sim = sim
+    fit_sizes = [n for n in sizes if n >= 50]
+    k = _fit_exponent(fit_sizes, [step_med[n] for n in fit_sizes])
+    lo, hi = fit_sizes[0], fit_sizes[-1]
+    growth = per_robot[hi] / per_robot[lo]
+    results.append(
+        make_result(
+            name="sim.scaling.exponent",
+            title=f"BatchSim growth: step time ~ N^k, fit over N = {fit_sizes}",
+            unit="",
+            samples=[k],
+            baseline=Baseline(
+                f"per_robot_step_n{lo}",
+                f"mean time per robot-step at N = {lo}, same run",
+                per_robot[lo] / 1e3,
+                "us",
+            ),
+            ratio_meaning=f"per-robot-step cost at N = {hi} over N = {lo} (1.0 = linear)",
+            ratio=growth,
+            target=Target("<=", 1.1, "", stat="value"),
+            value=k,
+            extra={
+                "exponent": k,
+                "per_robot_step_us": {str(n): per_robot[n] / 1e3 for n in sizes},
+                "headline": f"k = {k:.2f}; per robot-step x{growth:.2f} from N={lo} to {hi}",
+            },
+        )
+    )
+    if last_sim is not None:
+        # Outside the temporary directory: the loaded scenario no longer needs its file.
+        results += _breakdown_results(f"sim.scaling.n{last_sim.m}", last_sim, 10)
+    return results
