@@ -41,6 +41,7 @@ import math
 import re
 import threading
 import weakref
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Generic, Literal, TypeVar
 
@@ -108,6 +109,10 @@ class LinkConfig:
     keep_alive: int = 4
     prefix: str = DEFAULT_PREFIX
     seq_reset_s: float = 2.0
+    reliable_q: bool = False
+    """Block instead of dropping q when the link is congested. Off on robots
+    (a stale q is worse than a dropped one, and the newest always wins); the
+    lockstep simulator turns it on so a run is reproducible."""
 
     def validate(self) -> None:
         if self.mode not in ("peer", "client"):
@@ -198,6 +203,7 @@ class Link:
         self._entities: list[object] = []
         self._counters: dict[str, DropCounter] = {}
         self._q: Received[QMsg] | None = None
+        self._q_hist: deque[Received[QMsg]] = deque(maxlen=16)
         self._q_reset = False
         self._alive: bool | None = None
         self._alive_stamp: float | None = None
@@ -222,7 +228,14 @@ class Link:
         s, k = self.session, self.keys
         self._pub_q = self._keep(
             s.declare_publisher(
-                k.q(self.robot_id), priority=zenoh.Priority.INTERACTIVE_HIGH, express=True
+                k.q(self.robot_id),
+                priority=zenoh.Priority.INTERACTIVE_HIGH,
+                congestion_control=(
+                    zenoh.CongestionControl.BLOCK
+                    if self.cfg.reliable_q
+                    else zenoh.CongestionControl.DROP
+                ),
+                express=True,
             )
         )
         self._pub_estop = self._keep(
@@ -286,6 +299,7 @@ class Link:
             if not self._fresh(last, newer, now):
                 return "out_of_order"
             self._q = Received(msg, now)
+            self._q_hist.append(self._q)
             self._q_reset = False
         return "accepted"
 
@@ -343,6 +357,17 @@ class Link:
         return "accepted"
 
     # -- the control loop's side ------------------------------------------
+
+    def q_as_of(self, stamp: float, tol: float = 1e-9) -> Received[QMsg] | None:
+        """The newest q the follower sent at or before ``stamp`` (sender's clock),
+        from the last 16 received; None if none that old is known. The lockstep
+        simulator uses it to take exactly the previous step's q even when the
+        follower has already sent the next one."""
+        with self._lock:
+            for rx in reversed(self._q_hist):
+                if rx.msg.stamp <= stamp + tol:
+                    return rx
+        return None
 
     def latest_q(self) -> Received[QMsg] | None:
         """The newest q from the follower, or None (none yet / no follower)."""

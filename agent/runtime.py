@@ -158,7 +158,8 @@ class AgentRuntime:
             return 1.0, False
         rx = self.link.latest_q()
         if prev_t is not None and self.cfg.loop.lockstep:
-            # Lockstep: wait (bounded) for the follower's q of the previous step.
+            # Lockstep: wait (bounded) for the follower's q of the previous step,
+            # then take exactly that one (the follower may already be a step ahead).
             deadline = time.monotonic() + self.cfg.loop.lockstep_timeout
             while (rx is None or rx.msg.stamp < prev_t - 1e-9) and time.monotonic() < deadline:
                 if self._stop.is_set():
@@ -167,6 +168,8 @@ class AgentRuntime:
                 rx = self.link.latest_q()
             if rx is None or rx.msg.stamp < prev_t - 1e-9:
                 self.q_waits_missed += 1
+            else:
+                rx = self.link.q_as_of(prev_t) or rx
         if rx is None or self._stale(rx.msg.stamp, self.cfg.safety.q_timeout, now):
             return 0.0, True
         return float(rx.msg.q), False
@@ -307,13 +310,18 @@ class AgentRuntime:
     def _run_lockstep(self) -> int:
         step = -1
         prev_t: float | None = None
+        waited = 0.0
         while not self._stop.is_set():
-            msg = self.conn.wait_step(step, timeout=self.cfg.loop.lockstep_timeout)
+            # Short slices so SIGTERM/SIGINT are honoured at once.
+            msg = self.conn.wait_step(step, timeout=0.1)
             if msg is None:
-                if self.ticks:
+                waited += 0.1
+                if waited >= self.cfg.loop.lockstep_timeout and self.ticks:
+                    waited = 0.0
                     self.lockstep_misses += 1
                     self.motor.stop()  # no sense from the bridge: stale means zero
                 continue
+            waited = 0.0
             step = msg.step
             self.tick(prev_t)
             prev_t = msg.sim_time

@@ -111,8 +111,14 @@ class SimConnection:
         self._odom: Odometry | None = None
         self.counts = {"received": 0, "accepted": 0, "malformed": 0, "out_of_order": 0, "errors": 0}
         self._session = session
+        # BLOCK, not Zenoh's default DROP: a lockstep bridge waits for every
+        # command, and a command dropped under load stalls the step (measured:
+        # one in a few thousand on a loaded 2-core machine).
         self._pub = session.declare_publisher(
-            self.keys.cmd_vel(self.robot_id), priority=zenoh.Priority.INTERACTIVE_HIGH, express=True
+            self.keys.cmd_vel(self.robot_id),
+            priority=zenoh.Priority.INTERACTIVE_HIGH,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            express=True,
         )
         try:
             self._sub = session.declare_subscriber(self.keys.sense(self.robot_id), self._on_sense)

@@ -83,8 +83,13 @@ class Bridge:
         self._step = 0
         self.q_latest = np.zeros(m - 1)
         self.misses = np.zeros(m, dtype=int)
+        self.miss_log: list[tuple[str, int]] = []
         self.malformed = 0
-        self._pubs = [session.declare_publisher(self.keys.sense(r), express=True) for r in self.ids]
+        block = zenoh.CongestionControl.BLOCK  # lockstep: never drop a step
+        self._pubs = [
+            session.declare_publisher(self.keys.sense(r), congestion_control=block, express=True)
+            for r in self.ids
+        ]
         self._subs = [session.declare_subscriber(self.keys.all_cmd_vel(), self._on_cmd)]
         fk = FleetKeys(fleet)
         for j, rid in enumerate(self.ids[1:]):
@@ -200,6 +205,8 @@ class Bridge:
                 u[i], w[i] = got[i].u, got[i].omega
             else:
                 self.misses[i] += 1
+                if len(self.miss_log) < 50:
+                    self.miss_log.append((self.ids[i], k))
         self.wp, done = waypoint_progress(self.vfo, self.wp, P[0, 0], P[0, 1], self.waypoints)
         self.leader_done = self.leader_done or done
         diag = {
@@ -293,8 +300,9 @@ class Bridge:
                 "realtime_factor": round(self.monitor.t / max(wall, 1e-9), 2),
                 "handshake_ok": handshake_ok,
                 "lockstep_misses": {r: int(m) for r, m in zip(self.ids, self.misses, strict=True)},
+                "lockstep_miss_steps": self.miss_log,
                 "bridge_malformed": self.malformed,
-                "final_poses": self.stepper.poses.round(6).tolist(),
+                "final_poses": self.stepper.poses.tolist(),
             },
         )
 

@@ -35,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rrd", type=Path, default=None, help="save the bridge's telemetry here")
     ap.add_argument("--viewer-url", default=None, help="also stream to this Rerun viewer")
     ap.add_argument("--recording-id", default="", help="shared Rerun recording id")
-    ap.add_argument("--step-timeout", type=float, default=2.0)
+    ap.add_argument("--step-timeout", type=float, default=5.0)
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
     from sim_bridge.scenario import load_scenario

@@ -44,6 +44,7 @@ def agent_configs(
     rrd_dir: Path | None,
     recording_id: str,
     viewer_url: str | None,
+    step_timeout: float = 5.0,
 ) -> list[Path]:
     """Write each robot's YAML: the scenario's robot config with sim drivers,
     lockstep at the scenario's step, loopback endpoints and telemetry."""
@@ -60,7 +61,12 @@ def agent_configs(
         data["drivers"] = (
             {"motor": sim, "pose": sim} if i == 0 else {"motor": sim, "lidar": sim, "camera": sim}
         )
-        data["loop"] = {**data.get("loop", {}), "rate_hz": 1.0 / dt, "lockstep": True}
+        data["loop"] = {
+            **data.get("loop", {}),
+            "rate_hz": 1.0 / dt,
+            "lockstep": True,
+            "lockstep_timeout": step_timeout,
+        }
         data["safety"] = {
             **data.get("safety", {}),
             # the sim camera reports every step: one missed step is "not seen",
@@ -71,6 +77,7 @@ def agent_configs(
             "mode": "peer",
             "listen": [f"tcp/127.0.0.1:{free_port()}"],
             "connect": [bridge_ep],
+            "reliable_q": True,
             "multicast_scouting": False,
         }
         tel: dict[str, Any] = {"recording_id": recording_id}
@@ -116,7 +123,8 @@ def run_multiprocess(args: Any, ls: LoadedScenario, out: Path) -> dict[str, Any]
         from sim_bridge.viewer import ensure_viewer
 
         viewer_url = ensure_viewer()
-    paths = agent_configs(ls, out, bridge_ep, rrd_dir, recording_id, viewer_url)
+    step_timeout = float(getattr(args, "step_timeout", 5.0))
+    paths = agent_configs(ls, out, bridge_ep, rrd_dir, recording_id, viewer_url, step_timeout)
     stats_dir = out / "stats"
     stats_dir.mkdir(exist_ok=True)
     logs = out / "logs"
@@ -138,6 +146,8 @@ def run_multiprocess(args: Any, ls: LoadedScenario, out: Path) -> dict[str, Any]
         str(ls.scenario.duration),
         "--seed",
         str(ls.scenario.seed),
+        "--step-timeout",
+        str(step_timeout),
     ]
     for o in getattr(args, "overrides", []):
         bridge_cmd += ["--set", o]
@@ -181,6 +191,8 @@ def run_multiprocess(args: Any, ls: LoadedScenario, out: Path) -> dict[str, Any]
                 start_new_session=True,
                 env=env,
             )
+
+        (out / "pids.json").write_text(json.dumps({k: p.pid for k, p in procs.items()}))
 
         def relay() -> None:
             assert procs["bridge"].stdout is not None
