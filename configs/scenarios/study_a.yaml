@@ -9,10 +9,10 @@ seed: 1
 world:
   bounds: [-6, -3.5, 22, 14]
   discs:
-    - {center: [3.0, 1.05], radius: 0.35}     # one side (left of the path)
-    - {center: [8.0, 1.1], radius: 0.3}       # narrow passage: both sides,
-    - {center: [8.0, -1.1], radius: 0.3}      #   1.6 m clear
-    - {center: [13.6, 4.0], radius: 0.35}     # one side after the first corner
+    - {center: [3.0, 0.85], radius: 0.35}     # one side (left of the path)
+    - {center: [8.0, 0.95], radius: 0.3}      # narrow passage: both sides,
+    - {center: [8.0, -0.95], radius: 0.3}      #   1.3 m clear
+    - {center: [13.3, 4.0], radius: 0.35}     # one side after the first corner
   walls:
     - {start: [-6, 2.0], end: [10.5, 2.0], thickness: 0.2}     # north wall of the first leg
     - {start: [10.5, 2.0], end: [10.5, 14.0], thickness: 0.2}  # inner corner of the first turn
