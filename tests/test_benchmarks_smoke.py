@@ -88,7 +88,10 @@ def test_quick_run_writes_schema(tmp_path: Path) -> None:
         _check_result(r)
     by = {r["name"]: r for r in doc["results"]}
     m1 = by["apc_step.m1"]
-    assert m1["ratio"] == pytest.approx(m1["median"] / m1["baseline"]["median"], rel=1e-9)
+    # Paired cases report the median of per-sample ratios, with the baseline
+    # repeated per sample to last about as long as one sample of the code.
+    assert isinstance(m1["extra"]["baseline_calls_per_sample"], int)
+    assert m1["extra"]["baseline_calls_per_sample"] >= 1
     assert m1["target"] == {"op": "<", "value": 50.0, "unit": "us", "stat": "median"}
     assert by["apc_step.m1000"]["extra"]["followers"] == 1000
     sip = by["sip.parse"]["extra"]
@@ -122,6 +125,7 @@ def test_a_failing_case_is_recorded_and_the_rest_still_run(tmp_path: Path) -> No
     assert "deliberately broken" in doc["errors"][0]["error"]
     (r,) = doc["results"]
     _check_result(r)
+    # Unpaired: the ratio is median over the baseline's median.
     assert r["median"] == 3.0 and r["ratio"] == 1.5 and r["meets_target"] is True
     assert r["p90"] is None and r["p99"] is None  # too few samples for tail percentiles
 

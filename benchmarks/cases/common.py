@@ -5,8 +5,9 @@ workers, so the absolute speed of the CPU we get changes from second to second.
 Every case therefore times a *baseline* (a fixed, plain reference workload of
 the same size, e.g. one numpy add over the same arrays) in the same process and
 interleaved with the code under test: sample i of the baseline is taken right
-before sample i of the code, so both see the same load. The ratio of their
-medians is far more stable across runs than either number alone.
+before sample i of the code, and lasts about as long (the baseline op is
+repeated to match), so both see the same load. The ratio is the median of the
+per-sample ratios, far more stable across runs than either time alone.
 
 Times come from ``time.perf_counter_ns``; the garbage collector is paused while
 a micro-benchmark samples (as ``timeit`` does), and every timed function is
@@ -22,7 +23,7 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -182,24 +183,60 @@ class _GcPaused:
             gc.enable()
 
 
+class Paired(NamedTuple):
+    fn_ns: np.ndarray
+    """Per-call ns of the code under test, one entry per sample."""
+    base_ns: np.ndarray
+    """Per-call ns of the baseline, sample i taken right before fn's sample i."""
+    inner_base: int
+    """Baseline calls per sample (chosen so a baseline sample lasts about as long
+    as an fn sample, see :func:`matched_inner`)."""
+
+    @property
+    def ratio(self) -> float:
+        """Median of the per-sample ratios fn_i / base_i (each pair saw the same load)."""
+        return float(np.median(self.fn_ns / self.base_ns))
+
+
+def matched_inner(fn_ns: float, base_ns: float, share: float = 0.5, cap: int = 5000) -> int:
+    """Baseline calls per sample so a baseline sample lasts ``share`` of an fn sample.
+
+    Why: a preemption by another process hits a 1 ms sample far more often than a
+    1 us one. A baseline sample of similar length sees the same interruptions, so
+    the per-sample ratio stays put when the machine's load changes.
+    """
+    return int(min(cap, max(1, round(share * fn_ns / max(base_ns, 1.0)))))
+
+
 def paired(
     fn: Callable[[], Any],
     base: Callable[[], Any],
     samples: int,
     warmup: int,
     inner_fn: int = 1,
-    inner_base: int = 1,
+    inner_base: int | None = None,
     pause_gc: bool = True,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> Paired:
     """Per-call nanoseconds of ``fn`` and ``base``, sampled alternately.
 
     Each sample times ``inner`` back-to-back calls and divides, so a tiny
-    baseline (a 1 us numpy add) is not swamped by the ~0.1 us timer call.
+    baseline (a 1 us numpy add) is not swamped by the ~0.1 us timer call;
+    ``inner_base=None`` picks the baseline's count with :func:`matched_inner`
+    from the warm-up.
     """
     ns = time.perf_counter_ns
-    for _ in range(warmup):
+    for _ in range(max(1, warmup)):
         fn()
         base()
+    if inner_base is None:
+        t0 = ns()
+        for _ in range(inner_fn):
+            fn()
+        t1 = ns()
+        for _ in range(10):
+            base()
+        t2 = ns()
+        inner_base = matched_inner((t1 - t0) / inner_fn, (t2 - t1) / 10)
     out_f = np.empty(samples)
     out_b = np.empty(samples)
     rf, rb = range(inner_fn), range(inner_base)
@@ -215,7 +252,7 @@ def paired(
             t2 = ns()
             out_b[i] = (t1 - t0) / inner_base
             out_f[i] = (t2 - t1) / inner_fn
-    return out_f, out_b
+    return Paired(out_f, out_b, inner_base)
 
 
 class _NoOp:

@@ -43,13 +43,8 @@ def _apc_case(ctx: Ctx, m: int, target_us: float) -> Result:
     p, st, x = _apc_inputs(m)
     base, base_desc = numpy_add_baseline((m,))
     samples = ctx.pick(3000, 300) if m == 1 else ctx.pick(1500, 150)
-    f, b = _paired(
-        lambda: apc_step(p, st, x, DT),
-        base,
-        samples=samples,
-        warmup=ctx.pick(200, 30),
-        inner_base=20,
-    )
+    pr = _paired(lambda: apc_step(p, st, x, DT), base, samples, warmup=ctx.pick(200, 30))
+    f, b = pr.fn_ns, pr.base_ns
     return make_result(
         name=f"apc_step.m{m}",
         title=f"apc_step, {m} follower{'s' if m > 1 else ''} per call",
@@ -58,7 +53,12 @@ def _apc_case(ctx: Ctx, m: int, target_us: float) -> Result:
         baseline=Baseline("numpy_add", base_desc, float(np.median(b)) / 1e3, "us"),
         ratio_meaning="apc_step time in units of one numpy add of the same size",
         target=Target("<", target_us, "us"),
-        extra={"followers": m, "per_follower_us": float(np.median(f)) / 1e3 / m},
+        ratio=pr.ratio,
+        extra={
+            "followers": m,
+            "per_follower_us": float(np.median(f)) / 1e3 / m,
+            "baseline_calls_per_sample": pr.inner_base,
+        },
     )
 
 
@@ -92,13 +92,13 @@ def perception(ctx: Ctx) -> list[Result]:
     pts, pred = synthetic_scan(k)
     mask_r = 0.3
     base, base_desc = numpy_add_baseline((1, k))
-    f, b = _paired(
+    pr = _paired(
         lambda: obstacle_distances(pts, pred, mask_r),
         base,
         samples=ctx.pick(3000, 300),
         warmup=ctx.pick(200, 30),
-        inner_base=10,
     )
+    f, b = pr.fn_ns, pr.base_ns
     return [
         make_result(
             name="obstacle_distances.k720",
@@ -108,6 +108,11 @@ def perception(ctx: Ctx) -> list[Result]:
             baseline=Baseline("numpy_add", base_desc, float(np.median(b)) / 1e3, "us"),
             ratio_meaning="time in units of one numpy add over the scan's (1, 720) array",
             target=Target("<", 100.0, "us"),
-            extra={"beams": k, "finite_points": int(np.isfinite(pts[:, 0]).sum())},
+            ratio=pr.ratio,
+            extra={
+                "beams": k,
+                "finite_points": int(np.isfinite(pts[:, 0]).sum()),
+                "baseline_calls_per_sample": pr.inner_base,
+            },
         )
     ]

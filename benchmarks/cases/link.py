@@ -13,15 +13,31 @@ per round and its median reported, so a load swing between rounds cancels.
 from __future__ import annotations
 
 import statistics
+import timeit
 
 from agent import link_bench
+from agent.wire import QMsg, decode_q
 from benchmarks.cases.common import Baseline, Ctx, Result, Target, make_result
+
+
+def _link_cpu_floor_us(number: int = 20000) -> float:
+    """Median us of what the link adds on the CPU per q: QMsg encode + decode_q
+    (the wire codec both ends run), timed in this process with timeit."""
+    msg = QMsg("foll", 1, 123.456, 0.5)
+    payload = msg.encode()
+
+    def both() -> object:
+        QMsg("foll", 2, 123.456, 0.5).encode()
+        return decode_q(payload)
+
+    runs = [timeit.timeit(both, number=number // 5) / (number // 5) for _ in range(5)]
+    return float(statistics.median(runs)) * 1e6
 
 
 def q_latency(ctx: Ctx) -> list[Result]:
     """Target: q latency (median and p99) < 1.5x the plain ping's."""
-    rounds = ctx.pick(3, 1)
-    n = ctx.pick(600, 150)
+    rounds = ctx.pick(8, 1)
+    n = ctx.pick(300, 150)
     qs, pings = [], []
     for _ in range(rounds):
         pings.append(link_bench.measure_plain_ping(n, express=True))
@@ -29,6 +45,8 @@ def q_latency(ctx: Ctx) -> list[Result]:
     for s in (*qs, *pings):
         if not s.get("received"):
             raise RuntimeError(f"no samples received: {s}")
+
+    floor_us = _link_cpu_floor_us()
 
     def med(rows: list[dict], key: str) -> float:
         return float(statistics.median(r[key] for r in rows))
@@ -56,6 +74,7 @@ def q_latency(ctx: Ctx) -> list[Result]:
                 "rounds": rounds,
                 "messages_per_round": n,
                 "per_round_ratio": ratios,
+                "link_cpu_floor_us": floor_us,
                 "q_rounds": qs,
                 "ping_rounds": pings,
             },

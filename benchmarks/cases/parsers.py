@@ -18,7 +18,7 @@ import struct
 
 import numpy as np
 
-from benchmarks.cases.common import Baseline, Ctx, Result, make_result, paired
+from benchmarks.cases.common import Baseline, Ctx, Result, make_result, paired, time_each
 from drivers import arcos_packets as ap
 from drivers import rplidar_protocol as rp
 
@@ -76,8 +76,9 @@ def sip(ctx: Ctx) -> list[Result]:
 
     assert one_per_read() == count and chunked() == count
     samples = ctx.pick(60, 10)
-    f_ns, b_ns = paired(one_per_read, plain, samples=samples, warmup=3)
-    c_ns, _ = paired(chunked, lambda: None, samples=samples, warmup=3)
+    pr = paired(one_per_read, plain, samples=samples, warmup=3)
+    f_ns, b_ns = pr.fn_ns, pr.base_ns
+    c_ns = time_each(chunked, samples=samples, warmup=3)
     per_pkt_us = f_ns / count / 1e3
     pps = 1e6 / float(np.median(per_pkt_us))
     pps_chunked = count / (float(np.median(c_ns)) / 1e9)
@@ -94,7 +95,9 @@ def sip(ctx: Ctx) -> list[Result]:
                 "us/packet",
             ),
             ratio_meaning="parse time per packet over a bare struct unpack of its header",
+            ratio=pr.ratio,
             extra={
+                "baseline_calls_per_sample": pr.inner_base,
                 "packets_per_s": pps,
                 "device_rate_hz": SIP_RATE_HZ,
                 "device_ratio": pps / SIP_RATE_HZ,
@@ -142,8 +145,9 @@ def rplidar(ctx: Ctx) -> list[Result]:
 
     assert parse() == total
     samples = ctx.pick(60, 10)
-    f_ns, b_ns = paired(parse, plain, samples=samples, warmup=3)
-    a_ns, _ = paired(parse_assemble, lambda: None, samples=samples, warmup=3)
+    pr = paired(parse, plain, samples=samples, warmup=3)
+    f_ns, b_ns = pr.fn_ns, pr.base_ns
+    a_ns = time_each(parse_assemble, samples=samples, warmup=3)
     per_node_us = f_ns / total / 1e3
     nps = 1e6 / float(np.median(per_node_us))
     nps_asm = total / (float(np.median(a_ns)) / 1e9)
@@ -160,7 +164,9 @@ def rplidar(ctx: Ctx) -> list[Result]:
                 "us/node",
             ),
             ratio_meaning="parse time per node over a bare struct decode of the node",
+            ratio=pr.ratio,
             extra={
+                "baseline_calls_per_sample": pr.inner_base,
                 "nodes_per_s": nps,
                 "device_rate_per_s": RPLIDAR_A1_SAMPLES_PER_S,
                 "device_ratio": nps / RPLIDAR_A1_SAMPLES_PER_S,

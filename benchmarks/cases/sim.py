@@ -38,6 +38,7 @@ from benchmarks.cases.common import (
     Result,
     Target,
     make_result,
+    matched_inner,
     numpy_add_baseline,
 )
 from sim_bridge.inprocess import BatchSim
@@ -85,6 +86,12 @@ def _run_steps(
     return out_s, out_b
 
 
+def _matched(sim: BatchSim, base: Callable[[], Any], warm_steps: int) -> int:
+    """Warm up ``warm_steps`` steps; return baseline calls per sample matched to a step."""
+    step_ns, base_ns = _run_steps(sim, warm_steps, base, 3)
+    return matched_inner(float(np.median(step_ns)), float(np.median(base_ns)))
+
+
 def _cadence(sim: BatchSim) -> tuple[int, int]:
     """(step counter, steps per LiDAR scan), wherever this version of BatchSim keeps them."""
     for owner in (sim.world, sim):
@@ -95,7 +102,19 @@ def _cadence(sim: BatchSim) -> tuple[int, int]:
 
 STAGES: list[tuple[str, str, str, str]] = [
     # (key, module, attribute, what it is); "Class.method" patches the class.
-    ("sense", "sim_bridge.stepper", "WorldStepper.sense", "sensors: WorldStepper.sense"),
+    (
+        "sense",
+        "sim_bridge.stepper",
+        "WorldStepper.sense",
+        "sensors: WorldStepper.sense, itself (without the two below)",
+    ),
+    ("simulate_scan", "sim_bridge.stepper", "simulate_scan", "sensors: simulate_scan (LiDAR)"),
+    (
+        "simulate_detection",
+        "sim_bridge.stepper",
+        "simulate_detection",
+        "sensors: simulate_detection (camera)",
+    ),
     ("pad_scans", "sim_bridge.inprocess", "pad_scans", "perception: pad_scans"),
     (
         "compensate_motion",
@@ -117,16 +136,11 @@ STAGES: list[tuple[str, str, str, str]] = [
     ("monitor_update", "sim_bridge.monitor", "Monitor.update", "monitor: Monitor.update"),
     ("trace_add", "sim_bridge.inprocess", "Trace.add", "trace: Trace.add"),
 ]
-"""The stages of one BatchSim step, timed by wrapping the names BatchSim calls."""
+"""The stages of one BatchSim step, timed by wrapping the names BatchSim calls.
+Each stage's time is *exclusive*: a stage called inside another (the scan inside
+``sense``) is subtracted from the outer one, so the stages add up to the step."""
 
 NESTED: list[tuple[str, str, str, str]] = [
-    ("simulate_scan", "sim_bridge.stepper", "simulate_scan", "of sense: simulate_scan (LiDAR)"),
-    (
-        "simulate_detection",
-        "sim_bridge.stepper",
-        "simulate_detection",
-        "of sense: simulate_detection (camera)",
-    ),
     ("world_raycast", "sim_bridge.world", "World.raycast", "of simulate_scan: World.raycast"),
     (
         "world_segment_clearance",
@@ -136,7 +150,8 @@ NESTED: list[tuple[str, str, str, str]] = [
     ),
     ("world_clearance", "sim_bridge.world", "World.clearance", "of monitor: World.clearance"),
 ]
-"""Calls inside the stages above (their time is part of those stages too)."""
+"""Calls inside the stages above, timed inclusively (their time is part of those
+stages too, so they are not added to the step)."""
 
 
 class _Instrument:
@@ -153,7 +168,9 @@ class _Instrument:
         self.specs = specs
         self.durations: dict[str, list[int]] = {}
         self.top_level_ns = [0]
-        """Running sum of top-level (non-nested) stage time, for the per-step glue."""
+        """Running sum of outermost stage time (inclusive), for the per-step glue."""
+        self._stack: list[int] = []
+        """Per active stage call, the time spent in stages it called."""
         self._undo: list[tuple[Any, str, Any]] = []
 
     def __enter__(self) -> _Instrument:
@@ -170,27 +187,43 @@ class _Instrument:
                 continue
             orig = getattr(owner, name)
             self.durations[key] = []
-            acc = None if key in nested else self.top_level_ns
-            setattr(owner, name, self._wrap(self.durations[key], orig, acc))
+            setattr(owner, name, self._wrap(self.durations[key], orig, key not in nested))
             self._undo.append((owner, name, orig))
         return self
 
-    @staticmethod
-    def _wrap(sink: list[int], fn: Callable[..., Any], acc: list[int] | None) -> Callable[..., Any]:
+    def _wrap(self, sink: list[int], fn: Callable[..., Any], top_level: bool) -> Callable[..., Any]:
         ns = time.perf_counter_ns
+        stack = self._stack
+        acc = self.top_level_ns
+
+        if not top_level:
+
+            @functools.wraps(fn)
+            def inclusive(*a: Any, **kw: Any) -> Any:
+                t0 = ns()
+                try:
+                    return fn(*a, **kw)
+                finally:
+                    sink.append(ns() - t0)
+
+            return inclusive
 
         @functools.wraps(fn)
-        def timed(*a: Any, **kw: Any) -> Any:
+        def exclusive(*a: Any, **kw: Any) -> Any:
+            stack.append(0)
             t0 = ns()
             try:
                 return fn(*a, **kw)
             finally:
                 dt = ns() - t0
-                sink.append(dt)
-                if acc is not None:
+                inner = stack.pop()
+                sink.append(dt - inner)
+                if stack:
+                    stack[-1] += dt  # the caller's stage excludes this call
+                else:
                     acc[0] += dt
 
-        return timed
+        return exclusive
 
     def __exit__(self, *exc: object) -> None:
         for owner, name, orig in reversed(self._undo):
@@ -280,8 +313,8 @@ def sim_study_a(ctx: Ctx) -> list[Result]:
     steps = round(sim_seconds / sim.dt)
     beams = ls.scenario.lidar.beams
     base, base_desc = numpy_add_baseline((sim.m, beams))
-    _run_steps(sim, 10, base, 20)  # warm-up: one lidar cycle
-    step_ns, base_ns = _run_steps(sim, steps, base, 20)
+    inner = _matched(sim, base, 10)  # warm-up: one lidar cycle
+    step_ns, base_ns = _run_steps(sim, steps, base, inner)
     wall = float(step_ns.sum()) / 1e9
     rtf = steps * sim.dt / wall
     res = make_result(
@@ -290,7 +323,11 @@ def sim_study_a(ctx: Ctx) -> list[Result]:
         unit="ms",
         samples=step_ns / 1e6,
         baseline=Baseline("numpy_add", base_desc, float(np.median(base_ns)) / 1e6, "ms"),
-        ratio_meaning="median step time in units of one numpy add over the (robots, beams) array",
+        ratio_meaning=(
+            "step time in units of one numpy add over the (robots, beams) array "
+            "(median of per-step ratios)"
+        ),
+        ratio=float(np.median(step_ns / base_ns)),
         target=Target(">=", 50.0, "x real time", stat="value"),
         value=rtf,
         extra={
@@ -299,6 +336,7 @@ def sim_study_a(ctx: Ctx) -> list[Result]:
             "wall_seconds": wall,
             "steps": steps,
             "robots": sim.m,
+            "baseline_calls_per_sample": inner,
             "realtime_factor_from_median_step": sim.dt / (float(np.median(step_ns)) / 1e9),
             "headline": f"{rtf:.1f}x real time",
             "leader_waypoint_reached": int(sim.leader.waypoint),
@@ -331,15 +369,17 @@ def sim_scaling(ctx: Ctx) -> list[Result]:
             sim = BatchSim(ls)
             beams = ls.scenario.lidar.beams
             base, base_desc = numpy_add_baseline((n, beams))
-            steps = 10 if ctx.quick else (50 if n <= 50 else (20 if n <= 200 else 10))
-            _run_steps(sim, 2, base, 3)
+            steps = 10 if ctx.quick else (100 if n <= 50 else (50 if n <= 200 else 30))
+            inner = _matched(sim, base, 2)
             # Align the window to whole lidar cycles.
             while _cadence(sim)[0] % _cadence(sim)[1]:
                 sim.step()
-            step_ns, base_ns = _run_steps(sim, steps, base, 3)
-            # Mean over whole lidar cycles is the honest per-step cost; the median
-            # would hide the scan step.
-            per_step = float(step_ns.mean())
+            step_ns, base_ns = _run_steps(sim, steps, base, inner)
+            # Per step over whole lidar cycles (a median of single steps would
+            # hide the scan step); the median over cycles keeps a preemption
+            # by another process out of it.
+            every = _cadence(sim)[1]
+            per_step = float(np.median(step_ns.reshape(-1, every).sum(axis=1))) / every
             per_robot[n] = per_step / n
             step_med[n] = per_step
             base_med = float(np.median(base_ns))
@@ -351,16 +391,23 @@ def sim_scaling(ctx: Ctx) -> list[Result]:
                     samples=step_ns / n / 1e3,
                     baseline=Baseline("numpy_add", base_desc, base_med / n / 1e3, "us"),
                     ratio_meaning=(
-                        "mean step time over the numpy add over the (N, beams) array "
-                        "(both per robot)"
+                        "step time over one numpy add over the (N, beams) array, "
+                        "median over LiDAR cycles of the cycle's ratio"
                     ),
-                    ratio=per_step / base_med,
+                    ratio=float(
+                        np.median(
+                            step_ns.reshape(-1, every).sum(axis=1)
+                            / base_ns.reshape(-1, every).sum(axis=1)
+                        )
+                    ),
                     extra={
                         "robots": n,
                         "steps": steps,
-                        "mean_step_ms": per_step / 1e6,
-                        "mean_per_robot_step_us": per_step / n / 1e3,
-                        "headline": f"{per_step / n / 1e3:.1f} us/robot-step (mean)",
+                        "baseline_calls_per_sample": inner,
+                        "step_ms": per_step / 1e6,
+                        "per_robot_step_us": per_step / n / 1e3,
+                        "mean_step_ms": float(step_ns.mean()) / 1e6,
+                        "headline": f"{per_step / n / 1e3:.1f} us/robot-step (per cycle)",
                     },
                 )
             )
@@ -377,7 +424,7 @@ def sim_scaling(ctx: Ctx) -> list[Result]:
             samples=[k],
             baseline=Baseline(
                 f"per_robot_step_n{lo}",
-                f"mean time per robot-step at N = {lo}, same run",
+                f"time per robot-step at N = {lo} (median over LiDAR cycles), same run",
                 per_robot[lo] / 1e3,
                 "us",
             ),

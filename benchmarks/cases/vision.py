@@ -13,7 +13,9 @@ full-frame OpenCV pass (the detector makes about six such passes).
 from __future__ import annotations
 
 import itertools
+import time
 from collections.abc import Callable
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -26,6 +28,12 @@ CALIBS = {
     "640x480": ROOT / "configs" / "camera" / "c270_640x480.yaml",
     "1280x720": ROOT / "configs" / "camera" / "c270_1280x720.yaml",
 }
+
+
+def truth_ranges(count: int) -> np.ndarray:
+    """Planar range of the green ball in each frame of :func:`render_frames`."""
+    dist = np.linspace(0.6, 3.5, count)
+    return np.hypot(dist, 0.25 * dist * np.sin(1.3 * np.arange(count)))
 
 
 def render_frames(calib: CameraCalibration, count: int, seed: int = 0) -> list[np.ndarray]:
@@ -41,8 +49,12 @@ def render_frames(calib: CameraCalibration, count: int, seed: int = 0) -> list[n
     return frames
 
 
-def _stage_ms(frame: np.ndarray, cfg: BallDetectorConfig, calib: CameraCalibration) -> dict:
-    """Median ms of the detector's stages on one frame (the calls detect_ball makes)."""
+def _stage_ms(
+    frame: np.ndarray, cfg: BallDetectorConfig, calib: CameraCalibration, rounds: int = 40
+) -> dict[str, float]:
+    """Median ms of the detector's stages on one frame (the OpenCV calls colour_mask
+    makes, with the shipped config's kernels; "contour_evaluation" is the rest of
+    detect_ball: total - colour_mask - findContours)."""
     kb = (cfg.blur_kernel_px,) * 2
     blurred = cv2.GaussianBlur(frame, kb, 0)
     hsv = cv2.cvtColor(blurred, cv2.COLOR_BGR2HSV)
@@ -62,13 +74,50 @@ def _stage_ms(frame: np.ndarray, cfg: BallDetectorConfig, calib: CameraCalibrati
         "colour_mask_total": lambda: colour_mask(frame, cfg),
         "detect_ball_total": lambda: detect_ball(frame, cfg, calib),
     }
-    out = {}
-    for name, fn in stages.items():
-        t, _ = paired(fn, lambda: None, samples=21, warmup=3)
-        out[name] = float(np.median(t)) / 1e6
+    # Round-robin, so every stage sees the same load; medians per stage.
+    for fn in stages.values():
+        fn()
+    times: dict[str, list[int]] = {k: [] for k in stages}
+    for _ in range(rounds):
+        for name, fn in stages.items():
+            t0 = time.perf_counter_ns()
+            fn()
+            times[name].append(time.perf_counter_ns() - t0)
+    out = {k: float(np.median(v)) / 1e6 for k, v in times.items()}
     out["contour_evaluation"] = out["detect_ball_total"] - out["colour_mask_total"]
     out["contour_evaluation"] -= out["findContours"]
     return out
+
+
+def _accuracy(
+    frames: list[np.ndarray], cfg: BallDetectorConfig, calib: CameraCalibration
+) -> tuple[int, float | None]:
+    """(frames with an accepted ball, worst relative range error among them)."""
+    truth = truth_ranges(len(frames))
+    errs = []
+    for f, r in zip(frames, truth, strict=True):
+        o = detect_ball(f, cfg, calib)
+        if o is not None and o.accepted:
+            errs.append(abs(o.range_m - r) / r)
+    return len(errs), (max(errs) if errs else None)
+
+
+def _variant(frames: list[np.ndarray], cfg: BallDetectorConfig, calib: CameraCalibration) -> dict:
+    """The same frames with the pre-blur switched off (``blur_kernel_px: 0``, an
+    existing config option), timed round-robin against the shipped config: what
+    the largest stage costs, and what dropping it does to acceptance and range."""
+    off = replace(cfg, blur_kernel_px=0)
+    d_on, _ = _cyclers(frames, cfg, calib)
+    d_off, _ = _cyclers(frames, off, calib)
+    pr = paired(d_on, d_off, samples=5 * len(frames), warmup=len(frames), inner_base=1)
+    t_off, t_on = pr.fn_ns, pr.base_ns
+    accepted, err = _accuracy(frames, off, calib)
+    return {
+        "shipped_ms": float(np.median(t_on)) / 1e6,
+        "blur_off_ms": float(np.median(t_off)) / 1e6,
+        "blur_off_frames_accepted": accepted,
+        "blur_off_max_rel_range_error": err,
+    }
 
 
 def _cyclers(
@@ -97,21 +146,24 @@ def ball(ctx: Ctx) -> list[Result]:
             calib = CameraCalibration.load(path)
             cfg = BallDetectorConfig()
             frames = render_frames(calib, ctx.pick(8, 3))
-            accepted = sum(bool((o := detect_ball(f, cfg, calib)) and o.accepted) for f in frames)
+            accepted, range_err = _accuracy(frames, cfg, calib)
             detect, convert = _cyclers(frames, cfg, calib)
-            f_ns, b_ns = paired(
+            pr = paired(
                 detect,
                 convert,
                 samples=ctx.pick(200, 20) if res_name == "1280x720" else ctx.pick(300, 30),
                 warmup=ctx.pick(10, 3),
             )
-            extra = {
+            extra: dict[str, object] = {
                 "frames": len(frames),
                 "frames_accepted": accepted,
+                "max_rel_range_error": range_err,
                 "opencv_threads": cv2.getNumThreads(),
+                "baseline_calls_per_sample": pr.inner_base,
             }
             if not ctx.quick:
                 extra["stages_ms"] = _stage_ms(frames[len(frames) // 2], cfg, calib)
+                extra["variant_blur_off"] = _variant(frames, cfg, calib)
             w, h = res_name.split("x")
             target = Target("<", 5.0, "ms") if res_name == "1280x720" else None
             results.append(
@@ -119,15 +171,16 @@ def ball(ctx: Ctx) -> list[Result]:
                     name=f"detect_ball.{res_name}",
                     title=f"detect_ball per frame, {res_name}, 1 OpenCV thread",
                     unit="ms",
-                    samples=f_ns / 1e6,
+                    samples=pr.fn_ns / 1e6,
                     baseline=Baseline(
                         "cvtColor_hsv",
                         f"cv2.cvtColor BGR->HSV of the same {w}x{h} frame, 1 thread",
-                        float(np.median(b_ns)) / 1e6,
+                        float(np.median(pr.base_ns)) / 1e6,
                         "ms",
                     ),
                     ratio_meaning="detect_ball time in full-frame BGR->HSV conversions",
                     target=target,
+                    ratio=pr.ratio,
                     extra=extra,
                 )
             )
