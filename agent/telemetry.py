@@ -36,6 +36,7 @@ from __future__ import annotations
 import functools
 import logging
 import math
+import queue
 import re
 import shutil
 import subprocess
@@ -55,11 +56,13 @@ import rerun.blueprint as rrb
 
 log = logging.getLogger(__name__)
 
-FILE_FLUSH_TICK_S = 1.0
+FILE_FLUSH_TICK_S = 5.0
+SERIES_BATCH_ROWS = 5  # follower rows buffered per send_columns (0.5 s at 10 Hz)
+QUEUE_ROWS = 4096  # rows waiting for the writer thread; beyond this rows are dropped
 SIM_TIMELINE = "sim_time"
 WALL_TIMELINE = "wall_time"
 
-_URL_RE = re.compile(r"^rerun(\+https?)?://[^/]+/proxy$")
+_URL_RE = re.compile(r"^rerun(?:\+https?)?://([^/:]+):(\d+)/proxy$")
 _MEMORY_RE = re.compile(r"^\d+(\.\d+)?\s*(B|[KMGT]i?B|%)$")
 
 
@@ -72,14 +75,19 @@ class TelemetryConfig:
     sink "file": this process writes ``path`` (one .rrd per process).
     sink "grpc": stream to the viewer / proxy at ``url``; if ``path`` is also
     set, the same data is written there too (watch live and keep the record).
-    ``memory_limit`` is the viewer's limit when :func:`spawn_viewer` starts
-    one (the viewer drops the oldest data beyond it).
+    sink "serve": host a gRPC server at ``url``'s host and port (use host
+    0.0.0.0 on a robot) that viewers connect to when they like; it keeps at
+    most ``memory_limit`` and drops the oldest data beyond it, so a robot
+    with nobody watching stays bounded (a "grpc" sink with no viewer makes
+    the SDK buffer some 300 MB and then block; see :class:`_Writer`).
+    ``memory_limit`` is also the viewer's limit when :func:`spawn_viewer`
+    starts one.
     ``clock``: "sim" stamps ``sim_time`` (seconds, duration); "wall" expects
     ``time.monotonic()`` seconds and stamps ``wall_time`` (timestamp).
     """
 
     enabled: bool = True
-    sink: Literal["none", "file", "grpc"] = "none"
+    sink: Literal["none", "file", "grpc", "serve"] = "none"
     path: str = ""
     url: str = "rerun+http://127.0.0.1:9876/proxy"
     application_id: str = "platoon"
@@ -92,13 +100,13 @@ class TelemetryConfig:
 
     def validate(self) -> None:
         """Raise ``ValueError("<field>: <reason>")`` on the first bad field."""
-        if self.sink not in ("none", "file", "grpc"):
-            raise ValueError(f"sink: must be one of none, file, grpc, got {self.sink!r}")
+        if self.sink not in ("none", "file", "grpc", "serve"):
+            raise ValueError(f"sink: must be one of none, file, grpc, serve, got {self.sink!r}")
         if self.clock not in ("sim", "wall"):
             raise ValueError(f"clock: must be sim or wall, got {self.clock!r}")
         if self.enabled and self.sink == "file" and not self.path:
             raise ValueError("path: required when sink is 'file'")
-        if self.sink == "grpc" and not _URL_RE.match(self.url):
+        if self.sink in ("grpc", "serve") and not _URL_RE.match(self.url):
             raise ValueError(
                 "url: must look like rerun+http://<host>:<port>/proxy "
                 "(scheme rerun://, rerun+http:// or rerun+https://, path /proxy)"
@@ -113,6 +121,13 @@ class TelemetryConfig:
             raise ValueError("memory_limit: must look like 64MB, 2GiB or 50%")
         if self.max_scan_points < 1:
             raise ValueError("max_scan_points: must be >= 1")
+
+
+def _host_port(url: str) -> tuple[str, int]:
+    match = _URL_RE.match(url)
+    if match is None:
+        raise ValueError(f"url: not a rerun+http://<host>:<port>/proxy url: {url!r}")
+    return match.group(1), int(match.group(2))
 
 
 def new_recording_id() -> str:
@@ -224,6 +239,10 @@ def _log_map_frame(rec: rr.RecordingStream) -> None:
     rec.log("world", rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
 
 
+def _send_columns(rec: rr.RecordingStream, path: str, index: Any, columns: Any) -> None:
+    rec.send_columns(path, indexes=[index], columns=columns)
+
+
 def _finite_rows(points: Any, width: int) -> np.ndarray:
     """(N, width) float array with the rows holding NaN/inf dropped."""
     arr = np.asarray(points, dtype=np.float64).reshape(-1, width)
@@ -234,8 +253,54 @@ def _closed(poly: np.ndarray) -> np.ndarray:
     return np.vstack([poly, poly[:1]]) if len(poly) > 2 else poly
 
 
+class _Writer:
+    """The one thread that calls into the Rerun SDK, behind a bounded queue.
+
+    Why: the SDK applies back-pressure by *blocking the logging call* once its
+    internal channels are full, e.g. a grpc sink whose viewer is not running
+    ("re_quota_channel: Sender has been blocked ...", measured: the loop
+    stalled for good after ~300 MB). The control loop only ever does a
+    ``put_nowait``; when the queue is full the row is dropped and counted.
+    """
+
+    def __init__(self, rec: rr.RecordingStream, on_error: Callable[[str, BaseException], None]):
+        self.rec = rec
+        self._on_error = on_error
+        self._queue: queue.Queue[Callable[[rr.RecordingStream], None] | None] = queue.Queue(
+            maxsize=QUEUE_ROWS
+        )
+        self._thread = threading.Thread(target=self._run, name="telemetry-writer", daemon=True)
+        self._thread.start()
+
+    def submit(self, job: Callable[[rr.RecordingStream], None]) -> bool:
+        try:
+            self._queue.put_nowait(job)
+        except queue.Full:
+            return False
+        return True
+
+    def _run(self) -> None:
+        while True:
+            job = self._queue.get()
+            if job is None:
+                return
+            try:
+                job(self.rec)
+            except Exception as exc:
+                self._on_error("writer", exc)
+
+    def stop(self, timeout_s: float) -> bool:
+        """Drain the queue and end the thread; False if it is stuck in the SDK."""
+        try:
+            self._queue.put(None, timeout=timeout_s)
+        except queue.Full:
+            return False
+        self._thread.join(timeout_s)
+        return not self._thread.is_alive()
+
+
 class Telemetry:
-    """One process's Rerun writer. All methods return True when something was logged."""
+    """One process's Rerun writer. Methods return True when a row was queued for writing."""
 
     def __init__(
         self, config: TelemetryConfig | None = None, blueprint: rrb.BlueprintLike | None = None
@@ -245,22 +310,26 @@ class Telemetry:
         self.stats: dict[str, int] = {
             "rows": 0,
             "rate_limited": 0,
+            "dropped": 0,
             "non_finite": 0,
             "errors": 0,
         }
         self.last_error = ""
         self._lock = threading.RLock()
-        self._rec: rr.RecordingStream | None = None
+        self._error_lock = threading.Lock()
+        self._rec: _Writer | None = None
         self._gate = _RateGate(self.config.rate_hz)
         self._scan_gate = _RateGate(self.config.scan_rate_hz)
         self._styled: dict[str, object] = {}
+        self._series: dict[str, dict[str, tuple[list[float], list[float]]]] = {}
+        self._series_ticks: dict[str, int] = {}
         self._paths: dict[str, str] = {}
         self._wall_offset = time.time() - time.monotonic()
         self.recording_id = self.config.recording_id or new_recording_id()
         if not self.config.enabled or self.config.sink == "none":
             return
         try:
-            self._rec = self._open(blueprint)
+            self._rec = _Writer(self._open(blueprint), self._count_error)
         except Exception as exc:  # a broken sink must not stop the robot
             self._rec = None
             self._count_error("open", exc)
@@ -269,7 +338,7 @@ class Telemetry:
 
     def _open(self, blueprint: rrb.BlueprintLike | None) -> rr.RecordingStream:
         cfg = self.config
-        # A file does not need the 200 ms default latency; a 1 s batch tick
+        # A file does not need the 200 ms default latency; a 5 s batch tick
         # makes fewer, larger chunks (each chunk carries its own Arrow schema).
         batcher = rr.ChunkBatcherConfig.DEFAULT()
         if cfg.sink == "file":
@@ -288,7 +357,12 @@ class Telemetry:
         sinks: list[Any] = []
         if cfg.sink == "grpc":
             sinks.append(rr.GrpcSink(cfg.url))
-        if cfg.path and cfg.sink in ("file", "grpc"):
+        if cfg.sink == "serve":
+            host, port = _host_port(cfg.url)
+            sinks.append(
+                rr.GrpcServerSink(bind_ip=host, port=port, server_memory_limit=cfg.memory_limit)
+            )
+        if cfg.path and cfg.sink in ("file", "grpc", "serve"):
             Path(cfg.path).parent.mkdir(parents=True, exist_ok=True)
             sinks.append(rr.FileSink(cfg.path))
         rec.set_sinks(*sinks, default_blueprint=blueprint)
@@ -304,9 +378,11 @@ class Telemetry:
         return self._rec is not None
 
     def _count_error(self, where: str, exc: BaseException) -> None:
-        self.stats["errors"] += 1
-        self.last_error = f"{where}: {type(exc).__name__}: {exc}"
-        if self.stats["errors"] == 1:
+        with self._error_lock:
+            self.stats["errors"] += 1
+            self.last_error = f"{where}: {type(exc).__name__}: {exc}"
+            first = self.stats["errors"] == 1
+        if first:
             log.warning("telemetry %s failed (further errors only counted): %s", where, exc)
 
     def _robot_path(self, robot_id: str) -> str:
@@ -316,16 +392,12 @@ class Telemetry:
             self._paths[robot_id] = path
         return path
 
-    def _set_time(self, t: float) -> bool:
-        assert self._rec is not None
-        if not math.isfinite(t):
-            self.stats["non_finite"] += 1
-            return False
+    def _stamp(self, rec: rr.RecordingStream, t: float) -> None:
+        """Runs on the writer thread: time cursors are per thread in the SDK."""
         if self.config.clock == "sim":
-            self._rec.set_time(SIM_TIMELINE, duration=float(t))
+            rec.set_time(SIM_TIMELINE, duration=t)
         else:
-            self._rec.set_time(WALL_TIMELINE, timestamp=float(t) + self._wall_offset)
-        return True
+            rec.set_time(WALL_TIMELINE, timestamp=t + self._wall_offset)
 
     def _admit(self, gate: _RateGate, robot_id: str, family: str, t: float) -> bool:
         t = float(t)
@@ -335,7 +407,15 @@ class Telemetry:
         if not gate.admit((robot_id, family), t):
             self.stats["rate_limited"] += 1
             return False
-        return self._set_time(t)
+        return True
+
+    def _submit(self, job: Callable[[rr.RecordingStream], None], rows: int = 1) -> bool:
+        assert self._rec is not None
+        if self._rec.submit(job):
+            self.stats["rows"] += rows
+            return True
+        self.stats["dropped"] += rows
+        return False
 
     def _style_once(self, path: str, key: object, *archetypes: Any) -> None:
         """Log constant styling once, static: per-row colours would double the row size."""
@@ -343,10 +423,19 @@ class Telemetry:
             self._log(path, *archetypes, static=True)
             self._styled[path] = key
 
-    def _log(self, path: str, *archetypes: Any, static: bool = False) -> None:
-        assert self._rec is not None
-        self._rec.log(path, *archetypes, static=static)
-        self.stats["rows"] += 1
+    def _log(
+        self, path: str, *archetypes: Any, t: float | None = None, static: bool = False
+    ) -> bool:
+        """Queue one row: static, at time ``t``, or (``t`` None) at the writer's last time."""
+        stamp = self._stamp
+        t = None if t is None else float(t)
+
+        def job(rec: rr.RecordingStream) -> None:
+            if t is not None and not static:
+                stamp(rec, t)
+            rec.log(path, *archetypes, static=static)
+
+        return self._submit(job)
 
     # ---------------------------------------------------------------- world
 
@@ -421,12 +510,12 @@ class Telemetry:
         r = abs(float(radius))
         centre = [[float(x), float(y)]]
         heading = [[1.5 * r * math.cos(theta), 1.5 * r * math.sin(theta)]]
-        self._log(
+        return self._log(
             path,
             rr.Ellipses2D.from_fields(centers=centre, half_sizes=[[r, r]]),
             rr.Arrows2D.from_fields(origins=centre, vectors=heading),
+            t=float(t),
         )
-        return True
 
     @_guarded
     def log_camera(
@@ -453,13 +542,11 @@ class Telemetry:
         )
         sector = _finite_rows(sector_polygon, 2)
         if len(sector) >= 2:
-            self._log(f"{base}/fov", rr.LineStrips2D.from_fields(strips=[_closed(sector)]))
+            self._log(f"{base}/fov", rr.LineStrips2D.from_fields(strips=[_closed(sector)]), t=t)
         los = None if los_segment is None else _finite_rows(los_segment, 2)
         if los is not None and len(los) == 2:
-            self._log(f"{base}/los", rr.LineStrips2D.from_fields(strips=[los]))
-        else:
-            self._log(f"{base}/los", rr.Clear(recursive=False))
-        return True
+            return self._log(f"{base}/los", rr.LineStrips2D.from_fields(strips=[los]), t=t)
+        return self._log(f"{base}/los", rr.Clear(recursive=False), t=t)
 
     @_guarded
     def log_scan(self, robot_id: str, t: float, points_world: Any) -> bool:
@@ -477,8 +564,7 @@ class Telemetry:
         path = f"world/robots/{self._robot_path(robot_id)}/scan"
         colour = robot_colour(robot_id)
         self._style_once(path, colour, rr.Points2D.from_fields(colors=[colour], radii=[0.02]))
-        self._log(path, rr.Points2D.from_fields(positions=pts.astype(np.float32)))
-        return True
+        return self._log(path, rr.Points2D.from_fields(positions=pts.astype(np.float32)), t=t)
 
     # ------------------------------------------------------------- follower
 
@@ -496,6 +582,8 @@ class Telemetry:
         if not self._admit(self._gate, robot_id, "follower", t):
             return False
         rid = self._robot_path(robot_id)
+        buffers = self._series.setdefault(robot_id, {})
+        logged = False
         for group, key, colour, name in FOLLOWER_SERIES:
             if key not in diag:
                 continue
@@ -506,8 +594,41 @@ class Telemetry:
                 continue
             path = f"plots/{rid}/{group}/{key}"
             self._style_series(path, colour, name)
-            self._log(path, rr.Scalars(value))
-        return True
+            times, values = buffers.setdefault(path, ([], []))
+            times.append(float(t))
+            values.append(value)
+            logged = True
+        self._series_ticks[robot_id] = self._series_ticks.get(robot_id, 0) + 1
+        if self._series_ticks[robot_id] >= SERIES_BATCH_ROWS:
+            self._flush_series(robot_id)
+        return logged
+
+    def _flush_series(self, robot_id: str | None = None) -> None:
+        """Send buffered time series as columns: one SDK call per series, not per row.
+
+        Why: twelve ``rr.log(Scalars)`` per control tick cost ~0.3 ms of
+        Python each time and keep the writer thread (and the GIL) busy; a
+        ``send_columns`` per series every ``SERIES_BATCH_ROWS`` rows costs a
+        fraction of that. The plots trail live by at most that many rows.
+        """
+        for rid in [robot_id] if robot_id is not None else list(self._series):
+            buffers = self._series.pop(rid, {})
+            self._series_ticks.pop(rid, None)
+            for path, (times, values) in buffers.items():
+                self._send_series(path, np.asarray(times), np.asarray(values))
+
+    def _send_series(self, path: str, times: np.ndarray, values: np.ndarray) -> None:
+        if len(times) == 0:
+            return
+        if self.config.clock == "sim":
+            index = rr.TimeColumn(SIM_TIMELINE, duration=times)
+        else:
+            index = rr.TimeColumn(WALL_TIMELINE, timestamp=times + self._wall_offset)
+        columns = rr.Scalars.columns(scalars=values)
+        self._submit(
+            functools.partial(_send_columns, path=path, index=index, columns=columns),
+            rows=len(values),
+        )
 
     @_guarded
     def log_follower_batch(self, robot_id: str, times: Any, diag: Mapping[str, Any]) -> bool:
@@ -516,7 +637,6 @@ class Telemetry:
         ``times`` (T,) seconds and ``diag[key]`` (T,) arrays; rows are
         thinned by the same ``rate_hz`` gate as :meth:`log_follower`.
         """
-        assert self._rec is not None
         t = np.asarray(times, dtype=np.float64).reshape(-1)
         keep = np.zeros(len(t), dtype=bool)
         for i, ti in enumerate(t):
@@ -525,10 +645,6 @@ class Telemetry:
         t = t[keep]
         if len(t) == 0:
             return False
-        if self.config.clock == "sim":
-            index = rr.TimeColumn(SIM_TIMELINE, duration=t)
-        else:
-            index = rr.TimeColumn(WALL_TIMELINE, timestamp=t + self._wall_offset)
         rid = self._robot_path(robot_id)
         for group, key, colour, name in FOLLOWER_SERIES:
             if key not in diag:
@@ -536,10 +652,7 @@ class Telemetry:
             values = np.asarray(diag[key], dtype=np.float64).reshape(-1)[keep]
             path = f"plots/{rid}/{group}/{key}"
             self._style_series(path, colour, name)
-            self._rec.send_columns(
-                path, indexes=[index], columns=rr.Scalars.columns(scalars=values)
-            )
-            self.stats["rows"] += len(values)
+            self._send_series(path, t, values)
         return True
 
     @_guarded
@@ -549,44 +662,63 @@ class Telemetry:
         Level is one of Rerun's TextLogLevel names (CRITICAL, ERROR, WARN,
         INFO, DEBUG, TRACE). A non-finite ``t`` still logs, at the last time set.
         """
-        if math.isfinite(float(t)):
-            self._set_time(float(t))
-        else:
+        when: float | None = float(t)
+        if not math.isfinite(when):  # type: ignore[arg-type]
             self.stats["non_finite"] += 1
-        self._log(
+            when = None
+        return self._log(
             f"events/{self._robot_path(robot_id)}",
             rr.TextLog(str(text), level=str(level).upper()),
+            t=when,
         )
-        return True
 
     # ------------------------------------------------------------ lifecycle
 
     @_guarded
     def send_blueprint(self, blueprint: rrb.BlueprintLike) -> bool:
         """Send (or replace) the viewer layout for this application id."""
-        assert self._rec is not None
-        self._rec.send_blueprint(blueprint)
-        return True
+        return self._submit(lambda rec: rec.send_blueprint(blueprint), rows=0)
 
     @_guarded
     def flush(self, timeout_s: float = 5.0) -> bool:
-        """Push buffered rows to the sinks; bounded wait so a dead viewer cannot hang us."""
-        assert self._rec is not None
-        self._rec.flush(timeout_sec=timeout_s)
-        return True
+        """Write everything queued so far; waits at most ``timeout_s``.
+
+        Returns False when the writer did not get through in time (e.g. a
+        grpc sink without a viewer): the caller's thread is never held longer.
+        """
+        self._flush_series()
+        done = threading.Event()
+
+        def job(rec: rr.RecordingStream) -> None:
+            try:
+                rec.flush(timeout_sec=timeout_s)
+            finally:
+                done.set()
+
+        return self._submit(job, rows=0) and done.wait(timeout_s)
 
     def close(self, timeout_s: float = 5.0) -> None:
-        """Flush and disconnect. Idempotent; safe on every exit path."""
+        """Drain the queue, flush and disconnect. Idempotent; safe on every exit path.
+
+        Waits at most about ``2 * timeout_s``. If the writer is stuck inside the
+        SDK (grpc sink, no viewer) it is abandoned (a daemon thread) and the
+        queued rows are lost; that is counted as an error, never raised.
+        """
         with self._lock:
-            rec, self._rec = self._rec, None
-        if rec is None:
+            if self._rec is not None:
+                try:
+                    self._flush_series()
+                except Exception as exc:
+                    self._count_error("close", exc)
+            writer, self._rec = self._rec, None
+        if writer is None:
+            return
+        if not writer.stop(timeout_s):
+            self._count_error("close", TimeoutError("writer stuck in the Rerun SDK; rows lost"))
             return
         try:
-            rec.flush(timeout_sec=timeout_s)
-        except Exception as exc:
-            self._count_error("close", exc)
-        try:
-            rec.disconnect()
+            writer.rec.flush(timeout_sec=timeout_s)
+            writer.rec.disconnect()
         except Exception as exc:
             self._count_error("close", exc)
 
@@ -717,8 +849,8 @@ def spawn_viewer(config: TelemetryConfig) -> subprocess.Popen[bytes] | None:
     no viewer executable is available. The viewer keeps at most
     ``config.memory_limit`` and drops the oldest data beyond it.
     """
-    match = re.match(r"^rerun(?:\+https?)?://[^/:]+:(\d+)/proxy$", config.url)
-    port = match.group(1) if match else "9876"
+    match = _URL_RE.match(config.url)
+    port = match.group(2) if match else "9876"
     try:
         return subprocess.Popen(
             [*rerun_cli(), "--port", port, "--memory-limit", config.memory_limit],
@@ -756,6 +888,7 @@ def _synthetic_run(
     rng = np.random.default_rng(0)
     angles = np.linspace(-np.pi, np.pi, 360, endpoint=False)
     dt = 1.0 / loop_hz
+    tick_us: list[float] = []
     start = time.monotonic()
     for k in range(int(seconds * loop_hz)):
         t = k * dt
@@ -765,6 +898,7 @@ def _synthetic_run(
             if j == 0:
                 continue
             agent = agents[j - 1]
+            tick_start = time.perf_counter()
             ranges = 3.0 + rng.normal(0.0, 0.05, angles.size)
             agent.log_scan(
                 rid_j, t, np.c_[x + ranges * np.cos(angles), y + ranges * np.sin(angles)]
@@ -798,6 +932,7 @@ def _synthetic_run(
             )
             if k % int(30 * loop_hz) == 0:
                 agent.log_event(rid_j, t, "synthetic event", "INFO")
+            tick_us.append((time.perf_counter() - tick_start) * 1e6)
         if real_time:
             lag = start + (k + 1) * dt - time.monotonic()
             if lag > 0:
@@ -806,7 +941,15 @@ def _synthetic_run(
         tel.close()
     sizes = {p.name: p.stat().st_size for p in out_dir.glob("*.rrd")}
     total = float(sum(sizes.values()))
+    merged = merge_recordings(sorted(out_dir.glob("*.rrd")), out_dir / "merged" / "run.rrd")
+    merged_bytes = float(merged.stat().st_size)
     return {
+        "agent_tick_us_p50": float(np.percentile(tick_us, 50)),
+        "agent_tick_us_p99": float(np.percentile(tick_us, 99)),
+        "agent_tick_us_max": float(np.max(tick_us)),
+        "dropped": float(sum(tel.stats["dropped"] for tel in (bridge, *agents))),
+        "errors": float(sum(tel.stats["errors"] for tel in (bridge, *agents))),
+        "merged_bytes_per_hour": merged_bytes * 3600.0 / seconds,
         "seconds": seconds,
         "followers": followers,
         "total_bytes": total,

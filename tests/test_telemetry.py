@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import math
+import socket
 import subprocess
+import threading
 import time
 from pathlib import Path
 
@@ -16,11 +18,13 @@ from hypothesis import strategies as st
 from rerun.chunk import RrdReader
 
 from agent.telemetry import (
+    QUEUE_ROWS,
     SIM_TIMELINE,
     WALL_TIMELINE,
     Telemetry,
     TelemetryConfig,
     _RateGate,
+    _Writer,
     count_rows,
     default_blueprint,
     merge_recordings,
@@ -271,6 +275,59 @@ def test_batch_columns_are_rate_limited_too(tmp_path: Path) -> None:
     assert count_rows(path, "plots/f3/distance/rho_hi_d") == pytest.approx(50, abs=1)
 
 
+def test_writer_drops_rows_instead_of_blocking_the_caller() -> None:
+    release = threading.Event()
+    errors: list[str] = []
+    writer = _Writer(None, lambda where, exc: errors.append(where))  # type: ignore[arg-type]
+    assert writer.submit(lambda rec: release.wait(10))  # the SDK "blocks" here
+    time.sleep(0.05)
+    start = time.monotonic()
+    accepted = [writer.submit(lambda rec: None) for _ in range(QUEUE_ROWS + 10)]
+    assert time.monotonic() - start < 1.0
+    assert accepted.count(False) == 10 and all(accepted[:QUEUE_ROWS])
+    assert writer.stop(0.05) is False  # full and stuck: stop gives up, never hangs
+    release.set()
+    assert writer.stop(5.0) is True
+    assert errors == []
+
+
+def test_close_gives_up_on_a_stuck_writer(tmp_path: Path) -> None:
+    tel = _file_tel(tmp_path / "stuck.rrd")
+    release = threading.Event()
+    assert tel._rec is not None
+    tel._rec.submit(lambda rec: release.wait(10))
+    start = time.monotonic()
+    tel.close(timeout_s=0.2)
+    assert time.monotonic() - start < 1.5
+    assert tel.stats["errors"] == 1 and "stuck" in tel.last_error
+    assert tel.log_event("f1", 0.0, "after close") is False
+    release.set()
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def test_serve_sink_never_blocks_without_a_viewer(tmp_path: Path) -> None:
+    path = tmp_path / "served.rrd"
+    url = f"rerun+http://127.0.0.1:{_free_port()}/proxy"
+    tel = Telemetry(
+        TelemetryConfig(
+            sink="serve", url=url, path=str(path), memory_limit="8MB", scan_rate_hz=1000.0
+        )
+    )
+    pts = np.random.default_rng(2).normal(size=(360, 2))
+    start = time.monotonic()
+    for k in range(3000):  # ~8.6 MB of scans, more than the server keeps
+        tel.log_scan("f1", k * 0.001, pts)
+    assert time.monotonic() - start < 10.0
+    tel.close()
+    assert tel.stats["errors"] == 0
+    assert count_rows(path, "world/robots/f1/scan") == tel.stats["rows"] - 1  # minus style row
+
+
 def test_blueprint_is_built_and_checks_followers() -> None:
     bp = default_blueprint(["leader", "f1", "f2"], ["f1", "f2"])
     assert isinstance(bp, rrb.Blueprint)
@@ -290,6 +347,7 @@ def test_blueprint_is_built_and_checks_followers() -> None:
         ({"application_id": " "}, "application_id"),
         ({"max_scan_points": 0}, "max_scan_points"),
         ({"sink": "udp"}, "sink"),
+        ({"sink": "serve", "url": "rerun+http://0.0.0.0/proxy"}, "url"),
     ],
 )
 def test_config_errors_name_the_field(fields: dict[str, object], field: str) -> None:
@@ -300,3 +358,4 @@ def test_config_errors_name_the_field(fields: dict[str, object], field: str) -> 
 def test_default_config_is_valid() -> None:
     TelemetryConfig().validate()
     TelemetryConfig(sink="grpc").validate()
+    TelemetryConfig(sink="serve", url="rerun+http://0.0.0.0:9876/proxy").validate()
