@@ -59,5 +59,6 @@ class Guard:
         s = abs(u) / self.u_max + abs(w) / self.w_max
         if s > 1.0:
             self._count("clamped")
-            u, w = u / s, w / s
+            scale = 1.0 / s  # the same arithmetic as clamp_command, bit for bit
+            u, w = u * scale, w * scale
         return float(u), float(w)

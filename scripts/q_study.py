@@ -18,7 +18,7 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 VARIANTS = [("printed", "closing"), ("excess", "closing"), ("width", "closing"),
-            ("guarded", "closing"), ("guarded", "printed")]
+            ("guarded", "closing"), ("width", "printed"), ("guarded", "printed")]
 
 
 def run_one(job: tuple[str, str, str]) -> dict:
