@@ -47,9 +47,6 @@ BALL_D = 8.0  # m: beyond the start-up envelope centre (6.2 m with the lab value
 BALL_BEARING = 0.10  # rad, to the left: the follower must turn left (RVEL > 0)
 ROOM = RectRoom(-3.0, -4.0, 14.0, 4.0)  # walls >= 3 m from the LOS: no obstacle terms
 
-pytestmark = pytest.mark.slow
-
-
 # ------------------------------------------------------------------ helpers
 
 
@@ -255,6 +252,7 @@ def test_expected_command_from_the_lab_parameters():
         assert (out.u[0] > 0) == (d > centre)
 
 
+@pytest.mark.slow
 def test_agent_drives_towards_the_ball_and_stops_on_sigterm(bench, tmp_path):
     render_frames(tmp_path / "frames", ball=True)
     config, cfg = bench.write_config(tmp_path / "frames")
@@ -306,13 +304,18 @@ def test_agent_drives_towards_the_ball_and_stops_on_sigterm(bench, tmp_path):
 
     stats = json.loads(bench.stats.read_text())
     assert stats["robot"] == "amigo2" and stats["ticks"] > 30
-    assert stats["envelope_exits_d"] == 0 and stats["envelope_exits_beta"] == 0
+    # The views do not come closer as the fake robot drives (the loop is open at the
+    # camera), so after ~1.5 s the contracting distance envelope passes the fixed
+    # 7 m error and that exit is counted; the bearing (0.1 rad) stays inside its
+    # envelope for ~8 s.
+    assert stats["envelope_exits_beta"] == 0
     seen = [e for e in stats["events"] if "lost predecessor" in e or "seen again" in e]
     assert not seen or "seen again" in seen[-1], seen  # in view at the end
     rrd = tmp_path / cfg["telemetry"]["path"]
     assert rrd.is_file() and rrd.stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_no_ball_in_view_means_no_translation(bench, tmp_path):
     render_frames(tmp_path / "frames", ball=False)
     config, _ = bench.write_config(tmp_path / "frames")
@@ -337,6 +340,7 @@ def test_no_ball_in_view_means_no_translation(bench, tmp_path):
     assert not any("seen again" in e for e in stats["events"])
 
 
+@pytest.mark.slow
 def test_ball_leaving_the_view_stops_translation(bench, tmp_path):
     """3 s of the ball, then none: the follower was driving, and must stop translating
     (and turning) as soon as the detection goes stale, and not resume."""
@@ -364,3 +368,23 @@ def test_ball_leaving_the_view_stops_translation(bench, tmp_path):
     assert set(rvel[stop_at:]) == {0}, rvel
     stats = json.loads(bench.stats.read_text())
     assert "lost predecessor" in stats["events"][-1], stats["events"]
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=False,  # a very slow start could let the signal land after the handlers
+    reason="agent/runtime.py run_agent() installs its SIGTERM/SIGINT handlers only after "
+    "AgentRuntime() has opened every driver; a SIGTERM during start-up (here: while the "
+    "lidar spins up, after the motor board is open) kills the process with the default "
+    "action, so the robot never gets STOP and CLOSE (it is left open at zero)",
+)
+def test_sigterm_during_start_up_still_closes_the_robot(bench, tmp_path):
+    render_frames(tmp_path / "frames", ball=True, n=1)
+    config, _ = bench.write_config(tmp_path / "frames")
+    bench.start_agent(config)
+    enabled = lambda: any(f["name"] == "ENABLE" for f in bench.frames())  # noqa: E731
+    assert wait_until(enabled, 25.0, step=0.005), bench.why()
+    rc = bench.stop_agent()
+    wait_until(lambda: "CLOSE" in [f["name"] for f in bench.frames()[-3:]], 1.5)
+    assert rc == 0
+    assert [f["name"] for f in bench.frames()][-2:] == ["STOP", "CLOSE"]
