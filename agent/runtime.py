@@ -43,7 +43,9 @@ from agent.perception import compensate_motion, obstacle_distances, range_bearin
 class AgentRuntime:
     """Owns a robot's session, link, drivers, controller state and guard."""
 
-    def __init__(self, cfg: RobotConfig, stats_path: str | None = None) -> None:
+    def __init__(
+        self, cfg: RobotConfig, stats_path: str | None = None, stop: threading.Event | None = None
+    ) -> None:
         import zenoh
 
         from agent.link import Link, make_zenoh_config
@@ -58,7 +60,7 @@ class AgentRuntime:
         self.conn = None
         self.motor = self.lidar = self.camera = self.pose_src = None
         self._closed = False
-        self._stop = threading.Event()
+        self._stop = stop if stop is not None else threading.Event()
         self.ticks = 0
         self.q_waits_missed = 0
         self.lockstep_misses = 0
@@ -382,14 +384,24 @@ class AgentRuntime:
 
 
 def run_agent(cfg: RobotConfig, stats_path: str | None = None) -> int:
-    """Entry point of ``platoon-agent``: run until SIGINT/SIGTERM; 0 on a clean stop."""
+    """Entry point of ``platoon-agent``: run until SIGINT/SIGTERM; 0 on a clean stop.
+
+    The signal handlers are installed before any device is opened, so a signal
+    during start-up (a LiDAR spinning up, a motor board syncing) still ends in
+    the orderly close: motors zeroed, STOP/CLOSE sent, session closed.
+    """
+    stop = threading.Event()
+
+    def on_signal(*_: Any) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
     try:
-        rt = AgentRuntime(cfg, stats_path)
+        rt = AgentRuntime(cfg, stats_path, stop)
     except Exception as exc:
         print(f"platoon-agent: {cfg.robot.id}: cannot start: {exc}", file=sys.stderr)
         return 1
-    signal.signal(signal.SIGTERM, rt.request_stop)
-    signal.signal(signal.SIGINT, rt.request_stop)
     code = 0
     try:
         code = rt.run()

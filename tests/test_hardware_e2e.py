@@ -371,13 +371,6 @@ def test_ball_leaving_the_view_stops_translation(bench, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=False,  # a very slow start could let the signal land after the handlers
-    reason="agent/runtime.py run_agent() installs its SIGTERM/SIGINT handlers only after "
-    "AgentRuntime() has opened every driver; a SIGTERM during start-up (here: while the "
-    "lidar spins up, after the motor board is open) kills the process with the default "
-    "action, so the robot never gets STOP and CLOSE (it is left open at zero)",
-)
 def test_sigterm_during_start_up_still_closes_the_robot(bench, tmp_path):
     render_frames(tmp_path / "frames", ball=True, n=1)
     config, _ = bench.write_config(tmp_path / "frames")
