@@ -124,8 +124,11 @@ class BallCameraStats:
 
 
 def source_kind(source: str) -> str:
-    """``"device"``, ``"images"`` or ``"video"`` for a configured source string."""
-    if source.isdigit() or source.startswith("/dev/video"):
+    """``"device"``, ``"images"`` or ``"video"`` for a configured source string.
+
+    Any ``/dev/`` path is a capture device, so a udev name such as
+    ``/dev/c270`` works as well as ``/dev/video0``."""
+    if source.isdigit() or source.startswith("/dev/"):
         return "device"
     if any(ch in source for ch in "*?[") or Path(source).is_dir():
         return "images"

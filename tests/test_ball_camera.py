@@ -113,6 +113,7 @@ def _check_detections(items, range_tol: float) -> None:
 
 def test_sources_are_classified(image_dir, video_file) -> None:
     assert source_kind("/dev/video0") == "device" and source_kind("2") == "device"
+    assert source_kind("/dev/c270") == "device"  # a udev name
     assert source_kind(str(image_dir)) == "images"
     assert source_kind(str(image_dir / "*.png")) == "images"
     assert source_kind(str(video_file)) == "video"
