@@ -186,9 +186,12 @@ def _met(r: dict[str, Any]) -> str:
     return "-" if m is None else ("yes" if m else "NO")
 
 
-def table_rows(doc: dict[str, Any]) -> list[list[str]]:
+def table_rows(doc: dict[str, Any], stages: bool | None = None) -> list[list[str]]:
+    """One row per result; ``stages`` True/False keeps only/no ``.stage.`` rows."""
     rows = []
     for r in doc["results"]:
+        if stages is not None and (".stage." in r["name"]) != stages:
+            continue
         b = r["baseline"]
         rows.append(
             [
@@ -223,9 +226,18 @@ def format_table(doc: dict[str, Any]) -> str:
 
 
 def format_markdown(doc: dict[str, Any]) -> str:
-    rows = table_rows(doc)
-    out = ["| " + " | ".join(HEADER) + " |", "|" + "---|" * len(HEADER)]
-    out += ["| " + " | ".join(c.replace("|", "/") for c in row) + " |" for row in rows]
+    """The results as markdown: the measurements, then the simulator's stage breakdown."""
+
+    def md(rows: list[list[str]], header: list[str]) -> list[str]:
+        out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        return out + ["| " + " | ".join(c.replace("|", "/") for c in row) + " |" for row in rows]
+
+    out = md(table_rows(doc, stages=False), HEADER)
+    stage_rows = [[r[0], r[1], r[4], r[6]] for r in table_rows(doc, stages=True)]
+    if stage_rows:
+        out += ["", *md(stage_rows, ["stage", "time", "unit", "share of step"])]
+    la = doc["loadavg_start"], doc["loadavg_end"]
+    out += ["", f"Load average (1, 5, 15 min) at start {la[0]}, at end {la[1]}."]
     return "\n".join(out) + "\n"
 
 

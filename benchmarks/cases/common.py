@@ -229,14 +229,19 @@ def paired(
         fn()
         base()
     if inner_base is None:
-        t0 = ns()
-        for _ in range(inner_fn):
-            fn()
-        t1 = ns()
-        for _ in range(10):
-            base()
-        t2 = ns()
-        inner_base = matched_inner((t1 - t0) / inner_fn, (t2 - t1) / 10)
+        # Medians of a few probes: one preempted probe must not set the count.
+        tf, tb = [], []
+        for _ in range(7):
+            t0 = ns()
+            for _ in range(inner_fn):
+                fn()
+            t1 = ns()
+            for _ in range(10):
+                base()
+            t2 = ns()
+            tf.append((t1 - t0) / inner_fn)
+            tb.append((t2 - t1) / 10)
+        inner_base = matched_inner(float(np.median(tf)), float(np.median(tb)))
     out_f = np.empty(samples)
     out_b = np.empty(samples)
     rf, rb = range(inner_fn), range(inner_base)

@@ -441,5 +441,5 @@ def sim_scaling(ctx: Ctx) -> list[Result]:
     )
     if last_sim is not None:
         # Outside the temporary directory: the loaded scenario no longer needs its file.
-        results += _breakdown_results(f"sim.scaling.n{last_sim.m}", last_sim, 10)
+        results += _breakdown_results(f"sim.scaling.n{last_sim.m}", last_sim, ctx.pick(20, 10))
     return results

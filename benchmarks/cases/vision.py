@@ -50,7 +50,7 @@ def render_frames(calib: CameraCalibration, count: int, seed: int = 0) -> list[n
 
 
 def _stage_ms(
-    frame: np.ndarray, cfg: BallDetectorConfig, calib: CameraCalibration, rounds: int = 40
+    frame: np.ndarray, cfg: BallDetectorConfig, calib: CameraCalibration, rounds: int = 80
 ) -> dict[str, float]:
     """Median ms of the detector's stages on one frame (the OpenCV calls colour_mask
     makes, with the shipped config's kernels; "contour_evaluation" is the rest of
@@ -109,12 +109,13 @@ def _variant(frames: list[np.ndarray], cfg: BallDetectorConfig, calib: CameraCal
     off = replace(cfg, blur_kernel_px=0)
     d_on, _ = _cyclers(frames, cfg, calib)
     d_off, _ = _cyclers(frames, off, calib)
-    pr = paired(d_on, d_off, samples=5 * len(frames), warmup=len(frames), inner_base=1)
-    t_off, t_on = pr.fn_ns, pr.base_ns
+    pr = paired(d_on, d_off, samples=15 * len(frames), warmup=len(frames), inner_base=1)
+    t_on, t_off = pr.fn_ns, pr.base_ns  # fn = shipped config, baseline slot = blur off
     accepted, err = _accuracy(frames, off, calib)
     return {
         "shipped_ms": float(np.median(t_on)) / 1e6,
         "blur_off_ms": float(np.median(t_off)) / 1e6,
+        "blur_off_over_shipped": float(np.median(t_off / t_on)),
         "blur_off_frames_accepted": accepted,
         "blur_off_max_rel_range_error": err,
     }
