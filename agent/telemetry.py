@@ -57,7 +57,7 @@ import rerun.blueprint as rrb
 log = logging.getLogger(__name__)
 
 FILE_FLUSH_TICK_S = 5.0
-SERIES_BATCH_ROWS = 5  # follower rows buffered per send_columns (0.5 s at 10 Hz)
+LIVE_SERIES_BATCH_S = 0.5  # grpc/serve: plots trail live by at most this much
 QUEUE_ROWS = 4096  # rows waiting for the writer thread; beyond this rows are dropped
 SIM_TIMELINE = "sim_time"
 WALL_TIMELINE = "wall_time"
@@ -188,10 +188,10 @@ OBSTACLE_COLOUR = (90, 90, 90)
 # (group, key, colour, legend name) for log_follower, in plot order.
 FOLLOWER_SERIES: tuple[tuple[str, str, tuple[int, int, int], str], ...] = (
     ("distance", "e_d", BLACK, "e_d"),
-    ("distance", "rho_lo_d", BLUE, "-rho_lo_d"),
+    ("distance", "rho_lo_d", BLUE, "rho_lo_d"),
     ("distance", "rho_hi_d", RED, "rho_hi_d"),
     ("bearing", "e_beta", BLACK, "e_beta"),
-    ("bearing", "rho_lo_b", BLUE, "-rho_lo_b"),
+    ("bearing", "rho_lo_b", BLUE, "rho_lo_b"),
     ("bearing", "rho_hi_b", RED, "rho_hi_b"),
     ("velocity", "u_d", GREY, "u_d"),
     ("velocity", "u", ORANGE, "u"),
@@ -253,6 +253,9 @@ def _closed(poly: np.ndarray) -> np.ndarray:
     return np.vstack([poly, poly[:1]]) if len(poly) > 2 else poly
 
 
+_ABANDONED: list[_Writer] = []  # writers given up on in close(), never finalized
+
+
 class _Writer:
     """The one thread that calls into the Rerun SDK, behind a bounded queue.
 
@@ -290,8 +293,19 @@ class _Writer:
                 self._on_error("writer", exc)
 
     def stop(self, timeout_s: float) -> bool:
-        """Drain the queue and end the thread; False if it is stuck in the SDK."""
+        """Write what is queued, flush, disconnect, end the thread; at most ~2 * timeout_s.
+
+        The flush and disconnect run on the writer thread too, so a sink that
+        hangs (a grpc sink waits ~5 s for a viewer that is not there) holds
+        only this daemon thread. False if the thread did not finish in time.
+        """
+
+        def finish(rec: rr.RecordingStream) -> None:
+            rec.flush(timeout_sec=timeout_s)
+            rec.disconnect()
+
         try:
+            self._queue.put(finish, timeout=timeout_s)
             self._queue.put(None, timeout=timeout_s)
         except queue.Full:
             return False
@@ -323,6 +337,10 @@ class Telemetry:
         self._styled: dict[str, object] = {}
         self._series: dict[str, dict[str, tuple[list[float], list[float]]]] = {}
         self._series_ticks: dict[str, int] = {}
+        # One send_columns makes one chunk, and each chunk carries its own
+        # schema: for files batch as long as the file batching tick.
+        batch_s = FILE_FLUSH_TICK_S if self.config.sink == "file" else LIVE_SERIES_BATCH_S
+        self._series_batch = max(1, round(batch_s * self.config.rate_hz))
         self._paths: dict[str, str] = {}
         self._wall_offset = time.time() - time.monotonic()
         self.recording_id = self.config.recording_id or new_recording_id()
@@ -366,9 +384,6 @@ class Telemetry:
             Path(cfg.path).parent.mkdir(parents=True, exist_ok=True)
             sinks.append(rr.FileSink(cfg.path))
         rec.set_sinks(*sinks, default_blueprint=blueprint)
-        # The SDK keeps time cursors per (recording id, thread): another writer
-        # of the same recording in this thread may have left its timelines set.
-        rec.reset_time()
         _log_map_frame(rec)
         return rec
 
@@ -599,7 +614,7 @@ class Telemetry:
             values.append(value)
             logged = True
         self._series_ticks[robot_id] = self._series_ticks.get(robot_id, 0) + 1
-        if self._series_ticks[robot_id] >= SERIES_BATCH_ROWS:
+        if self._series_ticks[robot_id] >= self._series_batch:
             self._flush_series(robot_id)
         return logged
 
@@ -608,8 +623,10 @@ class Telemetry:
 
         Why: twelve ``rr.log(Scalars)`` per control tick cost ~0.3 ms of
         Python each time and keep the writer thread (and the GIL) busy; a
-        ``send_columns`` per series every ``SERIES_BATCH_ROWS`` rows costs a
-        fraction of that. The plots trail live by at most that many rows.
+        ``send_columns`` per series every few rows costs a fraction of that.
+        Batches span ``FILE_FLUSH_TICK_S`` for files (each call is one chunk
+        with its own schema: 0.5 s batches made files 2.5x larger) and
+        ``LIVE_SERIES_BATCH_S`` for live sinks, by which the plots trail.
         """
         for rid in [robot_id] if robot_id is not None else list(self._series):
             buffers = self._series.pop(rid, {})
@@ -700,7 +717,7 @@ class Telemetry:
     def close(self, timeout_s: float = 5.0) -> None:
         """Drain the queue, flush and disconnect. Idempotent; safe on every exit path.
 
-        Waits at most about ``2 * timeout_s``. If the writer is stuck inside the
+        Waits at most about ``3 * timeout_s``. If the writer is stuck inside the
         SDK (grpc sink, no viewer) it is abandoned (a daemon thread) and the
         queued rows are lost; that is counted as an error, never raised.
         """
@@ -714,13 +731,12 @@ class Telemetry:
         if writer is None:
             return
         if not writer.stop(timeout_s):
+            # Keep the stream alive for good: were it finalized on the writer
+            # thread when that thread finally returns, the SDK's __del__ could
+            # deadlock with a RecordingStream being created on another thread
+            # (seen in rerun-sdk 0.41: new_recording vs orphan sweep in __del__).
+            _ABANDONED.append(writer)
             self._count_error("close", TimeoutError("writer stuck in the Rerun SDK; rows lost"))
-            return
-        try:
-            writer.rec.flush(timeout_sec=timeout_s)
-            writer.rec.disconnect()
-        except Exception as exc:
-            self._count_error("close", exc)
 
     def __enter__(self) -> Telemetry:
         return self

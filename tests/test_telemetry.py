@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pytest
+import rerun as rr
 import rerun.blueprint as rrb
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -275,10 +276,12 @@ def test_batch_columns_are_rate_limited_too(tmp_path: Path) -> None:
     assert count_rows(path, "plots/f3/distance/rho_hi_d") == pytest.approx(50, abs=1)
 
 
-def test_writer_drops_rows_instead_of_blocking_the_caller() -> None:
+def test_writer_drops_rows_instead_of_blocking_the_caller(tmp_path: Path) -> None:
     release = threading.Event()
     errors: list[str] = []
-    writer = _Writer(None, lambda where, exc: errors.append(where))  # type: ignore[arg-type]
+    rec = rr.RecordingStream("platoon", recording_id="writer-test")
+    rec.set_sinks(rr.FileSink(str(tmp_path / "w.rrd")))
+    writer = _Writer(rec, lambda where, exc: errors.append(where))
     assert writer.submit(lambda rec: release.wait(10))  # the SDK "blocks" here
     time.sleep(0.05)
     start = time.monotonic()
