@@ -145,9 +145,7 @@ class BatchSim:
         P = self.world.poses
         sen = self.world.sense()
         t = sen.t
-        pts = compensate_motion(
-            pad_scans(sen.scans[1:], self.ls.scenario.lidar.beams), sen.scan_poses[1:], P[1:]
-        )
+        pts = compensate_motion(pad_scans(sen.scans[1:]), sen.scan_poses[1:], P[1:])
         d, beta = range_bearing(sen.rel)
         d_l, d_r, d_wl, d_wr = obstacle_distances(pts, sen.rel, self.mask_r)
         # Lost predecessor: stop translating, send q = 0 (docs/safety.md).

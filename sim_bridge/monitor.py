@@ -23,6 +23,33 @@ import numpy as np
 from sim_bridge.world import World
 
 
+def robot_contacts(p: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """(M,) True for every robot overlapping another, over all pairs.
+
+    Sort and sweep along x: after sorting, pairs k apart are checked for
+    k = 1, 2, ... until no pair k apart is within 2 r_max in x (then none
+    further apart can be), so a platoon costs O(M log M), not O(M^2).
+    """
+    m = len(p)
+    hit = np.zeros(m, dtype=bool)
+    if m < 2:
+        return hit
+    order = np.argsort(p[:, 0], kind="stable")
+    xs, ys, rs = p[order, 0], p[order, 1], np.asarray(radii, dtype=float)[order]
+    reach = 2.0 * float(rs.max())
+    for k in range(1, m):
+        dx = xs[k:] - xs[:-k]
+        near = dx < reach
+        if not near.any():
+            break
+        h = near & (np.hypot(dx, ys[k:] - ys[:-k]) < rs[k:] + rs[:-k])
+        hit[k:] |= h
+        hit[:-k] |= h
+    out = np.zeros(m, dtype=bool)
+    out[order] = hit
+    return out
+
+
 @dataclass
 class FollowerStats:
     id: str
@@ -93,11 +120,7 @@ class Monitor:
         beta = np.abs(np.arctan2(np.sin(beta), np.cos(beta)))
         los = self.world.segment_clearance(p[1:], p[:-1]) if los is None else los
         # Robot-robot collisions (all pairs: eq. 16 is only for neighbours).
-        diff = p[:, None, :] - p[None, :, :]
-        dist = np.hypot(diff[..., 0], diff[..., 1])
-        rsum = self.radii[:, None] + self.radii[None, :]
-        np.fill_diagonal(dist, np.inf)
-        hit_robot = np.any(dist < rsum, axis=1)
+        hit_robot = robot_contacts(p, self.radii)
         hit_obst = clear < 0
         if np.any(hit_obst):
             self.collisions_obstacle += int(np.sum(hit_obst))

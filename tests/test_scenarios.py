@@ -107,3 +107,16 @@ def test_same_seed_same_run() -> None:
     a.run()
     b.run()
     assert np.array_equal(a.poses, b.poses)
+
+
+def test_robot_contacts_sweep_matches_all_pairs() -> None:
+    from sim_bridge.monitor import robot_contacts
+
+    rng = np.random.default_rng(3)
+    for m in (2, 5, 40, 300):
+        p = rng.uniform(0, 6, (m, 2))
+        r = rng.uniform(0.1, 0.3, m)
+        d = np.hypot(*(p[:, None, :] - p[None, :, :]).transpose(2, 0, 1))
+        np.fill_diagonal(d, np.inf)
+        brute = np.any(d < r[:, None] + r[None, :], axis=1)
+        assert np.array_equal(robot_contacts(p, r), brute)
