@@ -147,6 +147,39 @@ def test_two_writers_share_one_recording_and_merge(tmp_path: Path) -> None:
         assert count_rows(path, "world/robots/r1") == 5
 
 
+_SOFTWARE_VULKAN = Path("/usr/share/vulkan/icd.d/lvp_icd.x86_64.json")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(
+    not _SOFTWARE_VULKAN.exists(), reason="headless viewer needs a Vulkan driver (lavapipe)"
+)
+def test_viewer_opens_two_files_as_one_recording(tmp_path: Path) -> None:
+    """What ``rerun a.rrd b.rrd`` does: the viewer pools both files by recording id."""
+    from rerun.experimental import ViewerClient
+
+    paths = []
+    for rid in ("r1", "r2"):
+        path = tmp_path / f"{rid}.rrd"
+        tel = _file_tel(path, "one-run")
+        _log_robot(tel, rid, 0.0, rid == "r1")
+        tel.close()
+        paths.append(str(path))
+    viewer = ViewerClient.spawn(
+        headless=True, port=_free_port(), hide_welcome_screen=True, detach_process=False
+    )
+    try:
+        viewer.open(paths)
+        state = viewer.get_state()
+        (recording,) = state.recordings
+        assert recording.store_id.endswith(":one-run")
+        schema = viewer.get_recording_schema(recording.store_id, paths_only=True)
+        entities = {e.entity_path for e in schema.entities}
+        assert {"/world/robots/r1/scan", "/world/robots/r2/scan"} <= entities
+    finally:
+        viewer.quit()
+
+
 def test_rate_limit_keeps_ten_hz_of_a_hundred_hz_loop(tmp_path: Path) -> None:
     path = tmp_path / "rate.rrd"
     tel = _file_tel(path, rate_hz=10.0, scan_rate_hz=2.0)
