@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from agent.apc import ApcInput, ApcParams, ApcState, apc_step
+from agent.apc import SCALAR, ApcInput, ApcParams, ApcState, apc_step
 from agent.config import RobotConfig
 from agent.drivers_factory import build_section, driver_class, load_driver_config
 from agent.guard import Guard
@@ -85,7 +85,7 @@ class AgentRuntime:
             raise
         c = cfg.controller
         self.params = ApcParams.from_config(c, cfg.geometry.radius)
-        self.state = ApcState.initial(self.params, 1)
+        self.state = ApcState.initial_scalar(self.params)
         self.guard = Guard(c.u_max, c.w_max)
         self.leader_state = LeaderState()
         self.vfo = vfo_params(cfg)
@@ -172,7 +172,14 @@ class AgentRuntime:
                 self.q_waits_missed += 1
             else:
                 rx = self.link.q_as_of(prev_t) or rx
-        if rx is None or self._stale(rx.msg.stamp, self.cfg.safety.q_timeout, now):
+        if rx is None:
+            return 0.0, True
+        # Age on OUR clock. In simulation the follower stamps with the shared sim
+        # time, so its stamp compares with ours; on hardware each robot's monotonic
+        # clock counts from its own boot, so only our receive time says how old a q
+        # is (docs/link.md: staleness from Received.rx_stamp).
+        stamp = rx.msg.stamp if self.conn is not None else rx.rx_stamp
+        if self._stale(stamp, self.cfg.safety.q_timeout, now):
             return 0.0, True
         return float(rx.msg.q), False
 
@@ -236,21 +243,18 @@ class AgentRuntime:
         then = None if scan is None else self._pose_at(scan.stamp)
         if len(pts) and cur is not None and then is not None:
             pts = compensate_motion(pts, then, cur)
+        d_l = d_r = d_wl = d_wr = math.inf  # no scan points: no obstacle
         if seen and len(pts):
             d_l, d_r, d_wl, d_wr = obstacle_distances(pts, rel, self.mask_r)
-        elif seen:
-            d_l = d_r = d_wl = d_wr = math.inf
-        else:
-            d_l = d_r = d_wl = d_wr = math.inf
-        x = ApcInput(*(np.array([v], dtype=float) for v in (d, beta, d_l, d_r, d_wl, d_wr, q_in)))
-        out = apc_step(self.params, self.state, x, 1.0 / self.cfg.loop.rate_hz)
+        x = ApcInput(*(float(v) for v in (d, beta, d_l, d_r, d_wl, d_wr, q_in)))
+        out = apc_step(self.params, self.state, x, 1.0 / self.cfg.loop.rate_hz, SCALAR)
         self.state = out.state
-        q_out = float(out.q_out[0]) if not stale else 0.0
-        if bool(out.diag["exit_d"][0]) or bool(out.diag["exit_b"][0]):
+        q_out = float(out.q_out) if not stale else 0.0
+        if out.diag["exit_d"] or out.diag["exit_b"]:
             self._event(now, "error left its envelope (clamped)", level="WARN", limit=True)
         self.link.publish_q(q_out, stamp=now)
         self.last_q_out = q_out
-        diag = {k: float(np.asarray(v)[0]) for k, v in out.diag.items()}
+        diag = {k: float(v) for k, v in out.diag.items()}
         diag["q_out"] = q_out
         return diag
 
@@ -338,8 +342,8 @@ class AgentRuntime:
         stats = {
             "robot": self.cfg.robot.id,
             "ticks": self.ticks,
-            "envelope_exits_d": int(self.state.exits_d[0]),
-            "envelope_exits_beta": int(self.state.exits_b[0]),
+            "envelope_exits_d": int(self.state.exits_d),
+            "envelope_exits_beta": int(self.state.exits_b),
             "q_waits_missed": self.q_waits_missed,
             "lockstep_misses": self.lockstep_misses,
             "guard_zeroed": dict(self.guard.zeroed),
