@@ -27,6 +27,7 @@ What the printed equations leave open is decided here and argued in
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -113,40 +114,26 @@ class ApcParams:
         return replace(self, **kw)
 
     # Projection intervals of eq. (30) -------------------------------------
-    def stacked_intervals(self) -> tuple[Array, Array]:
-        """(lower ends, upper ends) of the four intervals, shape (4, 1) or (4, M),
-        in the order (lo_d, hi_d, lo_b, hi_b); computed once per parameter set."""
-        cached = self.__dict__.get("_stacked")
+    def interval_ends(self) -> tuple[tuple[Any, Any], ...]:
+        """The four intervals of eq. (30) as (lo, hi) pairs, in the order
+        (lo_d, hi_d, lo_b, hi_b); computed once per parameter set."""
+        cached = self.__dict__.get("_ends")
         if cached is None:
             iv = self.intervals()
-            keys = ("lo_d", "hi_d", "lo_b", "hi_b")
-            lo = np.stack(
-                [
-                    np.broadcast_to(np.asarray(iv[k][0], float), np.shape(iv["lo_d"][0]))
-                    for k in keys
-                ]
-            )
-            hi = np.stack(
-                [
-                    np.broadcast_to(np.asarray(iv[k][1], float), np.shape(iv["lo_d"][0]))
-                    for k in keys
-                ]
-            )
-            if lo.ndim == 1:
-                lo, hi = lo[:, None], hi[:, None]
-            cached = (lo, hi)
-            object.__setattr__(self, "_stacked", cached)
+            cached = tuple(iv[k] for k in ("lo_d", "hi_d", "lo_b", "hi_b"))
+            object.__setattr__(self, "_ends", cached)
         return cached
 
     def intervals(self) -> dict[str, tuple[Any, Any]]:
-        lo_d = -(np.asarray(self.d_des) - self.d_col)
-        hi_d = np.asarray(self.d_con) - self.d_des
-        bc = np.asarray(self.beta_con)
+        """The projection sets of eq. (30) (floats, or arrays for per-robot parameters)."""
+        lo_d = -(self.d_des - self.d_col)
+        hi_d = self.d_con - self.d_des
+        bc = self.beta_con
         return {
-            "lo_d": (lo_d, hi_d - 2 * np.asarray(self.rho_inf_d)),
-            "hi_d": (lo_d + 2 * np.asarray(self.rho_inf_d), hi_d),
-            "lo_b": (-bc, bc - 2 * np.asarray(self.rho_inf_b)),
-            "hi_b": (-bc + 2 * np.asarray(self.rho_inf_b), bc),
+            "lo_d": (lo_d, hi_d - 2 * self.rho_inf_d),
+            "hi_d": (lo_d + 2 * self.rho_inf_d, hi_d),
+            "lo_b": (-bc, bc - 2 * self.rho_inf_b),
+            "hi_b": (-bc + 2 * self.rho_inf_b, bc),
         }
 
 
@@ -160,6 +147,18 @@ class ApcState:
     rho_hi_b: Array
     exits_d: Array
     exits_b: Array
+
+    @classmethod
+    def initial_scalar(cls, p: ApcParams) -> ApcState:
+        """Initial values below eq. (29) as floats, for the on-board step (``SCALAR``)."""
+        return cls(
+            rho_lo_d=float(-(p.d_des - p.d_col)),
+            rho_hi_d=float(p.d_con - p.d_des),
+            rho_lo_b=float(-p.beta_con),
+            rho_hi_b=float(p.beta_con),
+            exits_d=0,
+            exits_b=0,
+        )
 
     @classmethod
     def initial(cls, p: ApcParams, m: int) -> ApcState:
@@ -207,61 +206,120 @@ class ApcOutput:
     diag: dict[str, Array]
 
 
-def _clip(x: Array, lo: Any, hi: Any) -> Array:
-    """np.clip without its dispatch overhead (a few us per call on tiny arrays)."""
-    return np.minimum(np.maximum(x, lo), hi)
+class _NumpyOps:
+    """Array operations of the law (the batch simulator; M followers)."""
+
+    pi = np.pi
+    inf = np.inf
+    asarray = staticmethod(lambda x: np.asarray(x, dtype=float))
+    where = staticmethod(np.where)
+    maximum = staticmethod(np.maximum)
+    minimum = staticmethod(np.minimum)
+    isfinite = staticmethod(np.isfinite)
+    isnan = staticmethod(np.isnan)
+    log = staticmethod(np.log)
+    cos = staticmethod(np.cos)
+    sin = staticmethod(np.sin)
+    abs = staticmethod(np.abs)
+    mod = staticmethod(np.mod)
+    not_ = staticmethod(np.logical_not)
+    any = staticmethod(np.any)
+
+    @staticmethod
+    def count(x: Any) -> Any:
+        return np.asarray(x, dtype=np.int64)
 
 
-def bump(x: Array, r: Any) -> Array:
+class _ScalarOps:
+    """The same operations on Python floats: one follower on board.
+
+    The law below is written once against these two namespaces, so the robot
+    runs exactly the code the batch simulator runs, without numpy's per-call
+    overhead on length-1 arrays (~150 us per tick -> ~15 us; see
+    docs/benchmarks.md). ``tests/test_apc.py`` checks the two agree.
+    """
+
+    pi = math.pi
+    inf = math.inf
+    asarray = staticmethod(float)
+    where = staticmethod(lambda c, a, b: a if c else b)
+    maximum = staticmethod(lambda a, b: a if a >= b or a != a else b)
+    minimum = staticmethod(lambda a, b: a if a <= b or a != a else b)
+    isfinite = staticmethod(math.isfinite)
+    isnan = staticmethod(math.isnan)
+    log = staticmethod(math.log)
+    cos = staticmethod(math.cos)
+    sin = staticmethod(math.sin)
+    abs = staticmethod(abs)
+    mod = staticmethod(lambda a, b: a % b)
+    not_ = staticmethod(lambda a: not a)
+    any = staticmethod(bool)
+    count = staticmethod(int)
+
+
+NUMPY: Any = _NumpyOps
+SCALAR: Any = _ScalarOps
+
+
+def _clip(x: Array, lo: Any, hi: Any, xp: Any = NUMPY) -> Array:
+    """clip as max-then-min (np.clip's dispatch costs a few us on tiny arrays)."""
+    return xp.minimum(xp.maximum(x, lo), hi)
+
+
+def bump(x: Array, r: Any, xp: Any = NUMPY) -> Array:
     """S(x; r) of eq. (25): 1 - x/r on [0, r], 0 beyond (and 1 below 0)."""
-    return _clip(1.0 - np.asarray(x) / r, 0.0, 1.0)
+    return _clip(1.0 - x / r, 0.0, 1.0, xp)
 
 
-def wrap_angle(a: Array) -> Array:
+def wrap_angle(a: Array, xp: Any = NUMPY) -> Array:
     """Wrap to (-pi, pi]."""
-    return np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2 * np.pi)
+    return xp.pi - xp.mod(xp.pi - a, 2 * xp.pi)
 
 
-def transformed_error(e: Array, lo: Array, hi: Array, eta: float) -> tuple[Array, Array, Array]:
+def transformed_error(
+    e: Array, lo: Array, hi: Array, eta: float, xp: Any = NUMPY
+) -> tuple[Array, Array, Array]:
     """Step 2: eps = ln((e - lo)/(hi - e)), on the clamped normalised error.
 
     Returns (eps, xi, exited) where xi = (e - lo)/(hi - lo) is the normalised
     error before clamping and ``exited`` flags xi outside (0, 1).
     """
-    width = np.maximum(hi - lo, 1e-12)
+    width = xp.maximum(hi - lo, 1e-12)
     xi = (e - lo) / width
     exited = (xi <= 0.0) | (xi >= 1.0)
-    xc = _clip(xi, eta, 1.0 - eta)
-    return np.log(xc / (1.0 - xc)), xi, exited
+    xc = _clip(xi, eta, 1.0 - eta, xp)
+    return xp.log(xc / (1.0 - xc)), xi, exited
 
 
 def desired_velocities(
-    eps_d: Array, eps_b: Array, d: Array, beta: Array, p: ApcParams
+    eps_d: Array, eps_b: Array, d: Array, beta: Array, p: ApcParams, xp: Any = NUMPY
 ) -> tuple[Array, Array]:
     """Eqs. (20, 21): u_d = k_d eps_d / cos(beta);
     w_d = clip(u_d, +-u_max) sin(beta) / d + k_beta eps_beta."""
-    cos_b = np.maximum(np.cos(beta), _COS_MIN)
+    cos_b = xp.maximum(xp.cos(beta), _COS_MIN)
     u_d = p.k_d * eps_d / cos_b
-    w_d = _clip(u_d, -np.asarray(p.u_max), p.u_max) * np.sin(beta) / np.maximum(d, _D_MIN)
+    w_d = _clip(u_d, -p.u_max, p.u_max, xp) * xp.sin(beta) / xp.maximum(d, _D_MIN)
     w_d = w_d + p.k_beta * eps_b
     return u_d, w_d
 
 
-def saturate_diamond(u_d: Array, w_d: Array, u_max: Any, w_max: Any) -> tuple[Array, Array, Array]:
+def saturate_diamond(
+    u_d: Array, w_d: Array, u_max: Any, w_max: Any, xp: Any = NUMPY
+) -> tuple[Array, Array, Array]:
     """Eq. (22), Fig. 2: radial projection onto |u|/u_max + |w|/w_max <= 1.
 
     Dividing both components by the same s keeps the direction (the curvature
     w/u), which is what a differential drive's per-wheel limit (eq. 2) needs.
     Returns (u_s, w_s, saturated).
     """
-    s = np.abs(u_d) / u_max + np.abs(w_d) / w_max
+    s = xp.abs(u_d) / u_max + xp.abs(w_d) / w_max
     sat = s > 1.0
-    scale = np.where(sat, 1.0 / np.maximum(s, 1.0), 1.0)
+    scale = xp.where(sat, 1.0 / xp.maximum(s, 1.0), 1.0)
     return u_d * scale, w_d * scale, sat
 
 
 def obstacle_terms(
-    d_l: Array, d_r: Array, d_wl: Array, d_wr: Array, p: ApcParams
+    d_l: Array, d_r: Array, d_wl: Array, d_wr: Array, p: ApcParams, xp: Any = NUMPY
 ) -> tuple[Array, Array, Array]:
     """f_l, f_r, f_d below eq. (29).
 
@@ -271,18 +329,18 @@ def obstacle_terms(
     """
 
     def one(ds: Array, dw: Array) -> Array:
-        m = np.minimum(ds, dw) - p.radius
-        m = np.where(np.isnan(m), -1.0, m)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            f = np.where(m > 0, bump(m, p.delta) / np.where(m > 0, m, 1.0), np.inf)
-        return np.minimum(f, p.f_max)
+        m = xp.minimum(ds, dw) - p.radius
+        m = xp.where(xp.isnan(m), -1.0, m)
+        pos = m > 0
+        f = xp.where(pos, bump(m, p.delta, xp) / xp.where(pos, m, 1.0), xp.inf)
+        return xp.minimum(f, p.f_max)
 
     f_l, f_r = one(d_l, d_wl), one(d_r, d_wr)
-    f_d = bump(np.abs(f_r - f_l), p.delta)
+    f_d = bump(xp.abs(f_r - f_l), p.delta, xp)
     return f_l, f_r, f_d
 
 
-def projection(rate: Array, rho: Array, lo: Any, hi: Any, eps: Any) -> Array:
+def projection(rate: Array, rho: Array, lo: Any, hi: Any, eps: Any, xp: Any = NUMPY) -> Array:
     """Eq. (30), the smooth projection onto [lo, hi].
 
     The printed w(rho) is garbled; the standard operator is
@@ -290,14 +348,16 @@ def projection(rate: Array, rho: Array, lo: Any, hi: Any, eps: Any) -> Array:
     and an outward rate (``rate * z > 0``) is scaled by ``1 - w`` when w > 0:
     full speed inside |z| <= eps, zero at the interval's ends.
     """
-    span = np.maximum(np.asarray(hi) - lo, 1e-12)
-    z = (2.0 * rho - (np.asarray(hi) + lo)) / span
-    w = (z * z - np.asarray(eps) ** 2) / (1.0 - np.asarray(eps) ** 2)
+    span = xp.maximum(hi - lo, 1e-12)
+    z = (2.0 * rho - (hi + lo)) / span
+    w = (z * z - eps * eps) / (1.0 - eps * eps)
     outward = (w > 0) & (rate * z > 0)
-    return np.where(outward, rate * _clip(1.0 - w, 0.0, 1.0), rate)
+    return xp.where(outward, rate * _clip(1.0 - w, 0.0, 1.0, xp), rate)
 
 
-def q_signal(reading: str, st: ApcState, e_d: Array, beta: Array, p: ApcParams) -> Array:
+def q_signal(
+    reading: str, st: ApcState, e_d: Array, beta: Array, p: ApcParams, xp: Any = NUMPY
+) -> Array:
     """The slow-down signal sent to the predecessor, eqs. (23, 25), by reading.
 
     * ``printed``: ``S(max(0, rho_hi_d); zeta_d) S(max(0, rho_hi_b); zeta_b)``.
@@ -314,95 +374,109 @@ def q_signal(reading: str, st: ApcState, e_d: Array, beta: Array, p: ApcParams) 
       It keeps the width reading's freedom from obstacle deadlocks and restores
       the safety net where the envelope alone would let the predecessor run away.
     """
+    mx = xp.maximum
     if reading == "printed":
-        return bump(np.maximum(0.0, st.rho_hi_d), p.zeta_d) * bump(
-            np.maximum(0.0, st.rho_hi_b), p.zeta_b
-        )
+        return bump(mx(0.0, st.rho_hi_d), p.zeta_d, xp) * bump(mx(0.0, st.rho_hi_b), p.zeta_b, xp)
     if reading == "excess":
-        return bump(
-            np.maximum(0.0, st.rho_hi_d - p.rho_inf_d), np.asarray(p.zeta_d) - p.rho_inf_d
-        ) * bump(np.maximum(0.0, st.rho_hi_b - p.rho_inf_b), np.asarray(p.zeta_b) - p.rho_inf_b)
-    width = bump(
-        np.maximum(0.0, (st.rho_hi_d - st.rho_lo_d) - 2 * np.asarray(p.rho_inf_d)), p.zeta_d
-    ) * bump(np.maximum(0.0, (st.rho_hi_b - st.rho_lo_b) - 2 * np.asarray(p.rho_inf_b)), p.zeta_b)
+        return bump(mx(0.0, st.rho_hi_d - p.rho_inf_d), p.zeta_d - p.rho_inf_d, xp) * bump(
+            mx(0.0, st.rho_hi_b - p.rho_inf_b), p.zeta_b - p.rho_inf_b, xp
+        )
+    width = bump(mx(0.0, (st.rho_hi_d - st.rho_lo_d) - 2 * p.rho_inf_d), p.zeta_d, xp) * bump(
+        mx(0.0, (st.rho_hi_b - st.rho_lo_b) - 2 * p.rho_inf_b), p.zeta_b, xp
+    )
     if reading == "width":
         return width
     d = e_d + p.d_des
-    g_d = bump(np.maximum(0.0, d - (np.asarray(p.d_con) - p.guard_margin_d)), p.guard_margin_d)
-    g_b = bump(
-        np.maximum(0.0, np.abs(beta) - (np.asarray(p.beta_con) - p.guard_margin_b)),
-        p.guard_margin_b,
-    )
+    g_d = bump(mx(0.0, d - (p.d_con - p.guard_margin_d)), p.guard_margin_d, xp)
+    g_b = bump(mx(0.0, xp.abs(beta) - (p.beta_con - p.guard_margin_b)), p.guard_margin_b, xp)
     return width * g_d * g_b
 
 
-def _enforce_order(lo: Array, hi: Array, gap: Any, floor: Any, ceil: Any) -> tuple[Array, Array]:
+def _enforce_order(
+    lo: Array, hi: Array, gap: Any, floor: Any, ceil: Any, xp: Any = NUMPY
+) -> tuple[Array, Array]:
     """Keep ``hi - lo >= gap`` (bounds already clipped to their intervals):
     a too-short envelope is re-centred on its midpoint, inside [floor, ceil]."""
     short = hi - lo < gap
-    if short.any():
+    if xp.any(short):
         mid = 0.5 * (lo + hi)
-        new_lo = _clip(mid - 0.5 * gap, floor, np.asarray(ceil) - gap)
-        lo = np.where(short, new_lo, lo)
-        hi = np.where(short, new_lo + gap, hi)
+        new_lo = _clip(mid - 0.5 * gap, floor, ceil - gap, xp)
+        lo = xp.where(short, new_lo, lo)
+        hi = xp.where(short, new_lo + gap, hi)
     return lo, hi
 
 
-def apc_step(p: ApcParams, st: ApcState, x: ApcInput, dt: float) -> ApcOutput:
-    """One control tick of eqs. (8)-(30) for M followers at once."""
-    d = np.asarray(x.d, dtype=float)
-    beta_raw = np.asarray(x.beta, dtype=float)
-    q_in = np.asarray(x.q_in, dtype=float)
-    obst = [np.asarray(v, dtype=float) for v in (x.d_l, x.d_r, x.d_wl, x.d_wr)]
-    valid = np.isfinite(d) & np.isfinite(beta_raw) & (d >= 0) & (d < _D_SANE)
+def apc_step(p: ApcParams, st: ApcState, x: ApcInput, dt: float, xp: Any = None) -> ApcOutput:
+    """One control tick of eqs. (8)-(30) for M followers at once.
+
+    ``xp``: :data:`NUMPY` (arrays of shape (M,), the default) or :data:`SCALAR`
+    (Python floats, one follower on board); the equations are the same code.
+    """
+    return _step(p, st, x, dt, NUMPY if xp is None else xp)
+
+
+def _step(p: ApcParams, st: ApcState, x: ApcInput, dt: float, xp: Any) -> ApcOutput:
+    d = xp.asarray(x.d)
+    beta_raw = xp.asarray(x.beta)
+    q_in = xp.asarray(x.q_in)
+    obst = [xp.asarray(v) for v in (x.d_l, x.d_r, x.d_wl, x.d_wr)]
+    valid = xp.isfinite(d) & xp.isfinite(beta_raw) & (d >= 0) & (d < _D_SANE)
     for o in obst:
-        valid &= ~np.isnan(o)
-    d = np.where(valid, d, p.d_des * np.ones_like(d))
-    beta = wrap_angle(np.where(valid, beta_raw, 0.0))
-    q_in = _clip(np.where(np.isfinite(q_in), q_in, 0.0), 0.0, 1.0)
-    obst = [np.where(valid, o, np.inf) for o in obst]
+        valid = valid & xp.not_(xp.isnan(o))
+    d = xp.where(valid, d, p.d_des)
+    beta = wrap_angle(xp.where(valid, beta_raw, 0.0), xp)
+    q_in = _clip(xp.where(xp.isfinite(q_in), q_in, 0.0), 0.0, 1.0, xp)
+    # Clamped to [0, 1 km]: a negative distance is contact, beyond 1 km an
+    # obstacle is as good as none (and x/delta cannot overflow).
+    obst = [xp.where(valid, _clip(o, 0.0, _D_SANE, xp), _D_SANE) for o in obst]
 
     # Step 1, eqs. (8, 9)
     e_d = d - p.d_des
     e_b = beta
     # Step 2, transformed errors and eqs. (20, 21)
-    eps_d, xi_d, exit_d = transformed_error(e_d, st.rho_lo_d, st.rho_hi_d, p.eta)
-    eps_b, xi_b, exit_b = transformed_error(e_b, st.rho_lo_b, st.rho_hi_b, p.eta)
-    u_d, w_d = desired_velocities(eps_d, eps_b, d, beta, p)
+    eps_d, xi_d, exit_d = transformed_error(e_d, st.rho_lo_d, st.rho_hi_d, p.eta, xp)
+    eps_b, xi_b, exit_b = transformed_error(e_b, st.rho_lo_b, st.rho_hi_b, p.eta, xp)
+    u_d, w_d = desired_velocities(eps_d, eps_b, d, beta, p, xp)
     # Step 3, eqs. (22)-(24)
-    u_s, w_s, sat = saturate_diamond(u_d, w_d, p.u_max, p.w_max)
+    u_s, w_s, sat = saturate_diamond(u_d, w_d, p.u_max, p.w_max, xp)
     u = q_in * u_s
     w = w_s
     # Step 4, eqs. (26)-(29)
-    f_l, f_r, f_d = obstacle_terms(*obst, p)
-    f_u = np.abs(u_d - u)
-    f_w = np.abs(w_d - w)
+    f_l, f_r, f_d = obstacle_terms(*obst, p, xp)
+    f_u = xp.abs(u_d - u)
+    f_w = xp.abs(w_d - w)
     sign = 1.0 if p.obstacle_sign == "printed" else -1.0
     shift_d = sign * f_d * (f_r + f_l)
     lam = p.lam
-    r_lo_d = -lam * (st.rho_lo_d + p.rho_inf_d) + shift_d
-    r_hi_d = -lam * (st.rho_hi_d - p.rho_inf_d) + shift_d + f_u
-    r_lo_b = -lam * (st.rho_lo_b + p.rho_inf_b) - f_r + f_l - f_w
-    r_hi_b = -lam * (st.rho_hi_b - p.rho_inf_b) - f_r + f_l + f_w
-    # Projection, eq. (30), on the four bounds stacked (lo_d, hi_d, lo_b, hi_b),
-    # then one Euler step and the ordering invariant.
-    iv_lo, iv_hi = p.stacked_intervals()
-    rho = np.stack([st.rho_lo_d, st.rho_hi_d, st.rho_lo_b, st.rho_hi_b])
-    rate = projection(np.stack([r_lo_d, r_hi_d, r_lo_b, r_hi_b]), rho, iv_lo, iv_hi, p.eps)
-    nxt = _clip(rho + dt * rate, iv_lo, iv_hi)
-    lo_d, hi_d = _enforce_order(nxt[0], nxt[1], p.min_gap, iv_lo[0], iv_hi[1])
-    lo_b, hi_b = _enforce_order(nxt[2], nxt[3], p.min_gap, iv_lo[2], iv_hi[3])
+    rates = (
+        -lam * (st.rho_lo_d + p.rho_inf_d) + shift_d,
+        -lam * (st.rho_hi_d - p.rho_inf_d) + shift_d + f_u,
+        -lam * (st.rho_lo_b + p.rho_inf_b) - f_r + f_l - f_w,
+        -lam * (st.rho_hi_b - p.rho_inf_b) - f_r + f_l + f_w,
+    )
+    # Projection, eq. (30), one Euler step, each bound clipped to its interval,
+    # then the ordering invariant.
+    iv = p.interval_ends()
+    rho = (st.rho_lo_d, st.rho_hi_d, st.rho_lo_b, st.rho_hi_b)
+    nxt = [
+        _clip(r + dt * projection(rt, r, lo, hi, p.eps, xp), lo, hi, xp)
+        for r, rt, (lo, hi) in zip(rho, rates, iv, strict=True)
+    ]
+    lo_d, hi_d = _enforce_order(nxt[0], nxt[1], p.min_gap, iv[0][0], iv[1][1], xp)
+    lo_b, hi_b = _enforce_order(nxt[2], nxt[3], p.min_gap, iv[2][0], iv[3][1], xp)
     # Invalid measurement: hold the envelope, command zero, ask for a stop.
-    lo_d = np.where(valid, lo_d, st.rho_lo_d)
-    hi_d = np.where(valid, hi_d, st.rho_hi_d)
-    lo_b = np.where(valid, lo_b, st.rho_lo_b)
-    hi_b = np.where(valid, hi_b, st.rho_hi_b)
-    exit_d &= valid
-    exit_b &= valid
-    new = ApcState(lo_d, hi_d, lo_b, hi_b, st.exits_d + exit_d, st.exits_b + exit_b)
-    q_out = np.where(valid, q_signal(p.q_reading, new, e_d, beta, p), 0.0)
-    u = np.where(valid, u, 0.0)
-    w = np.where(valid, w, 0.0)
+    lo_d = xp.where(valid, lo_d, st.rho_lo_d)
+    hi_d = xp.where(valid, hi_d, st.rho_hi_d)
+    lo_b = xp.where(valid, lo_b, st.rho_lo_b)
+    hi_b = xp.where(valid, hi_b, st.rho_hi_b)
+    exit_d = exit_d & valid
+    exit_b = exit_b & valid
+    new = ApcState(
+        lo_d, hi_d, lo_b, hi_b, st.exits_d + xp.count(exit_d), st.exits_b + xp.count(exit_b)
+    )
+    q_out = xp.where(valid, q_signal(p.q_reading, new, e_d, beta, p, xp), 0.0)
+    u = xp.where(valid, u, 0.0)
+    w = xp.where(valid, w, 0.0)
     diag = {
         "valid": valid,
         "d": d,

@@ -245,3 +245,35 @@ def test_steady_state_converges_to_rho_inf_envelope() -> None:
         s = apc_step(P, s, inp(d=1.0 + e), 0.01).state
     assert s.rho_hi_d[0] == pytest.approx(0.1, abs=1e-3)
     assert s.rho_lo_d[0] == pytest.approx(-0.1, abs=1e-3)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    _state_strategy(),
+    finite,
+    finite,
+    finite,
+    finite,
+    finite,
+    finite,
+    st.floats(0, 1),
+    st.sampled_from(["printed", "excess", "width", "guarded"]),
+    st.sampled_from(["printed", "closing"]),
+)
+def test_scalar_step_is_the_batch_step(s, d, beta, dl, dr, dwl, dwr, q, reading, sign) -> None:
+    """The on-board path (Python floats) and the batch path (arrays) are one code;
+    they agree to rounding (libm and numpy may differ in the last ulp of log/sin)."""
+    from agent.apc import SCALAR
+
+    p = P.with_(q_reading=reading, obstacle_sign=sign)
+    vals = (abs(d) % 6, beta % 3, abs(dl) % 5, abs(dr) % 5, abs(dwl) % 5, abs(dwr) % 5, q)
+    arr = apc_step(p, s, inp(*vals), 0.01)
+    ss = ApcState(*(float(np.asarray(getattr(s, f))[0]) for f in s.__dataclass_fields__))
+    sca = apc_step(p, ss, ApcInput(*vals), 0.01, SCALAR)
+    assert sca.u == pytest.approx(float(arr.u[0]), rel=1e-12, abs=1e-12)
+    assert sca.w == pytest.approx(float(arr.w[0]), rel=1e-12, abs=1e-12)
+    assert sca.q_out == pytest.approx(float(arr.q_out[0]), rel=1e-12, abs=1e-12)
+    for f in ("rho_lo_d", "rho_hi_d", "rho_lo_b", "rho_hi_b"):
+        assert getattr(sca.state, f) == pytest.approx(float(getattr(arr.state, f)[0]), abs=1e-12)
+    for k, v in arr.diag.items():
+        assert float(sca.diag[k]) == pytest.approx(float(v[0]), rel=1e-9, abs=1e-9), k
