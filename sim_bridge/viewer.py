@@ -1,33 +1,27 @@
-"""Start (or reuse) a local Rerun viewer for ``platoon-sim --viewer``."""
+"""Reuse or start a local Rerun viewer for ``platoon-sim --viewer``."""
 
 from __future__ import annotations
 
-import shutil
 import socket
-import subprocess
-import sys
 import time
 
-DEFAULT_PORT = 9876
+from agent.telemetry import TelemetryConfig, spawn_viewer
 
 
-def ensure_viewer(port: int = DEFAULT_PORT) -> str:
-    """Return the gRPC URL of a viewer on localhost, spawning one if none listens."""
-    url = f"rerun+http://127.0.0.1:{port}/proxy"
+def _listening(port: int) -> bool:
     with socket.socket() as s:
-        if s.connect_ex(("127.0.0.1", port)) == 0:
-            return url
-    exe = shutil.which("rerun")
-    cmd = [exe] if exe else [sys.executable, "-m", "rerun"]
-    subprocess.Popen(
-        [*cmd, "--port", str(port)],
-        start_new_session=True,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    for _ in range(50):
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+def ensure_viewer(port: int = 9876) -> str:
+    """The gRPC URL of a viewer on localhost, spawning one if none listens.
+
+    The viewer is left running after the run (it is the user's window)."""
+    cfg = TelemetryConfig(sink="grpc", url=f"rerun+http://127.0.0.1:{port}/proxy")
+    if not _listening(port):
+        spawn_viewer(cfg)
+        for _ in range(100):
+            if _listening(port):
                 break
-        time.sleep(0.1)
-    return url
+            time.sleep(0.1)
+    return cfg.url
