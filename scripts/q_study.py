@@ -17,8 +17,14 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-VARIANTS = [("printed", "closing"), ("excess", "closing"), ("width", "closing"),
-            ("guarded", "closing"), ("width", "printed"), ("guarded", "printed")]
+VARIANTS = [
+    ("printed", "closing"),
+    ("excess", "closing"),
+    ("width", "closing"),
+    ("guarded", "closing"),
+    ("width", "printed"),
+    ("guarded", "printed"),
+]
 
 
 def run_one(job: tuple[str, str, str]) -> dict:
@@ -26,8 +32,10 @@ def run_one(job: tuple[str, str, str]) -> dict:
     from sim_bridge.inprocess import BatchSim
     from sim_bridge.scenario import load_scenario
 
-    ls = load_scenario(REPO / "configs" / "scenarios" / f"{scen}.yaml",
-                       [f"controller.q_reading={reading}", f"controller.obstacle_sign={sign}"])
+    ls = load_scenario(
+        REPO / "configs" / "scenarios" / f"{scen}.yaml",
+        [f"controller.q_reading={reading}", f"controller.obstacle_sign={sign}"],
+    )
     sim = BatchSim(ls)
     s = sim.run()
     out = REPO / "runs" / "q_study" / f"{scen}-{reading}-{sign}"
@@ -35,15 +43,25 @@ def run_one(job: tuple[str, str, str]) -> dict:
     sim.trace.save(out / "trace.npz")
     (out / "summary.json").write_text(json.dumps(s, indent=2))
     f = s["fleet"]
-    return {"scenario": scen, "q_reading": reading, "obstacle_sign": sign,
-            "passed": f["passed"], "reached_goal": f["reached_goal"], "goal_time": f["goal_time"],
-            "stall": f["stall"], "violations": f["constraint_violations"],
-            "collisions": f["collisions"], "visibility_breaks": f["visibility_breaks"],
-            "envelope_exits": f["envelope_exits"], "sim_time": f["sim_time"],
-            "min_d": min(x["min_d"] for x in s["followers"]),
-            "max_d": max(x["max_d"] for x in s["followers"]),
-            "max_beta_ratio": max(x["max_beta_ratio"] for x in s["followers"]),
-            "q_leader_mean": s["followers"][0]["q_out_mean"], "out": str(out)}
+    return {
+        "scenario": scen,
+        "q_reading": reading,
+        "obstacle_sign": sign,
+        "passed": f["passed"],
+        "reached_goal": f["reached_goal"],
+        "goal_time": f["goal_time"],
+        "stall": f["stall"],
+        "violations": f["constraint_violations"],
+        "collisions": f["collisions"],
+        "visibility_breaks": f["visibility_breaks"],
+        "envelope_exits": f["envelope_exits"],
+        "sim_time": f["sim_time"],
+        "min_d": min(x["min_d"] for x in s["followers"]),
+        "max_d": max(x["max_d"] for x in s["followers"]),
+        "max_beta_ratio": max(x["max_beta_ratio"] for x in s["followers"]),
+        "q_leader_mean": s["followers"][0]["q_out_mean"],
+        "out": str(out),
+    }
 
 
 def cell(r: dict) -> str:
@@ -60,8 +78,9 @@ def cell(r: dict) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--jobs", type=int, default=2)
-    ap.add_argument("--scenarios", default="straight,study_a,corridor,slalom,doorway,ten_robots,"
-                                           "narrow_gap")
+    ap.add_argument(
+        "--scenarios", default="straight,study_a,corridor,slalom,doorway,ten_robots,narrow_gap"
+    )
     args = ap.parse_args()
     scens = args.scenarios.split(",")
     jobs = [(s, r, g) for s in scens for r, g in VARIANTS]
@@ -72,18 +91,38 @@ def main() -> None:
     head = "| course | " + " | ".join(f"{r} / {g}" for r, g in VARIANTS) + " |"
     lines = [head, "|" + "---|" * (len(VARIANTS) + 1)]
     for s in scens:
-        cells = [cell(next(x for x in rows if x["scenario"] == s and x["q_reading"] == r
-                           and x["obstacle_sign"] == g)) for r, g in VARIANTS]
+        cells = [
+            cell(
+                next(
+                    x
+                    for x in rows
+                    if x["scenario"] == s and x["q_reading"] == r and x["obstacle_sign"] == g
+                )
+            )
+            for r, g in VARIANTS
+        ]
         lines.append(f"| {s} | " + " | ".join(cells) + " |")
     table = "\n".join(lines)
     (REPO / "docs" / "results_table.md").write_text(table + "\n")
     print(table)
     from sim_bridge.plots import plot_trace
+    from sim_bridge.scenario import load_scenario
 
     for s in ("study_a", "narrow_gap"):
         if s in scens:
             tr = REPO / "runs" / "q_study" / f"{s}-guarded-closing" / "trace.npz"
-            plot_trace(tr, REPO / "docs" / "img" / s, title=f"{s} (guarded, closing)")
+            ls = load_scenario(REPO / "configs" / "scenarios" / f"{s}.yaml")
+            c = ls.configs[1]
+            plot_trace(
+                tr,
+                REPO / "docs" / "img" / s,
+                title=f"{s} (guarded, closing)",
+                ids=ls.ids[1:],
+                world=ls.world,
+                beta_con=c.controller.beta_con,
+                d_con=c.controller.d_con,
+                radius=c.geometry.radius,
+            )
 
 
 if __name__ == "__main__":

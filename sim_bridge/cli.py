@@ -105,7 +105,17 @@ def run_inprocess(args: argparse.Namespace, ls: Any, out: Path) -> dict[str, Any
     if args.plots:
         from sim_bridge.plots import plot_trace
 
-        plot_trace(out / "trace.npz", out, title=ls.scenario.name)
+        c = ls.configs[1]
+        plot_trace(
+            out / "trace.npz",
+            out,
+            title=ls.scenario.name,
+            ids=ls.ids[1:],
+            world=ls.world,
+            beta_con=c.controller.beta_con,
+            d_con=c.controller.d_con,
+            radius=c.geometry.radius,
+        )
     if not args.no_record:
         try:
             from sim_bridge.record import record_trace

@@ -5,14 +5,24 @@ black error), velocities desired vs applied (Fig. 6) and the q signals."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 
 def plot_trace(
-    trace_path: Path, out_dir: Path, title: str = "", ids: list[str] | None = None
+    trace_path: Path,
+    out_dir: Path,
+    title: str = "",
+    ids: list[str] | None = None,
+    world: Any = None,
+    beta_con: float = 0.48,
+    d_con: float = 4.0,
+    radius: float = 0.2,
 ) -> list[Path]:
-    """Write ``errors.png``, ``velocities.png``, ``q.png`` and ``paths.png``."""
+    """Write ``errors.png``, ``velocities.png``, ``q.png`` and ``paths.png``
+    (the last with the world and snapshots of the platoon with each follower's
+    camera sector, like the paper's Fig. 4, when ``world`` is given)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -78,11 +88,38 @@ def plot_trace(
     written.append(p)
 
     poses = tr["poses"]
-    fig, ax = plt.subplots(figsize=(8, 6))
+    fig, ax = plt.subplots(figsize=(10, 7))
+    if world is not None:
+        from matplotlib.patches import Circle, Polygon
+
+        from sim_bridge.sensors import camera_sector_polygon
+
+        g = world.as_geometry()
+        for poly in g.polygons:
+            ax.add_patch(Polygon(np.asarray(poly), closed=True, color="0.35"))
+        for cx, cy, r in g.discs:
+            ax.add_patch(Circle((cx, cy), r, color="0.35"))
+        snaps = np.linspace(0, len(t) - 1, 6).astype(int)
+        for k in snaps:
+            for i in range(poses.shape[1]):
+                x, y, _ = poses[k, i]
+                ax.add_patch(
+                    Circle((x, y), radius, fill=False, lw=0.8, color="red" if i == 0 else "c")
+                )
+                if i > 0:
+                    sec = camera_sector_polygon(poses[k, i], beta_con, d_con)
+                    ax.add_patch(
+                        Polygon(sec, closed=True, fill=False, lw=0.4, color="k", alpha=0.4)
+                    )
+            ax.annotate(f"{t[k]:.0f} s", poses[k, 0, :2], fontsize=7, color="red")
+        bb = world.bounding_box()
+        if bb is not None:
+            ax.set_xlim(bb[0], bb[2])
+            ax.set_ylim(bb[1], bb[3])
     for i in range(poses.shape[1]):
         ax.plot(poses[:, i, 0], poses[:, i, 1], lw=1, color="red" if i == 0 else None)
     ax.set_aspect("equal")
-    ax.set_title(f"{title}: paths (leader red)")
+    ax.set_title(f"{title}: paths and snapshots (leader red, camera sectors black)")
     fig.tight_layout()
     p = out_dir / "paths.png"
     fig.savefig(p, dpi=80)
