@@ -20,6 +20,7 @@ import yaml
 from agent.config import RobotConfig, _read_yaml, robot_config_from_dict, set_path
 from agent.schema import ConfigError, load_dataclass, require
 from sim_bridge.faults import FaultSpec
+from sim_bridge.rendered_camera import RenderedCameraConfig
 from sim_bridge.sensors import CameraConfig, LidarConfig
 from sim_bridge.world import World, WorldConfig
 
@@ -74,6 +75,8 @@ class Scenario:
     seed: int = 0
     lidar: LidarConfig = field(default_factory=LidarConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
+    rendered_camera: RenderedCameraConfig = field(default_factory=RenderedCameraConfig)
+    """Render each follower's view and run the real ball detector on it."""
     monitor: MonitorConfig = field(default_factory=MonitorConfig)
     expect: Literal["pass", "stall"] = "pass"
     """``stall``: a shipped known-limitation course (documented in docs)."""

@@ -17,7 +17,9 @@ import numpy as np
 
 from sim_bridge.kinematics import integrate_unicycle
 from sim_bridge.scenario import LoadedScenario
-from sim_bridge.sensors import simulate_detection, simulate_scan
+from sim_bridge.sensors import CameraConfig, simulate_detection, simulate_scan
+
+_EXACT = CameraConfig()
 
 
 @dataclass
@@ -54,6 +56,13 @@ class WorldStepper:
         self.scan_poses = self.poses.copy()
         self.last_u = np.zeros(len(self.poses))
         self.last_w = np.zeros(len(self.poses))
+        self.render = None
+        if sc.rendered_camera.enabled:
+            from sim_bridge.rendered_camera import RenderedCamera
+
+            self.render = RenderedCamera(
+                sc.rendered_camera, ls.path.parent, len(self.poses) - 1, self.dt
+            )
 
     @property
     def t(self) -> float:
@@ -77,6 +86,18 @@ class WorldStepper:
             self.rng,
             los_clearance=los,
         )
+        if self.render is not None:
+            exact, _ = simulate_detection(
+                self.world,
+                P[1:],
+                P[:-1],
+                np.full(len(P) - 1, np.pi),
+                self.d_con,
+                _EXACT,
+                self.rng,
+                los_clearance=los,
+            )
+            rel, visible = self.render.detect(self.k, exact, np.isfinite(exact[:, 0]), self.rng)
         assert self.scans is not None
         return Senses(self.k, self.t, new_scan, self.scans, self.scan_poses, rel, visible, los)
 
