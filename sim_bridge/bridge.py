@@ -29,6 +29,7 @@ from agent.leader import vfo_params, waypoint_progress
 from agent.wire import decode_q
 from drivers.sim_wire import CmdVelMsg, SenseMsg, SimKeys, decode_cmd_vel
 from sim_bridge.monitor import Monitor
+from sim_bridge.runloop import Progress, run_steps, summarise
 from sim_bridge.scenario import LoadedScenario
 from sim_bridge.stepper import WorldStepper
 
@@ -130,7 +131,8 @@ class Bridge:
         sen = st.sense()
         odo = st.odometry()
         P = st.poses
-        for i, pub in enumerate(self._pubs):
+        payloads = []
+        for i in range(len(self._pubs)):
             det = None
             if i > 0 and sen.visible[i - 1]:
                 det = (float(sen.rel[i - 1, 0]), float(sen.rel[i - 1, 1]), 1.0)
@@ -142,8 +144,10 @@ class Bridge:
                 detection=det,
                 scan=sen.scans[i] if sen.new_scan else None,
             )
-            pub.put(msg.encode())
+            payloads.append(msg.encode())
         self._last_senses = sen
+        self._last_payloads = payloads
+        self._republish()
 
     def _collect(self, timeout: float, resend: float | None = None) -> dict[int, CmdVelMsg]:
         deadline = time.monotonic() + timeout
@@ -165,23 +169,10 @@ class Bridge:
         return got
 
     def _republish(self) -> None:
-        """Start-up: agents may subscribe late; re-send step 0 unchanged."""
-        st = self.stepper
-        sen = self._last_senses
-        odo = st.odometry()
-        for i, pub in enumerate(self._pubs):
-            det = None
-            if i > 0 and sen.visible[i - 1]:
-                det = (float(sen.rel[i - 1, 0]), float(sen.rel[i - 1, 1]), 1.0)
-            msg = SenseMsg(
-                step=sen.step,
-                sim_time=sen.t,
-                odom=tuple(float(v) for v in odo[i]),
-                leader_pose=tuple(float(v) for v in st.poses[0]) if i == 0 else None,
-                detection=det,
-                scan=sen.scans[i] if sen.new_scan else None,
-            )
-            pub.put(msg.encode())
+        """Send the step's sense messages (again, at start-up: agents may
+        subscribe late)."""
+        for pub, payload in zip(self._pubs, self._last_payloads, strict=True):
+            pub.put(payload)
 
     def step(self) -> bool:
         """Advance one step; False when the start-up handshake failed."""
@@ -247,16 +238,7 @@ class Bridge:
                 wy = sen.scan_poses[i, 1] + sth * pts[:, 0] + cth * pts[:, 1]
                 tel.log_scan(rid, t, np.column_stack([wx, wy]))
 
-    def run(
-        self,
-        progress: Callable[[float, dict[str, Any]], None] | None = None,
-        progress_every: float = 5.0,
-    ) -> dict[str, Any]:
-        sc = self.ls.scenario
-        n = round(sc.duration / sc.dt)
-        t0 = time.perf_counter()
-        handshake_ok = True
-        next_report = progress_every
+    def run(self, progress: Progress | None = None, progress_every: float = 5.0) -> dict[str, Any]:
         if self.telemetry is not None:
             g = self.ls.world.as_geometry()
             self.telemetry.log_world(
@@ -264,46 +246,28 @@ class Bridge:
                 np.asarray(g.discs).reshape(-1, 3),
                 g.polygons,
             )
-        for _ in range(n):
-            if not self.step():
-                handshake_ok = False
-                break
-            mon = self.monitor
-            if progress is not None and mon.t >= next_report:
-                next_report += progress_every
-                progress(
-                    mon.t,
-                    {
-                        "waypoint": self.wp,
-                        "leader_done": self.leader_done,
-                        "violations": sum(f.violations for f in mon.followers),
-                        "q_leader": round(float(self.q_latest[0]), 3),
-                        "misses": int(self.misses.sum()),
-                    },
-                )
-            if mon.stalled or (
-                mon.goal_reached and mon.t - mon.goal_time >= sc.monitor.settle_seconds
-            ):
-                break
-        wall = time.perf_counter() - t0
-        return self.monitor.summary(
+
+        def info() -> dict[str, Any]:
+            return {
+                "waypoint": self.wp,
+                "leader_done": self.leader_done,
+                "q_leader": round(float(self.q_latest[0]), 3),
+                "misses": int(self.misses.sum()),
+            }
+
+        wall, handshake_ok = run_steps(
+            self.ls, self.monitor, self.step, info, progress, progress_every
+        )
+        return summarise(
+            self.ls,
+            self.monitor,
             wall,
-            {
-                "scenario": sc.name,
-                "backend": "multiprocess",
-                "robots": self.ids,
-                "q_reading": self.ls.configs[1].controller.q_reading,
-                "obstacle_sign": self.ls.configs[1].controller.obstacle_sign,
-                "dt": sc.dt,
-                "seed": sc.seed,
-                "expect": sc.expect,
-                "realtime_factor": round(self.monitor.t / max(wall, 1e-9), 2),
-                "handshake_ok": handshake_ok,
-                "lockstep_misses": {r: int(m) for r, m in zip(self.ids, self.misses, strict=True)},
-                "lockstep_miss_steps": self.miss_log,
-                "bridge_malformed": self.malformed,
-                "final_poses": self.stepper.poses.tolist(),
-            },
+            "multiprocess",
+            handshake_ok=handshake_ok,
+            lockstep_misses={r: int(m) for r, m in zip(self.ids, self.misses, strict=True)},
+            lockstep_miss_steps=self.miss_log,
+            bridge_malformed=self.malformed,
+            final_poses=self.stepper.poses.tolist(),
         )
 
     def close(self) -> None:

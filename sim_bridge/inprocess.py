@@ -13,8 +13,6 @@ does the same; the world integrates exactly over dt.
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -26,6 +24,7 @@ from agent.leader import LeaderState, vfo_params, vfo_step
 from agent.perception import compensate_motion, obstacle_distances, pad_scans, range_bearing
 from sim_bridge.faults import active
 from sim_bridge.monitor import Monitor
+from sim_bridge.runloop import Progress, run_steps, summarise
 from sim_bridge.scenario import LoadedScenario
 from sim_bridge.stepper import WorldStepper
 
@@ -176,45 +175,17 @@ class BatchSim:
             self.trace.add(t, P, out.diag, float(u[0]), float(q_in[0] if self.m > 1 else 1.0))
         return out.diag
 
-    def run(
-        self,
-        progress: Callable[[float, dict[str, Any]], None] | None = None,
-        progress_every: float = 5.0,
-    ) -> dict[str, Any]:
-        sc = self.ls.scenario
-        n = round(sc.duration / self.dt)
-        t0 = time.perf_counter()
-        next_report = progress_every
-        for _ in range(n):
+    def run(self, progress: Progress | None = None, progress_every: float = 5.0) -> dict[str, Any]:
+        def step() -> bool:
             self.step()
-            mon = self.monitor
-            if progress is not None and mon.t >= next_report:
-                next_report += progress_every
-                progress(
-                    mon.t,
-                    {
-                        "leader_done": self.leader.done,
-                        "waypoint": self.leader.waypoint,
-                        "violations": sum(f.violations for f in mon.followers),
-                        "q_leader": float(self.q_prev[0]),
-                    },
-                )
-            if mon.stalled or (
-                mon.goal_reached and mon.t - mon.goal_time >= sc.monitor.settle_seconds
-            ):
-                break
-        wall = time.perf_counter() - t0
-        return self.monitor.summary(
-            wall,
-            {
-                "scenario": sc.name,
-                "backend": "inprocess",
-                "robots": self.ls.ids,
-                "q_reading": self.params.q_reading,
-                "obstacle_sign": self.params.obstacle_sign,
-                "dt": self.dt,
-                "seed": sc.seed,
-                "expect": sc.expect,
-                "realtime_factor": round(self.monitor.t / max(wall, 1e-9), 2),
-            },
-        )
+            return True
+
+        def info() -> dict[str, Any]:
+            return {
+                "leader_done": self.leader.done,
+                "waypoint": self.leader.waypoint,
+                "q_leader": float(self.q_prev[0]),
+            }
+
+        wall, _ = run_steps(self.ls, self.monitor, step, info, progress, progress_every)
+        return summarise(self.ls, self.monitor, wall, "inprocess")
