@@ -5,4 +5,5 @@ set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 bash "$here/scripts/bootstrap.sh"
 cd "$here"
+export PATH="$here/.venv/bin:$PATH"
 exec .venv/bin/platoon-sim "$@"

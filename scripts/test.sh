@@ -6,6 +6,7 @@ set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 bash "$here/scripts/bootstrap.sh"
 cd "$here"
+export PATH="$here/.venv/bin:$PATH"  # the venv's tools (the rerun viewer/CLI) come first
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
 workers="${PYTEST_WORKERS:-2}"

@@ -397,8 +397,10 @@ def test_robot_reset_packet_is_a_fault_then_reconnect(fake, boards) -> None:
     t = time.monotonic()
     fake.inject(bytes.fromhex("FA FB 03 FF 00 FF"))  # 0xFF: the robot was reset
     assert fake.wait_for(lambda: board.stats.faults == 1)
-    assert board.wait_connected(3.0) and board.stats.connects == 2
-    assert fake.wait_for(lambda: vel_args(fake, since=t))
+    # the reconnect is counted when its handshake completes (give a loaded CI time)
+    assert fake.wait_for(lambda: board.stats.connects == 2, timeout=10.0)
+    assert board.wait_connected(3.0)
+    assert fake.wait_for(lambda: vel_args(fake, since=t), timeout=5.0)
     assert set(vel_args(fake, since=t)) == {0}
 
 

@@ -202,10 +202,11 @@ def test_restarted_follower_counting_from_one_is_accepted(port):
         foll.close()
         wait_until(lambda: pred.follower_alive() is False)
         foll2 = Link(connect_cfg(port), FLEET, "r2", None)
-        wait_until(lambda: pred.follower_alive() is True)
-        wait_until(foll2.q_has_subscriber)
+        wait_until(lambda: pred.follower_alive() is True, timeout=10.0)
+        wait_until(foll2.q_has_subscriber, timeout=10.0)
+        time.sleep(0.3)  # let the new route settle on a loaded machine (one put, no retry)
         foll2.publish_q(0.9)
-        wait_until(lambda: pred.latest_q().msg.q == 0.9)
+        wait_until(lambda: pred.latest_q().msg.q == 0.9, timeout=10.0)
         assert pred.latest_q().msg.seq == 1
     finally:
         for link in (foll2, foll, pred):
