@@ -1,9 +1,14 @@
-"""Benchmark runner for platoon: controller, perception, simulator, vision, parsers, link.
+"""Benchmark runner for platoon: controller, perception, simulator, vision, parsers, link,
+and the multi-process runtime (``runtime_*``: q between agent processes, agent
+tick, lockstep simulator speed and growth, agent memory).
 
 Usage::
 
     .venv/bin/python benchmarks/run.py [--quick] [--only NAME,...] [--json OUT]
                                        [--markdown OUT] [--list]
+
+A full run takes several minutes (the ``runtime_*`` cases start real
+processes); ``--quick`` leaves those out unless they are named in ``--only``.
 
 Prints a table and writes JSON (default ``benchmarks/results/latest.json``).
 Every result carries a baseline measured in the same process, interleaved with
@@ -51,9 +56,32 @@ CASES: dict[str, tuple[str, str]] = {
     "sip": ("benchmarks.cases.parsers:sip", "ARCOS SIP receive + parse"),
     "rplidar": ("benchmarks.cases.parsers:rplidar", "RPLIDAR scan-node parser"),
     "q_latency": ("benchmarks.cases.link:q_latency", "q over Zenoh vs plain ping"),
+    "runtime_q_latency": (
+        "benchmarks.cases.runtime:runtime_q_latency",
+        "q between two agent processes vs a plain 2-process ping (slow)",
+    ),
+    "runtime_tick": (
+        "benchmarks.cases.runtime:runtime_tick",
+        "agent tick latency from a platoon-sim run, with and without telemetry (slow)",
+    ),
+    "runtime_lockstep": (
+        "benchmarks.cases.runtime:runtime_lockstep",
+        "lockstep multi-process sim: study_a speed, growth 3..20 robots (slow)",
+    ),
+    "runtime_memory": (
+        "benchmarks.cases.runtime:runtime_memory",
+        "peak memory of one agent process, with and without telemetry (slow)",
+    ),
 }
 """Case name -> (``module:function``, description). Modules import lazily, so
 ``--only sip`` does not pay for OpenCV or Zenoh."""
+
+
+def is_slow(name: str) -> bool:
+    """``runtime_*`` cases start real processes and take a minute or more:
+    ``--quick`` leaves them out unless named with ``--only`` (then shortened)."""
+    return name.startswith("runtime_")
+
 
 CaseFn = Callable[[Ctx], list[Result]]
 
@@ -243,7 +271,11 @@ def format_markdown(doc: dict[str, Any]) -> str:
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="few repeats; whole run < 30 s")
+    ap.add_argument(
+        "--quick",
+        action="store_true",
+        help="few repeats, runtime_* cases left out unless named in --only; whole run < 30 s",
+    )
     ap.add_argument("--only", default="", help="comma-separated case names (see --list)")
     ap.add_argument("--json", type=Path, default=DEFAULT_JSON, help="output JSON path")
     ap.add_argument("--markdown", type=Path, default=None, help="also write a markdown table")
@@ -256,9 +288,11 @@ def main(argv: list[str] | None = None, cases: dict[str, CaseFn] | None = None) 
     table = cases if cases is not None else {k: _lazy(spec) for k, (spec, _) in CASES.items()}
     if args.list:
         for k in table:
-            print(f"{k:12s} {CASES.get(k, ('', ''))[1]}")
+            print(f"{k:18s} {CASES.get(k, ('', ''))[1]}")
         return 0
-    names = [n.strip() for n in args.only.split(",") if n.strip()] or list(table)
+    names = [n.strip() for n in args.only.split(",") if n.strip()]
+    if not names:
+        names = [n for n in table if not (args.quick and is_slow(n))]
     unknown = [n for n in names if n not in table]
     if unknown:
         print(f"unknown case(s): {', '.join(unknown)}; known: {', '.join(table)}", file=sys.stderr)

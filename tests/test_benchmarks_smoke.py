@@ -83,16 +83,20 @@ def test_quick_run_writes_schema(tmp_path: Path) -> None:
         assert len(doc[key]) == 3 and all(isinstance(v, float | int) for v in doc[key])
     assert [c["case"] for c in doc["case_runs"]] == ["apc", "sip"]
     names = [r["name"] for r in doc["results"]]
-    assert names == ["apc_step.m1", "apc_step.m1000", "sip.parse"]
+    assert names == ["apc_step.m1.scalar", "apc_step.m1", "apc_step.m1000", "sip.parse"]
     for r in doc["results"]:
         _check_result(r)
     by = {r["name"]: r for r in doc["results"]}
-    m1 = by["apc_step.m1"]
+    m1 = by["apc_step.m1.scalar"]
     # Paired cases report the median of per-sample ratios, with the baseline
     # repeated per sample to last about as long as one sample of the code.
     assert isinstance(m1["extra"]["baseline_calls_per_sample"], int)
     assert m1["extra"]["baseline_calls_per_sample"] >= 1
+    # The < 50 us target is the on-board (scalar) tick's; the array row has none.
     assert m1["target"] == {"op": "<", "value": 50.0, "unit": "us", "stat": "median"}
+    assert m1["extra"]["namespace"] == "SCALAR"
+    assert by["apc_step.m1"]["target"] is None
+    assert by["apc_step.m1"]["extra"]["namespace"] == "NUMPY"
     assert by["apc_step.m1000"]["extra"]["followers"] == 1000
     sip = by["sip.parse"]["extra"]
     assert sip["device_ratio"] == pytest.approx(sip["packets_per_s"] / 10.0)
@@ -137,3 +141,79 @@ def test_target_verdicts() -> None:
     assert Target("<=", 1.1, "").met(float("nan")) is None
     with pytest.raises(ValueError):
         Target("==", 1, "")
+
+
+def test_quick_without_only_leaves_the_runtime_cases_out(tmp_path: Path) -> None:
+    ran: list[str] = []
+
+    def case(name: str):
+        def fn(ctx: Ctx) -> list[Result]:
+            ran.append(name)
+            return _ok_case(ctx)
+
+        return fn
+
+    cases = {"ok": case("ok"), "runtime_slow": case("runtime_slow")}
+    assert bench.main(["--quick", "--json", str(tmp_path / "a.json")], cases=cases) == 0
+    assert ran == ["ok"]
+    assert json.loads((tmp_path / "a.json").read_text())["cases_run"] == ["ok"]
+    ran.clear()
+    args = ["--quick", "--only", "runtime_slow", "--json", str(tmp_path / "b.json")]
+    assert bench.main(args, cases=cases) == 0
+    assert ran == ["runtime_slow"]
+    assert set(bench.CASES) >= {
+        "runtime_q_latency",
+        "runtime_tick",
+        "runtime_lockstep",
+        "runtime_memory",
+    }
+
+
+def test_procwatch_reads_this_process() -> None:
+    import os
+
+    from benchmarks.cases import procwatch
+
+    pid = os.getpid()
+    hwm = procwatch.status_kb(pid, "VmHWM")
+    assert hwm is not None and hwm >= procwatch.status_kb(pid, "VmRSS") > 0
+    threads = procwatch.thread_cpu(pid)
+    assert pid in threads and threads[pid][1] >= 0  # the main thread's tid is the pid
+    w = procwatch.Watcher({"me": pid})
+    a = w.snapshot()
+    sum(i * i for i in range(200_000))  # burn a little CPU between the snapshots
+    b = w.snapshot()
+    win = procwatch.cpu_between(a, b)
+    assert win["wall_s"] > 0 and win["per_process_s"]["me"] >= 0
+    assert win["machine_capacity_s"] >= win["machine_busy_s"] >= 0
+    assert sum(win["per_thread_group_s"]["me"].values()) == pytest.approx(
+        win["per_process_s"]["me"]
+    )
+    assert w.hwm_kb["me"] >= hwm
+    assert procwatch.status_kb(2**22 + 12345, "VmHWM") is None  # no such pid
+    assert procwatch.thread_group("rx-12") == "rx" and procwatch.thread_group("python") == "python"
+
+
+def test_q_between_two_processes_delivers_both_paths() -> None:
+    """The cross-process q benchmark's machinery (two real processes, one Zenoh
+    session each, loopback): every message is accounted for and matched to its
+    round. Arrival counts and shape only, never speed."""
+    from benchmarks.cases.runtime import measure_q_two_processes
+
+    m = measure_q_two_processes(rounds=2, n=20, period=0.002)
+    assert m["payload_bytes"] == 30  # the ping carries as many bytes as a QMsg
+    assert [r["round"] for r in m["rounds"]] == [0, 1]
+    for r in m["rounds"]:
+        # A put right after matching may be lost; nearly all must arrive.
+        assert 18 <= r["q_received"] <= 20 and 18 <= r["ping_received"] <= 20
+        assert 0 < r["q_p50_us"] <= r["q_p99_us"] and 0 < r["ping_p50_us"] <= r["ping_p99_us"]
+
+
+def test_lockstep_column_scenario_loads(tmp_path: Path) -> None:
+    from benchmarks.cases.runtime import ROBOT_CONFIG, column_scenario
+    from sim_bridge.scenario import load_scenario
+
+    ls = load_scenario(column_scenario(4, tmp_path, 3.0))
+    assert ls.ids == ["r0", "r1", "r2", "r3"]
+    assert ls.scenario.duration == 3.0
+    assert (tmp_path / "column_4.yaml").read_text().count(str(ROBOT_CONFIG)) == 1

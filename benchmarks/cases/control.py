@@ -1,6 +1,12 @@
 """The follower's control law (``agent.apc.apc_step``) and its perception geometry
 (``agent.perception.obstacle_distances``).
 
+``apc_step`` runs in two namespaces: ``SCALAR`` (Python floats), the on-board
+path ``agent/runtime.py`` takes once per tick for its one follower, and
+``NUMPY`` (arrays of shape (M,)), the batch simulator's. The < 50 us target is
+for the on-board tick, so it is judged on the scalar row; the array row with
+M = 1 is kept beside it (no target) to show what the scalar path saves.
+
 Inputs are plausible mid-run values (a predecessor near d_des, a small bearing,
 an obstacle on one side, the envelope already shrunk part way), so no branch is
 skipped that a real run takes. The baseline is one allocating numpy add over
@@ -12,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agent.apc import ApcInput, ApcParams, ApcState, apc_step
+from agent.apc import SCALAR, ApcInput, ApcParams, ApcState, apc_step
 from agent.perception import obstacle_distances
 from benchmarks.cases.common import Baseline, Ctx, Result, Target, make_result, numpy_add_baseline
 from benchmarks.cases.common import paired as _paired
@@ -39,23 +45,41 @@ def _apc_inputs(m: int, seed: int = 0) -> tuple[ApcParams, ApcState, ApcInput]:
     return p, st, x
 
 
-def _apc_case(ctx: Ctx, m: int, target_us: float) -> Result:
-    p, st, x = _apc_inputs(m)
+def _scalar_inputs(seed: int = 0) -> tuple[ApcParams, ApcState, ApcInput]:
+    """Follower 0 of :func:`_apc_inputs` as Python floats (``ApcInput`` of floats,
+    ``ApcState.initial_scalar``), warmed up the same 300 ticks on the SCALAR path."""
+    p, _, xa = _apc_inputs(1, seed)
+    x = ApcInput(*(float(np.asarray(getattr(xa, f))[0]) for f in ApcInput.__dataclass_fields__))
+    st = ApcState.initial_scalar(p)
+    for _ in range(300):
+        st = apc_step(p, st, x, DT, SCALAR).state
+    return p, st, x
+
+
+def _apc_case(ctx: Ctx, m: int, target_us: float | None, scalar: bool = False) -> Result:
+    p, st, x = _scalar_inputs() if scalar else _apc_inputs(m)
+    xp = SCALAR if scalar else None
     base, base_desc = numpy_add_baseline((m,))
     samples = ctx.pick(3000, 300) if m == 1 else ctx.pick(1500, 150)
-    pr = _paired(lambda: apc_step(p, st, x, DT), base, samples, warmup=ctx.pick(200, 30))
+    pr = _paired(lambda: apc_step(p, st, x, DT, xp), base, samples, warmup=ctx.pick(200, 30))
     f, b = pr.fn_ns, pr.base_ns
+    if scalar:
+        name, title = "apc_step.m1.scalar", "apc_step, 1 follower, scalar (on-board path)"
+    else:
+        name = f"apc_step.m{m}"
+        title = f"apc_step, {m} follower{'s' if m > 1 else ''} per call, arrays (NUMPY)"
     return make_result(
-        name=f"apc_step.m{m}",
-        title=f"apc_step, {m} follower{'s' if m > 1 else ''} per call",
+        name=name,
+        title=title,
         unit="us",
         samples=f / 1e3,
         baseline=Baseline("numpy_add", base_desc, float(np.median(b)) / 1e3, "us"),
-        ratio_meaning="apc_step time in units of one numpy add of the same size",
-        target=Target("<", target_us, "us"),
+        ratio_meaning="apc_step time in units of one numpy add of shape (M,)",
+        target=None if target_us is None else Target("<", target_us, "us"),
         ratio=pr.ratio,
         extra={
             "followers": m,
+            "namespace": "SCALAR" if scalar else "NUMPY",
             "per_follower_us": float(np.median(f)) / 1e3 / m,
             "baseline_calls_per_sample": pr.inner_base,
         },
@@ -63,8 +87,14 @@ def _apc_case(ctx: Ctx, m: int, target_us: float) -> Result:
 
 
 def apc(ctx: Ctx) -> list[Result]:
-    """Target: < 50 us median for one follower, < 2 ms for a batch of 1000."""
-    return [_apc_case(ctx, 1, 50.0), _apc_case(ctx, 1000, 2000.0)]
+    """Targets: < 50 us median for the on-board tick (one follower, SCALAR path),
+    < 2 ms for a batch of 1000 (arrays); the array path at M = 1 is reported
+    beside the scalar one without a target."""
+    return [
+        _apc_case(ctx, 1, 50.0, scalar=True),
+        _apc_case(ctx, 1, None),
+        _apc_case(ctx, 1000, 2000.0),
+    ]
 
 
 def synthetic_scan(k: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
