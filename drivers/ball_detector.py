@@ -38,7 +38,7 @@ This module is pure (no threads, no device); ``drivers.ball_camera`` feeds it.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -308,11 +308,9 @@ def detect_ball(
         raise ValueError(
             f"image_bgr: frame is {w}x{h} but the calibration is for {calib.width}x{calib.height}"
         )
-    mask = colour_mask(image_bgr, cfg)
-    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    contours = _candidates(image_bgr, cfg)
     if not contours:
         return None
-    contours = sorted(contours, key=cv2.contourArea, reverse=True)[: cfg.max_candidates]
     first: BallObservation | None = None
     for contour in contours:
         obs = _evaluate(contour, (w, h), cfg, calib)
@@ -321,6 +319,40 @@ def detect_ball(
         if first is None:
             first = obs
     return first
+
+
+COARSE_MIN_WIDTH = 960
+"""Frames this wide are searched at half resolution first (a 720p frame costs
+about a third), then each candidate is segmented at full resolution inside
+its region, so the geometry the range comes from is the full-resolution one."""
+
+
+def _largest(mask: np.ndarray, n: int) -> list[np.ndarray]:
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    return sorted(contours, key=cv2.contourArea, reverse=True)[:n]
+
+
+def _candidates(image_bgr: np.ndarray, cfg: BallDetectorConfig) -> list[np.ndarray]:
+    """Up to ``max_candidates`` ball-coloured blobs, largest first, as
+    full-resolution contours in image coordinates."""
+    h, w = image_bgr.shape[:2]
+    if w < COARSE_MIN_WIDTH:
+        return _largest(colour_mask(image_bgr, cfg), cfg.max_candidates)
+    small = cv2.resize(image_bgr, (w // 2, h // 2), interpolation=cv2.INTER_AREA)
+    # a light pass: a 3 px opening keeps blobs down to ~3 px radius at full size
+    coarse = replace(
+        cfg, blur_kernel_px=min(cfg.blur_kernel_px, 3), morph_kernel_px=min(cfg.morph_kernel_px, 3)
+    )
+    out = []
+    pad = 2 * max(cfg.blur_kernel_px, cfg.morph_kernel_px, 3) + 8
+    for c in _largest(colour_mask(small, coarse), cfg.max_candidates):
+        x, y, bw, bh = cv2.boundingRect(c)
+        x0, y0 = max(0, 2 * x - pad), max(0, 2 * y - pad)
+        x1, y1 = min(w, 2 * (x + bw) + pad), min(h, 2 * (y + bh) + pad)
+        roi = _largest(colour_mask(image_bgr[y0:y1, x0:x1], cfg), 1)
+        if roi:
+            out.append(roi[0] + np.array([[[x0, y0]]], dtype=roi[0].dtype))
+    return sorted(out, key=cv2.contourArea, reverse=True)
 
 
 def _filled_area(contour: np.ndarray) -> tuple[float, np.ndarray]:
