@@ -162,7 +162,10 @@ class FakeRplidar:
         credit = 0.0
         last = time.monotonic()
         while not self._stop.is_set():
-            r, _, _ = select.select([self._master], [], [], period)
+            try:
+                r, _, _ = select.select([self._master], [], [], period)
+            except (OSError, ValueError):  # the device was unplugged (master closed)
+                return
             if r:
                 with contextlib.suppress(OSError):
                     rx += os.read(self._master, 4096)
