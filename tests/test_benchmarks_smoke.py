@@ -217,3 +217,32 @@ def test_lockstep_column_scenario_loads(tmp_path: Path) -> None:
     assert ls.ids == ["r0", "r1", "r2", "r3"]
     assert ls.scenario.duration == 3.0
     assert (tmp_path / "column_4.yaml").read_text().count(str(ROBOT_CONFIG)) == 1
+
+
+def test_step_profile_splits_cpu_per_step() -> None:
+    from benchmarks.cases.runtime import SimRun, step_profile
+
+    window = {
+        "wall_s": 1.0,
+        "per_process_s": {"sim": 0.01, "bridge": 0.5, "r0": 0.3, "r1": 0.2},
+        "per_thread_group_s": {
+            "sim": {"python": 0.01},
+            "bridge": {"python": 0.4, "rx": 0.1},
+            "r0": {"python": 0.2, "tx": 0.1},
+            "r1": {"python": 0.2},
+        },
+        "machine_busy_s": 1.8,
+        "machine_capacity_s": 2.0,
+    }
+    run = SimRun([], {}, {}, {}, window, 1.0, 1.0, [], [])
+    prof = step_profile(run, dt=0.01)  # 1 s of sim time = 100 steps
+    assert prof["window_steps"] == 100
+    assert prof["wall_ms_per_step"] == pytest.approx(10.0)
+    assert prof["bridge_cpu_ms_per_step"] == pytest.approx(5.0)
+    assert prof["agents_cpu_ms_per_step"] == pytest.approx(5.0)
+    assert prof["agent_cpu_ms_per_step_max"] == pytest.approx(3.0)
+    assert prof["ours_cpu_ms_per_step"] == pytest.approx(10.1)
+    assert prof["others_cpu_ms_per_step"] == pytest.approx(7.9)
+    assert prof["thread_groups_ms_per_step"]["agent:python"] == pytest.approx(4.0)
+    assert next(iter(prof["thread_groups_ms_per_step"])) == "agent:python"  # largest first
+    assert step_profile(SimRun([], {}, {}, {}, None, None, 1.0, [], []), 0.01) is None

@@ -161,11 +161,35 @@ def measure_q_two_processes(rounds: int, n: int, period: float = 0.004) -> dict[
     return {"rounds": _q_rounds(got, sent, n), "payload_bytes": sent["q_payload_bytes"]}
 
 
+def codec_after_sleep_us(samples: int, sleep_s: float = 0.004) -> dict[str, float]:
+    """Median us of the work the q path adds over the plain ping before its stamps:
+    ``QMsg.encode`` (sender, between send stamp and put) and ``decode_q``
+    (receiver, before the receive stamp), each right after a sleep of the
+    benchmark's send period (see :func:`after_sleep_ns`) and in a hot loop."""
+    from agent.wire import QMsg, decode_q
+
+    payload = QMsg("foll", 1, 1.0, 0.5).encode()
+    seq = iter(range(1, 10**9))
+
+    def enc() -> object:
+        return QMsg("foll", next(seq), 1.0, 0.5).encode()
+
+    def dec() -> object:
+        return decode_q(payload)
+
+    out = {}
+    for name, fn in (("encode", enc), ("decode", dec)):
+        out[f"{name}_after_sleep_us"] = float(np.median(after_sleep_ns(fn, samples, sleep_s))) / 1e3
+        out[f"{name}_hot_us"] = float(np.median(time_each(fn, 2000, 100))) / 1e3
+    return out
+
+
 def runtime_q_latency(ctx: Ctx) -> list[Result]:
     """Target: q latency (median and p99) < 1.5x the plain ping's, across processes."""
     rounds, n = ctx.pick(8, 2), ctx.pick(300, 100)
     la0 = loadavg()
     m = measure_q_two_processes(rounds, n)
+    codec = codec_after_sleep_us(ctx.pick(300, 40))
     rows = [r for r in m["rounds"] if "q_p50_us" in r and "ping_p50_us" in r]
     if not rows:
         raise RuntimeError(f"no round delivered both paths: {m['rounds']}")
@@ -204,6 +228,7 @@ def runtime_q_latency(ctx: Ctx) -> list[Result]:
                 "sent_per_path": rounds * n,
                 "loadavg_before": la0,
                 "loadavg_after": loadavg(),
+                "codec_us": codec,
                 "headline": f"{q_med:.0f} vs {p_med:.0f} us (2 processes)",
             },
         )
@@ -362,11 +387,12 @@ def step_profile(run: SimRun, dt: float) -> dict[str, Any] | None:
 # -- the tick ----------------------------------------------------------------
 
 
-def tick_compute_floor(samples: int) -> tuple[np.ndarray, str]:
-    """Per-call ns of a follower tick's computation without any I/O: range and
-    bearing, motion compensation and obstacle distances on a 360-beam scan,
-    the scalar ``apc_step`` and the guard, as ``AgentRuntime._follower_tick``
-    calls them (driver reads, staleness checks and the Zenoh puts left out)."""
+def _tick_closure():
+    """A follower tick's computation without any I/O: range and bearing, motion
+    compensation and obstacle distances on a 360-beam scan, the scalar
+    ``apc_step``, the diag floats and the guard, as
+    ``AgentRuntime._follower_tick`` calls them (driver reads, staleness checks
+    and the two Zenoh puts left out)."""
     from agent.apc import SCALAR, ApcInput, ApcParams, ApcState, apc_step
     from agent.guard import Guard
     from agent.perception import compensate_motion, obstacle_distances, range_bearing
@@ -389,10 +415,34 @@ def tick_compute_floor(samples: int) -> tuple[np.ndarray, str]:
         diag = {k: float(v) for k, v in out.diag.items()}
         return guard.filter(out.u, out.w, ()), diag
 
-    return time_each(tick, samples=samples, warmup=50), f"{len(pts)} echoes"
+    return tick, f"{len(pts)} echoes"
+
+
+def after_sleep_ns(fn, samples: int, sleep_s: float) -> np.ndarray:
+    """Per-call ns of ``fn`` when each call comes right after a ``sleep_s`` sleep.
+
+    Why: an agent's tick (and each q put) runs right after its thread woke up
+    from waiting for the next step. On this loaded VM the first ~0.1 ms of
+    Python after a wake-up runs several times slower than the same code in a
+    hot loop (measured: the tick's computation 0.10 ms hot, 0.25 ms after a
+    1 ms sleep, 0.56 ms after 10 ms; after a 10 ms busy spin 0.15 ms). A hot
+    loop would therefore flatter the baseline; this times the same condition
+    the agent is in.
+    """
+    for _ in range(20):
+        fn()
+    out = np.empty(samples)
+    ns = time.perf_counter_ns
+    for i in range(samples):
+        time.sleep(sleep_s)
+        t0 = ns()
+        fn()
+        out[i] = ns() - t0
+    return out
 
 
 def _tick_result(name: str, label: str, run: SimRun, floor_ms: float, floor_desc: str) -> Result:
+    """One row from the agents' stats (they report median and p99 per agent)."""
     agents = run.summary.get("agents", {})
     lat = {k: v["tick_latency_ms"] for k, v in agents.items() if v.get("tick_latency_ms")}
     if not lat:
@@ -408,13 +458,17 @@ def _tick_result(name: str, label: str, run: SimRun, floor_ms: float, floor_desc
         unit="ms",
         samples=[med],
         baseline=Baseline(
-            "tick_compute_floor",
-            "the follower tick's computation alone in this process "
-            f"(perception + scalar apc_step + guard, 360-beam scan, {floor_desc}), median",
+            "tick_compute_after_10ms_sleep",
+            "the follower tick's computation alone in this process (perception + scalar "
+            f"apc_step + guard, 360-beam scan, {floor_desc}), each call right after a 10 ms "
+            "sleep as in a 100 Hz loop, median",
             floor_ms,
             "ms",
         ),
-        ratio_meaning="median over agents of their median tick over the compute floor",
+        ratio_meaning=(
+            "median over agents of their median tick over the same computation after a "
+            "10 ms sleep (1.0: the agent adds nothing to its computation)"
+        ),
         target=Target("<", 2.0, "ms", stat="p99"),
         extra={
             "per_agent_ms": lat,
@@ -452,14 +506,23 @@ def short_run(record: bool, quick: bool) -> SimRun:
 
 def runtime_tick(ctx: Ctx) -> list[Result]:
     """Target: an agent's measurement-to-command p99 < 2 ms (short.yaml, 3 agents)."""
-    floor_ns, desc = tick_compute_floor(ctx.pick(400, 60))
-    floor_ms = float(np.median(floor_ns)) / 1e6
+    tick, desc = _tick_closure()
+    hot_ns = time_each(tick, samples=ctx.pick(400, 60), warmup=50)
+    cold_ns = after_sleep_ns(tick, ctx.pick(300, 40), 0.01)
+    floor_ms = float(np.median(cold_ns)) / 1e6
+    floors = {
+        "compute_hot_loop_median_ms": float(np.median(hot_ns)) / 1e6,
+        "compute_hot_loop_p99_ms": float(np.percentile(hot_ns, 99)) / 1e6,
+        "compute_after_10ms_sleep_median_ms": floor_ms,
+        "compute_after_10ms_sleep_p99_ms": float(np.percentile(cold_ns, 99)) / 1e6,
+    }
     out = []
     for record, label in ((False, "no telemetry (--no-record)"), (True, "telemetry to .rrd")):
         run = short_run(record, ctx.quick)
         name = "runtime.tick." + ("telemetry" if record else "no_telemetry")
-        out.append(_tick_result(name, label, run, floor_ms, desc))
-    out[0].extra["compute_floor_p99_ms"] = float(np.percentile(floor_ns, 99)) / 1e6
+        res = _tick_result(name, label, run, floor_ms, desc)
+        res.extra.update(floors)
+        out.append(res)
     return out
 
 
