@@ -51,7 +51,7 @@ def render_frames(calib: CameraCalibration, count: int, seed: int = 0) -> list[n
 
 def _stage_ms(
     frame: np.ndarray, cfg: BallDetectorConfig, calib: CameraCalibration, rounds: int = 80
-) -> dict[str, float]:
+) -> dict[str, float | None]:
     """Median ms of the detector's stages on one frame (the OpenCV calls colour_mask
     makes, with the shipped config's kernels; "contour_evaluation" is the rest of
     detect_ball: total - colour_mask - findContours)."""
@@ -84,8 +84,11 @@ def _stage_ms(
             fn()
             times[name].append(time.perf_counter_ns() - t0)
     out = {k: float(np.median(v)) / 1e6 for k, v in times.items()}
-    out["contour_evaluation"] = out["detect_ball_total"] - out["colour_mask_total"]
-    out["contour_evaluation"] -= out["findContours"]
+    rest = out["detect_ball_total"] - out["colour_mask_total"] - out["findContours"]
+    # Only meaningful while detect_ball runs colour_mask once on the full frame;
+    # since the coarse half-resolution search (commit 2014639) it does not, and
+    # the difference goes negative: report None rather than a made-up stage.
+    out["contour_evaluation"] = rest if rest >= 0 else None
     return out
 
 
