@@ -227,7 +227,7 @@ def test_step_profile_splits_cpu_per_step() -> None:
         "per_process_s": {"sim": 0.01, "bridge": 0.5, "r0": 0.3, "r1": 0.2},
         "per_thread_group_s": {
             "sim": {"python": 0.01},
-            "bridge": {"python": 0.4, "rx": 0.1},
+            "bridge": {"python": 0.35, "rx": 0.15},
             "r0": {"python": 0.2, "tx": 0.1},
             "r1": {"python": 0.2},
         },
