@@ -79,7 +79,7 @@ def validate_sections(cfg: Any) -> None:
         load_driver_config(section, data, f"drivers.{section}")
     for section, (mod, cls_name) in {
         "link": ("agent.link", "LinkConfig"),
-        "telemetry": ("agent.telemetry", "TelemetryConfig"),
+        "telemetry": ("agent.telemetry_config", "TelemetryConfig"),
     }.items():
         try:
             cls = _load_class(mod, cls_name)
@@ -99,7 +99,7 @@ def build_section(cfg: Any, section: str) -> Any:
     """Instantiate the config dataclass of a section (``link``/``telemetry``)."""
     mod, cls_name = {
         "link": ("agent.link", "LinkConfig"),
-        "telemetry": ("agent.telemetry", "TelemetryConfig"),
+        "telemetry": ("agent.telemetry_config", "TelemetryConfig"),
     }[section]
     return load_dataclass(_load_class(mod, cls_name), getattr(cfg, section), section)
 

@@ -136,9 +136,11 @@ class AgentRuntime:
     def _open_telemetry(self) -> None:
         if not self.cfg.telemetry:
             return
+        tcfg = build_section(self.cfg, "telemetry")
+        if not tcfg.enabled or tcfg.sink == "none":
+            return  # and Rerun is never imported
         from agent.telemetry import Telemetry
 
-        tcfg = build_section(self.cfg, "telemetry")
         self.telemetry = Telemetry(tcfg)
 
     # -- clock -------------------------------------------------------------

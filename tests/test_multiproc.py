@@ -166,7 +166,8 @@ def test_killed_agent_is_reported_and_nothing_is_left_behind(tmp_path) -> None:
         assert not alive(pid), f"{name} outlived the run"
 
 
-def test_interrupted_run_leaves_no_process(tmp_path) -> None:
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_interrupted_run_leaves_no_process(tmp_path, sig) -> None:
     out = tmp_path / "i"
     proc = subprocess.Popen(
         [
@@ -188,7 +189,7 @@ def test_interrupted_run_leaves_no_process(tmp_path) -> None:
         time.sleep(0.1)
     time.sleep(2.0)
     pids = json.loads((out / "pids.json").read_text())
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(sig)
     proc.wait(timeout=60)
     time.sleep(0.5)
     for name, pid in pids.items():
