@@ -122,24 +122,30 @@ def test_recording_reads_back_with_every_robot(run_a) -> None:
     assert any(p.startswith("world/obstacles") for p in paths)
 
 
+def start_sim(out: Path, **popen: object) -> subprocess.Popen:
+    """platoon-sim on the short course in the background (no recording)."""
+    cmd = [
+        sys.executable,
+        "-m",
+        "sim_bridge.cli",
+        "--scenario",
+        str(SHORT),
+        "--out",
+        str(out),
+        "--no-record",
+    ]
+    return subprocess.Popen(cmd, cwd=REPO, **popen)  # type: ignore[call-overload]
+
+
+def assert_none_left(pids: dict[str, int]) -> None:
+    time.sleep(0.5)
+    for name, pid in pids.items():
+        assert not alive(pid), f"{name} outlived the run"
+
+
 def test_killed_agent_is_reported_and_nothing_is_left_behind(tmp_path) -> None:
     out = tmp_path / "k"
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "sim_bridge.cli",
-            "--scenario",
-            str(SHORT),
-            "--out",
-            str(out),
-            "--no-record",
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        cwd=REPO,
-    )
+    proc = start_sim(out, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     lines: list[str] = []
 
     def read() -> None:
@@ -161,29 +167,13 @@ def test_killed_agent_is_reported_and_nothing_is_left_behind(tmp_path) -> None:
     assert any(f["process"] == "f1" for f in s["process_failures"])
     assert not s["fleet"]["passed"]
     assert "agent f1 died" in "".join(lines)
-    time.sleep(0.5)
-    for name, pid in pids.items():
-        assert not alive(pid), f"{name} outlived the run"
+    assert_none_left(pids)
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_interrupted_run_leaves_no_process(tmp_path, sig) -> None:
     out = tmp_path / "i"
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "sim_bridge.cli",
-            "--scenario",
-            str(SHORT),
-            "--out",
-            str(out),
-            "--no-record",
-        ],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        cwd=REPO,
-    )
+    proc = start_sim(out, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 60
     while not (out / "pids.json").exists() and time.monotonic() < deadline:
         time.sleep(0.1)
@@ -191,6 +181,4 @@ def test_interrupted_run_leaves_no_process(tmp_path, sig) -> None:
     pids = json.loads((out / "pids.json").read_text())
     proc.send_signal(sig)
     proc.wait(timeout=60)
-    time.sleep(0.5)
-    for name, pid in pids.items():
-        assert not alive(pid), f"{name} outlived the interrupted run"
+    assert_none_left(pids)
