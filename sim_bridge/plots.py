@@ -33,7 +33,14 @@ def plot_trace(
     n = tr["e_d"].shape[1]
     ids = ids or [f"f{j + 1}" for j in range(n)]
     out_dir.mkdir(parents=True, exist_ok=True)
-    written = []
+    written: list[Path] = []
+
+    def save(fig: Any, name: str) -> None:
+        fig.tight_layout()
+        path = out_dir / name
+        fig.savefig(path, dpi=80)
+        plt.close(fig)
+        written.append(path)
 
     fig, axes = plt.subplots(n, 2, figsize=(11, 2.1 * n + 0.6), sharex=True, squeeze=False)
     for j in range(n):
@@ -51,11 +58,7 @@ def plot_trace(
     axes[-1, 0].set_xlabel("t [s]")
     axes[-1, 1].set_xlabel("t [s]")
     fig.suptitle(f"{title}: errors and their adaptive performance bounds")
-    fig.tight_layout()
-    p = out_dir / "errors.png"
-    fig.savefig(p, dpi=80)
-    plt.close(fig)
-    written.append(p)
+    save(fig, "errors.png")
 
     fig, axes = plt.subplots(n, 2, figsize=(11, 2.1 * n + 0.6), sharex=True, squeeze=False)
     for j in range(n):
@@ -67,11 +70,7 @@ def plot_trace(
         axes[j, 1].set_ylabel("w [rad/s]")
     axes[0, 0].legend(loc="upper right", fontsize=7)
     fig.suptitle(f"{title}: desired (blue, clipped for display) and applied (red) velocities")
-    fig.tight_layout()
-    p = out_dir / "velocities.png"
-    fig.savefig(p, dpi=80)
-    plt.close(fig)
-    written.append(p)
+    save(fig, "velocities.png")
 
     fig, ax = plt.subplots(figsize=(9, 3))
     for j in range(n):
@@ -81,11 +80,7 @@ def plot_trace(
     ax.set_ylim(-0.05, 1.05)
     ax.legend(fontsize=7, ncol=min(n, 5))
     ax.set_title(f"{title}: slow-down signals (eq. 23)")
-    fig.tight_layout()
-    p = out_dir / "q.png"
-    fig.savefig(p, dpi=80)
-    plt.close(fig)
-    written.append(p)
+    save(fig, "q.png")
 
     poses = tr["poses"]
     fig, ax = plt.subplots(figsize=(10, 7))
@@ -120,9 +115,5 @@ def plot_trace(
         ax.plot(poses[:, i, 0], poses[:, i, 1], lw=1, color="red" if i == 0 else None)
     ax.set_aspect("equal")
     ax.set_title(f"{title}: paths and snapshots (leader red, camera sectors black)")
-    fig.tight_layout()
-    p = out_dir / "paths.png"
-    fig.savefig(p, dpi=80)
-    plt.close(fig)
-    written.append(p)
+    save(fig, "paths.png")
     return written
