@@ -182,3 +182,34 @@ def test_interrupted_run_leaves_no_process(tmp_path, sig) -> None:
     proc.send_signal(sig)
     proc.wait(timeout=60)
     assert_none_left(pids)
+
+
+def test_default_run_is_study_a_passes_and_agrees_with_inprocess(tmp_path) -> None:
+    """The main job as a user runs it (no --scenario): the Study A course,
+    multi-process; zero violations, and the in-process backend within 1 cm."""
+    out = tmp_path / "default"
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "sim_bridge.cli",
+            "--out",
+            str(out),
+            "--no-record",
+            "--quiet",
+            "--step-timeout",
+            "20",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=900,
+    )
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-2000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["scenario"] == "study_a" and len(s["robots"]) == 5
+    assert s["fleet"]["constraint_violations"] == 0 and s["fleet"]["passed"]
+    sim = BatchSim(load_scenario(SCENARIOS / "study_a.yaml"))
+    si = sim.run()
+    assert np.abs(np.array(s["final_poses"])[:, :2] - sim.poses[:, :2]).max() < 0.01
+    assert abs(s["fleet"]["goal_time"] - si["fleet"]["goal_time"]) < 0.1
