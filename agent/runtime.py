@@ -39,6 +39,9 @@ from agent.guard import Guard
 from agent.leader import LeaderState, vfo_params, vfo_step
 from agent.perception import compensate_motion, obstacle_distances, range_bearing
 
+Q_SILENT_GRACE_S = 0.02
+"""Lockstep: wall seconds to wait each step for a follower whose q missed a step."""
+
 
 class AgentRuntime:
     """Owns a robot's session, link, drivers, controller state and guard."""
@@ -63,6 +66,7 @@ class AgentRuntime:
         self._stop = stop if stop is not None else threading.Event()
         self.ticks = 0
         self.q_waits_missed = 0
+        self.follower_silent = False
         self.lockstep_misses = 0
         self.events: list[str] = []
         self.latency_ns: deque[int] = deque(maxlen=10000)
@@ -164,7 +168,15 @@ class AgentRuntime:
         if prev_t is not None and self.cfg.loop.lockstep:
             # Lockstep: wait (bounded) for the follower's q of the previous step,
             # then take exactly that one (the follower may already be a step ahead).
-            deadline = time.monotonic() + self.cfg.loop.lockstep_timeout
+            # Half the lockstep timeout: the bridge waits that long for OUR
+            # command, which must still arrive when the follower is silent. Once
+            # a wait missed, the follower is silent (frozen, dead): wait only a
+            # grace per step until its q catches up, or a frozen follower would
+            # cost every step a timeout; q then ages out (safety.q_timeout).
+            wait = (
+                Q_SILENT_GRACE_S if self.follower_silent else 0.5 * self.cfg.loop.lockstep_timeout
+            )
+            deadline = time.monotonic() + wait
             while (rx is None or rx.msg.stamp < prev_t - 1e-9) and time.monotonic() < deadline:
                 if self._stop.is_set():
                     break
@@ -172,7 +184,9 @@ class AgentRuntime:
                 rx = self.link.latest_q()
             if rx is None or rx.msg.stamp < prev_t - 1e-9:
                 self.q_waits_missed += 1
+                self.follower_silent = True
             else:
+                self.follower_silent = False
                 rx = self.link.q_as_of(prev_t) or rx
         if rx is None:
             return 0.0, True

@@ -10,12 +10,24 @@ miss and the missing robot's command is zero: its motors' watchdog), integrates
 exactly and checks the step with the same :class:`~sim_bridge.monitor.Monitor`
 as the in-process backend. It also listens to the robots' q signals so the
 summary reports them.
+
+Process faults (``agent_kill``, ``agent_freeze``, sim_bridge/faults.py) are
+sent by the bridge itself, to the pids in ``pids_file`` (written by
+``platoon-sim``), at the first step whose sim time reaches the fault's start
+or end, so they land at the same sim time on every run.
+
+A robot that missed a step is *silent*: until it answers again, the bridge
+waits for it only ``SILENT_GRACE_S`` per step instead of the full step
+timeout (a frozen agent would otherwise cost a step timeout per sim step,
+hours for a few seconds of sim time). A silent robot's wheels get zero.
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
+import os
+import signal
 import threading
 import time
 from collections.abc import Callable
@@ -28,10 +40,17 @@ from agent.keys import FleetKeys
 from agent.leader import vfo_params, waypoint_progress
 from agent.wire import decode_q
 from drivers.sim_wire import CmdVelMsg, SenseMsg, SimKeys, decode_cmd_vel
+from sim_bridge.fault_report import FaultObserver
+from sim_bridge.faults import PROCESS_KINDS
 from sim_bridge.monitor import Monitor
 from sim_bridge.runloop import Progress, run_steps, summarise
 from sim_bridge.scenario import LoadedScenario
 from sim_bridge.stepper import WorldStepper
+
+SILENT_GRACE_S = 0.02
+"""Wall seconds the bridge waits each step for a robot that missed the last
+one (an agent that is alive answers within a few ms; a resumed one catches
+up on the newest step)."""
 
 
 def bridge_zenoh_config(listen: str) -> zenoh.Config:
@@ -51,6 +70,7 @@ class Bridge:
         telemetry: Any = None,
         step_timeout: float = 2.0,
         startup_timeout: float = 60.0,
+        pids_file: str | os.PathLike[str] | None = None,
     ) -> None:
         self.ls = ls
         self.session = session
@@ -86,6 +106,15 @@ class Bridge:
         self.misses = np.zeros(m, dtype=int)
         self.miss_log: list[tuple[str, int]] = []
         self.malformed = 0
+        self.silent = np.zeros(m, dtype=bool)
+        self.pids_file = pids_file
+        self._pids: dict[str, int] | None = None
+        self.process_faults = [f for f in sc.faults if f.kind in PROCESS_KINDS]
+        if self.process_faults and pids_file is None:
+            raise ValueError("pids_file: process faults need the agents' pids (--pids-file)")
+        self._sent: set[tuple[int, str]] = set()
+        self._frozen: set[str] = set()
+        self.observer = FaultObserver(sc.faults, self.ids, sc.dt)
         block = zenoh.CongestionControl.BLOCK  # lockstep: never drop a step
         self._pubs = [
             session.declare_publisher(self.keys.sense(r), congestion_control=block, express=True)
@@ -150,13 +179,18 @@ class Bridge:
         self._republish()
 
     def _collect(self, timeout: float, resend: float | None = None) -> dict[int, CmdVelMsg]:
-        deadline = time.monotonic() + timeout
-        next_resend = time.monotonic() + (resend or timeout)
+        t0 = time.monotonic()
+        deadline = t0 + timeout
+        grace = t0 + min(timeout, SILENT_GRACE_S)
+        next_resend = t0 + (resend or timeout)
+        live = [i for i in range(len(self.ids)) if not self.silent[i]]
         with self._cond:
             while len(self._cmd) < len(self.ids):
                 now = time.monotonic()
                 if now >= deadline:
                     break
+                if now >= grace and all(i in self._cmd for i in live):
+                    break  # only silent robots missing: they had their grace
                 if resend is not None and now >= next_resend:
                     self._cond.release()
                     try:
@@ -164,7 +198,10 @@ class Bridge:
                     finally:
                         self._cond.acquire()
                     next_resend = now + resend
-                self._cond.wait(min(deadline, next_resend) - now)
+                wake = min(deadline, next_resend)
+                if len(live) < len(self.ids):
+                    wake = min(wake, max(grace, now + 0.001))
+                self._cond.wait(wake - now)
             got = dict(self._cmd)
         return got
 
@@ -182,6 +219,8 @@ class Bridge:
             self._step = k
             self._cmd = {}
         P = st.poses.copy()
+        if self.process_faults:
+            self._apply_process_faults(st.t)
         self._publish()
         if k == 0:
             got = self._collect(self.startup_timeout, resend=0.1)
@@ -194,7 +233,9 @@ class Bridge:
         for i in range(len(self.ids)):
             if i in got:
                 u[i], w[i] = got[i].u, got[i].omega
+                self.silent[i] = False
             else:
+                self.silent[i] = True
                 self.misses[i] += 1
                 if len(self.miss_log) < 50:
                     self.miss_log.append((self.ids[i], k))
@@ -206,10 +247,63 @@ class Bridge:
             "q_out": self.q_latest.copy(),
         }
         self.monitor.update(st.t, P, diag, self.leader_done, los=self._last_senses.los_clearance)
+        self.observer.update(st.t, u)
         st.advance(u, w)
         if self.telemetry is not None:
             self._log(P)
         return True
+
+    # -- process faults ------------------------------------------------------------
+
+    def _pid(self, robot: str) -> int | None:
+        if self._pids is None:
+            try:
+                with open(self.pids_file) as f:  # type: ignore[arg-type]
+                    self._pids = {k: int(v) for k, v in json.load(f).items()}
+            except (OSError, ValueError):
+                return None  # not written yet: tried again next step
+        return self._pids.get(robot)
+
+    def _signal(self, j: int, robot: str, sig: signal.Signals, t: float, what: str) -> None:
+        if (j, what) in self._sent:
+            return
+        pid = self._pid(robot)
+        if pid is None:
+            return
+        self._sent.add((j, what))
+        ok = True
+        try:
+            os.kill(pid, sig)
+        except ProcessLookupError:
+            ok = False
+        if sig == signal.SIGSTOP and ok:
+            self._frozen.add(robot)
+        elif sig == signal.SIGCONT:
+            self._frozen.discard(robot)
+        self.observer.signals.append(
+            {"robot": robot, "signal": sig.name, "sim_time": round(t, 4), "delivered": ok}
+        )
+        self.monitor.event(t, robot, "fault", f"{sig.name} sent to its agent (pid {pid})")
+
+    def _apply_process_faults(self, t: float) -> None:
+        eps = 1e-9
+        for j, f in enumerate(self.process_faults):
+            if f.kind == "agent_kill" and t >= f.start - eps:
+                self._signal(j, f.robot, signal.SIGKILL, t, "kill")
+            elif f.kind == "agent_freeze":
+                if f.start - eps <= t < f.end - eps:
+                    self._signal(j, f.robot, signal.SIGSTOP, t, "stop")
+                elif t >= f.end - eps and (j, "stop") in self._sent:
+                    self._signal(j, f.robot, signal.SIGCONT, t, "cont")
+
+    def _thaw(self) -> None:
+        """Never leave an agent stopped (a stopped process ignores SIGTERM)."""
+        for robot in list(self._frozen):
+            pid = self._pid(robot)
+            if pid is not None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGCONT)
+            self._frozen.discard(robot)
 
     def _log(self, P: np.ndarray) -> None:
         from sim_bridge.sensors import camera_sector_polygon
@@ -255,9 +349,12 @@ class Bridge:
                 "misses": int(self.misses.sum()),
             }
 
-        wall, handshake_ok = run_steps(
-            self.ls, self.monitor, self.step, info, progress, progress_every
-        )
+        try:
+            wall, handshake_ok = run_steps(
+                self.ls, self.monitor, self.step, info, progress, progress_every
+            )
+        finally:
+            self._thaw()
         return summarise(
             self.ls,
             self.monitor,
@@ -267,10 +364,15 @@ class Bridge:
             lockstep_misses={r: int(m) for r, m in zip(self.ids, self.misses, strict=True)},
             lockstep_miss_steps=self.miss_log,
             bridge_malformed=self.malformed,
+            faults=self.observer.report(self.monitor.t),
+            detections_dropped={
+                r: int(n) for r, n in zip(self.ids[1:], self.stepper.dropped, strict=True)
+            },
             final_poses=self.stepper.poses.tolist(),
         )
 
     def close(self) -> None:
+        self._thaw()
         for e in self._subs + self._pubs:
             with contextlib.suppress(Exception):
                 e.undeclare()

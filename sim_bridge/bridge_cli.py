@@ -36,14 +36,33 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--viewer-url", default=None, help="also stream to this Rerun viewer")
     ap.add_argument("--recording-id", default="", help="shared Rerun recording id")
     ap.add_argument("--step-timeout", type=float, default=5.0)
+    ap.add_argument(
+        "--pids-file",
+        type=Path,
+        default=None,
+        help="JSON {robot: pid} of the agents (process faults signal these pids)",
+    )
+    ap.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        metavar="SPEC",
+        help="add a fault to the scenario's (kind=K,robot=R,start=S[,end=E][,p=P])",
+    )
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
-    from sim_bridge.scenario import load_scenario
+    from sim_bridge.scenario import add_faults, load_scenario
 
     try:
         ls = load_scenario(args.scenario, args.overrides)
+        add_faults(ls, args.fault, backend="multiprocess")
     except ConfigError as exc:
         print(f"platoon-sim-bridge: {exc.one_line()}", file=sys.stderr)
+        return 2
+    if args.pids_file is None and any(
+        f.kind in ("agent_kill", "agent_freeze") for f in ls.scenario.faults
+    ):
+        print("platoon-sim-bridge: process faults need --pids-file", file=sys.stderr)
         return 2
     if args.duration is not None:
         ls.scenario.duration = args.duration
@@ -77,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     try:
-        bridge = Bridge(ls, session, tel, step_timeout=args.step_timeout)
+        bridge = Bridge(ls, session, tel, step_timeout=args.step_timeout, pids_file=args.pids_file)
 
         def progress(t: float, info: dict) -> None:
             if not args.quiet:

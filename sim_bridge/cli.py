@@ -82,7 +82,16 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="SPEC",
-        help="inject a fault (multi-process backend), see docs/safety.md",
+        help="inject a fault, e.g. kind=agent_freeze,robot=f2,start=20,end=25 "
+        "(kinds: camera_dropout [p=], agent_kill, agent_freeze; motor_stuck and "
+        "camera_blind in-process only); repeatable, see docs/safety.md",
+    )
+    ap.add_argument(
+        "--step-timeout",
+        type=float,
+        default=5.0,
+        help="multi-process lockstep: wall seconds the bridge waits for a robot's "
+        "command each step before counting a miss (default 5)",
     )
     return ap
 
@@ -137,11 +146,12 @@ def _exit_on_sigterm(signum: int, _frame: object) -> None:
 def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _exit_on_sigterm)
     args = build_parser().parse_args(argv)
-    from sim_bridge.scenario import load_scenario
+    from sim_bridge.scenario import add_faults, load_scenario
 
     overrides = list(args.overrides)
     try:
         ls = load_scenario(args.scenario, overrides)
+        add_faults(ls, args.fault, args.backend)
     except ConfigError as exc:
         print(f"platoon-sim: {exc.one_line()}", file=sys.stderr)
         return 2

@@ -22,6 +22,7 @@ from agent.apc import ApcInput, ApcParams, ApcState, apc_step
 from agent.guard import clamp_command
 from agent.leader import LeaderState, vfo_params, vfo_step
 from agent.perception import compensate_motion, obstacle_distances, pad_scans, range_bearing
+from sim_bridge.fault_report import FaultObserver
 from sim_bridge.faults import active
 from sim_bridge.monitor import Monitor
 from sim_bridge.runloop import Progress, run_steps, summarise
@@ -135,6 +136,7 @@ class BatchSim:
         )
         self.trace = Trace(trace_every)
         self.lost = np.zeros(self.m - 1, dtype=bool)
+        self.observer = FaultObserver(sc.faults, ls.ids, self.dt)
 
     @property
     def poses(self) -> np.ndarray:
@@ -170,6 +172,8 @@ class BatchSim:
         if faults:
             stuck = active(faults, "motor_stuck", self.ls.ids, t)
             u, w = np.where(stuck, 0.0, u), np.where(stuck, 0.0, w)
+        if faults:
+            self.observer.update(t, u)
         self.world.advance(u, w)
         if self.world.k % self.trace.every == 0:
             self.trace.add(t, P, out.diag, float(u[0]), float(q_in[0] if self.m > 1 else 1.0))
@@ -188,4 +192,10 @@ class BatchSim:
             }
 
         wall, _ = run_steps(self.ls, self.monitor, step, info, progress, progress_every)
-        return summarise(self.ls, self.monitor, wall, "inprocess")
+        extra: dict[str, Any] = {}
+        if self.ls.scenario.faults:
+            extra["faults"] = self.observer.report(self.monitor.t)
+            extra["detections_dropped"] = {
+                r: int(n) for r, n in zip(self.ls.ids[1:], self.world.dropped, strict=True)
+            }
+        return summarise(self.ls, self.monitor, wall, "inprocess", **extra)

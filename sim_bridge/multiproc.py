@@ -99,6 +99,8 @@ def _terminate(procs: dict[str, subprocess.Popen]) -> dict[str, int | None]:
         if p.poll() is None:
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(p.pid, signal.SIGTERM)
+                # an agent frozen by a fault (SIGSTOP) only acts on SIGTERM once continued
+                os.killpg(p.pid, signal.SIGCONT)
     deadline = time.monotonic() + TERM_GRACE_S
     codes: dict[str, int | None] = {}
     for name, p in procs.items():
@@ -148,7 +150,11 @@ def run_multiprocess(args: Any, ls: LoadedScenario, out: Path) -> dict[str, Any]
         str(ls.scenario.seed),
         "--step-timeout",
         str(step_timeout),
+        "--pids-file",
+        str(out / "pids.json"),
     ]
+    for spec in getattr(args, "fault", []):
+        bridge_cmd += ["--fault", spec]
     for o in getattr(args, "overrides", []):
         bridge_cmd += ["--set", o]
     if rrd_dir is not None and not viewer_url:

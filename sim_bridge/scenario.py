@@ -202,6 +202,25 @@ def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ())
     return ls
 
 
+def add_faults(ls: LoadedScenario, specs: list[str], backend: str) -> None:
+    """Append ``--fault`` specs to the scenario's faults and check that the
+    backend can inject every fault (raises ConfigError, one line)."""
+    from sim_bridge.faults import INPROCESS_ONLY, PROCESS_KINDS, parse_fault_spec
+
+    for text in specs:
+        f = parse_fault_spec(text)
+        if f.robot not in ls.ids:
+            raise ConfigError(
+                "fault.robot", f.robot, f"no such robot (robots: {', '.join(ls.ids)})"
+            )
+        ls.scenario.faults.append(f)
+    for i, f in enumerate(ls.scenario.faults):
+        wrong = PROCESS_KINDS if backend == "inprocess" else INPROCESS_ONLY
+        if f.kind in wrong:
+            other = "multi-process" if backend == "inprocess" else "in-process"
+            raise ConfigError(f"faults[{i}].kind", f.kind, f"only the {other} backend injects it")
+
+
 def dump_robot_configs(ls: LoadedScenario, out_dir: Path) -> list[Path]:
     """Write one robot YAML per robot (what each agent process is started with)."""
     base = _read_yaml((ls.path.parent / ls.scenario.robot_config).resolve()) or {}

@@ -7,6 +7,10 @@ step (scans at the LiDAR rate, camera detections every step) and
 the sim bridge call the same methods in the same order with the same seed,
 which is why their runs agree (the bridge packs scans as float32 on the
 wire; that is the only difference).
+
+``camera_dropout`` faults are applied here, after the camera model, with
+their own random generator (seeded from the scenario's seed), so a run with a
+dropout keeps every other noise draw of the same run without it.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sim_bridge.faults import dropout_p
 from sim_bridge.kinematics import integrate_unicycle
 from sim_bridge.scenario import LoadedScenario
 from sim_bridge.sensors import CameraConfig, simulate_detection, simulate_scan
@@ -45,6 +50,10 @@ class WorldStepper:
         self.world = ls.world
         self.dt = sc.dt
         self.rng = np.random.default_rng(sc.seed)
+        self.fault_rng = np.random.default_rng([sc.seed, 0xFA])
+        self.dropouts = [f for f in sc.faults if f.kind == "camera_dropout"]
+        self.dropped = np.zeros(len(ls.configs) - 1, dtype=int)
+        """Detections removed by ``camera_dropout`` so far, per follower."""
         self.poses = ls.start_poses()
         self.start = self.poses.copy()
         self.radii = np.array([c.geometry.radius for c in ls.configs])
@@ -98,8 +107,19 @@ class WorldStepper:
                 los_clearance=los,
             )
             rel, visible = self.render.detect(self.k, exact, np.isfinite(exact[:, 0]), self.rng)
+        if self.dropouts:
+            rel, visible = self._drop(rel, visible)
         assert self.scans is not None
         return Senses(self.k, self.t, new_scan, self.scans, self.scan_poses, rel, visible, los)
+
+    def _drop(self, rel: np.ndarray, visible: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        p = dropout_p(self.dropouts, self.ls.ids, self.t)[1:]
+        if not p.any():
+            return rel, visible
+        drop = visible & (self.fault_rng.random(len(p)) < p)
+        self.dropped += drop
+        rel = np.where(drop[:, None], np.nan, rel)
+        return rel, visible & ~drop
 
     def odometry(self) -> np.ndarray:
         """(M, 5) x, y, theta, u, omega in each robot's start frame (exact)."""

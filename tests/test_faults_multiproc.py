@@ -1,0 +1,228 @@
+"""Fault injection: camera dropout (both backends, applied by the world stepper),
+an agent frozen (SIGSTOP/SIGCONT) and an agent killed (SIGKILL) by the bridge at
+a sim time, and ``platoon-sim --fault`` parsing.
+
+Multi-process runs use the short course, ``--step-timeout 1.0`` (long enough
+that a loaded machine causes no spurious miss, short enough that the first
+miss of a frozen agent costs only a second) and ``--no-record``.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sim_bridge.faults import FaultSpec, parse_fault_spec
+from sim_bridge.inprocess import BatchSim
+from sim_bridge.paths import SCENARIOS
+from sim_bridge.scenario import load_scenario
+
+REPO = Path(__file__).resolve().parent.parent
+SHORT = SCENARIOS / "short.yaml"
+pytestmark = pytest.mark.slow
+
+FREEZE = (10.0, 13.0)
+"""f2 is frozen while the platoon cruises (the leader reaches its goal at ~21 s)."""
+
+
+def platoon_sim(out: Path, *extra: str, timeout: float = 180) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "sim_bridge.cli",
+            "--scenario",
+            str(SHORT),
+            "--out",
+            str(out),
+            "--no-record",
+            "--quiet",
+            "--step-timeout",
+            "1.0",
+            *extra,
+        ],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=timeout,
+    )
+
+
+def alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def hard_ok(fleet: dict) -> bool:
+    return (
+        fleet["collisions"] == 0
+        and fleet["constraint_violations"] == 0
+        and fleet["visibility_breaks"] == 0
+        and fleet["hard_constraints_ok"]
+    )
+
+
+# ---------------------------------------------------------------- camera dropout
+
+
+def test_camera_dropout_in_process_stops_the_follower_and_sends_q_zero() -> None:
+    ls = load_scenario(SHORT)
+    ls.scenario.faults = [FaultSpec("camera_dropout", "f2", 8.0, 11.0, p=1.0)]
+    sim = BatchSim(ls, trace_every=1)
+    s = sim.run()
+    tr = sim.trace.arrays()
+    t = tr["t"]
+    blind = (t >= 8.0) & (t < 11.0)
+    assert tr["u"][(t > 6) & (t < 8), 1].max() > 0.05  # it was moving before
+    assert np.all(tr["u"][blind, 1] == 0.0)  # f2 stops translating
+    assert np.all(tr["q_out"][blind, 1] == 0.0)  # and asks f1 to wait
+    assert np.all(tr["u"][blind & (t > 8.02), 0] == 0.0)  # f1 (q_in = 0) stops at once
+    assert s["detections_dropped"] == {"f1": 0, "f2": 300}
+    assert any(e["kind"] == "lost_predecessor" and e["robot"] == "f2" for e in s["events"])
+    rep = s["faults"][0]
+    assert rep["still_after"]["f2"] == 0.0 and rep["still_after"]["f1"] <= 0.02
+    assert rep["still_after"]["leader"] is not None  # the cascade halts the leader too
+    assert hard_ok(s["fleet"]) and s["fleet"]["passed"]
+
+
+def test_partial_dropout_is_seeded_and_breaks_nothing() -> None:
+    def run() -> dict:
+        ls = load_scenario(SHORT)
+        ls.scenario.faults = [FaultSpec("camera_dropout", "f1", 8.0, 14.0, p=0.3)]
+        return BatchSim(ls).run()
+
+    a, b = run(), run()
+    n = a["detections_dropped"]["f1"]
+    assert 0.2 * 600 < n < 0.4 * 600  # ~p of the 600 steps' detections
+    assert a["detections_dropped"] == b["detections_dropped"]
+    assert a["followers"] == b["followers"]
+    assert hard_ok(a["fleet"]) and a["fleet"]["passed"]
+
+
+# ---------------------------------------------------------------- frozen agent
+
+
+@pytest.fixture(scope="module")
+def frozen(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
+    out = tmp_path_factory.mktemp("fz") / "run"
+    spec = f"kind=agent_freeze,robot=f2,start={FREEZE[0]},end={FREEZE[1]}"
+    return out, platoon_sim(out, "--fault", spec)
+
+
+def test_frozen_last_follower_halts_the_platoon_safely_and_it_resumes(frozen) -> None:
+    out, res = frozen
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert hard_ok(s["fleet"]) and s["fleet"]["reached_goal"] and s["fleet"]["passed"]
+    assert s["process_failures"] == []
+    (rep,) = s["faults"]
+    assert [(x["signal"], x["sim_time"], x["delivered"]) for x in rep["signals"]] == [
+        ("SIGSTOP", FREEZE[0], True),
+        ("SIGCONT", FREEZE[1], True),
+    ]
+    # the bridge counted f2's silence (one miss per frozen step, zero wheels), nobody else's
+    steps = round((FREEZE[1] - FREEZE[0]) / 0.01)
+    m = s["lockstep_misses"]
+    assert steps <= m["f2"] <= steps + 5, m
+    assert m["leader"] == 0 and m["f1"] == 0, m
+    assert rep["still_after"]["f2"] == 0.0
+    # f1 loses f2's q: it keeps the last one for safety.q_timeout (0.5 s), then q_in = 0
+    assert rep["still_after"]["f1"] is not None and rep["still_after"]["f1"] <= 0.5 + 0.05
+    # and everyone moves again once f2 is continued
+    for rid in ("leader", "f1", "f2"):
+        assert rep["moving_again_after"][rid] is not None, rid
+        assert rep["moving_again_after"][rid] < 3.0, rid
+    assert s["agents"]["f1"]["q_waits_missed"] > 0
+
+
+# ---------------------------------------------------------------- killed agent
+
+
+def test_agent_kill_fails_the_run_and_leaves_no_process(tmp_path) -> None:
+    out = tmp_path / "kill"
+    res = platoon_sim(out, "--fault", "kind=agent_kill,robot=f1,start=3")
+    assert res.returncode == 1, res.stdout[-2000:] + res.stderr[-2000:]
+    s = json.loads((out / "summary.json").read_text())
+    (fail,) = [f for f in s["process_failures"] if f["process"] == "f1"]
+    assert fail["exit_code"] == -9  # SIGKILL
+    assert not s["fleet"]["passed"]
+    assert "agent f1 died" in res.stdout
+    for name, pid in json.loads((out / "pids.json").read_text()).items():
+        assert not alive(pid), f"{name} outlived the run"
+
+
+# ---------------------------------------------------------------- --fault parsing
+
+
+@pytest.mark.parametrize(
+    "spec, where",
+    [
+        ("kind=agent_nap,robot=f1,start=1", "fault.kind"),
+        ("kind=agent_freeze,robot=f9,start=1,end=2", "fault.robot"),
+        ("kind=agent_freeze,robot=f1,start=3,end=2", "fault.end"),
+        ("kind=camera_dropout,robot=f1,start=1,end=2,p=1.5", "fault.p"),
+        ("kind=agent_kill,robot=f1", "fault.start"),
+        ("agent_kill f1 3", "fault"),
+    ],
+)
+def test_bad_fault_spec_exits_2_with_one_line(tmp_path, spec: str, where: str) -> None:
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "sim_bridge.cli",
+            "--scenario",
+            str(SHORT),
+            "--out",
+            str(tmp_path / "x"),
+            "--fault",
+            spec,
+        ],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=60,
+    )
+    assert res.returncode == 2
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"platoon-sim: {where}"), res.stderr
+    assert not (tmp_path / "x" / "pids.json").exists()  # nothing was started
+
+
+def test_fault_spec_syntax() -> None:
+    a = parse_fault_spec("kind=agent_freeze,robot=f2,start=20,end=25")
+    b = parse_fault_spec("kind: agent_freeze, robot: f2, start: 20, end: 25")
+    assert a == b == FaultSpec("agent_freeze", "f2", 20.0, 25.0)
+    assert parse_fault_spec("kind=agent_kill,robot=f1,start=3").end == float("inf")
+    assert parse_fault_spec("kind=camera_dropout,robot=f1,start=0,end=1,p=0.25").p == 0.25
+
+
+def test_process_fault_rejected_in_process(tmp_path) -> None:
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "sim_bridge.cli",
+            "--backend",
+            "inprocess",
+            "--scenario",
+            str(SHORT),
+            "--out",
+            str(tmp_path / "x"),
+            "--fault",
+            "kind=agent_kill,robot=f1,start=3",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=60,
+    )
+    assert res.returncode == 2 and "multi-process" in res.stderr
