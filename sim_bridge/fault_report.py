@@ -1,12 +1,13 @@
 """What each injected fault did to the platoon, measured from the commands.
 
 For every fault the robots that have to stop are the faulted robot and every
-robot ahead of it (the q cascade of eq. 23 halts them up to the leader). Per
-robot we report how long after the fault's start it *stood still* (|u| below
-``STILL_U`` from then on until the fault ended) and how long after the end it
-moved again. ``still_fraction`` is the share of the fault's steps each robot stood still
-(for intermittent faults such as a partial camera dropout). Both backends
-feed the commanded u of every robot every step.
+robot ahead of it (the q cascade of eq. 23 halts them up to the leader); the
+robots behind it follow a predecessor that stands and come to rest on their
+own, so every robot is reported. Per robot: how long after the fault's start
+it *stood still* (|u| below ``STILL_U`` from then on until the fault ended),
+how long after the end it moved again, and ``still_fraction``, the share of
+the fault's steps it stood still (for intermittent faults such as a partial
+camera dropout). Both backends feed the commanded u of every robot every step.
 """
 
 from __future__ import annotations
@@ -29,16 +30,14 @@ class FaultObserver:
         self.ids = ids
         self.dt = dt
         self.rows = []
-        for f in self.faults:
-            k = ids.index(f.robot)
+        for _ in self.faults:
             self.rows.append(
                 {
-                    "robots": ids[: k + 1],
-                    "last_moving": {r: None for r in ids[: k + 1]},
-                    "moving_at_start": {r: False for r in ids[: k + 1]},
-                    "resumed": {r: None for r in ids[: k + 1]},
+                    "robots": list(ids),
+                    "last_moving": {r: None for r in ids},
+                    "resumed": {r: None for r in ids},
                     "steps": 0,
-                    "still_steps": {r: 0 for r in ids[: k + 1]},
+                    "still_steps": {r: 0 for r in ids},
                 }
             )
         self.signals: list[dict[str, Any]] = []

@@ -107,6 +107,26 @@ def test_partial_dropout_is_seeded_and_breaks_nothing() -> None:
     assert hard_ok(a["fleet"]) and a["fleet"]["passed"]
 
 
+def test_partial_dropout_is_the_same_over_zenoh_as_in_process(tmp_path) -> None:
+    """The dropout is drawn by the world stepper, which both backends share:
+    the same detections are dropped and the runs agree (1 cm, as for no fault)."""
+    spec = "kind=camera_dropout,robot=f1,start=8,end=14,p=0.3"
+    res = platoon_sim(tmp_path / "d", "--fault", spec)
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    s = json.loads((tmp_path / "d" / "summary.json").read_text())
+    ls = load_scenario(SHORT)
+    ls.scenario.faults = [parse_fault_spec(spec)]
+    sim = BatchSim(ls)
+    si = sim.run()
+    assert s["detections_dropped"] == si["detections_dropped"]
+    assert s["detections_dropped"]["f1"] > 0
+    assert sum(s["lockstep_misses"].values()) == 0
+    assert np.abs(np.array(s["final_poses"])[:, :2] - sim.poses[:, :2]).max() < 0.01
+    for a, b in zip(s["followers"], si["followers"], strict=True):
+        assert abs(a["min_d"] - b["min_d"]) < 0.01 and abs(a["max_d"] - b["max_d"]) < 0.01
+    assert hard_ok(s["fleet"]) and s["fleet"]["passed"]
+
+
 # ---------------------------------------------------------------- frozen agent
 
 
