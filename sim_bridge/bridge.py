@@ -114,6 +114,7 @@ class Bridge:
             raise ValueError("pids_file: process faults need the agents' pids (--pids-file)")
         self._sent: set[tuple[int, str]] = set()
         self._frozen: set[str] = set()
+        self._t_wall0 = time.monotonic()
         self.observer = FaultObserver(sc.faults, self.ids, sc.dt)
         block = zenoh.CongestionControl.BLOCK  # lockstep: never drop a step
         self._pubs = [
@@ -281,7 +282,13 @@ class Bridge:
         elif sig == signal.SIGCONT:
             self._frozen.discard(robot)
         self.observer.signals.append(
-            {"robot": robot, "signal": sig.name, "sim_time": round(t, 4), "delivered": ok}
+            {
+                "robot": robot,
+                "signal": sig.name,
+                "sim_time": round(t, 4),
+                "wall_time": round(time.monotonic() - self._t_wall0, 3),
+                "delivered": ok,
+            }
         )
         self.monitor.event(t, robot, "fault", f"{sig.name} sent to its agent (pid {pid})")
 
