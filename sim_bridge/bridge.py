@@ -270,6 +270,9 @@ class Bridge:
             return
         pid = self._pid(robot)
         if pid is None:
+            if (j, "warned") not in self._sent:
+                self._sent.add((j, "warned"))
+                self.monitor.event(t, robot, "fault", f"no pid for {robot}: {sig.name} delayed")
             return
         self._sent.add((j, what))
         ok = True
