@@ -185,7 +185,9 @@ def test_procwatch_reads_this_process() -> None:
     b = w.snapshot()
     win = procwatch.cpu_between(a, b)
     assert win["wall_s"] > 0 and win["per_process_s"]["me"] >= 0
-    assert win["machine_capacity_s"] >= win["machine_busy_s"] >= 0
+    # busy time comes in 10 ms jiffies, capacity is wall time x cores: allow a jiffy a core
+    jiffies = 0.01 * (os.cpu_count() or 1)
+    assert win["machine_capacity_s"] + jiffies >= win["machine_busy_s"] >= 0
     assert sum(win["per_thread_group_s"]["me"].values()) == pytest.approx(
         win["per_process_s"]["me"]
     )
