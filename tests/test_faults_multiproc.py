@@ -19,11 +19,10 @@ import pytest
 
 from sim_bridge.faults import FaultSpec, parse_fault_spec
 from sim_bridge.inprocess import BatchSim
-from sim_bridge.paths import SCENARIOS
 from sim_bridge.scenario import load_scenario
+from tests import sim_procs
+from tests.sim_procs import REPO, SHORT, alive
 
-REPO = Path(__file__).resolve().parent.parent
-SHORT = SCENARIOS / "short.yaml"
 pytestmark = pytest.mark.slow
 
 FREEZE = (10.0, 13.0)
@@ -31,34 +30,9 @@ FREEZE = (10.0, 13.0)
 
 
 def platoon_sim(out: Path, *extra: str, timeout: float = 180) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "sim_bridge.cli",
-            "--scenario",
-            str(SHORT),
-            "--out",
-            str(out),
-            "--no-record",
-            "--quiet",
-            "--step-timeout",
-            "1.0",
-            *extra,
-        ],
-        capture_output=True,
-        text=True,
-        cwd=REPO,
-        timeout=timeout,
+    return sim_procs.platoon_sim(
+        out, "--no-record", "--quiet", *extra, step_timeout="1.0", timeout=timeout
     )
-
-
-def alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
 
 
 def hard_ok(fleet: dict) -> bool:

@@ -18,42 +18,9 @@ import pytest
 from sim_bridge.inprocess import BatchSim
 from sim_bridge.paths import SCENARIOS
 from sim_bridge.scenario import load_scenario
+from tests.sim_procs import REPO, SHORT, alive, assert_none_left, platoon_sim, start_sim
 
-REPO = Path(__file__).resolve().parent.parent
-SHORT = SCENARIOS / "short.yaml"
 pytestmark = pytest.mark.slow
-
-
-def platoon_sim(out: Path, *extra: str, timeout: float = 240) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "sim_bridge.cli",
-            "--scenario",
-            str(SHORT),
-            "--out",
-            str(out),
-            *extra,
-        ],
-        capture_output=True,
-        text=True,
-        cwd=REPO,
-        timeout=timeout,
-    )
-
-
-def alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    # a zombie is not running either
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().split()[2] != "Z"
-    except OSError:
-        return False
 
 
 @pytest.fixture(scope="module")
@@ -122,30 +89,9 @@ def test_recording_reads_back_with_every_robot(run_a) -> None:
     assert any(p.startswith("world/obstacles") for p in paths)
 
 
-def start_sim(out: Path, **popen: object) -> subprocess.Popen:
-    """platoon-sim on the short course in the background (no recording)."""
-    cmd = [
-        sys.executable,
-        "-m",
-        "sim_bridge.cli",
-        "--scenario",
-        str(SHORT),
-        "--out",
-        str(out),
-        "--no-record",
-    ]
-    return subprocess.Popen(cmd, cwd=REPO, **popen)  # type: ignore[call-overload]
-
-
-def assert_none_left(pids: dict[str, int]) -> None:
-    time.sleep(0.5)
-    for name, pid in pids.items():
-        assert not alive(pid), f"{name} outlived the run"
-
-
 def test_killed_agent_is_reported_and_nothing_is_left_behind(tmp_path) -> None:
     out = tmp_path / "k"
-    proc = start_sim(out, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = start_sim(out, "--no-record", stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     lines: list[str] = []
 
     def read() -> None:
@@ -173,7 +119,7 @@ def test_killed_agent_is_reported_and_nothing_is_left_behind(tmp_path) -> None:
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_interrupted_run_leaves_no_process(tmp_path, sig) -> None:
     out = tmp_path / "i"
-    proc = start_sim(out, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = start_sim(out, "--no-record", stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 60
     while not (out / "pids.json").exists() and time.monotonic() < deadline:
         time.sleep(0.1)
