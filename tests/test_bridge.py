@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import socket
 import time
 
 import zenoh
@@ -11,12 +10,7 @@ import zenoh
 from sim_bridge.bridge import Bridge, bridge_zenoh_config
 from sim_bridge.paths import SCENARIOS
 from sim_bridge.scenario import load_scenario
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from tests.support import free_port
 
 
 def peer(port: int) -> zenoh.Session:

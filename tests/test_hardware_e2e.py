@@ -22,7 +22,6 @@ import itertools
 import json
 import math
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -39,6 +38,7 @@ from drivers.ball_camera import resolve_calibration_path
 from drivers.ball_detector import CameraCalibration
 from drivers.ball_render import GREEN_BGR, render_ball_view
 from tests.fakes.fake_rplidar import FakeRplidar, RectRoom
+from tests.support import free_port
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "configs" / "amigobot.yaml"
@@ -48,12 +48,6 @@ BALL_BEARING = 0.10  # rad, to the left: the follower must turn left (RVEL > 0)
 ROOM = RectRoom(-3.0, -4.0, 14.0, 4.0)  # walls >= 3 m from the LOS: no obstacle terms
 
 # ------------------------------------------------------------------ helpers
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def lab_config_dict() -> dict:

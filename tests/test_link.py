@@ -10,11 +10,9 @@ import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -23,26 +21,11 @@ import zenoh
 from agent.keys import FleetKeys
 from agent.link import Link, LinkConfig, make_zenoh_config
 from agent.wire import EstopMsg, PoseMsg, QMsg, TeleopMsg, decode_status
+from tests.support import free_port, wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 FLEET = "t"
 LEASE_MS = 1000
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_until(pred: Callable[[], object], timeout: float = 5.0) -> float:
-    """Poll ``pred`` until truthy; return the seconds it took, fail on timeout."""
-    t0 = time.monotonic()
-    while not pred():
-        if time.monotonic() - t0 > timeout:
-            raise AssertionError(f"condition not met within {timeout} s")
-        time.sleep(0.002)
-    return time.monotonic() - t0
 
 
 class FakeClock:

@@ -4,10 +4,8 @@ from __future__ import annotations
 
 import json
 import math
-import socket
 import threading
 import time
-from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -23,23 +21,9 @@ from drivers.sim import (
     SimPose,
 )
 from drivers.sim_wire import CmdVelMsg, SenseMsg, SimKeys, decode_cmd_vel
+from tests.support import free_port, wait_until
 
 FLEET = "s"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_until(pred: Callable[[], object], timeout: float = 5.0) -> float:
-    t0 = time.monotonic()
-    while not pred():
-        if time.monotonic() - t0 > timeout:
-            raise AssertionError(f"condition not met within {timeout} s")
-        time.sleep(0.002)
-    return time.monotonic() - t0
 
 
 def zcfg(listen: list[str], connect: list[str]) -> zenoh.Config:

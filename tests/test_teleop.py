@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import os
 import pty
-import socket
 import subprocess
 import sys
 import threading
@@ -18,14 +17,9 @@ import zenoh
 from agent.teleop import apply_key
 from agent.wire import decode_teleop
 from sim_bridge.paths import CONFIGS
+from tests.support import free_port
 
 REPO = Path(__file__).resolve().parent.parent
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_keys_stay_inside_the_input_set() -> None:
