@@ -51,11 +51,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
-    from sim_bridge.scenario import add_faults, load_scenario
+    from sim_bridge.scenario import load_run
 
     try:
-        ls = load_scenario(args.scenario, args.overrides)
-        add_faults(ls, args.fault, backend="multiprocess")
+        ls = load_run(
+            args.scenario, args.overrides, args.fault, "multiprocess", args.duration, args.seed
+        )
     except ConfigError as exc:
         print(f"platoon-sim-bridge: {exc.one_line()}", file=sys.stderr)
         return 2
@@ -64,10 +65,6 @@ def main(argv: list[str] | None = None) -> int:
     ):
         print("platoon-sim-bridge: process faults need --pids-file", file=sys.stderr)
         return 2
-    if args.duration is not None:
-        ls.scenario.duration = args.duration
-    if args.seed is not None:
-        ls.scenario.seed = args.seed
     import zenoh
 
     from sim_bridge.bridge import Bridge, bridge_zenoh_config

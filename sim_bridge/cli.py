@@ -146,19 +146,15 @@ def _exit_on_sigterm(signum: int, _frame: object) -> None:
 def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _exit_on_sigterm)
     args = build_parser().parse_args(argv)
-    from sim_bridge.scenario import add_faults, load_scenario
+    from sim_bridge.scenario import load_run
 
-    overrides = list(args.overrides)
     try:
-        ls = load_scenario(args.scenario, overrides)
-        add_faults(ls, args.fault, args.backend)
+        ls = load_run(
+            args.scenario, args.overrides, args.fault, args.backend, args.duration, args.seed
+        )
     except ConfigError as exc:
         print(f"platoon-sim: {exc.one_line()}", file=sys.stderr)
         return 2
-    if args.duration is not None:
-        ls.scenario.duration = args.duration
-    if args.seed is not None:
-        ls.scenario.seed = args.seed
     out = args.out or Path("runs") / f"{ls.scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     out.mkdir(parents=True, exist_ok=True)
     if args.backend == "inprocess":

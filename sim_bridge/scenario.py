@@ -15,7 +15,6 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-import yaml
 
 from agent.config import RobotConfig, _read_yaml, robot_config_from_dict, set_path
 from agent.schema import ConfigError, load_dataclass, require
@@ -221,13 +220,21 @@ def add_faults(ls: LoadedScenario, specs: list[str], backend: str) -> None:
             raise ConfigError(f"faults[{i}].kind", f.kind, f"only the {other} backend injects it")
 
 
-def dump_robot_configs(ls: LoadedScenario, out_dir: Path) -> list[Path]:
-    """Write one robot YAML per robot (what each agent process is started with)."""
-    base = _read_yaml((ls.path.parent / ls.scenario.robot_config).resolve()) or {}
-    out_dir.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for i, rid in enumerate(ls.ids):
-        path = out_dir / f"{rid}.yaml"
-        path.write_text(yaml.safe_dump(robot_dict_for(base, ls.scenario, i), sort_keys=False))
-        paths.append(path)
-    return paths
+def load_run(
+    path: str | Path,
+    overrides: list[str],
+    faults: list[str],
+    backend: str,
+    duration: float | None = None,
+    seed: int | None = None,
+) -> LoadedScenario:
+    """A scenario as a run uses it: loaded with its ``--set`` overrides, the
+    ``--fault`` specs added and checked for the backend, ``--duration`` and
+    ``--seed`` applied. Raises ConfigError (one line) before anything starts."""
+    ls = load_scenario(path, overrides)
+    add_faults(ls, faults, backend)
+    if duration is not None:
+        ls.scenario.duration = duration
+    if seed is not None:
+        ls.scenario.seed = seed
+    return ls
