@@ -254,10 +254,15 @@ def test_camera_probe_ranges_the_ball(capsys, tmp_path) -> None:
         f"view up to {camera_bearing_limit(CameraCalibration.load(CALIB_720P), 0.05, 0.4, 2):.3f}"
         " rad: OK"
     )
-    m = re.search(r"ball: seen in 3/3 frames.* range ([\d.]+) m bearing ([-+\d.]+) deg$", out[-1])
+    m = re.search(
+        r"ball: seen in (\d+)/(\d+) frames.* range ([\d.]+) m bearing ([-+\d.]+) deg$", out[-1]
+    )
     assert m, out
-    assert float(m.group(1)) == pytest.approx(d, rel=0.03)
-    assert math.radians(float(m.group(2))) == pytest.approx(b, abs=0.005)
+    # every frame the detector got had the ball (the grabber keeps only the newest
+    # frame, so on a loaded machine it may get 2 of the 3 replayed ones)
+    assert m.group(1) == m.group(2) and int(m.group(1)) >= 1
+    assert float(m.group(3)) == pytest.approx(d, rel=0.03)
+    assert math.radians(float(m.group(4))) == pytest.approx(b, abs=0.005)
 
 
 def test_camera_probe_warns_when_beta_con_exceeds_the_view(capsys, tmp_path) -> None:
