@@ -65,6 +65,7 @@ class AgentRuntime:
         self._closed = False
         self._stop = stop if stop is not None else threading.Event()
         self.ticks = 0
+        self.telemetry_rows = 0
         self.q_waits_missed = 0
         self.follower_silent = False
         self.lockstep_misses = 0
@@ -225,7 +226,7 @@ class AgentRuntime:
         self.latency_ns.append(time.perf_counter_ns() - t_start)
         self.ticks += 1
         if self.telemetry is not None:
-            self.telemetry.log_follower(self.cfg.robot.id, now, diag)
+            self.telemetry_rows += bool(self.telemetry.log_follower(self.cfg.robot.id, now, diag))
         return diag
 
     def _pose_at(self, stamp: float) -> np.ndarray | None:
@@ -364,6 +365,13 @@ class AgentRuntime:
             "lockstep_misses": self.lockstep_misses,
             "guard_zeroed": dict(self.guard.zeroed),
             "link_counters": self.link.counters() if self.link is not None else {},
+            # rows handed to the recording (the soak benchmark reads the .rrd back
+            # and checks that every one of them is there)
+            "telemetry": (
+                {**self.telemetry.stats, "follower_rows": self.telemetry_rows}
+                if self.telemetry is not None
+                else {}
+            ),
             "sense_counters": self.conn.counters() if self.conn is not None else {},
             "tick_latency_ms": {
                 "median": float(np.median(lat)) if len(lat) else None,
@@ -398,6 +406,8 @@ class AgentRuntime:
         if self.telemetry is not None:
             with contextlib.suppress(Exception):
                 self.telemetry.close()
+            with contextlib.suppress(Exception):
+                self.write_stats()  # again: the recording's counts are final only now
         if self.session is not None:
             with contextlib.suppress(Exception):
                 self.session.close()

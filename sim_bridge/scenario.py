@@ -37,9 +37,13 @@ class RobotStart:
 class ScenarioLeader:
     waypoints: list[list[float]] = field(default_factory=list)
     cruise_speed: float | None = None
+    laps: int = 1
+    """Drive the waypoint list this many times (a closed course for soak runs:
+    the list is repeated, so the goal is the last waypoint of the last lap)."""
 
     def validate(self) -> None:
         require(len(self.waypoints) >= 1, "waypoints", self.waypoints, "need at least one")
+        require(1 <= self.laps <= 10_000, "laps", self.laps, "must be in [1, 10000]")
         for i, wp in enumerate(self.waypoints):
             require(len(wp) == 2, f"waypoints[{i}]", wp, "a waypoint is [x, y]")
 
@@ -123,7 +127,7 @@ def robot_dict_for(base: dict[str, Any], sc: Scenario, i: int) -> dict[str, Any]
         }
     )
     lead = data.setdefault("leader", {})
-    lead["waypoints"] = [list(w) for w in sc.leader.waypoints]
+    lead["waypoints"] = [list(w) for w in sc.leader.waypoints] * sc.leader.laps
     if sc.leader.cruise_speed is not None:
         lead["cruise_speed"] = sc.leader.cruise_speed
     for k, v in sc.overrides.items():
