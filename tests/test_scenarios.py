@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from agent.schema import ConfigError
 from sim_bridge.faults import FaultSpec
 from sim_bridge.inprocess import BatchSim
 from sim_bridge.paths import SCENARIOS
@@ -120,3 +121,15 @@ def test_robot_contacts_sweep_matches_all_pairs() -> None:
         np.fill_diagonal(d, np.inf)
         brute = np.any(d < r[:, None] + r[None, :], axis=1)
         assert np.array_equal(robot_contacts(p, r), brute)
+
+
+def test_laps_repeat_the_waypoints_and_are_validated(tmp_path: Path) -> None:
+    ls = load_scenario(SCENARIOS / "soak_loop.yaml")
+    one_lap = ls.scenario.leader.waypoints
+    assert ls.scenario.leader.laps == 2
+    assert ls.configs[0].leader.waypoints == one_lap * 2
+    bad = tmp_path / "bad.yaml"
+    text = (SCENARIOS / "soak_loop.yaml").read_text().replace("laps: 2", "laps: 0")
+    bad.write_text(text.replace("../study_a.yaml", str(SCENARIOS.parent / "study_a.yaml")))
+    with pytest.raises(ConfigError, match="laps"):
+        load_scenario(bad)

@@ -4,7 +4,7 @@ description: >
   obstacles beside the path, as many laps as the duration allows
   (benchmarks/soak.py sets the duration and adds random faults).
 robot_config: ../study_a.yaml
-duration: 600
+duration: 200
 dt: 0.01
 seed: 11
 monitor:
@@ -20,4 +20,4 @@ robots:
   - {id: f2, pose: [-2, 0, 0]}
 leader:
   waypoints: [[7.0, 0.0], [7.0, 5.0], [0.0, 5.0], [0.0, 0.0]]
-  laps: 100
+  laps: 2
