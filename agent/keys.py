@@ -12,7 +12,10 @@ Layout (prefix ``platoon`` by default, one fleet per prefix):
 - ``platoon/<fleet>/<robot>/status``    <robot>'s status telemetry;
 - ``platoon/<fleet>/<robot>/teleop``    velocity commands for a tele-operated leader;
 - ``platoon/<fleet>/<robot>/pose_ext``  external localisation pose for <robot>;
-- ``platoon/<fleet>/estop``             the fleet-wide emergency stop.
+- ``platoon/<fleet>/<robot>/detach``    an operator drops <robot>'s dead follower
+  (<robot> then runs as the last robot until that follower is alive again);
+- ``platoon/<fleet>/estop``             the fleet-wide emergency stop (published
+  by operators; every robot also answers queries on it with its latched state).
 
 The sim bridge's sensor topics (``sim/<fleet>/<robot>/...``) are a device
 protocol and live in :mod:`drivers.sim_wire`.
@@ -82,6 +85,10 @@ class FleetKeys:
 
     def pose_ext(self, robot: str) -> str:
         return self._robot(robot, "pose_ext")
+
+    def detach(self, robot: str) -> str:
+        """Where an operator tells ``robot`` that its follower has left the fleet."""
+        return self._robot(robot, "detach")
 
     def estop(self) -> str:
         return f"{self.root}/estop"

@@ -42,13 +42,14 @@ import re
 import threading
 import weakref
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Generic, Literal, TypeVar
 
 import zenoh
 
 from agent.keys import DEFAULT_PREFIX, FleetKeys, validate_id, validate_prefix
 from agent.wire import (
+    DetachMsg,
     DropCounter,
     EstopMsg,
     Flags,
@@ -56,6 +57,7 @@ from agent.wire import (
     QMsg,
     StatusMsg,
     TeleopMsg,
+    decode_detach,
     decode_estop,
     decode_pose,
     decode_q,
@@ -70,6 +72,16 @@ _ENDPOINT = re.compile(r"^[a-z][a-z0-9-]*/\S+$")
 
 
 _OPEN_LINKS: weakref.WeakSet[Link] = weakref.WeakSet()
+
+ESTOP_QUERY_TIMEOUT_S = 0.5
+"""How long a starting Link waits for the fleet's answers to its e-stop query (it
+blocks for at most this long, so a robot never runs before it knows the latched
+e-stop of the peers it is connected to; an answer comes in ms on a LAN)."""
+MAX_OPERATORS = 64
+"""E-stop table size (operators an e-stop was heard from): a flood of engages from
+made-up operator names must not grow memory without bound (see ``_latch_estop``)."""
+MAX_FLEET_ROBOTS = 256
+"""Robots whose liveliness the e-stop re-query tracks (a bound against made-up tokens)."""
 
 
 def _close_open_links() -> None:
@@ -208,6 +220,9 @@ class Link:
         self._alive: bool | None = None
         self._alive_stamp: float | None = None
         self._estop: dict[str, _OperatorEstop] = {}
+        self._estop_synced = False
+        self._fleet_alive: set[str] = set()
+        self._detach: Received[DetachMsg] | None = None
         self._teleop: Received[TeleopMsg] | None = None
         self._pose: Received[PoseMsg] | None = None
         self._q_seq = 0
@@ -226,6 +241,7 @@ class Link:
 
     def _declare(self, teleop: bool, pose_ext: bool) -> None:
         s, k = self.session, self.keys
+        self._declare_estop_sync()
         self._pub_q = self._keep(
             s.declare_publisher(
                 k.q(self.robot_id),
@@ -261,6 +277,33 @@ class Link:
             self._subscribe(k.teleop(self.robot_id), self._on_teleop)
         if pose_ext:
             self._subscribe(k.pose_ext(self.robot_id), self._on_pose)
+        self._query_estop(blocking=True)
+
+    def _declare_estop_sync(self) -> None:
+        """Make the latched e-stop discoverable by robots that start later.
+
+        A publication reaches only the sessions up at that moment, so every Link
+        also answers queries on the e-stop key with its latched per-operator
+        state (one encoded :class:`EstopMsg` per operator it heard, engaged or
+        released), and asks that question itself: once at start (blocking, at
+        most :data:`ESTOP_QUERY_TIMEOUT_S`, before the control loop can run) and
+        again whenever a fleet robot's liveliness token appears that it had not
+        seen alive (our session has just reached it: a late connect, a healed
+        partition), so an engage it missed while cut off is latched too.
+        Detach messages for our follower are subscribed here as well.
+        """
+        s, k = self.session, self.keys
+        queries, replies = f"{k.estop()} (queries)", f"{k.estop()} (replies)"
+        self._counters[queries] = DropCounter(queries)
+        self._counters[replies] = DropCounter(replies)
+        self._on_reply = self._guarded(replies, self._on_estop_reply)
+        self._keep(s.declare_queryable(k.estop(), self._guarded(queries, self._on_estop_query)))
+        fleet = k.all_alive()
+        self._counters[fleet] = DropCounter(fleet)
+        on_fleet = self._guarded(fleet, self._on_fleet_alive)
+        self._keep(s.liveliness().declare_subscriber(fleet, on_fleet, history=True))
+        if self.follower_id is not None:
+            self._subscribe(k.detach(self.robot_id), self._on_detach)
 
     def _keep(self, entity: T) -> T:
         self._entities.append(entity)
@@ -289,6 +332,19 @@ class Link:
         return last is None or newer or now - last.rx_stamp > self.cfg.seq_reset_s
 
     def _on_q(self, sample: zenoh.Sample) -> str:
+        """Newest seq wins; an older one is dropped, but it still LOWERS the latched q.
+
+        Why: a writer that is not our follower (a spoofer on an unsecured fleet,
+        a buggy tool) can put one well-formed q with a huge seq; by seq alone the
+        real follower's q would then be out of order until the latch is
+        ``seq_reset_s`` old, and a spoofer repeating it every second would hold
+        the robot at its q for good, the real follower's q = 0 ignored. Taking
+        min(latched, out-of-order) keeps the latched seq and receive time (so a
+        silent spoofer's q still ages out and the seq reset still happens) but
+        lets any writer of the key ask for less speed, never more: the safe
+        direction, as with the e-stop. On a secured fleet (ACL) only the
+        follower can write here and this never triggers.
+        """
         msg = decode_q(sample.payload.to_bytes())
         if msg is None or msg.sender != self.follower_id:
             return "malformed"
@@ -297,6 +353,10 @@ class Link:
             last = self._q
             newer = last is None or msg.seq > last.msg.seq or self._q_reset
             if not self._fresh(last, newer, now):
+                if msg.q < last.msg.q:
+                    self._q = Received(replace(last.msg, q=msg.q), last.rx_stamp)
+                    if self._q_hist and self._q_hist[-1] is last:
+                        self._q_hist[-1] = self._q
                 return "out_of_order"
             self._q = Received(msg, now)
             self._q_hist.append(self._q)
@@ -311,6 +371,8 @@ class Link:
             self._alive_stamp = now
             if not alive:
                 self._q_reset = True  # a restarted follower counts seq from 0 again
+            else:
+                self._detach = None  # a removed follower that returns is back in the chain
         return "accepted"
 
     def _on_estop(self, sample: zenoh.Sample) -> str:
@@ -323,13 +385,106 @@ class Link:
         with self._lock:
             held = self._estop.get(msg.operator)
             if msg.engaged:
-                self._estop[msg.operator] = _OperatorEstop(True, msg.seq, msg.stamp)
-                return "accepted"
+                return self._latch_estop(msg)
             if held is None or not held.engaged:
                 return "accepted"  # releasing nothing: harmless
             if msg.seq <= held.engage_seq:
                 return "out_of_order"
             self._estop[msg.operator] = _OperatorEstop(False, msg.seq, msg.stamp)
+        return "accepted"
+
+    def _latch_estop(self, msg: EstopMsg) -> str:
+        """Store ``msg`` as its operator's state (lock held). The table holds at
+        most :data:`MAX_OPERATORS`: a new operator takes the place of a released
+        one; when every entry is engaged the robot is stopped anyway, and the
+        newcomer is dropped (counted out_of_order), so a flood of made-up
+        operator names costs bounded memory. (Its engage is then not latched:
+        only if all 64 holders release would that matter.)"""
+        if msg.operator not in self._estop and len(self._estop) >= MAX_OPERATORS:
+            released = next((n for n, op in self._estop.items() if not op.engaged), None)
+            if released is None:
+                return "out_of_order"
+            del self._estop[released]
+        self._estop[msg.operator] = _OperatorEstop(msg.engaged, msg.seq, msg.stamp)
+        return "accepted"
+
+    def _on_estop_query(self, query: zenoh.Query) -> str:
+        """Answer with every operator's latched state (see ``_declare_estop_sync``)."""
+        try:
+            with self._lock:
+                held = [
+                    EstopMsg(op.engaged, op.engage_seq, op.stamp, name)
+                    for name, op in self._estop.items()
+                ]
+            for msg in held:
+                query.reply(self.keys.estop(), msg.encode())
+        finally:
+            query.drop()  # finalises the query at once: the asker need not wait
+        return "accepted"
+
+    def _on_estop_reply(self, reply: zenoh.Reply) -> str:
+        """Merge one answer: per operator the newest seq wins, engaged on a tie.
+        That is order-independent (answers from several robots come in any order),
+        and on an empty table it is what ``_on_estop`` would latch from the same
+        messages in seq order; a stale robot's old engage does not undo a newer
+        release that another robot answered with."""
+        sample = reply.ok
+        if sample is None:
+            return "malformed"  # an error reply
+        msg = decode_estop(sample.payload.to_bytes())
+        if msg is None:
+            return "malformed"
+        with self._lock:
+            held = self._estop.get(msg.operator)
+            newer = held is None or msg.seq > held.engage_seq
+            if newer or (msg.seq == held.engage_seq and msg.engaged and not held.engaged):
+                return self._latch_estop(msg)
+        same = msg.seq == held.engage_seq and msg.engaged == held.engaged
+        return "accepted" if same else "out_of_order"  # a duplicate / an older state
+
+    def _query_estop(self, blocking: bool) -> None:
+        """Ask every reachable Link for its latched e-stop (not our own session)."""
+        opts = {
+            "consolidation": zenoh.ConsolidationMode.NONE,  # all answers share one key
+            "timeout": ESTOP_QUERY_TIMEOUT_S,
+            "allowed_destination": zenoh.Locality.REMOTE,
+        }
+        if blocking:
+            for reply in self.session.get(self.keys.estop(), **opts):
+                self._on_reply(reply)
+            with self._lock:
+                self._estop_synced = True
+        else:
+            self.session.get(self.keys.estop(), self._on_reply, **opts)
+
+    def _on_fleet_alive(self, sample: zenoh.Sample) -> str:
+        """A fleet robot's token appeared: re-ask for the e-stop if it is new to us."""
+        robot = str(sample.key_expr).split("/")[-2]
+        with self._lock:
+            if sample.kind != zenoh.SampleKind.PUT:
+                self._fleet_alive.discard(robot)
+                return "accepted"
+            new = robot != self.robot_id and robot not in self._fleet_alive
+            if new and len(self._fleet_alive) >= MAX_FLEET_ROBOTS:
+                return "out_of_order"
+            if new:
+                self._fleet_alive.add(robot)
+            ask = new and self._estop_synced and not self._closed
+        if ask:
+            self._query_estop(blocking=False)
+        return "accepted"
+
+    def _on_detach(self, sample: zenoh.Sample) -> str:
+        """An operator removes our follower. Only a dead (or never seen) follower
+        can be removed: a live one stays in the chain (counted out_of_order)."""
+        msg = decode_detach(sample.payload.to_bytes())
+        if msg is None or msg.follower != self.follower_id:
+            return "malformed"
+        now = self._clock()
+        with self._lock:
+            if self._alive is True:
+                return "out_of_order"
+            self._detach = Received(msg, now)
         return "accepted"
 
     def _on_teleop(self, sample: zenoh.Sample) -> str:
@@ -391,6 +546,17 @@ class Link:
             return bool(self._pub_q.matching_status.matching)
         except zenoh.ZError:
             return False
+
+    def follower_removed(self) -> bool:
+        """Whether an operator removed our (dead) follower from the fleet: the robot
+        then runs as the last one (q_in = 1) until the follower's token returns."""
+        with self._lock:
+            return self._detach is not None and self._alive is not True
+
+    def follower_removed_by(self) -> Received[DetachMsg] | None:
+        """The operator's detach message behind :meth:`follower_removed`, if any."""
+        with self._lock:
+            return self._detach if self._alive is not True else None
 
     def estop_engaged(self) -> bool:
         with self._lock:

@@ -163,8 +163,8 @@ class AgentRuntime:
 
     def _q_in(self, now: float, prev_t: float | None) -> tuple[float, bool]:
         """q from the follower (1 for the last robot); stale or missing means 0."""
-        if self.cfg.robot.follower is None:
-            return 1.0, False
+        if self.cfg.robot.follower is None or self.link.follower_removed():
+            return 1.0, False  # last robot, or an operator removed our dead follower
         rx = self.link.latest_q()
         if prev_t is not None and self.cfg.loop.lockstep:
             # Lockstep: wait (bounded) for the follower's q of the previous step,

@@ -16,6 +16,7 @@ StatusMsg  u8 ver=1, str<=64 robot, u64 seq, f64 stamp, str<=16 mode,
            f64 q_in, f64 q_out, f64 d, f64 beta, f64 u, f64 omega, u32 flags
 TeleopMsg  u8 ver=1, u64 seq, f64 stamp, f64 u, f64 omega
 PoseMsg    u8 ver=1, f64 stamp, f64 x, f64 y, f64 theta
+DetachMsg  u8 ver=1, u64 seq, f64 stamp, str<=64 follower, str<=64 operator
 =========  ==================================================================
 
 Versioning: a change of layout bumps the version; a decoder accepts only the
@@ -220,6 +221,31 @@ class PoseMsg:
         return bytes(w.f64(self.theta))
 
 
+@dataclass(frozen=True)
+class DetachMsg:
+    """An operator removes ``follower`` from the chain behind the robot it is sent to
+    (key ``platoon/<fleet>/<robot>/detach``): that robot then runs as the last one
+    (q_in = 1) while the follower is dead, and takes it back when its liveliness
+    returns (docs/safety.md, issue 5: "q = 0 until the follower returns or an
+    operator removes it from the fleet")."""
+
+    seq: int
+    stamp: float
+    follower: str
+    operator: str
+
+    def validate(self) -> None:
+        _u64("seq", self.seq)
+        _finite("stamp", self.stamp)
+        validate_id(self.follower, "follower")
+        validate_id(self.operator, "operator")
+
+    def encode(self) -> bytes:
+        self.validate()
+        w = Writer().u8(WIRE_VERSION).u64(self.seq).f64(self.stamp)
+        return bytes(w.string(self.follower).string(self.operator))
+
+
 def _reader(payload: object) -> Reader:
     if not isinstance(payload, bytes | bytearray | memoryview):
         raise DecodeError("not bytes")
@@ -281,6 +307,17 @@ def decode_pose(payload: bytes) -> PoseMsg | None:
     try:
         r = _reader(payload)
         msg = PoseMsg(r.f64(), r.f64(), r.f64(), r.f64())
+        r.end()
+        msg.validate()
+        return msg
+    except Exception:
+        return None
+
+
+def decode_detach(payload: bytes) -> DetachMsg | None:
+    try:
+        r = _reader(payload)
+        msg = DetachMsg(r.u64(), r.f64(), r.string(MAX_ID_BYTES), r.string(MAX_ID_BYTES))
         r.end()
         msg.validate()
         return msg
