@@ -7,14 +7,33 @@ published at ``--rate`` Hz on ``platoon/<fleet>/<leader>/teleop``; the leader
 applies it only while fresh (``leader.teleop_timeout``), so a closed terminal,
 a crash or a lost link means zero. Commands are clipped to the leader's input
 set (the diamond of eq. 2) and still multiplied by the q of its follower.
+
+Operator actions (one message, then exit; the config gives the fleet and link):
+
+- ``--estop engage`` / ``--estop release`` as ``--operator NAME``: the fleet
+  e-stop (``platoon/<fleet>/estop``). Every robot latches an engage until the
+  same operator releases it; robots that start later learn it from the others.
+- ``--detach FOLLOWER [--robot R]``: tell R (default: the config's robot) that
+  its dead follower has left the fleet, so R runs as the last robot (q_in = 1)
+  until that follower's liveliness returns (docs/safety.md).
+
+The seq of these messages is the wall clock in microseconds, so a release sent
+by a later invocation is newer than the engage an earlier one sent (a counter
+would restart at 1 with each process and the release would be dropped as stale).
+Exit status: 0 sent to at least one subscriber, 3 nobody was subscribed (the
+message is still sent; an engage then reaches robots only when they start and
+query a robot that heard it, so check), 2 bad arguments or config.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import getpass
 import os
+import re
 import select
+import socket
 import sys
 import time
 
@@ -45,6 +64,43 @@ def apply_key(
     return u, w, False
 
 
+def default_operator() -> str:
+    """``user@host`` made into a valid id (no ``/ * $ # ?``, spaces, non-ASCII)."""
+    try:
+        who = f"{getpass.getuser()}@{socket.gethostname()}"
+    except Exception:
+        who = "operator"
+    return re.sub(r"[^A-Za-z0-9_.@:+=-]", "_", who)[:64] or "operator"
+
+
+def operator_seq() -> int:
+    """Microseconds of the wall clock: increasing across separate invocations."""
+    return time.time_ns() // 1000
+
+
+def send_operator_message(session, key: str, payload: bytes, wait_s: float) -> bool:
+    """Put ``payload`` once (reliable, blocking congestion control) after waiting up
+    to ``wait_s`` for a subscriber; True if one was known when it was sent."""
+    import zenoh
+
+    pub = session.declare_publisher(
+        key,
+        priority=zenoh.Priority.REAL_TIME,
+        congestion_control=zenoh.CongestionControl.BLOCK,
+        express=True,
+    )
+    try:
+        deadline = time.monotonic() + wait_s
+        while not pub.matching_status.matching and time.monotonic() < deadline:
+            time.sleep(0.01)
+        matched = bool(pub.matching_status.matching)
+        pub.put(payload)
+        time.sleep(0.1)  # let the transport flush before the session closes
+        return matched
+    finally:
+        pub.undeclare()
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         prog="platoon-teleop",
@@ -64,6 +120,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rate", type=float, default=10.0, help="publish rate, Hz (default 10)")
     ap.add_argument("--step-u", type=float, default=0.05, help="m/s per key press")
     ap.add_argument("--step-w", type=float, default=0.1, help="rad/s per key press")
+    act = ap.add_mutually_exclusive_group()
+    act.add_argument(
+        "--estop",
+        choices=["engage", "release"],
+        help="send the fleet e-stop as --operator, then exit (no keyboard mode)",
+    )
+    act.add_argument(
+        "--detach",
+        metavar="FOLLOWER",
+        help="tell --robot that its dead FOLLOWER left the fleet, then exit",
+    )
+    ap.add_argument("--robot", help="--detach: the robot whose follower left (default: config's)")
+    ap.add_argument("--operator", help="operator name (default: user@host)")
+    ap.add_argument(
+        "--wait", type=float, default=2.0, help="seconds to wait for a subscriber (default 2)"
+    )
     args = ap.parse_args(argv)
     from agent.config import load_robot_config
 
@@ -83,6 +155,8 @@ def main(argv: list[str] | None = None) -> int:
     link.mode = "peer"
     link.connect = list(args.connect) or [ep.replace("0.0.0.0", "127.0.0.1") for ep in link.listen]
     link.listen = []
+    if args.estop or args.detach:
+        return _operator_action(args, cfg, link)
     session = zenoh.open(make_zenoh_config(link))
     key = FleetKeys(cfg.robot.fleet, link.prefix).teleop(cfg.robot.id)
     pub = session.declare_publisher(key, express=True)
@@ -137,6 +211,43 @@ def main(argv: list[str] | None = None) -> int:
             termios.tcsetattr(fd, termios.TCSADRAIN, old)
         pub.undeclare()
         session.close()
+    return 0
+
+
+def _operator_action(args: argparse.Namespace, cfg, link) -> int:
+    import zenoh
+
+    from agent.keys import FleetKeys, validate_id
+    from agent.link import make_zenoh_config
+    from agent.wire import DetachMsg, EstopMsg
+
+    keys = FleetKeys(cfg.robot.fleet, link.prefix)
+    try:
+        operator = validate_id(args.operator or default_operator(), "operator")
+        if args.estop:
+            key = keys.estop()
+            msg = EstopMsg(args.estop == "engage", operator_seq(), time.time(), operator)
+            what = f"e-stop {args.estop} as {operator}"
+        else:
+            robot = validate_id(args.robot or cfg.robot.id, "robot")
+            key = keys.detach(robot)
+            msg = DetachMsg(
+                operator_seq(), time.time(), validate_id(args.detach, "follower"), operator
+            )
+            what = f"detach {args.detach} from {robot} as {operator}"
+        payload = msg.encode()
+    except ValueError as exc:
+        print(f"platoon-teleop: {exc}", file=sys.stderr)
+        return 2
+    session = zenoh.open(make_zenoh_config(link))
+    try:
+        heard = send_operator_message(session, key, payload, args.wait)
+    finally:
+        session.close()
+    if not heard:
+        print(f"platoon-teleop: {what}: sent on {key}, but no subscriber was known", flush=True)
+        return 3
+    print(f"platoon-teleop: {what}: sent on {key}", flush=True)
     return 0
 
 
