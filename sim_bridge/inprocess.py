@@ -23,7 +23,7 @@ from agent.guard import clamp_command
 from agent.leader import LeaderState, vfo_params, vfo_step
 from agent.perception import compensate_motion, obstacle_distances, pad_scans, range_bearing
 from sim_bridge.fault_report import FaultObserver
-from sim_bridge.faults import active
+from sim_bridge.faults import active, q_filters
 from sim_bridge.monitor import Monitor
 from sim_bridge.runloop import Progress, run_steps, summarise
 from sim_bridge.scenario import LoadedScenario
@@ -124,6 +124,9 @@ class BatchSim:
         self.u_max = np.array([c.controller.u_max for c in ls.configs])
         self.w_max = np.array([c.controller.w_max for c in ls.configs])
         self.q_prev = np.zeros(self.m - 1)  # q sent by follower j to its predecessor, last step
+        # q_drop / q_delay / q_cut: what each predecessor receives of q_prev (docs/safety.md)
+        self.q_filters = q_filters(ls)
+        self.q_timeout = np.array([c.safety.q_timeout for c in ls.configs[:-1]])
         self.monitor = Monitor(
             ls.world,
             ls.ids,
@@ -154,7 +157,8 @@ class BatchSim:
         blind = active(faults, "camera_blind", self.ls.ids, t)[1:] if faults else None
         visible = sen.visible & ~blind if blind is not None else sen.visible
         d = np.where(visible, d, np.nan)
-        q_in = np.append(self.q_prev[1:], 1.0)
+        q_rx = self._received_q(sen.step, t)
+        q_in = np.append(q_rx[1:], 1.0)
         out = apc_step(
             self.params, self.state, ApcInput(d, beta, d_l, d_r, d_wl, d_wr, q_in), self.dt
         )
@@ -162,7 +166,7 @@ class BatchSim:
             self.monitor.event(t, self.ls.ids[j + 1], "lost_predecessor", "predecessor not seen")
         self.lost = ~visible
         self.state = out.state
-        lead = vfo_step(self.vfo, self.leader, P[0], self.waypoints, float(self.q_prev[0]))
+        lead = vfo_step(self.vfo, self.leader, P[0], self.waypoints, float(q_rx[0]))
         self.leader = lead.state
         u = np.concatenate([[lead.u], out.u])
         w = np.concatenate([[lead.w], out.w])
@@ -178,6 +182,22 @@ class BatchSim:
         if self.world.k % self.trace.every == 0:
             self.trace.add(t, P, out.diag, float(u[0]), float(q_in[0] if self.m > 1 else 1.0))
         return out.diag
+
+    def _received_q(self, k: int, t: float) -> np.ndarray:
+        """(M-1,) q robot j receives from its follower at step k: the follower's
+        q of step k-1, through the link faults (a lost or late q ages out after
+        the receiver's ``safety.q_timeout``, as on board)."""
+        if not self.q_filters:
+            return self.q_prev
+        q = self.q_prev.copy()
+        sent = None if k == 0 else (k - 1) * self.dt  # the stamp an agent would put on it
+        for j, filt in self.q_filters.items():
+            held = filt.receive(None if sent is None else (sent, float(self.q_prev[j])), t)
+            if held is None or t - held[0] > self.q_timeout[j] + 1e-9:
+                q[j] = 0.0
+            else:
+                q[j] = held[1]
+        return q
 
     def run(self, progress: Progress | None = None, progress_every: float = 5.0) -> dict[str, Any]:
         def step() -> bool:
@@ -197,5 +217,11 @@ class BatchSim:
             extra["faults"] = self.observer.report(self.monitor.t)
             extra["detections_dropped"] = {
                 r: int(n) for r, n in zip(self.ls.ids[1:], self.world.dropped, strict=True)
+            }
+            extra["spurious_returns"] = {
+                r: int(n) for r, n in zip(self.ls.ids[1:], self.world.spurious, strict=True)
+            }
+            extra["q_faults"] = {
+                self.ls.ids[j + 1]: f.counters() for j, f in self.q_filters.items()
             }
         return summarise(self.ls, self.monitor, wall, "inprocess", **extra)

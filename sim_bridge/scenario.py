@@ -18,7 +18,7 @@ import numpy as np
 
 from agent.config import RobotConfig, _read_yaml, robot_config_from_dict, set_path
 from agent.schema import ConfigError, load_dataclass, require
-from sim_bridge.faults import FaultSpec
+from sim_bridge.faults import FaultSpec, check_robot
 from sim_bridge.rendered_camera import RenderedCameraConfig
 from sim_bridge.sensors import CameraConfig, LidarConfig
 from sim_bridge.world import World, WorldConfig
@@ -92,7 +92,7 @@ class Scenario:
         ids = [r.id for r in self.robots]
         require(len(set(ids)) == len(ids), "robots", ids, "robot ids must be unique")
         for i, f in enumerate(self.faults):
-            require(f.robot in ids, f"faults[{i}].robot", f.robot, "no such robot")
+            check_robot(f, ids, f"faults[{i}]")
 
 
 @dataclass
@@ -212,10 +212,7 @@ def add_faults(ls: LoadedScenario, specs: list[str], backend: str) -> None:
 
     for text in specs:
         f = parse_fault_spec(text)
-        if f.robot not in ls.ids:
-            raise ConfigError(
-                "fault.robot", f.robot, f"no such robot (robots: {', '.join(ls.ids)})"
-            )
+        check_robot(f, ls.ids, "fault")
         ls.scenario.faults.append(f)
     for i, f in enumerate(ls.scenario.faults):
         wrong = PROCESS_KINDS if backend == "inprocess" else INPROCESS_ONLY

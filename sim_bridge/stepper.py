@@ -8,9 +8,10 @@ the sim bridge call the same methods in the same order with the same seed,
 which is why their runs agree (the bridge packs scans as float32 on the
 wire; that is the only difference).
 
-``camera_dropout`` faults are applied here, after the camera model, with
-their own random generator (seeded from the scenario's seed), so a run with a
-dropout keeps every other noise draw of the same run without it.
+World faults are applied here, after the sensor models, each family with
+its own random generator seeded from the scenario's seed (``camera_dropout``,
+its bursts, the LiDAR faults), so a run with a fault keeps every other noise
+draw of the same run without it, and both backends see the same faults.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim_bridge.faults import dropout_p
+from sim_bridge.faults import BurstDropout, dropout_p
 from sim_bridge.kinematics import integrate_unicycle
 from sim_bridge.scenario import LoadedScenario
 from sim_bridge.sensors import CameraConfig, simulate_detection, simulate_scan
@@ -54,6 +55,16 @@ class WorldStepper:
         self.dropouts = [f for f in sc.faults if f.kind == "camera_dropout"]
         self.dropped = np.zeros(len(ls.configs) - 1, dtype=int)
         """Detections removed by ``camera_dropout`` so far, per follower."""
+        self.bursts = [
+            BurstDropout(f, ls.ids.index(f.robot) - 1, self.dt)
+            for f in self.dropouts
+            if f.burst > 0 and f.robot != ls.ids[0]
+        ]
+        self.burst_rng = np.random.default_rng([sc.seed, 0xB5])
+        self.lidar_faults = [f for f in sc.faults if f.kind in ("lidar_noise", "lidar_spurious")]
+        self.lidar_rng = np.random.default_rng([sc.seed, 0x1D])
+        self.spurious = np.zeros(len(ls.configs) - 1, dtype=int)
+        """Spurious LiDAR returns injected by ``lidar_spurious`` so far, per follower."""
         self.poses = ls.start_poses()
         self.start = self.poses.copy()
         self.radii = np.array([c.geometry.radius for c in ls.configs])
@@ -84,6 +95,8 @@ class WorldStepper:
         if new_scan:
             self.scans = simulate_scan(self.world, P, self.radii, sc.lidar, self.rng)
             self.scan_poses = P.copy()
+            if self.lidar_faults:
+                self._lidar_faults(self.scans)
         los = self.world.segment_clearance(P[1:, :2], P[:-1, :2])
         rel, visible = simulate_detection(
             self.world,
@@ -114,12 +127,47 @@ class WorldStepper:
 
     def _drop(self, rel: np.ndarray, visible: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         p = dropout_p(self.dropouts, self.ls.ids, self.t)[1:]
-        if not p.any():
+        burst = np.zeros(len(p), dtype=bool)
+        for b in self.bursts:
+            burst[b.follower] |= b.step(self.t, self.burst_rng)
+        if not p.any() and not burst.any():
             return rel, visible
-        drop = visible & (self.fault_rng.random(len(p)) < p)
+        indep = self.fault_rng.random(len(p)) < p if p.any() else np.zeros(len(p), dtype=bool)
+        drop = visible & (burst | indep)
         self.dropped += drop
         rel = np.where(drop[:, None], np.nan, rel)
         return rel, visible & ~drop
+
+    def _lidar_faults(self, scans: list[np.ndarray]) -> None:
+        """``lidar_noise``: range + N(0, sigma) along each beam (clipped at 0);
+        ``lidar_spurious``: each of the ``beams`` beams (echo or not) returns,
+        with probability p, a range uniform in [r_min, r_max]. Draw shapes are
+        fixed by the fault and the beam count, never by what was hit."""
+        lid = self.ls.scenario.lidar
+        t = self.t
+        for f in self.lidar_faults:
+            if not (f.start <= t < f.end):
+                continue
+            i = self.ls.ids.index(f.robot)
+            pts = scans[i]
+            r = np.hypot(pts[:, 0], pts[:, 1])
+            ang = np.arctan2(pts[:, 1], pts[:, 0])
+            if f.kind == "lidar_noise":
+                noisy = np.maximum(r + self.lidar_rng.normal(0.0, f.sigma, len(r)), 0.0)
+                keep = noisy <= lid.max_range
+                r, ang = noisy[keep], ang[keep]
+            else:
+                ghost = self.lidar_rng.random(lid.beams) < f.p
+                g_r = self.lidar_rng.uniform(f.r_min, f.r_max, lid.beams)
+                full = np.full(lid.beams, np.inf)
+                k = np.round((ang + np.pi) * lid.beams / (2 * np.pi)).astype(int) % lid.beams
+                full[k] = r
+                full = np.where(ghost, g_r, full)
+                self.spurious[i - 1] += int(ghost.sum())
+                keep = np.isfinite(full)
+                body = -np.pi + 2.0 * np.pi * np.arange(lid.beams) / lid.beams
+                r, ang = full[keep], body[keep]
+            scans[i] = np.column_stack([r * np.cos(ang), r * np.sin(ang)])
 
     def odometry(self) -> np.ndarray:
         """(M, 5) x, y, theta, u, omega in each robot's start frame (exact)."""
