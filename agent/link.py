@@ -48,6 +48,7 @@ from typing import Generic, Literal, TypeVar
 import zenoh
 
 from agent.keys import DEFAULT_PREFIX, FleetKeys, validate_id, validate_prefix
+from agent.link_security import SecurityConfig, apply_security
 from agent.wire import (
     DetachMsg,
     DropCounter,
@@ -125,6 +126,8 @@ class LinkConfig:
     """Block instead of dropping q when the link is congested. Off on robots
     (a stale q is worse than a dropped one, and the newest always wins); the
     lockstep simulator turns it on so a run is reproducible."""
+    security: SecurityConfig = field(default_factory=SecurityConfig)
+    """TLS and user/password towards a secure fleet's router (agent.link_security)."""
 
     def validate(self) -> None:
         if self.mode not in ("peer", "client"):
@@ -147,6 +150,19 @@ class LinkConfig:
             raise ValueError(f"prefix: {exc}") from None
         if not math.isfinite(self.seq_reset_s) or self.seq_reset_s <= 0:
             raise ValueError("seq_reset_s: must be a positive number")
+        try:
+            self.security.validate()
+        except ValueError as exc:
+            raise ValueError(f"security.{exc}") from None
+        if self.security.enabled and self.mode != "client":
+            # measured: peers learn each other's locators by gossip and open direct
+            # links, which carry a forged q past the router's access control
+            raise ValueError("mode: a robot with link.security must be a client of the router")
+        if self.security.tls:
+            for name in ("listen", "connect"):
+                for i, ep in enumerate(getattr(self, name)):
+                    if not ep.startswith("tls/"):
+                        raise ValueError(f"{name}[{i}]: {ep!r}: security.root_ca is set, use tls/")
 
 
 def make_zenoh_config(cfg: LinkConfig) -> zenoh.Config:
@@ -165,6 +181,7 @@ def make_zenoh_config(cfg: LinkConfig) -> zenoh.Config:
     c.insert_json5("scouting/gossip/enabled", json.dumps(cfg.gossip_scouting))
     c.insert_json5("transport/link/tx/lease", json.dumps(cfg.lease_ms))
     c.insert_json5("transport/link/tx/keep_alive", json.dumps(cfg.keep_alive))
+    apply_security(c, cfg.security)
     return c
 
 
