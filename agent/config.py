@@ -296,6 +296,9 @@ class RobotConfig:
     ``type`` key; validated against the driver's own dataclass by agent.drivers_factory."""
     link: dict[str, Any] = field(default_factory=dict)
     telemetry: dict[str, Any] = field(default_factory=dict)
+    sim_faults: dict[str, Any] = field(default_factory=dict)
+    """Simulation only: link faults on the q from the follower (written by
+    ``platoon-sim``; drivers/sim_faults.py). Refused unless every driver is sim."""
 
     def validate(self) -> None:
         c, g = self.controller, self.geometry

@@ -62,6 +62,14 @@ def load_driver_config(section: str, data: dict[str, Any], path: str) -> Any:
         raise ConfigError(sub, body.get(fld) if reason else body, reason or msg) from None
 
 
+_SECTIONS = {
+    "link": ("agent.link", "LinkConfig"),
+    "telemetry": ("agent.telemetry_config", "TelemetryConfig"),
+    "sim_faults": ("drivers.sim_faults", "SimFaultsConfig"),
+}
+"""Top-level sections with a schema of their own: section -> (module, class)."""
+
+
 def validate_sections(cfg: Any) -> None:
     """Validate drivers/link/telemetry sections that have a known schema."""
     for section, data in cfg.drivers.items():
@@ -77,10 +85,14 @@ def validate_sections(cfg: Any) -> None:
             except ImportError:
                 continue  # driver not installed in this build; the agent will refuse to start it
         load_driver_config(section, data, f"drivers.{section}")
-    for section, (mod, cls_name) in {
-        "link": ("agent.link", "LinkConfig"),
-        "telemetry": ("agent.telemetry_config", "TelemetryConfig"),
-    }.items():
+    if cfg.sim_faults:
+        hardware = [f"drivers.{k}" for k, v in cfg.drivers.items() if v.get("type") != "sim"]
+        if hardware or not cfg.drivers:
+            where = ", ".join(hardware) or "no drivers"
+            raise ConfigError(
+                "sim_faults", cfg.sim_faults, f"fault injection needs sim drivers ({where})"
+            )
+    for section, (mod, cls_name) in _SECTIONS.items():
         try:
             cls = _load_class(mod, cls_name)
         except (ImportError, AttributeError):
@@ -96,11 +108,8 @@ def validate_sections(cfg: Any) -> None:
 
 
 def build_section(cfg: Any, section: str) -> Any:
-    """Instantiate the config dataclass of a section (``link``/``telemetry``)."""
-    mod, cls_name = {
-        "link": ("agent.link", "LinkConfig"),
-        "telemetry": ("agent.telemetry_config", "TelemetryConfig"),
-    }[section]
+    """Instantiate the config dataclass of a section (``link``/``telemetry``/``sim_faults``)."""
+    mod, cls_name = _SECTIONS[section]
     return load_dataclass(_load_class(mod, cls_name), getattr(cfg, section), section)
 
 

@@ -99,6 +99,12 @@ class AgentRuntime:
         self.odom_hist: deque[tuple[float, np.ndarray]] = deque(maxlen=64)
         self.lost = False
         self.last_q_out = 0.0
+        self.q_faults = None
+        if cfg.sim_faults and cfg.robot.follower is not None:
+            from drivers.sim_faults import QFaultFilter
+
+            # simulation only (refused with hardware drivers): docs/safety.md
+            self.q_faults = QFaultFilter(build_section(cfg, "sim_faults"), cfg.robot.follower)
 
     # -- construction ------------------------------------------------------
 
@@ -189,6 +195,11 @@ class AgentRuntime:
             else:
                 self.follower_silent = False
                 rx = self.link.q_as_of(prev_t) or rx
+        if self.q_faults is not None:  # injected link faults (simulation only)
+            held = self.q_faults.receive(None if rx is None else (rx.msg.stamp, rx.msg.q), now)
+            if held is None or self._stale(held[0], self.cfg.safety.q_timeout, now):
+                return 0.0, True
+            return held[1], False
         if rx is None:
             return 0.0, True
         # Age on OUR clock. In simulation the follower stamps with the shared sim
@@ -373,6 +384,7 @@ class AgentRuntime:
                 else {}
             ),
             "sense_counters": self.conn.counters() if self.conn is not None else {},
+            "q_faults": self.q_faults.counters() if self.q_faults is not None else None,
             "tick_latency_ms": {
                 "median": float(np.median(lat)) if len(lat) else None,
                 "p99": float(np.percentile(lat, 99)) if len(lat) else None,

@@ -14,7 +14,12 @@ summary reports them.
 Process faults (``agent_kill``, ``agent_freeze``, sim_bridge/faults.py) are
 sent by the bridge itself, to the pids in ``pids_file`` (written by
 ``platoon-sim``), at the first step whose sim time reaches the fault's start
-or end, so they land at the same sim time on every run.
+or end, so they land at the same sim time on every run. ``agent_restart``
+kills the agent at ``start`` and at ``end`` asks ``on_respawn`` (platoon-sim,
+through a line on the bridge's stdout, :data:`RESPAWN_TAG`) to start it
+again; that step the clock waits up to ``startup_timeout`` for the new agent,
+so it rejoins at the same sim time on every run. The robot's world pose
+never left the bridge; the new agent starts with a fresh controller state.
 
 A robot that missed a step is *silent*: until it answers again, the bridge
 waits for it only ``SILENT_GRACE_S`` per step instead of the full step
@@ -26,6 +31,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import signal
 import threading
@@ -71,6 +77,7 @@ class Bridge:
         step_timeout: float = 2.0,
         startup_timeout: float = 60.0,
         pids_file: str | os.PathLike[str] | None = None,
+        on_respawn: Callable[[str], None] | None = None,
     ) -> None:
         self.ls = ls
         self.session = session
@@ -114,6 +121,11 @@ class Bridge:
             raise ValueError("pids_file: process faults need the agents' pids (--pids-file)")
         self._sent: set[tuple[int, str]] = set()
         self._frozen: set[str] = set()
+        self.on_respawn = on_respawn
+        """``agent_restart``: asks whoever started the agents to start this one
+        again (``platoon-sim`` reads a line on the bridge's stdout)."""
+        self._rejoin: set[int] = set()
+        """Restarted robots the clock waits for (``startup_timeout``)."""
         self._t_wall0 = time.monotonic()
         self.observer = FaultObserver(sc.faults, self.ids, sc.dt)
         block = zenoh.CongestionControl.BLOCK  # lockstep: never drop a step
@@ -179,12 +191,17 @@ class Bridge:
         self._last_payloads = payloads
         self._republish()
 
-    def _collect(self, timeout: float, resend: float | None = None) -> dict[int, CmdVelMsg]:
+    def _collect(
+        self, timeout: float, resend: float | None = None, must: set[int] | None = None
+    ) -> dict[int, CmdVelMsg]:
+        """Commands for this step; a silent robot gets only a grace unless it is
+        in ``must`` (a restarted agent rejoining)."""
         t0 = time.monotonic()
         deadline = t0 + timeout
         grace = t0 + min(timeout, SILENT_GRACE_S)
         next_resend = t0 + (resend or timeout)
-        live = [i for i in range(len(self.ids)) if not self.silent[i]]
+        must = must or set()
+        live = [i for i in range(len(self.ids)) if not self.silent[i] or i in must]
         with self._cond:
             while len(self._cmd) < len(self.ids):
                 now = time.monotonic()
@@ -227,6 +244,19 @@ class Bridge:
             got = self._collect(self.startup_timeout, resend=0.1)
             if len(got) < len(self.ids):
                 return False
+        elif self._rejoin:
+            # a restarted agent subscribes late: resend, and hold the clock for it
+            got = self._collect(self.startup_timeout, resend=0.1, must=self._rejoin)
+            for i in list(self._rejoin):
+                back = i in got
+                self.monitor.event(
+                    st.t,
+                    self.ids[i],
+                    "fault",
+                    "restarted agent rejoined" if back else "restarted agent did not answer",
+                )
+                self._rejoin.discard(i)
+                self._pids = None  # platoon-sim wrote its new pid
         else:
             got = self._collect(self.step_timeout)
         u = np.zeros(len(self.ids))
@@ -295,11 +325,31 @@ class Bridge:
         )
         self.monitor.event(t, robot, "fault", f"{sig.name} sent to its agent (pid {pid})")
 
+    def _respawn(self, j: int, robot: str, t: float) -> None:
+        if (j, "respawn") in self._sent or (j, "kill") not in self._sent:
+            return
+        self._sent.add((j, "respawn"))
+        self._rejoin.add(self.index[robot])
+        if self.on_respawn is not None:
+            self.on_respawn(robot)
+        self.observer.signals.append(
+            {
+                "robot": robot,
+                "signal": "respawn",
+                "sim_time": round(t, 4),
+                "wall_time": round(time.monotonic() - self._t_wall0, 3),
+                "delivered": self.on_respawn is not None,
+            }
+        )
+        self.monitor.event(t, robot, "fault", "restart requested; clock held until it answers")
+
     def _apply_process_faults(self, t: float) -> None:
         eps = 1e-9
         for j, f in enumerate(self.process_faults):
-            if f.kind == "agent_kill" and t >= f.start - eps:
+            if f.kind in ("agent_kill", "agent_restart") and t >= f.start - eps:
                 self._signal(j, f.robot, signal.SIGKILL, t, "kill")
+            if f.kind == "agent_restart" and (math.isinf(f.end) or t >= f.end - eps):
+                self._respawn(j, f.robot, t)
             elif f.kind == "agent_freeze":
                 if f.start - eps <= t < f.end - eps:
                     self._signal(j, f.robot, signal.SIGSTOP, t, "stop")

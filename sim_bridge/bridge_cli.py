@@ -60,14 +60,15 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"platoon-sim-bridge: {exc.one_line()}", file=sys.stderr)
         return 2
-    if args.pids_file is None and any(
-        f.kind in ("agent_kill", "agent_freeze") for f in ls.scenario.faults
-    ):
+    from sim_bridge.faults import PROCESS_KINDS
+
+    if args.pids_file is None and any(f.kind in PROCESS_KINDS for f in ls.scenario.faults):
         print("platoon-sim-bridge: process faults need --pids-file", file=sys.stderr)
         return 2
     import zenoh
 
     from sim_bridge.bridge import Bridge, bridge_zenoh_config
+    from sim_bridge.faults import RESPAWN_TAG
 
     tel = None
     if args.rrd is not None or args.viewer_url:
@@ -93,7 +94,18 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     try:
-        bridge = Bridge(ls, session, tel, step_timeout=args.step_timeout, pids_file=args.pids_file)
+
+        def respawn(robot: str) -> None:
+            print(f"{RESPAWN_TAG}{robot}", flush=True)  # platoon-sim starts the agent again
+
+        bridge = Bridge(
+            ls,
+            session,
+            tel,
+            step_timeout=args.step_timeout,
+            pids_file=args.pids_file,
+            on_respawn=respawn,
+        )
 
         def progress(t: float, info: dict) -> None:
             if not args.quiet:

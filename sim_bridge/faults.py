@@ -75,6 +75,9 @@ LIDAR_KINDS = ("lidar_noise", "lidar_spurious")
 FOLLOWER_ONLY = Q_KINDS + LIDAR_KINDS
 """Kinds that need a follower: the leader sends no q and has no LiDAR driver."""
 SPEC_SYNTAX = "kind=K,robot=R,start=S[,end=E][,p=P][,delay=D][,sigma=S][,burst=B][,r_min=A,r_max=B]"
+RESPAWN_TAG = "[bridge] respawn "
+"""Start of the line on the bridge process's stdout that asks ``platoon-sim``
+to start a robot's agent again (``agent_restart``)."""
 NUMBER_KEYS = ("start", "end", "p", "delay", "sigma", "burst", "r_min", "r_max")
 _USED_BY = {
     "delay": ("q_delay",),

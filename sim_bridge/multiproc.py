@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import queue
 import signal
 import socket
 import subprocess
@@ -26,6 +27,7 @@ from typing import Any
 
 import yaml
 
+from sim_bridge.faults import RESPAWN_TAG, sim_faults_section
 from sim_bridge.scenario import LoadedScenario, robot_dict_for
 
 TERM_GRACE_S = 5.0
@@ -88,6 +90,9 @@ def agent_configs(
         else:
             tel.update(enabled=False)
         data["telemetry"] = tel
+        faults = sim_faults_section(ls, i)  # q_drop / q_delay / q_cut on the q from i's follower
+        if faults is not None:
+            data["sim_faults"] = faults
         p = cfg_dir / f"{rid}.yaml"
         p.write_text(yaml.safe_dump(data, sort_keys=False))
         paths.append(p)
@@ -169,8 +174,41 @@ def run_multiprocess(args: Any, ls: LoadedScenario, out: Path) -> dict[str, Any]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     files = contextlib.ExitStack()
 
-    def log(name: str) -> Any:
-        return files.enter_context(open(logs / name, "w"))
+    def log(name: str, mode: str = "w") -> Any:
+        return files.enter_context(open(logs / name, mode))
+
+    def agent_cmd(rid: str, cfg_path: Path) -> list[str]:
+        return [
+            py,
+            "-m",
+            "agent.cli",
+            "--config",
+            str(cfg_path),
+            "--stats-out",
+            str(stats_dir / f"{rid}.json"),
+        ]
+
+    def start_agent(rid: str, cfg_path: Path, mode: str = "w") -> subprocess.Popen:
+        return subprocess.Popen(
+            agent_cmd(rid, cfg_path),
+            stdout=log(f"{rid}.out", mode),
+            stderr=log(f"{rid}.err", mode),
+            start_new_session=True,
+            env=env,
+        )
+
+    def write_pids() -> None:
+        # atomically: the bridge (and a soak benchmark) may read it at any time
+        tmp = out / "pids.json.tmp"
+        tmp.write_text(json.dumps({k: p.pid for k, p in procs.items()}))
+        os.replace(tmp, out / "pids.json")
+
+    # agent_restart: the bridge kills the agent, later asks for it on stdout
+    restartable = {f.robot for f in ls.scenario.faults if f.kind == "agent_restart"}
+    respawn_asked: queue.Queue[str] = queue.Queue()
+    respawn_due: set[str] = set()
+    restarts: dict[str, int] = {}
+    cfg_of = dict(zip(ls.ids, paths, strict=True))
 
     try:
         procs["bridge"] = subprocess.Popen(
@@ -182,34 +220,33 @@ def run_multiprocess(args: Any, ls: LoadedScenario, out: Path) -> dict[str, Any]
             env=env,
         )
         for rid, p in zip(ls.ids, paths, strict=True):
-            procs[rid] = subprocess.Popen(
-                [
-                    py,
-                    "-m",
-                    "agent.cli",
-                    "--config",
-                    str(p),
-                    "--stats-out",
-                    str(stats_dir / f"{rid}.json"),
-                ],
-                stdout=log(f"{rid}.out"),
-                stderr=log(f"{rid}.err"),
-                start_new_session=True,
-                env=env,
-            )
+            procs[rid] = start_agent(rid, p)
 
-        (out / "pids.json").write_text(json.dumps({k: p.pid for k, p in procs.items()}))
+        write_pids()
 
         def relay() -> None:
             assert procs["bridge"].stdout is not None
             for line in procs["bridge"].stdout:
+                if line.startswith(RESPAWN_TAG):
+                    respawn_asked.put(line[len(RESPAWN_TAG) :].strip())
                 print(line.rstrip(), flush=True)
 
         th = threading.Thread(target=relay, daemon=True)
         th.start()
         while procs["bridge"].poll() is None:
+            while not respawn_asked.empty():
+                respawn_due.add(respawn_asked.get())
+            for rid in sorted(respawn_due):
+                if rid in procs and procs[rid].poll() is not None:  # the killed one is gone
+                    procs[rid] = start_agent(rid, cfg_of[rid], mode="a")
+                    restarts[rid] = restarts.get(rid, 0) + 1
+                    respawn_due.discard(rid)
+                    write_pids()
+                    print(f"[platoon-sim] agent {rid} restarted (pid {procs[rid].pid})", flush=True)
             for rid in ls.ids:
                 code = procs[rid].poll()
+                if code == -signal.SIGKILL and rid in restartable:
+                    continue  # killed by an agent_restart fault: started again when asked
                 if code is not None and not any(f["process"] == rid for f in failures):
                     failures.append(
                         {
@@ -254,6 +291,8 @@ def run_multiprocess(args: Any, ls: LoadedScenario, out: Path) -> dict[str, Any]
             )
     _merge_stats(summary, stats_dir, ls)
     summary["process_failures"] = failures
+    if restartable:
+        summary["agent_restarts"] = {rid: restarts.get(rid, 0) for rid in sorted(restartable)}
     summary["exit_codes"] = codes
     summary["wall_time_total"] = round(time.perf_counter() - t0, 3)
     if rrd_dir is not None:
