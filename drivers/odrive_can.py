@@ -176,6 +176,9 @@ class OdriveMotorBoard(MotorBoard):
         self._battery = float("nan")
         self._last_vbus_req = -math.inf
         self.recoveries = 0
+        self.frames_dropped = 0
+        """Frames for our nodes that did not decode (short, non-finite estimates):
+        counted and ignored, never a reason to move or to stop."""
 
     # ---------------------------------------------------------------- lifecycle
     def start(self) -> None:
@@ -305,9 +308,12 @@ class OdriveMotorBoard(MotorBoard):
                     with self._lock:
                         ax.pos, ax.vel, ax.fresh = pos, vel, True
                         self._integrate()
+                else:
+                    self.frames_dropped += 1
             elif cmd == proto.Cmd.GET_VBUS_VOLTAGE:
                 self._battery = proto.decode_vbus_voltage(msg.data)
         except ValueError as e:  # short frame: ignore it, never kill the notifier
+            self.frames_dropped += 1
             log.debug("bad frame %s: %s", msg, e)
 
     def _integrate(self) -> None:
