@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from zenoh.ext import Float32, UInt8, UInt32, UInt64, z_deserialize, z_serialize
 
 from agent import keys, wire
-from agent.wire import EstopMsg, Flags, PoseMsg, QMsg, StatusMsg, TeleopMsg
+from agent.wire import DetachMsg, EstopMsg, Flags, PoseMsg, QMsg, StatusMsg, TeleopMsg
 from drivers import sim_wire
 from drivers.sim_wire import ClockMsg, CmdVelMsg, SenseMsg
 from drivers.zext_codec import Reader, varint
@@ -29,6 +29,7 @@ LINK_SAMPLES = [
     ),
     (TeleopMsg(1, 2.0, -0.5, 1.5), wire.decode_teleop),
     (PoseMsg(4.0, -3.0, 2.0, math.pi), wire.decode_pose),
+    (DetachMsg(2**40, 1.5, "f2", "alice@laptop"), wire.decode_detach),
 ]
 SCAN = np.array([[1.0, 0.5], [-2.25, 3.0], [0.0, -0.125]])
 SIM_SAMPLES = [
@@ -54,6 +55,7 @@ DECODERS = [
     wire.decode_status,
     wire.decode_teleop,
     wire.decode_pose,
+    wire.decode_detach,
     sim_wire.decode_sense,
     sim_wire.decode_cmd_vel,
     sim_wire.decode_clock,
@@ -91,6 +93,7 @@ def test_every_layout_matches_zenoh_ext_serialize():
         ),
         (TeleopMsg(1, 2.0, -0.5, 1.5), (u8, UInt64(1), 2.0, -0.5, 1.5)),
         (PoseMsg(4.0, -3.0, 2.0, 1.0), (u8, 4.0, -3.0, 2.0, 1.0)),
+        (DetachMsg(9, 2.0, "f2", "op"), (u8, UInt64(9), 2.0, "f2", "op")),
         (CmdVelMsg(6, 0.06, 0.3, -0.7), (u8, UInt64(6), 0.06, 0.3, -0.7)),
         (ClockMsg(6, 0.06), (u8, UInt64(6), 0.06)),
     ]
