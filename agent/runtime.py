@@ -99,6 +99,7 @@ class AgentRuntime:
         self.odom_hist: deque[tuple[float, np.ndarray]] = deque(maxlen=64)
         self.lost = False
         self.last_q_out = 0.0
+        self._follower_was_alive: bool | None = None
         self.q_faults = None
         if cfg.sim_faults and cfg.robot.follower is not None:
             from drivers.sim_faults import QFaultFilter
@@ -211,6 +212,24 @@ class AgentRuntime:
             return 0.0, True
         return float(rx.msg.q), False
 
+    def follower_alive(self) -> bool | None:
+        """The follower's liveliness token as this robot sees it (None: nothing
+        heard yet). A simulated ``q_cut`` hides it from ``sim_faults.lease``
+        seconds into the cut, as a real cut would once the Zenoh lease expired."""
+        alive = self.link.follower_alive()
+        if self.q_faults is not None:
+            alive = self.q_faults.follower_alive(alive, self.clock())
+        return alive
+
+    def _watch_follower(self, now: float) -> None:
+        """Report liveliness changes (q staleness, not liveliness, stops us)."""
+        alive = self.follower_alive()
+        if alive is False and self._follower_was_alive is not False:
+            self._event(now, "follower liveliness lost")
+        elif alive and self._follower_was_alive is False:
+            self._event(now, "follower liveliness back", level="INFO")
+        self._follower_was_alive = alive
+
     def tick(self, prev_t: float | None = None) -> dict[str, Any]:
         """One control step; returns its diagnostics (also logged)."""
         t_start = time.perf_counter_ns()
@@ -223,6 +242,8 @@ class AgentRuntime:
         if odo is not None:
             self.odom_hist.append((odo.stamp, np.array([odo.x, odo.y, odo.theta])))
         q_in, _q_stale = self._q_in(now, prev_t)
+        if self.cfg.robot.follower is not None:
+            self._watch_follower(now)
         if self.link.estop_engaged():
             self.guard.estop = True
         else:

@@ -127,7 +127,9 @@ class Bridge:
         self._rejoin: set[int] = set()
         """Restarted robots the clock waits for (``startup_timeout``)."""
         self._t_wall0 = time.monotonic()
-        self.observer = FaultObserver(sc.faults, self.ids, sc.dt)
+        self.observer = FaultObserver(
+            sc.faults, self.ids, sc.dt, float(min(c.safety.q_timeout for c in ls.configs))
+        )
         block = zenoh.CongestionControl.BLOCK  # lockstep: never drop a step
         self._pubs = [
             session.declare_publisher(self.keys.sense(r), congestion_control=block, express=True)
@@ -427,6 +429,9 @@ class Bridge:
             faults=self.observer.report(self.monitor.t),
             detections_dropped={
                 r: int(n) for r, n in zip(self.ids[1:], self.stepper.dropped, strict=True)
+            },
+            spurious_returns={
+                r: int(n) for r, n in zip(self.ids[1:], self.stepper.spurious, strict=True)
             },
             final_poses=self.stepper.poses.tolist(),
         )

@@ -139,7 +139,9 @@ class BatchSim:
         )
         self.trace = Trace(trace_every)
         self.lost = np.zeros(self.m - 1, dtype=bool)
-        self.observer = FaultObserver(sc.faults, ls.ids, self.dt)
+        self.observer = FaultObserver(
+            sc.faults, ls.ids, self.dt, float(min(c.safety.q_timeout for c in ls.configs))
+        )
 
     @property
     def poses(self) -> np.ndarray:
@@ -180,7 +182,8 @@ class BatchSim:
             self.observer.update(t, u)
         self.world.advance(u, w)
         if self.world.k % self.trace.every == 0:
-            self.trace.add(t, P, out.diag, float(u[0]), float(q_in[0] if self.m > 1 else 1.0))
+            # the leader's own q_in (from f1); q_in[0] is f1's, from f2
+            self.trace.add(t, P, out.diag, float(u[0]), float(q_rx[0]))
         return out.diag
 
     def _received_q(self, k: int, t: float) -> np.ndarray:

@@ -341,6 +341,13 @@ def _merge_stats(summary: dict[str, Any], stats_dir: Path, ls: LoadedScenario) -
         with contextlib.suppress(OSError, ValueError):
             agents[rid] = json.loads(p.read_text())
     summary["agents"] = agents
+    q_faults = {}  # keyed by the sender, as in the in-process summary
+    for j, rid in enumerate(ls.ids[:-1]):
+        counters = agents.get(rid, {}).get("q_faults")
+        if counters is not None:
+            q_faults[ls.ids[j + 1]] = counters
+    if q_faults:
+        summary["q_faults"] = q_faults
     total = 0
     for f in summary.get("followers", []):
         st = agents.get(f["id"])
