@@ -483,3 +483,19 @@ def test_secure_robot_configs_load(fleet, name, robot):
     with pytest.raises(ConfigError) as exc:  # as shipped: the deployed paths, absent here
         load_robot_config(ROOT / "configs" / "secure" / f"{name}.yaml")
     assert exc.value.path.startswith("link.security.")
+
+
+def test_shipped_router_config_is_the_generators_output_and_parses():
+    shipped = ROOT / "deploy" / "zenoh" / "router.json5"
+    assert shipped.read_text() == render_json5(FleetSpec("lab", list(ROBOTS)))
+    conf = zenoh.Config.from_file(str(shipped))
+    assert json.loads(conf.get_json("access_control/default_permission")) == "deny"
+    assert json.loads(conf.get_json("transport/link/tls/enable_mtls")) is True
+
+
+def test_cert_script_help_and_bad_id(tmp_path):
+    out = subprocess.run([str(SCRIPT), "--help"], capture_output=True, text=True, check=True)
+    assert "CN = the robot id" in out.stdout
+    bad = subprocess.run([str(SCRIPT), str(tmp_path), "f1/q"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "bad id" in bad.stderr
+    assert not (tmp_path / "ca.key").exists()
