@@ -43,7 +43,7 @@ class RouterConfigError(Exception):
 
 def _one_line(exc: BaseException) -> str:
     """Zenoh's errors span lines and end in a source location: keep the gist."""
-    text = re.sub(r"\s+at /\S+\.rs:\d+\.?\s*$", "", str(exc).strip())
+    text = re.sub(r"\s+at /\S+\.rs:\d+\.?", "", str(exc).strip())
     return " ".join(text.split())
 
 
