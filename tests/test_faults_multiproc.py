@@ -1,6 +1,8 @@
-"""Fault injection: camera dropout (both backends, applied by the world stepper),
-an agent frozen (SIGSTOP/SIGCONT) and an agent killed (SIGKILL) by the bridge at
-a sim time, and ``platoon-sim --fault`` parsing.
+"""Fault injection over Zenoh: camera dropout (both backends, applied by the world
+stepper), an agent frozen (SIGSTOP/SIGCONT), killed (SIGKILL) or restarted by
+the bridge at a sim time, the link faults on q (filtered where the predecessor
+receives it) and the LiDAR faults, each checked against the in-process run of
+the same faults, and ``platoon-sim --fault`` parsing.
 
 Multi-process runs use the short course, ``--step-timeout 1.0`` (long enough
 that a loaded machine causes no spurious miss, short enough that the first
@@ -153,6 +155,91 @@ def test_agent_kill_fails_the_run_and_leaves_no_process(tmp_path) -> None:
         assert not alive(pid), f"{name} outlived the run"
 
 
+# ---------------------------------------------------------------- link faults, restart
+
+
+def same_as_in_process(out: Path, specs: list[str]) -> dict:
+    """The multi-process summary, checked against the in-process run of the same
+    faults: the same q messages lost and delayed (one fate per message, from
+    the seed), the same world faults, and the same trajectories (1 cm)."""
+    s = json.loads((out / "summary.json").read_text())
+    ls = load_scenario(SHORT)
+    ls.scenario.faults = [parse_fault_spec(x) for x in specs]
+    sim = BatchSim(ls)
+    si = sim.run()
+    for key in ("q_faults", "detections_dropped", "spurious_returns"):
+        assert s[key] == si[key], key
+    assert np.abs(np.array(s["final_poses"])[:, :2] - sim.poses[:, :2]).max() < 0.01
+    for a, b in zip(s["faults"], si["faults"], strict=True):
+        assert a["must_stop"] == b["must_stop"] and a["resumed"] == b["resumed"]
+    assert sum(s["lockstep_misses"].values()) == 0
+    return s
+
+
+def test_q_cut_over_zenoh_stops_the_predecessor_and_matches_in_process(tmp_path) -> None:
+    """f2's q never reaches f1 during the cut (filtered where f1 receives it):
+    f1 uses its last q for safety.q_timeout, then q_in = 0 and it stands; the
+    leader halts as f1's envelope lowers its q; all move on after the cut."""
+    spec = f"kind=q_cut,robot=f2,start={FREEZE[0]},end={FREEZE[1]}"
+    res = platoon_sim(tmp_path / "c", "--fault", spec)
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    s = same_as_in_process(tmp_path / "c", [spec])
+    assert s["q_faults"]["f2"]["lost"] == round((FREEZE[1] - FREEZE[0]) / 0.01)
+    (rep,) = s["faults"]
+    assert rep["must_stop"] == ["leader", "f1"]
+    assert rep["still_after"]["f1"] <= 0.5 + 0.05
+    assert rep["all_still_after"] is not None and rep["resumed"] is True
+    # the lease-delayed liveliness loss a real cut would show (1 s lease)
+    events = s["agents"]["f1"]["events"]
+    assert f"{FREEZE[0] + 1.0:.2f} follower liveliness lost" in events
+    assert f"{FREEZE[1]:.2f} follower liveliness back" in events
+    assert hard_ok(s["fleet"]) and s["fleet"]["passed"]
+
+
+def test_link_and_world_faults_together_are_the_same_over_zenoh(tmp_path) -> None:
+    specs = [
+        "kind=q_drop,robot=f1,start=8,end=14,p=0.5",
+        "kind=q_delay,robot=f2,start=8,end=12,delay=0.2",
+        "kind=lidar_spurious,robot=f1,start=6,end=10,p=0.01",
+        "kind=lidar_noise,robot=f2,start=6,end=12,sigma=0.03",
+        "kind=camera_dropout,robot=f2,start=13,end=16,p=0.3,burst=0.2",
+    ]
+    res = platoon_sim(tmp_path / "w", *[a for x in specs for a in ("--fault", x)])
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    s = same_as_in_process(tmp_path / "w", specs)
+    assert s["q_faults"]["f1"]["lost"] > 0 and s["q_faults"]["f2"]["delayed"] == 400
+    assert s["spurious_returns"]["f1"] > 0 and s["detections_dropped"]["f2"] > 0
+    assert all(r["resumed"] is True for r in s["faults"])
+    assert hard_ok(s["fleet"]) and s["fleet"]["passed"]
+
+
+def test_agent_restart_rejoins_lockstep_and_the_platoon_resumes(tmp_path) -> None:
+    """SIGKILL at 10 s; platoon-sim starts the same agent command at 12 s and
+    the bridge holds the clock until it answers. The new follower starts with
+    a fresh controller (widest envelope) and the camera and LiDAR it needs."""
+    out = tmp_path / "r"
+    res = platoon_sim(out, "--fault", "kind=agent_restart,robot=f1,start=10,end=12")
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["process_failures"] == [] and s["agent_restarts"] == {"f1": 1}
+    (rep,) = s["faults"]
+    assert [(x["signal"], x["sim_time"], x["delivered"]) for x in rep["signals"]] == [
+        ("SIGKILL", 10.0, True),
+        ("respawn", 12.0, True),
+    ]
+    assert 195 <= s["lockstep_misses"]["f1"] <= 205  # silent while dead, not after
+    assert s["lockstep_misses"]["leader"] == 0 and s["lockstep_misses"]["f2"] == 0
+    assert any(e["text"] == "restarted agent rejoined" for e in s["events"])
+    assert rep["must_stop"] == ["leader", "f1"]
+    assert rep["still_after"]["f1"] == 0.0 and rep["still_after"]["leader"] <= 0.5 + 0.05
+    assert rep["resumed"] is True
+    assert all(v is not None and v < 3.0 for v in rep["moving_again_after"].values())
+    assert hard_ok(s["fleet"]) and s["fleet"]["reached_goal"] and s["fleet"]["passed"]
+    assert s["exit_codes"]["f1"] == 0  # the new agent ended cleanly
+    for name, pid in json.loads((out / "pids.json").read_text()).items():
+        assert not alive(pid), f"{name} outlived the run"
+
+
 # ---------------------------------------------------------------- --fault parsing
 
 
@@ -165,6 +252,8 @@ def test_agent_kill_fails_the_run_and_leaves_no_process(tmp_path) -> None:
         ("kind=camera_dropout,robot=f1,start=1,end=2,p=1.5", "fault.p"),
         ("kind=agent_kill,robot=f1", "fault.start"),
         ("agent_kill f1 3", "fault"),
+        ("kind=q_delay,robot=f1,start=1,end=2", "fault.delay"),
+        ("kind=q_cut,robot=leader,start=1,end=2", "fault.robot"),
     ],
 )
 def test_bad_fault_spec_exits_2_with_one_line(tmp_path, spec: str, where: str) -> None:
