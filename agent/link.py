@@ -24,6 +24,19 @@ with lease 1000 ms is seen dead after ~0.95 s by a predecessor configured with
 configures bounds how soon the others notice its silence: give every session
 of a fleet the same value. Measured numbers are in docs/link.md.
 
+E-stop for late joiners: a publication reaches only the sessions up at that
+moment, so every Link also answers queries on the e-stop key with its latched
+per-operator state, asks that question itself before its constructor returns
+(at most ``ESTOP_QUERY_TIMEOUT_S``), and asks again when a fleet robot's token
+appears that it had not seen (it has just connected, or a partition healed). A
+robot that starts alone and connects later is therefore not e-stopped until the
+connection is up; being engaged-by-default until some peer answered would keep
+a lone robot (bring-up, a one-robot test) stopped for good.
+
+Follower removed: an operator's detach message (``<robot>/detach``) for a dead
+follower makes the robot run as the last one (q_in = 1) until the follower's
+liveliness token returns (:meth:`Link.follower_removed`).
+
 The session must be closed on every exit path: a callback subscriber left
 declared keeps the interpreter alive (measured with eclipse-zenoh 1.10.2:
 zenoh-python runs callbacks on non-daemon ``pyo3-closure`` threads, and the
