@@ -37,6 +37,17 @@ from tests.test_hardware_e2e import REPO, Bench, motion, render_frames, wait_unt
 SLACK = 0.6  # s: a tick, a scan rotation, a driver send slot and a loaded machine
 
 
+def log_rows(bench: Bench) -> list[dict]:
+    """Every row of the fake robot's log: received frames and its own events."""
+    rows = []
+    for line in bench.log.read_text().splitlines() if bench.log.exists() else []:
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:  # a line being written right now
+            break
+    return rows
+
+
 def vel_frames(bench: Bench, since: float) -> list[dict]:
     return [f for f in bench.frames() if f["name"] == "VEL" and f["t"] >= since]
 
@@ -190,3 +201,40 @@ def test_dead_follower_holds_translation_until_an_operator_removes_it(bench, tmp
     stats = json.loads(bench.stats.read_text())
     c = stats["link_counters"][FleetKeys("lab").detach(me)]
     assert c["accepted"] == 1 and c["errors"] == 0, c
+
+
+@pytest.mark.slow
+def test_frozen_agent_is_stopped_by_the_robots_watchdog_and_sigint_closes(bench, tmp_path):
+    """Process stall row: the agent SIGSTOPped while driving sends nothing; the
+    ARCOS robot's own watchdog (2 s, the fake copies it) stops the wheels. Exit
+    row: SIGINT takes the same orderly path as SIGTERM (STOP, CLOSE, exit 0)."""
+    start(bench, tmp_path, follower=None)
+    first_vel(bench, lambda v: v > 0, 0.0, 30.0)
+    time.sleep(0.5)
+    t_freeze = time.monotonic()
+    os.kill(bench.agent.pid, signal.SIGSTOP)
+    try:
+        watchdog = lambda: [r for r in log_rows(bench) if r.get("event") == "watchdog_stop"]  # noqa: E731
+        assert wait_until(watchdog, 5.0), bench.why()
+        t_dog = watchdog()[0]["t"]
+        last_rx = max(f["t"] for f in bench.frames() if f["t"] < t_dog)
+    finally:
+        os.kill(bench.agent.pid, signal.SIGCONT)
+    print(
+        f"\n[measured] agent frozen -> robot watchdog stop after {t_dog - t_freeze:.2f} s "
+        f"({t_dog - last_rx:.2f} s after the last frame it received)"
+    )
+    assert 1.8 <= t_dog - last_rx <= 2.3, t_dog - last_rx
+    assert t_dog - t_freeze <= 2.3, t_dog - t_freeze
+    first_vel(bench, lambda v: v > 0, time.monotonic(), 10.0)  # it runs on after SIGCONT
+    t_int = time.monotonic()
+    bench.agent.send_signal(signal.SIGINT)
+    assert bench.agent.wait(timeout=15) == 0, bench.why()
+    after = [f for f in bench.frames() if f["t"] >= t_int]
+    names = [f["name"] for f in after]
+    assert "STOP" in names and names[-1] == "CLOSE", names
+    t_stop = after[names.index("STOP")]["t"]
+    print(f"[measured] SIGINT -> STOP at the robot after {(t_stop - t_int) * 1e3:.0f} ms")
+    assert t_stop - t_int <= 0.1 + SLACK, t_stop - t_int
+    i = names.index("STOP")
+    assert all(f["arg"] in (0, None) for f in after[i:] if f["name"] in ("VEL", "RVEL"))
