@@ -83,8 +83,10 @@ def build_parser() -> argparse.ArgumentParser:
         default=[],
         metavar="SPEC",
         help="inject a fault, e.g. kind=agent_freeze,robot=f2,start=20,end=25 "
-        "(kinds: camera_dropout [p=], agent_kill, agent_freeze; motor_stuck and "
-        "camera_blind in-process only); repeatable, see docs/safety.md",
+        "(kinds: camera_dropout [p=, burst=], lidar_noise sigma=, lidar_spurious "
+        "[p=, r_min=, r_max=], q_drop [p=], q_delay delay=, q_cut; multi-process only: "
+        "agent_kill, agent_freeze, agent_restart; in-process only: motor_stuck, "
+        "camera_blind); repeatable, see docs/safety.md",
     )
     ap.add_argument(
         "--step-timeout",

@@ -106,8 +106,10 @@ class FaultSpec:
     burst: float = 0.0
     """``camera_dropout``: mean length (s) of a burst of drops; 0: each detection
     dropped independently."""
-    r_min: float = 0.0
-    """``lidar_spurious``: spurious ranges are uniform in [r_min, r_max] (m)."""
+    r_min: float = 0.15
+    """``lidar_spurious``: spurious ranges are uniform in [r_min, r_max] (m);
+    0.15 m is the RPLIDAR driver's ``min_range`` (shorter echoes never reach the
+    agent on hardware)."""
     r_max: float = 1.0
 
     def validate(self) -> None:

@@ -358,7 +358,7 @@ def test_new_kinds_parse_with_their_keys() -> None:
     f = parse_fault_spec("kind=q_delay,robot=f2,start=1,end=3,delay=0.2")
     assert (f.kind, f.delay, f.end) == ("q_delay", 0.2, 3.0)
     f = parse_fault_spec("kind: lidar_spurious, robot: f1, start: 0, p: 0.01, r_max: 0.5")
-    assert (f.p, f.r_min, f.r_max, math.isinf(f.end)) == (0.01, 0.0, 0.5, True)
+    assert (f.p, f.r_min, f.r_max, math.isinf(f.end)) == (0.01, 0.15, 0.5, True)
     f = parse_fault_spec("kind=camera_dropout,robot=f1,start=0,end=9,p=0.4,burst=0.5")
     assert f.burst == 0.5
     assert parse_fault_spec("kind=agent_restart,robot=f1,start=3").kind == "agent_restart"
