@@ -193,6 +193,8 @@ def test_rplidar_driver_survives_heavy_corruption_and_garbage_bursts() -> None:
             assert np.all((r >= 0.15 - 1e-9) & (r <= 6.0 + 1e-9))
             err = np.array([room.wall_distance(x, y) for x, y in pts])
             good_share.append(float(np.mean(err < 0.01)) if len(pts) else 0.0)
+        sizes = sorted(len(scan.points) for scan in scans)
+        print(f"[measured] RPLIDAR points per scan under the flood: {sizes} (360 per rotation)")
         assert np.median(good_share) > 0.5, good_share  # most points are still true walls
     finally:
         stop.set()
