@@ -47,7 +47,7 @@ from agent.leader import vfo_params, waypoint_progress
 from agent.wire import decode_q
 from drivers.sim_wire import CmdVelMsg, SenseMsg, SimKeys, decode_cmd_vel
 from sim_bridge.fault_report import FaultObserver
-from sim_bridge.faults import PROCESS_KINDS
+from sim_bridge.faults import PROCESS_KINDS, FaultSpec
 from sim_bridge.monitor import Monitor
 from sim_bridge.runloop import Progress, run_steps, summarise
 from sim_bridge.scenario import LoadedScenario
@@ -327,10 +327,13 @@ class Bridge:
         )
         self.monitor.event(t, robot, "fault", f"{sig.name} sent to its agent (pid {pid})")
 
-    def _respawn(self, j: int, robot: str, t: float) -> None:
+    def _respawn(self, j: int, f: FaultSpec, t: float) -> None:
         if (j, "respawn") in self._sent or (j, "kill") not in self._sent:
             return
+        robot = f.robot
         self._sent.add((j, "respawn"))
+        if math.isinf(f.end):
+            self.observer.ended(f, t)  # the report's window: [start, restart)
         self._rejoin.add(self.index[robot])
         if self.on_respawn is not None:
             self.on_respawn(robot)
@@ -351,7 +354,7 @@ class Bridge:
             if f.kind in ("agent_kill", "agent_restart") and t >= f.start - eps:
                 self._signal(j, f.robot, signal.SIGKILL, t, "kill")
             if f.kind == "agent_restart" and (math.isinf(f.end) or t >= f.end - eps):
-                self._respawn(j, f.robot, t)
+                self._respawn(j, f, t)
             elif f.kind == "agent_freeze":
                 if f.start - eps <= t < f.end - eps:
                     self._signal(j, f.robot, signal.SIGSTOP, t, "stop")

@@ -20,6 +20,7 @@ and ``resumed``: every robot standing still when the fault ended moved again
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -80,6 +81,13 @@ class FaultObserver:
             )
         self.signals: list[dict[str, Any]] = []
 
+    def ended(self, f: FaultSpec, t: float) -> None:
+        """Fault ``f`` (open-ended) ended at ``t`` after all: an ``agent_restart``
+        without ``end`` is over once the agent is started again."""
+        for i, g in enumerate(self.faults):
+            if g is f:
+                self.faults[i] = dataclasses.replace(f, end=t)
+
     def update(self, t: float, u: np.ndarray) -> None:
         for f, row in zip(self.faults, self.rows, strict=True):
             during = f.start <= t < f.end
@@ -101,7 +109,7 @@ class FaultObserver:
             for r in row["robots"]:
                 lm = row["last_moving"][r]
                 stopped = lm is None or lm + self.dt < min(f.end, t_end)
-                if not stopped:
+                if not stopped or not row["steps"]:  # no sim time to stop in: None
                     still[r] = None
                 else:
                     still[r] = 0.0 if lm is None else round(lm + self.dt - f.start, 3)
