@@ -167,8 +167,12 @@ def same_as_in_process(out: Path, specs: list[str]) -> dict:
     ls.scenario.faults = [parse_fault_spec(x) for x in specs]
     sim = BatchSim(ls)
     si = sim.run()
-    for key in ("q_faults", "detections_dropped", "spurious_returns"):
+    for key in ("detections_dropped", "spurious_returns"):
         assert s[key] == si[key], key
+    # "passed" may differ by the very first q (sent before the predecessor's
+    # subscription was matched at start-up): compare what the faults did
+    fates = {r: (c["lost"], c["delayed"]) for r, c in si["q_faults"].items()}
+    assert {r: (c["lost"], c["delayed"]) for r, c in s["q_faults"].items()} == fates
     assert np.abs(np.array(s["final_poses"])[:, :2] - sim.poses[:, :2]).max() < 0.01
     for a, b in zip(s["faults"], si["faults"], strict=True):
         assert a["must_stop"] == b["must_stop"] and a["resumed"] == b["resumed"]
