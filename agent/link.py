@@ -453,24 +453,29 @@ class Link:
         return "accepted"
 
     def _on_estop_reply(self, reply: zenoh.Reply) -> str:
-        """Merge one answer: per operator the newest seq wins, engaged on a tie.
-        That is order-independent (answers from several robots come in any order),
-        and on an empty table it is what ``_on_estop`` would latch from the same
-        messages in seq order; a stale robot's old engage does not undo a newer
-        release that another robot answered with."""
+        """Merge one answer, taking ENGAGES only: per operator the newest engage
+        seq is latched; a release inside an answer is counted as ``ignored``.
+
+        Why not releases: any robot may answer the query (it must, for a late
+        joiner to learn an engage), so a release taken from an answer would let
+        a compromised or buggy robot release a starting robot that an operator
+        holds stopped (ACL cannot tell the answers apart). Ignoring them errs
+        to the safe side: a newcomer may come up engaged on a stale robot's old
+        engage (that robot is itself still stopped), and the operator's next
+        release, a publication, clears both."""
         sample = reply.ok
         if sample is None:
             return "malformed"  # an error reply
         msg = decode_estop(sample.payload.to_bytes())
         if msg is None:
             return "malformed"
+        if not msg.engaged:
+            return "ignored"
         with self._lock:
             held = self._estop.get(msg.operator)
-            newer = held is None or msg.seq > held.engage_seq
-            if newer or (msg.seq == held.engage_seq and msg.engaged and not held.engaged):
+            if held is None or msg.seq > held.engage_seq:
                 return self._latch_estop(msg)
-        same = msg.seq == held.engage_seq and msg.engaged == held.engaged
-        return "accepted" if same else "out_of_order"  # a duplicate / an older state
+        return "accepted" if msg.seq == held.engage_seq and held.engaged else "out_of_order"
 
     def _query_estop(self, blocking: bool) -> None:
         """Ask every reachable Link for its latched e-stop (not our own session)."""

@@ -152,8 +152,15 @@ def main(argv: list[str] | None = None) -> int:
     from agent.wire import TeleopMsg
 
     link = build_section(cfg, "link")
-    link.mode = "peer"
-    link.connect = list(args.connect) or [ep.replace("0.0.0.0", "127.0.0.1") for ep in link.listen]
+    if link.security.enabled:
+        # a secure fleet: stay a client of the router with this config's own
+        # certificate and login (the router's access control names operators)
+        link.connect = list(args.connect) or list(link.connect)
+    else:
+        link.mode = "peer"
+        link.connect = list(args.connect) or [
+            ep.replace("0.0.0.0", "127.0.0.1") for ep in link.listen
+        ]
     link.listen = []
     if args.estop or args.detach:
         return _operator_action(args, cfg, link)

@@ -339,10 +339,15 @@ class DropCounter:
         self.accepted = 0
         self.malformed = 0
         self.out_of_order = 0
+        self.ignored = 0
+        """Well-formed but not acted on by rule (an e-stop release inside a query
+        answer: only an operator's own publication may release)."""
         self.errors = 0
         """Exceptions caught in our own callback code (should stay 0)."""
 
-    def count(self, outcome: Literal["accepted", "malformed", "out_of_order", "errors"]) -> None:
+    def count(
+        self, outcome: Literal["accepted", "malformed", "out_of_order", "ignored", "errors"]
+    ) -> None:
         """Tally one received sample and what became of it."""
         with self._lock:
             self.received += 1
@@ -355,5 +360,6 @@ class DropCounter:
                 "accepted": self.accepted,
                 "malformed": self.malformed,
                 "out_of_order": self.out_of_order,
+                "ignored": self.ignored,
                 "errors": self.errors,
             }

@@ -67,8 +67,10 @@ def test_a_robot_started_after_an_engage_is_engaged_before_its_first_tick():
         # once gossip has connected r3 to it, and their answers agree)
         r3 = Link(connect(port), FLEET, "r3", None)
         assert not r3.estop_engaged()
-        assert r3.counters()[REPLIES]["accepted"] >= 1
-        assert r3.counters()[REPLIES]["malformed"] == 0
+        # the answers (alice released) arrived and were ignored: a release comes
+        # only from an operator's own publication
+        c3 = r3.counters()[REPLIES]
+        assert c3["ignored"] >= 1 and c3["accepted"] == c3["malformed"] == 0, c3
         # a second operator's engage is latched by the next robot too, the
         # first operator's release does not clear it
         r2.publish_estop(True, "bob")
@@ -79,9 +81,11 @@ def test_a_robot_started_after_an_engage_is_engaged_before_its_first_tick():
         closing(r1, r2, r3, r4)
 
 
-def test_stale_answer_does_not_undo_a_newer_release():
+def test_answers_only_engage_so_no_robot_can_release_a_newcomer():
     """One robot missed the release (it answers 'engaged seq 5'), another saw it
-    ('released seq 6'): the newcomer takes the newer state whatever the order."""
+    ('released seq 6'): the newcomer latches the engage whatever the order (a
+    release inside an answer is ignored: only an operator's publication may
+    release), and the operator's next release clears it."""
     port = free_port()
     session = raw_session(port, "listen")
     answers = [EstopMsg(True, 5, 1.0, "alice"), EstopMsg(False, 6, 2.0, "alice")]
@@ -93,12 +97,15 @@ def test_stale_answer_does_not_undo_a_newer_release():
     r = None
     try:
         q1 = session.declare_queryable(K.estop(), stale_and_fresh)
+        pub = session.declare_publisher(K.estop())
         for order in (list(answers), answers[::-1]):
             answers[:] = order
             r = Link(connect(port), FLEET, "r1", None)
-            assert not r.estop_engaged(), order
+            assert r.estop_engaged() and r.estop_holders() == ["alice"], order
             c = r.counters()[REPLIES]
-            assert c["received"] == 2 and c["malformed"] == 0, c
+            assert c["received"] == 2 and c["ignored"] == 1 and c["accepted"] == 1, c
+            pub.put(EstopMsg(False, 7, 3.0, "alice").encode())
+            assert wait_until(lambda r=r: not r.estop_engaged(), 3.0)
             r.close()
         q1.undeclare()
     finally:
@@ -131,6 +138,7 @@ def test_malformed_answers_are_counted_and_a_good_one_still_latches():
             "accepted": 1,
             "malformed": len(bad) + 1,
             "out_of_order": 0,
+            "ignored": 0,
             "errors": 0,
         }, c
         assert r.estop_engaged() and r.estop_holders() == ["alice"]

@@ -98,7 +98,14 @@ def test_q_delivered_with_receive_time_and_newest_by_seq_kept(pair):
     foll.session.put(key, QMsg("r2", 10, 6.0, 0.75).encode())
     wait_until(lambda: pred.latest_q().msg.seq == 10)
     c = pred.counters()[key]
-    assert c == {"received": 5, "accepted": 3, "malformed": 0, "out_of_order": 2, "errors": 0}
+    assert c == {
+        "received": 5,
+        "accepted": 3,
+        "malformed": 0,
+        "out_of_order": 2,
+        "ignored": 0,
+        "errors": 0,
+    }
 
 
 def test_seq_regression_accepted_after_seq_reset_window(pair):

@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 import pytest
+import yaml
 import zenoh
 
 from agent.config import load_robot_config
@@ -499,3 +500,30 @@ def test_cert_script_help_and_bad_id(tmp_path):
     bad = subprocess.run([str(SCRIPT), str(tmp_path), "f1/q"], capture_output=True, text=True)
     assert bad.returncode == 2 and "bad id" in bad.stderr
     assert not (tmp_path / "ca.key").exists()
+
+
+def test_platoon_teleop_sends_the_estop_through_the_secure_router(fleet, router, tmp_path):
+    """The operator's tool keeps ``mode: client`` when its config has security,
+    so an operator's engage and release reach a robot through the router."""
+    from agent.teleop import main as teleop_main
+
+    data = yaml.safe_load((ROOT / "configs" / "secure" / "leader.yaml").read_text())
+    sec = fleet.security("operator")
+    data["link"]["connect"] = [fleet.endpoint]
+    data["link"]["security"] = {
+        "root_ca": sec.root_ca,
+        "certificate": sec.certificate,
+        "private_key": sec.private_key,
+        "username": sec.username,
+        "password_file": sec.password_file,
+    }
+    op_cfg = tmp_path / "operator.yaml"
+    op_cfg.write_text(yaml.safe_dump(data))
+    with Link(fleet.link_cfg("leader"), "lab", "leader", "f1") as lead:
+        time.sleep(0.2)
+        args = ["--config", str(op_cfg), "--operator", "operator", "--wait", "3"]
+        assert teleop_main([*args, "--estop", "engage"]) == 0
+        assert wait_until(lead.estop_engaged, 5)
+        assert lead.estop_holders() == ["operator"]
+        assert teleop_main([*args, "--estop", "release"]) == 0
+        assert wait_until(lambda: not lead.estop_engaged(), 5)

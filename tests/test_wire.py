@@ -281,6 +281,7 @@ def test_drop_counter_tallies():
         "accepted": 1,
         "malformed": 2,
         "out_of_order": 1,
+        "ignored": 0,
         "errors": 0,
     }
 
