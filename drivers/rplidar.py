@@ -61,6 +61,12 @@ class RplidarConfig:
     response_timeout_s: float = 1.0  # for INFO / HEALTH / SCAN descriptors
     stall_timeout_s: float = 2.0  # no node for this long -> restart the scan
     reopen_period_s: float = 1.0  # after a port error (USB unplugged), retry this often
+    max_gap_deg: float = 10.0
+    """A rotation with a wider sector without any node (lost bytes) is dropped,
+    not published: its empty sector would read as free space. The device
+    sends a node per sample (no-returns too), ~1 degree apart, so 10 degrees is
+    ten samples lost in a row. Dropped rotations are counted (``scans_incomplete``);
+    if too many are, the scan goes stale and the guard stops the robot."""
 
     def validate(self) -> None:
         if not self.port:
@@ -83,6 +89,8 @@ class RplidarConfig:
         for name in ("stop_settle_s", "motor_spinup_s"):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"{name}: must be >= 0")
+        if not (math.isfinite(self.max_gap_deg) and 0.0 < self.max_gap_deg <= 360.0):
+            raise ValueError(f"max_gap_deg: {self.max_gap_deg} must be in (0, 360]")
         for name in ("response_timeout_s", "stall_timeout_s", "reopen_period_s"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name}: must be > 0")
@@ -126,6 +134,7 @@ class RplidarSensor(RangeSensor):
         self.info: proto.DeviceInfo | None = None
         self.health: proto.HealthInfo | None = None
         self.scans_completed = 0
+        self.scans_incomplete = 0
         self.restarts = 0
         self.parser = proto.ScanNodeParser()
         self.error: str = ""
@@ -273,6 +282,9 @@ class RplidarSensor(RangeSensor):
             if nodes:
                 last_node = now
             for rotation in assembler.push_many(nodes):
+                if proto.largest_gap_deg(rotation) > self.cfg.max_gap_deg:
+                    self.scans_incomplete += 1
+                    continue
                 # Stamped as the rotation completes; its first node is ~1/rate older.
                 scan = Scan(stamp=self._clock(), points=nodes_to_points(rotation, self.cfg))
                 with self._lock:

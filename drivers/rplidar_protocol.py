@@ -22,6 +22,7 @@ cable must cost points, not the driver thread.
 
 from __future__ import annotations
 
+import itertools
 import struct
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -295,6 +296,24 @@ further is almost always a misaligned window after corruption, and is dropped.
 
 MAX_REJECTS_IN_A_ROW = 3
 """After this many consecutive out-of-order nodes, believe the new angle (a real gap)."""
+
+
+def largest_gap_deg(rotation: list[ScanNode]) -> float:
+    """The widest angle (degrees) of a rotation with no node at all, the gap
+    across 360/0 included; 360 for fewer than two nodes.
+
+    Why it matters: the device sends a node for every sample, no-returns
+    included (distance 0), so a complete rotation has no gap much wider than
+    the sample spacing (~1 degree). A wide gap is bytes lost on the wire, and a
+    sector with no points would read as free space to the controller's
+    obstacle term: the driver drops such a rotation instead (``max_gap_deg``).
+    """
+    if len(rotation) < 2:
+        return 360.0
+    angles = sorted(n.angle_deg % 360.0 for n in rotation)
+    gaps = [b - a for a, b in itertools.pairwise(angles)]
+    gaps.append(angles[0] + 360.0 - angles[-1])
+    return max(gaps)
 
 
 class RotationAssembler:

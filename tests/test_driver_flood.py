@@ -142,10 +142,36 @@ def test_arcos_driver_survives_a_garbage_flood_and_never_moves() -> None:
 # ------------------------------------------------------------------ RPLIDAR on a pty
 
 
+def _largest_point_gap_deg(points: np.ndarray) -> float:
+    """Widest empty sector of a scan's points as seen from the sensor (every beam
+    returns inside the closed test room, so this is the rotation's node gap)."""
+    if len(points) < 2:
+        return 360.0
+    a = np.sort(np.degrees(np.arctan2(points[:, 1], points[:, 0])) % 360.0)
+    return float(max(np.max(np.diff(a)), a[0] + 360.0 - a[-1]))
+
+
+def _collect(sensor: RplidarSensor, seconds: float) -> list:
+    scans, seen = [], sensor.latest()
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < seconds:
+        cur = sensor.latest()
+        if cur is not seen:
+            scans.append(cur)
+            seen = cur
+        time.sleep(0.005)
+    return scans
+
+
 def test_rplidar_driver_survives_heavy_corruption_and_garbage_bursts() -> None:
+    """15 % of the bytes corrupted: full rotations still come, all points true.
+    A flood of garbage on top: the driver publishes no partial rotation (a
+    sector without points would read as free space), counts them, and full
+    scans come back once the flood ends."""
     room = RectRoom(-1.0, -0.5, 3.0, 2.0)
     fake = FakeRplidar(room, (0.0, 0.0, 0.0), rotation_hz=10.0, corrupt_rate=0.15, seed=3)
-    sensor = RplidarSensor(make_cfg(fake, min_range=0.15, max_range=6.0))
+    cfg = make_cfg(fake, min_range=0.15, max_range=6.0)
+    sensor = RplidarSensor(cfg)
     stop = threading.Event()
     rng = random.Random(9)
 
@@ -157,45 +183,46 @@ def test_rplidar_driver_survives_heavy_corruption_and_garbage_bursts() -> None:
                 junk = bytes([0x01 | 0x3E, 0x01]) * rng.randrange(1, 20)
             fake._send(junk)
 
-    try:
-        sensor.start()
-        end = time.monotonic() + 3.0
-        while sensor.scans_completed < 2 and time.monotonic() < end:
-            time.sleep(0.01)
-        assert sensor.scans_completed >= 2
-        n0 = sensor.scans_completed
-        thread = threading.Thread(target=bursts, daemon=True)
-        thread.start()
-        scans = []
-        seen = sensor.latest()
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < FLOOD_S:
-            cur = sensor.latest()
-            if cur is not seen:
-                scans.append(cur)
-                seen = cur
-            time.sleep(0.005)
-        stop.set()
-        thread.join(timeout=2)
-        done = sensor.scans_completed - n0
-        print(
-            f"\n[measured] RPLIDAR: {done} scans in {FLOOD_S:.0f} s under corruption "
-            f"(fake inserted {fake.corrupt_bytes_inserted} bytes) and bursts; parser "
-            f"skipped {sensor.parser.bytes_skipped} bytes"
-        )
-        assert done >= 0.5 * FLOOD_S * 10, done  # 10 rotations/s from the fake
-        assert sensor.parser.bytes_skipped > 1000
+    def check(scans: list) -> list[float]:
         good_share = []
         for scan in scans:
             pts = scan.points
             assert np.all(np.isfinite(pts))
             r = np.hypot(pts[:, 0], pts[:, 1])
             assert np.all((r >= 0.15 - 1e-9) & (r <= 6.0 + 1e-9))
+            assert _largest_point_gap_deg(pts) <= cfg.max_gap_deg + 1.5
             err = np.array([room.wall_distance(x, y) for x, y in pts])
             good_share.append(float(np.mean(err < 0.01)) if len(pts) else 0.0)
-        sizes = sorted(len(scan.points) for scan in scans)
-        print(f"[measured] RPLIDAR points per scan under the flood: {sizes} (360 per rotation)")
-        assert np.median(good_share) > 0.5, good_share  # most points are still true walls
+        return good_share
+
+    try:
+        sensor.start()
+        end = time.monotonic() + 3.0
+        while sensor.scans_completed < 2 and time.monotonic() < end:
+            time.sleep(0.01)
+        assert sensor.scans_completed >= 2
+        corrupted = _collect(sensor, FLOOD_S)  # corruption alone
+        assert len(corrupted) >= 0.3 * FLOOD_S * 10, len(corrupted)  # fake: 10 rotations/s
+        assert np.median(check(corrupted)) > 0.5  # most points are still true walls
+        incomplete0 = sensor.scans_incomplete
+        thread = threading.Thread(target=bursts, daemon=True)
+        thread.start()
+        flooded = _collect(sensor, FLOOD_S)
+        stop.set()
+        thread.join(timeout=2)
+        check(flooded)  # whatever got through is a whole rotation
+        dropped = sensor.scans_incomplete - incomplete0
+        assert dropped > 0
+        assert sensor.parser.bytes_skipped > 1000
+        after = _collect(sensor, 1.0)
+        assert len(after) >= 2, len(after)
+        check(after)
+        print(
+            f"\n[measured] RPLIDAR: {len(corrupted)} scans in {FLOOD_S:.0f} s with 15 % "
+            f"corruption; under the garbage flood {len(flooded)} whole scans published and "
+            f"{dropped} partial rotations dropped; {len(after)} in the second after; "
+            f"parser skipped {sensor.parser.bytes_skipped} bytes"
+        )
     finally:
         stop.set()
         sensor.close()

@@ -412,3 +412,26 @@ def test_probe_failures_have_one_line_reasons(fakes, tmp_path):
     silent.rotation_hz = 0.0  # motor never turns: descriptor but no nodes
     assert probe_lidar(make_cfg(silent), 0.3, out=lines.append) == 4
     assert lines[-1].startswith("FAIL: no full scan")
+
+
+@given(
+    n=st.integers(20, 720),
+    start=st.integers(0, 719),
+    lost=st.integers(0, 60),
+)
+def test_largest_gap_is_the_widest_run_of_lost_nodes(n: int, start: int, lost: int) -> None:
+    """A whole sweep of n nodes has a gap of one spacing; losing ``lost``
+    consecutive nodes (wrapping round 360) widens it to (lost + 1) spacings."""
+    step = 360.0 / n
+    sweep = [proto.ScanNode(i == 0, 30, i * step, 1000.0) for i in range(n)]
+    lost = min(lost, n - 2)
+    gone = {(start + k) % n for k in range(lost)}
+    kept = [node for i, node in enumerate(sweep) if i not in gone]
+    assert proto.largest_gap_deg(kept) == pytest.approx((lost + 1) * step, abs=1e-9)
+    assert proto.largest_gap_deg(kept[:1]) == 360.0
+
+
+def test_max_gap_deg_is_validated() -> None:
+    for bad in (0.0, -1.0, 361.0, math.nan):
+        with pytest.raises(ValueError, match="max_gap_deg"):
+            RplidarConfig(max_gap_deg=bad).validate()
