@@ -241,7 +241,9 @@ class AgentRuntime:
             stale.append("motor")
         if odo is not None:
             self.odom_hist.append((odo.stamp, np.array([odo.x, odo.y, odo.theta])))
-        q_in, _q_stale = self._q_in(now, prev_t)
+        q_in, q_stale = self._q_in(now, prev_t)
+        # The first lockstep step has no previous step whose q could have come.
+        q_stale = q_stale and not (self.cfg.loop.lockstep and prev_t is None)
         if self.cfg.robot.follower is not None:
             self._watch_follower(now)
         if self.link.estop_engaged():
@@ -251,7 +253,7 @@ class AgentRuntime:
         if self.is_leader:
             diag = self._leader_tick(now, q_in, stale)
         else:
-            diag = self._follower_tick(now, q_in, stale)
+            diag = self._follower_tick(now, q_in, stale, q_stale)
         u, w = self.guard.filter(diag["u"], diag["w"], tuple(stale))
         self.motor.command(u, w)
         diag["u"], diag["w"] = u, w
@@ -267,7 +269,9 @@ class AgentRuntime:
                 return pose
         return None
 
-    def _follower_tick(self, now: float, q_in: float, stale: list[str]) -> dict[str, Any]:
+    def _follower_tick(
+        self, now: float, q_in: float, stale: list[str], q_stale: bool = False
+    ) -> dict[str, Any]:
         s = self.cfg.safety
         det = self.camera.latest()
         scan = self.lidar.latest()
@@ -298,7 +302,11 @@ class AgentRuntime:
         x = ApcInput(*(float(v) for v in (d, beta, d_l, d_r, d_wl, d_wr, q_in)))
         out = apc_step(self.params, self.state, x, 1.0 / self.cfg.loop.rate_hz, SCALAR)
         self.state = out.state
-        q_out = float(out.q_out) if not stale else 0.0
+        # Stale inputs send q = 0. A stale q from OUR follower too (it froze, died,
+        # its link is cut): forwarding the halt at once stops everyone ahead
+        # within q_timeout plus one tick per robot, instead of each waiting for
+        # its own envelope to widen (eq. 23), which took ~2.7 s to the leader.
+        q_out = float(out.q_out) if not (stale or q_stale) else 0.0
         if out.diag["exit_d"] or out.diag["exit_b"]:
             self._event(now, "error left its envelope (clamped)", level="WARN", limit=True)
         self.link.publish_q(q_out, stamp=now)

@@ -13,7 +13,7 @@ does the same; the world integrates exactly over dt.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -159,11 +159,13 @@ class BatchSim:
         blind = active(faults, "camera_blind", self.ls.ids, t)[1:] if faults else None
         visible = sen.visible & ~blind if blind is not None else sen.visible
         d = np.where(visible, d, np.nan)
-        q_rx = self._received_q(sen.step, t)
+        q_rx, q_stale = self._received_q(sen.step, t)
         q_in = np.append(q_rx[1:], 1.0)
         out = apc_step(
             self.params, self.state, ApcInput(d, beta, d_l, d_r, d_wl, d_wr, q_in), self.dt
         )
+        if q_stale[1:].any():  # a stale q from its follower: the follower sends q = 0 on
+            out = replace(out, q_out=np.where(q_stale[1:], 0.0, out.q_out))
         for j in np.flatnonzero(~visible & ~self.lost):
             self.monitor.event(t, self.ls.ids[j + 1], "lost_predecessor", "predecessor not seen")
         self.lost = ~visible
@@ -189,18 +191,20 @@ class BatchSim:
     def _received_q(self, k: int, t: float) -> np.ndarray:
         """(M-1,) q robot j receives from its follower at step k: the follower's
         q of step k-1, through the link faults (a lost or late q ages out after
-        the receiver's ``safety.q_timeout``, as on board)."""
+        the receiver's ``safety.q_timeout``, as on board); and which of them is
+        stale (the agent then sends q = 0 to its own predecessor)."""
+        stale = np.zeros(len(self.q_prev), dtype=bool)
         if not self.q_filters:
-            return self.q_prev
+            return self.q_prev, stale
         q = self.q_prev.copy()
         sent = None if k == 0 else (k - 1) * self.dt  # the stamp an agent would put on it
         for j, filt in self.q_filters.items():
             held = filt.receive(None if sent is None else (sent, float(self.q_prev[j])), t)
             if held is None or t - held[0] > self.q_timeout[j] + 1e-9:
-                q[j] = 0.0
+                q[j], stale[j] = 0.0, k > 0  # step 0: no earlier step could have sent one
             else:
                 q[j] = held[1]
-        return q
+        return q, stale
 
     def run(self, progress: Progress | None = None, progress_every: float = 5.0) -> dict[str, Any]:
         def step() -> bool:
