@@ -26,10 +26,6 @@ from typing import Any
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-MUST_HALT = {"agent_freeze", "agent_kill", "agent_restart", "q_cut", "camera_blind"}
-"""Faults after which the faulted robot and every robot ahead must stand still:
-no q (frozen, dead, cut), or no sight of the predecessor."""
-
 # course -> (scenario file, fault start, fault end, faulted robot)
 COURSES = {
     "short": ("short.yaml", 10.0, 14.0, "f2"),
@@ -111,28 +107,30 @@ def run_case(course: str, name: str, out_root: Path) -> dict[str, Any]:
 
 
 def _halt_times(s: dict[str, Any], faults: list[tuple[str, str]]) -> dict[str, Any]:
-    """Worst time-to-still over the robots that had to stop, and the worst time
-    to move again after the fault ended, over the faults that must halt."""
-    ids = s["robots"]
-    still, again, fractions = [], [], []
-    for rep in s.get("faults", []):
-        if rep["robot"] not in ids:
-            continue
-        k = ids.index(rep["robot"])
-        must = ids[: k + 1] if rep["kind"] in MUST_HALT else []
-        if rep["kind"] == "agent_kill":
-            must = ids[:k]  # the dead robot's own motors are the sim bridge's to stop
-        for r in must:
-            still.append(rep["still_after"].get(r))
-            if rep["kind"] != "agent_kill":
-                again.append(rep["moving_again_after"].get(r))
-        fractions.append(max(rep.get("still_fraction", {}).values(), default=0.0))
-    out: dict[str, Any] = {"must_halt": bool(still)}
-    if still:
+    """Over the run's faults (sim_bridge/fault_report.py): the worst time until
+    every robot the fail-safe rules require to stop stood still, the worst time
+    until they moved again after the fault ended, and whether all resumed."""
+    reps = s.get("faults", [])
+    halting = [r for r in reps if r.get("must_stop")]
+    out: dict[str, Any] = {"must_halt": bool(halting), "must_stop": {}}
+    for r in halting:
+        out["must_stop"][f"{r['kind']}@{r['robot']}"] = r["must_stop"]
+    if halting:
+        still = [r.get("all_still_after") for r in halting]
         out["still_after_s"] = None if any(v is None for v in still) else max(still)
-    if again:
-        out["moving_again_s"] = None if any(v is None for v in again) else max(again)
-    out["max_still_fraction"] = max(fractions, default=None)
+        again = [
+            r["moving_again_after"].get(x)
+            for r in halting
+            if r["kind"] != "agent_kill"
+            for x in r["must_stop"]
+        ]
+        if again:
+            out["moving_again_s"] = None if any(v is None for v in again) else max(again)
+    resumed = [r.get("resumed") for r in reps if r["kind"] != "agent_kill"]
+    out["resumed"] = all(v is True for v in resumed) if resumed else None
+    out["max_still_fraction"] = max(
+        (max(r.get("still_fraction", {}).values(), default=0.0) for r in reps), default=None
+    )
     return out
 
 
@@ -150,7 +148,8 @@ def markdown(rows: list[dict[str, Any]], d_col: float) -> str:
     head = (
         "| course | fault(s) | backend | collisions | min d (d_col "
         f"{d_col:g}) | violations | all that had to stop stood still after (s) | "
-        "moved again after (s) | leader reached goal |\n|---|---|---|---|---|---|---|---|---|"
+        "moved again after (s) | all resumed | leader reached goal |\n"
+        "|---|---|---|---|---|---|---|---|---|---|"
     )
     lines = [head]
     for r in rows:
@@ -162,6 +161,7 @@ def markdown(rows: list[dict[str, Any]], d_col: float) -> str:
         lines.append(
             f"| {r['course']} | {r['case']} | {r['backend']} | {r['collisions']} | "
             f"{r['min_d']:.3f} | {r['violations']} | {halt} | {again} | "
+            f"{'n/a' if r.get('resumed') is None else _fmt(r['resumed'])} | "
             f"{_fmt(r['reached_goal'])} |"
         )
     return "\n".join(lines)
