@@ -317,7 +317,7 @@ def test_no_ball_in_view_means_no_translation(bench, tmp_path):
 
     def enabled_for_a_while() -> bool:
         en = [f for f in bench.frames() if f["name"] == "ENABLE"]
-        return bool(en) and time.monotonic() - en[0]["t"] > 2.5
+        return bool(en) and time.monotonic() - en[0]["t"] > 4.0
 
     assert wait_until(enabled_for_a_while, 25.0), bench.why()
     rc = bench.stop_agent()
@@ -329,7 +329,8 @@ def test_no_ball_in_view_means_no_translation(bench, tmp_path):
     assert set(rvel) == {0}, rvel
     assert [f["name"] for f in frames][-2:] == ["STOP", "CLOSE"]
     stats = json.loads(bench.stats.read_text())
-    assert stats["ticks"] > 30
+    # it decided many times (30 Hz for ~4 s unloaded; a loaded CI ran 21 ticks in 2.5 s)
+    assert stats["ticks"] > 20
     assert any("lost predecessor" in e for e in stats["events"])
     assert not any("seen again" in e for e in stats["events"])
 
