@@ -98,7 +98,7 @@ def run_case(course: str, name: str, out_root: Path) -> dict[str, Any]:
         reached_goal=f["reached_goal"],
         goal_time=f["goal_time"],
         stall=f["stall"],
-        min_d=min(x["min_d"] for x in s["followers"]),
+        min_d=min((x["min_d"] for x in s["followers"]), default=None),
         process_failures=s.get("process_failures") or s.get("failures"),
     )
     row["fault_report"] = s.get("faults", [])
@@ -160,7 +160,7 @@ def markdown(rows: list[dict[str, Any]], d_col: float) -> str:
         again = _fmt(r.get("moving_again_s")) if "moving_again_s" in r else "n/a"
         lines.append(
             f"| {r['course']} | {r['case']} | {r['backend']} | {r['collisions']} | "
-            f"{r['min_d']:.3f} | {r['violations']} | {halt} | {again} | "
+            f"{_fmt(r['min_d'], 3)} | {r['violations']} | {halt} | {again} | "
             f"{'n/a' if r.get('resumed') is None else _fmt(r['resumed'])} | "
             f"{_fmt(r['reached_goal'])} |"
         )
@@ -190,9 +190,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--only", default="", help="comma-separated case names")
     ap.add_argument("--out", type=Path, default=REPO / "runs" / "fault_suite")
     ap.add_argument("--no-docs", action="store_true", help="do not touch docs/")
+    ap.add_argument("--docs-from", type=Path, help="only write docs/ from a rows.json")
     args = ap.parse_args(argv)
     from sim_bridge.faults import KINDS
 
+    if args.docs_from:
+        write_docs(json.loads(args.docs_from.read_text()))
+        return 0
     names = [n for n in CASES if not args.only or n in args.only.split(",")]
     rows = []
     for course in args.courses.split(","):
@@ -203,6 +207,8 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             row = run_case(course, name, args.out)
             rows.append(row)
+            args.out.mkdir(parents=True, exist_ok=True)
+            (args.out / "rows.json").write_text(json.dumps(rows, indent=2))  # so far
             print(
                 f"{course:<8} {name:<52} exit {row['exit']} "
                 f"still {_fmt(row.get('still_after_s'))} again {_fmt(row.get('moving_again_s'))} "

@@ -125,6 +125,9 @@ class Bridge:
         """``agent_restart``: asks whoever started the agents to start this one
         again (``platoon-sim`` reads a line on the bridge's stdout)."""
         self._rejoin: set[int] = set()
+        self.dead: set[int] = set()
+        """Robots whose agent the bridge killed (agent_kill, agent_restart until
+        the respawn): their wheels get zero and nobody waits for them."""
         """Restarted robots the clock waits for (``startup_timeout``)."""
         self._t_wall0 = time.monotonic()
         self.observer = FaultObserver(
@@ -203,9 +206,12 @@ class Bridge:
         grace = t0 + min(timeout, SILENT_GRACE_S)
         next_resend = t0 + (resend or timeout)
         must = must or set()
-        live = [i for i in range(len(self.ids)) if not self.silent[i] or i in must]
+        # a robot whose agent we killed is not waited for at all (not even the
+        # silent grace): it cannot answer until it is started again (``must``)
+        expected = [i for i in range(len(self.ids)) if i not in self.dead or i in must]
+        live = [i for i in expected if not self.silent[i] or i in must]
         with self._cond:
-            while len(self._cmd) < len(self.ids):
+            while not all(i in self._cmd for i in expected):
                 now = time.monotonic()
                 if now >= deadline:
                     break
@@ -219,7 +225,7 @@ class Bridge:
                         self._cond.acquire()
                     next_resend = now + resend
                 wake = min(deadline, next_resend)
-                if len(live) < len(self.ids):
+                if len(live) < len(expected):
                     wake = min(wake, max(grace, now + 0.001))
                 self._cond.wait(wake - now)
             got = dict(self._cmd)
@@ -312,6 +318,8 @@ class Bridge:
             os.kill(pid, sig)
         except ProcessLookupError:
             ok = False
+        if sig == signal.SIGKILL:
+            self.dead.add(self.index[robot])
         if sig == signal.SIGSTOP and ok:
             self._frozen.add(robot)
         elif sig == signal.SIGCONT:
@@ -335,6 +343,7 @@ class Bridge:
         if math.isinf(f.end):
             self.observer.ended(f, t)  # the report's window: [start, restart)
         self._rejoin.add(self.index[robot])
+        self.dead.discard(self.index[robot])
         if self.on_respawn is not None:
             self.on_respawn(robot)
         self.observer.signals.append(

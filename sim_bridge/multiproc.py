@@ -6,7 +6,9 @@ Processes are started with :mod:`subprocess` (never a fork after
 ``zenoh.open``), each in its own process group, and none outlives the run:
 a ``finally`` sends SIGTERM, waits, then SIGKILLs, whether the run ended,
 failed or was interrupted. An agent that dies before the bridge finishes is
-reported in ``process_failures`` and fails the run.
+reported in ``process_failures`` and fails the run, unless a fault killed it:
+after ``agent_kill`` the run goes on without it (``killed_by_fault``; the bridge
+gives its wheels zero), after ``agent_restart`` it is started again.
 """
 
 from __future__ import annotations
@@ -205,6 +207,8 @@ def run_multiprocess(args: Any, ls: LoadedScenario, out: Path) -> dict[str, Any]
 
     # agent_restart: the bridge kills the agent, later asks for it on stdout
     restartable = {f.robot for f in ls.scenario.faults if f.kind == "agent_restart"}
+    killable = {f.robot for f in ls.scenario.faults if f.kind == "agent_kill"}
+    killed: list[str] = []
     respawn_asked: queue.Queue[str] = queue.Queue()
     respawn_due: set[str] = set()
     restarts: dict[str, int] = {}
@@ -247,6 +251,13 @@ def run_multiprocess(args: Any, ls: LoadedScenario, out: Path) -> dict[str, Any]
                 code = procs[rid].poll()
                 if code == -signal.SIGKILL and rid in restartable:
                     continue  # killed by an agent_restart fault: started again when asked
+                if code == -signal.SIGKILL and rid in killable:
+                    # killed by an agent_kill fault: the run goes on without it (the
+                    # bridge gives its wheels zero), to show what the others do
+                    if rid not in killed:
+                        killed.append(rid)
+                        print(f"[platoon-sim] agent {rid} killed by a fault", flush=True)
+                    continue
                 if code is not None and not any(f["process"] == rid for f in failures):
                     failures.append(
                         {
@@ -284,6 +295,7 @@ def run_multiprocess(args: Any, ls: LoadedScenario, out: Path) -> dict[str, Any]
         if (
             rid != "bridge"
             and code not in (0, None, -signal.SIGTERM)
+            and not (rid in killed and code == -signal.SIGKILL)
             and not any(f["process"] == rid for f in failures)
         ):
             failures.append(
@@ -291,6 +303,8 @@ def run_multiprocess(args: Any, ls: LoadedScenario, out: Path) -> dict[str, Any]
             )
     _merge_stats(summary, stats_dir, ls)
     summary["process_failures"] = failures
+    if killable:
+        summary["killed_by_fault"] = killed
     if restartable:
         summary["agent_restarts"] = {rid: restarts.get(rid, 0) for rid in sorted(restartable)}
     summary["exit_codes"] = codes

@@ -142,15 +142,23 @@ def test_frozen_last_follower_halts_the_platoon_safely_and_it_resumes(frozen) ->
 # ---------------------------------------------------------------- killed agent
 
 
-def test_agent_kill_fails_the_run_and_leaves_no_process(tmp_path) -> None:
+def test_agent_kill_halts_everyone_ahead_and_the_run_goes_on(tmp_path) -> None:
+    """A killed follower never sends q again: its predecessor's q goes stale and
+    it forwards q = 0, so the leader stands within q_timeout plus a tick per
+    robot and waits (the rule: until the follower returns or an operator
+    removes it); the run goes on without the dead agent and leaves no process."""
     out = tmp_path / "kill"
-    res = platoon_sim(out, "--fault", "kind=agent_kill,robot=f1,start=3")
-    assert res.returncode == 1, res.stdout[-2000:] + res.stderr[-2000:]
+    res = platoon_sim(out, "--fault", "kind=agent_kill,robot=f1,start=10", "--duration", "16")
+    assert res.returncode == 1, res.stdout[-2000:] + res.stderr[-2000:]  # no goal
     s = json.loads((out / "summary.json").read_text())
-    (fail,) = [f for f in s["process_failures"] if f["process"] == "f1"]
-    assert fail["exit_code"] == -9  # SIGKILL
-    assert not s["fleet"]["passed"]
-    assert "agent f1 died" in res.stdout
+    assert s["killed_by_fault"] == ["f1"] and s["process_failures"] == []
+    assert "agent f1 killed by a fault" in res.stdout
+    assert s["fleet"]["sim_time"] >= 15.9  # ran to the end without f1
+    assert hard_ok(s["fleet"]) and not s["fleet"]["reached_goal"]
+    (rep,) = s["faults"]
+    assert rep["must_stop"] == ["leader", "f1"]
+    assert rep["all_still_after"] is not None and rep["all_still_after"] <= 0.5 + 0.05
+    assert rep["still_after"]["f2"] is not None  # behind the dead one: its predecessor stands
     for name, pid in json.loads((out / "pids.json").read_text()).items():
         assert not alive(pid), f"{name} outlived the run"
 
