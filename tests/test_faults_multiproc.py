@@ -24,6 +24,7 @@ from sim_bridge.inprocess import BatchSim
 from sim_bridge.scenario import load_scenario
 from tests import sim_procs
 from tests.sim_procs import REPO, SHORT, alive
+from tests.test_faults import hard_ok
 
 pytestmark = pytest.mark.slow
 
@@ -34,15 +35,6 @@ FREEZE = (10.0, 13.0)
 def platoon_sim(out: Path, *extra: str, timeout: float = 180) -> subprocess.CompletedProcess:
     return sim_procs.platoon_sim(
         out, "--no-record", "--quiet", *extra, step_timeout="1.0", timeout=timeout
-    )
-
-
-def hard_ok(fleet: dict) -> bool:
-    return (
-        fleet["collisions"] == 0
-        and fleet["constraint_violations"] == 0
-        and fleet["visibility_breaks"] == 0
-        and fleet["hard_constraints_ok"]
     )
 
 
