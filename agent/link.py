@@ -610,14 +610,15 @@ class Link:
         with self._lock:
             return self._pose
 
-    def publish_q(self, q: float, stamp: float | None = None) -> QMsg | None:
-        """Send q to the predecessor. Raises ValueError for q outside [0, 1] or
-        non-finite (we never publish what receivers would drop); None after close."""
+    def publish_q(self, q: float, stamp: float | None = None, halt: bool = False) -> QMsg | None:
+        """Send q to the predecessor (``halt``: a fault behind us, q must be 0).
+        Raises ValueError for q outside [0, 1] or non-finite (we never publish
+        what receivers would drop); None after close."""
         with self._lock:
             if self._closed:
                 return None
             self._q_seq += 1
-            msg = QMsg(self.robot_id, self._q_seq, self._now(stamp), float(q))
+            msg = QMsg(self.robot_id, self._q_seq, self._now(stamp), float(q), bool(halt))
         return self._put(self._pub_q, msg)
 
     def publish_estop(self, engaged: bool, operator: str | None = None) -> EstopMsg | None:

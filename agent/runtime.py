@@ -66,6 +66,8 @@ class AgentRuntime:
         self._stop = stop if stop is not None else threading.Event()
         self.ticks = 0
         self.telemetry_rows = 0
+        self.q_in_halt = False
+        """The fresh q from our follower carries a halt (a fault behind it)."""
         self.q_waits_missed = 0
         self.follower_silent = False
         self.lockstep_misses = 0
@@ -196,11 +198,14 @@ class AgentRuntime:
             else:
                 self.follower_silent = False
                 rx = self.link.q_as_of(prev_t) or rx
+        self.q_in_halt = False
         if self.q_faults is not None:  # injected link faults (simulation only)
-            held = self.q_faults.receive(None if rx is None else (rx.msg.stamp, rx.msg.q), now)
+            sent = None if rx is None else (rx.msg.stamp, (rx.msg.q, rx.msg.halt))
+            held = self.q_faults.receive(sent, now)
             if held is None or self._stale(held[0], self.cfg.safety.q_timeout, now):
                 return 0.0, True
-            return held[1], False
+            q, self.q_in_halt = held[1]
+            return q, False
         if rx is None:
             return 0.0, True
         # Age on OUR clock. In simulation the follower stamps with the shared sim
@@ -210,6 +215,7 @@ class AgentRuntime:
         stamp = rx.msg.stamp if self.conn is not None else rx.rx_stamp
         if self._stale(stamp, self.cfg.safety.q_timeout, now):
             return 0.0, True
+        self.q_in_halt = rx.msg.halt
         return float(rx.msg.q), False
 
     def follower_alive(self) -> bool | None:
@@ -302,17 +308,21 @@ class AgentRuntime:
         x = ApcInput(*(float(v) for v in (d, beta, d_l, d_r, d_wl, d_wr, q_in)))
         out = apc_step(self.params, self.state, x, 1.0 / self.cfg.loop.rate_hz, SCALAR)
         self.state = out.state
-        # Stale inputs send q = 0. A stale q from OUR follower too (it froze, died,
-        # its link is cut): forwarding the halt at once stops everyone ahead
-        # within q_timeout plus one tick per robot, instead of each waiting for
-        # its own envelope to widen (eq. 23), which took ~2.7 s to the leader.
-        q_out = float(out.q_out) if not (stale or q_stale) else 0.0
+        # A fault here or behind us sends q = 0 with the halt flag: a lost
+        # predecessor, a stale input, a stale q from our follower (it froze,
+        # died, its link is cut), or a halt our follower forwarded. Everyone
+        # ahead then stops within a tick each, instead of waiting for its own
+        # envelope to widen through eq. (23) (that took 2.7 s to the leader of
+        # 3 robots, 5.1 s of 5).
+        halt = bool(stale) or q_stale or not seen or self.q_in_halt
+        q_out = 0.0 if halt else float(out.q_out)
         if out.diag["exit_d"] or out.diag["exit_b"]:
             self._event(now, "error left its envelope (clamped)", level="WARN", limit=True)
-        self.link.publish_q(q_out, stamp=now)
+        self.link.publish_q(q_out, stamp=now, halt=halt)
         self.last_q_out = q_out
         diag = {k: float(v) for k, v in out.diag.items()}
         diag["q_out"] = q_out
+        diag["halt"] = float(halt)
         return diag
 
     def _leader_tick(self, now: float, q_in: float, stale: list[str]) -> dict[str, Any]:

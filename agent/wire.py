@@ -104,17 +104,25 @@ class QMsg:
     seq: int
     stamp: float
     q: float
+    halt: bool = False
+    """A fault behind the sender (a lost predecessor, a stale input, a silent
+    follower): q is 0 and every robot ahead forwards the halt at once, instead
+    of waiting for its own envelope to widen through eq. (23)."""
 
     def validate(self) -> None:
         validate_id(self.sender, "sender")
         _u64("seq", self.seq)
         _finite("stamp", self.stamp)
         _in("q", self.q, 0.0, 1.0)
+        if not isinstance(self.halt, bool):
+            raise ValueError("halt: must be a bool")
+        if self.halt and self.q != 0.0:
+            raise ValueError("q: a halt carries q = 0")
 
     def encode(self) -> bytes:
         self.validate()
         w = Writer().u8(WIRE_VERSION).string(self.sender).u64(self.seq)
-        return bytes(w.f64(self.stamp).f64(self.q))
+        return bytes(w.f64(self.stamp).f64(self.q).boolean(self.halt))
 
 
 @dataclass(frozen=True)
@@ -260,7 +268,7 @@ def _reader(payload: object) -> Reader:
 def decode_q(payload: bytes) -> QMsg | None:
     try:
         r = _reader(payload)
-        msg = QMsg(r.string(MAX_ID_BYTES), r.u64(), r.f64(), r.f64())
+        msg = QMsg(r.string(MAX_ID_BYTES), r.u64(), r.f64(), r.f64(), r.boolean())
         r.end()
         msg.validate()
         return msg

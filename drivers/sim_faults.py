@@ -34,7 +34,7 @@ from __future__ import annotations
 import math
 import zlib
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 _MASK = (1 << 64) - 1
 _EPS = 1e-9
@@ -110,8 +110,8 @@ class QFaultFilter:
         self.faults = list(cfg.q)
         self._salt = zlib.crc32(sender.encode())
         self._newest: float | None = None
-        self._pending: list[tuple[float, float, float]] = []  # (arrival, stamp, q)
-        self._held: tuple[float, float] | None = None
+        self._pending: list[tuple[float, float, Any]] = []  # (arrival, stamp, q)
+        self._held: tuple[float, Any] | None = None
         self.lost = 0
         self.delayed = 0
         self.passed = 0
@@ -130,12 +130,13 @@ class QFaultFilter:
                 delay += f.delay
         return stamp + delay
 
-    def receive(self, msg: tuple[float, float] | None, now: float) -> tuple[float, float] | None:
-        """``msg``: (sender stamp, q) of the newest q the link holds (None: none
-        yet); ``now``: the receiver's clock. Returns (stamp, q) of the q the
+    def receive(self, msg: tuple[float, Any] | None, now: float) -> tuple[float, Any] | None:
+        """``msg``: (sender stamp, value) of the newest q the link holds (None:
+        none yet; the value is q, or (q, halt), passed through untouched);
+        ``now``: the receiver's clock. Returns (stamp, value) of the q the
         receiver holds with the faults applied, or None if none got through."""
         if msg is not None and (self._newest is None or msg[0] > self._newest + _EPS):
-            stamp, q = float(msg[0]), float(msg[1])
+            stamp, q = float(msg[0]), msg[1]
             self._newest = stamp
             arrival = self._fate(stamp)
             if arrival is None:

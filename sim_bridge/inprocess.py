@@ -124,6 +124,7 @@ class BatchSim:
         self.u_max = np.array([c.controller.u_max for c in ls.configs])
         self.w_max = np.array([c.controller.w_max for c in ls.configs])
         self.q_prev = np.zeros(self.m - 1)  # q sent by follower j to its predecessor, last step
+        self.halt_prev = np.zeros(self.m - 1, dtype=bool)  # ... and its halt flag
         # q_drop / q_delay / q_cut: what each predecessor receives of q_prev (docs/safety.md)
         self.q_filters = q_filters(ls)
         self.q_timeout = np.array([c.safety.q_timeout for c in ls.configs[:-1]])
@@ -159,13 +160,18 @@ class BatchSim:
         blind = active(faults, "camera_blind", self.ls.ids, t)[1:] if faults else None
         visible = sen.visible & ~blind if blind is not None else sen.visible
         d = np.where(visible, d, np.nan)
-        q_rx, q_stale = self._received_q(sen.step, t)
+        q_rx, q_stale, halt_rx = self._received_q(sen.step, t)
         q_in = np.append(q_rx[1:], 1.0)
         out = apc_step(
             self.params, self.state, ApcInput(d, beta, d_l, d_r, d_wl, d_wr, q_in), self.dt
         )
-        if q_stale[1:].any():  # a stale q from its follower: the follower sends q = 0 on
-            out = replace(out, q_out=np.where(q_stale[1:], 0.0, out.q_out))
+        # as on board (AgentRuntime._follower_tick): a lost predecessor, a stale q
+        # from the follower or a halt it forwarded sends q = 0 with the halt flag
+        halt = ~visible | np.append(q_stale[1:], False) | np.append(halt_rx[1:], False)
+        if halt.any():
+            q_out = np.where(halt, 0.0, out.q_out)
+            out = replace(out, q_out=q_out, diag={**out.diag, "q_out": q_out})
+        self.halt_prev = halt
         for j in np.flatnonzero(~visible & ~self.lost):
             self.monitor.event(t, self.ls.ids[j + 1], "lost_predecessor", "predecessor not seen")
         self.lost = ~visible
@@ -188,23 +194,26 @@ class BatchSim:
             self.trace.add(t, P, out.diag, float(u[0]), float(q_rx[0]))
         return out.diag
 
-    def _received_q(self, k: int, t: float) -> np.ndarray:
+    def _received_q(self, k: int, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(M-1,) q robot j receives from its follower at step k: the follower's
         q of step k-1, through the link faults (a lost or late q ages out after
         the receiver's ``safety.q_timeout``, as on board); and which of them is
-        stale (the agent then sends q = 0 to its own predecessor)."""
+        stale, and the halt flag it carries (the agent then sends q = 0, halt)."""
         stale = np.zeros(len(self.q_prev), dtype=bool)
         if not self.q_filters:
-            return self.q_prev, stale
+            return self.q_prev, stale, self.halt_prev
         q = self.q_prev.copy()
+        halt = self.halt_prev.copy()
         sent = None if k == 0 else (k - 1) * self.dt  # the stamp an agent would put on it
         for j, filt in self.q_filters.items():
-            held = filt.receive(None if sent is None else (sent, float(self.q_prev[j])), t)
+            value = (float(self.q_prev[j]), bool(self.halt_prev[j]))
+            held = filt.receive(None if sent is None else (sent, value), t)
             if held is None or t - held[0] > self.q_timeout[j] + 1e-9:
                 q[j], stale[j] = 0.0, k > 0  # step 0: no earlier step could have sent one
+                halt[j] = False
             else:
-                q[j] = held[1]
-        return q, stale
+                q[j], halt[j] = held[1]
+        return q, stale, halt
 
     def run(self, progress: Progress | None = None, progress_every: float = 5.0) -> dict[str, Any]:
         def step() -> bool:

@@ -203,7 +203,7 @@ def test_q_between_two_processes_delivers_both_paths() -> None:
     from benchmarks.cases.runtime import measure_q_two_processes
 
     m = measure_q_two_processes(rounds=2, n=20, period=0.002)
-    assert m["payload_bytes"] == 30  # the ping carries as many bytes as a QMsg
+    assert m["payload_bytes"] == 31  # the ping carries as many bytes as a QMsg
     assert [r["round"] for r in m["rounds"]] == [0, 1]
     for r in m["rounds"]:
         # The harness, not the delivery rate, is under test here: both paths publish

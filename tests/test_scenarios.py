@@ -99,6 +99,11 @@ def test_camera_blind_follower_stops_and_halts_everyone_ahead() -> None:
     blind = (t >= 25.05) & (t < 30)
     assert np.all(tr["u"][blind, 1] == 0.0)  # f2 stops translating
     assert np.all(tr["q_out"][blind, 1] == 0.0)  # and sends q = 0
+    # the halt flag is forwarded: f1 sends q = 0 too and everyone ahead stands
+    # within a few ticks, not after its envelope widened (eq. 23; 2-5 s before)
+    assert np.all(tr["q_out"][(t >= 25.1) & (t < 30), 0] == 0.0)
+    (rep,) = s["faults"]
+    assert rep["all_still_after"] is not None and rep["all_still_after"] <= 0.1, rep
     assert any(e["kind"] == "lost_predecessor" and e["robot"] == "f2" for e in s["events"])
     assert s["fleet"]["constraint_violations"] == 0
 

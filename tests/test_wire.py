@@ -76,11 +76,14 @@ def test_round_trip(msg, decode):
 
 def test_q_layout_is_byte_exact_and_matches_zenoh_ext():
     b = QMsg("r1", 5, 1.5, 0.5).encode()
-    assert b == bytes([1, 2]) + b"r1" + struct.pack("<Qdd", 5, 1.5, 0.5)
-    assert b == z_serialize((UInt8(1), "r1", UInt64(5), 1.5, 0.5)).to_bytes()
+    assert b == bytes([1, 2]) + b"r1" + struct.pack("<Qdd?", 5, 1.5, 0.5, False)
+    assert b == z_serialize((UInt8(1), "r1", UInt64(5), 1.5, 0.5, False)).to_bytes()
     # a Rust/C peer's view: zenoh-ext deserialisation of the documented tuple
-    tp = tuple[UInt8, str, UInt64, float, float]
-    assert z_deserialize(tp, zenoh.ZBytes(b)) == (1, "r1", 5, 1.5, 0.5)
+    tp = tuple[UInt8, str, UInt64, float, float, bool]
+    assert z_deserialize(tp, zenoh.ZBytes(b)) == (1, "r1", 5, 1.5, 0.5, False)
+    halt = QMsg("r1", 6, 1.6, 0.0, True).encode()
+    assert halt[-1] == 1 and wire.decode_q(halt) == QMsg("r1", 6, 1.6, 0.0, True)
+    assert wire.decode_q(halt[:-1]) is None  # the old layout (no flag) is refused
 
 
 def test_every_layout_matches_zenoh_ext_serialize():
@@ -137,8 +140,9 @@ def test_encoders_refuse_what_decoders_would_drop(bad):
         bad.encode()
 
 
-def _q_fields(ver=1, sender=b"r1", seq=1, stamp=0.0, q=0.5):
-    return bytes([ver]) + varint(len(sender)) + sender + struct.pack("<Qdd", seq, stamp, q)
+def _q_fields(ver=1, sender=b"r1", seq=1, stamp=0.0, q=0.5, halt=0):
+    body = struct.pack("<QddB", seq, stamp, q, halt)
+    return bytes([ver]) + varint(len(sender)) + sender + body
 
 
 @pytest.mark.parametrize(
@@ -156,6 +160,8 @@ def _q_fields(ver=1, sender=b"r1", seq=1, stamp=0.0, q=0.5):
         _q_fields(sender=b"a/b"),
         _q_fields(sender=b"a*"),
         _q_fields(sender=b"\xc3\x28"),
+        _q_fields(halt=2),  # a bool is 0 or 1
+        _q_fields(halt=1),  # a halt with q != 0
         _q_fields()[:-1],
         _q_fields() + b"\x00",
         # the length prefix that makes zenoh.ext.z_deserialize abort the process:
