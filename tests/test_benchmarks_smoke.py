@@ -250,3 +250,24 @@ def test_step_profile_splits_cpu_per_step() -> None:
     assert prof["thread_groups_ms_per_step"]["agent:python"] == pytest.approx(4.0)
     assert next(iter(prof["thread_groups_ms_per_step"])) == "agent:python"  # largest first
     assert step_profile(SimRun([], {}, {}, {}, None, None, 1.0, [], []), 0.01) is None
+
+
+def test_soak_fault_schedule_and_memory_report() -> None:
+    """The soak's pure parts: a seeded schedule of valid specs inside the run,
+    only of the kinds the simulator knows; the memory slope of a known line."""
+    from benchmarks import soak
+    from sim_bridge.faults import KINDS, parse_fault_spec
+
+    a = soak.random_faults(["f1", "f2"], 600.0, 40.0, 3, KINDS)
+    assert a == soak.random_faults(["f1", "f2"], 600.0, 40.0, 3, KINDS) and len(a) >= 10
+    for spec in a:
+        f = parse_fault_spec(spec)
+        assert f.kind in KINDS and f.robot in ("f1", "f2") and 20.0 <= f.start < f.end <= 570.0
+    only = soak.random_faults(["f1"], 600.0, 40.0, 3, ("agent_freeze",))
+    assert {parse_fault_spec(s).kind for s in only} == {"agent_freeze"}
+    # 100 MB rising 36 MB/h, sampled every 10 s for an hour, CPU 0.25 s per s
+    series = [soak.ProcSample(10.0 * i, 100.0 + 0.1 * i, 2.5 * i) for i in range(361)]
+    m = soak.memory_report(series, warmup=0.2)
+    assert m["slope_mb_per_h"] == pytest.approx(36.0, rel=1e-6)
+    assert m["growth_mb"] == pytest.approx(36.0 * 0.8, abs=0.2)
+    assert m["cpu_share"] == pytest.approx(0.25) and m["samples"] == 361
