@@ -168,9 +168,9 @@ def markdown(rows: list[dict[str, Any]], d_col: float) -> str:
 
 
 def write_docs(rows: list[dict[str, Any]]) -> None:
-    from agent.config import load_config
+    from agent.config import load_robot_config
 
-    d_col = load_config(REPO / "configs" / "study_a.yaml").controller.d_col
+    d_col = load_robot_config(REPO / "configs" / "study_a.yaml").controller.d_col
     (REPO / "docs" / "fault_suite.json").write_text(json.dumps(rows, indent=2))
     doc = REPO / "docs" / "safety.md"
     text = doc.read_text()
