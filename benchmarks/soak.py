@@ -158,24 +158,25 @@ def memory_report(series: list[ProcSample], warmup: float) -> dict[str, float]:
 
 
 def recording_report(out: Path, followers: list[str]) -> dict[str, dict[str, Any]]:
-    """Per follower: rows the agent says it logged vs rows in its .rrd files."""
+    """Per follower, over all its lives (``agent_restart`` starts a new one with
+    its own ``<id>.restart<n>`` stats and .rrd): the rows the agents say they
+    logged against the rows their .rrd files hold."""
     from agent.telemetry import count_rows
 
     rep: dict[str, dict[str, Any]] = {}
     for rid in followers:
-        stats_path = out / "stats" / f"{rid}.json"
-        stats = json.loads(stats_path.read_text()) if stats_path.exists() else {}
-        tel = stats.get("telemetry", {})
-        files = sorted((out / "rrd").glob(f"{rid}*.rrd"))
-        in_file = sum(count_rows(p, f"plots/{rid}/{SERIES}") for p in files)
+        lives = [out / "stats" / f"{rid}.json", *sorted((out / "stats").glob(f"{rid}.restart*"))]
+        stats = [json.loads(p.read_text()) for p in lives if p.exists()]
+        tel = [st.get("telemetry", {}) for st in stats]
+        files = sorted((out / "rrd").glob(f"{rid}.rrd")) + sorted(
+            (out / "rrd").glob(f"{rid}.restart*.rrd")
+        )
         rep[rid] = {
-            "logged_rows": tel.get("follower_rows"),
-            "rows_in_rrd": in_file,
-            "dropped": tel.get("dropped"),
-            "errors": tel.get("errors"),
-            "note": "restarted agents overwrite their stats: compare only without restarts"
-            if any(out.glob(f"rrd/{rid}.*.rrd"))
-            else "",
+            "lives": len(stats),
+            "logged_rows": sum(t.get("follower_rows", 0) for t in tel),
+            "rows_in_rrd": sum(count_rows(p, f"plots/{rid}/{SERIES}") for p in files),
+            "dropped": sum(t.get("dropped", 0) for t in tel),
+            "errors": sum(t.get("errors", 0) for t in tel),
         }
     return rep
 
@@ -274,8 +275,7 @@ def main(argv: list[str] | None = None) -> int:
             if m["seconds"] > 0.5 * wall
         ),
         "recording_complete": all(
-            r["dropped"] == 0 and (r["note"] or r["logged_rows"] == r["rows_in_rrd"])
-            for r in recording.values()
+            r["dropped"] == 0 and r["logged_rows"] == r["rows_in_rrd"] for r in recording.values()
         ),
     }
     doc = {
@@ -316,8 +316,8 @@ def format_table(doc: dict[str, Any]) -> str:
         )
     for rid, r in doc["recording"].items():
         lines.append(
-            f"recording {rid}: logged {r['logged_rows']} rows, {r['rows_in_rrd']} in the .rrd, "
-            f"dropped {r['dropped']} {r['note']}"
+            f"recording {rid} ({r['lives']} lives): logged {r['logged_rows']} rows, "
+            f"{r['rows_in_rrd']} in the .rrd files, dropped {r['dropped']}"
         )
     lines.append("checks: " + ", ".join(f"{k}={v}" for k, v in doc["checks"].items()))
     return "\n".join(lines)

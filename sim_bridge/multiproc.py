@@ -179,7 +179,7 @@ def run_multiprocess(args: Any, ls: LoadedScenario, out: Path) -> dict[str, Any]
     def log(name: str, mode: str = "w") -> Any:
         return files.enter_context(open(logs / name, mode))
 
-    def agent_cmd(rid: str, cfg_path: Path) -> list[str]:
+    def agent_cmd(rid: str, cfg_path: Path, stats_name: str) -> list[str]:
         return [
             py,
             "-m",
@@ -187,12 +187,14 @@ def run_multiprocess(args: Any, ls: LoadedScenario, out: Path) -> dict[str, Any]
             "--config",
             str(cfg_path),
             "--stats-out",
-            str(stats_dir / f"{rid}.json"),
+            str(stats_dir / f"{stats_name}.json"),
         ]
 
-    def start_agent(rid: str, cfg_path: Path, mode: str = "w") -> subprocess.Popen:
+    def start_agent(
+        rid: str, cfg_path: Path, mode: str = "w", stats_name: str | None = None
+    ) -> subprocess.Popen:
         return subprocess.Popen(
-            agent_cmd(rid, cfg_path),
+            agent_cmd(rid, cfg_path, stats_name or rid),
             stdout=log(f"{rid}.out", mode),
             stderr=log(f"{rid}.err", mode),
             start_new_session=True,
@@ -242,8 +244,12 @@ def run_multiprocess(args: Any, ls: LoadedScenario, out: Path) -> dict[str, Any]
                 respawn_due.add(respawn_asked.get())
             for rid in sorted(respawn_due):
                 if rid in procs and procs[rid].poll() is not None:  # the killed one is gone
-                    procs[rid] = start_agent(rid, cfg_of[rid], mode="a")
-                    restarts[rid] = restarts.get(rid, 0) + 1
+                    n = restarts.get(rid, 0) + 1
+                    # its own recording and stats: the same paths would truncate the
+                    # first life's .rrd (measured in the soak: every earlier life lost)
+                    life = f"{rid}.restart{n}"
+                    procs[rid] = start_agent(rid, _relife(cfg_of[rid], life), "a", life)
+                    restarts[rid] = n
                     respawn_due.discard(rid)
                     write_pids()
                     print(f"[platoon-sim] agent {rid} restarted (pid {procs[rid].pid})", flush=True)
@@ -315,6 +321,18 @@ def run_multiprocess(args: Any, ls: LoadedScenario, out: Path) -> dict[str, Any]
     if failures:
         summary["fleet"]["passed"] = False
     return summary
+
+
+def _relife(cfg_path: Path, life: str) -> Path:
+    """A copy of an agent's config for its next life (``agent_restart``) whose
+    recording goes to ``rrd/<life>.rrd`` beside the first life's."""
+    data = yaml.safe_load(cfg_path.read_text())
+    tel = data.get("telemetry") or {}
+    if tel.get("sink") == "file" and tel.get("path"):
+        tel["path"] = str(Path(tel["path"]).with_name(f"{life}.rrd"))
+    path = cfg_path.with_name(f"{life}.yaml")
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
 
 
 def _tail(path: Path, n: int = 5) -> str:

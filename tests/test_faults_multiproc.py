@@ -240,6 +240,10 @@ def test_agent_restart_rejoins_lockstep_and_the_platoon_resumes(tmp_path) -> Non
     assert all(v is not None and v < 3.0 for v in rep["moving_again_after"].values())
     assert hard_ok(s["fleet"]) and s["fleet"]["reached_goal"] and s["fleet"]["passed"]
     assert s["exit_codes"]["f1"] == 0  # the new agent ended cleanly
+    # the second life has its own stats (and recording path), the first life's stay
+    life2 = json.loads((out / "stats" / "f1.restart1.json").read_text())
+    assert life2["robot"] == "f1" and life2["ticks"] > 0
+    assert (out / "configs" / "f1.restart1.yaml").is_file()
     for name, pid in json.loads((out / "pids.json").read_text()).items():
         assert not alive(pid), f"{name} outlived the run"
 
@@ -313,3 +317,21 @@ def test_process_fault_rejected_in_process(tmp_path) -> None:
         timeout=60,
     )
     assert res.returncode == 2 and "multi-process" in res.stderr
+
+
+def test_a_restarted_agent_records_beside_its_first_life(tmp_path) -> None:
+    """Same paths would truncate the first life's .rrd (the soak lost every
+    earlier life this way): the next life gets rrd/<id>.restart<n>.rrd."""
+    import yaml
+
+    from sim_bridge.multiproc import _relife
+
+    cfg = tmp_path / "f1.yaml"
+    rrd = tmp_path / "rrd" / "f1.rrd"
+    cfg.write_text(
+        yaml.safe_dump({"robot": {"id": "f1"}, "telemetry": {"sink": "file", "path": str(rrd)}})
+    )
+    new = yaml.safe_load(_relife(cfg, "f1.restart2").read_text())
+    assert new["telemetry"]["path"] == str(tmp_path / "rrd" / "f1.restart2.rrd")
+    assert new["robot"] == {"id": "f1"}
+    assert yaml.safe_load(cfg.read_text())["telemetry"]["path"] == str(rrd)  # untouched
