@@ -266,17 +266,7 @@ def test_agent_restart_rejoins_lockstep_and_the_platoon_resumes(tmp_path) -> Non
 )
 def test_bad_fault_spec_exits_2_with_one_line(tmp_path, spec: str, where: str) -> None:
     res = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "sim_bridge.cli",
-            "--scenario",
-            str(SHORT),
-            "--out",
-            str(tmp_path / "x"),
-            "--fault",
-            spec,
-        ],
+        sim_procs.sim_cmd(tmp_path / "x", "--fault", spec),
         capture_output=True,
         text=True,
         cwd=REPO,
