@@ -61,7 +61,11 @@ def agent_configs(
     dt = ls.scenario.dt
     for i, rid in enumerate(ls.ids):
         data = robot_dict_for(base, ls.scenario, i)
-        sim = {"type": "sim"}
+        # Lockstep: a tick comes only with a sense message, and the bridge may
+        # take up to its step timeout for one under load; judging the sim motor
+        # "disconnected" after 1 s of wall time then zeroed a step at random
+        # (a CI run lost bit-for-bit reproducibility to one such step).
+        sim = {"type": "sim", "connected_timeout_s": max(1.0, float(step_timeout))}
         data["drivers"] = (
             {"motor": sim, "pose": sim} if i == 0 else {"motor": sim, "lidar": sim, "camera": sim}
         )
