@@ -3,7 +3,7 @@
 Why a separate script: ``platoon-sim`` starts its processes with fixed
 commands, so to see where the bridge's and an agent's Python time goes we
 start the same processes ourselves, the same way (the configs come from
-:func:`sim_bridge.multiproc.agent_configs`, no telemetry), with
+:func:`sim_bridge.backends.multiproc.agent_configs`, no telemetry), with
 ``python -m cProfile -o`` in front of the bridge and of one follower. The other
 agents run as usual. The profiler slows the two profiled processes, so read the
 shares, not the times. Every process is ours, started with :mod:`subprocess`
@@ -32,7 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from sim_bridge.multiproc import agent_configs, free_port  # noqa: E402
+from sim_bridge.backends.multiproc import agent_configs, free_port  # noqa: E402
 from sim_bridge.scenario import load_scenario  # noqa: E402
 
 PY = sys.executable
@@ -65,7 +65,15 @@ def profile(scenario: Path, duration: float, follower: str | None, top: int) -> 
     profs = {"bridge": tmp / "bridge.prof", fid: tmp / f"{fid}.prof"}
     bridge = subprocess.Popen(
         [
-            *(PY, "-m", "cProfile", "-o", str(profs["bridge"]), "-m", "sim_bridge.bridge_cli"),
+            *(
+                PY,
+                "-m",
+                "cProfile",
+                "-o",
+                str(profs["bridge"]),
+                "-m",
+                "sim_bridge.backends.bridge_cli",
+            ),
             *("--scenario", str(ls.path), "--listen", ep, "--duration", str(duration)),
             *("--quiet", "--summary", str(tmp / "bridge_summary.json")),
         ],
@@ -78,7 +86,7 @@ def profile(scenario: Path, duration: float, follower: str | None, top: int) -> 
             agents.append(
                 subprocess.Popen(
                     [
-                        *(PY, *pre, "-m", "agent.cli", "--config", str(cfg)),
+                        *(PY, *pre, "-m", "agent.runtime.cli", "--config", str(cfg)),
                         *("--stats-out", str(tmp / f"{rid}.stats.json")),
                     ],
                     cwd=ROOT,

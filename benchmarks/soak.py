@@ -53,7 +53,7 @@ SERIES = "distance/e_d"
 """The follower series whose rows are counted in the recording."""
 
 # fault kind -> (share of the fault-every interval it lasts, extra spec keys).
-# Only the kinds sim_bridge.faults knows are used, so this runs on any version.
+# Only the kinds sim_bridge.faults.spec knows are used, so this runs on any version.
 FAULT_MENU: dict[str, tuple[float, str]] = {
     "agent_freeze": (0.15, ""),
     "camera_dropout": (0.3, ",p=0.5"),
@@ -161,7 +161,7 @@ def recording_report(out: Path, followers: list[str]) -> dict[str, dict[str, Any
     """Per follower, over all its lives (``agent_restart`` starts a new one with
     its own ``<id>.restart<n>`` stats and .rrd): the rows the agents say they
     logged against the rows their .rrd files hold."""
-    from agent.telemetry import count_rows
+    from agent.telemetry.rrd import count_rows
 
     rep: dict[str, dict[str, Any]] = {}
     for rid in followers:
@@ -235,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, default=DEFAULT_JSON, help="result JSON")
     args = ap.parse_args(argv)
 
-    from sim_bridge import faults as fault_kinds
+    from sim_bridge.faults import spec as fault_kinds
 
     out = args.out or ROOT / "runs" / time.strftime("soak-%Y%m%d-%H%M%S")
     out.mkdir(parents=True, exist_ok=True)

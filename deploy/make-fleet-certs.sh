@@ -40,7 +40,7 @@ done
 [[ ${#hosts[@]} -gt 0 ]] || hosts=(127.0.0.1 localhost)
 command -v openssl >/dev/null || { echo "make-fleet-certs: openssl not found" >&2; exit 2; }
 for id in "${robots[@]}" "${operators[@]}"; do
-  # the same rule as agent/keys.py validate_id, plus no shell/openssl-subject specials
+  # the same rule as agent/core/keys.py validate_id, plus no shell/openssl-subject specials
   [[ "$id" =~ ^[A-Za-z0-9_.-]{1,64}$ ]] || { echo "make-fleet-certs: bad id '$id'" >&2; exit 2; }
 done
 

@@ -2,6 +2,6 @@
 
 This layer imports nothing else of ``platoon``: drivers talk to devices and
 hand time-stamped measurements up through the interfaces in
-:mod:`drivers.interfaces`. The agent picks an implementation by the ``type``
+:mod:`drivers.base`. The agent picks an implementation by the ``type``
 field of the driver's section in the robot's YAML.
 """

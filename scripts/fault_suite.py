@@ -107,7 +107,7 @@ def run_case(course: str, name: str, out_root: Path) -> dict[str, Any]:
 
 
 def _halt_times(s: dict[str, Any], faults: list[tuple[str, str]]) -> dict[str, Any]:
-    """Over the run's faults (sim_bridge/fault_report.py): the worst time until
+    """Over the run's faults (sim_bridge/faults/report.py): the worst time until
     every robot the fail-safe rules require to stop stood still, the worst time
     until they moved again after the fault ended, and whether all resumed."""
     reps = s.get("faults", [])
@@ -168,7 +168,7 @@ def markdown(rows: list[dict[str, Any]], d_col: float) -> str:
 
 
 def write_docs(rows: list[dict[str, Any]]) -> None:
-    from agent.config import load_robot_config
+    from agent.core.config import load_robot_config
 
     d_col = load_robot_config(REPO / "configs" / "study_a.yaml").controller.d_col
     (REPO / "docs" / "fault_suite.json").write_text(json.dumps(rows, indent=2))
@@ -192,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-docs", action="store_true", help="do not touch docs/")
     ap.add_argument("--docs-from", type=Path, help="only write docs/ from a rows.json")
     args = ap.parse_args(argv)
-    from sim_bridge.faults import KINDS
+    from sim_bridge.faults.spec import KINDS
 
     if args.docs_from:
         write_docs(json.loads(args.docs_from.read_text()))

@@ -29,7 +29,7 @@ VARIANTS = [
 
 def run_one(job: tuple[str, str, str]) -> dict:
     scen, reading, sign = job
-    from sim_bridge.inprocess import BatchSim
+    from sim_bridge.backends.inprocess import BatchSim
     from sim_bridge.scenario import load_scenario
 
     ls = load_scenario(

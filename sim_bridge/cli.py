@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from agent.schema import ConfigError
+from agent.core.schema import ConfigError
 from sim_bridge.paths import DEFAULT_SCENARIO
 
 
@@ -109,7 +109,7 @@ def _progress(quiet: bool, duration: float):
 
 
 def run_inprocess(args: argparse.Namespace, ls: Any, out: Path) -> dict[str, Any]:
-    from sim_bridge.inprocess import BatchSim
+    from sim_bridge.backends.inprocess import BatchSim
 
     sim = BatchSim(ls)
     summary = sim.run(_progress(args.quiet, ls.scenario.duration))
@@ -162,11 +162,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.backend == "inprocess":
         summary = run_inprocess(args, ls, out)
     else:
-        from sim_bridge.multiproc import run_multiprocess
+        from sim_bridge.backends.multiproc import run_multiprocess
 
         summary = run_multiprocess(args, ls, out)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    from sim_bridge.monitor import format_table
+    from sim_bridge.world.monitor import format_table
 
     print(
         f"scenario {ls.scenario.name} ({summary.get('backend')}), "

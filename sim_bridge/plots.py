@@ -87,7 +87,7 @@ def plot_trace(
     if world is not None:
         from matplotlib.patches import Circle, Polygon
 
-        from sim_bridge.sensors import camera_sector_polygon
+        from sim_bridge.world.sensors import camera_sector_polygon
 
         g = world.as_geometry()
         for poly in g.polygons:

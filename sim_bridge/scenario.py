@@ -16,12 +16,12 @@ from typing import Any, Literal
 
 import numpy as np
 
-from agent.config import RobotConfig, _read_yaml, robot_config_from_dict, set_path
-from agent.schema import ConfigError, load_dataclass, require
-from sim_bridge.faults import FaultSpec, check_robot
-from sim_bridge.rendered_camera import RenderedCameraConfig
-from sim_bridge.sensors import CameraConfig, LidarConfig
-from sim_bridge.world import World, WorldConfig
+from agent.core.config import RobotConfig, _read_yaml, robot_config_from_dict, set_path
+from agent.core.schema import ConfigError, load_dataclass, require
+from sim_bridge.faults.spec import FaultSpec, check_robot
+from sim_bridge.world.rendered_camera import RenderedCameraConfig
+from sim_bridge.world.sensors import CameraConfig, LidarConfig
+from sim_bridge.world.world import World, WorldConfig
 
 
 @dataclass
@@ -180,7 +180,7 @@ def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ())
     if not isinstance(data, dict):
         raise ConfigError("", data, "the top level must be a mapping", str(p))
     for item in overrides:
-        from agent.config import parse_override
+        from agent.core.config import parse_override
 
         k, v = parse_override(item)
         data.setdefault("overrides", {})[k] = v
@@ -208,7 +208,7 @@ def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ())
 def add_faults(ls: LoadedScenario, specs: list[str], backend: str) -> None:
     """Append ``--fault`` specs to the scenario's faults and check that the
     backend can inject every fault (raises ConfigError, one line)."""
-    from sim_bridge.faults import INPROCESS_ONLY, PROCESS_KINDS, parse_fault_spec
+    from sim_bridge.faults.spec import INPROCESS_ONLY, PROCESS_KINDS, parse_fault_spec
 
     for text in specs:
         f = parse_fault_spec(text)

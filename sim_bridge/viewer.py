@@ -5,7 +5,7 @@ from __future__ import annotations
 import socket
 import time
 
-from agent.telemetry import TelemetryConfig, spawn_viewer
+from agent.telemetry.rrd import TelemetryConfig, spawn_viewer
 
 
 def _listening(port: int) -> bool:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
-from sim_bridge.multiproc import free_port
+from sim_bridge.backends.multiproc import free_port
 
 __all__ = ["free_port", "wait_until"]
 

@@ -1,8 +1,8 @@
-"""The follower's control law (``agent.apc.apc_step``) and its perception geometry
-(``agent.perception.obstacle_distances``).
+"""The follower's control law (``agent.control.apc.apc_step``) and its perception geometry
+(``agent.control.perception.obstacle_distances``).
 
 ``apc_step`` runs in two namespaces: ``SCALAR`` (Python floats), the on-board
-path ``agent/runtime.py`` takes once per tick for its one follower, and
+path ``agent/runtime/runtime.py`` takes once per tick for its one follower, and
 ``NUMPY`` (arrays of shape (M,)), the batch simulator's. The < 50 us target is
 for the on-board tick, so it is judged on the scalar row; the array row with
 M = 1 is kept beside it (no target) to show what the scalar path saves.
@@ -18,8 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from agent.apc import SCALAR, ApcInput, ApcParams, ApcState, apc_step
-from agent.perception import obstacle_distances
+from agent.control.apc import SCALAR, ApcInput, ApcParams, ApcState, apc_step
+from agent.control.perception import obstacle_distances
 from benchmarks.cases.common import Baseline, Ctx, Result, Target, make_result, numpy_add_baseline
 from benchmarks.cases.common import paired as _paired
 

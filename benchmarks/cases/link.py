@@ -1,6 +1,6 @@
 """One-way q-signal latency over Zenoh, beside a plain zenoh-python ping.
 
-Uses ``agent.link_bench`` (two sessions in this process on TCP loopback, one
+Uses ``agent.link.bench`` (two sessions in this process on TCP loopback, one
 message at a time, the receive stamp taken in the subscriber callback). The
 plain ping is the baseline: an 8-byte ``Publisher.put`` (express, as the link's
 q publisher) to a callback subscriber, over the same kind of session pair.
@@ -15,8 +15,8 @@ from __future__ import annotations
 import statistics
 import timeit
 
-from agent import link_bench
-from agent.wire import QMsg, decode_q
+from agent.link import bench as link_bench
+from agent.link.wire import QMsg, decode_q
 from benchmarks.cases.common import Baseline, Ctx, Result, Target, make_result
 
 

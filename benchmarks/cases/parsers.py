@@ -19,8 +19,8 @@ import struct
 import numpy as np
 
 from benchmarks.cases.common import Baseline, Ctx, Result, make_result, paired, time_each
-from drivers import arcos_packets as ap
-from drivers import rplidar_protocol as rp
+from drivers.arcos import protocol as ap
+from drivers.rplidar import protocol as rp
 
 SIP_RATE_HZ = 10.0
 RPLIDAR_A1_SAMPLES_PER_S = 8000.0

@@ -3,15 +3,15 @@
 Why a separate process per end: on the robots, q goes from one agent process
 to another, so the number that matters includes two interpreters, two Zenoh
 sessions and the kernel's loopback between them, not two sessions sharing one
-GIL (agent/link_bench.py measures that). ``time.monotonic`` is CLOCK_MONOTONIC,
+GIL (agent/link/bench.py measures that). ``time.monotonic`` is CLOCK_MONOTONIC,
 one clock for the whole machine on Linux, so ``receive - send`` across the two
 processes is a valid one-way latency without clock sync.
 
 Each process opens ONE session (explicit ``tcp/127.0.0.1`` endpoint, multicast
-scouting off, :func:`agent.link.make_zenoh_config`) and uses it for both paths:
+scouting off, :func:`agent.link.link.make_zenoh_config`) and uses it for both paths:
 
-* ``q``: :meth:`agent.link.Link.publish_q` with a send stamp; the receiver's
-  :class:`~agent.link.Link` latches it and stamps the receipt with its
+* ``q``: :meth:`agent.link.link.Link.publish_q` with a send stamp; the receiver's
+  :class:`~agent.link.link.Link` latches it and stamps the receipt with its
   injected clock (``time.monotonic``) inside the Zenoh callback;
 * ``ping``: a plain ``Publisher.put`` (express) of a payload of the same size
   carrying the send stamp; a plain callback subscriber stamps the receipt.
@@ -43,8 +43,8 @@ if str(ROOT) not in sys.path:
 
 import zenoh  # noqa: E402
 
-from agent.link import Link, LinkConfig, make_zenoh_config  # noqa: E402
-from agent.wire import QMsg  # noqa: E402
+from agent.link.link import Link, LinkConfig, make_zenoh_config  # noqa: E402
+from agent.link.wire import QMsg  # noqa: E402
 
 FLEET = "bench"
 PING_KEY = "bench/xping"

@@ -166,7 +166,7 @@ def codec_after_sleep_us(samples: int, sleep_s: float = 0.004) -> dict[str, floa
     ``QMsg.encode`` (sender, between send stamp and put) and ``decode_q``
     (receiver, before the receive stamp), each right after a sleep of the
     benchmark's send period (see :func:`after_sleep_ns`) and in a hot loop."""
-    from agent.wire import QMsg, decode_q
+    from agent.link.wire import QMsg, decode_q
 
     payload = QMsg("foll", 1, 1.0, 0.5).encode()
     seq = iter(range(1, 10**9))
@@ -393,9 +393,9 @@ def _tick_closure():
     ``apc_step``, the diag floats and the guard, as
     ``AgentRuntime._follower_tick`` calls them (driver reads, staleness checks
     and the two Zenoh puts left out)."""
-    from agent.apc import SCALAR, ApcInput, ApcParams, ApcState, apc_step
-    from agent.guard import Guard
-    from agent.perception import compensate_motion, obstacle_distances, range_bearing
+    from agent.control.apc import SCALAR, ApcInput, ApcParams, ApcState, apc_step
+    from agent.control.guard import Guard
+    from agent.control.perception import compensate_motion, obstacle_distances, range_bearing
     from benchmarks.cases.control import synthetic_scan
 
     pts, pred = synthetic_scan(360)
@@ -536,7 +536,7 @@ def hwm():
         if line.startswith('VmHWM:'):
             return int(line.split()[1])
 import numpy, zenoh
-from agent.link import LinkConfig, make_zenoh_config
+from agent.link.link import LinkConfig, make_zenoh_config
 s = zenoh.open(make_zenoh_config(LinkConfig(listen=['tcp/127.0.0.1:0'])))
 a = hwm()
 s.close()
@@ -633,7 +633,7 @@ def column_scenario(n: int, directory: Path, duration: float) -> Path:
 def batchsim_step_ms(scenario: Path, steps: int) -> float:
     """Median over LiDAR cycles of the in-process BatchSim's time per step
     on the same scenario (the baseline of the lockstep rows)."""
-    from sim_bridge.inprocess import BatchSim
+    from sim_bridge.backends.inprocess import BatchSim
     from sim_bridge.scenario import load_scenario
 
     sim = BatchSim(load_scenario(scenario))

@@ -1,4 +1,4 @@
-"""The in-process batch simulator (``sim_bridge.inprocess.BatchSim``).
+"""The in-process batch simulator (``sim_bridge.backends.inprocess.BatchSim``).
 
 Two questions: how fast does Study A's course run at a 100 Hz step (target
 >= 50x real time), and how does the cost grow with the fleet (target: close to
@@ -41,7 +41,7 @@ from benchmarks.cases.common import (
     matched_inner,
     numpy_add_baseline,
 )
-from sim_bridge.inprocess import BatchSim
+from sim_bridge.backends.inprocess import BatchSim
 from sim_bridge.scenario import load_scenario
 
 STUDY_A = ROOT / "configs" / "scenarios" / "study_a.yaml"
@@ -104,51 +104,66 @@ STAGES: list[tuple[str, str, str, str]] = [
     # (key, module, attribute, what it is); "Class.method" patches the class.
     (
         "sense",
-        "sim_bridge.stepper",
+        "sim_bridge.backends.stepper",
         "WorldStepper.sense",
         "sensors: WorldStepper.sense, itself (without the two below)",
     ),
-    ("simulate_scan", "sim_bridge.stepper", "simulate_scan", "sensors: simulate_scan (LiDAR)"),
+    (
+        "simulate_scan",
+        "sim_bridge.backends.stepper",
+        "simulate_scan",
+        "sensors: simulate_scan (LiDAR)",
+    ),
     (
         "simulate_detection",
-        "sim_bridge.stepper",
+        "sim_bridge.backends.stepper",
         "simulate_detection",
         "sensors: simulate_detection (camera)",
     ),
-    ("pad_scans", "sim_bridge.inprocess", "pad_scans", "perception: pad_scans"),
+    ("pad_scans", "sim_bridge.backends.inprocess", "pad_scans", "perception: pad_scans"),
     (
         "compensate_motion",
-        "sim_bridge.inprocess",
+        "sim_bridge.backends.inprocess",
         "compensate_motion",
         "perception: compensate_motion",
     ),
-    ("range_bearing", "sim_bridge.inprocess", "range_bearing", "perception: range_bearing"),
+    (
+        "range_bearing",
+        "sim_bridge.backends.inprocess",
+        "range_bearing",
+        "perception: range_bearing",
+    ),
     (
         "obstacle_distances",
-        "sim_bridge.inprocess",
+        "sim_bridge.backends.inprocess",
         "obstacle_distances",
         "perception: obstacle_distances",
     ),
-    ("apc_step", "sim_bridge.inprocess", "apc_step", "control: apc_step (all followers)"),
-    ("vfo_step", "sim_bridge.inprocess", "vfo_step", "leader: vfo_step"),
-    ("clamp_command", "sim_bridge.inprocess", "clamp_command", "guard: clamp_command"),
-    ("advance", "sim_bridge.stepper", "WorldStepper.advance", "world: WorldStepper.advance"),
-    ("monitor_update", "sim_bridge.monitor", "Monitor.update", "monitor: Monitor.update"),
-    ("trace_add", "sim_bridge.inprocess", "Trace.add", "trace: Trace.add"),
+    ("apc_step", "sim_bridge.backends.inprocess", "apc_step", "control: apc_step (all followers)"),
+    ("vfo_step", "sim_bridge.backends.inprocess", "vfo_step", "leader: vfo_step"),
+    ("clamp_command", "sim_bridge.backends.inprocess", "clamp_command", "guard: clamp_command"),
+    (
+        "advance",
+        "sim_bridge.backends.stepper",
+        "WorldStepper.advance",
+        "world: WorldStepper.advance",
+    ),
+    ("monitor_update", "sim_bridge.world.monitor", "Monitor.update", "monitor: Monitor.update"),
+    ("trace_add", "sim_bridge.backends.inprocess", "Trace.add", "trace: Trace.add"),
 ]
 """The stages of one BatchSim step, timed by wrapping the names BatchSim calls.
 Each stage's time is *exclusive*: a stage called inside another (the scan inside
 ``sense``) is subtracted from the outer one, so the stages add up to the step."""
 
 NESTED: list[tuple[str, str, str, str]] = [
-    ("world_raycast", "sim_bridge.world", "World.raycast", "of simulate_scan: World.raycast"),
+    ("world_raycast", "sim_bridge.world.world", "World.raycast", "of simulate_scan: World.raycast"),
     (
         "world_segment_clearance",
-        "sim_bridge.world",
+        "sim_bridge.world.world",
         "World.segment_clearance",
         "of sense + monitor: World.segment_clearance (LOS)",
     ),
-    ("world_clearance", "sim_bridge.world", "World.clearance", "of monitor: World.clearance"),
+    ("world_clearance", "sim_bridge.world.world", "World.clearance", "of monitor: World.clearance"),
 ]
 """Calls inside the stages above, timed inclusively (their time is part of those
 stages too, so they are not added to the step)."""

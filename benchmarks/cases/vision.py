@@ -1,6 +1,6 @@
-"""Ball detection per frame (``drivers.ball_detector.detect_ball``) on rendered views.
+"""Ball detection per frame (``drivers.camera.detector.detect_ball``) on rendered views.
 
-Frames come from ``drivers.ball_render.render_ball_view`` through the shipped
+Frames come from ``drivers.camera.render.render_ball_view`` through the shipped
 C270 nominal calibrations (configs/camera/), with sensor noise, desaturated
 clutter and a red distractor ball, the predecessor's green ball at 0.6-3.5 m.
 Rendering is not timed. OpenCV is limited to one thread while timing (the
@@ -21,8 +21,8 @@ import cv2
 import numpy as np
 
 from benchmarks.cases.common import ROOT, Baseline, Ctx, Result, Target, make_result, paired
-from drivers.ball_detector import BallDetectorConfig, CameraCalibration, colour_mask, detect_ball
-from drivers.ball_render import GREEN_BGR, RED_BGR, render_ball_view
+from drivers.camera.detector import BallDetectorConfig, CameraCalibration, colour_mask, detect_ball
+from drivers.camera.render import GREEN_BGR, RED_BGR, render_ball_view
 
 CALIBS = {
     "640x480": ROOT / "configs" / "camera" / "c270_640x480.yaml",

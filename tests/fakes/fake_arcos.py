@@ -2,7 +2,7 @@
 
 It speaks the real bytes and, on purpose, shares no code with the driver:
 framing, checksum and SIP encoding are written again here, so a mistake in
-``drivers/arcos_packets.py`` cannot hide behind an identical mistake in its
+``drivers/arcos/protocol.py`` cannot hide behind an identical mistake in its
 test partner. Behaviour copied from the real robots (protocols.md, ARCOS):
 
 - SYNC0/SYNC1 are echoed, SYNC2 answers with name, type, subtype (NUL-terminated);

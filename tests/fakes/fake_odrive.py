@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import can
 
-from drivers import odrive_protocol as proto
+from drivers.odrive import protocol as proto
 
 
 @dataclass

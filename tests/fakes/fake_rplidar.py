@@ -18,7 +18,7 @@ import time
 import tty
 from dataclasses import dataclass
 
-from drivers import rplidar_protocol as proto
+from drivers.rplidar import protocol as proto
 
 
 @dataclass(frozen=True)

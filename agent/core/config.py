@@ -1,0 +1,393 @@
+"""The robot's configuration: one YAML file per robot, validated at load.
+
+Field names follow the paper (Anogiatis, Trakas, Bechlioulis 2024). The
+cross-field conditions are the ones its guarantees need:
+
+* ``d_col > r_prev + r`` (Sec. 3, below eq. 2),
+* ``d_col < d_des < d_con`` (Problem 1),
+* ``0 < beta_con < pi/2`` (needed by 1/cos(beta) in eq. 20),
+* ``zeta_d < d_con``, ``zeta_beta < beta_con`` (below eq. 25),
+* ``0 < eps < 1`` (projection, eq. 30),
+* the diamond of eq. 22 inside the wheel limit of eq. 2:
+  ``u_max <= a`` and ``w_max <= a / b``.
+
+Every violation is a :class:`~agent.core.schema.ConfigError` naming the field.
+Unknown keys are errors: a typo must never silently fall back to a default.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+
+from agent.core.schema import ConfigError, load_dataclass, require
+
+QReading = Literal["printed", "excess", "width", "guarded"]
+ObstacleSign = Literal["printed", "closing"]
+
+
+@dataclass
+class RobotIdentity:
+    """Who this robot is and who it follows (the platoon is a chain)."""
+
+    id: str = "r0"
+    fleet: str = "default"
+    role: Literal["leader", "follower"] = "follower"
+    predecessor: str | None = None
+    follower: str | None = None
+
+    def validate(self) -> None:
+        for name in ("id", "fleet", "predecessor", "follower"):
+            v = getattr(self, name)
+            if v is None:
+                continue
+            require(
+                v != "" and not any(c in v for c in "/*$#? "),
+                name,
+                v,
+                "must be a non-empty id without '/', '*', '$', '#', '?' or spaces",
+            )
+        if self.role == "follower":
+            require(
+                self.predecessor is not None,
+                "predecessor",
+                None,
+                "a follower needs a predecessor id",
+            )
+        else:
+            require(
+                self.predecessor is None,
+                "predecessor",
+                self.predecessor,
+                "the leader has no predecessor",
+            )
+        require(
+            self.predecessor != self.id,
+            "predecessor",
+            self.predecessor,
+            "a robot cannot follow itself",
+        )
+
+
+@dataclass
+class Geometry:
+    """Disc robot of radius ``radius``; differential drive with half wheel base
+    ``half_wheelbase`` (b) and wheel-speed limit ``max_wheel_speed`` (a), eq. 2."""
+
+    radius: float = 0.2
+    half_wheelbase: float = 0.15
+    max_wheel_speed: float = 0.5
+    predecessor_radius: float = 0.2
+
+    def validate(self) -> None:
+        for name in ("radius", "half_wheelbase", "max_wheel_speed", "predecessor_radius"):
+            require(getattr(self, name) > 0, name, getattr(self, name), "must be > 0")
+
+
+@dataclass
+class ControllerConfig:
+    """Parameters of the follower law, eqs. (8)-(30), plus the readings the
+    printed text leaves open (see docs/control-law.md)."""
+
+    d_des: float = 1.0
+    d_col: float = 0.5
+    d_con: float = 4.0
+    beta_con: float = 0.48
+    lam: float = 1.0
+    rho_inf_d: float = 0.1
+    rho_inf_beta: float = 0.1
+    k_d: float = 1.0
+    k_beta: float = 1.0
+    delta: float = 0.5
+    eps: float = 0.75
+    u_max: float = 0.5
+    w_max: float = 0.56
+    zeta_d: float = 0.5
+    zeta_beta: float | None = None
+    """Defaults to 0.85 beta_con, the value of all three of the paper's studies."""
+    q_reading: QReading = "guarded"
+    obstacle_sign: ObstacleSign = "closing"
+    guard_margin_d: float = 0.5
+    """``guarded`` reading: start slowing the predecessor this far before ``d_con``."""
+    guard_margin_beta: float = 0.1
+    """``guarded`` reading: start slowing the predecessor this far (rad) before ``beta_con``."""
+    envelope_margin: float = 1e-3
+    """Normalised errors are clamped to (m, 1-m) before the log of Step 2."""
+    min_gap: float | None = None
+    """Smallest allowed rho_hi - rho_lo after a discrete step (default: rho_inf)."""
+    f_max: float = 50.0
+    """Cap of each obstacle term f_l, f_r (1/m): keeps the rates finite as a
+    clearance reaches zero; the projection bounds the envelope anyway."""
+    mask_margin: float = 0.15
+    """Scan points within predecessor_radius + mask_margin of the camera's
+    estimate are the predecessor itself, not an obstacle."""
+
+    def __post_init__(self) -> None:
+        if self.zeta_beta is None:
+            self.zeta_beta = 0.85 * self.beta_con
+        if self.min_gap is None:
+            self.min_gap = min(self.rho_inf_d, self.rho_inf_beta)
+
+    def validate(self) -> None:
+        positive = (
+            "d_des",
+            "d_col",
+            "d_con",
+            "beta_con",
+            "lam",
+            "rho_inf_d",
+            "rho_inf_beta",
+            "k_d",
+            "k_beta",
+            "delta",
+            "u_max",
+            "w_max",
+            "zeta_d",
+            "zeta_beta",
+            "guard_margin_d",
+            "guard_margin_beta",
+            "f_max",
+            "envelope_margin",
+        )
+        for name in positive:
+            require(getattr(self, name) > 0, name, getattr(self, name), "must be > 0")
+        require(self.mask_margin >= 0, "mask_margin", self.mask_margin, "must be >= 0")
+        require(
+            self.d_col < self.d_des,
+            "d_des",
+            self.d_des,
+            f"must exceed d_col = {self.d_col} (d_col < d_des < d_con)",
+        )
+        require(
+            self.d_des < self.d_con,
+            "d_des",
+            self.d_des,
+            f"must be below d_con = {self.d_con} (d_col < d_des < d_con)",
+        )
+        require(
+            self.beta_con < math.pi / 2,
+            "beta_con",
+            self.beta_con,
+            "must be in (0, pi/2): eq. 20 divides by cos(beta)",
+        )
+        require(
+            self.zeta_d < self.d_con,
+            "zeta_d",
+            self.zeta_d,
+            f"must be below d_con = {self.d_con} (eq. 25)",
+        )
+        require(
+            self.zeta_beta < self.beta_con,
+            "zeta_beta",
+            self.zeta_beta,
+            f"must be below beta_con = {self.beta_con} (eq. 25)",
+        )
+        require(
+            0 < self.eps < 1, "eps", self.eps, "projection parameter must be in (0, 1) (eq. 30)"
+        )
+        require(
+            self.envelope_margin < 0.1, "envelope_margin", self.envelope_margin, "must be < 0.1"
+        )
+        # The projection intervals of eq. (30) must be non-empty.
+        require(
+            2 * self.rho_inf_d < self.d_con - self.d_col,
+            "rho_inf_d",
+            self.rho_inf_d,
+            "2 rho_inf_d must be below d_con - d_col (eq. 30 intervals)",
+        )
+        require(
+            2 * self.rho_inf_beta < 2 * self.beta_con,
+            "rho_inf_beta",
+            self.rho_inf_beta,
+            "rho_inf_beta must be below beta_con (eq. 30 intervals)",
+        )
+        require(
+            self.rho_inf_d < self.d_des - self.d_col,
+            "rho_inf_d",
+            self.rho_inf_d,
+            "the steady envelope (-rho_inf, rho_inf) must fit above d_col",
+        )
+        require(
+            0 < self.min_gap <= 2 * min(self.rho_inf_d, self.rho_inf_beta),
+            "min_gap",
+            self.min_gap,
+            "must be in (0, 2 rho_inf]",
+        )
+
+
+@dataclass
+class LeaderConfig:
+    """The leader's waypoint follower (VFO, Michalek & Kozlowski 2010)."""
+
+    cruise_speed: float = 0.4
+    k_p: float = 1.0
+    """Gain of the convergence field h = k_p (p_goal - p)."""
+    k_a: float = 2.0
+    """Orientation gain of VFO's angular channel."""
+    goal_tolerance: float = 0.3
+    waypoint_tolerance: float = 0.5
+    waypoints: list[list[float]] = field(default_factory=list)
+    pose_source: Literal["sim", "odometry", "external", "teleop"] = "sim"
+    teleop_timeout: float = 0.5
+
+    def validate(self) -> None:
+        for name in (
+            "cruise_speed",
+            "k_p",
+            "k_a",
+            "goal_tolerance",
+            "waypoint_tolerance",
+            "teleop_timeout",
+        ):
+            require(getattr(self, name) > 0, name, getattr(self, name), "must be > 0")
+        for i, wp in enumerate(self.waypoints):
+            require(len(wp) == 2, f"waypoints[{i}]", wp, "a waypoint is [x, y]")
+
+
+@dataclass
+class LoopConfig:
+    rate_hz: float = 50.0
+    lockstep: bool = False
+    lockstep_timeout: float = 2.0
+
+    def validate(self) -> None:
+        require(0 < self.rate_hz <= 1000, "rate_hz", self.rate_hz, "must be in (0, 1000]")
+        require(self.lockstep_timeout > 0, "lockstep_timeout", self.lockstep_timeout, "must be > 0")
+
+
+@dataclass
+class SafetyConfig:
+    """Timeouts (seconds) after which an input is stale; stale means zero.
+    The fail-safe table is docs/safety.md."""
+
+    detection_timeout: float = 0.5
+    scan_timeout: float = 0.5
+    q_timeout: float = 0.5
+    pose_timeout: float = 0.5
+    motor_status_timeout: float = 1.0
+
+    def validate(self) -> None:
+        for name in (
+            "detection_timeout",
+            "scan_timeout",
+            "q_timeout",
+            "pose_timeout",
+            "motor_status_timeout",
+        ):
+            require(getattr(self, name) > 0, name, getattr(self, name), "must be > 0")
+
+
+@dataclass
+class RobotConfig:
+    """Everything one robot needs, from one YAML file."""
+
+    robot: RobotIdentity = field(default_factory=RobotIdentity)
+    geometry: Geometry = field(default_factory=Geometry)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    leader: LeaderConfig = field(default_factory=LeaderConfig)
+    loop: LoopConfig = field(default_factory=LoopConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    drivers: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Per-device sections (``motor``, ``lidar``, ``camera``, ``pose``), each with a
+    ``type`` key; validated against the driver's own dataclass by agent.runtime.drivers_factory."""
+    link: dict[str, Any] = field(default_factory=dict)
+    telemetry: dict[str, Any] = field(default_factory=dict)
+    sim_faults: dict[str, Any] = field(default_factory=dict)
+    """Simulation only: link faults on the q from the follower (written by
+    ``platoon-sim``; drivers/sim/faults.py). Refused unless every driver is sim."""
+
+    def validate(self) -> None:
+        c, g = self.controller, self.geometry
+        require(
+            c.d_col > g.radius + g.predecessor_radius,
+            "controller.d_col",
+            c.d_col,
+            f"must exceed radius + predecessor_radius = {g.radius + g.predecessor_radius:g}"
+            " (no collision with the predecessor)",
+        )
+        require(
+            c.u_max <= g.max_wheel_speed + 1e-12,
+            "controller.u_max",
+            c.u_max,
+            f"must be <= geometry.max_wheel_speed = {g.max_wheel_speed:g} (eq. 2)",
+        )
+        w_lim = g.max_wheel_speed / g.half_wheelbase
+        require(
+            c.w_max <= w_lim + 1e-12,
+            "controller.w_max",
+            c.w_max,
+            f"must be <= max_wheel_speed / half_wheelbase = {w_lim:g} (eq. 2)",
+        )
+
+
+def _read_yaml(path: Path) -> Any:
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError("", str(path), f"cannot read: {exc.strerror}", str(path)) from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}" if mark else "?"
+        raise ConfigError(
+            "", where, f"invalid YAML: {getattr(exc, 'problem', exc)}", str(path)
+        ) from None
+
+
+def set_path(data: dict[str, Any], dotted: str, value: Any) -> None:
+    """Apply ``--set a.b.c=value`` to a raw mapping (before validation)."""
+    keys = dotted.split(".")
+    node = data
+    for k in keys[:-1]:
+        nxt = node.get(k)
+        if nxt is None:
+            nxt = node[k] = {}
+        if not isinstance(nxt, dict):
+            raise ConfigError(dotted, value, f"'{k}' is not a section")
+        node = nxt
+    node[keys[-1]] = value
+
+
+def parse_override(item: str) -> tuple[str, Any]:
+    """``path=value``; the value is parsed as YAML (so 0.5, true, [1, 2] work)."""
+    if "=" not in item:
+        raise ConfigError(item, item, "an override is path=value")
+    key, raw = item.split("=", 1)
+    try:
+        value = yaml.safe_load(raw) if raw != "" else ""
+    except yaml.YAMLError:
+        value = raw
+    return key.strip(), value
+
+
+def robot_config_from_dict(data: Any, file: str = "") -> RobotConfig:
+    try:
+        cfg = load_dataclass(RobotConfig, data)
+        from agent.runtime.drivers_factory import validate_sections  # late: optional driver modules
+
+        validate_sections(cfg)
+        return cfg
+    except ConfigError as exc:
+        raise exc.in_file(file) from None
+
+
+def load_robot_config(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> RobotConfig:
+    """Read, override and validate one robot's YAML; raises ConfigError."""
+    p = Path(path)
+    data = _read_yaml(p)
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError("", data, "the top level must be a mapping", str(p))
+    for item in overrides:
+        k, v = parse_override(item)
+        try:
+            set_path(data, k, v)
+        except ConfigError as exc:
+            raise exc.in_file(str(p)) from None
+    return robot_config_from_dict(data, str(p))

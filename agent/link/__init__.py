@@ -1,0 +1,1 @@
+"""The robot's Zenoh link: q, e-stop, teleop, the wire formats, security and the fleet router."""

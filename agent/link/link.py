@@ -1,0 +1,713 @@
+"""The robot's Zenoh link: q to the predecessor, q from the follower, liveliness, e-stop.
+
+Why this shape: Zenoh callbacks run on Zenoh's own threads, so each callback
+only decodes, checks order and latches the newest value under a lock; it never
+blocks and never raises (a malformed payload is counted per key and dropped,
+see :mod:`agent.link.wire`). The control loop reads the latched values with the
+receive time from the injected clock (sim time in simulation, monotonic on
+hardware) and decides staleness itself.
+
+Who publishes where (keys in :mod:`agent.core.keys`): a robot publishes its q on
+its OWN q key; its predecessor subscribes to that key. So a robot subscribes to
+its follower's q key and to its follower's liveliness token. The last robot
+has no follower (``follower_id=None``) and uses q = 1 (control-law.md).
+
+Liveliness (Zenoh lease): a robot's token disappears (a DELETE sample at the
+subscriber) when its session closes (measured: ~1 ms on loopback), when its
+transport drops (TCP reset when the process dies), or, when the peer goes
+silent without closing (power loss, cable pulled, frozen process), once the
+link lease expires: the peer hears nothing for ``lease_ms``. Keep-alives are
+sent ``keep_alive`` times per lease. Each side announces its own lease in the
+Zenoh handshake and the OTHER side enforces it (measured: a frozen follower
+with lease 1000 ms is seen dead after ~0.95 s by a predecessor configured with
+10000 ms, and after ~9.7 s the other way round), so the lease a robot
+configures bounds how soon the others notice its silence: give every session
+of a fleet the same value. Measured numbers are in docs/link.md.
+
+E-stop for late joiners: a publication reaches only the sessions up at that
+moment, so every Link also answers queries on the e-stop key with its latched
+per-operator state, asks that question itself before its constructor returns
+(at most ``ESTOP_QUERY_TIMEOUT_S``), and asks again when a fleet robot's token
+appears that it had not seen (it has just connected, or a partition healed). A
+robot that starts alone and connects later is therefore not e-stopped until the
+connection is up; being engaged-by-default until some peer answered would keep
+a lone robot (bring-up, a one-robot test) stopped for good.
+
+Follower removed: an operator's detach message (``<robot>/detach``) for a dead
+follower makes the robot run as the last one (q_in = 1) until the follower's
+liveliness token returns (:meth:`Link.follower_removed`).
+
+The session must be closed on every exit path: a callback subscriber left
+declared keeps the interpreter alive (measured with eclipse-zenoh 1.10.2:
+zenoh-python runs callbacks on non-daemon ``pyo3-closure`` threads, and the
+interpreter joins those before ``atexit`` handlers run, so an ``atexit`` close
+never gets called). :meth:`Link.close` is idempotent and the Link is a context
+manager. As a safety net only, every open Link is also closed by a
+``threading._register_atexit`` hook, which runs before that join.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import re
+import threading
+import weakref
+from collections import deque
+from dataclasses import dataclass, field, replace
+from typing import Generic, Literal, TypeVar
+
+import zenoh
+
+from agent.core.keys import DEFAULT_PREFIX, FleetKeys, validate_id, validate_prefix
+from agent.link.security import SecurityConfig, apply_security
+from agent.link.wire import (
+    DetachMsg,
+    DropCounter,
+    EstopMsg,
+    Flags,
+    PoseMsg,
+    QMsg,
+    StatusMsg,
+    TeleopMsg,
+    decode_detach,
+    decode_estop,
+    decode_pose,
+    decode_q,
+    decode_teleop,
+)
+from drivers.base import Clock, monotonic_clock
+
+T = TypeVar("T")
+M = TypeVar("M", QMsg, EstopMsg, StatusMsg)
+
+_ENDPOINT = re.compile(r"^[a-z][a-z0-9-]*/\S+$")
+
+
+_OPEN_LINKS: weakref.WeakSet[Link] = weakref.WeakSet()
+
+ESTOP_QUERY_TIMEOUT_S = 0.5
+"""How long a starting Link waits for the fleet's answers to its e-stop query (it
+blocks for at most this long, so a robot never runs before it knows the latched
+e-stop of the peers it is connected to; an answer comes in ms on a LAN)."""
+MAX_OPERATORS = 64
+"""E-stop table size (operators an e-stop was heard from): a flood of engages from
+made-up operator names must not grow memory without bound (see ``_latch_estop``)."""
+MAX_FLEET_ROBOTS = 256
+"""Robots whose liveliness the e-stop re-query tracks (a bound against made-up tokens)."""
+
+
+def _close_open_links() -> None:
+    """Interpreter shutdown: close what the program forgot to (see module doc)."""
+    for link in list(_OPEN_LINKS):
+        with contextlib.suppress(Exception):
+            link.close()
+
+
+_register_before_thread_join = getattr(threading, "_register_atexit", None)
+if _register_before_thread_join is not None:  # private but stable since Python 3.9
+    _register_before_thread_join(_close_open_links)
+
+
+@dataclass
+class LinkConfig:
+    """The robot's Zenoh session settings (the ``link:`` section of its YAML).
+
+    ``lease_ms``: the lease this session announces to its peers: a peer that
+    hears nothing from us for this long declares the link dead and drops our
+    liveliness token (so a frozen or unplugged robot reads as dead after at
+    most about ``lease_ms``, measured 0.93-0.97 s for 1000 ms; a closed or
+    killed one within a few ms). Zenoh's default is 10000 ms; 1000 ms suits a
+    platoon that must stop soon after losing a neighbour. ``keep_alive``: how
+    many keep-alives we send per lease period (Zenoh default 4).
+    ``seq_reset_s``: a message whose seq is not newer than the latched one is
+    dropped, unless the latched one is older than this (the sender restarted
+    and counts from 0 again); its follower's liveliness loss resets it too.
+    """
+
+    mode: Literal["peer", "client"] = "peer"
+    listen: list[str] = field(default_factory=list)
+    connect: list[str] = field(default_factory=list)
+    multicast_scouting: bool = False
+    gossip_scouting: bool = True
+    lease_ms: int = 1000
+    keep_alive: int = 4
+    prefix: str = DEFAULT_PREFIX
+    seq_reset_s: float = 2.0
+    reliable_q: bool = False
+    """Block instead of dropping q when the link is congested. Off on robots
+    (a stale q is worse than a dropped one, and the newest always wins); the
+    lockstep simulator turns it on so a run is reproducible."""
+    security: SecurityConfig = field(default_factory=SecurityConfig)
+    """TLS and user/password towards a secure fleet's router (agent.link.security)."""
+
+    def validate(self) -> None:
+        if self.mode not in ("peer", "client"):
+            raise ValueError("mode: must be peer or client")
+        for name in ("listen", "connect"):
+            for i, ep in enumerate(getattr(self, name)):
+                if not isinstance(ep, str) or not _ENDPOINT.match(ep):
+                    raise ValueError(f"{name}[{i}]: {ep!r} is not <proto>/<address>")
+        if self.mode == "client" and not self.connect and not self.multicast_scouting:
+            raise ValueError("connect: a client needs at least one router endpoint")
+        if not (self.listen or self.connect or self.multicast_scouting):
+            raise ValueError("listen: a peer without listen, connect or scouting is alone")
+        if not isinstance(self.lease_ms, int) or not 100 <= self.lease_ms <= 600_000:
+            raise ValueError("lease_ms: must be an integer in [100, 600000]")
+        if not isinstance(self.keep_alive, int) or not 1 <= self.keep_alive <= 100:
+            raise ValueError("keep_alive: must be an integer in [1, 100]")
+        try:
+            validate_prefix(self.prefix)
+        except ValueError as exc:
+            raise ValueError(f"prefix: {exc}") from None
+        if not math.isfinite(self.seq_reset_s) or self.seq_reset_s <= 0:
+            raise ValueError("seq_reset_s: must be a positive number")
+        try:
+            self.security.validate()
+        except ValueError as exc:
+            raise ValueError(f"security.{exc}") from None
+        if self.security.enabled and self.mode != "client":
+            # measured: peers learn each other's locators by gossip and open direct
+            # links, which carry a forged q past the router's access control
+            raise ValueError("mode: a robot with link.security must be a client of the router")
+        if self.security.tls:
+            for name in ("listen", "connect"):
+                for i, ep in enumerate(getattr(self, name)):
+                    if not ep.startswith("tls/"):
+                        raise ValueError(f"{name}[{i}]: {ep!r}: security.root_ca is set, use tls/")
+
+
+def make_zenoh_config(cfg: LinkConfig) -> zenoh.Config:
+    """A zenoh.Config with explicit endpoints and no multicast unless asked.
+
+    A peer whose ``connect`` endpoint is not up yet still opens (after about
+    0.5 s, measured) and keeps retrying in the background, so robots and the
+    sim bridge may start in any order.
+    """
+    cfg.validate()
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps(cfg.mode))
+    c.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
+    c.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
+    c.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
+    c.insert_json5("scouting/gossip/enabled", json.dumps(cfg.gossip_scouting))
+    c.insert_json5("transport/link/tx/lease", json.dumps(cfg.lease_ms))
+    c.insert_json5("transport/link/tx/keep_alive", json.dumps(cfg.keep_alive))
+    apply_security(c, cfg.security)
+    return c
+
+
+@dataclass(frozen=True)
+class Received(Generic[T]):
+    """A latched message and when we received it (injected clock)."""
+
+    msg: T
+    rx_stamp: float
+
+
+@dataclass
+class _OperatorEstop:
+    engaged: bool
+    engage_seq: int
+    stamp: float
+
+
+class Link:
+    """One robot's link. See the module docstring for the topology.
+
+    ``session``: use this open session (the caller keeps ownership and closes
+    it); otherwise a session is opened from ``cfg`` and closed by :meth:`close`.
+    """
+
+    def __init__(
+        self,
+        cfg: LinkConfig,
+        fleet: str,
+        robot_id: str,
+        follower_id: str | None,
+        *,
+        clock: Clock = monotonic_clock,
+        session: zenoh.Session | None = None,
+        teleop: bool = False,
+        pose_ext: bool = False,
+    ) -> None:
+        cfg.validate()
+        self.cfg = cfg
+        self.keys = FleetKeys(fleet, cfg.prefix)
+        self.robot_id = validate_id(robot_id, "robot_id")
+        self.follower_id = None if follower_id is None else validate_id(follower_id, "follower")
+        if self.follower_id == self.robot_id:
+            raise ValueError("follower: a robot cannot follow itself")
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._closed = False
+        self._entities: list[object] = []
+        self._counters: dict[str, DropCounter] = {}
+        self._q: Received[QMsg] | None = None
+        self._q_hist: deque[Received[QMsg]] = deque(maxlen=16)
+        self._q_reset = False
+        self._alive: bool | None = None
+        self._alive_stamp: float | None = None
+        self._estop: dict[str, _OperatorEstop] = {}
+        self._estop_synced = False
+        self._fleet_alive: set[str] = set()
+        self._detach: Received[DetachMsg] | None = None
+        self._teleop: Received[TeleopMsg] | None = None
+        self._pose: Received[PoseMsg] | None = None
+        self._q_seq = 0
+        self._estop_seq = 0
+        self._status_seq = 0
+        self._owns_session = session is None
+        self.session = session if session is not None else zenoh.open(make_zenoh_config(cfg))
+        _OPEN_LINKS.add(self)
+        try:
+            self._declare(teleop, pose_ext)
+        except BaseException:
+            self.close()
+            raise
+
+    # -- declarations ------------------------------------------------------
+
+    def _declare(self, teleop: bool, pose_ext: bool) -> None:
+        s, k = self.session, self.keys
+        self._declare_estop_sync()
+        self._pub_q = self._keep(
+            s.declare_publisher(
+                k.q(self.robot_id),
+                priority=zenoh.Priority.INTERACTIVE_HIGH,
+                congestion_control=(
+                    zenoh.CongestionControl.BLOCK
+                    if self.cfg.reliable_q
+                    else zenoh.CongestionControl.DROP
+                ),
+                express=True,
+            )
+        )
+        self._pub_estop = self._keep(
+            s.declare_publisher(
+                k.estop(),
+                priority=zenoh.Priority.REAL_TIME,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                express=True,
+            )
+        )
+        self._pub_status = self._keep(
+            s.declare_publisher(k.status(self.robot_id), priority=zenoh.Priority.DATA_LOW)
+        )
+        self._keep(s.liveliness().declare_token(k.alive(self.robot_id)))
+        self._subscribe(k.estop(), self._on_estop)
+        if self.follower_id is not None:
+            self._subscribe(k.q(self.follower_id), self._on_q)
+            key = k.alive(self.follower_id)
+            self._counters[key] = DropCounter(key)
+            on_alive = self._guarded(key, self._on_alive)
+            self._keep(s.liveliness().declare_subscriber(key, on_alive, history=True))
+        if teleop:
+            self._subscribe(k.teleop(self.robot_id), self._on_teleop)
+        if pose_ext:
+            self._subscribe(k.pose_ext(self.robot_id), self._on_pose)
+        self._query_estop(blocking=True)
+
+    def _declare_estop_sync(self) -> None:
+        """Make the latched e-stop discoverable by robots that start later.
+
+        A publication reaches only the sessions up at that moment, so every Link
+        also answers queries on the e-stop key with its latched per-operator
+        state (one encoded :class:`EstopMsg` per operator it heard, engaged or
+        released), and asks that question itself: once at start (blocking, at
+        most :data:`ESTOP_QUERY_TIMEOUT_S`, before the control loop can run) and
+        again whenever a fleet robot's liveliness token appears that it had not
+        seen alive (our session has just reached it: a late connect, a healed
+        partition), so an engage it missed while cut off is latched too.
+        Detach messages for our follower are subscribed here as well.
+        """
+        s, k = self.session, self.keys
+        queries, replies = f"{k.estop()} (queries)", f"{k.estop()} (replies)"
+        self._counters[queries] = DropCounter(queries)
+        self._counters[replies] = DropCounter(replies)
+        self._on_reply = self._guarded(replies, self._on_estop_reply)
+        self._keep(s.declare_queryable(k.estop(), self._guarded(queries, self._on_estop_query)))
+        fleet = k.all_alive()
+        self._counters[fleet] = DropCounter(fleet)
+        on_fleet = self._guarded(fleet, self._on_fleet_alive)
+        self._keep(s.liveliness().declare_subscriber(fleet, on_fleet, history=True))
+        if self.follower_id is not None:
+            self._subscribe(k.detach(self.robot_id), self._on_detach)
+
+    def _keep(self, entity: T) -> T:
+        self._entities.append(entity)
+        return entity
+
+    def _subscribe(self, key: str, handler) -> None:
+        self._counters[key] = DropCounter(key)
+        self._keep(self.session.declare_subscriber(key, self._guarded(key, handler)))
+
+    def _guarded(self, key: str, handler):
+        """Wrap a handler so nothing escapes into Zenoh's thread; tally the outcome."""
+        counter = self._counters[key]
+
+        def callback(sample: zenoh.Sample) -> None:
+            try:
+                outcome = handler(sample)
+            except Exception:
+                outcome = "errors"
+            counter.count(outcome)
+
+        return callback
+
+    # -- callbacks: decode, order, latch; return the outcome to tally ---------
+
+    def _fresh(self, last: Received | None, newer: bool, now: float) -> bool:
+        return last is None or newer or now - last.rx_stamp > self.cfg.seq_reset_s
+
+    def _on_q(self, sample: zenoh.Sample) -> str:
+        """Newest seq wins; an older one is dropped, but it still LOWERS the latched q.
+
+        Why: a writer that is not our follower (a spoofer on an unsecured fleet,
+        a buggy tool) can put one well-formed q with a huge seq; by seq alone the
+        real follower's q would then be out of order until the latch is
+        ``seq_reset_s`` old, and a spoofer repeating it every second would hold
+        the robot at its q for good, the real follower's q = 0 ignored. Taking
+        min(latched, out-of-order) keeps the latched seq and receive time (so a
+        silent spoofer's q still ages out and the seq reset still happens) but
+        lets any writer of the key ask for less speed, never more: the safe
+        direction, as with the e-stop. On a secured fleet (ACL) only the
+        follower can write here and this never triggers.
+        """
+        msg = decode_q(sample.payload.to_bytes())
+        if msg is None or msg.sender != self.follower_id:
+            return "malformed"
+        now = self._clock()
+        with self._lock:
+            last = self._q
+            newer = last is None or msg.seq > last.msg.seq or self._q_reset
+            if not self._fresh(last, newer, now):
+                if msg.q < last.msg.q:
+                    self._q = Received(replace(last.msg, q=msg.q), last.rx_stamp)
+                    if self._q_hist and self._q_hist[-1] is last:
+                        self._q_hist[-1] = self._q
+                return "out_of_order"
+            self._q = Received(msg, now)
+            self._q_hist.append(self._q)
+            self._q_reset = False
+        return "accepted"
+
+    def _on_alive(self, sample: zenoh.Sample) -> str:
+        now = self._clock()
+        alive = sample.kind == zenoh.SampleKind.PUT
+        with self._lock:
+            self._alive = alive
+            self._alive_stamp = now
+            if not alive:
+                self._q_reset = True  # a restarted follower counts seq from 0 again
+            else:
+                self._detach = None  # a removed follower that returns is back in the chain
+        return "accepted"
+
+    def _on_estop(self, sample: zenoh.Sample) -> str:
+        """Engage is always accepted (it is the safe direction); a release
+        clears only its own operator's engage and only if its seq is newer than
+        that engage's. Net: engaged while any operator holds it."""
+        msg = decode_estop(sample.payload.to_bytes())
+        if msg is None:
+            return "malformed"
+        with self._lock:
+            held = self._estop.get(msg.operator)
+            if msg.engaged:
+                return self._latch_estop(msg)
+            if held is None or not held.engaged:
+                return "accepted"  # releasing nothing: harmless
+            if msg.seq <= held.engage_seq:
+                return "out_of_order"
+            self._estop[msg.operator] = _OperatorEstop(False, msg.seq, msg.stamp)
+        return "accepted"
+
+    def _latch_estop(self, msg: EstopMsg) -> str:
+        """Store ``msg`` as its operator's state (lock held). The table holds at
+        most :data:`MAX_OPERATORS`: a new operator takes the place of a released
+        one; when every entry is engaged the robot is stopped anyway, and the
+        newcomer is dropped (counted out_of_order), so a flood of made-up
+        operator names costs bounded memory. (Its engage is then not latched:
+        only if all 64 holders release would that matter.)"""
+        if msg.operator not in self._estop and len(self._estop) >= MAX_OPERATORS:
+            released = next((n for n, op in self._estop.items() if not op.engaged), None)
+            if released is None:
+                return "out_of_order"
+            del self._estop[released]
+        self._estop[msg.operator] = _OperatorEstop(msg.engaged, msg.seq, msg.stamp)
+        return "accepted"
+
+    def _on_estop_query(self, query: zenoh.Query) -> str:
+        """Answer with every operator's latched state (see ``_declare_estop_sync``)."""
+        try:
+            with self._lock:
+                held = [
+                    EstopMsg(op.engaged, op.engage_seq, op.stamp, name)
+                    for name, op in self._estop.items()
+                ]
+            for msg in held:
+                query.reply(self.keys.estop(), msg.encode())
+        finally:
+            query.drop()  # finalises the query at once: the asker need not wait
+        return "accepted"
+
+    def _on_estop_reply(self, reply: zenoh.Reply) -> str:
+        """Merge one answer, taking ENGAGES only: per operator the newest engage
+        seq is latched; a release inside an answer is counted as ``ignored``.
+
+        Why not releases: any robot may answer the query (it must, for a late
+        joiner to learn an engage), so a release taken from an answer would let
+        a compromised or buggy robot release a starting robot that an operator
+        holds stopped (ACL cannot tell the answers apart). Ignoring them errs
+        to the safe side: a newcomer may come up engaged on a stale robot's old
+        engage (that robot is itself still stopped), and the operator's next
+        release, a publication, clears both."""
+        sample = reply.ok
+        if sample is None:
+            return "malformed"  # an error reply
+        msg = decode_estop(sample.payload.to_bytes())
+        if msg is None:
+            return "malformed"
+        if not msg.engaged:
+            return "ignored"
+        with self._lock:
+            held = self._estop.get(msg.operator)
+            if held is None or msg.seq > held.engage_seq:
+                return self._latch_estop(msg)
+        return "accepted" if msg.seq == held.engage_seq and held.engaged else "out_of_order"
+
+    def _query_estop(self, blocking: bool) -> None:
+        """Ask every reachable Link for its latched e-stop (not our own session)."""
+        opts = {
+            "consolidation": zenoh.ConsolidationMode.NONE,  # all answers share one key
+            "timeout": ESTOP_QUERY_TIMEOUT_S,
+            "allowed_destination": zenoh.Locality.REMOTE,
+        }
+        if blocking:
+            for reply in self.session.get(self.keys.estop(), **opts):
+                self._on_reply(reply)
+            with self._lock:
+                self._estop_synced = True
+        else:
+            self.session.get(self.keys.estop(), self._on_reply, **opts)
+
+    def _on_fleet_alive(self, sample: zenoh.Sample) -> str:
+        """A fleet robot's token appeared: re-ask for the e-stop if it is new to us."""
+        robot = str(sample.key_expr).split("/")[-2]
+        with self._lock:
+            if sample.kind != zenoh.SampleKind.PUT:
+                self._fleet_alive.discard(robot)
+                return "accepted"
+            new = robot != self.robot_id and robot not in self._fleet_alive
+            if new and len(self._fleet_alive) >= MAX_FLEET_ROBOTS:
+                return "out_of_order"
+            if new:
+                self._fleet_alive.add(robot)
+            ask = new and self._estop_synced and not self._closed
+        if ask:
+            self._query_estop(blocking=False)
+        return "accepted"
+
+    def _on_detach(self, sample: zenoh.Sample) -> str:
+        """An operator removes our follower. Only a dead (or never seen) follower
+        can be removed: a live one stays in the chain (counted out_of_order)."""
+        msg = decode_detach(sample.payload.to_bytes())
+        if msg is None or msg.follower != self.follower_id:
+            return "malformed"
+        now = self._clock()
+        with self._lock:
+            if self._alive is True:
+                return "out_of_order"
+            self._detach = Received(msg, now)
+        return "accepted"
+
+    def _on_teleop(self, sample: zenoh.Sample) -> str:
+        msg = decode_teleop(sample.payload.to_bytes())
+        if msg is None:
+            return "malformed"
+        now = self._clock()
+        with self._lock:
+            last = self._teleop
+            if not self._fresh(last, last is None or msg.seq > last.msg.seq, now):
+                return "out_of_order"
+            self._teleop = Received(msg, now)
+        return "accepted"
+
+    def _on_pose(self, sample: zenoh.Sample) -> str:
+        msg = decode_pose(sample.payload.to_bytes())
+        if msg is None:
+            return "malformed"
+        now = self._clock()
+        with self._lock:
+            last = self._pose
+            if not self._fresh(last, last is None or msg.stamp > last.msg.stamp, now):
+                return "out_of_order"
+            self._pose = Received(msg, now)
+        return "accepted"
+
+    # -- the control loop's side ------------------------------------------
+
+    def q_as_of(self, stamp: float, tol: float = 1e-9) -> Received[QMsg] | None:
+        """The newest q the follower sent at or before ``stamp`` (sender's clock),
+        from the last 16 received; None if none that old is known. The lockstep
+        simulator uses it to take exactly the previous step's q even when the
+        follower has already sent the next one."""
+        with self._lock:
+            for rx in reversed(self._q_hist):
+                if rx.msg.stamp <= stamp + tol:
+                    return rx
+        return None
+
+    def latest_q(self) -> Received[QMsg] | None:
+        """The newest q from the follower, or None (none yet / no follower)."""
+        with self._lock:
+            return self._q
+
+    def follower_alive(self) -> bool | None:
+        """True/False from the follower's liveliness token; None: nothing heard yet."""
+        with self._lock:
+            return self._alive
+
+    def follower_alive_since(self) -> float | None:
+        """When (injected clock) the follower's liveliness last changed."""
+        with self._lock:
+            return self._alive_stamp
+
+    def q_has_subscriber(self) -> bool:
+        """Whether Zenoh knows a subscriber for our q (our predecessor is listening).
+        Right after connecting this lags: a put before it is True is not delivered."""
+        try:
+            return bool(self._pub_q.matching_status.matching)
+        except zenoh.ZError:
+            return False
+
+    def follower_removed(self) -> bool:
+        """Whether an operator removed our (dead) follower from the fleet: the robot
+        then runs as the last one (q_in = 1) until the follower's token returns."""
+        with self._lock:
+            return self._detach is not None and self._alive is not True
+
+    def follower_removed_by(self) -> Received[DetachMsg] | None:
+        """The operator's detach message behind :meth:`follower_removed`, if any."""
+        with self._lock:
+            return self._detach if self._alive is not True else None
+
+    def estop_engaged(self) -> bool:
+        with self._lock:
+            return any(op.engaged for op in self._estop.values())
+
+    def estop_holders(self) -> list[str]:
+        """Operators whose engage is latched (for status / the operator's screen)."""
+        with self._lock:
+            return sorted(name for name, op in self._estop.items() if op.engaged)
+
+    def latest_teleop(self) -> Received[TeleopMsg] | None:
+        with self._lock:
+            return self._teleop
+
+    def latest_pose_ext(self) -> Received[PoseMsg] | None:
+        with self._lock:
+            return self._pose
+
+    def publish_q(self, q: float, stamp: float | None = None, halt: bool = False) -> QMsg | None:
+        """Send q to the predecessor (``halt``: a fault behind us, q must be 0).
+        Raises ValueError for q outside [0, 1] or non-finite (we never publish
+        what receivers would drop); None after close."""
+        with self._lock:
+            if self._closed:
+                return None
+            self._q_seq += 1
+            msg = QMsg(self.robot_id, self._q_seq, self._now(stamp), float(q), bool(halt))
+        return self._put(self._pub_q, msg)
+
+    def publish_estop(self, engaged: bool, operator: str | None = None) -> EstopMsg | None:
+        """Engage or release the fleet e-stop as ``operator`` (default: this robot).
+        Our own subscriber latches it too."""
+        with self._lock:
+            if self._closed:
+                return None
+            self._estop_seq += 1
+            who = operator or self.robot_id
+            msg = EstopMsg(bool(engaged), self._estop_seq, self._now(None), who)
+        return self._put(self._pub_estop, msg)
+
+    def publish_status(
+        self,
+        mode: str,
+        q_in: float,
+        q_out: float,
+        d: float | None,
+        beta: float | None,
+        u: float,
+        omega: float,
+        flags: int = 0,
+        stamp: float | None = None,
+    ) -> StatusMsg | None:
+        """Publish telemetry. ``d``/``beta`` None (no detection) travel as 0 with
+        DETECTION_STALE set. Raises ValueError on out-of-range fields."""
+        if d is None or beta is None:
+            d, beta, flags = 0.0, 0.0, flags | Flags.DETECTION_STALE
+        with self._lock:
+            if self._closed:
+                return None
+            self._status_seq += 1
+            msg = StatusMsg(
+                self.robot_id,
+                self._status_seq,
+                self._now(stamp),
+                mode,
+                float(q_in),
+                float(q_out),
+                float(d),
+                float(beta),
+                float(u),
+                float(omega),
+                int(flags),
+            )
+        return self._put(self._pub_status, msg)
+
+    def _put(self, publisher: zenoh.Publisher, msg: M) -> M | None:
+        payload = msg.encode()
+        try:
+            publisher.put(payload)
+        except zenoh.ZError:
+            if self._closed:
+                return None  # close() raced us: publishing after close is a no-op
+            raise
+        return msg
+
+    def _now(self, stamp: float | None) -> float:
+        return self._clock() if stamp is None else float(stamp)
+
+    def counters(self) -> dict[str, dict[str, int]]:
+        """Per subscribed key: received / accepted / malformed / out_of_order / errors."""
+        return {key: c.snapshot() for key, c in self._counters.items()}
+
+    # -- shutdown --------------------------------------------------------------
+
+    def close(self) -> None:
+        """Undeclare everything and close the session if we opened it. Idempotent."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            entities, self._entities = self._entities, []
+        _OPEN_LINKS.discard(self)
+        for entity in reversed(entities):
+            # closing must go on whatever fails: the session close undeclares too
+            with contextlib.suppress(Exception):
+                entity.undeclare()
+        if self._owns_session:
+            with contextlib.suppress(Exception):
+                self.session.close()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def __enter__(self) -> Link:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()

@@ -1,0 +1,82 @@
+"""``platoon-agent --config ROBOT.yaml``: one robot's onboard process.
+
+Starts the robot's drivers, its Zenoh link and its control loop (leader or
+follower by role). ``--check`` validates the configuration and exits.
+Exit status: 0 clean stop (SIGINT/SIGTERM: motors zeroed, session closed),
+2 bad configuration, 1 a fault that stopped the robot.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from agent.core.schema import ConfigError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="platoon-agent",
+        description="Run one robot of a platoon: drivers -> guard -> APC controller "
+        "(follower) or VFO waypoint leader, q signal over Zenoh.",
+        epilog="Examples:\n  platoon-agent --config configs/amigobot.yaml --check\n"
+        "  platoon-agent --config configs/amigobot.yaml "
+        "--set drivers.motor.port=/dev/ttyUSB0\n"
+        "Exit status: 0 clean stop, 1 fault, 2 bad configuration.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ap.add_argument("--config", required=True, help="the robot's YAML file")
+    ap.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="PATH=VALUE",
+        help="override a config field, e.g. robot.id=f2 (repeatable; YAML values)",
+    )
+    ap.add_argument("--check", action="store_true", help="validate the configuration and exit")
+    ap.add_argument(
+        "--stats-out",
+        default=None,
+        metavar="FILE",
+        help="write the run's counters (envelope exits, drops, latency) as JSON on exit",
+    )
+    ap.add_argument(
+        "--print-config",
+        action="store_true",
+        help="print the effective configuration (after --set) and exit",
+    )
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from agent.core.config import load_robot_config
+
+    try:
+        cfg = load_robot_config(args.config, args.overrides)
+    except ConfigError as exc:
+        print(f"platoon-agent: {exc.one_line()}", file=sys.stderr)
+        return 2
+    if args.print_config:
+        import yaml
+
+        from agent.core.schema import to_dict
+
+        print(yaml.safe_dump(to_dict(cfg), sort_keys=False))
+        return 0
+    if args.check:
+        r = cfg.robot
+        print(
+            f"{args.config}: OK ({r.role} {r.id} of fleet {r.fleet}"
+            + (f", follows {r.predecessor}" if r.predecessor else "")
+            + ")"
+        )
+        return 0
+    from agent.runtime.runtime import run_agent
+
+    return run_agent(cfg, args.stats_out)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

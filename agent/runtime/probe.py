@@ -1,0 +1,209 @@
+"""``platoon-probe motor|lidar|camera --config ROBOT.yaml``: bench-check one device.
+
+The first thing to run on a freshly wired robot, before ``platoon-agent``: it
+reads the *same* robot YAML the agent will run with (so a wrong port or baud
+shows here, not at the first control tick), builds that one device's config
+exactly as the agent does (:func:`agent.runtime.drivers_factory.load_driver_config`)
+and runs the matching bench check of ``drivers/probe_*.py``. None of them
+commands motion.
+
+Exit status: 0 the device answered as expected; 1 the device check failed (the
+last line on stderr says why, e.g. ``port missing: /dev/amigobot``); 2 a bad
+configuration (the config loader's one-line error) or a device type that has
+no bench check.
+
+The camera check also compares ``controller.beta_con`` with the bearing at
+which the camera can still range the ball at the closest allowed distance
+(:func:`camera_bearing_limit`): the hard bound the controller guarantees is only
+worth something if the predecessor is still in view there (docs/camera.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from agent.core.schema import ConfigError
+
+EXIT_OK = 0
+EXIT_DEVICE_FAILED = 1
+EXIT_BAD_CONFIG = 2
+
+DEVICES = ("motor", "lidar", "camera")
+
+# (section, driver type) -> name of the bench check in drivers/probe_*.py
+PROBES: dict[tuple[str, str], str] = {
+    ("motor", "arcos"): "motor",
+    ("lidar", "rplidar"): "lidar",
+    ("camera", "ball"): "camera",
+}
+
+
+def camera_bearing_limit(calib: Any, ball_radius_m: float, d_min: float, margin_px: float) -> float:
+    """Largest |bearing| (rad) at which a ball at range ``d_min`` is wholly in the image.
+
+    The detector ranges a ball only when its blob stays ``margin_px`` away from
+    the image border (a cut ball has an unknown size). The edge column at the
+    image's centre row is undistorted through the calibration, giving the
+    half field of view on each side; the ball's angular radius asin(R / d) must
+    fit inside it. The smaller side wins (the principal point is rarely centred).
+    """
+    if not (ball_radius_m > 0 and d_min > ball_radius_m):
+        return 0.0
+    import cv2
+
+    edge = np.array(
+        [[[margin_px, calib.cy]], [[calib.width - 1 - margin_px, calib.cy]]], dtype=np.float64
+    )
+    norm = cv2.undistortPoints(edge, calib.K, calib.dist).reshape(-1, 2)
+    half_fov = float(np.min(np.arctan(np.abs(norm[:, 0]))))
+    return max(0.0, half_fov - math.asin(ball_radius_m / d_min))
+
+
+Out = Callable[[str], None]
+
+
+def _run_motor(dcfg: Any, seconds: float, out: Out, _robot: Any, _calib: Any) -> int:
+    from drivers.arcos.probe import probe_motor
+
+    return probe_motor(dcfg, seconds, out)
+
+
+def _run_lidar(dcfg: Any, seconds: float, out: Out, _robot: Any, _calib: Any) -> int:
+    from drivers.rplidar.probe import probe_lidar
+
+    return probe_lidar(dcfg, seconds, out)
+
+
+def _load_calibration(dcfg: Any) -> Any:
+    """The camera's calibration, or a ConfigError naming the field (a config problem)."""
+    from drivers.camera.detector import CameraCalibration
+    from drivers.camera.driver import resolve_calibration_path
+
+    path = resolve_calibration_path(dcfg.calibration_file)
+    try:
+        calib = CameraCalibration.load(path)
+    except ValueError as exc:
+        reason = str(exc).partition(": ")[2] or str(exc)
+        raise ConfigError(
+            "drivers.camera.calibration_file", dcfg.calibration_file, reason
+        ) from None
+    if (calib.width, calib.height) != (dcfg.width, dcfg.height):
+        raise ConfigError(
+            "drivers.camera.calibration_file",
+            dcfg.calibration_file,
+            f"is for {calib.width}x{calib.height} but the camera runs at "
+            f"{dcfg.width}x{dcfg.height} (calibrate at the capture resolution)",
+        )
+    return calib
+
+
+def _run_camera(dcfg: Any, seconds: float, out: Out, robot: Any, calib: Any) -> int:
+    from drivers.camera.probe import probe_camera
+
+    det = dcfg.detector
+    d_min = robot.controller.d_col
+    limit = camera_bearing_limit(calib, det.ball_radius_m, d_min, det.border_margin_px)
+    beta_con = robot.controller.beta_con
+    verdict = "OK" if beta_con <= limit else "WARNING: the ball can leave the image"
+    out(
+        f"camera: controller.beta_con = {beta_con:.3f} rad; a {det.ball_radius_m:g} m ball at "
+        f"d_col = {d_min:g} m stays in view up to {limit:.3f} rad: {verdict}"
+    )
+    return probe_camera(dcfg, seconds, out, calibration=calib)
+
+
+RUNNERS: dict[str, Callable[[Any, float, Out, Any, Any], int]] = {
+    "motor": _run_motor,
+    "lidar": _run_lidar,
+    "camera": _run_camera,
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="platoon-probe",
+        description="Bench-check one device of a robot with the driver and config the agent uses "
+        "(never commands motion).",
+        epilog="Examples:\n  platoon-probe motor --config configs/amigobot.yaml\n"
+        "  platoon-probe lidar --config configs/amigobot.yaml "
+        "--set drivers.lidar.port=/dev/ttyUSB1\n"
+        "  platoon-probe camera --config configs/amigobot.yaml --seconds 5\n"
+        "Exit status: 0 device OK, 1 device check failed, 2 bad configuration.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ap.add_argument("device", choices=DEVICES, help="which device of the robot to check")
+    ap.add_argument("--config", required=True, help="the robot's YAML file")
+    ap.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="PATH=VALUE",
+        help="override a config field, e.g. drivers.motor.port=/dev/ttyUSB0 (repeatable)",
+    )
+    ap.add_argument("--seconds", type=float, default=3.0, help="how long to watch the device")
+    return ap
+
+
+def _device_config(cfg: Any, device: str) -> Any:
+    """The device's driver config dataclass, exactly as the agent builds it."""
+    from agent.runtime.drivers_factory import load_driver_config
+
+    section = cfg.drivers.get(device)
+    if section is None:
+        raise ConfigError(f"drivers.{device}", None, "missing: this robot has no such device")
+    kind = section.get("type")
+    if (device, kind) not in PROBES:
+        have = ", ".join(t for s, t in PROBES if s == device)
+        raise ConfigError(
+            f"drivers.{device}.type",
+            kind,
+            f"no bench check for this type (there is one for: {have})",
+        )
+    return load_driver_config(device, section, f"drivers.{device}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from agent.core.config import load_robot_config
+
+    def fail_config(exc: ConfigError) -> int:
+        err = exc if exc.file else exc.in_file(args.config)
+        print(f"platoon-probe: {err.one_line()}", file=sys.stderr)
+        return EXIT_BAD_CONFIG
+
+    if not (math.isfinite(args.seconds) and args.seconds > 0):
+        return fail_config(ConfigError("--seconds", args.seconds, "must be a positive number"))
+    try:
+        cfg = load_robot_config(args.config, args.overrides)
+        dcfg = _device_config(cfg, args.device)
+        calib = _load_calibration(dcfg) if args.device == "camera" else None
+    except ConfigError as exc:
+        return fail_config(exc)
+
+    lines: list[str] = []
+
+    def out(line: str) -> None:
+        lines.append(line)
+        print(line, flush=True)
+
+    try:
+        rc = RUNNERS[args.device](dcfg, args.seconds, out, cfg, calib)
+    except Exception as exc:  # a driver bug must still end in one line, not a traceback
+        print(f"platoon-probe: {args.device}: FAIL: {exc!r}", file=sys.stderr)
+        return EXIT_DEVICE_FAILED
+    if rc != 0:
+        reason = lines[-1] if lines else "no output"
+        print(f"platoon-probe: {args.device}: FAIL (check code {rc}): {reason}", file=sys.stderr)
+        return EXIT_DEVICE_FAILED
+    return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())

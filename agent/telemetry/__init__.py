@@ -1,0 +1,1 @@
+"""Rerun telemetry: the agent's logging, its config, and the .rrd helpers."""

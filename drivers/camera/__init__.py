@@ -1,0 +1,1 @@
+"""USB webcam ball camera: detector, driver, renderer, calibration, probe."""

@@ -1,0 +1,1 @@
+"""ODrive over CAN (CANSimple): protocol frames and driver."""

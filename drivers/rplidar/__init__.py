@@ -1,0 +1,1 @@
+"""Slamtec RPLIDAR: protocol, rotation assembly, driver, probe."""

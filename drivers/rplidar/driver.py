@@ -1,0 +1,367 @@
+"""RPLIDAR A1/A2 range sensor over a serial port (pyserial).
+
+Start-up follows the protocol notes and the Slamtec SDK: a lidar left scanning
+by a client that died keeps streaming, so we always send STOP, wait, and flush
+before talking; then GET_INFO and GET_HEALTH (refuse to run on health "error",
+which needs a power cycle or RESET), start the motor (A1: DTR low; A2:
+SET_MOTOR_PWM), then SCAN. An I/O thread parses nodes, groups them into
+rotations and publishes each full rotation as a :class:`Scan` in the robot's
+body frame. If the stream stalls (USB glitch, lidar reset) the thread restarts
+the scan with the same STOP/flush/SCAN sequence; if the port itself fails (USB
+unplugged) it closes it and retries opening it every ``reopen_period_s`` (a udev
+symlink such as /dev/rplidar then finds the device again). ``error`` says why
+no new scans arrive; ``latest()`` keeps the last scan, whose stamp shows its age.
+
+Frames: the lidar reports clockwise angles; the body frame is counter-clockwise,
+so a node at lidar angle ``a`` (deg) and range ``d`` is at
+``phi = mount_yaw - radians(a)`` and ``p = (mount_x, mount_y) + d (cos phi, sin phi)``.
+"""
+
+from __future__ import annotations
+
+import errno
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import serial
+
+from drivers.base import Clock, RangeSensor, Scan, monotonic_clock
+from drivers.rplidar import protocol as proto
+
+log = logging.getLogger(__name__)
+
+
+class RplidarError(RuntimeError):
+    """The lidar cannot be used (no port, no answer, bad health)."""
+
+
+class RplidarHealthError(RplidarError):
+    """The lidar reports health status 2 (error): it will not scan reliably."""
+
+
+@dataclass
+class RplidarConfig:
+    port: str = "/dev/ttyUSB1"
+    baud: int = 115200
+    model: Literal["a1", "a2"] = "a1"
+    motor_pwm: int = 660  # A2 only; Slamtec's default PWM
+    mount_x: float = 0.0  # m, lidar centre in the robot frame
+    mount_y: float = 0.0  # m
+    mount_yaw: float = 0.0  # rad, lidar 0 deg direction in the robot frame (CCW)
+    min_range: float = 0.15  # m; A1/A2 datasheets: 0.15 m minimum
+    max_range: float = 12.0  # m; A1 12 m, A2M8 12 m (A2M6 18 m)
+    min_quality: int = 0  # 0..63; 0 keeps every return
+    stop_settle_s: float = 0.05  # wait after STOP before flushing (SDK waits >= 1 ms)
+    motor_spinup_s: float = 0.5  # SDK waits 500 ms after starting the motor
+    response_timeout_s: float = 1.0  # for INFO / HEALTH / SCAN descriptors
+    stall_timeout_s: float = 2.0  # no node for this long -> restart the scan
+    reopen_period_s: float = 1.0  # after a port error (USB unplugged), retry this often
+    max_gap_deg: float = 10.0
+    """A rotation with a wider sector without any node (lost bytes) is dropped,
+    not published: its empty sector would read as free space. The device
+    sends a node per sample (no-returns too), ~1 degree apart, so 10 degrees is
+    ten samples lost in a row. Dropped rotations are counted (``scans_incomplete``);
+    if too many are, the scan goes stale and the guard stops the robot."""
+
+    def validate(self) -> None:
+        if not self.port:
+            raise ValueError("port: must not be empty")
+        if self.baud <= 0:
+            raise ValueError(f"baud: {self.baud} must be positive")
+        if self.model not in ("a1", "a2"):
+            raise ValueError(f"model: {self.model!r} must be 'a1' or 'a2'")
+        if not 0 <= self.motor_pwm <= proto.MAX_MOTOR_PWM:
+            raise ValueError(f"motor_pwm: {self.motor_pwm} outside 0..{proto.MAX_MOTOR_PWM}")
+        for name in ("mount_x", "mount_y", "mount_yaw"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"{name}: must be finite")
+        if not (math.isfinite(self.min_range) and self.min_range >= 0.0):
+            raise ValueError(f"min_range: {self.min_range} must be finite and >= 0")
+        if not (math.isfinite(self.max_range) and self.max_range > self.min_range):
+            raise ValueError(f"max_range: {self.max_range} must be finite and > min_range")
+        if not 0 <= self.min_quality <= 63:
+            raise ValueError(f"min_quality: {self.min_quality} outside 0..63")
+        for name in ("stop_settle_s", "motor_spinup_s"):
+            if not getattr(self, name) >= 0.0:
+                raise ValueError(f"{name}: must be >= 0")
+        if not (math.isfinite(self.max_gap_deg) and 0.0 < self.max_gap_deg <= 360.0):
+            raise ValueError(f"max_gap_deg: {self.max_gap_deg} must be in (0, 360]")
+        for name in ("response_timeout_s", "stall_timeout_s", "reopen_period_s"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name}: must be > 0")
+
+
+def nodes_to_points(nodes: list[proto.ScanNode], cfg: RplidarConfig) -> np.ndarray:
+    """Convert one rotation to (N, 2) body-frame points, dropping no-returns and filtered nodes."""
+    if not nodes:
+        return np.zeros((0, 2))
+    arr = np.array([(n.angle_deg, n.distance_mm, n.quality) for n in nodes], dtype=np.float64)
+    rng = arr[:, 1] / 1000.0
+    keep = (
+        (arr[:, 1] > 0.0)
+        & (rng >= cfg.min_range)
+        & (rng <= cfg.max_range)
+        & (arr[:, 2] >= cfg.min_quality)
+    )
+    # Clockwise lidar angle -> counter-clockwise body angle, then the mounting yaw.
+    phi = cfg.mount_yaw - np.radians(arr[keep, 0])
+    r = rng[keep]
+    pts = np.empty((r.size, 2))
+    pts[:, 0] = cfg.mount_x + r * np.cos(phi)
+    pts[:, 1] = cfg.mount_y + r * np.sin(phi)
+    return pts
+
+
+class RplidarSensor(RangeSensor):
+    """RangeSensor for RPLIDAR A1/A2; ``latest()`` is the newest full rotation."""
+
+    def __init__(self, cfg: RplidarConfig, clock: Clock = monotonic_clock) -> None:
+        cfg.validate()
+        self.cfg = cfg
+        self._clock = clock
+        self._ser: serial.Serial | None = None
+        self._lock = threading.Lock()
+        self._io_lock = threading.Lock()  # serialises writes from start/close/thread
+        self._latest: Scan | None = None
+        self._thread: threading.Thread | None = None
+        self._stop_evt = threading.Event()
+        self._closed = False
+        self.info: proto.DeviceInfo | None = None
+        self.health: proto.HealthInfo | None = None
+        self.scans_completed = 0
+        self.scans_incomplete = 0
+        self.restarts = 0
+        self.parser = proto.ScanNodeParser()
+        self.error: str = ""
+
+    # ---------------------------------------------------------------- start-up
+    def start(self) -> None:
+        if self._thread is not None:
+            return
+        cfg = self.cfg
+        try:
+            self._ser = serial.Serial(cfg.port, cfg.baud, timeout=0.05, write_timeout=1.0)
+        except (serial.SerialException, OSError) as e:
+            raise RplidarError(f"cannot open RPLIDAR port {cfg.port}: {e}") from e
+        try:
+            self._stop_and_flush()
+            self.info = self._get_info()
+            self.health = self._get_health()
+            if self.health.status == proto.HEALTH_ERROR:
+                raise RplidarHealthError(
+                    f"RPLIDAR on {cfg.port} reports health ERROR "
+                    f"(error code 0x{self.health.error_code:04X}); refusing to run - "
+                    "power-cycle the lidar or send RESET"
+                )
+            if self.health.status == proto.HEALTH_WARNING:
+                log.warning(
+                    "RPLIDAR on %s reports health WARNING (error code 0x%04X)",
+                    cfg.port,
+                    self.health.error_code,
+                )
+            self._motor(True)
+            if cfg.motor_spinup_s > 0:
+                time.sleep(cfg.motor_spinup_s)
+            self._start_scan()
+        except BaseException:
+            self._shutdown_device()
+            raise
+        self._thread = threading.Thread(target=self._run, name="rplidar-io", daemon=True)
+        self._thread.start()
+
+    def _write(self, data: bytes) -> None:
+        assert self._ser is not None
+        with self._io_lock:
+            self._ser.write(data)
+            self._ser.flush()
+
+    def _stop_and_flush(self) -> None:
+        """STOP, wait, flush: gets a lidar left streaming by a dead client quiet."""
+        assert self._ser is not None
+        self._write(proto.stop_request())
+        time.sleep(self.cfg.stop_settle_s)
+        self._ser.reset_input_buffer()
+
+    def _read_exact(self, n: int, deadline: float) -> bytes:
+        assert self._ser is not None
+        out = bytearray()
+        while len(out) < n:
+            if time.monotonic() > deadline:
+                raise RplidarError(
+                    f"RPLIDAR on {self.cfg.port}: timeout ({len(out)}/{n} bytes of a response)"
+                )
+            out += self._ser.read(n - len(out))
+        return bytes(out)
+
+    def _read_descriptor(self, expected: proto.ResponseDescriptor) -> None:
+        """Hunt for the expected descriptor, skipping leftovers of an earlier stream.
+
+        Stale scan nodes can contain ``A5 5A`` by chance, so a descriptor that is
+        not the expected one means "keep hunting", until the timeout.
+        """
+        assert self._ser is not None
+        deadline = time.monotonic() + self.cfg.response_timeout_s
+        window = bytearray()
+        while True:
+            window += self._read_exact(1, deadline)
+            if len(window) > proto.DESCRIPTOR_LEN:
+                del window[0]
+            if len(window) == proto.DESCRIPTOR_LEN and window[0] == proto.SYNC_BYTE:
+                try:
+                    if proto.parse_descriptor(bytes(window)) == expected:
+                        return
+                except ValueError:
+                    pass
+
+    def _get_info(self) -> proto.DeviceInfo:
+        for attempt in (1, 2):
+            self._write(proto.get_info_request())
+            try:
+                self._read_descriptor(proto.INFO_DESCRIPTOR)
+                break
+            except RplidarError:
+                if attempt == 2:
+                    raise
+                self._stop_and_flush()  # maybe still streaming: quiet it once more
+        deadline = time.monotonic() + self.cfg.response_timeout_s
+        return proto.parse_info(self._read_exact(proto.INFO_LEN, deadline))
+
+    def _get_health(self) -> proto.HealthInfo:
+        self._write(proto.get_health_request())
+        self._read_descriptor(proto.HEALTH_DESCRIPTOR)
+        deadline = time.monotonic() + self.cfg.response_timeout_s
+        return proto.parse_health(self._read_exact(proto.HEALTH_LEN, deadline))
+
+    def _start_scan(self) -> None:
+        self._write(proto.scan_request())
+        self._read_descriptor(proto.SCAN_DESCRIPTOR)
+        self.parser.reset()
+
+    def _motor(self, on: bool) -> None:
+        """A1: the adapter drives the motor from DTR (low = run). A2: SET_MOTOR_PWM."""
+        assert self._ser is not None
+        if self.cfg.model == "a2":
+            self._write(proto.set_motor_pwm_request(self.cfg.motor_pwm if on else 0))
+            return
+        try:
+            self._ser.dtr = not on
+        except OSError as e:  # a pseudo-terminal has no modem lines
+            if e.errno not in (errno.ENOTTY, errno.EINVAL):
+                raise
+            log.debug("DTR not supported on %s (%s); motor line left alone", self.cfg.port, e)
+
+    # ---------------------------------------------------------------- I/O thread
+    def _run(self) -> None:
+        assembler = proto.RotationAssembler()
+        last_node = time.monotonic()
+        while not self._stop_evt.is_set():
+            ser = self._ser
+            if ser is None:  # lost the port: wait, reopen (a udev symlink may point anew)
+                if self._stop_evt.wait(self.cfg.reopen_period_s):
+                    return
+                self._reopen()
+                assembler.reset()
+                last_node = time.monotonic()
+                continue
+            try:
+                data = ser.read(max(1, ser.in_waiting))
+            except (serial.SerialException, OSError) as e:
+                if self._stop_evt.is_set():
+                    return
+                self.error = f"read failed: {e}"
+                log.error("RPLIDAR on %s: %s; will reopen", self.cfg.port, self.error)
+                self._drop_port()
+                continue
+            now = time.monotonic()
+            nodes = self.parser.feed(data) if data else []
+            if nodes:
+                last_node = now
+            for rotation in assembler.push_many(nodes):
+                if proto.largest_gap_deg(rotation) > self.cfg.max_gap_deg:
+                    self.scans_incomplete += 1
+                    continue
+                # Stamped as the rotation completes; its first node is ~1/rate older.
+                scan = Scan(stamp=self._clock(), points=nodes_to_points(rotation, self.cfg))
+                with self._lock:
+                    self._latest = scan
+                    self.scans_completed += 1
+            if now - last_node > self.cfg.stall_timeout_s:
+                last_node = now
+                assembler.reset()
+                self._restart_scan()
+
+    def _restart_scan(self) -> None:
+        log.warning("RPLIDAR on %s: no data, restarting the scan", self.cfg.port)
+        try:
+            self._stop_and_flush()
+            self._motor(True)
+            self._start_scan()
+            self.restarts += 1
+            self.error = ""
+        except (RplidarError, ValueError, serial.SerialException, OSError) as e:
+            self.error = f"scan restart failed: {e}"
+            log.error("RPLIDAR on %s: %s", self.cfg.port, self.error)
+
+    def _drop_port(self) -> None:
+        ser, self._ser = self._ser, None
+        if ser is not None:
+            try:
+                ser.close()
+            except (serial.SerialException, OSError) as e:
+                log.debug("RPLIDAR close after error: %s", e)
+
+    def _reopen(self) -> None:
+        cfg = self.cfg
+        try:
+            self._ser = serial.Serial(cfg.port, cfg.baud, timeout=0.05, write_timeout=1.0)
+            self._stop_and_flush()
+            self.health = self._get_health()
+            if self.health.status == proto.HEALTH_ERROR:
+                raise RplidarHealthError(
+                    f"health ERROR (error code 0x{self.health.error_code:04X}) after reopen"
+                )
+            self._motor(True)
+            self._start_scan()
+        except (RplidarError, ValueError, serial.SerialException, OSError) as e:
+            self.error = f"reopen failed: {e}"
+            log.debug("RPLIDAR on %s: %s", cfg.port, self.error)
+            self._drop_port()
+            return
+        self.restarts += 1
+        self.error = ""
+        log.warning("RPLIDAR on %s: port reopened, scanning again", cfg.port)
+
+    # ---------------------------------------------------------------- interface
+    def latest(self) -> Scan | None:
+        with self._lock:
+            return self._latest
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self._stop_evt.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        self._shutdown_device()
+
+    def _shutdown_device(self) -> None:
+        """STOP, motor off, close; every step guarded so close() works on any exit path."""
+        ser = self._ser
+        if ser is None:
+            return
+        for step in (lambda: self._write(proto.stop_request()), lambda: self._motor(False)):
+            try:
+                step()
+            except (serial.SerialException, OSError, ValueError) as e:
+                log.debug("RPLIDAR close step failed: %s", e)
+        self._ser = None
+        try:
+            ser.close()
+        except (serial.SerialException, OSError) as e:
+            log.debug("RPLIDAR close failed: %s", e)

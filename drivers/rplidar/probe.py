@@ -1,0 +1,81 @@
+"""Bench check of an RPLIDAR: identity, health, scan rate and points per scan.
+
+Used on a freshly wired robot before the agent runs: a non-zero return with a
+one-line reason says what to fix (port, health, no data).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from collections.abc import Callable
+
+from drivers.rplidar.driver import RplidarConfig, RplidarError, RplidarHealthError, RplidarSensor
+
+EXIT_OK = 0
+EXIT_NO_PORT = 2
+EXIT_BAD_HEALTH = 3
+EXIT_NO_SCANS = 4
+EXIT_DEVICE_ERROR = 5
+
+
+def probe_lidar(cfg: RplidarConfig, seconds: float, out: Callable[[str], None] = print) -> int:
+    """Run the lidar for ``seconds`` and report; returns 0 when it scans."""
+    if not os.path.exists(cfg.port):
+        out(f"FAIL: RPLIDAR port {cfg.port} does not exist (cable, udev rule, config port?)")
+        return EXIT_NO_PORT
+    sensor = RplidarSensor(cfg)
+    try:
+        try:
+            sensor.start()
+        except RplidarHealthError as e:
+            out(f"FAIL: {e}")
+            return EXIT_BAD_HEALTH
+        except RplidarError as e:
+            out(f"FAIL: {e}")
+            return EXIT_DEVICE_ERROR
+        info, health = sensor.info, sensor.health
+        assert info is not None and health is not None
+        out(
+            f"model 0x{info.model:02X}  firmware {info.firmware}  hardware {info.hardware}  "
+            f"serial {info.serial}"
+        )
+        out(f"health {health.status_name} (status {health.status}, code 0x{health.error_code:04X})")
+        stamps: list[float] = []
+        counts: list[int] = []
+        last = None
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            scan = sensor.latest()
+            if scan is not None and scan is not last:
+                last = scan
+                stamps.append(scan.stamp)
+                counts.append(len(scan.points))
+            time.sleep(0.005)
+        if not stamps:
+            out(f"FAIL: no full scan from {cfg.port} in {seconds:.1f} s (motor spinning? baud?)")
+            return EXIT_NO_SCANS
+        rate = (len(stamps) - 1) / (stamps[-1] - stamps[0]) if len(stamps) > 1 else float("nan")
+        out(
+            f"scans {len(stamps)}  rate {rate:.2f} Hz  points per scan "
+            f"mean {sum(counts) / len(counts):.0f} min {min(counts)} max {max(counts)}  "
+            f"resync bytes {sensor.parser.bytes_skipped}"
+        )
+        return EXIT_OK
+    finally:
+        sensor.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--port", default=RplidarConfig.port)
+    p.add_argument("--baud", type=int, default=RplidarConfig.baud)
+    p.add_argument("--model", choices=("a1", "a2"), default=RplidarConfig.model)
+    p.add_argument("--seconds", type=float, default=3.0)
+    a = p.parse_args(argv)
+    return probe_lidar(RplidarConfig(port=a.port, baud=a.baud, model=a.model), a.seconds)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,130 @@
+"""``platoon-sim-bridge --scenario F``: the sim bridge as its own process.
+
+Normally started by ``platoon-sim``; run it by hand to drive agents you
+started yourself (each with its ``drivers.*.type: sim`` config connecting to
+``--listen``). Writes the run's summary JSON to ``--summary``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+from pathlib import Path
+
+from agent.core.schema import ConfigError
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="platoon-sim-bridge",
+        description="Own the simulated world and clock; play every "
+        "robot's sensors and motors over Zenoh (lockstep).",
+    )
+    ap.add_argument("--scenario", type=Path, required=True)
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="PATH=VALUE")
+    ap.add_argument(
+        "--listen",
+        default="tcp/127.0.0.1:7446",
+        help="the bridge's router endpoint (default tcp/127.0.0.1:7446)",
+    )
+    ap.add_argument("--summary", type=Path, default=None, help="write the summary JSON here")
+    ap.add_argument("--duration", type=float, default=None)
+    ap.add_argument("--seed", type=int, default=None)
+    ap.add_argument("--rrd", type=Path, default=None, help="save the bridge's telemetry here")
+    ap.add_argument("--viewer-url", default=None, help="also stream to this Rerun viewer")
+    ap.add_argument("--recording-id", default="", help="shared Rerun recording id")
+    ap.add_argument("--step-timeout", type=float, default=5.0)
+    ap.add_argument(
+        "--pids-file",
+        type=Path,
+        default=None,
+        help="JSON {robot: pid} of the agents (process faults signal these pids)",
+    )
+    ap.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        metavar="SPEC",
+        help="add a fault to the scenario's (kind=K,robot=R,start=S[,end=E][,p=P])",
+    )
+    ap.add_argument("--quiet", action="store_true")
+    args = ap.parse_args(argv)
+    from sim_bridge.scenario import load_run
+
+    try:
+        ls = load_run(
+            args.scenario, args.overrides, args.fault, "multiprocess", args.duration, args.seed
+        )
+    except ConfigError as exc:
+        print(f"platoon-sim-bridge: {exc.one_line()}", file=sys.stderr)
+        return 2
+    from sim_bridge.faults.spec import PROCESS_KINDS
+
+    if args.pids_file is None and any(f.kind in PROCESS_KINDS for f in ls.scenario.faults):
+        print("platoon-sim-bridge: process faults need --pids-file", file=sys.stderr)
+        return 2
+    import zenoh
+
+    from sim_bridge.backends.bridge import Bridge, bridge_zenoh_config
+    from sim_bridge.faults.spec import RESPAWN_TAG
+
+    tel = None
+    if args.rrd is not None or args.viewer_url:
+        from agent.telemetry.rrd import Telemetry, TelemetryConfig, default_blueprint
+
+        sink = "grpc" if args.viewer_url else "file"
+        tel = Telemetry(
+            TelemetryConfig(
+                sink=sink,
+                path=str(args.rrd or ""),
+                url=args.viewer_url or TelemetryConfig.url,
+                recording_id=args.recording_id,
+            ),
+            blueprint=default_blueprint(ls.ids, ls.ids[1:]),
+        )
+    session = zenoh.open(bridge_zenoh_config(args.listen))
+    bridge = None
+    interrupted = {"flag": False}
+
+    def on_signal(*_: object) -> None:
+        interrupted["flag"] = True
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, on_signal)
+    try:
+
+        def respawn(robot: str) -> None:
+            print(f"{RESPAWN_TAG}{robot}", flush=True)  # platoon-sim starts the agent again
+
+        bridge = Bridge(
+            ls,
+            session,
+            tel,
+            step_timeout=args.step_timeout,
+            pids_file=args.pids_file,
+            on_respawn=respawn,
+        )
+
+        def progress(t: float, info: dict) -> None:
+            if not args.quiet:
+                bits = " ".join(f"{k}={v}" for k, v in info.items())
+                print(f"[bridge] t = {t:6.1f} / {ls.scenario.duration:.0f} s  {bits}", flush=True)
+
+        summary = bridge.run(progress)
+        if args.summary:
+            args.summary.write_text(json.dumps(summary, indent=2))
+        return 0 if summary.get("handshake_ok") else 1
+    except KeyboardInterrupt:
+        return 130
+    finally:
+        if bridge is not None:
+            bridge.close()
+        if tel is not None:
+            tel.close()
+        session.close()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

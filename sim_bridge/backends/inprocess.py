@@ -1,0 +1,243 @@
+"""The in-process batch simulator: the same controller, perception, leader and
+guard as the agents, stepping every robot of a platoon in one numpy loop.
+
+For parameter studies, large fleets and fast tests. The multi-process backend
+(``platoon-sim`` default) runs the identical step logic split across processes
+over Zenoh; both feed :class:`sim_bridge.world.monitor.Monitor`.
+
+Timing within one step k (shared with the agents' lockstep loop): every
+follower measures at t_k, uses the q its follower sent at step k-1 (one step
+of link delay, as over a real network), computes its command; the leader
+does the same; the world integrates exactly over dt.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from agent.control.apc import ApcInput, ApcParams, ApcState, apc_step
+from agent.control.guard import clamp_command
+from agent.control.leader import LeaderState, vfo_params, vfo_step
+from agent.control.perception import compensate_motion, obstacle_distances, pad_scans, range_bearing
+from sim_bridge.backends.runloop import Progress, run_steps, summarise
+from sim_bridge.backends.stepper import WorldStepper
+from sim_bridge.faults.report import FaultObserver
+from sim_bridge.faults.spec import active, q_filters
+from sim_bridge.scenario import LoadedScenario
+from sim_bridge.world.monitor import Monitor
+
+TRACE_KEYS = (
+    "e_d",
+    "e_beta",
+    "rho_lo_d",
+    "rho_hi_d",
+    "rho_lo_b",
+    "rho_hi_b",
+    "u_d",
+    "w_d",
+    "u",
+    "w",
+    "q_in",
+    "q_out",
+    "f_l",
+    "f_r",
+    "saturated",
+    "valid",
+)
+
+
+def stack_params(configs: list[Any]) -> ApcParams:
+    """One ApcParams whose fields are (M,) arrays, from per-follower configs."""
+    ps = [ApcParams.from_config(c.controller, c.geometry.radius) for c in configs]
+    first = ps[0]
+    kw: dict[str, Any] = {}
+    for name in first.__dataclass_fields__:
+        vals = [getattr(p, name) for p in ps]
+        if isinstance(vals[0], str):
+            if len(set(vals)) != 1:
+                raise ValueError(f"{name}: every follower of one batch must use the same choice")
+            kw[name] = vals[0]
+        elif name == "eta":
+            kw[name] = float(vals[0])
+        else:
+            arr = np.asarray(vals, dtype=float)
+            kw[name] = float(arr[0]) if np.all(arr == arr[0]) else arr
+    return ApcParams(**kw)
+
+
+@dataclass
+class Trace:
+    """Time series of a run (decimated), for plots and tests."""
+
+    every: int
+    t: list[float] = field(default_factory=list)
+    poses: list[np.ndarray] = field(default_factory=list)
+    leader_u: list[float] = field(default_factory=list)
+    leader_q: list[float] = field(default_factory=list)
+    diag: dict[str, list[np.ndarray]] = field(default_factory=lambda: {k: [] for k in TRACE_KEYS})
+
+    def add(
+        self, t: float, poses: np.ndarray, diag: dict[str, np.ndarray], lu: float, lq: float
+    ) -> None:
+        self.t.append(t)
+        self.poses.append(poses.copy())
+        self.leader_u.append(lu)
+        self.leader_q.append(lq)
+        for k in TRACE_KEYS:
+            self.diag[k].append(np.asarray(diag[k], dtype=float).copy())
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = {
+            "t": np.asarray(self.t),
+            "poses": np.asarray(self.poses),
+            "leader_u": np.asarray(self.leader_u),
+            "leader_q": np.asarray(self.leader_q),
+        }
+        out.update({k: np.asarray(v) for k, v in self.diag.items()})
+        return out
+
+    def save(self, path: Any) -> None:
+        np.savez_compressed(path, **self.arrays())
+
+
+class BatchSim:
+    """Step a whole platoon in one process."""
+
+    def __init__(self, ls: LoadedScenario, trace_every: int = 10) -> None:
+        self.ls = ls
+        sc = ls.scenario
+        self.dt = sc.dt
+        self.world = WorldStepper(ls)
+        self.m = len(ls.configs)
+        fcfg = ls.configs[1:]
+        self.params = stack_params(fcfg)
+        self.state = ApcState.initial(self.params, self.m - 1)
+        self.mask_r = np.array(
+            [c.geometry.predecessor_radius + c.controller.mask_margin for c in fcfg]
+        )
+        self.vfo = vfo_params(ls.configs[0])
+        self.waypoints = np.asarray(ls.configs[0].leader.waypoints, dtype=float)
+        self.leader = LeaderState()
+        self.u_max = np.array([c.controller.u_max for c in ls.configs])
+        self.w_max = np.array([c.controller.w_max for c in ls.configs])
+        self.q_prev = np.zeros(self.m - 1)  # q sent by follower j to its predecessor, last step
+        self.halt_prev = np.zeros(self.m - 1, dtype=bool)  # ... and its halt flag
+        # q_drop / q_delay / q_cut: what each predecessor receives of q_prev (docs/safety.md)
+        self.q_filters = q_filters(ls)
+        self.q_timeout = np.array([c.safety.q_timeout for c in ls.configs[:-1]])
+        self.monitor = Monitor(
+            ls.world,
+            ls.ids,
+            self.world.radii,
+            np.array([c.controller.d_col for c in fcfg]),
+            self.world.d_con,
+            self.world.beta_con,
+            sc.monitor.stall_seconds,
+            sc.monitor.stall_distance,
+        )
+        self.trace = Trace(trace_every)
+        self.lost = np.zeros(self.m - 1, dtype=bool)
+        self.observer = FaultObserver(
+            sc.faults, ls.ids, self.dt, float(min(c.safety.q_timeout for c in ls.configs))
+        )
+
+    @property
+    def poses(self) -> np.ndarray:
+        return self.world.poses
+
+    def step(self) -> dict[str, np.ndarray]:
+        P = self.world.poses
+        sen = self.world.sense()
+        t = sen.t
+        pts = compensate_motion(pad_scans(sen.scans[1:]), sen.scan_poses[1:], P[1:])
+        d, beta = range_bearing(sen.rel)
+        d_l, d_r, d_wl, d_wr = obstacle_distances(pts, sen.rel, self.mask_r)
+        # Lost predecessor: stop translating, send q = 0 (docs/safety.md).
+        faults = self.ls.scenario.faults
+        blind = active(faults, "camera_blind", self.ls.ids, t)[1:] if faults else None
+        visible = sen.visible & ~blind if blind is not None else sen.visible
+        d = np.where(visible, d, np.nan)
+        q_rx, q_stale, halt_rx = self._received_q(sen.step, t)
+        q_in = np.append(q_rx[1:], 1.0)
+        out = apc_step(
+            self.params, self.state, ApcInput(d, beta, d_l, d_r, d_wl, d_wr, q_in), self.dt
+        )
+        # as on board (AgentRuntime._follower_tick): a lost predecessor, a stale q
+        # from the follower or a halt it forwarded sends q = 0 with the halt flag
+        halt = ~visible | np.append(q_stale[1:], False) | np.append(halt_rx[1:], False)
+        if halt.any():
+            q_out = np.where(halt, 0.0, out.q_out)
+            out = replace(out, q_out=q_out, diag={**out.diag, "q_out": q_out})
+        self.halt_prev = halt
+        for j in np.flatnonzero(~visible & ~self.lost):
+            self.monitor.event(t, self.ls.ids[j + 1], "lost_predecessor", "predecessor not seen")
+        self.lost = ~visible
+        self.state = out.state
+        lead = vfo_step(self.vfo, self.leader, P[0], self.waypoints, float(q_rx[0]))
+        self.leader = lead.state
+        u = np.concatenate([[lead.u], out.u])
+        w = np.concatenate([[lead.w], out.w])
+        u, w = clamp_command(u, w, self.u_max, self.w_max)
+        self.q_prev = out.q_out
+        self.monitor.update(t, P, out.diag, self.leader.done, los=sen.los_clearance)
+        if faults:
+            stuck = active(faults, "motor_stuck", self.ls.ids, t)
+            u, w = np.where(stuck, 0.0, u), np.where(stuck, 0.0, w)
+        if faults:
+            self.observer.update(t, u)
+        self.world.advance(u, w)
+        if self.world.k % self.trace.every == 0:
+            # the leader's own q_in (from f1); q_in[0] is f1's, from f2
+            self.trace.add(t, P, out.diag, float(u[0]), float(q_rx[0]))
+        return out.diag
+
+    def _received_q(self, k: int, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(M-1,) q robot j receives from its follower at step k: the follower's
+        q of step k-1, through the link faults (a lost or late q ages out after
+        the receiver's ``safety.q_timeout``, as on board); and which of them is
+        stale, and the halt flag it carries (the agent then sends q = 0, halt)."""
+        stale = np.zeros(len(self.q_prev), dtype=bool)
+        if not self.q_filters:
+            return self.q_prev, stale, self.halt_prev
+        q = self.q_prev.copy()
+        halt = self.halt_prev.copy()
+        sent = None if k == 0 else (k - 1) * self.dt  # the stamp an agent would put on it
+        for j, filt in self.q_filters.items():
+            value = (float(self.q_prev[j]), bool(self.halt_prev[j]))
+            held = filt.receive(None if sent is None else (sent, value), t)
+            if held is None or t - held[0] > self.q_timeout[j] + 1e-9:
+                q[j], stale[j] = 0.0, k > 0  # step 0: no earlier step could have sent one
+                halt[j] = False
+            else:
+                q[j], halt[j] = held[1]
+        return q, stale, halt
+
+    def run(self, progress: Progress | None = None, progress_every: float = 5.0) -> dict[str, Any]:
+        def step() -> bool:
+            self.step()
+            return True
+
+        def info() -> dict[str, Any]:
+            return {
+                "leader_done": self.leader.done,
+                "waypoint": self.leader.waypoint,
+                "q_leader": float(self.q_prev[0]),
+            }
+
+        wall, _ = run_steps(self.ls, self.monitor, step, info, progress, progress_every)
+        extra: dict[str, Any] = {}
+        if self.ls.scenario.faults:
+            extra["faults"] = self.observer.report(self.monitor.t)
+            extra["detections_dropped"] = {
+                r: int(n) for r, n in zip(self.ls.ids[1:], self.world.dropped, strict=True)
+            }
+            extra["spurious_returns"] = {
+                r: int(n) for r, n in zip(self.ls.ids[1:], self.world.spurious, strict=True)
+            }
+            extra["q_faults"] = {
+                self.ls.ids[j + 1]: f.counters() for j, f in self.q_filters.items()
+            }
+        return summarise(self.ls, self.monitor, wall, "inprocess", **extra)

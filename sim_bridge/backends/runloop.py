@@ -1,0 +1,64 @@
+"""The loop both backends share: step until the duration ends, the platoon
+stalls, or the leader has been at its goal for ``settle_seconds``; report
+progress every ``progress_every`` seconds of sim time; summarise."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+from sim_bridge.scenario import LoadedScenario
+from sim_bridge.world.monitor import Monitor
+
+Progress = Callable[[float, dict[str, Any]], None]
+
+
+def run_steps(
+    ls: LoadedScenario,
+    monitor: Monitor,
+    step: Callable[[], bool],
+    info: Callable[[], dict[str, Any]],
+    progress: Progress | None,
+    progress_every: float = 5.0,
+) -> tuple[float, bool]:
+    """Run ``step`` (False: abort) to the end; returns (wall seconds, completed)."""
+    sc = ls.scenario
+    t0 = time.perf_counter()
+    next_report = progress_every
+    for _ in range(round(sc.duration / sc.dt)):
+        if not step():
+            return time.perf_counter() - t0, False
+        if progress is not None and monitor.t >= next_report:
+            next_report += progress_every
+            progress(
+                monitor.t, {**info(), "violations": sum(f.violations for f in monitor.followers)}
+            )
+        if monitor.stalled or (
+            monitor.goal_reached and monitor.t - monitor.goal_time >= sc.monitor.settle_seconds
+        ):
+            break
+    return time.perf_counter() - t0, True
+
+
+def summarise(
+    ls: LoadedScenario, monitor: Monitor, wall: float, backend: str, **extra: Any
+) -> dict[str, Any]:
+    """``summary.json``: the monitor's verdict plus what the run was."""
+    sc = ls.scenario
+    ctrl = ls.configs[1].controller
+    return monitor.summary(
+        wall,
+        {
+            "scenario": sc.name,
+            "backend": backend,
+            "robots": ls.ids,
+            "q_reading": ctrl.q_reading,
+            "obstacle_sign": ctrl.obstacle_sign,
+            "dt": sc.dt,
+            "seed": sc.seed,
+            "expect": sc.expect,
+            "realtime_factor": round(monitor.t / max(wall, 1e-9), 2),
+            **extra,
+        },
+    )

@@ -1,0 +1,184 @@
+"""The simulated world's side of a step, shared by both backends.
+
+:class:`WorldStepper` owns the true poses, the random generator and the
+LiDAR cadence; :meth:`sense` produces every robot's sensors for the current
+step (scans at the LiDAR rate, camera detections every step) and
+:meth:`advance` integrates the commands exactly. The in-process backend and
+the sim bridge call the same methods in the same order with the same seed,
+which is why their runs agree (the bridge packs scans as float32 on the
+wire; that is the only difference).
+
+World faults are applied here, after the sensor models, each family with
+its own random generator seeded from the scenario's seed (``camera_dropout``,
+its bursts, the LiDAR faults), so a run with a fault keeps every other noise
+draw of the same run without it, and both backends see the same faults.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim_bridge.faults.spec import BurstDropout, dropout_p
+from sim_bridge.scenario import LoadedScenario
+from sim_bridge.world.kinematics import integrate_unicycle
+from sim_bridge.world.sensors import CameraConfig, simulate_detection, simulate_scan
+
+_EXACT = CameraConfig()
+
+
+@dataclass
+class Senses:
+    step: int
+    t: float
+    new_scan: bool
+    scans: list[np.ndarray]
+    """Per robot (K_i, 2) body-frame points of the newest scan."""
+    scan_poses: np.ndarray
+    """True poses at which the newest scans were taken (odometry in the sim is exact)."""
+    rel: np.ndarray
+    """(M-1, 2) predecessor in each follower's body frame; NaN rows when not visible."""
+    visible: np.ndarray
+    los_clearance: np.ndarray
+    """(M-1,) true clearance of each follower's line of sight (for the monitor too)."""
+
+
+class WorldStepper:
+    def __init__(self, ls: LoadedScenario) -> None:
+        sc = ls.scenario
+        self.ls = ls
+        self.world = ls.world
+        self.dt = sc.dt
+        self.rng = np.random.default_rng(sc.seed)
+        self.fault_rng = np.random.default_rng([sc.seed, 0xFA])
+        self.dropouts = [f for f in sc.faults if f.kind == "camera_dropout"]
+        self.dropped = np.zeros(len(ls.configs) - 1, dtype=int)
+        """Detections removed by ``camera_dropout`` so far, per follower."""
+        self.bursts = [
+            BurstDropout(f, ls.ids.index(f.robot) - 1, self.dt)
+            for f in self.dropouts
+            if f.burst > 0 and f.robot != ls.ids[0]
+        ]
+        self.burst_rng = np.random.default_rng([sc.seed, 0xB5])
+        self.lidar_faults = [f for f in sc.faults if f.kind in ("lidar_noise", "lidar_spurious")]
+        self.lidar_rng = np.random.default_rng([sc.seed, 0x1D])
+        self.spurious = np.zeros(len(ls.configs) - 1, dtype=int)
+        """Spurious LiDAR returns injected by ``lidar_spurious`` so far, per follower."""
+        self.poses = ls.start_poses()
+        self.start = self.poses.copy()
+        self.radii = np.array([c.geometry.radius for c in ls.configs])
+        self.beta_con = np.array([c.controller.beta_con for c in ls.configs[1:]])
+        self.d_con = np.array([c.controller.d_con for c in ls.configs[1:]])
+        self.lidar_every = max(1, round(1.0 / (sc.lidar.rate_hz * self.dt)))
+        self.k = 0
+        self.scans: list[np.ndarray] | None = None
+        self.scan_poses = self.poses.copy()
+        self.last_u = np.zeros(len(self.poses))
+        self.last_w = np.zeros(len(self.poses))
+        self.render = None
+        if sc.rendered_camera.enabled:
+            from sim_bridge.world.rendered_camera import RenderedCamera
+
+            self.render = RenderedCamera(
+                sc.rendered_camera, ls.path.parent, len(self.poses) - 1, self.dt
+            )
+
+    @property
+    def t(self) -> float:
+        return self.k * self.dt
+
+    def sense(self) -> Senses:
+        sc = self.ls.scenario
+        P = self.poses
+        new_scan = self.k % self.lidar_every == 0 or self.scans is None
+        if new_scan:
+            self.scans = simulate_scan(self.world, P, self.radii, sc.lidar, self.rng)
+            self.scan_poses = P.copy()
+            if self.lidar_faults:
+                self._lidar_faults(self.scans)
+        los = self.world.segment_clearance(P[1:, :2], P[:-1, :2])
+        rel, visible = simulate_detection(
+            self.world,
+            P[1:],
+            P[:-1],
+            self.beta_con,
+            self.d_con,
+            sc.camera,
+            self.rng,
+            los_clearance=los,
+        )
+        if self.render is not None:
+            exact, _ = simulate_detection(
+                self.world,
+                P[1:],
+                P[:-1],
+                np.full(len(P) - 1, np.pi),
+                self.d_con,
+                _EXACT,
+                self.rng,
+                los_clearance=los,
+            )
+            rel, visible = self.render.detect(self.k, exact, np.isfinite(exact[:, 0]), self.rng)
+        if self.dropouts:
+            rel, visible = self._drop(rel, visible)
+        assert self.scans is not None
+        return Senses(self.k, self.t, new_scan, self.scans, self.scan_poses, rel, visible, los)
+
+    def _drop(self, rel: np.ndarray, visible: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        p = dropout_p(self.dropouts, self.ls.ids, self.t)[1:]
+        burst = np.zeros(len(p), dtype=bool)
+        for b in self.bursts:
+            burst[b.follower] |= b.step(self.t, self.burst_rng)
+        if not p.any() and not burst.any():
+            return rel, visible
+        indep = self.fault_rng.random(len(p)) < p if p.any() else np.zeros(len(p), dtype=bool)
+        drop = visible & (burst | indep)
+        self.dropped += drop
+        rel = np.where(drop[:, None], np.nan, rel)
+        return rel, visible & ~drop
+
+    def _lidar_faults(self, scans: list[np.ndarray]) -> None:
+        """``lidar_noise``: range + N(0, sigma) along each beam (clipped at 0);
+        ``lidar_spurious``: each of the ``beams`` beams (echo or not) returns,
+        with probability p, a range uniform in [r_min, r_max]. Draw shapes are
+        fixed by the fault and the beam count, never by what was hit."""
+        lid = self.ls.scenario.lidar
+        t = self.t
+        for f in self.lidar_faults:
+            if not (f.start <= t < f.end):
+                continue
+            i = self.ls.ids.index(f.robot)
+            pts = scans[i]
+            r = np.hypot(pts[:, 0], pts[:, 1])
+            ang = np.arctan2(pts[:, 1], pts[:, 0])
+            if f.kind == "lidar_noise":
+                noisy = np.maximum(r + self.lidar_rng.normal(0.0, f.sigma, len(r)), 0.0)
+                keep = noisy <= lid.max_range
+                r, ang = noisy[keep], ang[keep]
+            else:
+                ghost = self.lidar_rng.random(lid.beams) < f.p
+                g_r = self.lidar_rng.uniform(f.r_min, f.r_max, lid.beams)
+                full = np.full(lid.beams, np.inf)
+                k = np.round((ang + np.pi) * lid.beams / (2 * np.pi)).astype(int) % lid.beams
+                full[k] = r
+                full = np.where(ghost, g_r, full)
+                self.spurious[i - 1] += int(ghost.sum())
+                keep = np.isfinite(full)
+                body = -np.pi + 2.0 * np.pi * np.arange(lid.beams) / lid.beams
+                r, ang = full[keep], body[keep]
+            scans[i] = np.column_stack([r * np.cos(ang), r * np.sin(ang)])
+
+    def odometry(self) -> np.ndarray:
+        """(M, 5) x, y, theta, u, omega in each robot's start frame (exact)."""
+        s = self.start
+        dx, dy = self.poses[:, 0] - s[:, 0], self.poses[:, 1] - s[:, 1]
+        c, sn = np.cos(s[:, 2]), np.sin(s[:, 2])
+        th = np.arctan2(np.sin(self.poses[:, 2] - s[:, 2]), np.cos(self.poses[:, 2] - s[:, 2]))
+        return np.column_stack([c * dx + sn * dy, -sn * dx + c * dy, th, self.last_u, self.last_w])
+
+    def advance(self, u: np.ndarray, w: np.ndarray) -> np.ndarray:
+        self.poses = integrate_unicycle(self.poses, u, w, self.dt)
+        self.last_u, self.last_w = np.asarray(u, float), np.asarray(w, float)
+        self.k += 1
+        return self.poses

@@ -1,0 +1,1 @@
+"""Fault specs a scenario can inject, and the fault report."""

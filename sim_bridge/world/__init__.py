@@ -1,0 +1,3 @@
+"""The simulated world: obstacles, synthetic sensors, kinematics, the constraint monitor, the
+rendered camera.
+"""

@@ -1,0 +1,64 @@
+"""Perception geometry: d, beta, d_l, d_r, d_Wl, d_Wr from a scan."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from agent.control.perception import compensate_motion, obstacle_distances, pad_scans, range_bearing
+
+
+def test_range_bearing_eq3() -> None:
+    d, b = range_bearing(np.array([1.0, 1.0]))
+    assert d == pytest.approx(math.sqrt(2)) and b == pytest.approx(math.pi / 4)
+
+
+def test_sides_and_distances_hand_worked() -> None:
+    pred = np.array([2.0, 0.0])
+    pts = np.array([[1.0, 0.5], [1.0, -0.8], [-0.3, 0.4], [2.1, 0.05]])  # last: predecessor
+    d_l, d_r, d_wl, d_wr = obstacle_distances(pts, pred, 0.3)
+    assert d_l == pytest.approx(0.5)  # to the segment
+    assert d_r == pytest.approx(0.8)
+    assert d_wl == pytest.approx(0.5)  # |(-0.3, 0.4)| = 0.5 beats |(1, 0.5)| = 1.118
+    assert d_wr == pytest.approx(math.hypot(1.0, 0.8))
+
+
+def test_point_beyond_the_predecessor_measures_to_the_segment_end() -> None:
+    d_l, *_ = obstacle_distances(np.array([[3.0, 0.4]]), np.array([2.0, 0.0]), 0.3)
+    assert d_l == pytest.approx(math.hypot(1.0, 0.4))
+
+
+def test_no_points_or_all_masked_is_inf() -> None:
+    assert obstacle_distances(np.zeros((0, 2)), np.array([1.0, 0]), 0.3) == (math.inf,) * 4
+    out = obstacle_distances(np.array([[1.0, 0.1]]), np.array([1.0, 0]), 0.3)
+    assert out == (math.inf,) * 4
+
+
+@given(
+    st.lists(st.tuples(st.floats(-5, 5), st.floats(-5, 5)), min_size=1, max_size=40),
+    st.floats(0.5, 4),
+    st.floats(-1.2, 1.2),
+)
+def test_batch_equals_single_and_segment_never_exceeds_robot_distance(pts, r, b) -> None:
+    p = np.array(pts)
+    pred = np.array([r * math.cos(b), r * math.sin(b)])
+    single = obstacle_distances(p, pred, 0.3)
+    batch = obstacle_distances(pad_scans([p, p[:1]], 50), np.stack([pred, pred]), 0.3)
+    assert tuple(float(v[0]) for v in batch) == pytest.approx(single)
+    d_l, d_r, d_wl, d_wr = single
+    assert d_l <= d_wl + 1e-12 and d_r <= d_wr + 1e-12
+
+
+def test_motion_compensation_round_trip() -> None:
+    pts = np.array([[1.0, 0.0], [0.0, 2.0]])
+    a = np.array([0.0, 0.0, 0.0])
+    b = np.array([1.0, 0.0, math.pi / 2])
+    out = compensate_motion(pts, a, b)
+    # the world point (1, 0) is at the new origin; (0, 2) is 1 left-behind... check by hand
+    assert out[0] == pytest.approx([0.0, 0.0], abs=1e-12)
+    assert out[1] == pytest.approx([2.0, 1.0], abs=1e-12)
+    assert compensate_motion(out, b, a) == pytest.approx(pts)
