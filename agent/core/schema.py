@@ -16,6 +16,8 @@ import types
 import typing
 from typing import Any, Literal, get_args, get_origin, get_type_hints
 
+from drivers.base import DriverConfigError
+
 
 class ConfigError(ValueError):
     """A configuration problem, located by file and field path."""
@@ -137,9 +139,12 @@ def load_dataclass(cls: type, data: Any, path: str = "") -> Any:
         try:
             validate()
         except ValueError as exc:
-            if not isinstance(exc, ConfigError):
-                # A section of a module that cannot import us (drivers/, the
-                # world) says "field: reason"; locate it here.
+            if isinstance(exc, DriverConfigError):
+                # drivers/ cannot import us: its error names the field; locate it here.
+                top = exc.field.split(".")[0].split("[")[0]
+                exc = ConfigError(exc.field, data.get(top), exc.reason)
+            elif not isinstance(exc, ConfigError):
+                # The world (sim_bridge) still says "field: reason"; locate it here.
                 fld, _, reason = str(exc).partition(": ")
                 value = data.get(fld.split(".")[0].split("[")[0]) if reason else data
                 exc = ConfigError(fld if reason else "", value, reason or str(exc))

@@ -1,8 +1,8 @@
 """From a robot config's ``drivers`` / ``link`` / ``telemetry`` sections to objects.
 
-Each driver module defines a plain config dataclass; this registry maps the
-``type`` key of a section to (module, config class, driver class), imported
-lazily so a robot without a CAN bus never imports python-can.
+Which driver a section's ``type`` names, and its config dataclass, is the
+drivers' own table (:mod:`drivers.registry`, each driver's ``config_type``);
+it is imported lazily so a robot without a CAN bus never imports python-can.
 """
 
 from __future__ import annotations
@@ -12,26 +12,8 @@ import importlib
 from typing import Any
 
 from agent.core.schema import ConfigError, load_dataclass
-
-# section -> type -> (module, config class name, driver class name)
-REGISTRY: dict[str, dict[str, tuple[str, str, str]]] = {
-    "motor": {
-        "arcos": ("drivers.arcos.driver", "ArcosConfig", "ArcosMotorBoard"),
-        "odrive": ("drivers.odrive.driver", "OdriveConfig", "OdriveMotorBoard"),
-        "sim": ("drivers.sim.driver", "SimDriverConfig", "SimMotorBoard"),
-    },
-    "lidar": {
-        "rplidar": ("drivers.rplidar.driver", "RplidarConfig", "RplidarSensor"),
-        "sim": ("drivers.sim.driver", "SimDriverConfig", "SimLidar"),
-    },
-    "camera": {
-        "ball": ("drivers.camera.driver", "BallCameraConfig", "BallCamera"),
-        "sim": ("drivers.sim.driver", "SimDriverConfig", "SimCamera"),
-    },
-    "pose": {
-        "sim": ("drivers.sim.driver", "SimDriverConfig", "SimPose"),
-    },
-}
+from drivers import registry
+from drivers.base import DriverConfigError
 
 
 def _load_class(module: str, name: str) -> Any:
@@ -40,26 +22,22 @@ def _load_class(module: str, name: str) -> Any:
 
 def load_driver_config(section: str, data: dict[str, Any], path: str) -> Any:
     """Validate one driver section; returns the driver's config dataclass."""
-    if section not in REGISTRY:
-        raise ConfigError(path, data, f"unknown driver section (known: {', '.join(REGISTRY)})")
+    if section not in registry.REGISTRY:
+        known = ", ".join(registry.sections())
+        raise ConfigError(path, data, f"unknown driver section (known: {known})")
     if not isinstance(data, dict):
         raise ConfigError(path, data, "must be a mapping with a 'type' key")
     kind = data.get("type")
-    types = REGISTRY[section]
+    types = registry.types(section)
     if kind not in types:
         raise ConfigError(f"{path}.type", kind, f"must be one of {', '.join(types)}")
-    module, cfg_name, _ = types[kind]
-    cls = _load_class(module, cfg_name)
+    cls = registry.config_class(section, kind)
     body = {k: v for k, v in data.items() if k != "type"}
     try:
         return load_dataclass(cls, body, path)
-    except ValueError as exc:  # a driver's validate() raises "field: reason"
-        if isinstance(exc, ConfigError):
-            raise
-        msg = str(exc)
-        fld, _, reason = msg.partition(": ")
-        sub = f"{path}.{fld}" if reason else path
-        raise ConfigError(sub, body.get(fld) if reason else body, reason or msg) from None
+    except DriverConfigError as exc:  # raised outside validate() (load_dataclass locates those)
+        top = exc.field.split(".")[0].split("[")[0]
+        raise ConfigError(f"{path}.{exc.field}", body.get(top), exc.reason) from None
 
 
 _SECTIONS = {
@@ -74,14 +52,13 @@ def validate_sections(cfg: Any) -> None:
     """Validate drivers/link/telemetry sections that have a known schema."""
     for section, data in cfg.drivers.items():
         module_known = (
-            section in REGISTRY
+            section in registry.REGISTRY
             and isinstance(data, dict)
-            and data.get("type") in (REGISTRY.get(section, {}))
+            and data.get("type") in registry.REGISTRY[section]
         )
         if module_known:
-            mod, _, _ = REGISTRY[section][data["type"]]
             try:
-                importlib.import_module(mod)
+                registry.driver_class(section, data["type"])
             except ImportError:
                 continue  # driver not installed in this build; the agent will refuse to start it
         load_driver_config(section, data, f"drivers.{section}")
@@ -100,11 +77,9 @@ def validate_sections(cfg: Any) -> None:
         data = getattr(cfg, section)
         try:
             load_dataclass(cls, data, section)
-        except ValueError as exc:
-            if isinstance(exc, ConfigError):
-                raise
-            fld, _, reason = str(exc).partition(": ")
-            raise ConfigError(f"{section}.{fld}", data.get(fld), reason or str(exc)) from None
+        except DriverConfigError as exc:  # raised outside validate() (load_dataclass locates those)
+            top = exc.field.split(".")[0].split("[")[0]
+            raise ConfigError(f"{section}.{exc.field}", data.get(top), exc.reason) from None
 
 
 def build_section(cfg: Any, section: str) -> Any:
@@ -114,8 +89,7 @@ def build_section(cfg: Any, section: str) -> Any:
 
 
 def driver_class(section: str, kind: str) -> Any:
-    module, _, cls_name = REGISTRY[section][kind]
-    return _load_class(module, cls_name)
+    return registry.driver_class(section, kind)
 
 
 def is_dataclass_instance(obj: Any) -> bool:

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from agent.core.schema import ConfigError
+from drivers.base import DriverConfigError
 
 EXIT_OK = 0
 EXIT_DEVICE_FAILED = 1
@@ -88,8 +89,8 @@ def _load_calibration(dcfg: Any) -> Any:
     path = resolve_calibration_path(dcfg.calibration_file)
     try:
         calib = CameraCalibration.load(path)
-    except ValueError as exc:
-        reason = str(exc).partition(": ")[2] or str(exc)
+    except ValueError as exc:  # DriverConfigError, or OpenCV's own
+        reason = exc.reason if isinstance(exc, DriverConfigError) else str(exc)
         raise ConfigError(
             "drivers.camera.calibration_file", dcfg.calibration_file, reason
         ) from None

@@ -17,6 +17,12 @@ Why the driver looks the way it does (facts from protocols.md, ARCOS section):
 
 Odometry is reported relative to the pose at the first SIP and stays
 continuous across reconnects (the robot may reset its own pose on OPEN).
+
+Errors stay on the I/O thread, which retries: a connection attempt that fails
+raises :class:`~drivers.base.DriverInitError` (or
+:class:`~drivers.base.DriverTimeoutError` when the robot does not echo a SYNC
+step, which also switches to the other baud rate), a running link that breaks
+:class:`~drivers.base.DriverIOError`; the reason becomes the status's ``fault``.
 """
 
 from __future__ import annotations
@@ -33,7 +39,18 @@ from typing import Literal
 import serial
 
 from drivers.arcos import protocol as ap
-from drivers.base import Clock, MotorBoard, MotorStatus, Odometry, monotonic_clock
+from drivers.base import (
+    Clock,
+    DriverConfigError,
+    DriverError,
+    DriverInitError,
+    DriverIOError,
+    DriverTimeoutError,
+    MotorBoard,
+    MotorStatus,
+    Odometry,
+    monotonic_clock,
+)
 
 log = logging.getLogger(__name__)
 
@@ -113,16 +130,19 @@ class ArcosConfig:
     """How long close() waits for the I/O thread to send STOP and CLOSE, s."""
 
     def validate(self) -> None:
+        """Raises :class:`DriverConfigError` naming the first bad field."""
         if not self.port:
-            raise ValueError("port: must not be empty")
+            raise DriverConfigError("port", "must not be empty")
         if self.baud not in ap.HOSTBAUD_INDEX:
-            raise ValueError(f"baud: must be one of {sorted(ap.HOSTBAUD_INDEX)}")
+            raise DriverConfigError("baud", f"must be one of {sorted(ap.HOSTBAUD_INDEX)}")
         if self.host_baud is not None and self.host_baud not in ap.HOSTBAUD_INDEX:
-            raise ValueError(f"host_baud: must be null or one of {sorted(ap.HOSTBAUD_INDEX)}")
+            raise DriverConfigError(
+                "host_baud", f"must be null or one of {sorted(ap.HOSTBAUD_INDEX)}"
+            )
         if self.robot_params not in PARAM_SETS:
-            raise ValueError(f"robot_params: must be one of {', '.join(PARAM_SETS)}")
+            raise DriverConfigError("robot_params", f"must be one of {', '.join(PARAM_SETS)}")
         if self.command not in ("vel_rvel", "vel2"):
-            raise ValueError("command: must be vel_rvel or vel2")
+            raise DriverConfigError("command", "must be vel_rvel or vel2")
         for name in (
             "resend_period",
             "watchdog_s",
@@ -138,25 +158,25 @@ class ArcosConfig:
         ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name}: must be a positive number")
+                raise DriverConfigError(name, "must be a positive number")
         if not (math.isfinite(self.min_send_interval) and self.min_send_interval >= 0):
-            raise ValueError("min_send_interval: must be >= 0")
+            raise DriverConfigError("min_send_interval", "must be >= 0")
         if self.resend_period > self.watchdog_s / 2:
-            raise ValueError("resend_period: must be at most half of watchdog_s")
+            raise DriverConfigError("resend_period", "must be at most half of watchdog_s")
         if self.silence_timeout < 0.3:
-            raise ValueError("silence_timeout: must be >= 0.3 s (SIPs come every 100 ms)")
+            raise DriverConfigError("silence_timeout", "must be >= 0.3 s (SIPs come every 100 ms)")
         if self.reconnect_backoff_max < self.reconnect_backoff_min:
-            raise ValueError("reconnect_backoff_max: must be >= reconnect_backoff_min")
+            raise DriverConfigError("reconnect_backoff_max", "must be >= reconnect_backoff_min")
         if self.sync_attempts < 1:
-            raise ValueError("sync_attempts: must be >= 1")
+            raise DriverConfigError("sync_attempts", "must be >= 1")
         if self.read_timeout > self.resend_period / 2:
-            raise ValueError("read_timeout: must be at most half of resend_period")
+            raise DriverConfigError("read_timeout", "must be at most half of resend_period")
         if self.half_wheelbase is not None and not (
             math.isfinite(self.half_wheelbase) and 0 < self.half_wheelbase < 1.0
         ):
-            raise ValueError("half_wheelbase: must be null or in (0, 1) m")
+            raise DriverConfigError("half_wheelbase", "must be null or in (0, 1) m")
         if self.command == "vel2" and self.max_wheel_speed * 1000 > ap.VEL2_LIMIT * 20:
-            raise ValueError("max_wheel_speed: VEL2 cannot exceed 2.54 m/s")
+            raise DriverConfigError("max_wheel_speed", "VEL2 cannot exceed 2.54 m/s")
 
     @property
     def params(self) -> ParamSet:
@@ -192,14 +212,6 @@ class DriverStats:
     bad_sips: int = 0
     frames_sent: int = 0
     pulses_sent: int = 0
-
-
-class ConnectError(Exception):
-    """A connection attempt failed; the message is the one-line reason."""
-
-
-class _LinkFault(Exception):
-    """The running link broke (silence, vanished port, robot reset)."""
 
 
 def wrap_angle(a: float) -> float:
@@ -322,9 +334,12 @@ _LATCHED_ZERO = _Setpoint(0.0, 0.0, 0.0, latched=True)
 class ArcosMotorBoard(MotorBoard):
     """ARCOS motor board on a serial port, with its own I/O thread.
 
-    ``start()`` returns at once; the thread connects (and reconnects with
-    back-off). Use :meth:`wait_connected` where a caller needs the link.
+    ``start()`` returns at once (it never raises: the thread connects, and
+    reconnects with back-off). Use :meth:`wait_connected` where a caller needs
+    the link.
     """
+
+    config_type = ArcosConfig
 
     def __init__(self, cfg: ArcosConfig, clock: Clock = monotonic_clock) -> None:
         cfg.validate()
@@ -337,7 +352,6 @@ class ArcosMotorBoard(MotorBoard):
         self._stop_evt = threading.Event()
         self._connected_evt = threading.Event()
         self._thread: threading.Thread | None = None
-        self._closed = False
         self._receiver = ap.PacketReceiver(body_timeout=cfg.body_timeout)
         self._tracker = OdometryTracker(self._params)
         self._odom: Odometry | None = None
@@ -348,9 +362,7 @@ class ArcosMotorBoard(MotorBoard):
 
     # ---------------------------------------------------------------- public API
 
-    def start(self) -> None:
-        if self._thread is not None or self._closed:
-            return
+    def _open(self) -> None:
         self._thread = threading.Thread(target=self._run, name="arcos-io", daemon=True)
         self._thread.start()
 
@@ -377,11 +389,8 @@ class ArcosMotorBoard(MotorBoard):
             zero = ap.command(ap.Cmd.STOP) + motion_frames(self._cfg, 0.0, 0.0)
             self._write(zero, best_effort=True)
 
-    def close(self) -> None:
-        """STOP then CLOSE, release the port. Idempotent; safe in a signal handler."""
-        if self._closed:
-            return
-        self._closed = True
+    def _shutdown(self) -> None:
+        """STOP then CLOSE, release the port (close() is safe in a signal handler)."""
         self._latch_zero()
         self._stop_evt.set()
         thread = self._thread
@@ -440,14 +449,14 @@ class ArcosMotorBoard(MotorBoard):
             if ser is None:
                 if best_effort:
                     return
-                raise _LinkFault("port closed")
+                raise DriverIOError("port closed")
             ser.write(data)
             self.stats.frames_sent += 1
         except (OSError, ValueError, TypeError, AttributeError) as exc:
             # pyserial raises SerialException (an OSError), or TypeError /
             # AttributeError when the port was closed under it.
             if not best_effort:
-                raise _LinkFault(f"write failed: {exc}") from exc
+                raise DriverIOError(f"write failed: {exc}") from exc
         finally:
             if got:
                 self._write_lock.release()
@@ -481,7 +490,7 @@ class ArcosMotorBoard(MotorBoard):
             while not self._stop_evt.is_set():
                 try:
                     self._connect()
-                except (ConnectError, _LinkFault, OSError) as exc:
+                except (DriverError, OSError) as exc:  # DriverInitError, -IOError, -TimeoutError
                     if self._stop_evt.is_set():
                         break  # the finally clause says STOP/CLOSE and closes the port
                     self._close_port()
@@ -494,7 +503,7 @@ class ArcosMotorBoard(MotorBoard):
                 backoff = self._cfg.reconnect_backoff_min
                 try:
                     self._serve()
-                except _LinkFault as exc:
+                except DriverIOError as exc:
                     self._fault(str(exc))
                     self._stop_evt.wait(self._cfg.reconnect_backoff_min)
         finally:
@@ -521,7 +530,7 @@ class ArcosMotorBoard(MotorBoard):
     def _open_port(self, baud: int) -> serial.Serial:
         port = self._cfg.port
         if not os.path.exists(port):
-            raise ConnectError(f"port missing: {port}")
+            raise DriverInitError(f"port missing: {port}")
         try:
             ser = serial.Serial(
                 port,
@@ -531,14 +540,14 @@ class ArcosMotorBoard(MotorBoard):
                 exclusive=True,
             )
         except (OSError, ValueError) as exc:
-            raise ConnectError(f"cannot open {port}: {exc}") from exc
+            raise DriverInitError(f"cannot open {port}: {exc}") from exc
         return ser
 
     def _read_packets(self, ser: serial.Serial) -> list[bytes]:
         try:
             chunk = ser.read(max(1, ser.in_waiting))
         except (OSError, TypeError, AttributeError) as exc:
-            raise _LinkFault(f"read failed: {exc}") from exc
+            raise DriverIOError(f"read failed: {exc}") from exc
         now = time.monotonic()
         if chunk:
             self._last_rx = now
@@ -550,7 +559,7 @@ class ArcosMotorBoard(MotorBoard):
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if self._stop_evt.is_set():
-                raise ConnectError("closing")
+                raise DriverInitError("closing")
             for data in self._read_packets(ser):
                 if data[0] in ap.SIP_TYPES:
                     return "open"
@@ -578,8 +587,8 @@ class ArcosMotorBoard(MotorBoard):
                 ser.reset_input_buffer()
                 self._receiver.reset()
                 continue
-            raise ConnectError(f"no answer to SYNC{step} within {timeout:g} s at {baud} baud")
-        raise ConnectError(f"robot kept streaming after CLOSE ({self._cfg.sync_attempts} tries)")
+            raise DriverTimeoutError(f"no answer to SYNC{step} within {timeout:g} s at {baud} baud")
+        raise DriverInitError(f"robot kept streaming after CLOSE ({self._cfg.sync_attempts} tries)")
 
     @property
     def sync_bauds(self) -> list[int]:
@@ -595,9 +604,8 @@ class ArcosMotorBoard(MotorBoard):
         baud = bauds[self._baud_turn % len(bauds)]
         try:
             self._connect_at(baud)
-        except ConnectError as exc:
-            if str(exc).startswith("no answer"):
-                self._baud_turn += 1
+        except DriverTimeoutError:
+            self._baud_turn += 1  # no answer at this rate: the next try uses the other
             raise
         self._baud_turn = 0
 
@@ -611,7 +619,7 @@ class ArcosMotorBoard(MotorBoard):
         try:
             ser.reset_input_buffer()
         except OSError as exc:
-            raise ConnectError(f"cannot use {cfg.port}: {exc}") from exc
+            raise DriverInitError(f"cannot use {cfg.port}: {exc}") from exc
         self._receiver.reset()
         # First frame on a fresh port: STOP. A robot still open from before
         # (ours or an earlier client's) resumes its last setpoint on the next
@@ -634,7 +642,7 @@ class ArcosMotorBoard(MotorBoard):
             try:
                 ser.baudrate = cfg.host_baud
             except (OSError, ValueError) as exc:
-                raise ConnectError(f"cannot switch to {cfg.host_baud} baud: {exc}") from exc
+                raise DriverInitError(f"cannot switch to {cfg.host_baud} baud: {exc}") from exc
             self._receiver.reset()
         self._write(ap.command(ap.Cmd.ENABLE, 1))
         # Never resume old motion: zero now, and ignore setpoints from before.
@@ -649,7 +657,7 @@ class ArcosMotorBoard(MotorBoard):
         cfg = self._cfg
         ser = self._ser
         if ser is None:
-            raise _LinkFault("port closed")
+            raise DriverIOError("port closed")
         self._last_rx = time.monotonic()
         last_frames = motion_frames(cfg, 0.0, 0.0)
         last_send = time.monotonic()
@@ -659,7 +667,7 @@ class ArcosMotorBoard(MotorBoard):
                 self._handle(data)
             now = time.monotonic()
             if now - self._last_rx > cfg.silence_timeout:
-                raise _LinkFault(f"robot silent for {cfg.silence_timeout:g} s")
+                raise DriverIOError(f"robot silent for {cfg.silence_timeout:g} s")
             u, omega = self._target(now)
             frames = motion_frames(cfg, u, omega)
             is_zero = u == 0.0 and omega == 0.0
@@ -701,4 +709,4 @@ class ArcosMotorBoard(MotorBoard):
                 stall_right=sip.stall_right,
             )
         elif kind == ap.ROBOT_RESET:
-            raise _LinkFault("robot reset")
+            raise DriverIOError("robot reset")

@@ -16,6 +16,7 @@ import time
 from collections.abc import Callable
 
 from drivers.arcos.driver import ArcosConfig, ArcosMotorBoard
+from drivers.base import DriverConfigError
 
 EXIT_OK = 0
 EXIT_PORT_MISSING = 2
@@ -27,8 +28,8 @@ def probe_motor(cfg: ArcosConfig, seconds: float, out: Callable[[str], object] =
     """Connect, print identity, battery and odometry for ``seconds``; return an exit code."""
     try:
         cfg.validate()
-    except ValueError as exc:
-        out(f"arcos probe: bad config: {exc}")
+    except DriverConfigError as exc:
+        out(f"arcos probe: bad config: {exc.field}: {exc.reason}")
         return 1
     if not os.path.exists(cfg.port):
         out(f"arcos probe: port missing: {cfg.port}")

@@ -44,6 +44,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from drivers.base import DriverConfigError
+
 REJECT_TOO_SMALL = "too_small"
 REJECT_TOO_ELONGATED = "too_elongated"
 REJECT_LOW_FILL = "low_fill"
@@ -91,33 +93,37 @@ class BallDetectorConfig:
 
     def validate(self) -> None:
         if not isinstance(self.hsv_ranges, list) or not self.hsv_ranges:
-            raise ValueError("hsv_ranges: need at least one [h_lo,s_lo,v_lo,h_hi,s_hi,v_hi]")
+            raise DriverConfigError(
+                "hsv_ranges", "need at least one [h_lo,s_lo,v_lo,h_hi,s_hi,v_hi]"
+            )
         for i, rng in enumerate(self.hsv_ranges):
             if not isinstance(rng, list | tuple) or len(rng) != 6:
-                raise ValueError(f"hsv_ranges[{i}]: need 6 numbers, got {rng!r}")
+                raise DriverConfigError(f"hsv_ranges[{i}]", f"need 6 numbers, got {rng!r}")
             h_lo, s_lo, v_lo, h_hi, s_hi, v_hi = rng
             if not (0 <= h_lo <= h_hi <= 179):
-                raise ValueError(f"hsv_ranges[{i}]: hue must satisfy 0 <= lo <= hi <= 179")
+                raise DriverConfigError(f"hsv_ranges[{i}]", "hue must satisfy 0 <= lo <= hi <= 179")
             if not (0 <= s_lo <= s_hi <= 255 and 0 <= v_lo <= v_hi <= 255):
-                raise ValueError(f"hsv_ranges[{i}]: S and V must satisfy 0 <= lo <= hi <= 255")
+                raise DriverConfigError(
+                    f"hsv_ranges[{i}]", "S and V must satisfy 0 <= lo <= hi <= 255"
+                )
         if not (self.ball_radius_m > 0 and math.isfinite(self.ball_radius_m)):
-            raise ValueError("ball_radius_m: must be a positive number of metres")
+            raise DriverConfigError("ball_radius_m", "must be a positive number of metres")
         if not self.min_radius_px >= 1.0:
-            raise ValueError("min_radius_px: must be >= 1")
+            raise DriverConfigError("min_radius_px", "must be >= 1")
         if not self.max_elongation >= 1.0:
-            raise ValueError("max_elongation: must be >= 1")
+            raise DriverConfigError("max_elongation", "must be >= 1")
         if not (0.0 <= self.min_fill_ratio < 1.0):
-            raise ValueError("min_fill_ratio: must be in [0, 1)")
+            raise DriverConfigError("min_fill_ratio", "must be in [0, 1)")
         if not (-2.0 <= self.edge_bias_px <= 2.0):
-            raise ValueError("edge_bias_px: must be within [-2, 2] pixels")
+            raise DriverConfigError("edge_bias_px", "must be within [-2, 2] pixels")
         if not (1 <= self.max_candidates <= 20):
-            raise ValueError("max_candidates: must be in [1, 20]")
+            raise DriverConfigError("max_candidates", "must be in [1, 20]")
         if self.border_margin_px < 0:
-            raise ValueError("border_margin_px: must be >= 0")
+            raise DriverConfigError("border_margin_px", "must be >= 0")
         for name in ("blur_kernel_px", "morph_kernel_px"):
             k = getattr(self, name)
             if k < 0 or (k > 1 and k % 2 == 0):
-                raise ValueError(f"{name}: must be 0/1 (off) or an odd number of pixels")
+                raise DriverConfigError(name, "must be 0/1 (off) or an odd number of pixels")
 
 
 @dataclass
@@ -159,32 +165,33 @@ class CameraCalibration:
 
     def validate(self) -> None:
         if not np.all(np.isfinite(self.K)) or not np.all(np.isfinite(self.dist)):
-            raise ValueError("camera_matrix: contains non-finite values")
+            raise DriverConfigError("camera_matrix", "contains non-finite values")
         if self.fx <= 0 or self.fy <= 0:
-            raise ValueError("camera_matrix: focal lengths must be positive")
+            raise DriverConfigError("camera_matrix", "focal lengths must be positive")
         if self.dist.size not in (0, 4, 5, 8, 12, 14):
-            raise ValueError("distortion_coefficients: need 0, 4, 5, 8, 12 or 14 values")
+            raise DriverConfigError("distortion_coefficients", "need 0, 4, 5, 8, 12 or 14 values")
         if self.width <= 0 or self.height <= 0:
-            raise ValueError("image_width: image size must be positive")
+            raise DriverConfigError("image_width", "image size must be positive")
 
     @classmethod
     def load(cls, path: str | Path) -> CameraCalibration:
         """Read an OpenCV calibration YAML (also accepts ROS-style ``{rows, cols, data}``)."""
         path = Path(path)
         if not path.is_file():
-            raise ValueError(f"calibration_file: {path} does not exist")
+            raise DriverConfigError("calibration_file", f"{path} does not exist")
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
         try:
             if not fs.isOpened():
-                raise ValueError(f"calibration_file: OpenCV cannot parse {path}")
+                raise DriverConfigError("calibration_file", f"OpenCV cannot parse {path}")
             K = _read_matrix(fs.getNode("camera_matrix"))
             dist = _read_matrix(fs.getNode("distortion_coefficients"))
             w_node, h_node = fs.getNode("image_width"), fs.getNode("image_height")
             if K is None or w_node.empty() or h_node.empty():
-                raise ValueError(
-                    f"calibration_file: {path} lacks camera_matrix/image_width/image_height"
+                raise DriverConfigError(
+                    "calibration_file", f"{path} lacks camera_matrix/image_width/image_height"
                 )
-            calib = cls(K, np.zeros(0) if dist is None else dist, w_node.real(), h_node.real())
+            width, height = int(w_node.real()), int(h_node.real())
+            calib = cls(K, np.zeros(0) if dist is None else dist, width, height)
         finally:
             fs.release()
         calib.validate()
@@ -285,6 +292,8 @@ def colour_mask(image_bgr: np.ndarray, cfg: BallDetectorConfig) -> np.ndarray:
         hi = np.array(rng[3:], dtype=np.uint8)
         m = cv2.inRange(hsv, lo, hi)
         mask = m if mask is None else cv2.bitwise_or(mask, m)
+    if mask is None:  # no ranges (validate() refuses that): nothing is the ball's colour
+        mask = np.zeros(hsv.shape[:2], dtype=np.uint8)
     if cfg.morph_kernel_px > 1:
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (cfg.morph_kernel_px,) * 2)
         mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, k)
@@ -499,4 +508,17 @@ def _evaluate(
     size_score = min(1.0, r_eq / (3.0 * cfg.min_radius_px))
     shape_score = min(1.0, fill) / max(1.0, elongation)
     confidence = float(min(1.0, max(1e-3, size_score * shape_score)))
-    return BallObservation(u, v, r_eq, confidence=confidence, **geom)
+    return BallObservation(
+        u,
+        v,
+        r_eq,
+        x_m=geom["x_m"],
+        y_m=geom["y_m"],
+        z_m=geom["z_m"],
+        range_m=geom["range_m"],
+        distance_m=geom["distance_m"],
+        bearing_rad=geom["bearing_rad"],
+        confidence=confidence,
+        elongation=geom["elongation"],
+        fill_ratio=geom["fill_ratio"],
+    )

@@ -31,11 +31,12 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
 
-from drivers.base import Clock, Detection, PredecessorSensor, monotonic_clock
+from drivers.base import Clock, Detection, DriverConfigError, Sensor, monotonic_clock
 from drivers.camera.detector import (
     BallDetectorConfig,
     BallObservation,
@@ -71,24 +72,26 @@ class BallCameraConfig:
 
     def validate(self) -> None:
         if not self.source:
-            raise ValueError("source: empty (use /dev/video0, a video file or an image glob)")
+            raise DriverConfigError(
+                "source", "empty (use /dev/video0, a video file or an image glob)"
+            )
         if self.width <= 0 or self.height <= 0:
-            raise ValueError("width: frame size must be positive")
+            raise DriverConfigError("width", "frame size must be positive")
         if not (0 < self.fps <= 240):
-            raise ValueError("fps: must be in (0, 240]")
+            raise DriverConfigError("fps", "must be in (0, 240]")
         if len(self.fourcc) != 4:
-            raise ValueError("fourcc: must be four characters, e.g. MJPG or YUYV")
+            raise DriverConfigError("fourcc", "must be four characters, e.g. MJPG or YUYV")
         for name in ("mount_x_m", "mount_y_m", "mount_yaw_rad"):
             if not math.isfinite(getattr(self, name)):
-                raise ValueError(f"{name}: must be finite")
+                raise DriverConfigError(name, "must be finite")
         if not self.max_age_s > 0:
-            raise ValueError("max_age_s: must be positive")
+            raise DriverConfigError("max_age_s", "must be positive")
         if not (0 < self.reopen_backoff_s <= self.max_backoff_s):
-            raise ValueError("reopen_backoff_s: must be positive and <= max_backoff_s")
+            raise DriverConfigError("reopen_backoff_s", "must be positive and <= max_backoff_s")
         try:
             self.detector.validate()
-        except ValueError as exc:
-            raise ValueError(f"detector.{exc}") from None
+        except DriverConfigError as exc:
+            raise exc.within("detector") from None
 
 
 def resolve_calibration_path(path: str) -> Path:
@@ -146,7 +149,7 @@ def open_v4l2(source: str, width: int, height: int, fps: float, fourcc: str) -> 
     dev: int | str = int(source) if source.isdigit() else source
     cap = cv2.VideoCapture(dev, cv2.CAP_V4L2)
     if cap.isOpened():
-        cap.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter_fourcc(*fourcc))
+        cap.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter.fourcc(*fourcc))
         cap.set(cv2.CAP_PROP_FRAME_WIDTH, width)
         cap.set(cv2.CAP_PROP_FRAME_HEIGHT, height)
         cap.set(cv2.CAP_PROP_FPS, fps)
@@ -165,8 +168,14 @@ def negotiated_mode(cap: cv2.VideoCapture) -> str:
     return f"{w}x{h} {fourcc} {cap.get(cv2.CAP_PROP_FPS):.1f}fps"
 
 
-class BallCamera(PredecessorSensor):
-    """Camera + ball detector. ``start()`` spawns the threads; ``close()`` joins them."""
+class BallCamera(Sensor[Detection]):
+    """Camera + ball detector. ``start()`` spawns the threads; ``close()`` joins them.
+
+    ``start()`` never fails on the device: the grabber thread opens it and
+    reopens it with back-off, and ``stats().fault`` says why no frames come.
+    """
+
+    config_type = BallCameraConfig
 
     def __init__(
         self,
@@ -217,10 +226,7 @@ class BallCamera(PredecessorSensor):
 
     # -- PredecessorSensor -------------------------------------------------------------
 
-    def start(self) -> None:
-        if self._threads:
-            return
-        self._stop.clear()
+    def _open(self) -> None:
         kind = source_kind(self._cfg.source)
         grab = {
             "device": self._grab_device,
@@ -241,7 +247,7 @@ class BallCamera(PredecessorSensor):
             return None
         return det
 
-    def close(self) -> None:
+    def _shutdown(self) -> None:
         self._stop.set()
         with self._lock:
             self._frame_ready.notify_all()
@@ -259,8 +265,9 @@ class BallCamera(PredecessorSensor):
 
     def stats(self) -> BallCameraStats:
         with self._lock:
+            counts: dict[str, Any] = self._counts  # all ints; the stats also hold a str
             return BallCameraStats(
-                **self._counts,
+                **counts,
                 fault=self._fault,
                 finished=self._finished,
                 rejection_reasons=dict(self._reasons),

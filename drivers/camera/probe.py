@@ -77,6 +77,7 @@ def probe_camera(
         )
         return EXIT_NO_BALL
     last_obs = next((o for o in reversed(obs_seen) if o.accepted), None)
+    assert last_obs is not None  # a detection is made only from an accepted observation
     d = dets[-1]
     out(
         f"ball: seen in {st.detections}/{st.processed} frames; camera frame range "

@@ -99,7 +99,9 @@ def make_background(
             hue = int(rng.integers(0, 180))
             sat = int(rng.integers(0, clutter_max_saturation + 1))
             val = int(rng.integers(40, 240))
-            bgr = cv2.cvtColor(np.uint8([[[hue, sat, val]]]), cv2.COLOR_HSV2BGR)[0, 0]
+            bgr = cv2.cvtColor(np.array([[[hue, sat, val]]], dtype=np.uint8), cv2.COLOR_HSV2BGR)[
+                0, 0
+            ]
             colour = tuple(int(c) for c in bgr)
             x0, y0 = int(rng.integers(0, w)), int(rng.integers(0, h))
             if rng.random() < 0.7:

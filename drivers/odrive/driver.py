@@ -34,16 +34,21 @@ from typing import Literal
 
 import can
 
-from drivers.base import Clock, MotorBoard, MotorStatus, Odometry, monotonic_clock
+from drivers.base import (
+    Clock,
+    DriverConfigError,
+    DriverInitError,
+    MotorBoard,
+    MotorStatus,
+    Odometry,
+    monotonic_clock,
+)
+from drivers.latch import Latch
 from drivers.odrive import protocol as proto
 
 log = logging.getLogger(__name__)
 
 TWO_PI = 2.0 * math.pi
-
-
-class OdriveError(RuntimeError):
-    """The ODrive cannot be used (no bus, no heartbeat, axis will not arm)."""
 
 
 @dataclass
@@ -70,17 +75,18 @@ class OdriveConfig:
     vbus_period: float = 1.0  # s between RTR Get_Vbus_Voltage (0 = never)
 
     def validate(self) -> None:
+        """Raises :class:`DriverConfigError` naming the first bad field."""
         for name in ("left_node", "right_node"):
             v = getattr(self, name)
             if not 0 <= v <= proto.MAX_NODE_ID:
-                raise ValueError(f"{name}: {v} outside 0..{proto.MAX_NODE_ID}")
+                raise DriverConfigError(name, f"{v} outside 0..{proto.MAX_NODE_ID}")
         if self.left_node == self.right_node:
-            raise ValueError("right_node: must differ from left_node")
+            raise DriverConfigError("right_node", "must differ from left_node")
         if self.bitrate <= 0:
-            raise ValueError(f"bitrate: {self.bitrate} must be positive")
+            raise DriverConfigError("bitrate", f"{self.bitrate} must be positive")
         for name in ("left_sign", "right_sign"):
             if getattr(self, name) not in (1, -1):
-                raise ValueError(f"{name}: must be +1 or -1")
+                raise DriverConfigError(name, "must be +1 or -1")
         positive = (
             "wheel_radius",
             "half_wheelbase",
@@ -95,15 +101,15 @@ class OdriveConfig:
         for name in positive:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
-                raise ValueError(f"{name}: {v} must be finite and > 0")
+                raise DriverConfigError(name, f"{v} must be finite and > 0")
         for name in ("velocity_limit", "vbus_period"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
-                raise ValueError(f"{name}: {v} must be finite and >= 0")
+                raise DriverConfigError(name, f"{v} must be finite and >= 0")
         if self.command_period >= self.heartbeat_timeout:
-            raise ValueError("command_period: must be shorter than heartbeat_timeout")
+            raise DriverConfigError("command_period", "must be shorter than heartbeat_timeout")
         if self.input_mode not in ("passthrough", "vel_ramp"):
-            raise ValueError(f"input_mode: {self.input_mode!r} not passthrough/vel_ramp")
+            raise DriverConfigError("input_mode", f"{self.input_mode!r} not passthrough/vel_ramp")
 
 
 def wheel_turns_per_s(u: float, omega: float, cfg: OdriveConfig) -> tuple[float, float]:
@@ -146,7 +152,13 @@ class _Axis:
 
 
 class OdriveMotorBoard(MotorBoard):
-    """MotorBoard for two ODrive axes on CAN; see the module docstring for the fault logic."""
+    """MotorBoard for two ODrive axes on CAN; see the module docstring for the fault logic.
+
+    :meth:`start` raises :class:`DriverInitError` when the bus does not open or
+    both axes are not armed within ``startup_timeout``.
+    """
+
+    config_type = OdriveConfig
 
     def __init__(self, cfg: OdriveConfig, clock: Clock = monotonic_clock) -> None:
         cfg.validate()
@@ -162,17 +174,16 @@ class OdriveMotorBoard(MotorBoard):
         self._stop_evt = threading.Event()
         self._wake = threading.Event()
         self._ready = threading.Event()
-        self._closed = False
-        # Setpoint state (under _lock).
-        self._target = (0.0, 0.0)
+        # Setpoint state (under _lock): the newest command (turns/s per wheel),
+        # stamped with its sequence number; its receive time ages it out.
+        self._cmd: Latch[tuple[float, float]] = Latch()
         self._cmd_seq = 0
-        self._cmd_time = -math.inf
         self._honour_from_seq = 1  # commands with a lower sequence number are not obeyed
         self._latched = True
         self._fault = "starting"
-        # Odometry (under _lock).
+        # Odometry (the pose under _lock).
         self._x = self._y = self._theta = 0.0
-        self._odom: Odometry | None = None
+        self._odom: Latch[Odometry] = Latch()
         self._battery = float("nan")
         self._last_vbus_req = -math.inf
         self.recoveries = 0
@@ -181,21 +192,17 @@ class OdriveMotorBoard(MotorBoard):
         counted and ignored, never a reason to move or to stop."""
 
     # ---------------------------------------------------------------- lifecycle
-    def start(self) -> None:
-        if self._thread is not None:
-            return
+    def _open(self) -> None:
         cfg = self.cfg
         try:
             self._bus = can.Bus(interface=cfg.interface, channel=cfg.channel, bitrate=cfg.bitrate)
         except (can.CanError, OSError, ValueError, ImportError) as e:
-            raise OdriveError(f"cannot open CAN {cfg.interface}:{cfg.channel}: {e}") from e
+            raise DriverInitError(f"cannot open CAN {cfg.interface}:{cfg.channel}: {e}") from e
         self._notifier = can.Notifier(self._bus, [self._on_message], timeout=0.1)
         self._thread = threading.Thread(target=self._run, name="odrive-cmd", daemon=True)
         self._thread.start()
         if not self._ready.wait(cfg.startup_timeout):
-            reason = self._startup_failure()
-            self.close()
-            raise OdriveError(f"ODrive on {cfg.channel}: {reason}")
+            raise DriverInitError(f"ODrive on {cfg.channel}: {self._startup_failure()}")
 
     def _startup_failure(self) -> str:
         now = time.monotonic()
@@ -219,10 +226,7 @@ class OdriveMotorBoard(MotorBoard):
                     )
             return "; ".join(parts) or "did not become ready"
 
-    def close(self) -> None:
-        if self._closed:
-            return
-        self._closed = True
+    def _shutdown(self) -> None:
         self._stop_evt.set()
         self._wake.set()
         if self._thread is not None:
@@ -250,25 +254,24 @@ class OdriveMotorBoard(MotorBoard):
             log.warning("non-finite command (u=%r, omega=%r): sending zero", u, omega)
         target = wheel_turns_per_s(u, omega, self.cfg)
         with self._lock:
-            self._target = target
             self._cmd_seq += 1
-            self._cmd_time = time.monotonic()
+            self._cmd.put(target, self._cmd_seq)
         self._wake.set()
 
     def stop(self) -> None:
         with self._lock:
-            self._target = (0.0, 0.0)
             self._cmd_seq += 1
-            self._cmd_time = time.monotonic()
+            self._cmd.put((0.0, 0.0), self._cmd_seq)
         self._wake.set()
 
     def _setpoints(self, now: float) -> tuple[float, float]:
         with self._lock:
-            if self._latched or self._cmd_seq < self._honour_from_seq:
+            cmd = self._cmd.get()
+            if self._latched or cmd is None or cmd.stamp < self._honour_from_seq:
                 return 0.0, 0.0
-            if now - self._cmd_time > self.cfg.command_timeout:
+            if now - cmd.rx > self.cfg.command_timeout:
                 return 0.0, 0.0
-            return self._target
+            return cmd.value
 
     # ---------------------------------------------------------------- I/O
     def _send(self, msg: can.Message) -> None:
@@ -294,7 +297,7 @@ class OdriveMotorBoard(MotorBoard):
                     ax.hb, ax.hb_time = hb, time.monotonic()
                     bad = hb.axis_error or hb.axis_state != proto.AxisState.CLOSED_LOOP_CONTROL
                     latch_now = (
-                        bad and not self._latched and self._ready.is_set() and not self._closed
+                        bad and not self._latched and self._ready.is_set() and not self.closed
                     )
                     if latch_now:  # react within one frame, not one command period
                         self._latched = True
@@ -348,14 +351,16 @@ class OdriveMotorBoard(MotorBoard):
         self._theta = math.atan2(math.sin(self._theta + dth), math.cos(self._theta + dth))
         v_l = left.sign * left.vel * circ
         v_r = right.sign * right.vel * circ
-        self._odom = Odometry(
-            stamp=self._clock(),
+        stamp = self._clock()
+        odom = Odometry(
+            stamp=stamp,
             x=self._x,
             y=self._y,
             theta=self._theta,
             u=0.5 * (v_r + v_l),
             omega=(v_r - v_l) / (2.0 * b),
         )
+        self._odom.put(odom, stamp)  # in order already: integrated under _lock
 
     # ---------------------------------------------------------------- state machine
     def _health(self, now: float) -> str:
@@ -470,11 +475,10 @@ class OdriveMotorBoard(MotorBoard):
             return self._latched
 
     def odometry(self) -> Odometry | None:
-        with self._lock:
-            return self._odom
+        return self._odom.value()
 
     def status(self) -> MotorStatus | None:
-        if self._bus is None and not self._closed:
+        if self._bus is None and not self.closed:
             return None
         now = time.monotonic()
         with self._lock:
@@ -485,7 +489,7 @@ class OdriveMotorBoard(MotorBoard):
             fault = self._health(now) or (self._fault if self._latched else "")
         return MotorStatus(
             stamp=self._clock(),
-            connected=alive and not any(errors) and not self._closed,
+            connected=alive and not any(errors) and not self.closed,
             motors_enabled=alive and all(s == proto.AxisState.CLOSED_LOOP_CONTROL for s in states),
             estop=any(e & 0x4000 for e in errors),
             battery_v=self._battery,

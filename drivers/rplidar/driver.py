@@ -30,18 +30,26 @@ from typing import Literal
 import numpy as np
 import serial
 
-from drivers.base import Clock, RangeSensor, Scan, monotonic_clock
+from drivers.base import (
+    Clock,
+    DriverConfigError,
+    DriverError,
+    DriverInitError,
+    DriverTimeoutError,
+    Scan,
+    Sensor,
+    monotonic_clock,
+)
 from drivers.rplidar import protocol as proto
 
 log = logging.getLogger(__name__)
 
 
-class RplidarError(RuntimeError):
-    """The lidar cannot be used (no port, no answer, bad health)."""
+class RplidarHealthError(DriverInitError):
+    """The lidar reports health status 2 (error): it will not scan reliably.
 
-
-class RplidarHealthError(RplidarError):
-    """The lidar reports health status 2 (error): it will not scan reliably."""
+    Its own kind because the cure differs (power-cycle or RESET, not the cable).
+    """
 
 
 @dataclass
@@ -70,30 +78,32 @@ class RplidarConfig:
 
     def validate(self) -> None:
         if not self.port:
-            raise ValueError("port: must not be empty")
+            raise DriverConfigError("port", "must not be empty")
         if self.baud <= 0:
-            raise ValueError(f"baud: {self.baud} must be positive")
+            raise DriverConfigError("baud", f"{self.baud} must be positive")
         if self.model not in ("a1", "a2"):
-            raise ValueError(f"model: {self.model!r} must be 'a1' or 'a2'")
+            raise DriverConfigError("model", f"{self.model!r} must be 'a1' or 'a2'")
         if not 0 <= self.motor_pwm <= proto.MAX_MOTOR_PWM:
-            raise ValueError(f"motor_pwm: {self.motor_pwm} outside 0..{proto.MAX_MOTOR_PWM}")
+            raise DriverConfigError(
+                "motor_pwm", f"{self.motor_pwm} outside 0..{proto.MAX_MOTOR_PWM}"
+            )
         for name in ("mount_x", "mount_y", "mount_yaw"):
             if not math.isfinite(getattr(self, name)):
-                raise ValueError(f"{name}: must be finite")
+                raise DriverConfigError(name, "must be finite")
         if not (math.isfinite(self.min_range) and self.min_range >= 0.0):
-            raise ValueError(f"min_range: {self.min_range} must be finite and >= 0")
+            raise DriverConfigError("min_range", f"{self.min_range} must be finite and >= 0")
         if not (math.isfinite(self.max_range) and self.max_range > self.min_range):
-            raise ValueError(f"max_range: {self.max_range} must be finite and > min_range")
+            raise DriverConfigError("max_range", f"{self.max_range} must be finite and > min_range")
         if not 0 <= self.min_quality <= 63:
-            raise ValueError(f"min_quality: {self.min_quality} outside 0..63")
+            raise DriverConfigError("min_quality", f"{self.min_quality} outside 0..63")
         for name in ("stop_settle_s", "motor_spinup_s"):
             if not getattr(self, name) >= 0.0:
-                raise ValueError(f"{name}: must be >= 0")
+                raise DriverConfigError(name, "must be >= 0")
         if not (math.isfinite(self.max_gap_deg) and 0.0 < self.max_gap_deg <= 360.0):
-            raise ValueError(f"max_gap_deg: {self.max_gap_deg} must be in (0, 360]")
+            raise DriverConfigError("max_gap_deg", f"{self.max_gap_deg} must be in (0, 360]")
         for name in ("response_timeout_s", "stall_timeout_s", "reopen_period_s"):
             if not getattr(self, name) > 0.0:
-                raise ValueError(f"{name}: must be > 0")
+                raise DriverConfigError(name, "must be > 0")
 
 
 def nodes_to_points(nodes: list[proto.ScanNode], cfg: RplidarConfig) -> np.ndarray:
@@ -117,8 +127,15 @@ def nodes_to_points(nodes: list[proto.ScanNode], cfg: RplidarConfig) -> np.ndarr
     return pts
 
 
-class RplidarSensor(RangeSensor):
-    """RangeSensor for RPLIDAR A1/A2; ``latest()`` is the newest full rotation."""
+class RplidarSensor(Sensor[Scan]):
+    """Range sensor for RPLIDAR A1/A2; ``latest()`` is the newest full rotation.
+
+    :meth:`start` raises :class:`DriverInitError` (no port, no answer: the
+    cause is a :class:`DriverTimeoutError`) or :class:`RplidarHealthError`.
+    Later losses are handled on the I/O thread (``error`` says why).
+    """
+
+    config_type = RplidarConfig
 
     def __init__(self, cfg: RplidarConfig, clock: Clock = monotonic_clock) -> None:
         cfg.validate()
@@ -130,7 +147,6 @@ class RplidarSensor(RangeSensor):
         self._latest: Scan | None = None
         self._thread: threading.Thread | None = None
         self._stop_evt = threading.Event()
-        self._closed = False
         self.info: proto.DeviceInfo | None = None
         self.health: proto.HealthInfo | None = None
         self.scans_completed = 0
@@ -140,14 +156,12 @@ class RplidarSensor(RangeSensor):
         self.error: str = ""
 
     # ---------------------------------------------------------------- start-up
-    def start(self) -> None:
-        if self._thread is not None:
-            return
+    def _open(self) -> None:
         cfg = self.cfg
         try:
             self._ser = serial.Serial(cfg.port, cfg.baud, timeout=0.05, write_timeout=1.0)
         except (serial.SerialException, OSError) as e:
-            raise RplidarError(f"cannot open RPLIDAR port {cfg.port}: {e}") from e
+            raise DriverInitError(f"cannot open RPLIDAR port {cfg.port}: {e}") from e
         try:
             self._stop_and_flush()
             self.info = self._get_info()
@@ -192,7 +206,7 @@ class RplidarSensor(RangeSensor):
         out = bytearray()
         while len(out) < n:
             if time.monotonic() > deadline:
-                raise RplidarError(
+                raise DriverTimeoutError(
                     f"RPLIDAR on {self.cfg.port}: timeout ({len(out)}/{n} bytes of a response)"
                 )
             out += self._ser.read(n - len(out))
@@ -224,7 +238,7 @@ class RplidarSensor(RangeSensor):
             try:
                 self._read_descriptor(proto.INFO_DESCRIPTOR)
                 break
-            except RplidarError:
+            except DriverTimeoutError:
                 if attempt == 2:
                     raise
                 self._stop_and_flush()  # maybe still streaming: quiet it once more
@@ -303,7 +317,7 @@ class RplidarSensor(RangeSensor):
             self._start_scan()
             self.restarts += 1
             self.error = ""
-        except (RplidarError, ValueError, serial.SerialException, OSError) as e:
+        except (DriverError, ValueError, serial.SerialException, OSError) as e:
             self.error = f"scan restart failed: {e}"
             log.error("RPLIDAR on %s: %s", self.cfg.port, self.error)
 
@@ -327,7 +341,7 @@ class RplidarSensor(RangeSensor):
                 )
             self._motor(True)
             self._start_scan()
-        except (RplidarError, ValueError, serial.SerialException, OSError) as e:
+        except (DriverError, ValueError, serial.SerialException, OSError) as e:
             self.error = f"reopen failed: {e}"
             log.debug("RPLIDAR on %s: %s", cfg.port, self.error)
             self._drop_port()
@@ -341,10 +355,7 @@ class RplidarSensor(RangeSensor):
         with self._lock:
             return self._latest
 
-    def close(self) -> None:
-        if self._closed:
-            return
-        self._closed = True
+    def _shutdown(self) -> None:
         self._stop_evt.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)

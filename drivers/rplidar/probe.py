@@ -11,7 +11,8 @@ import os
 import time
 from collections.abc import Callable
 
-from drivers.rplidar.driver import RplidarConfig, RplidarError, RplidarHealthError, RplidarSensor
+from drivers.base import DriverInitError
+from drivers.rplidar.driver import RplidarConfig, RplidarHealthError, RplidarSensor
 
 EXIT_OK = 0
 EXIT_NO_PORT = 2
@@ -32,7 +33,7 @@ def probe_lidar(cfg: RplidarConfig, seconds: float, out: Callable[[str], None] =
         except RplidarHealthError as e:
             out(f"FAIL: {e}")
             return EXIT_BAD_HEALTH
-        except RplidarError as e:
+        except DriverInitError as e:
             out(f"FAIL: {e}")
             return EXIT_DEVICE_ERROR
         info, health = sensor.info, sensor.health

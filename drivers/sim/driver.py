@@ -24,21 +24,21 @@ import math
 import threading
 import time
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import zenoh
 
 from drivers.base import (
     Detection,
+    DriverConfigError,
     MotorBoard,
     MotorStatus,
     Odometry,
     Pose2D,
-    PoseSource,
-    PredecessorSensor,
-    RangeSensor,
     Scan,
+    Sensor,
 )
+from drivers.latch import Latch
 from drivers.sim.wire import (
     DEFAULT_SIM_PREFIX,
     MAX_CMD_OMEGA,
@@ -67,26 +67,29 @@ class SimDriverConfig:
     seq_reset_s: float = 2.0
 
     def validate(self) -> None:
+        """Raises :class:`DriverConfigError` naming the first bad field."""
         if self.type != "sim":
-            raise ValueError("type: must be sim")
+            raise DriverConfigError("type", "must be sim")
         try:
             for chunk in self.prefix.split("/"):
                 validate_sim_id(chunk, "prefix")
         except (ValueError, AttributeError) as exc:
-            raise ValueError(f"prefix: {exc}") from None
+            raise DriverConfigError("prefix", str(exc)) from None
         for name in ("connected_timeout_s", "seq_reset_s"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, float | int) or not math.isfinite(v):
-                raise ValueError(f"{name}: must be a finite number")
+                raise DriverConfigError(name, "must be a finite number")
             if v <= 0:
-                raise ValueError(f"{name}: must be > 0")
+                raise DriverConfigError(name, "must be > 0")
 
 
 class SimConnection:
     """Subscribes to ``sim/<fleet>/<robot>/sense`` and publishes ``cmd_vel``.
 
-    Latches the newest sense message (newest by step), and separately the
-    newest scan, detection and pose (a step may carry no new scan).
+    Latches the newest sense message (newest by step, :class:`~drivers.latch.Latch`;
+    a bridge silent for ``seq_reset_s`` may start again from step 0), and
+    separately the newest scan, detection, pose and odometry of the accepted
+    messages (a step may carry no new scan).
     """
 
     def __init__(
@@ -102,8 +105,8 @@ class SimConnection:
         self.robot_id = validate_sim_id(robot_id, "robot_id")
         self._cond = threading.Condition()
         self._closed = False
-        self._sense: SenseMsg | None = None
-        self._rx_wall: float | None = None
+        # Wall-clock receive times on purpose (module docstring: staleness).
+        self._sense: Latch[SenseMsg] = Latch(reset_after=self.cfg.seq_reset_s)
         self._in_hand: int | None = None
         self._scan: Scan | None = None
         self._detection: Detection | None = None
@@ -140,18 +143,9 @@ class SimConnection:
         msg = decode_sense(payload)
         if msg is None:
             return "malformed"
-        now = time.monotonic()
         with self._cond:
-            last = self._sense
-            if (
-                last is not None
-                and msg.step <= last.step
-                and self._rx_wall is not None
-                and now - self._rx_wall <= self.cfg.seq_reset_s
-            ):
+            if not self._sense.offer(msg, msg.step):
                 return "out_of_order"
-            self._sense = msg
-            self._rx_wall = now
             t = msg.sim_time
             if msg.scan is not None:
                 self._scan = Scan(t, msg.scan)
@@ -169,8 +163,8 @@ class SimConnection:
 
     def sim_time(self) -> float:
         """The sim time of the newest sense message (0.0 before the first one)."""
-        with self._cond:
-            return 0.0 if self._sense is None else self._sense.sim_time
+        msg = self._sense.value()
+        return 0.0 if msg is None else msg.sim_time
 
     def wait_step(self, after_step: int, timeout: float) -> SenseMsg | None:
         """Block until a sense message with step > ``after_step`` is latched
@@ -180,7 +174,7 @@ class SimConnection:
         deadline = time.monotonic() + max(0.0, timeout)
         with self._cond:
             while not self._closed:
-                msg = self._sense
+                msg = self._sense.value()
                 if msg is not None and msg.step > after_step:
                     self._in_hand = msg.step
                     return msg
@@ -191,8 +185,7 @@ class SimConnection:
             return None
 
     def latest_sense(self) -> SenseMsg | None:
-        with self._cond:
-            return self._sense
+        return self._sense.value()
 
     def step_in_hand(self) -> int | None:
         """The step a command answers: the last one ``wait_step`` returned, or
@@ -200,13 +193,16 @@ class SimConnection:
         with self._cond:
             if self._in_hand is not None:
                 return self._in_hand
-            return None if self._sense is None else self._sense.step
+            msg = self._sense.value()
+            return None if msg is None else msg.step
 
     def bridge_listening(self) -> bool:
         """Whether Zenoh knows the bridge's cmd_vel subscriber (commands put
         before that are lost: wait for it at start-up)."""
         try:
-            return bool(self._pub.matching_status.matching)
+            # zenoh's stubs call matching_status a bool; it is a MatchingStatus.
+            status: Any = self._pub.matching_status
+            return bool(status.matching)
         except zenoh.ZError:
             return False
 
@@ -216,9 +212,7 @@ class SimConnection:
             return dict(self.counts)
 
     def connected(self) -> bool:
-        with self._cond:
-            rx = self._rx_wall
-        return rx is not None and time.monotonic() - rx <= self.cfg.connected_timeout_s
+        return self._sense.fresh(self.cfg.connected_timeout_s) is not None
 
     # -- views for the drivers ---------------------------------------------------
 
@@ -278,24 +272,23 @@ def _clean(u: float, omega: float) -> tuple[float, float, str]:
 
 
 class SimMotorBoard(MotorBoard):
-    """Publishes ``cmd_vel`` answering the current step; odometry from the sense message."""
+    """Publishes ``cmd_vel`` answering the current step; odometry from the sense message.
+
+    Commands count only between :meth:`start` and :meth:`close`; closing sends zero.
+    """
+
+    config_type = SimDriverConfig
 
     def __init__(self, conn: SimConnection) -> None:
         self.conn = conn
-        self._started = False
-        self._closed = False
         self._fault = ""
         self._lock = threading.Lock()
-
-    def start(self) -> None:
-        with self._lock:
-            self._started = not self._closed
 
     def command(self, u: float, omega: float) -> None:
         """A bad command (NaN, inf, out of range) is replaced by zero and reported
         as a fault in :meth:`status`; the guard should never send one."""
         with self._lock:
-            if self._closed or not self._started:
+            if self.closed or not self.started:
                 return
             u, omega, fault = _clean(u, omega)
             if fault:
@@ -306,12 +299,7 @@ class SimMotorBoard(MotorBoard):
         """Zero at once (the bridge holds the last command until the next one)."""
         self.conn.publish_cmd_vel(0.0, 0.0)
 
-    def close(self) -> None:
-        with self._lock:
-            if self._closed:
-                return
-            self._closed = True
-            self._started = False
+    def _shutdown(self) -> None:
         self.conn.publish_cmd_vel(0.0, 0.0)
 
     def odometry(self) -> Odometry | None:
@@ -321,57 +309,45 @@ class SimMotorBoard(MotorBoard):
         connected = self.conn.connected()
         with self._lock:
             fault = self._fault or ("" if connected else "no sense messages")
-            enabled = self._started and not self._closed
+            enabled = self.started and not self.closed
         return MotorStatus(self.conn.sim_time(), connected, motors_enabled=enabled, fault=fault)
 
 
-class SimLidar(RangeSensor):
+class SimLidar(Sensor[Scan]):
     """The bridge's ray-cast scan (a new one only on steps that carry one)."""
+
+    config_type = SimDriverConfig
 
     def __init__(self, conn: SimConnection) -> None:
         self.conn = conn
 
-    def start(self) -> None:
-        pass
-
     def latest(self) -> Scan | None:
         return self.conn.scan()
 
-    def close(self) -> None:
-        pass
 
-
-class SimCamera(PredecessorSensor):
+class SimCamera(Sensor[Detection]):
     """The bridge's predecessor detection (FOV, occlusion applied there).
 
     Returns the last *visible* detection with its sim-time stamp; the agent
     ages it out, as it would a hardware camera's.
     """
 
+    config_type = SimDriverConfig
+
     def __init__(self, conn: SimConnection) -> None:
         self.conn = conn
-
-    def start(self) -> None:
-        pass
 
     def latest(self) -> Detection | None:
         return self.conn.detection()
 
-    def close(self) -> None:
-        pass
 
-
-class SimPose(PoseSource):
+class SimPose(Sensor[Pose2D]):
     """The leader's world pose from the bridge (sent to the leader only)."""
+
+    config_type = SimDriverConfig
 
     def __init__(self, conn: SimConnection) -> None:
         self.conn = conn
 
-    def start(self) -> None:
-        pass
-
     def latest(self) -> Pose2D | None:
         return self.conn.pose()
-
-    def close(self) -> None:
-        pass

@@ -36,6 +36,8 @@ import zlib
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from drivers.base import DriverConfigError
+
 _MASK = (1 << 64) - 1
 _EPS = 1e-9
 
@@ -55,15 +57,15 @@ class QFault:
 
     def validate(self) -> None:
         if not self.start >= 0:
-            raise ValueError("start: must be >= 0")
+            raise DriverConfigError("start", "must be >= 0")
         if self.end is not None and not self.end > self.start:
-            raise ValueError("end: must be after start")
+            raise DriverConfigError("end", "must be after start")
         if not 0.0 <= self.p <= 1.0:
-            raise ValueError("p: must be in [0, 1]")
+            raise DriverConfigError("p", "must be in [0, 1]")
         if self.kind == "q_delay" and not self.delay > 0:
-            raise ValueError("delay: q_delay needs delay > 0")
+            raise DriverConfigError("delay", "q_delay needs delay > 0")
         if self.kind != "q_delay" and self.delay != 0:
-            raise ValueError("delay: only q_delay uses it")
+            raise DriverConfigError("delay", "only q_delay uses it")
 
     def active(self, t: float) -> bool:
         return self.start - _EPS <= t < (math.inf if self.end is None else self.end) - _EPS
@@ -86,9 +88,9 @@ class SimFaultsConfig:
 
     def validate(self) -> None:
         if not (math.isfinite(self.latency) and self.latency >= 0):
-            raise ValueError("latency: must be >= 0")
+            raise DriverConfigError("latency", "must be >= 0")
         if not (math.isfinite(self.lease) and self.lease >= 0):
-            raise ValueError("lease: must be >= 0")
+            raise DriverConfigError("lease", "must be >= 0")
 
 
 def _unit(seed: int, salt: int, stamp: float) -> float:

@@ -237,9 +237,10 @@ def decode_sense(payload: bytes) -> SenseMsg | None:
         step, sim_time, flags = r.u64(), r.f64(), r.u32()
         if flags & ~_KNOWN_FLAGS:
             return None
-        odom = tuple(r.finite_f64() for _ in range(5))
-        pose = tuple(r.finite_f64() for _ in range(3))
-        det = tuple(r.finite_f64() for _ in range(3))
+        f = r.finite_f64  # a tuple display reads its items left to right
+        odom = (f(), f(), f(), f(), f())
+        pose = (f(), f(), f())
+        det = (f(), f(), f())
         raw = r.raw(8 * MAX_SCAN_POINTS)
         r.end()
         if len(raw) % 8:

@@ -29,25 +29,9 @@ from drivers.arcos.driver import (
 )
 from drivers.arcos.probe import probe_motor
 from tests.fakes.fake_arcos import FakeArcos
+from tests.fakes.fast_configs import arcos_fast_cfg
 
 REPO = Path(__file__).resolve().parents[2]
-
-
-def fast_cfg(port: str, **kw: object) -> ArcosConfig:
-    """Short timeouts so the whole file stays fast."""
-    base: dict[str, object] = dict(
-        port=port,
-        sync_timeout=0.3,
-        sync_attempts=2,
-        silence_timeout=0.4,
-        reconnect_backoff_min=0.05,
-        reconnect_backoff_max=0.2,
-        resend_period=0.2,
-        watchdog_s=2.0,
-        close_timeout=1.0,
-    )
-    base.update(kw)
-    return ArcosConfig(**base)  # type: ignore[arg-type]
 
 
 @pytest.fixture
@@ -193,7 +177,7 @@ def test_odometry_is_relative_to_the_first_heading_and_continuous_over_relinks()
 
 
 def test_handshake_reads_identity_and_sends_the_real_sequence(fake, boards) -> None:
-    board = connect(boards, fast_cfg(fake.path))
+    board = connect(boards, arcos_fast_cfg(fake.path))
     assert board.identity is not None
     assert (board.identity.name, board.identity.type, board.identity.subtype) == (
         "Amigo",
@@ -237,7 +221,7 @@ def test_handshake_reads_identity_and_sends_the_real_sequence(fake, boards) -> N
 
 
 def test_no_host_baud_switch_when_disabled(fake, boards) -> None:
-    connect(boards, fast_cfg(fake.path, host_baud=None))
+    connect(boards, arcos_fast_cfg(fake.path, host_baud=None))
     assert fake.wait_for(lambda: fake.enabled)
     assert "HOSTBAUD" not in names(fake.frames())
 
@@ -246,7 +230,7 @@ def test_robot_left_open_is_closed_then_synced(boards) -> None:
     with FakeArcos(robot="p3dx-sh", name="Pioneer3", left_open=True) as fake:
         time.sleep(0.25)  # it is streaming SIPs before anyone syncs
         assert fake.sips_sent >= 2
-        board = connect(boards, fast_cfg(fake.path, robot_params="p3dx-sh"))
+        board = connect(boards, arcos_fast_cfg(fake.path, robot_params="p3dx-sh"))
         assert board.identity.subtype == "p3dx-sh" and board.identity.name == "Pioneer3"
         seq = names(fake.frames())
         # The open robot takes SYNC0 as a PULSE and goes on streaming: CLOSE, sync again.
@@ -258,7 +242,7 @@ def test_robot_left_open_is_closed_then_synced(boards) -> None:
 def test_no_answer_to_sync_is_a_one_line_fault(boards) -> None:
     master, slave = os.openpty()  # a port with nobody behind it
     try:
-        cfg = fast_cfg(os.ttyname(slave), sync_timeout=0.1)
+        cfg = arcos_fast_cfg(os.ttyname(slave), sync_timeout=0.1)
         board = ArcosMotorBoard(cfg)
         boards.append(board)
         board.start()
@@ -278,7 +262,7 @@ def test_sync_alternates_between_baud_and_host_baud(boards) -> None:
     master, slave = os.openpty()
     seen: set[int] = set()
     try:
-        board = ArcosMotorBoard(fast_cfg(os.ttyname(slave), sync_timeout=0.05))
+        board = ArcosMotorBoard(arcos_fast_cfg(os.ttyname(slave), sync_timeout=0.05))
         boards.append(board)
         board.start()
         deadline = time.monotonic() + 2.0
@@ -299,7 +283,7 @@ def test_sync_alternates_between_baud_and_host_baud(boards) -> None:
 def test_sips_become_odometry_with_the_robots_factors(boards) -> None:
     with FakeArcos(robot="amigo") as fake:
         ticks = itertools.count()
-        board = connect(boards, fast_cfg(fake.path), clock=lambda: 1000.0 + next(ticks))
+        board = connect(boards, arcos_fast_cfg(fake.path), clock=lambda: 1000.0 + next(ticks))
         assert fake.wait_for(lambda: board.odometry() is not None)
         assert (fake.x_mm, fake.y_mm, fake.th) == (0.0, 0.0, 0.0)
         board.command(0.3, 0.0)
@@ -323,7 +307,7 @@ def test_sips_become_odometry_with_the_robots_factors(boards) -> None:
 
 
 def test_status_flags_from_sips(fake, boards) -> None:
-    board = connect(boards, fast_cfg(fake.path))
+    board = connect(boards, arcos_fast_cfg(fake.path))
     fake.battery_v = 11.3
     fake.stall = (False, True)
     fake.estop = True
@@ -335,7 +319,7 @@ def test_status_flags_from_sips(fake, boards) -> None:
 
 def test_vel2_mode_drives_both_wheels(boards) -> None:
     with FakeArcos(robot="amigo") as fake:
-        board = connect(boards, fast_cfg(fake.path, command="vel2"))
+        board = connect(boards, arcos_fast_cfg(fake.path, command="vel2"))
         board.command(0.2, 1.1)  # wheels 0.1 and 0.3 m/s with the H8's 90.9 mm half wheelbase
         assert fake.wait_for(lambda: fake.set_wheels == (100.0, 300.0))
         frames = fake.frames(ap.Cmd.VEL2)
@@ -345,7 +329,7 @@ def test_vel2_mode_drives_both_wheels(boards) -> None:
 
 
 def test_resend_and_pulse_keep_the_robot_watchdog_fed(fake, boards) -> None:
-    board = connect(boards, fast_cfg(fake.path, resend_period=0.1, watchdog_s=1.0))
+    board = connect(boards, arcos_fast_cfg(fake.path, resend_period=0.1, watchdog_s=1.0))
     time.sleep(0.6)  # idle: a few zeros, then PULSEs
     idle = [(f.name, f.arg) for f in fake.frames()][10:]
     assert ("PULSE", None) in idle and ("VEL", 200) not in idle
@@ -361,7 +345,7 @@ def test_resend_and_pulse_keep_the_robot_watchdog_fed(fake, boards) -> None:
 
 
 def test_non_finite_command_is_zero_and_counted(fake, boards) -> None:
-    board = connect(boards, fast_cfg(fake.path))
+    board = connect(boards, arcos_fast_cfg(fake.path))
     board.command(0.25, 0.0)
     assert fake.wait_for(lambda: 250 in vel_args(fake))
     t = time.monotonic()
@@ -375,7 +359,7 @@ def test_non_finite_command_is_zero_and_counted(fake, boards) -> None:
 
 
 def test_stop_latches_zero_and_sends_it_now(fake, boards) -> None:
-    board = connect(boards, fast_cfg(fake.path))
+    board = connect(boards, arcos_fast_cfg(fake.path))
     board.command(0.3, 0.2)
     assert fake.wait_for(lambda: fake.set_vel == 300.0)
     t = time.monotonic()
@@ -386,7 +370,7 @@ def test_stop_latches_zero_and_sends_it_now(fake, boards) -> None:
 
 
 def test_stale_setpoint_goes_to_zero_after_the_watchdog(fake, boards) -> None:
-    board = connect(boards, fast_cfg(fake.path, watchdog_s=0.5, resend_period=0.1))
+    board = connect(boards, arcos_fast_cfg(fake.path, watchdog_s=0.5, resend_period=0.1))
     board.command(0.2, 0.0)  # and then the caller goes silent
     assert fake.wait_for(lambda: fake.set_vel == 200.0)
     assert fake.wait_for(lambda: fake.set_vel == 0.0, timeout=1.0)
@@ -397,7 +381,7 @@ def test_stale_setpoint_goes_to_zero_after_the_watchdog(fake, boards) -> None:
 
 
 def test_robot_reset_packet_is_a_fault_then_reconnect(fake, boards) -> None:
-    board = connect(boards, fast_cfg(fake.path))
+    board = connect(boards, arcos_fast_cfg(fake.path))
     board.command(0.2, 0.0)
     assert fake.wait_for(lambda: fake.set_vel == 200.0)
     t = time.monotonic()
@@ -412,13 +396,13 @@ def test_robot_reset_packet_is_a_fault_then_reconnect(fake, boards) -> None:
 
 def test_subtype_mismatch_is_warned(boards, caplog) -> None:
     with FakeArcos(robot="amigo-sh") as fake:
-        connect(boards, fast_cfg(fake.path, robot_params="amigo"))
+        connect(boards, arcos_fast_cfg(fake.path, robot_params="amigo"))
         assert "reports subtype 'amigo-sh' but robot_params is 'amigo'" in caplog.text
 
 
 def test_port_vanishing_mid_run_latches_zero_and_never_resumes(boards) -> None:
     with FakeArcos(watchdog_s=0.3) as fake:
-        board = connect(boards, fast_cfg(fake.path))
+        board = connect(boards, arcos_fast_cfg(fake.path))
         board.command(0.3, 0.0)
         assert fake.wait_for(lambda: fake.set_vel == 300.0)
         fake.vanish()
@@ -443,7 +427,7 @@ def test_port_vanishing_mid_run_latches_zero_and_never_resumes(boards) -> None:
 
 
 def test_silent_port_faults_and_recovers_with_zero(fake, boards) -> None:
-    board = connect(boards, fast_cfg(fake.path))
+    board = connect(boards, arcos_fast_cfg(fake.path))
     board.command(0.2, 0.0)
     assert fake.wait_for(lambda: fake.set_vel == 200.0)
     fake.mute(True)
@@ -461,7 +445,7 @@ def test_silent_port_faults_and_recovers_with_zero(fake, boards) -> None:
 
 
 def test_garbage_and_bad_checksums_are_survived(fake, boards) -> None:
-    board = connect(boards, fast_cfg(fake.path))
+    board = connect(boards, arcos_fast_cfg(fake.path))
     assert fake.wait_for(lambda: board.stats.sips > 2)
     fake.garbage_before_sips(b"\xfa\xfb\x30\x00\x11\xfa")
     fake.corrupt_next_sips(3)
@@ -476,7 +460,7 @@ def test_garbage_and_bad_checksums_are_survived(fake, boards) -> None:
 
 
 def test_close_sends_stop_then_close_and_is_idempotent(fake, boards) -> None:
-    board = connect(boards, fast_cfg(fake.path))
+    board = connect(boards, arcos_fast_cfg(fake.path))
     board.command(0.3, 0.0)
     assert fake.wait_for(lambda: fake.set_vel == 300.0)
     board.close()
@@ -493,7 +477,7 @@ def test_close_sends_stop_then_close_and_is_idempotent(fake, boards) -> None:
 def test_close_from_a_signal_handler_does_not_deadlock(fake, boards) -> None:
     """SIGUSR1 arrives while the main thread is inside a write (it holds the
     write lock): close() in the handler must still return and say goodbye."""
-    board = connect(boards, fast_cfg(fake.path))
+    board = connect(boards, arcos_fast_cfg(fake.path))
     board.command(0.3, 0.0)
     assert fake.wait_for(lambda: fake.set_vel == 300.0)
     old = signal.signal(signal.SIGUSR1, lambda *_: board.close())
@@ -510,7 +494,7 @@ def test_close_from_a_signal_handler_does_not_deadlock(fake, boards) -> None:
 
 
 def test_close_before_start_and_without_robot() -> None:
-    board = ArcosMotorBoard(fast_cfg("/nonexistent/ttyARCOS"))
+    board = ArcosMotorBoard(arcos_fast_cfg("/nonexistent/ttyARCOS"))
     board.close()
     board.close()
     assert board.status().connected is False
@@ -530,7 +514,7 @@ def test_fake_as_a_process_logs_frames_as_json_lines(tmp_path, boards) -> None:
     try:
         ready = proc.stdout.readline()
         assert ready.strip() == f"READY {link}"
-        board = connect(boards, fast_cfg(str(link)))
+        board = connect(boards, arcos_fast_cfg(str(link)))
         board.command(0.2, 0.0)
         deadline = time.monotonic() + 2.0
         while time.monotonic() < deadline and '"arg": 200' not in logf.read_text():
@@ -558,7 +542,7 @@ def test_fake_as_a_process_logs_frames_as_json_lines(tmp_path, boards) -> None:
 def test_probe_against_the_fake(fake) -> None:
     fake.battery_v = 12.1
     lines: list[str] = []
-    rc = probe_motor(fast_cfg(fake.path), seconds=0.6, out=lines.append)
+    rc = probe_motor(arcos_fast_cfg(fake.path), seconds=0.6, out=lines.append)
     assert rc == 0, lines
     assert lines[0] == "robot: name='Amigo' type='Pioneer' subtype='amigo'"
     assert lines[1].startswith("battery: 12.1 V")
@@ -569,7 +553,7 @@ def test_probe_against_the_fake(fake) -> None:
 
 def test_probe_missing_port() -> None:
     lines: list[str] = []
-    rc = probe_motor(fast_cfg("/nonexistent/ttyUSB9"), seconds=0.1, out=lines.append)
+    rc = probe_motor(arcos_fast_cfg("/nonexistent/ttyUSB9"), seconds=0.1, out=lines.append)
     assert rc != 0
     assert lines == ["arcos probe: port missing: /nonexistent/ttyUSB9"]
 
@@ -580,7 +564,7 @@ def test_probe_no_answer() -> None:
         lines: list[str] = []
         t = time.monotonic()
         rc = probe_motor(
-            fast_cfg(os.ttyname(slave), sync_timeout=0.1), seconds=0.1, out=lines.append
+            arcos_fast_cfg(os.ttyname(slave), sync_timeout=0.1), seconds=0.1, out=lines.append
         )
         assert rc != 0 and time.monotonic() - t < 2.0
         assert lines == ["arcos probe: no answer to SYNC0 within 0.1 s at 38400 baud"]
@@ -591,7 +575,7 @@ def test_probe_no_answer() -> None:
 
 def test_driver_thread_does_not_outlive_close(fake) -> None:
     before = {t.name for t in threading.enumerate()}
-    board = ArcosMotorBoard(fast_cfg(fake.path))
+    board = ArcosMotorBoard(arcos_fast_cfg(fake.path))
     board.start()
     assert board.wait_connected(2.0)
     board.close()

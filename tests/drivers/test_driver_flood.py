@@ -16,7 +16,6 @@ import random
 import struct
 import threading
 import time
-import uuid
 
 import can
 import numpy as np
@@ -26,14 +25,12 @@ from hypothesis import strategies as st
 from drivers.arcos import protocol as ap
 from drivers.arcos.driver import ArcosMotorBoard
 from drivers.odrive import protocol as op
-from drivers.odrive.driver import OdriveConfig, OdriveMotorBoard
+from drivers.odrive.driver import OdriveMotorBoard
 from drivers.rplidar import protocol as rp
 from drivers.rplidar.driver import RplidarSensor
-from tests.drivers.test_arcos_driver import fast_cfg
-from tests.drivers.test_rplidar import make_cfg
 from tests.fakes.fake_arcos import FakeArcos, fake_frame
-from tests.fakes.fake_odrive import FakeOdrive
 from tests.fakes.fake_rplidar import FakeRplidar, RectRoom
+from tests.fakes.fast_configs import arcos_fast_cfg, odrive_fast_cfg, rplidar_fast_cfg
 
 FLOOD_S = 2.0
 
@@ -102,7 +99,7 @@ def arcos_garbage(rng: random.Random) -> bytes:
 def test_arcos_driver_survives_a_garbage_flood_and_never_moves() -> None:
     rng = random.Random(5)
     with FakeArcos() as fake:
-        board = ArcosMotorBoard(fast_cfg(fake.path))
+        board = ArcosMotorBoard(arcos_fast_cfg(fake.path))
         try:
             board.start()
             assert board.wait_connected(3.0), board.status()
@@ -170,7 +167,7 @@ def test_rplidar_driver_survives_heavy_corruption_and_garbage_bursts() -> None:
     scans come back once the flood ends."""
     room = RectRoom(-1.0, -0.5, 3.0, 2.0)
     fake = FakeRplidar(room, (0.0, 0.0, 0.0), rotation_hz=10.0, corrupt_rate=0.15, seed=3)
-    cfg = make_cfg(fake, min_range=0.15, max_range=6.0)
+    cfg = rplidar_fast_cfg(fake, min_range=0.15, max_range=6.0)
     sensor = RplidarSensor(cfg)
     stop = threading.Event()
     rng = random.Random(9)
@@ -232,22 +229,10 @@ def test_rplidar_driver_survives_heavy_corruption_and_garbage_bursts() -> None:
 # ------------------------------------------------------------------ ODrive on a virtual CAN bus
 
 
-def test_odrive_driver_survives_a_frame_flood_and_never_moves() -> None:
-    channel = f"odrive-{uuid.uuid4().hex[:8]}"
-    fake = FakeOdrive(channel, heartbeat_period=0.02, watchdog_timeout=0.15)
-    cfg = OdriveConfig(
-        interface="virtual",
-        channel=channel,
-        wheel_radius=0.1,
-        half_wheelbase=0.2,
-        left_sign=1,
-        right_sign=-1,
-        heartbeat_timeout=0.12,
-        command_period=0.02,
-        command_timeout=5.0,
-        recovery_period=0.05,
-        startup_timeout=1.0,
-    )
+def test_odrive_driver_survives_a_frame_flood_and_never_moves(odrive_bus) -> None:
+    channel, fake = odrive_bus()
+    assert fake is not None
+    cfg = odrive_fast_cfg(channel)
     board = OdriveMotorBoard(cfg)
     hostile = can.Bus(interface="virtual", channel=channel)
     ours = {cfg.left_node, cfg.right_node}
@@ -328,6 +313,5 @@ def test_odrive_driver_survives_a_frame_flood_and_never_moves() -> None:
     finally:
         board.close()
         hostile.shutdown()
-        fake.close()
     vels = [op.decode_set_input_vel(f.data)[0] for f in fake.frames_for(cmd=op.Cmd.SET_INPUT_VEL)]
     assert vels and set(vels) == {0.0}, sorted(set(vels))[:5]

@@ -6,16 +6,21 @@ import math
 import struct
 import threading
 import time
-import uuid
 
 import can
 import pytest
 
+from drivers.base import DriverInitError
 from drivers.odrive import protocol as proto
-from drivers.odrive.driver import OdriveConfig, OdriveError, OdriveMotorBoard, wheel_turns_per_s
-from tests.fakes.fake_odrive import FakeOdrive
+from drivers.odrive.driver import OdriveConfig, OdriveMotorBoard, wheel_turns_per_s
+from tests.fakes.fast_configs import (
+    ODRIVE_HALF_WHEELBASE,
+    ODRIVE_WHEEL_RADIUS,
+    new_can_channel,
+    odrive_fast_cfg,
+)
 
-R, B = 0.1, 0.2  # wheel radius, half wheelbase (m)
+R, B = ODRIVE_WHEEL_RADIUS, ODRIVE_HALF_WHEELBASE  # wheel radius, half wheelbase (m)
 
 
 class Sniffer:
@@ -52,45 +57,29 @@ def wait_for(pred, timeout: float = 2.0, what: str = "condition"):
 
 
 @pytest.fixture
-def rig():
-    """Fake ODrive + board factory with short periods; everything closed afterwards."""
+def rig(odrive_bus):
+    """Fake ODrive + board factory with short periods; everything closed afterwards
+    (boards and sniffers here, the fakes by ``odrive_bus`` after them)."""
     made = []
 
     def make(start: bool = True, fake: bool = True, **kw):
-        channel = f"odrive-{uuid.uuid4().hex[:8]}"
-        f = FakeOdrive(channel, heartbeat_period=0.02, watchdog_timeout=0.15) if fake else None
+        channel, f = odrive_bus(fake=fake)
         sniff = Sniffer(channel)
-        base = dict(
-            interface="virtual",
-            channel=channel,
-            wheel_radius=R,
-            half_wheelbase=B,
-            left_sign=1,
-            right_sign=-1,
-            heartbeat_timeout=0.12,
-            command_period=0.02,
-            command_timeout=5.0,
-            recovery_period=0.05,
-            startup_timeout=1.0,
-        )
-        base.update(kw)
-        board = OdriveMotorBoard(OdriveConfig(**base))
-        made.append((board, f, sniff))
+        board = OdriveMotorBoard(odrive_fast_cfg(channel, **kw))
+        made.append((board, sniff))
         if start:
             board.start()
         return board, f, sniff
 
     yield make
-    for board, f, sniff in made:
+    for board, sniff in made:
         board.close()
         sniff.close()
-        if f is not None:
-            f.close()
 
 
 # ------------------------------------------------------------------ protocol bytes
 def test_frames_byte_exact_on_the_virtual_bus():
-    channel = f"odrive-{uuid.uuid4().hex[:8]}"
+    channel = new_can_channel()
     tx = can.Bus(interface="virtual", channel=channel)
     rx = can.Bus(interface="virtual", channel=channel)
     try:
@@ -347,7 +336,7 @@ def test_close_sends_zero_and_idle_and_is_idempotent(rig):
 
 def test_start_fails_clearly_without_heartbeats(rig):
     board, _, _ = rig(start=False, fake=False, startup_timeout=0.3)
-    with pytest.raises(OdriveError, match="no heartbeat from left node 0"):
+    with pytest.raises(DriverInitError, match="no heartbeat from left node 0"):
         board.start()
     board.close()
 
@@ -355,7 +344,7 @@ def test_start_fails_clearly_without_heartbeats(rig):
 def test_start_fails_when_an_axis_will_not_arm(rig):
     board, f, sniff = rig(start=False, startup_timeout=0.4)
     f.inject_axis_error(1, 0x40, sticky=True)
-    with pytest.raises(OdriveError, match="right node 1 axis error 0x40"):
+    with pytest.raises(DriverInitError, match="right node 1 axis error 0x40"):
         board.start()
     wait_for(lambda: f.axis(0).state == 1, 0.5, "left back to IDLE")
     assert bytes(sniff.frames(0, proto.Cmd.SET_AXIS_STATE)[-1].data) == b"\x01\0\0\0"

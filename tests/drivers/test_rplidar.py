@@ -15,6 +15,7 @@ from drivers.rplidar import protocol as proto
 from drivers.rplidar.driver import RplidarConfig, RplidarHealthError, RplidarSensor
 from drivers.rplidar.probe import probe_lidar
 from tests.fakes.fake_rplidar import FakeRplidar, RectRoom
+from tests.fakes.fast_configs import rplidar_fast_cfg
 
 # An asymmetric room: from the origin the left wall (y = 2) is 4x farther than the right one.
 ROOM = RectRoom(-1.0, -0.5, 3.0, 2.0)
@@ -167,12 +168,6 @@ def test_rotation_assembler_survives_a_real_gap():
 
 
 # ------------------------------------------------------------------ driver on the fake device
-def make_cfg(fake: FakeRplidar, **kw) -> RplidarConfig:
-    base = dict(port=fake.port, motor_spinup_s=0.0, stop_settle_s=0.02, stall_timeout_s=0.5)
-    base.update(kw)
-    return RplidarConfig(**base)
-
-
 @pytest.fixture
 def fakes():
     made: list[FakeRplidar] = []
@@ -223,7 +218,7 @@ def test_scan_points_lie_on_the_room_walls_with_mounting_offset(fakes):
     robot = (0.4, 0.3, 0.5)
     mount = (0.10, -0.05, math.pi)  # mounted backwards, off-centre
     f = fakes(pose=lidar_world_pose(robot, mount))
-    s = RplidarSensor(make_cfg(f, mount_x=mount[0], mount_y=mount[1], mount_yaw=mount[2]))
+    s = RplidarSensor(rplidar_fast_cfg(f, mount_x=mount[0], mount_y=mount[1], mount_yaw=mount[2]))
     fakes.sensors.append(s)
     s.start()
     scan = wait_scans(s, 2)
@@ -239,7 +234,7 @@ def test_scan_points_lie_on_the_room_walls_with_mounting_offset(fakes):
 
 def test_counter_clockwise_convention_in_asymmetric_room(fakes):
     f = fakes(pose=(0.0, 0.0, 0.0))
-    s = RplidarSensor(make_cfg(f))
+    s = RplidarSensor(rplidar_fast_cfg(f))
     fakes.sensors.append(s)
     s.start()
     pts = wait_scans(s, 2).points
@@ -256,7 +251,7 @@ def test_counter_clockwise_convention_in_asymmetric_room(fakes):
 def test_no_return_is_omitted_and_range_filter_applies(fakes):
     # The device sees nothing beyond 2.5 m: the front wall (3 m) yields distance 0.
     f = fakes(device_max_range_m=2.5)
-    s = RplidarSensor(make_cfg(f, min_range=0.6))
+    s = RplidarSensor(rplidar_fast_cfg(f, min_range=0.6))
     fakes.sensors.append(s)
     s.start()
     pts = wait_scans(s, 2).points
@@ -269,7 +264,7 @@ def test_no_return_is_omitted_and_range_filter_applies(fakes):
 
 def test_corrupted_bytes_still_yield_correct_points(fakes):
     f = fakes(corrupt_rate=0.03, seed=7)
-    s = RplidarSensor(make_cfg(f))
+    s = RplidarSensor(rplidar_fast_cfg(f))
     fakes.sensors.append(s)
     s.start()
     wait_scans(s, 6)
@@ -294,7 +289,7 @@ def test_corrupted_bytes_still_yield_correct_points(fakes):
 def test_starts_on_a_lidar_left_streaming_and_sends_stop_first(fakes):
     f = fakes(streaming_at_start=True)
     time.sleep(0.1)  # the pty fills with nodes nobody reads
-    s = RplidarSensor(make_cfg(f))
+    s = RplidarSensor(rplidar_fast_cfg(f))
     fakes.sensors.append(s)
     s.start()
     assert f.commands()[:4] == [proto.CMD_STOP, proto.CMD_GET_INFO, proto.CMD_GET_HEALTH, 0x20]
@@ -304,7 +299,7 @@ def test_starts_on_a_lidar_left_streaming_and_sends_stop_first(fakes):
 
 def test_refuses_to_run_on_error_health(fakes):
     f = fakes(health_status=proto.HEALTH_ERROR, health_code=0x8001)
-    s = RplidarSensor(make_cfg(f))
+    s = RplidarSensor(rplidar_fast_cfg(f))
     with pytest.raises(RplidarHealthError, match=r"health ERROR.*0x8001"):
         s.start()
     time.sleep(0.05)
@@ -315,7 +310,7 @@ def test_refuses_to_run_on_error_health(fakes):
 
 def test_warning_health_runs_and_logs(fakes, caplog):
     f = fakes(health_status=proto.HEALTH_WARNING, health_code=3)
-    s = RplidarSensor(make_cfg(f))
+    s = RplidarSensor(rplidar_fast_cfg(f))
     fakes.sensors.append(s)
     with caplog.at_level(logging.WARNING, logger="drivers.rplidar.driver"):
         s.start()
@@ -325,7 +320,7 @@ def test_warning_health_runs_and_logs(fakes, caplog):
 
 def test_a2_motor_pwm_and_idempotent_close(fakes):
     f = fakes()
-    s = RplidarSensor(make_cfg(f, model="a2", motor_pwm=660))
+    s = RplidarSensor(rplidar_fast_cfg(f, model="a2", motor_pwm=660))
     s.start()
     assert f.motor_pwm == 660
     assert f.commands().index(0xF0) < f.commands().index(proto.CMD_SCAN)
@@ -339,7 +334,7 @@ def test_a2_motor_pwm_and_idempotent_close(fakes):
 
 def test_stalled_stream_is_restarted(fakes):
     f = fakes()
-    s = RplidarSensor(make_cfg(f, stall_timeout_s=0.3))
+    s = RplidarSensor(rplidar_fast_cfg(f, stall_timeout_s=0.3))
     fakes.sensors.append(s)
     s.start()
     wait_scans(s, 2)
@@ -355,7 +350,7 @@ def test_unplugged_lidar_is_reopened_through_its_symlink(fakes, tmp_path):
     link = tmp_path / "rplidar"  # like a udev rule's /dev/rplidar
     first = fakes()
     link.symlink_to(first.port)
-    s = RplidarSensor(make_cfg(first, port=str(link), reopen_period_s=0.1))
+    s = RplidarSensor(rplidar_fast_cfg(first, port=str(link), reopen_period_s=0.1))
     fakes.sensors.append(s)
     s.start()
     wait_scans(s, 2)
@@ -390,7 +385,7 @@ def test_config_validation():
 def test_probe_reports_identity_rate_and_points(fakes):
     f = fakes(rotation_hz=10.0)
     lines: list[str] = []
-    assert probe_lidar(make_cfg(f), 0.8, out=lines.append) == 0
+    assert probe_lidar(rplidar_fast_cfg(f), 0.8, out=lines.append) == 0
     text = "\n".join(lines)
     assert "model 0x18" in text and "firmware 1.29" in text and "hardware 7" in text
     assert "health good" in text
@@ -405,12 +400,12 @@ def test_probe_failures_have_one_line_reasons(fakes, tmp_path):
     assert len(lines) == 1 and "does not exist" in lines[0]
     lines.clear()
     bad = fakes(health_status=proto.HEALTH_ERROR)
-    assert probe_lidar(make_cfg(bad), 0.2, out=lines.append) == 3
+    assert probe_lidar(rplidar_fast_cfg(bad), 0.2, out=lines.append) == 3
     assert len(lines) == 1 and "health ERROR" in lines[0]
     lines.clear()
     silent = fakes()
     silent.rotation_hz = 0.0  # motor never turns: descriptor but no nodes
-    assert probe_lidar(make_cfg(silent), 0.3, out=lines.append) == 4
+    assert probe_lidar(rplidar_fast_cfg(silent), 0.3, out=lines.append) == 4
     assert lines[-1].startswith("FAIL: no full scan")
 
 
