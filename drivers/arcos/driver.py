@@ -698,7 +698,8 @@ class ArcosMotorBoard(MotorBoard):
                 return
             stamp = self._clock()
             self.stats.sips += 1
-            self._odom = self._tracker.update(sip, stamp)
+            odom = self._tracker.update(sip, stamp)
+            # Status first: whoever sees this SIP's odometry also sees its status.
             self._status = MotorStatus(
                 stamp=stamp,
                 connected=True,
@@ -708,5 +709,6 @@ class ArcosMotorBoard(MotorBoard):
                 stall_left=sip.stall_left,
                 stall_right=sip.stall_right,
             )
+            self._odom = odom
         elif kind == ap.ROBOT_RESET:
             raise DriverIOError("robot reset")

@@ -31,6 +31,7 @@ import zenoh
 from drivers.base import (
     Detection,
     DriverConfigError,
+    DriverIOError,
     MotorBoard,
     MotorStatus,
     Odometry,
@@ -73,8 +74,8 @@ class SimDriverConfig:
         try:
             for chunk in self.prefix.split("/"):
                 validate_sim_id(chunk, "prefix")
-        except (ValueError, AttributeError) as exc:
-            raise DriverConfigError("prefix", str(exc)) from None
+        except (ValueError, AttributeError) as exc:  # the id check says "prefix: why"
+            raise DriverConfigError("prefix", str(exc).removeprefix("prefix: ")) from None
         for name in ("connected_timeout_s", "seq_reset_s"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, float | int) or not math.isfinite(v):
@@ -233,17 +234,20 @@ class SimConnection:
             return self._odom
 
     def publish_cmd_vel(self, u: float, omega: float) -> CmdVelMsg | None:
-        """Publish a command for the step in hand; None if no step yet or closed."""
+        """Publish a command for the step in hand; None if no step yet or closed.
+
+        Raises :class:`DriverIOError` if the session fails under us (not closed by us).
+        """
         step = self.step_in_hand()
         if step is None or self._closed:
             return None
         msg = CmdVelMsg(step, self.sim_time(), u, omega)
         try:
             self._pub.put(msg.encode())
-        except zenoh.ZError:
+        except zenoh.ZError as exc:
             if self._closed:
                 return None
-            raise
+            raise DriverIOError(f"cmd_vel put failed: {exc}") from exc
         return msg
 
     def close(self) -> None:

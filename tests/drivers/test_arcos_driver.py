@@ -28,6 +28,7 @@ from drivers.arcos.driver import (
     motion_frames,
 )
 from drivers.arcos.probe import probe_motor
+from drivers.base import DriverConfigError
 from tests.fakes.fake_arcos import FakeArcos
 from tests.fakes.fast_configs import arcos_fast_cfg
 
@@ -580,3 +581,40 @@ def test_driver_thread_does_not_outlive_close(fake) -> None:
     assert board.wait_connected(2.0)
     board.close()
     assert "arcos-io" not in {t.name for t in threading.enumerate()} - before
+
+
+# ---------------------------------------------------------------- base-class contract
+
+
+def test_config_errors_name_their_field() -> None:
+    with pytest.raises(DriverConfigError) as info:
+        ArcosConfig(resend_period=1.5, watchdog_s=2.0).validate()
+    assert (info.value.field, info.value.reason) == (
+        "resend_period",
+        "must be at most half of watchdog_s",
+    )
+
+
+def test_with_statement_connects_and_says_goodbye(fake) -> None:
+    with ArcosMotorBoard(arcos_fast_cfg(fake.path)) as board:
+        assert board.started and board.wait_connected(3.0)
+        board.command(0.3, 0.0)
+        assert fake.wait_for(lambda: fake.set_vel == 300.0)
+    assert board.closed
+    assert fake.wait_for(lambda: not fake.is_open)
+    assert names(fake.frames())[-2:] == ["STOP", "CLOSE"]
+
+
+def test_connect_failures_stay_on_the_io_thread() -> None:
+    """start() never raises for ARCOS: the thread retries, the status says why."""
+    board = ArcosMotorBoard(arcos_fast_cfg("/nonexistent/ttyARCOS"))
+    try:
+        board.start()
+        deadline = time.monotonic() + 2.0
+        while board.stats.connect_failures == 0 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        st_ = board.status()
+        assert st_ is not None and not st_.connected
+        assert st_.fault == "port missing: /nonexistent/ttyARCOS"
+    finally:
+        board.close()

@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 import pytest
 
+from drivers.base import DriverConfigError
 from drivers.camera.detector import BallDetectorConfig, CameraCalibration
 from drivers.camera.driver import BallCamera, BallCameraConfig, list_images, source_kind
 from drivers.camera.probe import EXIT_NO_BALL, EXIT_NO_CAMERA, EXIT_OK, probe_camera
@@ -269,3 +270,26 @@ def test_probe_reports_rate_and_ball(image_dir, tmp_path) -> None:
     code = probe_camera(_cfg("/dev/video97"), 0.3, lines.append, calibration=CALIB)
     assert code == EXIT_NO_CAMERA
     assert len(lines) == 1 and "cannot open" in lines[0]
+
+
+def test_config_errors_name_their_field_nested_ones_with_their_section() -> None:
+    with pytest.raises(DriverConfigError) as info:
+        BallCameraConfig(detector=BallDetectorConfig(max_candidates=0)).validate()
+    assert (info.value.field, info.value.reason) == (
+        "detector.max_candidates",
+        "must be in [1, 20]",
+    )
+    with pytest.raises(DriverConfigError) as info:
+        BallCamera(BallCameraConfig(calibration_file="/nonexistent/calib.yaml"))
+    assert info.value.field == "calibration_file"
+    assert info.value.reason == "/nonexistent/calib.yaml does not exist"
+
+
+def test_close_is_final(image_dir) -> None:
+    """The base class's contract: after close(), start() does not bring it back."""
+    cam = BallCamera(_cfg(str(image_dir)))
+    cam.close()
+    cam.start()
+    assert not cam.started and cam.closed
+    time.sleep(0.1)
+    assert cam.stats().frames == 0

@@ -10,7 +10,7 @@ import time
 import can
 import pytest
 
-from drivers.base import DriverInitError
+from drivers.base import DriverConfigError, DriverInitError
 from drivers.odrive import protocol as proto
 from drivers.odrive.driver import OdriveConfig, OdriveMotorBoard, wheel_turns_per_s
 from tests.fakes.fast_configs import (
@@ -348,3 +348,33 @@ def test_start_fails_when_an_axis_will_not_arm(rig):
         board.start()
     wait_for(lambda: f.axis(0).state == 1, 0.5, "left back to IDLE")
     assert bytes(sniff.frames(0, proto.Cmd.SET_AXIS_STATE)[-1].data) == b"\x01\0\0\0"
+
+
+# ------------------------------------------------------------------ base-class contract
+def test_a_failed_start_leaves_the_board_closed(rig):
+    board, _, sniff = rig(start=False, fake=False, startup_timeout=0.2)
+    with pytest.raises(DriverInitError):
+        board.start()
+    assert board.closed and not board.started
+    n = len(sniff.msgs)
+    board.start()  # closed: a no-op, never a second bus
+    time.sleep(0.1)
+    assert len(sniff.msgs) == n
+    assert not board.status().connected
+
+
+def test_with_statement_arms_and_leaves_the_axes_idle(odrive_bus):
+    channel, f = odrive_bus()
+    with OdriveMotorBoard(odrive_fast_cfg(channel)) as board:
+        assert board.started and not board.latched
+        board.command(0.2, 0.0)
+        wait_for(lambda: f.axis(0).input_vel > 0.0, what="motion")
+    assert board.closed
+    wait_for(lambda: f.axis(0).state == 1 and f.axis(1).state == 1, 0.5, "IDLE")
+    assert f.axis(0).input_vel == 0.0 and f.axis(1).input_vel == 0.0
+
+
+def test_config_errors_name_their_field():
+    with pytest.raises(DriverConfigError) as info:
+        OdriveConfig(left_node=3, right_node=3).validate()
+    assert (info.value.field, info.value.reason) == ("right_node", "must differ from left_node")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import time
 
 import numpy as np
@@ -11,6 +12,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from drivers.base import DriverConfigError, DriverInitError, DriverTimeoutError
 from drivers.rplidar import protocol as proto
 from drivers.rplidar.driver import RplidarConfig, RplidarHealthError, RplidarSensor
 from drivers.rplidar.probe import probe_lidar
@@ -430,3 +432,49 @@ def test_max_gap_deg_is_validated() -> None:
     for bad in (0.0, -1.0, 361.0, math.nan):
         with pytest.raises(ValueError, match="max_gap_deg"):
             RplidarConfig(max_gap_deg=bad).validate()
+
+
+# ------------------------------------------------------------------ base-class contract
+def test_a_missing_port_is_an_init_error_and_leaves_the_sensor_closed(tmp_path):
+    s = RplidarSensor(RplidarConfig(port=str(tmp_path / "nope")))
+    with pytest.raises(DriverInitError, match="cannot open RPLIDAR port"):
+        s.start()
+    assert s.closed and not s.started and s.latest() is None
+    s.close()  # still safe
+
+
+def test_a_silent_device_is_an_init_error_caused_by_a_timeout():
+    """A port with nothing behind it: the handshake times out (twice: GET_INFO is
+    retried once), start() raises DriverInitError with the timeout as its cause."""
+    master, slave = os.openpty()
+    try:
+        cfg = RplidarConfig(port=os.ttyname(slave), stop_settle_s=0.0, response_timeout_s=0.15)
+        s = RplidarSensor(cfg)
+        with pytest.raises(DriverInitError, match="timeout") as info:
+            s.start()
+        assert isinstance(info.value.__cause__, DriverTimeoutError)
+        assert s.closed
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
+def test_health_error_is_a_kind_of_init_error():
+    assert issubclass(RplidarHealthError, DriverInitError)
+
+
+def test_with_statement_scans_then_stops_the_lidar(fakes):
+    f = fakes()
+    with RplidarSensor(rplidar_fast_cfg(f)) as s:
+        assert wait_scans(s, 1) is not None
+    assert s.closed
+    deadline = time.monotonic() + 1.0
+    while f.commands()[-1] != proto.CMD_STOP and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert f.commands()[-1] == proto.CMD_STOP
+
+
+def test_config_errors_name_their_field():
+    with pytest.raises(DriverConfigError) as info:
+        RplidarConfig(min_quality=64).validate()
+    assert (info.value.field, info.value.reason) == ("min_quality", "64 outside 0..63")

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from drivers.base import Detection, Odometry, Pose2D
+from drivers.base import Detection, DriverConfigError, Odometry, Pose2D
 from drivers.sim.driver import (
     SimCamera,
     SimConnection,
@@ -243,3 +243,10 @@ def test_sim_driver_config_validation():
     ]:
         with pytest.raises(ValueError, match=f"^{field}"):
             SimDriverConfig(**kwargs).validate()
+
+
+def test_sim_driver_config_errors_name_their_field():
+    with pytest.raises(DriverConfigError) as info:
+        SimDriverConfig(prefix="a/*").validate()
+    assert info.value.field == "prefix"
+    assert "printable ASCII" in info.value.reason
