@@ -6,16 +6,21 @@ import math
 import struct
 import threading
 import time
-import uuid
 
 import can
 import pytest
 
+from drivers.base import DriverConfigError, DriverInitError
 from drivers.odrive import protocol as proto
-from drivers.odrive.driver import OdriveConfig, OdriveError, OdriveMotorBoard, wheel_turns_per_s
-from tests.fakes.fake_odrive import FakeOdrive
+from drivers.odrive.driver import OdriveConfig, OdriveMotorBoard, wheel_turns_per_s
+from tests.fakes.fast_configs import (
+    ODRIVE_HALF_WHEELBASE,
+    ODRIVE_WHEEL_RADIUS,
+    new_can_channel,
+    odrive_fast_cfg,
+)
 
-R, B = 0.1, 0.2  # wheel radius, half wheelbase (m)
+R, B = ODRIVE_WHEEL_RADIUS, ODRIVE_HALF_WHEELBASE  # wheel radius, half wheelbase (m)
 
 
 class Sniffer:
@@ -52,45 +57,29 @@ def wait_for(pred, timeout: float = 2.0, what: str = "condition"):
 
 
 @pytest.fixture
-def rig():
-    """Fake ODrive + board factory with short periods; everything closed afterwards."""
+def rig(odrive_bus):
+    """Fake ODrive + board factory with short periods; everything closed afterwards
+    (boards and sniffers here, the fakes by ``odrive_bus`` after them)."""
     made = []
 
     def make(start: bool = True, fake: bool = True, **kw):
-        channel = f"odrive-{uuid.uuid4().hex[:8]}"
-        f = FakeOdrive(channel, heartbeat_period=0.02, watchdog_timeout=0.15) if fake else None
+        channel, f = odrive_bus(fake=fake)
         sniff = Sniffer(channel)
-        base = dict(
-            interface="virtual",
-            channel=channel,
-            wheel_radius=R,
-            half_wheelbase=B,
-            left_sign=1,
-            right_sign=-1,
-            heartbeat_timeout=0.12,
-            command_period=0.02,
-            command_timeout=5.0,
-            recovery_period=0.05,
-            startup_timeout=1.0,
-        )
-        base.update(kw)
-        board = OdriveMotorBoard(OdriveConfig(**base))
-        made.append((board, f, sniff))
+        board = OdriveMotorBoard(odrive_fast_cfg(channel, **kw))
+        made.append((board, sniff))
         if start:
             board.start()
         return board, f, sniff
 
     yield make
-    for board, f, sniff in made:
+    for board, sniff in made:
         board.close()
         sniff.close()
-        if f is not None:
-            f.close()
 
 
 # ------------------------------------------------------------------ protocol bytes
 def test_frames_byte_exact_on_the_virtual_bus():
-    channel = f"odrive-{uuid.uuid4().hex[:8]}"
+    channel = new_can_channel()
     tx = can.Bus(interface="virtual", channel=channel)
     rx = can.Bus(interface="virtual", channel=channel)
     try:
@@ -347,7 +336,7 @@ def test_close_sends_zero_and_idle_and_is_idempotent(rig):
 
 def test_start_fails_clearly_without_heartbeats(rig):
     board, _, _ = rig(start=False, fake=False, startup_timeout=0.3)
-    with pytest.raises(OdriveError, match="no heartbeat from left node 0"):
+    with pytest.raises(DriverInitError, match="no heartbeat from left node 0"):
         board.start()
     board.close()
 
@@ -355,7 +344,37 @@ def test_start_fails_clearly_without_heartbeats(rig):
 def test_start_fails_when_an_axis_will_not_arm(rig):
     board, f, sniff = rig(start=False, startup_timeout=0.4)
     f.inject_axis_error(1, 0x40, sticky=True)
-    with pytest.raises(OdriveError, match="right node 1 axis error 0x40"):
+    with pytest.raises(DriverInitError, match="right node 1 axis error 0x40"):
         board.start()
     wait_for(lambda: f.axis(0).state == 1, 0.5, "left back to IDLE")
     assert bytes(sniff.frames(0, proto.Cmd.SET_AXIS_STATE)[-1].data) == b"\x01\0\0\0"
+
+
+# ------------------------------------------------------------------ base-class contract
+def test_a_failed_start_leaves_the_board_closed(rig):
+    board, _, sniff = rig(start=False, fake=False, startup_timeout=0.2)
+    with pytest.raises(DriverInitError):
+        board.start()
+    assert board.closed and not board.started
+    n = len(sniff.msgs)
+    board.start()  # closed: a no-op, never a second bus
+    time.sleep(0.1)
+    assert len(sniff.msgs) == n
+    assert not board.status().connected
+
+
+def test_with_statement_arms_and_leaves_the_axes_idle(odrive_bus):
+    channel, f = odrive_bus()
+    with OdriveMotorBoard(odrive_fast_cfg(channel)) as board:
+        assert board.started and not board.latched
+        board.command(0.2, 0.0)
+        wait_for(lambda: f.axis(0).input_vel > 0.0, what="motion")
+    assert board.closed
+    wait_for(lambda: f.axis(0).state == 1 and f.axis(1).state == 1, 0.5, "IDLE")
+    assert f.axis(0).input_vel == 0.0 and f.axis(1).input_vel == 0.0
+
+
+def test_config_errors_name_their_field():
+    with pytest.raises(DriverConfigError) as info:
+        OdriveConfig(left_node=3, right_node=3).validate()
+    assert (info.value.field, info.value.reason) == ("right_node", "must differ from left_node")
