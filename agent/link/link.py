@@ -372,7 +372,9 @@ class Link:
         min(latched, out-of-order) keeps the latched seq and receive time (so a
         silent spoofer's q still ages out and the seq reset still happens) but
         lets any writer of the key ask for less speed, never more: the safe
-        direction, as with the e-stop. On a secured fleet (ACL) only the
+        direction, as with the e-stop. The same holds for ``halt``: an
+        out-of-order q that carries it sets it on the latched q (before, the
+        flag was lost and the halt was forwarded only once the latch aged out). On a secured fleet (ACL) only the
         follower can write here and this never triggers.
         """
         msg = decode_q(sample.payload.to_bytes())
@@ -383,8 +385,12 @@ class Link:
             last = self._q
             newer = last is None or msg.seq > last.msg.seq or self._q_reset
             if not self._fresh(last, newer, now):
-                if msg.q < last.msg.q:
-                    self._q = Received(replace(last.msg, q=msg.q), last.rx_stamp)
+                if msg.q < last.msg.q or (msg.halt and not last.msg.halt):
+                    # lower only: the smaller q, and a halt is never dropped
+                    lowered = replace(
+                        last.msg, q=min(msg.q, last.msg.q), halt=last.msg.halt or msg.halt
+                    )
+                    self._q = Received(lowered, last.rx_stamp)
                     if self._q_hist and self._q_hist[-1] is last:
                         self._q_hist[-1] = self._q
                 return "out_of_order"

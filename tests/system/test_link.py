@@ -38,6 +38,11 @@ class FakeClock:
         return self.t
 
 
+def replace_boot(msg: QMsg, link: Link) -> QMsg:
+    """``msg`` as if ``link``'s current life had sent it."""
+    return msg
+
+
 @pytest.fixture
 def port() -> int:
     return free_port()
@@ -387,3 +392,20 @@ def test_link_bench_runs_and_receives_everything():
     for result in (measure_q_latency(20), measure_plain_ping(20)):
         assert result["received"] == 20
         assert 0 < result["min_us"] <= result["p50_us"] <= result["max_us"]
+
+
+def test_out_of_order_halt_is_latched_not_only_its_q(pair):
+    """Before the fix an out-of-order q could lower the latched q but its halt
+    flag was dropped, so the halt was forwarded only once the latched q aged out."""
+    pred, foll, _ = pair
+    key = FleetKeys(FLEET).q("r2")
+    foll.publish_q(0.0)  # latched: q = 0 without halt (a slow follower, not a fault)
+    foll.publish_q(0.0)
+    wait_until(lambda: pred.latest_q() is not None and pred.latest_q().msg.seq == 2)
+    assert not pred.latest_q().msg.halt
+    late = QMsg("r2", 1, 0.0, 0.0, True)  # an older q that carried the halt
+    foll.session.put(key, replace_boot(late, foll).encode())
+    wait_until(lambda: pred.counters()[key]["out_of_order"] == 1)
+    got = pred.latest_q()
+    assert got.msg.halt and got.msg.q == 0.0 and got.msg.seq == 2
+    assert pred.q_as_of(got.msg.stamp).msg.halt  # the lockstep read sees it too
