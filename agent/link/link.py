@@ -61,6 +61,7 @@ from typing import Generic, Literal, TypeVar
 import zenoh
 
 from agent.core.keys import DEFAULT_PREFIX, FleetKeys, validate_id, validate_prefix
+from agent.link.estop import MAX_OPERATORS, EstopTable
 from agent.link.security import SecurityConfig, apply_security
 from agent.link.wire import (
     DetachMsg,
@@ -91,9 +92,7 @@ ESTOP_QUERY_TIMEOUT_S = 0.5
 """How long a starting Link waits for the fleet's answers to its e-stop query (it
 blocks for at most this long, so a robot never runs before it knows the latched
 e-stop of the peers it is connected to; an answer comes in ms on a LAN)."""
-MAX_OPERATORS = 64
-"""E-stop table size (operators an e-stop was heard from): a flood of engages from
-made-up operator names must not grow memory without bound (see ``_latch_estop``)."""
+__all__ = ["ESTOP_QUERY_TIMEOUT_S", "MAX_OPERATORS", "Link", "LinkConfig", "make_zenoh_config"]
 MAX_FLEET_ROBOTS = 256
 """Robots whose liveliness the e-stop re-query tracks (a bound against made-up tokens)."""
 
@@ -206,13 +205,6 @@ class Received(Generic[T]):
     rx_stamp: float
 
 
-@dataclass
-class _OperatorEstop:
-    engaged: bool
-    engage_seq: int
-    stamp: float
-
-
 class Link:
     """One robot's link. See the module docstring for the topology.
 
@@ -249,7 +241,11 @@ class Link:
         self._q_reset = False
         self._alive: bool | None = None
         self._alive_stamp: float | None = None
-        self._estop: dict[str, _OperatorEstop] = {}
+        # A secure fleet: only operators may put on the e-stop key and only the
+        # router's register answers queries (its ACL), ordered by arrival; the
+        # open peer mesh keeps the per-operator seq order (agent/link/estop.py).
+        self.estop_authority = "router" if cfg.security.enabled else "peers"
+        self._estop = EstopTable("arrival" if self.estop_authority == "router" else "seq")
         self._estop_synced = False
         self._fleet_alive: set[str] = set()
         self._detach: Received[DetachMsg] | None = None
@@ -327,7 +323,11 @@ class Link:
         self._counters[queries] = DropCounter(queries)
         self._counters[replies] = DropCounter(replies)
         self._on_reply = self._guarded(replies, self._on_estop_reply)
-        self._keep(s.declare_queryable(k.estop(), self._guarded(queries, self._on_estop_query)))
+        if self.estop_authority == "peers":
+            # a secure fleet's robots do not answer: the router's register does
+            # (agent/link/estop_register.py), and its ACL refuses robots' replies
+            on_query = self._guarded(queries, self._on_estop_query)
+            self._keep(s.declare_queryable(k.estop(), on_query))
         fleet = k.all_alive()
         self._counters[fleet] = DropCounter(fleet)
         on_fleet = self._guarded(fleet, self._on_fleet_alive)
@@ -374,8 +374,8 @@ class Link:
         lets any writer of the key ask for less speed, never more: the safe
         direction, as with the e-stop. The same holds for ``halt``: an
         out-of-order q that carries it sets it on the latched q (before, the
-        flag was lost and the halt was forwarded only once the latch aged out). On a secured fleet (ACL) only the
-        follower can write here and this never triggers.
+        flag was lost and the halt was forwarded only once the latch aged out).
+        On a secured fleet (ACL) only the follower can write here.
         """
         msg = decode_q(sample.payload.to_bytes())
         if msg is None or msg.sender != self.follower_id:
@@ -412,46 +412,21 @@ class Link:
         return "accepted"
 
     def _on_estop(self, sample: zenoh.Sample) -> str:
-        """Engage is always accepted (it is the safe direction); a release
-        clears only its own operator's engage and only if its seq is newer than
-        that engage's. Net: engaged while any operator holds it."""
+        """Engage is always accepted (it is the safe direction); a release clears
+        its operator's engage (peers: only if its seq is newer than that engage's;
+        a secure fleet: in arrival order). Net: engaged while any operator holds
+        it. See :mod:`agent.link.estop`."""
         msg = decode_estop(sample.payload.to_bytes())
         if msg is None:
             return "malformed"
         with self._lock:
-            held = self._estop.get(msg.operator)
-            if msg.engaged:
-                return self._latch_estop(msg)
-            if held is None or not held.engaged:
-                return "accepted"  # releasing nothing: harmless
-            if msg.seq <= held.engage_seq:
-                return "out_of_order"
-            self._estop[msg.operator] = _OperatorEstop(False, msg.seq, msg.stamp)
-        return "accepted"
-
-    def _latch_estop(self, msg: EstopMsg) -> str:
-        """Store ``msg`` as its operator's state (lock held). The table holds at
-        most :data:`MAX_OPERATORS`: a new operator takes the place of a released
-        one; when every entry is engaged the robot is stopped anyway, and the
-        newcomer is dropped (counted out_of_order), so a flood of made-up
-        operator names costs bounded memory. (Its engage is then not latched:
-        only if all 64 holders release would that matter.)"""
-        if msg.operator not in self._estop and len(self._estop) >= MAX_OPERATORS:
-            released = next((n for n, op in self._estop.items() if not op.engaged), None)
-            if released is None:
-                return "out_of_order"
-            del self._estop[released]
-        self._estop[msg.operator] = _OperatorEstop(msg.engaged, msg.seq, msg.stamp)
-        return "accepted"
+            return self._estop.publication(msg)
 
     def _on_estop_query(self, query: zenoh.Query) -> str:
         """Answer with every operator's latched state (see ``_declare_estop_sync``)."""
         try:
             with self._lock:
-                held = [
-                    EstopMsg(op.engaged, op.engage_seq, op.stamp, name)
-                    for name, op in self._estop.items()
-                ]
+                held = self._estop.answers()
             for msg in held:
                 query.reply(self.keys.estop(), msg.encode())
         finally:
@@ -459,29 +434,26 @@ class Link:
         return "accepted"
 
     def _on_estop_reply(self, reply: zenoh.Reply) -> str:
-        """Merge one answer, taking ENGAGES only: per operator the newest engage
-        seq is latched; a release inside an answer is counted as ``ignored``.
+        """Merge one answer, taking ENGAGES only; a release inside an answer is
+        counted as ``ignored``.
 
-        Why not releases: any robot may answer the query (it must, for a late
-        joiner to learn an engage), so a release taken from an answer would let
-        a compromised or buggy robot release a starting robot that an operator
-        holds stopped (ACL cannot tell the answers apart). Ignoring them errs
-        to the safe side: a newcomer may come up engaged on a stale robot's old
-        engage (that robot is itself still stopped), and the operator's next
-        release, a publication, clears both."""
+        Why not releases: on the peer mesh any robot may answer the query (it
+        must, for a late joiner to learn an engage), so a release taken from an
+        answer would let a compromised or buggy robot release a starting robot
+        that an operator holds stopped. Ignoring them errs to the safe side: a
+        newcomer may come up engaged on a stale robot's old engage (that robot is
+        itself still stopped), and the operator's next release, a publication,
+        clears both. In a secure fleet only the router's register answers, and
+        an engage learned from it is cleared by the next release that arrives,
+        whatever its seq (agent/link/estop.py)."""
         sample = reply.ok
         if sample is None:
             return "malformed"  # an error reply
         msg = decode_estop(sample.payload.to_bytes())
         if msg is None:
             return "malformed"
-        if not msg.engaged:
-            return "ignored"
         with self._lock:
-            held = self._estop.get(msg.operator)
-            if held is None or msg.seq > held.engage_seq:
-                return self._latch_estop(msg)
-        return "accepted" if msg.seq == held.engage_seq and held.engaged else "out_of_order"
+            return self._estop.answer(msg)
 
     def _query_estop(self, blocking: bool) -> None:
         """Ask every reachable Link for its latched e-stop (not our own session)."""
@@ -601,12 +573,12 @@ class Link:
 
     def estop_engaged(self) -> bool:
         with self._lock:
-            return any(op.engaged for op in self._estop.values())
+            return self._estop.engaged()
 
     def estop_holders(self) -> list[str]:
         """Operators whose engage is latched (for status / the operator's screen)."""
         with self._lock:
-            return sorted(name for name, op in self._estop.items() if op.engaged)
+            return self._estop.holders()
 
     def latest_teleop(self) -> Received[TeleopMsg] | None:
         with self._lock:

@@ -14,6 +14,11 @@ one line naming the key and the file). Then it prints its id, endpoints and
 the security in force, one line per link that comes up or goes down (with the
 peer's authenticated identity: certificate CN or username), and runs until
 SIGINT or SIGTERM, when it closes the session and exits 0.
+
+It also hosts the fleet's e-stop register (:mod:`agent.link.estop_register`) on
+every key listed under ``metadata.platoon.estop_keys`` (the generator writes
+them): in a secure fleet the register is the only session that may answer a
+robot's e-stop query. ``--estop-state FILE`` keeps its table across restarts.
 """
 
 from __future__ import annotations
@@ -28,6 +33,8 @@ import threading
 from collections.abc import Sequence
 
 import zenoh
+
+from agent.link.estop_register import EstopRegister
 
 _FILE_KEYS = (
     "transport/link/tls/root_ca_certificate",
@@ -79,6 +86,18 @@ def load_router_config(path: str, listen: Sequence[str] = ()) -> zenoh.Config:
     return conf
 
 
+def estop_keys(conf: zenoh.Config) -> list[str]:
+    """The e-stop keys the register serves (``metadata.platoon.estop_keys``)."""
+    meta = _get(conf, "metadata")
+    platoon = meta.get("platoon") if isinstance(meta, dict) else None
+    keys = platoon.get("estop_keys") if isinstance(platoon, dict) else None
+    if keys is None:
+        return []
+    if not isinstance(keys, list) or not all(isinstance(k, str) and k for k in keys):
+        raise RouterConfigError("metadata.platoon.estop_keys: must be a list of key expressions")
+    return list(keys)
+
+
 def describe(conf: zenoh.Config) -> str:
     """One line: endpoints and the security in force (what an operator checks first)."""
     eps = _get(conf, "listen/endpoints")
@@ -99,6 +118,8 @@ def describe(conf: zenoh.Config) -> str:
         )
     else:
         parts.append("NO access control")
+    keys = estop_keys(conf)
+    parts.append(f"e-stop register on {', '.join(keys)}" if keys else "no e-stop register")
     return "; ".join(parts)
 
 
@@ -136,9 +157,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         default="warn",
         help="Zenoh log level when RUST_LOG is unset (refused handshakes show at warn)",
     )
+    ap.add_argument(
+        "--estop-state",
+        metavar="FILE",
+        help="keep the e-stop register's latched engages in FILE across restarts "
+        "(e.g. /var/lib/platoon/estop.json)",
+    )
     args = ap.parse_args(argv)
     try:
         conf = load_router_config(args.config, args.listen)
+        keys = estop_keys(conf)
     except RouterConfigError as exc:
         print(f"platoon-router: {exc}", file=sys.stderr)
         return 2
@@ -155,13 +183,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     except zenoh.ZError as exc:
         print(f"platoon-router: cannot open: {_one_line(exc)}", file=sys.stderr)
         return 1
+    register = None
     try:
+        register = EstopRegister(session, keys, args.estop_state)
         listener = session.info.declare_link_events_listener(_on_link)
         print(f"platoon-router: {session.zid()} {describe(conf)}", flush=True)
         while not stop.wait(0.5):
             pass
         listener.undeclare()
     finally:
+        if register is not None:
+            register.close()
         session.close()
     print("platoon-router: closed", flush=True)
     return 0

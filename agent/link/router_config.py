@@ -17,9 +17,13 @@ What the rules say (all under ``<prefix>/<fleet>/``, keys from :mod:`agent.core.
   the latched e-stop). The router forwards (egress) to R only those keys, plus
   the subscriber declarations on R's own q/status (so R's publisher knows
   whether its predecessor listens).
-- e-stop sync (agent/link/link.py ``_declare_estop_sync``): every robot declares a
-  queryable on ``estop``, queries it at start and answers with its latched
-  per-operator state, so robots may declare_queryable/query/reply on ``estop``.
+- e-stop sync: a robot queries ``estop`` at start and when a fleet token appears
+  (agent/link/link.py ``_declare_estop_sync``); only the router's own e-stop
+  register answers (agent/link/estop_register.py, the router's session, which no
+  rule restricts). Robots may ``query`` ``estop`` (ingress) and receive the
+  register's ``reply`` (egress), but may neither declare a queryable nor reply on
+  it: a robot's answer could carry any engage, e.g. one in the operator's name
+  with seq 2**64-1 (tests/system/test_security.py).
 - an operator (subject: CN = name AND username = name) may publish ``estop``
   (engage and release), every robot's ``teleop``, ``pose_ext`` and ``detach``,
   and may subscribe to and query everything of the fleet.
@@ -29,14 +33,10 @@ What the rules say (all under ``<prefix>/<fleet>/``, keys from :mod:`agent.core.
 The e-stop: engage and release share the key ``estop`` and the payload's
 ``operator`` field is chosen by the sender, so the router cannot tell a release
 from an engage or an operator's name from a forged one. So only operators may
-PUT on ``estop``: robots cannot engage the fleet e-stop through a secure router
-(no robot code does; ``Link.publish_estop`` serves operator tools). What the ACL
-cannot close: a robot's REPLY to an e-stop query carries the same self-declared
-payload, and a querying robot (at start, or when a new fleet token appears)
-merges it, release included. An authenticated but compromised robot can thus
-answer a late joiner with a forged release. Closing that needs the merge in
-``Link._on_estop_reply`` to take engages only (a latched engage then waits for
-the operator's next release): not done here.
+PUT on ``estop`` and only the router's register may answer on it: authority is
+the session's authenticated identity (subject ``operator``), never a field of
+the message, and robots order e-stop messages by arrival, never by a seq an
+operator's clock chose (agent/link/estop.py, docs/safety.md).
 
 Authentication: every session holds a client certificate of the fleet CA
 (mutual TLS) AND a user/password (Zenoh's usrpwd: once the router has a
@@ -55,7 +55,11 @@ from dataclasses import dataclass, field
 from agent.core.keys import DEFAULT_PREFIX, FleetKeys, validate_id
 
 _SUB_LIVELINESS = ["declare_liveliness_subscriber", "liveliness_query"]
-_SYNC = ["declare_queryable", "query", "reply"]
+_ASK = ["query"]
+"""A robot may ASK for the latched e-stop (ingress) ..."""
+_HEAR = ["declare_queryable", "reply"]
+"""... and hear the router's register answer (egress); it may never declare a
+queryable or reply on the e-stop key itself (agent/link/estop_register.py)."""
 
 
 @dataclass
@@ -125,8 +129,8 @@ def access_control(spec: FleetSpec) -> dict:
             _rule(f"{r}-matching", ["declare_subscriber"], "egress", mine),
             _rule(f"{r}-watch", _SUB_LIVELINESS, "ingress", fleet_alive),
             _rule(f"{r}-see", ["liveliness_token", "reply"], "egress", fleet_alive),
-            _rule(f"{r}-estop-sync-out", _SYNC, "ingress", sync),
-            _rule(f"{r}-estop-sync-in", _SYNC, "egress", sync),
+            _rule(f"{r}-estop-ask", _ASK, "ingress", sync),
+            _rule(f"{r}-estop-hear", _HEAR, "egress", sync),
         ]
         rules += own
         subjects.append({"id": r, "cert_common_names": [r], "usernames": [r]})
@@ -194,6 +198,8 @@ def router_config(spec: FleetSpec) -> dict:
             "auth": {"usrpwd": {"dictionary_file": f.dictionary}},
         },
         "adminspace": {"enabled": False},
+        # read by platoon-router, not by Zenoh: the keys its e-stop register serves
+        "metadata": {"platoon": {"estop_keys": [FleetKeys(spec.fleet, spec.prefix).estop()]}},
         "access_control": acl,
     }
 
@@ -214,7 +220,8 @@ _HEADER = """\
 //      robot.follower: f3 on {last}
 // The rules are positional: robots[i+1] follows robots[i]; each robot may publish only its
 // own q and status and its own liveliness token, and hears only its follower's q and
-// token, the e-stop and its own teleop/pose_ext. Only operators may publish the e-stop.
+// token, the e-stop and its own teleop/pose_ext. Only operators may publish the e-stop, and
+// only platoon-router's own e-stop register (metadata.platoon.estop_keys) answers queries on it.
 //
 // Every session (robot or operator) needs a certificate of the fleet CA (mutual TLS) and a
 // user/password from the dictionary; its subject is matched on both (CN = username = id).

@@ -24,7 +24,6 @@ from agent.core.config import load_robot_config
 from agent.core.keys import FleetKeys
 from agent.core.schema import ConfigError, load_dataclass
 from agent.link.link import Link, LinkConfig, make_zenoh_config
-from agent.link.router import load_router_config
 from agent.link.router_config import FleetSpec, RouterFiles, access_control, render_json5
 from agent.link.security import SecurityConfig, apply_security
 from agent.link.wire import EstopMsg, QMsg, StatusMsg, decode_status
@@ -95,11 +94,38 @@ def fleet(tmp_path_factory) -> Fleet:
     return Fleet(tmp_path_factory.mktemp("secure"))
 
 
+def start_router(config: Path, *extra: str) -> subprocess.Popen:
+    """The real ``platoon-router`` in its own process; returns once it listens."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "agent.link.router", "--config", str(config), *extra],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
+    first = proc.stdout.readline()
+    if "listening on" not in first:
+        proc.kill()
+        raise AssertionError(f"platoon-router did not start: {first!r} {proc.stderr.read()}")
+    return proc
+
+
+def stop_router(proc: subprocess.Popen) -> str:
+    proc.send_signal(signal.SIGTERM)
+    try:
+        out, _ = proc.communicate(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    return out
+
+
 @pytest.fixture(scope="module")
 def router(fleet):
-    session = zenoh.open(load_router_config(str(fleet.config)))
-    yield session
-    session.close()
+    proc = start_router(fleet.config)
+    yield proc
+    stop_router(proc)
 
 
 def _raw_client(endpoint: str, tls: dict | None, usrpwd: dict | None, mode: str = "client"):
@@ -308,6 +334,105 @@ def test_late_robot_learns_the_latched_estop_through_the_router(fleet, router):
             assert f1.estop_engaged()  # from the leader's answer to its start-up query
         op.publish_estop(False, operator="operator")
         wait_until(lambda: not lead.estop_engaged(), 5)
+
+
+REPLIES = f"{K.estop()} (replies)"
+
+
+def test_robot_cannot_answer_estop_queries_with_a_forged_engage(fleet, router):
+    """Before the fix: a robot with valid credentials answered a starting robot's
+    e-stop query with an engage of seq 2**64-1 in the operator's name; it was
+    latched, no release could carry a higher seq, and healthy robots repeated it
+    to robots that started later, even after the bad robot had left."""
+    forged = EstopMsg(True, 2**64 - 1, 0.0, "operator").encode()
+    asked = []
+
+    def rogue_answer(query: zenoh.Query) -> None:
+        asked.append(1)
+        query.reply(K.estop(), forged)
+
+    with (
+        Link(fleet.link_cfg("operator"), "lab", "operator", None) as op,
+        Link(fleet.link_cfg("leader"), "lab", "leader", "f1") as lead,
+    ):
+        with fleet.session("f1") as rogue:
+            rogue.declare_queryable(K.estop(), rogue_answer)
+            time.sleep(0.3)
+            # a robot that starts now asks; only the router's register may answer
+            with Link(fleet.link_cfg("f2"), "lab", "f2", None) as f2:
+                assert not f2.estop_engaged(), f2.estop_holders()
+                assert f2.counters()[REPLIES]["received"] == 0
+                # the operator's engage and release still work, whatever any robot said
+                op.publish_estop(True, operator="operator")
+                wait_until(lambda: f2.estop_engaged() and lead.estop_engaged(), 5)
+                op.publish_estop(False, operator="operator")
+                wait_until(lambda: not f2.estop_engaged() and not lead.estop_engaged(), 5)
+        # the rogue has left: a robot starting now is not stopped by anything it said
+        with Link(fleet.link_cfg("f1"), "lab", "f1", "f2") as f1:
+            assert not f1.estop_engaged(), f1.estop_holders()
+        assert asked == []  # the router never even routed a query to the rogue
+
+
+def test_operator_with_a_clock_an_hour_fast_cannot_block_another_operators_release(fleet, router):
+    """Before the fix the seq of platoon-teleop's messages was the operator's wall
+    clock in microseconds and a release had to carry a higher seq than the
+    engage: a laptop an hour fast engaged, every other laptop's release was
+    dropped as out of order for an hour. Now the order is arrival order."""
+    now_us = time.time_ns() // 1000
+    hour_fast = EstopMsg(True, now_us + 3_600_000_000, time.time() + 3600, "operator")
+    release = EstopMsg(False, now_us, time.time(), "operator")
+    with (
+        Link(fleet.link_cfg("leader"), "lab", "leader", "f1") as lead,
+        fleet.session("operator") as laptop_fast,
+        fleet.session("operator") as laptop_ok,
+    ):
+        fast = laptop_fast.declare_publisher(K.estop())
+        ok = laptop_ok.declare_publisher(K.estop())
+        wait_until(lambda: fast.matching_status.matching and ok.matching_status.matching, 5)
+        fast.put(hour_fast.encode())
+        wait_until(lead.estop_engaged, 5)
+        # a robot starting now learns the engage from the router's register
+        with Link(fleet.link_cfg("f1"), "lab", "f1", "f2") as f1:
+            assert f1.estop_engaged()
+            ok.put(release.encode())
+            wait_until(lambda: not lead.estop_engaged() and not f1.estop_engaged(), 5)
+        # and the register forgot it too: the next robot to start is free
+        with Link(fleet.link_cfg("f2"), "lab", "f2", None) as f2:
+            assert not f2.estop_engaged()
+        fast.undeclare()
+        ok.undeclare()
+
+
+def test_router_register_keeps_the_latched_estop_across_a_restart(fleet, tmp_path):
+    """With --estop-state a robot that starts after the router restarted still
+    comes up stopped (robots no longer answer each other in a secure fleet)."""
+    port = free_port()
+    config = tmp_path / "router.json5"
+    spec = FleetSpec("lab", list(ROBOTS), listen=[f"tls/127.0.0.1:{port}"], files=fleet.spec.files)
+    config.write_text(render_json5(spec))
+    state = tmp_path / "estop.json"
+    ep = [f"tls/127.0.0.1:{port}"]
+
+    def cfg(name: str) -> LinkConfig:
+        return LinkConfig(mode="client", connect=ep, security=fleet.security(name))
+
+    proc = start_router(config, "--estop-state", str(state))
+    try:
+        with Link(cfg("operator"), "lab", "operator", None) as op:
+            with Link(cfg("leader"), "lab", "leader", "f1") as lead:
+                op.publish_estop(True, operator="operator")
+                wait_until(lead.estop_engaged, 5)
+                wait_until(state.exists, 5)
+            stop_router(proc)
+            proc = start_router(config, "--estop-state", str(state))
+            with Link(cfg("f1"), "lab", "f1", "f2") as f1:
+                assert f1.estop_holders() == ["operator"]
+                op2 = Link(cfg("operator"), "lab", "operator", None)
+                with op2:
+                    op2.publish_estop(False, operator="operator")
+                    wait_until(lambda: not f1.estop_engaged(), 5)
+    finally:
+        stop_router(proc)
 
 
 def test_access_control_is_default_deny_with_one_subject_per_name(fleet):
