@@ -52,7 +52,9 @@ import contextlib
 import json
 import math
 import re
+import secrets
 import threading
+import time
 import weakref
 from collections import deque
 from dataclasses import dataclass, field, replace
@@ -120,9 +122,11 @@ class LinkConfig:
     killed one within a few ms). Zenoh's default is 10000 ms; 1000 ms suits a
     platoon that must stop soon after losing a neighbour. ``keep_alive``: how
     many keep-alives we send per lease period (Zenoh default 4).
-    ``seq_reset_s``: a message whose seq is not newer than the latched one is
-    dropped, unless the latched one is older than this (the sender restarted
-    and counts from 0 again); its follower's liveliness loss resets it too.
+    ``seq_reset_s``: a teleop message whose seq is not newer than the latched
+    one (a pose: its stamp) is dropped, unless the latched one is older than
+    this (the sender restarted and counts from 0 again). Not for q: a q carries
+    its sender's life (``QMsg.boot``), so a restart is recognised without a
+    window that a replay could use (``Link._on_q``).
     """
 
     mode: Literal["peer", "client"] = "peer"
@@ -138,6 +142,10 @@ class LinkConfig:
     """Block instead of dropping q when the link is congested. Off on robots
     (a stale q is worse than a dropped one, and the newest always wins); the
     lockstep simulator turns it on so a run is reproducible."""
+    q_resend_ms: int = 50
+    """With DROP (``reliable_q`` off): re-send the newest q once this long after
+    it unless a newer one was published (0: never), so the last q of a burst is
+    never the only copy (``Link._schedule_resend``)."""
     security: SecurityConfig = field(default_factory=SecurityConfig)
     """TLS and user/password towards a secure fleet's router (agent.link.security)."""
 
@@ -162,6 +170,8 @@ class LinkConfig:
             raise ValueError(f"prefix: {exc}") from None
         if not math.isfinite(self.seq_reset_s) or self.seq_reset_s <= 0:
             raise ValueError("seq_reset_s: must be a positive number")
+        if not isinstance(self.q_resend_ms, int) or not 0 <= self.q_resend_ms <= 10_000:
+            raise ValueError("q_resend_ms: must be an integer in [0, 10000]")
         try:
             self.security.validate()
         except ValueError as exc:
@@ -238,7 +248,16 @@ class Link:
         self._counters: dict[str, DropCounter] = {}
         self._q: Received[QMsg] | None = None
         self._q_hist: deque[Received[QMsg]] = deque(maxlen=16)
-        self._q_reset = False
+        self._q_head: QMsg | None = None
+        self._q_lives_retired: deque[int] = deque(maxlen=64)
+        self.boot = secrets.randbits(64)
+        """This Link's life (QMsg.boot): drawn at random, so a restart never
+        reopens the replay window of an earlier life."""
+        self._resend: tuple[float, int, bytes] | None = None
+        self._resend_cv = threading.Condition(self._lock)
+        self._resender: threading.Thread | None = None
+        self.q_resent = 0
+        """q messages re-sent (``_schedule_resend``)."""
         self._alive: bool | None = None
         self._alive_stamp: float | None = None
         # A secure fleet: only operators may put on the e-stop key and only the
@@ -362,20 +381,27 @@ class Link:
         return last is None or newer or now - last.rx_stamp > self.cfg.seq_reset_s
 
     def _on_q(self, sample: zenoh.Sample) -> str:
-        """Newest seq wins; an older one is dropped, but it still LOWERS the latched q.
+        """Newest (boot, seq) wins; anything else is dropped but may still LOWER
+        the latched q.
 
-        Why: a writer that is not our follower (a spoofer on an unsecured fleet,
-        a buggy tool) can put one well-formed q with a huge seq; by seq alone the
-        real follower's q would then be out of order until the latch is
-        ``seq_reset_s`` old, and a spoofer repeating it every second would hold
-        the robot at its q for good, the real follower's q = 0 ignored. Taking
-        min(latched, out-of-order) keeps the latched seq and receive time (so a
-        silent spoofer's q still ages out and the seq reset still happens) but
-        lets any writer of the key ask for less speed, never more: the safe
-        direction, as with the e-stop. The same holds for ``halt``: an
-        out-of-order q that carries it sets it on the latched q (before, the
-        flag was lost and the halt was forwarded only once the latch aged out).
-        On a secured fleet (ACL) only the follower can write here.
+        Order: the sender draws a random ``boot`` per life (each Link), and counts
+        ``seq`` from 1 within it. A q of the latched life is newer only with a
+        higher seq (no reset window: a q recorded earlier in this life and
+        replayed after any silence is out of order). A q of a life we have not
+        seen is a restarted follower: accepted whatever its seq, and the latched
+        life is retired; a q of a retired life is a replay (out of order). An
+        exact repeat of the latched message (the sender re-sends its newest q,
+        ``q_resend_ms``) is tallied as ``repeats`` only.
+
+        Why lowering: a writer that is not our follower (a spoofer on an
+        unsecured fleet, a buggy tool) can put one well-formed q with a huge
+        seq; taking min(latched, out-of-order) keeps the latched seq and receive
+        time (so a silent spoofer's q still ages out) but lets any writer of the
+        key ask for less speed, never more: the safe direction, as with the
+        e-stop. The same holds for ``halt``: an out-of-order q that carries it
+        sets it on the latched q (before, the flag was lost and the halt was
+        forwarded only once the latch aged out). On a secured fleet (ACL) only
+        the follower can write here.
         """
         msg = decode_q(sample.payload.to_bytes())
         if msg is None or msg.sender != self.follower_id:
@@ -383,20 +409,30 @@ class Link:
         now = self._clock()
         with self._lock:
             last = self._q
-            newer = last is None or msg.seq > last.msg.seq or self._q_reset
-            if not self._fresh(last, newer, now):
-                if msg.q < last.msg.q or (msg.halt and not last.msg.halt):
-                    # lower only: the smaller q, and a halt is never dropped
-                    lowered = replace(
-                        last.msg, q=min(msg.q, last.msg.q), halt=last.msg.halt or msg.halt
-                    )
-                    self._q = Received(lowered, last.rx_stamp)
-                    if self._q_hist and self._q_hist[-1] is last:
-                        self._q_hist[-1] = self._q
-                return "out_of_order"
+            if last is not None:
+                head = self._q_head  # as received (the latch may have been lowered)
+                assert head is not None
+                if msg == head:
+                    return "repeat"
+                if msg.boot == head.boot:
+                    newer = msg.seq > head.seq
+                else:
+                    newer = msg.boot not in self._q_lives_retired
+                    if newer:
+                        self._q_lives_retired.append(head.boot)
+                if not newer:
+                    if msg.q < last.msg.q or (msg.halt and not last.msg.halt):
+                        # lower only: the smaller q, and a halt is never dropped
+                        lowered = replace(
+                            last.msg, q=min(msg.q, last.msg.q), halt=last.msg.halt or msg.halt
+                        )
+                        self._q = Received(lowered, last.rx_stamp)
+                        if self._q_hist and self._q_hist[-1] is last:
+                            self._q_hist[-1] = self._q
+                    return "out_of_order"
             self._q = Received(msg, now)
+            self._q_head = msg
             self._q_hist.append(self._q)
-            self._q_reset = False
         return "accepted"
 
     def _on_alive(self, sample: zenoh.Sample) -> str:
@@ -405,9 +441,7 @@ class Link:
         with self._lock:
             self._alive = alive
             self._alive_stamp = now
-            if not alive:
-                self._q_reset = True  # a restarted follower counts seq from 0 again
-            else:
+            if alive:
                 self._detach = None  # a removed follower that returns is back in the chain
         return "accepted"
 
@@ -596,8 +630,54 @@ class Link:
             if self._closed:
                 return None
             self._q_seq += 1
-            msg = QMsg(self.robot_id, self._q_seq, self._now(stamp), float(q), bool(halt))
-        return self._put(self._pub_q, msg)
+            msg = QMsg(
+                self.robot_id, self._q_seq, self._now(stamp), float(q), bool(halt), self.boot
+            )
+        sent = self._put(self._pub_q, msg)
+        self._schedule_resend(msg)
+        return sent
+
+    def _schedule_resend(self, msg: QMsg) -> None:
+        """Re-send ``msg`` once, ``q_resend_ms`` after it, unless a newer q was
+        published by then. Why: q goes with DROP congestion control (a stale q is
+        worse than a lost one), and under load the last message of a burst may be
+        the one dropped; a robot ticking at its rate sends a newer q on the next
+        tick anyway, but a sender that pauses or stops would leave that loss
+        standing. The receiver tallies the copy as a repeat (``_on_q``)."""
+        if self.cfg.reliable_q or self.cfg.q_resend_ms <= 0:
+            return  # BLOCK does not drop
+        payload = msg.encode()
+        with self._resend_cv:
+            if self._closed:
+                return
+            due = time.monotonic() + self.cfg.q_resend_ms / 1000.0
+            self._resend = (due, msg.seq, payload)
+            if self._resender is None:
+                self._resender = threading.Thread(
+                    target=self._resend_loop, name=f"q-resend-{self.robot_id}", daemon=True
+                )
+                self._resender.start()
+            self._resend_cv.notify()
+
+    def _resend_loop(self) -> None:
+        """The re-send thread (daemon; ends at close). It puts while holding the
+        lock and only if no newer seq was allocated, so a copy never follows a
+        newer q (publish_q allocates its seq under the lock before it puts)."""
+        with self._resend_cv:
+            while not self._closed:
+                if self._resend is None:
+                    self._resend_cv.wait()
+                    continue
+                due, seq, payload = self._resend
+                wait = due - time.monotonic()
+                if wait > 0:
+                    self._resend_cv.wait(wait)
+                    continue
+                self._resend = None
+                if seq == self._q_seq:
+                    with contextlib.suppress(Exception):  # close() may race us: a no-op
+                        self._pub_q.put(payload)
+                        self.q_resent += 1
 
     def publish_estop(self, engaged: bool, operator: str | None = None) -> EstopMsg | None:
         """Engage or release the fleet e-stop as ``operator`` (default: this robot).
@@ -670,6 +750,7 @@ class Link:
             if self._closed:
                 return
             self._closed = True
+            self._resend_cv.notify_all()
             entities, self._entities = self._entities, []
         _OPEN_LINKS.discard(self)
         for entity in reversed(entities):

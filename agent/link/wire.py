@@ -3,14 +3,15 @@
 Encoding: each message is one tuple in the Zenoh serialisation format
 (zenoh-ext; see :mod:`drivers.codec`), first field a ``u8`` version. A
 Rust peer reads a q message with
-``z_deserialize::<(u8, String, u64, f64, f64)>(&payload)``; a C peer with
+``z_deserialize::<(u8, String, u64, u64, f64, f64, bool)>(&payload)``; a C peer with
 zenoh-c's ``ze_deserializer_deserialize_uint8`` / ``_string`` / ... in order.
 Integers and floats are little-endian; ``str`` is a LEB128 length then UTF-8.
 
-Layouts, version 1 (``str<=N``: at most N UTF-8 bytes):
+Layouts, version 1 except QMsg's 2 (``str<=N``: at most N UTF-8 bytes):
 
 =========  ==================================================================
-QMsg       u8 ver=1, str<=64 sender, u64 seq, f64 stamp, f64 q
+QMsg       u8 ver=2, str<=64 sender, u64 boot, u64 seq, f64 stamp, f64 q,
+           bool halt
 EstopMsg   u8 ver=1, bool engaged, u64 seq, f64 stamp, str<=64 operator
 StatusMsg  u8 ver=1, str<=64 robot, u64 seq, f64 stamp, str<=16 mode,
            f64 q_in, f64 q_out, f64 d, f64 beta, f64 u, f64 omega, u32 flags
@@ -20,8 +21,8 @@ DetachMsg  u8 ver=1, u64 seq, f64 stamp, str<=64 follower, str<=64 operator
 =========  ==================================================================
 
 Versioning: a change of layout bumps the version; a decoder accepts only the
-versions it knows (today: 1) and drops the rest, so mixed fleets fail safe
-(a robot that cannot read q treats it as stale, i.e. stops) instead of
+versions it knows (today: 2 for QMsg, 1 for the others) and drops the rest,
+so mixed fleets fail safe (a robot that cannot read q treats it as stale, i.e. stops) instead of
 misreading fields.
 
 Defensive decoding: ``decode_*(payload) -> Msg | None`` never raises. None
@@ -108,9 +109,17 @@ class QMsg:
     """A fault behind the sender (a lost predecessor, a stale input, a silent
     follower): q is 0 and every robot ahead forwards the halt at once, instead
     of waiting for its own envelope to widen through eq. (23)."""
+    boot: int = 0
+    """The sender's life: a random u64 drawn when its Link opens. ``seq`` counts
+    within one life, so (boot, seq) orders a sender's messages across restarts
+    and a q recorded from an earlier life is recognised (agent/link/link.py)."""
+
+    VERSION = 2
+    """Version 2 added ``boot`` (version 1: no boot; refused)."""
 
     def validate(self) -> None:
         validate_id(self.sender, "sender")
+        _u64("boot", self.boot)
         _u64("seq", self.seq)
         _finite("stamp", self.stamp)
         _in("q", self.q, 0.0, 1.0)
@@ -121,7 +130,7 @@ class QMsg:
 
     def encode(self) -> bytes:
         self.validate()
-        w = Writer().u8(WIRE_VERSION).string(self.sender).u64(self.seq)
+        w = Writer().u8(self.VERSION).string(self.sender).u64(self.boot).u64(self.seq)
         return bytes(w.f64(self.stamp).f64(self.q).boolean(self.halt))
 
 
@@ -254,21 +263,22 @@ class DetachMsg:
         return bytes(w.string(self.follower).string(self.operator))
 
 
-def _reader(payload: object) -> Reader:
+def _reader(payload: object, version: int = WIRE_VERSION) -> Reader:
     if not isinstance(payload, bytes | bytearray | memoryview):
         raise DecodeError("not bytes")
     if len(payload) > MAX_PAYLOAD:
         raise DecodeError("oversized")
     r = Reader(payload)
-    if r.u8() != WIRE_VERSION:
+    if r.u8() != version:
         raise DecodeError("unknown version")
     return r
 
 
 def decode_q(payload: bytes) -> QMsg | None:
     try:
-        r = _reader(payload)
-        msg = QMsg(r.string(MAX_ID_BYTES), r.u64(), r.f64(), r.f64(), r.boolean())
+        r = _reader(payload, QMsg.VERSION)
+        sender, boot = r.string(MAX_ID_BYTES), r.u64()
+        msg = QMsg(sender, r.u64(), r.f64(), r.f64(), r.boolean(), boot)
         r.end()
         msg.validate()
         return msg
@@ -352,12 +362,19 @@ class DropCounter:
         answer: only an operator's own publication may release)."""
         self.errors = 0
         """Exceptions caught in our own callback code (should stay 0)."""
+        self.repeats = 0
+        """Exact copies of the latched q (the sender's re-send of its newest q,
+        ``LinkConfig.q_resend_ms``): not counted as received, not in snapshot()."""
 
     def count(
-        self, outcome: Literal["accepted", "malformed", "out_of_order", "ignored", "errors"]
+        self,
+        outcome: Literal["accepted", "malformed", "out_of_order", "ignored", "errors", "repeat"],
     ) -> None:
         """Tally one received sample and what became of it."""
         with self._lock:
+            if outcome == "repeat":
+                self.repeats += 1
+                return
             self.received += 1
             setattr(self, outcome, getattr(self, outcome) + 1)
 

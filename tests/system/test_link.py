@@ -6,6 +6,7 @@ multicast scouting is off. Every session is closed in a finally / fixture.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -40,7 +41,7 @@ class FakeClock:
 
 def replace_boot(msg: QMsg, link: Link) -> QMsg:
     """``msg`` as if ``link``'s current life had sent it."""
-    return msg
+    return dataclasses.replace(msg, boot=link.boot)
 
 
 @pytest.fixture
@@ -86,7 +87,7 @@ def test_q_delivered_with_receive_time_and_newest_by_seq_kept(pair):
     pred, foll, clock = pair
     assert pred.latest_q() is None
     sent = foll.publish_q(0.25, stamp=3.0)
-    assert sent == QMsg("r2", 1, 3.0, 0.25)
+    assert sent == QMsg("r2", 1, 3.0, 0.25, boot=foll.boot)
     wait_until(lambda: pred.latest_q() is not None)
     got = pred.latest_q()
     assert got.msg == sent and got.rx_stamp == 100.0
@@ -96,11 +97,11 @@ def test_q_delivered_with_receive_time_and_newest_by_seq_kept(pair):
     assert pred.latest_q().msg.q == 0.5 and pred.latest_q().rx_stamp == 101.0
     # an older seq arriving late (raw put of a well-formed message) is dropped
     key = FleetKeys(FLEET).q("r2")
-    foll.session.put(key, QMsg("r2", 1, 5.0, 0.9).encode())
-    foll.session.put(key, QMsg("r2", 2, 5.0, 0.9).encode())
+    foll.session.put(key, replace_boot(QMsg("r2", 1, 5.0, 0.9), foll).encode())
+    foll.session.put(key, replace_boot(QMsg("r2", 2, 5.0, 0.9), foll).encode())
     wait_until(lambda: pred.counters()[key]["out_of_order"] == 2)
     assert pred.latest_q().msg.q == 0.5
-    foll.session.put(key, QMsg("r2", 10, 6.0, 0.75).encode())
+    foll.session.put(key, replace_boot(QMsg("r2", 10, 6.0, 0.75), foll).encode())
     wait_until(lambda: pred.latest_q().msg.seq == 10)
     c = pred.counters()[key]
     assert c == {
@@ -113,22 +114,55 @@ def test_q_delivered_with_receive_time_and_newest_by_seq_kept(pair):
     }
 
 
-def test_seq_regression_accepted_after_seq_reset_window(pair):
+def test_seq_regression_of_the_same_life_is_refused_even_after_silence(pair):
+    """Before the fix a seq regression was accepted once the latched q was
+    seq_reset_s old (a restarted sender counts from 1 again), so a q recorded
+    earlier and replayed after 2 s of silence was taken. Now a restart is a new
+    life (QMsg.boot) and within one life only a higher seq is newer."""
     pred, foll, clock = pair
     key = FleetKeys(FLEET).q("r2")
-    foll.session.put(key, QMsg("r2", 50, 1.0, 0.4).encode())
-    wait_until(lambda: pred.latest_q() is not None)
-    foll.session.put(key, QMsg("r2", 3, 1.0, 0.6).encode())
+    recorded = foll.publish_q(1.0)
+    foll.publish_q(0.4)
+    wait_until(lambda: pred.latest_q() is not None and pred.latest_q().msg.seq == 2)
+    clock.t += pred.cfg.seq_reset_s + 0.01  # the follower was silent for the window
+    time.sleep(0.1)  # the re-send of seq 2 (a repeat) has come and gone
+    foll.session.put(key, recorded.encode())  # the replay
     wait_until(lambda: pred.counters()[key]["out_of_order"] == 1)
-    clock.t += pred.cfg.seq_reset_s + 0.01  # the follower was silent: it may have restarted
-    foll.session.put(key, QMsg("r2", 4, 1.0, 0.7).encode())
-    wait_until(lambda: pred.latest_q().msg.seq == 4)
+    assert pred.latest_q().msg.q == 0.4 and pred.latest_q().msg.seq == 2
+
+
+def test_q_recorded_before_a_restart_is_refused_and_the_restarted_sender_accepted(port):
+    pred = Link(listen_cfg(port), FLEET, "r1", "r2")
+    key = FleetKeys(FLEET).q("r2")
+    foll = foll2 = None
+    try:
+        foll = Link(connect_cfg(port), FLEET, "r2", None)
+        wait_until(foll.q_has_subscriber)
+        recorded = foll.publish_q(1.0)
+        wait_until(lambda: pred.latest_q() is not None and pred.latest_q().msg.q == 1.0)
+        foll.close()
+        wait_until(lambda: pred.follower_alive() is False)
+        foll2 = Link(connect_cfg(port), FLEET, "r2", None)
+        assert foll2.boot != recorded.boot
+        wait_until(foll2.q_has_subscriber, timeout=10.0)
+        foll2.publish_q(0.3)  # seq 1 of the new life: accepted
+        wait_until(lambda: pred.latest_q().msg.boot == foll2.boot, timeout=10.0)
+        assert pred.latest_q().msg.seq == 1
+        before = pred.counters()[key]["out_of_order"]
+        foll2.session.put(key, recorded.encode())  # a q of the earlier life, replayed
+        wait_until(lambda: pred.counters()[key]["out_of_order"] == before + 1)
+        assert pred.latest_q().msg.q == 0.3 and pred.latest_q().msg.boot == foll2.boot
+    finally:
+        for link in (foll2, foll, pred):
+            if link is not None:
+                link.close()
 
 
 MALFORMED = [
     b"",
     b"\x00",
-    b"\x02" + QMsg("r2", 99, 0.0, 0.5).encode()[1:],  # unknown version
+    b"\x03" + QMsg("r2", 99, 0.0, 0.5).encode()[1:],  # unknown version
+    b"\x01" + QMsg("r2", 99, 0.0, 0.5).encode()[1:],  # QMsg's version 1 (no boot)
     QMsg("r2", 99, 0.0, 0.5).encode()[:-3],  # truncated
     QMsg("r2", 99, 0.0, 0.5).encode() + b"\x00",  # trailing byte
     b"\x01\xff\xff\xff\xff\xff\xff\xff\xff\x7f",  # length prefix of 2**63
@@ -158,10 +192,11 @@ def test_malformed_payloads_on_every_subscribed_key_are_counted_and_dropped(pair
         k.pose_ext("r1"): [PoseMsg(1.0, 2.0, 3.0, 0.5).encode()[:-1] + b"\x7f"],
         k.estop(): [EstopMsg(False, 99, 0.0, "op").encode()[:1] + b"\x05" + bytes(20)],
     }
+    block = zenoh.CongestionControl.BLOCK  # the counts below need every message delivered
     for key, extra in specific.items():
         for payload in [*MALFORMED, *extra]:
-            foll.session.put(key, payload)
-        foll.session.delete(key)  # a DELETE sample has no payload: malformed too
+            foll.session.put(key, payload, congestion_control=block)
+        foll.session.delete(key, congestion_control=block)  # no payload: malformed too
     expected = {key: len(MALFORMED) + len(extra) + 1 for key, extra in specific.items()}
     wait_until(lambda: all(pred.counters()[key]["malformed"] == n for key, n in expected.items()))
     after = (pred.latest_q(), pred.latest_teleop(), pred.latest_pose_ext())
@@ -193,16 +228,18 @@ def test_restarted_follower_counting_from_one_is_accepted(port):
         wait_until(foll.q_has_subscriber)
         for q in (0.1, 0.2, 0.3):
             foll.publish_q(q)
+        # the property is "a restart counting from 1 is accepted", not "every q of
+        # a burst arrives" (DROP may thin a burst; the newest is re-sent): wait
+        # for the old life's newest q, which the re-send guarantees
         wait_until(lambda: pred.latest_q() is not None and pred.latest_q().msg.seq == 3)
         foll.close()
         wait_until(lambda: pred.follower_alive() is False)
         foll2 = Link(connect_cfg(port), FLEET, "r2", None)
         wait_until(lambda: pred.follower_alive() is True, timeout=10.0)
         wait_until(foll2.q_has_subscriber, timeout=10.0)
-        time.sleep(0.3)  # let the new route settle on a loaded machine (one put, no retry)
-        foll2.publish_q(0.9)
-        wait_until(lambda: pred.latest_q().msg.q == 0.9, timeout=10.0)
-        assert pred.latest_q().msg.seq == 1
+        foll2.publish_q(0.9)  # seq 1, below the old life's 3; re-sent if dropped
+        wait_until(lambda: pred.latest_q().msg.boot == foll2.boot, timeout=10.0)
+        assert pred.latest_q().msg.q == 0.9 and pred.latest_q().msg.seq == 1
     finally:
         for link in (foll2, foll, pred):
             if link is not None:
@@ -409,3 +446,43 @@ def test_out_of_order_halt_is_latched_not_only_its_q(pair):
     got = pred.latest_q()
     assert got.msg.halt and got.msg.q == 0.0 and got.msg.seq == 2
     assert pred.q_as_of(got.msg.stamp).msg.halt  # the lockstep read sees it too
+
+
+class _DropFirstCopy:
+    """A publisher that loses the first put of one payload (what DROP congestion
+    control may do to the last message of a burst)."""
+
+    def __init__(self, pub, victim: bytes) -> None:
+        self.pub, self.victim, self.dropped = pub, victim, 0
+
+    def put(self, payload: bytes) -> None:
+        if payload == self.victim and not self.dropped:
+            self.dropped += 1
+            return
+        self.pub.put(payload)
+
+    def __getattr__(self, name: str):
+        return getattr(self.pub, name)
+
+
+def test_last_q_of_a_burst_is_not_the_only_copy(pair):
+    """Issue 16: q goes with DROP; before the fix, when the last q of a burst was
+    the one dropped, the predecessor kept an older value for good. Now the
+    newest q is re-sent once q_resend_ms after it unless a newer one followed."""
+    pred, foll, _ = pair
+    key = FleetKeys(FLEET).q("r2")
+    last = QMsg("r2", 20, 0.0, 0.0, True, foll.boot)
+    real = foll._pub_q
+    foll._pub_q = lossy = _DropFirstCopy(real, last.encode())
+    try:
+        for i in range(20):
+            foll.publish_q(0.0 if i == 19 else 0.5, stamp=0.0, halt=i == 19)
+        assert lossy.dropped == 1  # the newest q's first copy never left
+        wait_until(lambda: pred.latest_q() is not None and pred.latest_q().msg.seq == 20)
+        assert pred.latest_q().msg == last and foll.q_resent >= 1
+        # the copy of a q already latched is a repeat: not received, not out of order
+        wait_until(lambda: pred.counters()[key]["accepted"] >= 1)
+        time.sleep(3 * foll.cfg.q_resend_ms / 1000)
+        assert pred.counters()[key]["out_of_order"] == 0
+    finally:
+        foll._pub_q = real

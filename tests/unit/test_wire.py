@@ -76,15 +76,19 @@ def test_round_trip(msg, decode):
 
 
 def test_q_layout_is_byte_exact_and_matches_zenoh_ext():
-    b = QMsg("r1", 5, 1.5, 0.5).encode()
-    assert b == bytes([1, 2]) + b"r1" + struct.pack("<Qdd?", 5, 1.5, 0.5, False)
-    assert b == z_serialize((UInt8(1), "r1", UInt64(5), 1.5, 0.5, False)).to_bytes()
+    b = QMsg("r1", 5, 1.5, 0.5, boot=77).encode()
+    assert b == bytes([2, 2]) + b"r1" + struct.pack("<QQdd?", 77, 5, 1.5, 0.5, False)
+    tup = (UInt8(2), "r1", UInt64(77), UInt64(5), 1.5, 0.5, False)
+    assert b == z_serialize(tup).to_bytes()
     # a Rust/C peer's view: zenoh-ext deserialisation of the documented tuple
-    tp = tuple[UInt8, str, UInt64, float, float, bool]
-    assert z_deserialize(tp, zenoh.ZBytes(b)) == (1, "r1", 5, 1.5, 0.5, False)
-    halt = QMsg("r1", 6, 1.6, 0.0, True).encode()
-    assert halt[-1] == 1 and wire.decode_q(halt) == QMsg("r1", 6, 1.6, 0.0, True)
-    assert wire.decode_q(halt[:-1]) is None  # the old layout (no flag) is refused
+    tp = tuple[UInt8, str, UInt64, UInt64, float, float, bool]
+    assert z_deserialize(tp, zenoh.ZBytes(b)) == (2, "r1", 77, 5, 1.5, 0.5, False)
+    halt = QMsg("r1", 6, 1.6, 0.0, True, 9).encode()
+    assert halt[-1] == 1 and wire.decode_q(halt) == QMsg("r1", 6, 1.6, 0.0, True, 9)
+    assert wire.decode_q(halt[:-1]) is None  # a layout without the flag is refused
+    # version 1 (no boot) is refused
+    assert wire.decode_q(b"\x01\x02r1" + struct.pack("<dd?", 1.6, 0.0, True)[:-1]) is None
+    assert wire.decode_q(bytes([1]) + halt[1:]) is None
 
 
 def test_every_layout_matches_zenoh_ext_serialize():
@@ -128,6 +132,7 @@ def test_varint_matches_leb128():
         QMsg("r1", 1, math.nan, 0.5),
         QMsg("r/1", 1, 0.0, 0.5),
         QMsg("r1", -1, 0.0, 0.5),
+        QMsg("r1", 1, 0.0, 0.5, boot=2**64),
         TeleopMsg(1, 0.0, math.inf, 0.0),
         StatusMsg("r", 1, 0.0, "Follow", 1, 1, 0, 0, 0, 0),
         StatusMsg("r", 1, 0.0, "follow", 1, 1, 0, 4.0, 0, 0),
@@ -141,8 +146,8 @@ def test_encoders_refuse_what_decoders_would_drop(bad):
         bad.encode()
 
 
-def _q_fields(ver=1, sender=b"r1", seq=1, stamp=0.0, q=0.5, halt=0):
-    body = struct.pack("<QddB", seq, stamp, q, halt)
+def _q_fields(ver=2, sender=b"r1", seq=1, stamp=0.0, q=0.5, halt=0, boot=3):
+    body = struct.pack("<QQddB", boot, seq, stamp, q, halt)
     return bytes([ver]) + varint(len(sender)) + sender + body
 
 
@@ -150,7 +155,8 @@ def _q_fields(ver=1, sender=b"r1", seq=1, stamp=0.0, q=0.5, halt=0):
     "payload",
     [
         b"",
-        _q_fields(ver=2),
+        _q_fields(ver=1),
+        _q_fields(ver=3),
         _q_fields(ver=0),
         _q_fields(q=math.nan),
         _q_fields(q=math.inf),
@@ -226,7 +232,8 @@ def test_fuzz_truncation_and_mutation(sample, data):
     cut = data.draw(st.integers(0, len(good) - 1))
     assert decode(good[:cut]) is None
     assert decode(good + data.draw(st.binary(min_size=1, max_size=16))) is None
-    assert decode(bytes([data.draw(st.integers(2, 255))]) + good[1:]) is None
+    wrong = data.draw(st.integers(0, 255).filter(lambda v: v != good[0]))
+    assert decode(bytes([wrong]) + good[1:]) is None
     # flip one byte anywhere: either still a fully valid message, or None
     i = data.draw(st.integers(0, len(good) - 1))
     flipped = bytearray(good)
