@@ -225,7 +225,8 @@ def test_estop_table_is_bounded_under_made_up_operators():
     session = raw_session(port)
     try:
         wait_until(lambda: len(list(session.info.peers_zid())) > 0, timeout=10)
-        pub = session.declare_publisher(K.estop())
+        # BLOCK: the counts below need every message of the burst (DROP may thin it)
+        pub = session.declare_publisher(K.estop(), congestion_control=zenoh.CongestionControl.BLOCK)
         wait_until(lambda: pub.matching_status.matching)
         n = 3 * MAX_OPERATORS
         for i in range(n):
@@ -257,7 +258,7 @@ def test_operator_removes_a_dead_follower_and_it_rejoins_when_alive():
     key = K.detach("r1")
     try:
         wait_until(lambda: len(list(op.info.peers_zid())) > 0, timeout=10)
-        pub = op.declare_publisher(key)
+        pub = op.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
         wait_until(lambda: pub.matching_status.matching)
         assert r1.follower_alive() is None and not r1.follower_removed()
         pub.put(DetachMsg(1, 0.0, "r3", "alice").encode())  # names another robot

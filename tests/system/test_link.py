@@ -27,6 +27,8 @@ from tests.support import free_port, wait_until
 ROOT = Path(__file__).resolve().parents[2]
 FLEET = "t"
 LEASE_MS = 1000
+BLOCK = zenoh.CongestionControl.BLOCK
+"""For raw puts in a burst whose every message a test counts (DROP may thin a burst)."""
 
 
 class FakeClock:
@@ -97,8 +99,12 @@ def test_q_delivered_with_receive_time_and_newest_by_seq_kept(pair):
     assert pred.latest_q().msg.q == 0.5 and pred.latest_q().rx_stamp == 101.0
     # an older seq arriving late (raw put of a well-formed message) is dropped
     key = FleetKeys(FLEET).q("r2")
-    foll.session.put(key, replace_boot(QMsg("r2", 1, 5.0, 0.9), foll).encode())
-    foll.session.put(key, replace_boot(QMsg("r2", 2, 5.0, 0.9), foll).encode())
+    foll.session.put(
+        key, replace_boot(QMsg("r2", 1, 5.0, 0.9), foll).encode(), congestion_control=BLOCK
+    )
+    foll.session.put(
+        key, replace_boot(QMsg("r2", 2, 5.0, 0.9), foll).encode(), congestion_control=BLOCK
+    )
     wait_until(lambda: pred.counters()[key]["out_of_order"] == 2)
     assert pred.latest_q().msg.q == 0.5
     foll.session.put(key, replace_boot(QMsg("r2", 10, 6.0, 0.75), foll).encode())
@@ -313,9 +319,11 @@ def test_estop_latched_until_release_by_the_same_operator(pair):
     wait_until(foll.estop_engaged)  # the publisher's own subscriber latches it too
     # nothing but a release clears it: time passing, q traffic, other operators
     foll.publish_q(0.5)
-    foll.session.put(key, EstopMsg(False, 1000, 0.0, "bob").encode())
+    foll.session.put(key, EstopMsg(False, 1000, 0.0, "bob").encode(), congestion_control=BLOCK)
     # a release not newer than the latched engage is stale
-    foll.session.put(key, EstopMsg(False, engage.seq, 0.0, "alice").encode())
+    foll.session.put(
+        key, EstopMsg(False, engage.seq, 0.0, "alice").encode(), congestion_control=BLOCK
+    )
     wait_until(lambda: pred.counters()[key]["out_of_order"] == 1)
     time.sleep(0.05)
     assert pred.estop_engaged() and pred.estop_holders() == ["alice"]

@@ -291,8 +291,8 @@ def test_robot_cannot_publish_another_robots_q_or_status(fleet, router):
         for seq in range(1, 21):
             f2.put(K.q("f1"), _q("f1", 10_000 + seq, 0.9))  # f2 forges f1's q ...
             f2.put(K.status("f1"), status.encode())  # ... and f1's status
-        for seq in range(1, 6):
-            f1.put(K.q("f1"), _q("f1", seq, 0.25))
+        for seq in range(1, 6):  # BLOCK: every one of the five is counted below
+            f1.put(K.q("f1"), _q("f1", seq, 0.25), congestion_control=zenoh.CongestionControl.BLOCK)
         f1.put(K.status("f1"), status.encode())
         wait_until(lambda: lead.counters()[K.q("f1")]["received"] >= 5, 5)
         wait_until(lambda: statuses, 5)
