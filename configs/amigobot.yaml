@@ -104,11 +104,17 @@ drivers:
       min_radius_px: 4.0
       max_candidates: 1
 link:
+  # Safe by default: loopback only. This peer mode has NO security: anyone who reaches
+  # the link can forge q (defeating the halt cascade), release e-stops and drive a
+  # tele-operated leader (docs/safety.md, "The non-secure mode"). Robots on a network
+  # belong in a secure fleet (configs/secure/, docs/deploy.md). To run open on a lab
+  # network you trust anyway, say so on the command line (the agent then prints a
+  # warning at start), e.g. --set 'link.listen=["tcp/0.0.0.0:7447"]'
+  #   --set 'link.connect=["tcp/<amigo1's address>:7447"]'
   # Explicit endpoints, no multicast (a lab Wi-Fi drops it, and explicit is auditable).
-  # This robot listens on its own address; it connects to its predecessor's.
   mode: peer
-  listen: ["tcp/0.0.0.0:7447"]
-  connect: ["tcp/192.168.1.11:7447"]   # amigo1: replace with your leader's address
+  listen: ["tcp/127.0.0.1:7447"]
+  connect: []
   multicast_scouting: false
   lease_ms: 1000              # a silent neighbour reads as dead after ~1 s
 telemetry:

@@ -88,9 +88,17 @@ drivers:
       min_radius_px: 4.0
       max_candidates: 1
 link:
+  # Safe by default: loopback only. This peer mode has NO security: anyone who reaches
+  # the link can forge q (defeating the halt cascade), release e-stops and drive a
+  # tele-operated leader (docs/safety.md, "The non-secure mode"). Robots on a network
+  # belong in a secure fleet (configs/secure/, docs/deploy.md). To run open on a lab
+  # network you trust anyway, say so on the command line (the agent then prints a
+  # warning at start), e.g. --set 'link.listen=["tcp/0.0.0.0:7447"]'
+  #   --set 'link.connect=["tcp/<p3dx1's address>:7447"]'
+  # Explicit endpoints, no multicast (a lab Wi-Fi drops it, and explicit is auditable).
   mode: peer
-  listen: ["tcp/0.0.0.0:7447"]
-  connect: ["tcp/192.168.1.21:7447"]   # p3dx1: replace with your predecessor's address
+  listen: ["tcp/127.0.0.1:7447"]
+  connect: []
   multicast_scouting: false
   lease_ms: 1000
 telemetry:

@@ -49,10 +49,12 @@ manager. As a safety net only, every open Link is also closed by a
 from __future__ import annotations
 
 import contextlib
+import ipaddress
 import json
 import math
 import re
 import secrets
+import sys
 import threading
 import time
 import weakref
@@ -187,6 +189,41 @@ class LinkConfig:
                         raise ValueError(f"{name}[{i}]: {ep!r}: security.root_ca is set, use tls/")
 
 
+_LOCAL_PROTOCOLS = ("unixsock-stream", "unixpipe", "vsock")
+
+
+def _is_loopback(endpoint: str) -> bool:
+    proto, _, rest = endpoint.partition("/")
+    if proto in _LOCAL_PROTOCOLS:
+        return True
+    addr = rest.split("#", 1)[0].split("?", 1)[0]
+    host = addr.rsplit(":", 1)[0] if ":" in addr else addr
+    host = host.strip("[]").lower()
+    if host == "localhost" or host == "::1":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False  # a host name: it may resolve anywhere
+
+
+def open_link_warning(cfg: LinkConfig) -> str | None:
+    """One line if this session is reachable beyond loopback without
+    ``link.security`` (the open peer mode, docs/safety.md), else None."""
+    if cfg.security.enabled:
+        return None
+    exposed = [ep for ep in (*cfg.listen, *cfg.connect) if not _is_loopback(ep)]
+    if cfg.multicast_scouting:
+        exposed.append("multicast scouting")
+    if not exposed:
+        return None
+    return (
+        f"WARNING: link open without link.security on {', '.join(exposed)}: anyone who "
+        "reaches it can forge q (defeat the halt), release e-stops and drive a "
+        "tele-operated leader (docs/safety.md, 'The non-secure mode')"
+    )
+
+
 def make_zenoh_config(cfg: LinkConfig) -> zenoh.Config:
     """A zenoh.Config with explicit endpoints and no multicast unless asked.
 
@@ -274,6 +311,9 @@ class Link:
         self._estop_seq = 0
         self._status_seq = 0
         self._owns_session = session is None
+        warning = open_link_warning(cfg)
+        if warning is not None:
+            print(f"platoon link {robot_id}: {warning}", file=sys.stderr, flush=True)
         self.session = session if session is not None else zenoh.open(make_zenoh_config(cfg))
         _OPEN_LINKS.add(self)
         try:

@@ -494,3 +494,40 @@ def test_last_q_of_a_burst_is_not_the_only_copy(pair):
         assert pred.counters()[key]["out_of_order"] == 0
     finally:
         foll._pub_q = real
+
+
+def test_open_link_beyond_loopback_warns_once_at_start(capfd):
+    """The non-secure peer mode is open: a robot listening beyond loopback
+    without link.security says so in one line at start; on loopback it is quiet."""
+    from agent.link.link import open_link_warning
+
+    assert open_link_warning(LinkConfig(listen=["tcp/127.0.0.1:7447"])) is None
+    assert open_link_warning(LinkConfig(listen=["tcp/[::1]:7447"])) is None
+    assert open_link_warning(LinkConfig(connect=["tcp/localhost:7447"])) is None
+    for cfg in (
+        LinkConfig(listen=["tcp/0.0.0.0:7447"]),
+        LinkConfig(listen=["tcp/127.0.0.1:7447"], connect=["tcp/192.168.1.11:7447"]),
+        LinkConfig(listen=["udp/[::]:7447"]),
+        LinkConfig(connect=["tcp/robot1.lab:7447"]),
+    ):
+        assert "without link.security" in open_link_warning(cfg), cfg
+    with Link(LinkConfig(listen=[f"tcp/127.0.0.1:{free_port()}"]), FLEET, "r1", None):
+        pass
+    assert capfd.readouterr().err == ""
+    with Link(LinkConfig(listen=[f"tcp/0.0.0.0:{free_port()}"]), FLEET, "r1", None):
+        pass
+    err = capfd.readouterr().err
+    assert err.count("\n") == 1 and "r1" in err and "tcp/0.0.0.0" in err
+    assert "forge q" in err and "docs/safety.md" in err
+
+
+@pytest.mark.parametrize("name", ["amigobot", "pioneer3dx"])
+def test_shipped_robot_configs_are_not_open_beyond_loopback(name):
+    """They listened on tcp/0.0.0.0:7447 without security (anyone on the network
+    could forge q or release an e-stop); now loopback until the user opts in."""
+    from agent.core.config import load_robot_config
+    from agent.core.schema import load_dataclass
+    from agent.link.link import open_link_warning
+
+    cfg = load_robot_config(ROOT / "configs" / f"{name}.yaml")
+    assert open_link_warning(load_dataclass(LinkConfig, cfg.link, "link")) is None
