@@ -322,3 +322,94 @@ def test_keys_layout_and_validation():
     assert sk.clock() == "sim/f1/clock"
     with pytest.raises(ValueError):
         sk.sense("r*")
+
+
+# -- docs/link.md's layout table against the encoders ----------------------------
+
+_DOC_SAMPLES = {
+    "QMsg": QMsg("r1", 5, 1.5, 0.0, True, 77),
+    "EstopMsg": EstopMsg(True, 3, 1.25, "alice"),
+    "StatusMsg": StatusMsg("r2", 9, 3.0, "follow", 0.9, 0.5, 1.2, -0.3, 0.4, -0.1, 5),
+    "TeleopMsg": TeleopMsg(11, 2.0, -0.5, 1.5),
+    "PoseMsg": PoseMsg(4.0, -3.0, 2.0, 1.0),
+    "DetachMsg": DetachMsg(13, 2.5, "f2", "bob"),
+    "SenseMsg": SIM_SAMPLES[1][0],
+    "CmdVelMsg": CmdVelMsg(6, 0.06, 0.3, -0.7),
+    "ClockMsg": ClockMsg(17, 0.17),
+}
+_VERSIONS = {"QMsg": QMsg.VERSION}
+
+
+def _doc_layouts() -> dict[str, list[tuple[str, str]]]:
+    """Rows of the "Message layouts" table: message -> [(type, name), ...]; a name
+    without a type takes the previous field's type (``f64 odom_x, odom_y``)."""
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[2] / "docs" / "link.md").read_text()
+    section = text.split("## Message layouts", 1)[1].split("\n## ", 1)[0]
+    rows: dict[str, list[tuple[str, str]]] = {}
+    for line in section.splitlines():
+        cells = [c.strip().strip("`") for c in line.strip().strip("|").split("|")]
+        if len(cells) != 3 or not cells[0].endswith("Msg"):
+            continue
+        fields, kind = [], None
+        for item in cells[1].split(","):
+            words = item.split()
+            if len(words) == 2:
+                kind = words[0]
+            fields.append((kind, words[-1]))
+        rows[cells[0]] = fields
+    return rows
+
+
+def test_documented_layouts_match_the_encoders():
+    """Walk each encoded sample with its documented field list: every field's type
+    reads, its value equals the message's attribute of that name (where the message
+    has one), and nothing is left over. Fails when a field is added, dropped,
+    renamed, retyped or reordered on one side only (e.g. QMsg's halt and boot)."""
+    layouts = _doc_layouts()
+    assert sorted(layouts) == sorted(_DOC_SAMPLES)  # every message documented, no other
+    read = {
+        "u8": Reader.u8,
+        "u32": Reader.u32,
+        "u64": Reader.u64,
+        "f64": Reader.f64,
+        "bool": Reader.boolean,
+        "str": lambda r: r.string(10_000),
+        "bytes": lambda r: r.raw(1 << 20),
+    }
+    for name, msg in _DOC_SAMPLES.items():
+        r = Reader(msg.encode())
+        for kind, field in layouts[name]:
+            assert kind in read, (name, kind)
+            value = read[kind](r)
+            if field == "ver":
+                assert value == _VERSIONS.get(name, 1), name
+            elif hasattr(msg, field) and not isinstance(getattr(msg, field), np.ndarray):
+                assert value == getattr(msg, field), (name, field, value)
+        r.end()
+
+
+def test_wire_module_doc_gives_the_same_layouts_as_docs_link_md():
+    """agent/link/wire.py's layout table said QMsg had five fields (no halt)."""
+    import re
+
+    rows: dict[str, str] = {}
+    current = None
+    for line in (wire.__doc__ or "").split("Layouts", 1)[1].splitlines():
+        m = re.match(r"^(\w+Msg)\s+(.*)$", line)
+        if m:
+            current = m.group(1)
+            rows[current] = m.group(2)
+        elif current and line.startswith(" " * 11) and line.strip():
+            rows[current] += " " + line.strip()
+        elif line.startswith("="):
+            current = None
+    docs = _doc_layouts()
+    assert rows, "no layout table in agent/link/wire.py"
+    for name, text in rows.items():
+        fields = []
+        for item in text.split(","):
+            kind, field = item.split()
+            fields.append((re.sub(r"(<=|=)\d+$", "", kind), re.sub(r"=\d+$", "", field)))
+        assert fields == docs[name], name
