@@ -91,11 +91,12 @@ def measure_q_latency(n: int = 1000, timeout_s: float = 1.0) -> dict:
         for _ in range(n):
             called.clear()
             sent = foll.publish_q(0.5, stamp=time.monotonic())
+            assert sent is not None
             if called.wait(timeout_s) and _wait(
                 lambda s=sent: (r := pred.latest_q()) is not None and r.msg.seq >= s.seq, timeout_s
             ):
                 got = pred.latest_q()
-                if got.msg.seq == sent.seq:
+                if got is not None and got.msg.seq == sent.seq:
                     lat.append(got.rx_stamp - sent.stamp)
             time.sleep(GAP_S)
     finally:
@@ -124,7 +125,8 @@ def measure_plain_ping(n: int = 1000, timeout_s: float = 1.0, express: bool = Tr
 
         sub = a.declare_subscriber("bench/ping", on_sample)
         pub = b.declare_publisher("bench/ping", express=express)
-        if not _wait(lambda: pub.matching_status.matching, 5.0):
+        # the stub says matching_status is a bool; it is a MatchingStatus
+        if not _wait(lambda: getattr(pub.matching_status, "matching", False), 5.0):
             raise RuntimeError("publisher never saw the subscriber")
         payload = b"\x00" * 8
         for _ in range(n):

@@ -60,7 +60,7 @@ import time
 import weakref
 from collections import deque
 from dataclasses import dataclass, field, replace
-from typing import Generic, Literal, TypeVar
+from typing import Any, Generic, Literal, TypeVar
 
 import zenoh
 
@@ -281,7 +281,7 @@ class Link:
         self._clock = clock
         self._lock = threading.Lock()
         self._closed = False
-        self._entities: list[object] = []
+        self._entities: list[Any] = []
         self._counters: dict[str, DropCounter] = {}
         self._q: Received[QMsg] | None = None
         self._q_hist: deque[Received[QMsg]] = deque(maxlen=16)
@@ -531,7 +531,7 @@ class Link:
 
     def _query_estop(self, blocking: bool) -> None:
         """Ask every reachable Link for its latched e-stop (not our own session)."""
-        opts = {
+        opts: dict[str, Any] = {
             "consolidation": zenoh.ConsolidationMode.NONE,  # all answers share one key
             "timeout": ESTOP_QUERY_TIMEOUT_S,
             "allowed_destination": zenoh.Locality.REMOTE,
@@ -630,7 +630,8 @@ class Link:
         """Whether Zenoh knows a subscriber for our q (our predecessor is listening).
         Right after connecting this lags: a put before it is True is not delivered."""
         try:
-            return bool(self._pub_q.matching_status.matching)
+            status: Any = self._pub_q.matching_status  # the stub says bool; it is not
+            return bool(status.matching)
         except zenoh.ZError:
             return False
 

@@ -31,6 +31,7 @@ import signal
 import sys
 import threading
 from collections.abc import Sequence
+from typing import Any
 
 import zenoh
 
@@ -54,7 +55,7 @@ def _one_line(exc: BaseException) -> str:
     return " ".join(text.split())
 
 
-def _get(conf: zenoh.Config, key: str) -> object:
+def _get(conf: zenoh.Config, key: str) -> Any:
     try:
         return json.loads(conf.get_json(key))
     except (zenoh.ZError, ValueError):

@@ -301,8 +301,8 @@ def decode_status(payload: bytes) -> StatusMsg | None:
     try:
         r = _reader(payload)
         robot, seq, stamp, mode = r.string(MAX_ID_BYTES), r.u64(), r.f64(), r.string(MAX_MODE_BYTES)
-        vals = [r.f64() for _ in range(6)]
-        msg = StatusMsg(robot, seq, stamp, mode, *vals, flags=r.u32())
+        q_in, q_out, d, beta, u, omega = (r.f64() for _ in range(6))
+        msg = StatusMsg(robot, seq, stamp, mode, q_in, q_out, d, beta, u, omega, r.u32())
         r.end()
         msg.validate()
         return msg
