@@ -56,7 +56,7 @@ def hostile_payloads() -> dict[str, list[bytes]]:
     inf_stamp = bytearray(good_q)
     inf_stamp[-16:-8] = struct.pack("<d", float("inf"))
     big = b"\x01" + os.urandom(1 << 20)
-    common = [b"", b"\x01", b"\x02" + good_q[1:], os.urandom(37), b"\xff" * 9]
+    common = [b"", b"\x01", b"\x03" + good_q[1:], os.urandom(37), b"\xff" * 9]  # v3: unknown
     q = [
         *common,
         good_q[:-3],  # truncated
