@@ -17,9 +17,12 @@ Operator actions (one message, then exit; the config gives the fleet and link):
   its dead follower has left the fleet, so R runs as the last robot (q_in = 1)
   until that follower's liveliness returns (docs/safety.md).
 
-The seq of these messages is the wall clock in microseconds, so a release sent
-by a later invocation is newer than the engage an earlier one sent (a counter
-would restart at 1 with each process and the release would be dropped as stale).
+The seq of these messages is the wall clock in microseconds, so on the open peer
+mesh a release sent by a later invocation is newer than the engage an earlier one
+sent (a counter would restart at 1 with each process and the release would be
+dropped as stale). In a secure fleet the seq decides nothing: robots order e-stop
+messages by arrival, so a laptop whose clock is off cannot block another
+operator's release (docs/safety.md, "Who may stop and release the fleet").
 Exit status: 0 sent to at least one subscriber, 3 nobody was subscribed (the
 message is still sent; an engage then reaches robots only when they start and
 query a robot that heard it, so check), 2 bad arguments or config.
