@@ -59,6 +59,7 @@ import threading
 import time
 import weakref
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, Generic, Literal, TypeVar
 
@@ -91,6 +92,14 @@ _ENDPOINT = re.compile(r"^[a-z][a-z0-9-]*/\S+$")
 
 
 _OPEN_LINKS: weakref.WeakSet[Link] = weakref.WeakSet()
+
+_STALE_FLAGS = {
+    "scan": Flags.SCAN_STALE,
+    "pose": Flags.POSE_STALE,
+    "motor": Flags.MOTOR_FAULT,
+    "odometry": Flags.ODOMETRY_STALE,
+}
+"""The runtime's stale-input names -> StatusMsg flags."""
 
 ESTOP_QUERY_TIMEOUT_S = 0.5
 """How long a starting Link waits for the fleet's answers to its e-stop query (it
@@ -144,6 +153,9 @@ class LinkConfig:
     """Block instead of dropping q when the link is congested. Off on robots
     (a stale q is worse than a dropped one, and the newest always wins); the
     lockstep simulator turns it on so a run is reproducible."""
+    status_hz: float = 2.0
+    """How often the agent publishes its ``<robot>/status`` (injected clock;
+    0: never), ``Link.publish_tick_status``."""
     q_resend_ms: int = 50
     """With DROP (``reliable_q`` off): re-send the newest q once this long after
     it unless a newer one was published (0: never), so the last q of a burst is
@@ -172,6 +184,8 @@ class LinkConfig:
             raise ValueError(f"prefix: {exc}") from None
         if not math.isfinite(self.seq_reset_s) or self.seq_reset_s <= 0:
             raise ValueError("seq_reset_s: must be a positive number")
+        if not math.isfinite(self.status_hz) or not 0 <= self.status_hz <= 100:
+            raise ValueError("status_hz: must be in [0, 100]")
         if not isinstance(self.q_resend_ms, int) or not 0 <= self.q_resend_ms <= 10_000:
             raise ValueError("q_resend_ms: must be an integer in [0, 10000]")
         try:
@@ -295,6 +309,8 @@ class Link:
         self._resender: threading.Thread | None = None
         self.q_resent = 0
         """q messages re-sent (``_schedule_resend``)."""
+        self._status_next: float | None = None
+        self.status_errors = 0
         self._alive: bool | None = None
         self._alive_stamp: float | None = None
         # A secure fleet: only operators may put on the e-stop key and only the
@@ -765,6 +781,54 @@ class Link:
                 int(flags),
             )
         return self._put(self._pub_status, msg)
+
+    def publish_tick_status(
+        self,
+        now: float,
+        mode: str,
+        q_in: float,
+        diag: dict[str, float],
+        stale: Sequence[str] = (),
+        q_stale: bool = False,
+    ) -> StatusMsg | None:
+        """The agent's status, at most ``status_hz`` per second of the injected
+        clock, from one tick's diagnostics (``u``, ``w``, ``q_out``, ``d``,
+        ``beta``; a NaN ``d``/``beta`` is no detection) and its stale inputs
+        (``motor``, ``scan``, ``pose``, ``odometry``). Never raises: a value
+        outside the message's range is counted (``status_errors``) and skipped,
+        so telemetry can never stop the control loop."""
+        if self.cfg.status_hz <= 0:
+            return None
+        with self._lock:
+            if self._status_next is not None and now < self._status_next:
+                return None
+            self._status_next = now + 1.0 / self.cfg.status_hz
+        flags = 0
+        for name in stale:
+            flags |= _STALE_FLAGS.get(name, 0)
+        if q_stale:
+            flags |= Flags.Q_IN_STALE
+        if self.estop_engaged():
+            flags |= Flags.ESTOP
+        if self.follower_id is not None and self.follower_alive() is False:
+            flags |= Flags.FOLLOWER_DEAD
+        d, beta = diag.get("d", math.nan), diag.get("beta", math.nan)
+        seen = math.isfinite(d) and math.isfinite(beta)
+        try:
+            return self.publish_status(
+                mode,
+                min(1.0, max(0.0, float(q_in))),
+                min(1.0, max(0.0, float(diag.get("q_out", 1.0)))),
+                float(d) if seen else None,
+                float(beta) if seen else None,
+                float(diag.get("u", 0.0)),
+                float(diag.get("w", 0.0)),
+                int(flags),
+                stamp=now,
+            )
+        except (ValueError, zenoh.ZError):
+            self.status_errors += 1
+            return None
 
     def _put(self, publisher: zenoh.Publisher, msg: M) -> M | None:
         payload = msg.encode()

@@ -263,6 +263,8 @@ class AgentRuntime:
         u, w = self.guard.filter(diag["u"], diag["w"], tuple(stale))
         self.motor.command(u, w)
         diag["u"], diag["w"] = u, w
+        mode = "lead" if self.is_leader else "follow"  # <robot>/status, rate-limited
+        self.link.publish_tick_status(now, mode, q_in, diag, stale, q_stale)
         self.latency_ns.append(time.perf_counter_ns() - t_start)
         self.ticks += 1
         if self.telemetry is not None:

@@ -21,7 +21,7 @@ import zenoh
 
 from agent.core.keys import FleetKeys
 from agent.link.link import Link, LinkConfig, make_zenoh_config
-from agent.link.wire import EstopMsg, PoseMsg, QMsg, TeleopMsg, decode_status
+from agent.link.wire import EstopMsg, Flags, PoseMsg, QMsg, TeleopMsg, decode_status
 from tests.support import free_port, wait_until
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -531,3 +531,53 @@ def test_shipped_robot_configs_are_not_open_beyond_loopback(name):
 
     cfg = load_robot_config(ROOT / "configs" / f"{name}.yaml")
     assert open_link_warning(load_dataclass(LinkConfig, cfg.link, "link")) is None
+
+
+def test_tick_status_is_rate_limited_and_flags_what_held_the_robot(pair):
+    pred, foll, clock = pair
+    got: list = []
+    sub = foll.session.declare_subscriber(
+        FleetKeys(FLEET).status("r1"), lambda s: got.append(decode_status(s.payload.to_bytes()))
+    )
+    try:
+        wait_until(lambda: pred._pub_status.matching_status.matching)
+        pred.publish_estop(True, "op")
+        wait_until(pred.estop_engaged)
+        diag = {"u": 0.0, "w": 0.1, "q_out": 0.0, "d": math.nan, "beta": math.nan}
+        first = pred.publish_tick_status(clock.t, "follow", 0.7, diag, ["scan"], q_stale=True)
+        assert pred.publish_tick_status(clock.t + 0.1, "follow", 0.7, diag) is None  # 2 Hz
+        clock.t += 0.5
+        second = pred.publish_tick_status(clock.t, "follow", 1.0, {**diag, "d": 1.2, "beta": 0.1})
+        wait_until(lambda: len(got) == 2)
+        assert got == [first, second]
+        want = Flags.DETECTION_STALE | Flags.SCAN_STALE | Flags.Q_IN_STALE | Flags.ESTOP
+        assert first.flags == want and first.q_in == 0.7 and first.omega == 0.1
+        assert second.d == 1.2 and not second.flags & Flags.DETECTION_STALE
+        # out-of-range diagnostics never raise into the control loop
+        clock.t += 0.5
+        assert pred.publish_tick_status(clock.t, "follow", 0.5, {"u": math.inf}) is None
+        assert pred.status_errors == 1
+    finally:
+        sub.undeclare()
+
+
+def test_a_running_agent_publishes_its_status(tmp_path):
+    """docs/link.md documented <robot>/status but no agent published it."""
+    from tests.system.test_leader_modes import LEADER, LeaderBench, leader_config
+
+    bench = LeaderBench(tmp_path)
+    got: list = []
+    try:
+        sub = bench.session.declare_subscriber(
+            FleetKeys("lab").status(LEADER),
+            lambda s: got.append(decode_status(s.payload.to_bytes())),
+        )
+        bench.start(leader_config("teleop", None))
+        wait_until(lambda: len(got) >= 2, timeout=15.0)
+        assert got[0].robot == LEADER and got[0].mode == "lead"
+        assert all(m is not None for m in got) and got[1].seq > got[0].seq
+        bench.others.estop(True, seq=1)
+        wait_until(lambda: got[-1].flags & Flags.ESTOP, timeout=10.0)
+        sub.undeclare()
+    finally:
+        bench.close()
