@@ -25,6 +25,11 @@ versions it knows (today: 2 for QMsg, 1 for the others) and drops the rest,
 so mixed fleets fail safe (a robot that cannot read q treats it as stale, i.e. stops) instead of
 misreading fields.
 
+One layout per message: each message class declares its fields once
+(``LAYOUT``: name and wire type, in wire order after the version byte) and one
+generic encoder (``_Message.encode``) and decoder (``_decode``) serve them all;
+docs/link.md's table is checked against the layouts (tests/unit/test_wire.py).
+
 Defensive decoding: ``decode_*(payload) -> Msg | None`` never raises. None
 for: payload over :data:`MAX_PAYLOAD` bytes, unknown version, truncation,
 trailing bytes, bad bool / UTF-8 / id, any NaN or inf, and values out of their
@@ -36,9 +41,10 @@ from __future__ import annotations
 
 import math
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntFlag
-from typing import Literal
+from typing import Any, ClassVar, Literal, TypeVar
 
 from agent.core.keys import validate_id
 from drivers.codec import DecodeError, Reader, Writer
@@ -97,8 +103,89 @@ def _mode(v: str) -> None:
         raise ValueError(f"mode: 1..{MAX_MODE_BYTES} chars of [a-z0-9_]")
 
 
+# -- one layout per message, one encoder and one decoder for all --------------
+
+Kind = Literal["u8", "u32", "u64", "f64", "bool", "id", "mode"]
+"""A field's wire type: ``id`` is a str of at most MAX_ID_BYTES, ``mode`` of at
+most MAX_MODE_BYTES (both ``str`` in docs/link.md)."""
+
+_WRITE: dict[str, Callable[[Writer, Any], Writer]] = {
+    "u8": Writer.u8,
+    "u32": Writer.u32,
+    "u64": Writer.u64,
+    "f64": Writer.f64,
+    "bool": Writer.boolean,
+    "id": Writer.string,
+    "mode": Writer.string,
+}
+_READ: dict[str, Callable[[Reader], Any]] = {
+    "u8": Reader.u8,
+    "u32": Reader.u32,
+    "u64": Reader.u64,
+    "f64": Reader.f64,
+    "bool": Reader.boolean,
+    "id": lambda r: r.string(MAX_ID_BYTES),
+    "mode": lambda r: r.string(MAX_MODE_BYTES),
+}
+DOC_TYPE = {"id": "str", "mode": "str"}
+"""How docs/link.md names a kind (the rest by their own name)."""
+
+
+class _Message:
+    """A link message: ``LAYOUT`` lists its fields in wire order after the ``u8``
+    version ``VERSION``; :meth:`encode` and :func:`_decode` serve every message
+    from it, and docs/link.md's table is checked against it
+    (tests/unit/test_wire.py). Subclasses are frozen dataclasses whose field
+    names are the layout's names, and define ``validate``."""
+
+    VERSION: ClassVar[int] = WIRE_VERSION
+    LAYOUT: ClassVar[tuple[tuple[str, Kind], ...]] = ()
+
+    def validate(self) -> None:  # pragma: no cover - every message overrides it
+        raise NotImplementedError
+
+    def encode(self) -> bytes:
+        """Validate (raise ValueError on what a decoder would drop), then write."""
+        self.validate()
+        w = Writer().u8(self.VERSION)
+        for name, kind in self.LAYOUT:
+            _WRITE[kind](w, getattr(self, name))
+        return bytes(w)
+
+    @classmethod
+    def doc_fields(cls) -> str:
+        """The layout as docs/link.md writes it: ``u8 ver, str sender, ...``."""
+        items = ["u8 ver", *(f"{DOC_TYPE.get(k, k)} {n}" for n, k in cls.LAYOUT)]
+        return ", ".join(items)
+
+
+_M = TypeVar("_M", bound=_Message)
+_PLANS: dict[type, tuple[tuple[str, ...], tuple[Callable[[Reader], Any], ...]]] = {}
+"""Per message class: its field names and readers, in wire order (built once)."""
+
+
+def _decode(cls: type[_M], payload: object) -> _M | None:
+    """The one decoder: None for anything malformed, never raises (module doc)."""
+    try:
+        r = _reader(payload, cls.VERSION)
+        plan = _PLANS.get(cls)
+        if plan is None:
+            plan = _PLANS[cls] = (
+                tuple(name for name, _ in cls.LAYOUT),
+                tuple(_READ[kind] for _, kind in cls.LAYOUT),
+            )
+        names, readers = plan
+        values = [read(r) for read in readers]
+        r.end()
+        msg = cls(**dict(zip(names, values, strict=True)))
+        msg.validate()
+        return msg
+    except Exception:  # a malformed payload is dropped, never raised
+        return None
+
+
 @dataclass(frozen=True)
-class QMsg:
+class QMsg(_Message):
     """The q signal a follower sends its predecessor (control-law.md, Step 5)."""
 
     sender: str
@@ -114,8 +201,16 @@ class QMsg:
     within one life, so (boot, seq) orders a sender's messages across restarts
     and a q recorded from an earlier life is recognised (agent/link/link.py)."""
 
-    VERSION = 2
+    VERSION: ClassVar[int] = 2
     """Version 2 added ``boot`` (version 1: no boot; refused)."""
+    LAYOUT: ClassVar[tuple[tuple[str, Kind], ...]] = (
+        ("sender", "id"),
+        ("boot", "u64"),
+        ("seq", "u64"),
+        ("stamp", "f64"),
+        ("q", "f64"),
+        ("halt", "bool"),
+    )
 
     def validate(self) -> None:
         validate_id(self.sender, "sender")
@@ -128,15 +223,17 @@ class QMsg:
         if self.halt and self.q != 0.0:
             raise ValueError("q: a halt carries q = 0")
 
-    def encode(self) -> bytes:
-        self.validate()
-        w = Writer().u8(self.VERSION).string(self.sender).u64(self.boot).u64(self.seq)
-        return bytes(w.f64(self.stamp).f64(self.q).boolean(self.halt))
-
 
 @dataclass(frozen=True)
-class EstopMsg:
+class EstopMsg(_Message):
     """Fleet e-stop. ``engaged`` latches at every robot until a release (see link)."""
+
+    LAYOUT: ClassVar[tuple[tuple[str, Kind], ...]] = (
+        ("engaged", "bool"),
+        ("seq", "u64"),
+        ("stamp", "f64"),
+        ("operator", "id"),
+    )
 
     engaged: bool
     seq: int
@@ -150,16 +247,25 @@ class EstopMsg:
         _finite("stamp", self.stamp)
         validate_id(self.operator, "operator")
 
-    def encode(self) -> bytes:
-        self.validate()
-        w = Writer().u8(WIRE_VERSION).boolean(self.engaged).u64(self.seq).f64(self.stamp)
-        return bytes(w.string(self.operator))
-
 
 @dataclass(frozen=True)
-class StatusMsg:
+class StatusMsg(_Message):
     """A robot's state for monitors and recordings. ``d``/``beta`` are 0 when
     ``flags`` has DETECTION_STALE (NaN never travels)."""
+
+    LAYOUT: ClassVar[tuple[tuple[str, Kind], ...]] = (
+        ("robot", "id"),
+        ("seq", "u64"),
+        ("stamp", "f64"),
+        ("mode", "mode"),
+        ("q_in", "f64"),
+        ("q_out", "f64"),
+        ("d", "f64"),
+        ("beta", "f64"),
+        ("u", "f64"),
+        ("omega", "f64"),
+        ("flags", "u32"),
+    )
 
     robot: str
     seq: int
@@ -187,18 +293,17 @@ class StatusMsg:
         if not isinstance(self.flags, int) or not 0 <= self.flags < (1 << 32):
             raise ValueError("flags: must be a u32")
 
-    def encode(self) -> bytes:
-        self.validate()
-        w = Writer().u8(WIRE_VERSION).string(self.robot).u64(self.seq).f64(self.stamp)
-        w.string(self.mode)
-        for v in (self.q_in, self.q_out, self.d, self.beta, self.u, self.omega):
-            w.f64(v)
-        return bytes(w.u32(self.flags))
-
 
 @dataclass(frozen=True)
-class TeleopMsg:
+class TeleopMsg(_Message):
     """A velocity command for a tele-operated leader (body frame, SI)."""
+
+    LAYOUT: ClassVar[tuple[tuple[str, Kind], ...]] = (
+        ("seq", "u64"),
+        ("stamp", "f64"),
+        ("u", "f64"),
+        ("omega", "f64"),
+    )
 
     seq: int
     stamp: float
@@ -211,15 +316,17 @@ class TeleopMsg:
         _in("u", self.u, -MAX_TELEOP_U, MAX_TELEOP_U)
         _in("omega", self.omega, -MAX_TELEOP_OMEGA, MAX_TELEOP_OMEGA)
 
-    def encode(self) -> bytes:
-        self.validate()
-        w = Writer().u8(WIRE_VERSION).u64(self.seq).f64(self.stamp)
-        return bytes(w.f64(self.u).f64(self.omega))
-
 
 @dataclass(frozen=True)
-class PoseMsg:
+class PoseMsg(_Message):
     """An external localisation pose (world frame, metres, radians)."""
+
+    LAYOUT: ClassVar[tuple[tuple[str, Kind], ...]] = (
+        ("stamp", "f64"),
+        ("x", "f64"),
+        ("y", "f64"),
+        ("theta", "f64"),
+    )
 
     stamp: float
     x: float
@@ -232,19 +339,21 @@ class PoseMsg:
         _in("y", self.y, -MAX_POSE_XY, MAX_POSE_XY)
         _in("theta", self.theta, -2.0 * math.pi, 2.0 * math.pi)
 
-    def encode(self) -> bytes:
-        self.validate()
-        w = Writer().u8(WIRE_VERSION).f64(self.stamp).f64(self.x).f64(self.y)
-        return bytes(w.f64(self.theta))
-
 
 @dataclass(frozen=True)
-class DetachMsg:
+class DetachMsg(_Message):
     """An operator removes ``follower`` from the chain behind the robot it is sent to
     (key ``platoon/<fleet>/<robot>/detach``): that robot then runs as the last one
     (q_in = 1) while the follower is dead, and takes it back when its liveliness
     returns (docs/safety.md, issue 5: "q = 0 until the follower returns or an
     operator removes it from the fleet")."""
+
+    LAYOUT: ClassVar[tuple[tuple[str, Kind], ...]] = (
+        ("seq", "u64"),
+        ("stamp", "f64"),
+        ("follower", "id"),
+        ("operator", "id"),
+    )
 
     seq: int
     stamp: float
@@ -256,11 +365,6 @@ class DetachMsg:
         _finite("stamp", self.stamp)
         validate_id(self.follower, "follower")
         validate_id(self.operator, "operator")
-
-    def encode(self) -> bytes:
-        self.validate()
-        w = Writer().u8(WIRE_VERSION).u64(self.seq).f64(self.stamp)
-        return bytes(w.string(self.follower).string(self.operator))
 
 
 def _reader(payload: object, version: int = WIRE_VERSION) -> Reader:
@@ -275,72 +379,31 @@ def _reader(payload: object, version: int = WIRE_VERSION) -> Reader:
 
 
 def decode_q(payload: bytes) -> QMsg | None:
-    try:
-        r = _reader(payload, QMsg.VERSION)
-        sender, boot = r.string(MAX_ID_BYTES), r.u64()
-        msg = QMsg(sender, r.u64(), r.f64(), r.f64(), r.boolean(), boot)
-        r.end()
-        msg.validate()
-        return msg
-    except Exception:  # a malformed payload is dropped, never raised (see module doc)
-        return None
+    return _decode(QMsg, payload)
 
 
 def decode_estop(payload: bytes) -> EstopMsg | None:
-    try:
-        r = _reader(payload)
-        msg = EstopMsg(r.boolean(), r.u64(), r.f64(), r.string(MAX_ID_BYTES))
-        r.end()
-        msg.validate()
-        return msg
-    except Exception:
-        return None
+    return _decode(EstopMsg, payload)
 
 
 def decode_status(payload: bytes) -> StatusMsg | None:
-    try:
-        r = _reader(payload)
-        robot, seq, stamp, mode = r.string(MAX_ID_BYTES), r.u64(), r.f64(), r.string(MAX_MODE_BYTES)
-        q_in, q_out, d, beta, u, omega = (r.f64() for _ in range(6))
-        msg = StatusMsg(robot, seq, stamp, mode, q_in, q_out, d, beta, u, omega, r.u32())
-        r.end()
-        msg.validate()
-        return msg
-    except Exception:
-        return None
+    return _decode(StatusMsg, payload)
 
 
 def decode_teleop(payload: bytes) -> TeleopMsg | None:
-    try:
-        r = _reader(payload)
-        msg = TeleopMsg(r.u64(), r.f64(), r.f64(), r.f64())
-        r.end()
-        msg.validate()
-        return msg
-    except Exception:
-        return None
+    return _decode(TeleopMsg, payload)
 
 
 def decode_pose(payload: bytes) -> PoseMsg | None:
-    try:
-        r = _reader(payload)
-        msg = PoseMsg(r.f64(), r.f64(), r.f64(), r.f64())
-        r.end()
-        msg.validate()
-        return msg
-    except Exception:
-        return None
+    return _decode(PoseMsg, payload)
 
 
 def decode_detach(payload: bytes) -> DetachMsg | None:
-    try:
-        r = _reader(payload)
-        msg = DetachMsg(r.u64(), r.f64(), r.string(MAX_ID_BYTES), r.string(MAX_ID_BYTES))
-        r.end()
-        msg.validate()
-        return msg
-    except Exception:
-        return None
+    return _decode(DetachMsg, payload)
+
+
+MESSAGES: tuple[type[_Message], ...] = (QMsg, EstopMsg, StatusMsg, TeleopMsg, PoseMsg, DetachMsg)
+"""Every link message (the docs' table is checked against their layouts)."""
 
 
 class DropCounter:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import struct
 
@@ -413,3 +414,17 @@ def test_wire_module_doc_gives_the_same_layouts_as_docs_link_md():
             kind, field = item.split()
             fields.append((re.sub(r"(<=|=)\d+$", "", kind), re.sub(r"=\d+$", "", field)))
         assert fields == docs[name], name
+
+
+def test_every_link_message_declares_its_layout_once_and_the_docs_row_is_it():
+    """One generic encoder/decoder serves every link message from its LAYOUT; the
+    docs/link.md row of each is exactly ``doc_fields()`` of that layout."""
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[2] / "docs" / "link.md").read_text()
+    for cls in wire.MESSAGES:
+        row = f"| `{cls.__name__}` | `{cls.doc_fields()}` |"
+        assert row in text, row
+        names = [n for n, _ in cls.LAYOUT]
+        fields = [f.name for f in dataclasses.fields(cls)]
+        assert sorted(names) == sorted(fields) and len(set(names)) == len(names), cls
