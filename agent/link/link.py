@@ -49,18 +49,24 @@ manager. As a safety net only, every open Link is also closed by a
 from __future__ import annotations
 
 import contextlib
+import ipaddress
 import json
 import math
 import re
+import secrets
+import sys
 import threading
+import time
 import weakref
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import Generic, Literal, TypeVar
+from typing import Any, Generic, Literal, TypeVar
 
 import zenoh
 
 from agent.core.keys import DEFAULT_PREFIX, FleetKeys, validate_id, validate_prefix
+from agent.link.estop import MAX_OPERATORS, EstopTable
 from agent.link.security import SecurityConfig, apply_security
 from agent.link.wire import (
     DetachMsg,
@@ -87,13 +93,19 @@ _ENDPOINT = re.compile(r"^[a-z][a-z0-9-]*/\S+$")
 
 _OPEN_LINKS: weakref.WeakSet[Link] = weakref.WeakSet()
 
+_STALE_FLAGS = {
+    "scan": Flags.SCAN_STALE,
+    "pose": Flags.POSE_STALE,
+    "motor": Flags.MOTOR_FAULT,
+    "odometry": Flags.ODOMETRY_STALE,
+}
+"""The runtime's stale-input names -> StatusMsg flags."""
+
 ESTOP_QUERY_TIMEOUT_S = 0.5
 """How long a starting Link waits for the fleet's answers to its e-stop query (it
 blocks for at most this long, so a robot never runs before it knows the latched
 e-stop of the peers it is connected to; an answer comes in ms on a LAN)."""
-MAX_OPERATORS = 64
-"""E-stop table size (operators an e-stop was heard from): a flood of engages from
-made-up operator names must not grow memory without bound (see ``_latch_estop``)."""
+__all__ = ["ESTOP_QUERY_TIMEOUT_S", "MAX_OPERATORS", "Link", "LinkConfig", "make_zenoh_config"]
 MAX_FLEET_ROBOTS = 256
 """Robots whose liveliness the e-stop re-query tracks (a bound against made-up tokens)."""
 
@@ -121,9 +133,11 @@ class LinkConfig:
     killed one within a few ms). Zenoh's default is 10000 ms; 1000 ms suits a
     platoon that must stop soon after losing a neighbour. ``keep_alive``: how
     many keep-alives we send per lease period (Zenoh default 4).
-    ``seq_reset_s``: a message whose seq is not newer than the latched one is
-    dropped, unless the latched one is older than this (the sender restarted
-    and counts from 0 again); its follower's liveliness loss resets it too.
+    ``seq_reset_s``: a teleop message whose seq is not newer than the latched
+    one (a pose: its stamp) is dropped, unless the latched one is older than
+    this (the sender restarted and counts from 0 again). Not for q: a q carries
+    its sender's life (``QMsg.boot``), so a restart is recognised without a
+    window that a replay could use (``Link._on_q``).
     """
 
     mode: Literal["peer", "client"] = "peer"
@@ -139,6 +153,13 @@ class LinkConfig:
     """Block instead of dropping q when the link is congested. Off on robots
     (a stale q is worse than a dropped one, and the newest always wins); the
     lockstep simulator turns it on so a run is reproducible."""
+    status_hz: float = 2.0
+    """How often the agent publishes its ``<robot>/status`` (injected clock;
+    0: never), ``Link.publish_tick_status``."""
+    q_resend_ms: int = 50
+    """With DROP (``reliable_q`` off): re-send the newest q once this long after
+    it unless a newer one was published (0: never), so the last q of a burst is
+    never the only copy (``Link._schedule_resend``)."""
     security: SecurityConfig = field(default_factory=SecurityConfig)
     """TLS and user/password towards a secure fleet's router (agent.link.security)."""
 
@@ -163,6 +184,10 @@ class LinkConfig:
             raise ValueError(f"prefix: {exc}") from None
         if not math.isfinite(self.seq_reset_s) or self.seq_reset_s <= 0:
             raise ValueError("seq_reset_s: must be a positive number")
+        if not math.isfinite(self.status_hz) or not 0 <= self.status_hz <= 100:
+            raise ValueError("status_hz: must be in [0, 100]")
+        if not isinstance(self.q_resend_ms, int) or not 0 <= self.q_resend_ms <= 10_000:
+            raise ValueError("q_resend_ms: must be an integer in [0, 10000]")
         try:
             self.security.validate()
         except ValueError as exc:
@@ -176,6 +201,41 @@ class LinkConfig:
                 for i, ep in enumerate(getattr(self, name)):
                     if not ep.startswith("tls/"):
                         raise ValueError(f"{name}[{i}]: {ep!r}: security.root_ca is set, use tls/")
+
+
+_LOCAL_PROTOCOLS = ("unixsock-stream", "unixpipe", "vsock")
+
+
+def _is_loopback(endpoint: str) -> bool:
+    proto, _, rest = endpoint.partition("/")
+    if proto in _LOCAL_PROTOCOLS:
+        return True
+    addr = rest.split("#", 1)[0].split("?", 1)[0]
+    host = addr.rsplit(":", 1)[0] if ":" in addr else addr
+    host = host.strip("[]").lower()
+    if host == "localhost" or host == "::1":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False  # a host name: it may resolve anywhere
+
+
+def open_link_warning(cfg: LinkConfig) -> str | None:
+    """One line if this session is reachable beyond loopback without
+    ``link.security`` (the open peer mode, docs/safety.md), else None."""
+    if cfg.security.enabled:
+        return None
+    exposed = [ep for ep in (*cfg.listen, *cfg.connect) if not _is_loopback(ep)]
+    if cfg.multicast_scouting:
+        exposed.append("multicast scouting")
+    if not exposed:
+        return None
+    return (
+        f"WARNING: link open without link.security on {', '.join(exposed)}: anyone who "
+        "reaches it can forge q (defeat the halt), release e-stops and drive a "
+        "tele-operated leader (docs/safety.md, 'The non-secure mode')"
+    )
 
 
 def make_zenoh_config(cfg: LinkConfig) -> zenoh.Config:
@@ -204,13 +264,6 @@ class Received(Generic[T]):
 
     msg: T
     rx_stamp: float
-
-
-@dataclass
-class _OperatorEstop:
-    engaged: bool
-    engage_seq: int
-    stamp: float
 
 
 class Link:
@@ -242,14 +295,29 @@ class Link:
         self._clock = clock
         self._lock = threading.Lock()
         self._closed = False
-        self._entities: list[object] = []
+        self._entities: list[Any] = []
         self._counters: dict[str, DropCounter] = {}
         self._q: Received[QMsg] | None = None
         self._q_hist: deque[Received[QMsg]] = deque(maxlen=16)
-        self._q_reset = False
+        self._q_head: QMsg | None = None
+        self._q_lives_retired: deque[int] = deque(maxlen=64)
+        self.boot = secrets.randbits(64)
+        """This Link's life (QMsg.boot): drawn at random, so a restart never
+        reopens the replay window of an earlier life."""
+        self._resend: tuple[float, int, bytes] | None = None
+        self._resend_cv = threading.Condition(self._lock)
+        self._resender: threading.Thread | None = None
+        self.q_resent = 0
+        """q messages re-sent (``_schedule_resend``)."""
+        self._status_next: float | None = None
+        self.status_errors = 0
         self._alive: bool | None = None
         self._alive_stamp: float | None = None
-        self._estop: dict[str, _OperatorEstop] = {}
+        # A secure fleet: only operators may put on the e-stop key and only the
+        # router's register answers queries (its ACL), ordered by arrival; the
+        # open peer mesh keeps the per-operator seq order (agent/link/estop.py).
+        self.estop_authority = "router" if cfg.security.enabled else "peers"
+        self._estop = EstopTable("arrival" if self.estop_authority == "router" else "seq")
         self._estop_synced = False
         self._fleet_alive: set[str] = set()
         self._detach: Received[DetachMsg] | None = None
@@ -259,6 +327,9 @@ class Link:
         self._estop_seq = 0
         self._status_seq = 0
         self._owns_session = session is None
+        warning = open_link_warning(cfg)
+        if warning is not None:
+            print(f"platoon link {robot_id}: {warning}", file=sys.stderr, flush=True)
         self.session = session if session is not None else zenoh.open(make_zenoh_config(cfg))
         _OPEN_LINKS.add(self)
         try:
@@ -327,7 +398,11 @@ class Link:
         self._counters[queries] = DropCounter(queries)
         self._counters[replies] = DropCounter(replies)
         self._on_reply = self._guarded(replies, self._on_estop_reply)
-        self._keep(s.declare_queryable(k.estop(), self._guarded(queries, self._on_estop_query)))
+        if self.estop_authority == "peers":
+            # a secure fleet's robots do not answer: the router's register does
+            # (agent/link/estop_register.py), and its ACL refuses robots' replies
+            on_query = self._guarded(queries, self._on_estop_query)
+            self._keep(s.declare_queryable(k.estop(), on_query))
         fleet = k.all_alive()
         self._counters[fleet] = DropCounter(fleet)
         on_fleet = self._guarded(fleet, self._on_fleet_alive)
@@ -362,18 +437,27 @@ class Link:
         return last is None or newer or now - last.rx_stamp > self.cfg.seq_reset_s
 
     def _on_q(self, sample: zenoh.Sample) -> str:
-        """Newest seq wins; an older one is dropped, but it still LOWERS the latched q.
+        """Newest (boot, seq) wins; anything else is dropped but may still LOWER
+        the latched q.
 
-        Why: a writer that is not our follower (a spoofer on an unsecured fleet,
-        a buggy tool) can put one well-formed q with a huge seq; by seq alone the
-        real follower's q would then be out of order until the latch is
-        ``seq_reset_s`` old, and a spoofer repeating it every second would hold
-        the robot at its q for good, the real follower's q = 0 ignored. Taking
-        min(latched, out-of-order) keeps the latched seq and receive time (so a
-        silent spoofer's q still ages out and the seq reset still happens) but
-        lets any writer of the key ask for less speed, never more: the safe
-        direction, as with the e-stop. On a secured fleet (ACL) only the
-        follower can write here and this never triggers.
+        Order: the sender draws a random ``boot`` per life (each Link), and counts
+        ``seq`` from 1 within it. A q of the latched life is newer only with a
+        higher seq (no reset window: a q recorded earlier in this life and
+        replayed after any silence is out of order). A q of a life we have not
+        seen is a restarted follower: accepted whatever its seq, and the latched
+        life is retired; a q of a retired life is a replay (out of order). An
+        exact repeat of the latched message (the sender re-sends its newest q,
+        ``q_resend_ms``) is tallied as ``repeats`` only.
+
+        Why lowering: a writer that is not our follower (a spoofer on an
+        unsecured fleet, a buggy tool) can put one well-formed q with a huge
+        seq; taking min(latched, out-of-order) keeps the latched seq and receive
+        time (so a silent spoofer's q still ages out) but lets any writer of the
+        key ask for less speed, never more: the safe direction, as with the
+        e-stop. The same holds for ``halt``: an out-of-order q that carries it
+        sets it on the latched q (before, the flag was lost and the halt was
+        forwarded only once the latch aged out). On a secured fleet (ACL) only
+        the follower can write here.
         """
         msg = decode_q(sample.payload.to_bytes())
         if msg is None or msg.sender != self.follower_id:
@@ -381,16 +465,30 @@ class Link:
         now = self._clock()
         with self._lock:
             last = self._q
-            newer = last is None or msg.seq > last.msg.seq or self._q_reset
-            if not self._fresh(last, newer, now):
-                if msg.q < last.msg.q:
-                    self._q = Received(replace(last.msg, q=msg.q), last.rx_stamp)
-                    if self._q_hist and self._q_hist[-1] is last:
-                        self._q_hist[-1] = self._q
-                return "out_of_order"
+            if last is not None:
+                head = self._q_head  # as received (the latch may have been lowered)
+                assert head is not None
+                if msg == head:
+                    return "repeat"
+                if msg.boot == head.boot:
+                    newer = msg.seq > head.seq
+                else:
+                    newer = msg.boot not in self._q_lives_retired
+                    if newer:
+                        self._q_lives_retired.append(head.boot)
+                if not newer:
+                    if msg.q < last.msg.q or (msg.halt and not last.msg.halt):
+                        # lower only: the smaller q, and a halt is never dropped
+                        lowered = replace(
+                            last.msg, q=min(msg.q, last.msg.q), halt=last.msg.halt or msg.halt
+                        )
+                        self._q = Received(lowered, last.rx_stamp)
+                        if self._q_hist and self._q_hist[-1] is last:
+                            self._q_hist[-1] = self._q
+                    return "out_of_order"
             self._q = Received(msg, now)
+            self._q_head = msg
             self._q_hist.append(self._q)
-            self._q_reset = False
         return "accepted"
 
     def _on_alive(self, sample: zenoh.Sample) -> str:
@@ -399,53 +497,26 @@ class Link:
         with self._lock:
             self._alive = alive
             self._alive_stamp = now
-            if not alive:
-                self._q_reset = True  # a restarted follower counts seq from 0 again
-            else:
+            if alive:
                 self._detach = None  # a removed follower that returns is back in the chain
         return "accepted"
 
     def _on_estop(self, sample: zenoh.Sample) -> str:
-        """Engage is always accepted (it is the safe direction); a release
-        clears only its own operator's engage and only if its seq is newer than
-        that engage's. Net: engaged while any operator holds it."""
+        """Engage is always accepted (it is the safe direction); a release clears
+        its operator's engage (peers: only if its seq is newer than that engage's;
+        a secure fleet: in arrival order). Net: engaged while any operator holds
+        it. See :mod:`agent.link.estop`."""
         msg = decode_estop(sample.payload.to_bytes())
         if msg is None:
             return "malformed"
         with self._lock:
-            held = self._estop.get(msg.operator)
-            if msg.engaged:
-                return self._latch_estop(msg)
-            if held is None or not held.engaged:
-                return "accepted"  # releasing nothing: harmless
-            if msg.seq <= held.engage_seq:
-                return "out_of_order"
-            self._estop[msg.operator] = _OperatorEstop(False, msg.seq, msg.stamp)
-        return "accepted"
-
-    def _latch_estop(self, msg: EstopMsg) -> str:
-        """Store ``msg`` as its operator's state (lock held). The table holds at
-        most :data:`MAX_OPERATORS`: a new operator takes the place of a released
-        one; when every entry is engaged the robot is stopped anyway, and the
-        newcomer is dropped (counted out_of_order), so a flood of made-up
-        operator names costs bounded memory. (Its engage is then not latched:
-        only if all 64 holders release would that matter.)"""
-        if msg.operator not in self._estop and len(self._estop) >= MAX_OPERATORS:
-            released = next((n for n, op in self._estop.items() if not op.engaged), None)
-            if released is None:
-                return "out_of_order"
-            del self._estop[released]
-        self._estop[msg.operator] = _OperatorEstop(msg.engaged, msg.seq, msg.stamp)
-        return "accepted"
+            return self._estop.publication(msg)
 
     def _on_estop_query(self, query: zenoh.Query) -> str:
         """Answer with every operator's latched state (see ``_declare_estop_sync``)."""
         try:
             with self._lock:
-                held = [
-                    EstopMsg(op.engaged, op.engage_seq, op.stamp, name)
-                    for name, op in self._estop.items()
-                ]
+                held = self._estop.answers()
             for msg in held:
                 query.reply(self.keys.estop(), msg.encode())
         finally:
@@ -453,33 +524,30 @@ class Link:
         return "accepted"
 
     def _on_estop_reply(self, reply: zenoh.Reply) -> str:
-        """Merge one answer, taking ENGAGES only: per operator the newest engage
-        seq is latched; a release inside an answer is counted as ``ignored``.
+        """Merge one answer, taking ENGAGES only; a release inside an answer is
+        counted as ``ignored``.
 
-        Why not releases: any robot may answer the query (it must, for a late
-        joiner to learn an engage), so a release taken from an answer would let
-        a compromised or buggy robot release a starting robot that an operator
-        holds stopped (ACL cannot tell the answers apart). Ignoring them errs
-        to the safe side: a newcomer may come up engaged on a stale robot's old
-        engage (that robot is itself still stopped), and the operator's next
-        release, a publication, clears both."""
+        Why not releases: on the peer mesh any robot may answer the query (it
+        must, for a late joiner to learn an engage), so a release taken from an
+        answer would let a compromised or buggy robot release a starting robot
+        that an operator holds stopped. Ignoring them errs to the safe side: a
+        newcomer may come up engaged on a stale robot's old engage (that robot is
+        itself still stopped), and the operator's next release, a publication,
+        clears both. In a secure fleet only the router's register answers, and
+        an engage learned from it is cleared by the next release that arrives,
+        whatever its seq (agent/link/estop.py)."""
         sample = reply.ok
         if sample is None:
             return "malformed"  # an error reply
         msg = decode_estop(sample.payload.to_bytes())
         if msg is None:
             return "malformed"
-        if not msg.engaged:
-            return "ignored"
         with self._lock:
-            held = self._estop.get(msg.operator)
-            if held is None or msg.seq > held.engage_seq:
-                return self._latch_estop(msg)
-        return "accepted" if msg.seq == held.engage_seq and held.engaged else "out_of_order"
+            return self._estop.answer(msg)
 
     def _query_estop(self, blocking: bool) -> None:
         """Ask every reachable Link for its latched e-stop (not our own session)."""
-        opts = {
+        opts: dict[str, Any] = {
             "consolidation": zenoh.ConsolidationMode.NONE,  # all answers share one key
             "timeout": ESTOP_QUERY_TIMEOUT_S,
             "allowed_destination": zenoh.Locality.REMOTE,
@@ -578,7 +646,8 @@ class Link:
         """Whether Zenoh knows a subscriber for our q (our predecessor is listening).
         Right after connecting this lags: a put before it is True is not delivered."""
         try:
-            return bool(self._pub_q.matching_status.matching)
+            status: Any = self._pub_q.matching_status  # the stub says bool; it is not
+            return bool(status.matching)
         except zenoh.ZError:
             return False
 
@@ -595,12 +664,12 @@ class Link:
 
     def estop_engaged(self) -> bool:
         with self._lock:
-            return any(op.engaged for op in self._estop.values())
+            return self._estop.engaged()
 
     def estop_holders(self) -> list[str]:
         """Operators whose engage is latched (for status / the operator's screen)."""
         with self._lock:
-            return sorted(name for name, op in self._estop.items() if op.engaged)
+            return self._estop.holders()
 
     def latest_teleop(self) -> Received[TeleopMsg] | None:
         with self._lock:
@@ -618,8 +687,54 @@ class Link:
             if self._closed:
                 return None
             self._q_seq += 1
-            msg = QMsg(self.robot_id, self._q_seq, self._now(stamp), float(q), bool(halt))
-        return self._put(self._pub_q, msg)
+            msg = QMsg(
+                self.robot_id, self._q_seq, self._now(stamp), float(q), bool(halt), self.boot
+            )
+        sent = self._put(self._pub_q, msg)
+        self._schedule_resend(msg)
+        return sent
+
+    def _schedule_resend(self, msg: QMsg) -> None:
+        """Re-send ``msg`` once, ``q_resend_ms`` after it, unless a newer q was
+        published by then. Why: q goes with DROP congestion control (a stale q is
+        worse than a lost one), and under load the last message of a burst may be
+        the one dropped; a robot ticking at its rate sends a newer q on the next
+        tick anyway, but a sender that pauses or stops would leave that loss
+        standing. The receiver tallies the copy as a repeat (``_on_q``)."""
+        if self.cfg.reliable_q or self.cfg.q_resend_ms <= 0:
+            return  # BLOCK does not drop
+        payload = msg.encode()
+        with self._resend_cv:
+            if self._closed:
+                return
+            due = time.monotonic() + self.cfg.q_resend_ms / 1000.0
+            self._resend = (due, msg.seq, payload)
+            if self._resender is None:
+                self._resender = threading.Thread(
+                    target=self._resend_loop, name=f"q-resend-{self.robot_id}", daemon=True
+                )
+                self._resender.start()
+            self._resend_cv.notify()
+
+    def _resend_loop(self) -> None:
+        """The re-send thread (daemon; ends at close). It puts while holding the
+        lock and only if no newer seq was allocated, so a copy never follows a
+        newer q (publish_q allocates its seq under the lock before it puts)."""
+        with self._resend_cv:
+            while not self._closed:
+                if self._resend is None:
+                    self._resend_cv.wait()
+                    continue
+                due, seq, payload = self._resend
+                wait = due - time.monotonic()
+                if wait > 0:
+                    self._resend_cv.wait(wait)
+                    continue
+                self._resend = None
+                if seq == self._q_seq:
+                    with contextlib.suppress(Exception):  # close() may race us: a no-op
+                        self._pub_q.put(payload)
+                        self.q_resent += 1
 
     def publish_estop(self, engaged: bool, operator: str | None = None) -> EstopMsg | None:
         """Engage or release the fleet e-stop as ``operator`` (default: this robot).
@@ -667,6 +782,54 @@ class Link:
             )
         return self._put(self._pub_status, msg)
 
+    def publish_tick_status(
+        self,
+        now: float,
+        mode: str,
+        q_in: float,
+        diag: dict[str, float],
+        stale: Sequence[str] = (),
+        q_stale: bool = False,
+    ) -> StatusMsg | None:
+        """The agent's status, at most ``status_hz`` per second of the injected
+        clock, from one tick's diagnostics (``u``, ``w``, ``q_out``, ``d``,
+        ``beta``; a NaN ``d``/``beta`` is no detection) and its stale inputs
+        (``motor``, ``scan``, ``pose``, ``odometry``). Never raises: a value
+        outside the message's range is counted (``status_errors``) and skipped,
+        so telemetry can never stop the control loop."""
+        if self.cfg.status_hz <= 0:
+            return None
+        with self._lock:
+            if self._status_next is not None and now < self._status_next:
+                return None
+            self._status_next = now + 1.0 / self.cfg.status_hz
+        flags = 0
+        for name in stale:
+            flags |= _STALE_FLAGS.get(name, 0)
+        if q_stale:
+            flags |= Flags.Q_IN_STALE
+        if self.estop_engaged():
+            flags |= Flags.ESTOP
+        if self.follower_id is not None and self.follower_alive() is False:
+            flags |= Flags.FOLLOWER_DEAD
+        d, beta = diag.get("d", math.nan), diag.get("beta", math.nan)
+        seen = math.isfinite(d) and math.isfinite(beta)
+        try:
+            return self.publish_status(
+                mode,
+                min(1.0, max(0.0, float(q_in))),
+                min(1.0, max(0.0, float(diag.get("q_out", 1.0)))),
+                float(d) if seen else None,
+                float(beta) if seen else None,
+                float(diag.get("u", 0.0)),
+                float(diag.get("w", 0.0)),
+                int(flags),
+                stamp=now,
+            )
+        except (ValueError, zenoh.ZError):
+            self.status_errors += 1
+            return None
+
     def _put(self, publisher: zenoh.Publisher, msg: M) -> M | None:
         payload = msg.encode()
         try:
@@ -692,6 +855,7 @@ class Link:
             if self._closed:
                 return
             self._closed = True
+            self._resend_cv.notify_all()
             entities, self._entities = self._entities, []
         _OPEN_LINKS.discard(self)
         for entity in reversed(entities):

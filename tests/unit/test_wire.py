@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import struct
 
@@ -76,15 +77,19 @@ def test_round_trip(msg, decode):
 
 
 def test_q_layout_is_byte_exact_and_matches_zenoh_ext():
-    b = QMsg("r1", 5, 1.5, 0.5).encode()
-    assert b == bytes([1, 2]) + b"r1" + struct.pack("<Qdd?", 5, 1.5, 0.5, False)
-    assert b == z_serialize((UInt8(1), "r1", UInt64(5), 1.5, 0.5, False)).to_bytes()
+    b = QMsg("r1", 5, 1.5, 0.5, boot=77).encode()
+    assert b == bytes([2, 2]) + b"r1" + struct.pack("<QQdd?", 77, 5, 1.5, 0.5, False)
+    tup = (UInt8(2), "r1", UInt64(77), UInt64(5), 1.5, 0.5, False)
+    assert b == z_serialize(tup).to_bytes()
     # a Rust/C peer's view: zenoh-ext deserialisation of the documented tuple
-    tp = tuple[UInt8, str, UInt64, float, float, bool]
-    assert z_deserialize(tp, zenoh.ZBytes(b)) == (1, "r1", 5, 1.5, 0.5, False)
-    halt = QMsg("r1", 6, 1.6, 0.0, True).encode()
-    assert halt[-1] == 1 and wire.decode_q(halt) == QMsg("r1", 6, 1.6, 0.0, True)
-    assert wire.decode_q(halt[:-1]) is None  # the old layout (no flag) is refused
+    tp = tuple[UInt8, str, UInt64, UInt64, float, float, bool]
+    assert z_deserialize(tp, zenoh.ZBytes(b)) == (2, "r1", 77, 5, 1.5, 0.5, False)
+    halt = QMsg("r1", 6, 1.6, 0.0, True, 9).encode()
+    assert halt[-1] == 1 and wire.decode_q(halt) == QMsg("r1", 6, 1.6, 0.0, True, 9)
+    assert wire.decode_q(halt[:-1]) is None  # a layout without the flag is refused
+    # version 1 (no boot) is refused
+    assert wire.decode_q(b"\x01\x02r1" + struct.pack("<dd?", 1.6, 0.0, True)[:-1]) is None
+    assert wire.decode_q(bytes([1]) + halt[1:]) is None
 
 
 def test_every_layout_matches_zenoh_ext_serialize():
@@ -128,6 +133,7 @@ def test_varint_matches_leb128():
         QMsg("r1", 1, math.nan, 0.5),
         QMsg("r/1", 1, 0.0, 0.5),
         QMsg("r1", -1, 0.0, 0.5),
+        QMsg("r1", 1, 0.0, 0.5, boot=2**64),
         TeleopMsg(1, 0.0, math.inf, 0.0),
         StatusMsg("r", 1, 0.0, "Follow", 1, 1, 0, 0, 0, 0),
         StatusMsg("r", 1, 0.0, "follow", 1, 1, 0, 4.0, 0, 0),
@@ -141,8 +147,8 @@ def test_encoders_refuse_what_decoders_would_drop(bad):
         bad.encode()
 
 
-def _q_fields(ver=1, sender=b"r1", seq=1, stamp=0.0, q=0.5, halt=0):
-    body = struct.pack("<QddB", seq, stamp, q, halt)
+def _q_fields(ver=2, sender=b"r1", seq=1, stamp=0.0, q=0.5, halt=0, boot=3):
+    body = struct.pack("<QQddB", boot, seq, stamp, q, halt)
     return bytes([ver]) + varint(len(sender)) + sender + body
 
 
@@ -150,7 +156,8 @@ def _q_fields(ver=1, sender=b"r1", seq=1, stamp=0.0, q=0.5, halt=0):
     "payload",
     [
         b"",
-        _q_fields(ver=2),
+        _q_fields(ver=1),
+        _q_fields(ver=3),
         _q_fields(ver=0),
         _q_fields(q=math.nan),
         _q_fields(q=math.inf),
@@ -226,7 +233,8 @@ def test_fuzz_truncation_and_mutation(sample, data):
     cut = data.draw(st.integers(0, len(good) - 1))
     assert decode(good[:cut]) is None
     assert decode(good + data.draw(st.binary(min_size=1, max_size=16))) is None
-    assert decode(bytes([data.draw(st.integers(2, 255))]) + good[1:]) is None
+    wrong = data.draw(st.integers(0, 255).filter(lambda v: v != good[0]))
+    assert decode(bytes([wrong]) + good[1:]) is None
     # flip one byte anywhere: either still a fully valid message, or None
     i = data.draw(st.integers(0, len(good) - 1))
     flipped = bytearray(good)
@@ -315,3 +323,108 @@ def test_keys_layout_and_validation():
     assert sk.clock() == "sim/f1/clock"
     with pytest.raises(ValueError):
         sk.sense("r*")
+
+
+# -- docs/link.md's layout table against the encoders ----------------------------
+
+_DOC_SAMPLES = {
+    "QMsg": QMsg("r1", 5, 1.5, 0.0, True, 77),
+    "EstopMsg": EstopMsg(True, 3, 1.25, "alice"),
+    "StatusMsg": StatusMsg("r2", 9, 3.0, "follow", 0.9, 0.5, 1.2, -0.3, 0.4, -0.1, 5),
+    "TeleopMsg": TeleopMsg(11, 2.0, -0.5, 1.5),
+    "PoseMsg": PoseMsg(4.0, -3.0, 2.0, 1.0),
+    "DetachMsg": DetachMsg(13, 2.5, "f2", "bob"),
+    "SenseMsg": SIM_SAMPLES[1][0],
+    "CmdVelMsg": CmdVelMsg(6, 0.06, 0.3, -0.7),
+    "ClockMsg": ClockMsg(17, 0.17),
+}
+_VERSIONS = {"QMsg": QMsg.VERSION}
+
+
+def _doc_layouts() -> dict[str, list[tuple[str, str]]]:
+    """Rows of the "Message layouts" table: message -> [(type, name), ...]; a name
+    without a type takes the previous field's type (``f64 odom_x, odom_y``)."""
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[2] / "docs" / "link.md").read_text()
+    section = text.split("## Message layouts", 1)[1].split("\n## ", 1)[0]
+    rows: dict[str, list[tuple[str, str]]] = {}
+    for line in section.splitlines():
+        cells = [c.strip().strip("`") for c in line.strip().strip("|").split("|")]
+        if len(cells) != 3 or not cells[0].endswith("Msg"):
+            continue
+        fields, kind = [], None
+        for item in cells[1].split(","):
+            words = item.split()
+            if len(words) == 2:
+                kind = words[0]
+            fields.append((kind, words[-1]))
+        rows[cells[0]] = fields
+    return rows
+
+
+def test_documented_layouts_match_the_encoders():
+    """Walk each encoded sample with its documented field list: every field's type
+    reads, its value equals the message's attribute of that name (where the message
+    has one), and nothing is left over. Fails when a field is added, dropped,
+    renamed, retyped or reordered on one side only (e.g. QMsg's halt and boot)."""
+    layouts = _doc_layouts()
+    assert sorted(layouts) == sorted(_DOC_SAMPLES)  # every message documented, no other
+    read = {
+        "u8": Reader.u8,
+        "u32": Reader.u32,
+        "u64": Reader.u64,
+        "f64": Reader.f64,
+        "bool": Reader.boolean,
+        "str": lambda r: r.string(10_000),
+        "bytes": lambda r: r.raw(1 << 20),
+    }
+    for name, msg in _DOC_SAMPLES.items():
+        r = Reader(msg.encode())
+        for kind, field in layouts[name]:
+            assert kind in read, (name, kind)
+            value = read[kind](r)
+            if field == "ver":
+                assert value == _VERSIONS.get(name, 1), name
+            elif hasattr(msg, field) and not isinstance(getattr(msg, field), np.ndarray):
+                assert value == getattr(msg, field), (name, field, value)
+        r.end()
+
+
+def test_wire_module_doc_gives_the_same_layouts_as_docs_link_md():
+    """agent/link/wire.py's layout table said QMsg had five fields (no halt)."""
+    import re
+
+    rows: dict[str, str] = {}
+    current = None
+    for line in (wire.__doc__ or "").split("Layouts", 1)[1].splitlines():
+        m = re.match(r"^(\w+Msg)\s+(.*)$", line)
+        if m:
+            current = m.group(1)
+            rows[current] = m.group(2)
+        elif current and line.startswith(" " * 11) and line.strip():
+            rows[current] += " " + line.strip()
+        elif line.startswith("="):
+            current = None
+    docs = _doc_layouts()
+    assert rows, "no layout table in agent/link/wire.py"
+    for name, text in rows.items():
+        fields = []
+        for item in text.split(","):
+            kind, field = item.split()
+            fields.append((re.sub(r"(<=|=)\d+$", "", kind), re.sub(r"=\d+$", "", field)))
+        assert fields == docs[name], name
+
+
+def test_every_link_message_declares_its_layout_once_and_the_docs_row_is_it():
+    """One generic encoder/decoder serves every link message from its LAYOUT; the
+    docs/link.md row of each is exactly ``doc_fields()`` of that layout."""
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[2] / "docs" / "link.md").read_text()
+    for cls in wire.MESSAGES:
+        row = f"| `{cls.__name__}` | `{cls.doc_fields()}` |"
+        assert row in text, row
+        names = [n for n, _ in cls.LAYOUT]
+        fields = [f.name for f in dataclasses.fields(cls)]
+        assert sorted(names) == sorted(fields) and len(set(names)) == len(names), cls
