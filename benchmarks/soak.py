@@ -161,7 +161,7 @@ def recording_report(out: Path, followers: list[str]) -> dict[str, dict[str, Any
     """Per follower, over all its lives (``agent_restart`` starts a new one with
     its own ``<id>.restart<n>`` stats and .rrd): the rows the agents say they
     logged against the rows their .rrd files hold."""
-    from agent.telemetry.rrd import count_rows
+    from agent.telemetry.read import count_rows
 
     rep: dict[str, dict[str, Any]] = {}
     for rid in followers:

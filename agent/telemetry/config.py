@@ -3,7 +3,7 @@
 Validating a robot's configuration (``platoon-agent --check``, every agent's
 start) must not load the Rerun SDK: it costs about 60 MB and a second per
 process, and an agent with telemetry off never needs it. The writer is
-:mod:`agent.telemetry.rrd`.
+:mod:`agent.telemetry.rrd` (the bridge's: :mod:`sim_bridge.telemetry`).
 """
 
 from __future__ import annotations
@@ -35,8 +35,8 @@ class TelemetryConfig:
     most ``memory_limit`` and drops the oldest data beyond it, so a robot
     with nobody watching stays bounded (a "grpc" sink with no viewer makes
     the SDK buffer some 300 MB and then block; see :class:`_Writer`).
-    ``memory_limit`` is also the viewer's limit when :func:`spawn_viewer`
-    starts one.
+    ``memory_limit`` is also the viewer's limit when
+    :func:`sim_bridge.viewer.spawn_viewer` starts one.
     ``clock``: "sim" stamps ``sim_time`` (seconds, duration); "wall" expects
     ``time.monotonic()`` seconds and stamps ``wall_time`` (timestamp).
     """

@@ -72,10 +72,11 @@ def main(argv: list[str] | None = None) -> int:
 
     tel = None
     if args.rrd is not None or args.viewer_url:
-        from agent.telemetry.rrd import Telemetry, TelemetryConfig, default_blueprint
+        from agent.telemetry.config import TelemetryConfig
+        from sim_bridge.telemetry import WorldTelemetry, default_blueprint
 
         sink = "grpc" if args.viewer_url else "file"
-        tel = Telemetry(
+        tel = WorldTelemetry(
             TelemetryConfig(
                 sink=sink,
                 path=str(args.rrd or ""),

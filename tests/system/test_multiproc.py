@@ -72,7 +72,7 @@ def test_lockstep_is_reproducible_bit_for_bit(run_a, tmp_path) -> None:
 
 
 def test_recording_reads_back_with_every_robot(run_a) -> None:
-    from agent.telemetry.rrd import read_entity_paths
+    from agent.telemetry.read import read_entity_paths
 
     out, _ = run_a
     s = json.loads((out / "summary.json").read_text())

@@ -1,4 +1,7 @@
-"""Telemetry writes real .rrd files that read back with the right entities and row counts."""
+"""Telemetry writes real .rrd files that read back with the right entities and row counts.
+
+Most tests use the bridge's :class:`WorldTelemetry` (the agent's writer plus the
+world, poses, cameras and scans); the agent's own writer is tested on its own below."""
 
 from __future__ import annotations
 
@@ -18,6 +21,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from rerun.chunk import RrdReader
 
+from agent.telemetry.read import count_rows, merge_recordings, read_entity_paths, rerun_cli
 from agent.telemetry.rrd import (
     QUEUE_ROWS,
     SIM_TIMELINE,
@@ -26,12 +30,8 @@ from agent.telemetry.rrd import (
     TelemetryConfig,
     _RateGate,
     _Writer,
-    count_rows,
-    default_blueprint,
-    merge_recordings,
-    read_entity_paths,
-    rerun_cli,
 )
+from sim_bridge.telemetry import WorldTelemetry, default_blueprint
 
 FULL_DIAG = {
     "e_d": 0.1,
@@ -49,8 +49,8 @@ FULL_DIAG = {
 }
 
 
-def _file_tel(path: Path, rid: str = "run-1", **kw: object) -> Telemetry:
-    return Telemetry(TelemetryConfig(sink="file", path=str(path), recording_id=rid, **kw))
+def _file_tel(path: Path, rid: str = "run-1", **kw: object) -> WorldTelemetry:
+    return WorldTelemetry(TelemetryConfig(sink="file", path=str(path), recording_id=rid, **kw))
 
 
 def _column(rrd: Path, entity: str, column: str) -> list[object]:
@@ -66,7 +66,7 @@ def _column(rrd: Path, entity: str, column: str) -> list[object]:
     return values
 
 
-def _log_robot(tel: Telemetry, rid: str, t: float, leader: bool) -> None:
+def _log_robot(tel: WorldTelemetry, rid: str, t: float, leader: bool) -> None:
     x, y = 1.0 + t, 0.5
     tel.log_robot_pose(rid, t, x, y, 0.1, 0.2, leader)
     sector = np.array([[x, y], [x + 2, y - 1], [x + 2, y + 1]])
@@ -79,7 +79,7 @@ def _log_robot(tel: Telemetry, rid: str, t: float, leader: bool) -> None:
 def test_two_writers_share_one_recording_and_merge(tmp_path: Path) -> None:
     a_path, b_path = tmp_path / "r1.rrd", tmp_path / "r2.rrd"
     bp = default_blueprint(["r1", "r2"], ["r2"])
-    a = Telemetry(
+    a = WorldTelemetry(
         TelemetryConfig(sink="file", path=str(a_path), recording_id="shared"), blueprint=bp
     )
     b = _file_tel(b_path, "shared")
@@ -253,7 +253,7 @@ def test_disabled_writes_nothing_and_never_raises(tmp_path: Path) -> None:
         TelemetryConfig(enabled=False, sink="file", path=str(tmp_path / "off.rrd")),
         TelemetryConfig(sink="none", path=str(tmp_path / "none.rrd")),
     ):
-        tel = Telemetry(cfg)
+        tel = WorldTelemetry(cfg)
         assert not tel.active
         assert tel.log_world(np.zeros((1, 2, 2)), np.zeros((0, 3)), []) is False
         _log_robot(tel, "f1", 0.0, False)
@@ -349,7 +349,7 @@ def _free_port() -> int:
 def test_serve_sink_never_blocks_without_a_viewer(tmp_path: Path) -> None:
     path = tmp_path / "served.rrd"
     url = f"rerun+http://127.0.0.1:{_free_port()}/proxy"
-    tel = Telemetry(
+    tel = WorldTelemetry(
         TelemetryConfig(
             sink="serve", url=url, path=str(path), memory_limit="8MB", scan_rate_hz=1000.0
         )
@@ -395,3 +395,28 @@ def test_default_config_is_valid() -> None:
     TelemetryConfig().validate()
     TelemetryConfig(sink="grpc").validate()
     TelemetryConfig(sink="serve", url="rerun+http://0.0.0.0:9876/proxy").validate()
+
+
+def test_agent_writer_logs_series_and_events_only(tmp_path: Path) -> None:
+    """The agent's Telemetry: its two calls, read back from a real file; the
+    world calls are the bridge's, and the agent module does not load them."""
+    import sys
+
+    path = tmp_path / "f1.rrd"
+    tel = Telemetry(TelemetryConfig(sink="file", path=str(path), recording_id="run"))
+    assert not hasattr(tel, "log_world") and not hasattr(tel, "log_scan")
+    for k in range(20):
+        assert tel.log_follower("f1", 0.1 * k, FULL_DIAG) is True
+    tel.log_event("f1", 0.5, "lost predecessor")
+    tel.close()
+    assert tel.stats["errors"] == 0
+    paths = read_entity_paths(path)
+    assert "plots/f1/distance/e_d" in paths and "events/f1" in paths
+    assert not any(p.startswith("world/robots") for p in paths)
+    assert count_rows(path, "plots/f1/q/q_out") == 20 and count_rows(path, "events/f1") == 1
+    code = (
+        "import sys, agent.telemetry.rrd; "
+        "bad = [m for m in sys.modules if m.split('.')[0] == 'sim_bridge' "
+        "or m == 'agent.telemetry.read']; sys.exit(bool(bad))"
+    )
+    assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
