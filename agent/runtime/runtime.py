@@ -125,7 +125,9 @@ class AgentRuntime:
         )
 
         devices: dict[str, Any] = {}
-        for section in need:
+        # The motor board opens last, so it is the first device closed (zeroed
+        # before anything else) when a later step of the start-up fails.
+        for section in sorted(need, key=lambda s: s == "motor"):
             kind = drivers[section]["type"]
             cls = driver_class(section, kind)
             if kind == "sim":
@@ -137,7 +139,7 @@ class AgentRuntime:
             stack.callback(_quietly(f"drivers.{section}", dev.close))
             dev.start()
             devices[section] = dev
-            if section == "motor":  # zero the wheels before anything else closes
+            if section == "motor":  # a failed start: zero the wheels first
                 stack.callback(_quietly("motor stop", dev.stop))
         motor: MotorBoard = devices["motor"]
 
