@@ -391,7 +391,7 @@ def _tick_closure():
     """A follower tick's computation without any I/O: range and bearing, motion
     compensation and obstacle distances on a 360-beam scan, the scalar
     ``apc_step``, the diag floats and the guard, as
-    ``AgentRuntime._follower_tick`` calls them (driver reads, staleness checks
+    ``agent.runtime.tick.decide`` calls them (driver reads, staleness checks
     and the two Zenoh puts left out)."""
     from agent.control.apc import SCALAR, ApcInput, ApcParams, ApcState, apc_step
     from agent.control.guard import Guard

@@ -165,7 +165,7 @@ class BatchSim:
         out = apc_step(
             self.params, self.state, ApcInput(d, beta, d_l, d_r, d_wl, d_wr, q_in), self.dt
         )
-        # as on board (AgentRuntime._follower_tick): a lost predecessor, a stale q
+        # as on board (agent.runtime.tick.decide): a lost predecessor, a stale q
         # from the follower or a halt it forwarded sends q = 0 with the halt flag
         halt = ~visible | np.append(q_stale[1:], False) | np.append(halt_rx[1:], False)
         if halt.any():
