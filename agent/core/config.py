@@ -18,12 +18,14 @@ Unknown keys are errors: a typo must never silently fall back to a default.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
 import yaml
 
+from agent.core.keys import validate_id
 from agent.core.schema import ConfigError, load_dataclass, require
 
 QReading = Literal["printed", "excess", "width", "guarded"]
@@ -45,12 +47,10 @@ class RobotIdentity:
             v = getattr(self, name)
             if v is None:
                 continue
-            require(
-                v != "" and not any(c in v for c in "/*$#? "),
-                name,
-                v,
-                "must be a non-empty id without '/', '*', '$', '#', '?' or spaces",
-            )
+            try:
+                validate_id(v, name)
+            except ValueError as exc:
+                raise ConfigError(name, v, str(exc).partition(": ")[2]) from None
         if self.role == "follower":
             require(
                 self.predecessor is not None,
@@ -70,6 +70,18 @@ class RobotIdentity:
             "predecessor",
             self.predecessor,
             "a robot cannot follow itself",
+        )
+        require(
+            self.follower != self.id,
+            "follower",
+            self.follower,
+            "a robot cannot be its own follower",
+        )
+        require(
+            self.follower is None or self.follower != self.predecessor,
+            "follower",
+            self.follower,
+            "the follower cannot also be the predecessor",
         )
 
 
@@ -324,19 +336,70 @@ class RobotConfig:
         )
 
 
+MAX_DEPTH = 32
+"""Deepest nesting a config may have (the schema needs 4; a YAML bomb of
+thousands of levels would overflow the parser's or our recursion)."""
+
+_YAML12_FLOAT = re.compile(r"^[-+]?(?:\.[0-9]+|[0-9]+(?:\.[0-9]*)?)(?:[eE][-+]?[0-9]+)?$")
+
+
+class _Loader(yaml.SafeLoader):
+    """PyYAML's safe loader, plus YAML 1.2 floats: ``1e3`` and ``4e0`` are numbers
+    (YAML 1.1 needs a dot, ``1.0e3``, and reads ``1e3`` as a string)."""
+
+
+_Loader.add_implicit_resolver("tag:yaml.org,2002:float", _YAML12_FLOAT, list("-+.0123456789"))
+
+
+def _depth_ok(data: Any, limit: int = MAX_DEPTH) -> bool:
+    stack = [(data, 0)]
+    while stack:
+        node, depth = stack.pop()
+        if isinstance(node, dict | list):
+            if depth >= limit:
+                return False
+            items = node.values() if isinstance(node, dict) else node
+            stack.extend((v, depth + 1) for v in items)
+    return True
+
+
+def parse_yaml(text: str, file: str = "", field: str = "") -> Any:
+    """``text`` as YAML (safe, YAML 1.2 floats), or a one-line ConfigError."""
+    try:
+        data = yaml.load(text, Loader=_Loader)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = field or (f"line {mark.line + 1}" if mark else "?")
+        problem = " ".join(str(getattr(exc, "problem", None) or exc).split())
+        raise ConfigError("", where, f"invalid YAML: {problem}", file) from None
+    except RecursionError:
+        raise ConfigError(field, "...", f"nested deeper than {MAX_DEPTH} levels", file) from None
+    except ValueError as exc:  # e.g. an integer of more than 4300 digits
+        reason = str(exc).split(";")[0]
+        raise ConfigError(field, "...", f"invalid value: {reason}", file) from None
+    if not _depth_ok(data):
+        raise ConfigError(field, "...", f"nested deeper than {MAX_DEPTH} levels", file)
+    return data
+
+
 def _read_yaml(path: Path) -> Any:
     try:
-        text = path.read_text()
+        raw = path.read_bytes()
     except OSError as exc:
         raise ConfigError("", str(path), f"cannot read: {exc.strerror}", str(path)) from None
     try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"line {mark.line + 1}" if mark else "?"
+        if raw.startswith((b"\xff\xfe", b"\xfe\xff")):
+            text = raw.decode("utf-16")  # YAML allows UTF-16 with a byte-order mark
+        else:
+            text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
         raise ConfigError(
-            "", where, f"invalid YAML: {getattr(exc, 'problem', exc)}", str(path)
+            "",
+            f"byte {exc.start}",
+            f"not UTF-8 text ({exc.object[exc.start : exc.start + 1]!r}); save it as UTF-8",
+            str(path),
         ) from None
+    return parse_yaml(text, str(path))
 
 
 def set_path(data: dict[str, Any], dotted: str, value: Any) -> None:
@@ -358,11 +421,16 @@ def parse_override(item: str) -> tuple[str, Any]:
     if "=" not in item:
         raise ConfigError(item, item, "an override is path=value")
     key, raw = item.split("=", 1)
+    key = key.strip()
+    if not key or any(k == "" for k in key.split(".")):
+        raise ConfigError(key, raw, "an override is path=value with a dotted path, e.g. a.b=1")
     try:
-        value = yaml.safe_load(raw) if raw != "" else ""
-    except yaml.YAMLError:
+        value = parse_yaml(raw, field=key) if raw != "" else ""
+    except ConfigError as exc:
+        if "invalid YAML" not in exc.reason:
+            raise
         value = raw
-    return key.strip(), value
+    return key, value
 
 
 def robot_config_from_dict(data: Any, file: str = "") -> RobotConfig:
@@ -385,8 +453,8 @@ def load_robot_config(path: str | Path, overrides: list[str] | tuple[str, ...] =
     if not isinstance(data, dict):
         raise ConfigError("", data, "the top level must be a mapping", str(p))
     for item in overrides:
-        k, v = parse_override(item)
         try:
+            k, v = parse_override(item)
             set_path(data, k, v)
         except ConfigError as exc:
             raise exc.in_file(str(p)) from None

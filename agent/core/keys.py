@@ -23,31 +23,11 @@ protocol and live in :mod:`drivers.sim.wire`.
 
 from __future__ import annotations
 
+from drivers.ids import ID_RULE, MAX_ID_LEN, validate_id
+
+__all__ = ["DEFAULT_PREFIX", "ID_RULE", "MAX_ID_LEN", "FleetKeys", "validate_id", "validate_prefix"]
+
 DEFAULT_PREFIX = "platoon"
-
-_FORBIDDEN = frozenset("/*$#?")
-MAX_ID_LEN = 64
-
-
-def validate_id(value: str, what: str = "id") -> str:
-    """Return ``value`` if it is a usable key chunk, else raise ``ValueError``.
-
-    A chunk must be non-empty and free of ``/`` (chunk separator), ``*``
-    (wildcards), ``$`` (DSL such as ``$*``), ``#`` and ``?`` (reserved for
-    selectors / fragments in Zenoh URLs), and whitespace, so that one id always
-    names exactly one key and never matches others. ASCII only, at most 64
-    characters, so it fits the wire messages' string fields.
-    """
-    if not isinstance(value, str) or not value:
-        raise ValueError(f"{what}: must be a non-empty string")
-    if len(value) > MAX_ID_LEN:
-        raise ValueError(f"{what}: longer than {MAX_ID_LEN} characters")
-    bad = sorted(set(value) & _FORBIDDEN)
-    if bad:
-        raise ValueError(f"{what}: must not contain {' '.join(bad)!s}")
-    if not value.isascii() or not value.isprintable() or any(c.isspace() for c in value):
-        raise ValueError(f"{what}: printable ASCII without spaces only")
-    return value
 
 
 def validate_prefix(prefix: str) -> str:

@@ -30,10 +30,17 @@ class ConfigError(ValueError):
     def one_line(self) -> str:
         where = f"{self.file}: " if self.file else ""
         field = self.path or "<root>"
-        return f"{where}{field} = {self.value!r}: {self.reason}"
+        shown = repr(self.value)
+        if len(shown) > 80:  # a 400-digit number or a long string: the line stays short
+            shown = f"{shown[:60]}... ({len(shown)} characters)"
+        return f"{where}{field} = {shown}: {self.reason}"
 
     def in_file(self, file: str) -> ConfigError:
         return ConfigError(self.path, self.value, self.reason, file)
+
+
+INT_LIMIT = 2**63
+"""Integers of a config fit in 64 bits (a 400-digit one is a typo or an attack)."""
 
 
 def _join(path: str, key: str | int) -> str:
@@ -92,13 +99,19 @@ def convert(tp: Any, value: Any, path: str) -> Any:
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(path, value, "must be an integer")
+        if not -INT_LIMIT <= value < INT_LIMIT:
+            raise ConfigError(path, value, "must be an integer in [-2**63, 2**63)")
         return value
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(path, value, "must be a number")
-        if not math.isfinite(float(value)):
+        try:
+            number = float(value)
+        except OverflowError:
+            number = math.inf
+        if not math.isfinite(number):
             raise ConfigError(path, value, "must be finite")
-        return float(value)
+        return number
     if tp is str:
         if not isinstance(value, str):
             raise ConfigError(path, value, "must be a string")

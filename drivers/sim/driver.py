@@ -39,6 +39,7 @@ from drivers.base import (
     RangeSensor,
     Scan,
 )
+from drivers.ids import validate_id
 from drivers.sim.wire import (
     DEFAULT_SIM_PREFIX,
     MAX_CMD_OMEGA,
@@ -47,7 +48,6 @@ from drivers.sim.wire import (
     SenseMsg,
     SimKeys,
     decode_sense,
-    validate_sim_id,
 )
 
 
@@ -71,7 +71,7 @@ class SimDriverConfig:
             raise ValueError("type: must be sim")
         try:
             for chunk in self.prefix.split("/"):
-                validate_sim_id(chunk, "prefix")
+                validate_id(chunk, "prefix")
         except (ValueError, AttributeError) as exc:
             raise ValueError(f"prefix: {exc}") from None
         for name in ("connected_timeout_s", "seq_reset_s"):
@@ -99,7 +99,7 @@ class SimConnection:
         self.cfg = cfg or SimDriverConfig()
         self.cfg.validate()
         self.keys = SimKeys(fleet, self.cfg.prefix)
-        self.robot_id = validate_sim_id(robot_id, "robot_id")
+        self.robot_id = validate_id(robot_id, "robot_id")
         self._cond = threading.Condition()
         self._closed = False
         self._sense: SenseMsg | None = None

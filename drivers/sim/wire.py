@@ -45,6 +45,7 @@ from enum import IntFlag
 import numpy as np
 
 from drivers.codec import DecodeError, Reader, Writer
+from drivers.ids import validate_id
 
 SIM_WIRE_VERSION = 1
 DEFAULT_SIM_PREFIX = "sim"
@@ -56,7 +57,6 @@ MAX_RANGE_M = 1000.0
 MAX_WORLD_M = 1.0e6
 MAX_CMD_U = 10.0
 MAX_CMD_OMEGA = 20.0
-_FORBIDDEN = frozenset("/*$#?")
 
 
 class SenseFlags(IntFlag):
@@ -69,28 +69,19 @@ class SenseFlags(IntFlag):
 _KNOWN_FLAGS = int(SenseFlags.ODOM | SenseFlags.POSE | SenseFlags.DETECTION | SenseFlags.SCAN)
 
 
-def validate_sim_id(value: str, what: str) -> str:
-    """Same rule as ``agent.core.keys.validate_id`` (drivers may not import agent)."""
-    if not isinstance(value, str) or not value or len(value) > 64:
-        raise ValueError(f"{what}: must be a non-empty string of at most 64 characters")
-    if set(value) & _FORBIDDEN or not value.isascii() or not value.isprintable() or " " in value:
-        raise ValueError(f"{what}: printable ASCII without / * $ # ? or spaces")
-    return value
-
-
 class SimKeys:
     """Key expressions of one simulated fleet."""
 
     def __init__(self, fleet: str, prefix: str = DEFAULT_SIM_PREFIX) -> None:
         for chunk in prefix.split("/"):
-            validate_sim_id(chunk, "prefix")
-        self.root = f"{prefix}/{validate_sim_id(fleet, 'fleet')}"
+            validate_id(chunk, "prefix")
+        self.root = f"{prefix}/{validate_id(fleet, 'fleet')}"
 
     def sense(self, robot: str) -> str:
-        return f"{self.root}/{validate_sim_id(robot, 'robot')}/sense"
+        return f"{self.root}/{validate_id(robot, 'robot')}/sense"
 
     def cmd_vel(self, robot: str) -> str:
-        return f"{self.root}/{validate_sim_id(robot, 'robot')}/cmd_vel"
+        return f"{self.root}/{validate_id(robot, 'robot')}/cmd_vel"
 
     def all_cmd_vel(self) -> str:
         """What the bridge subscribes to: every robot's commands."""
