@@ -20,12 +20,13 @@ import time
 from pathlib import Path
 from typing import Any
 
+from agent.core.cliargs import OneLineParser, add_config_args, positive_float, seed_int
 from agent.core.schema import ConfigError
 from sim_bridge.paths import DEFAULT_SCENARIO
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
+    ap = OneLineParser(
         prog="platoon-sim",
         description="Simulate a platoon of camera-following unicycle robots on a scenario, "
         "check every step against the paper's constraints, write OUT/summary.json.",
@@ -52,19 +53,19 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--out", type=Path, default=None, help="output directory (default: runs/<scenario>-<time>)"
     )
-    ap.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="PATH=VALUE",
-        help="override a robot config field for every robot, e.g. "
+    add_config_args(
+        ap,
+        with_config=False,
+        set_help="override a robot config field for every robot, e.g. "
         "controller.q_reading=printed (repeatable)",
     )
     ap.add_argument(
-        "--duration", type=float, default=None, help="override the scenario duration (s)"
+        "--duration",
+        type=positive_float,
+        default=None,
+        help="override the scenario duration (s)",
     )
-    ap.add_argument("--seed", type=int, default=None, help="override the scenario seed")
+    ap.add_argument("--seed", type=seed_int, default=None, help="override the scenario seed")
     ap.add_argument(
         "--viewer",
         action="store_true",
@@ -90,7 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument(
         "--step-timeout",
-        type=float,
+        type=positive_float,
         default=5.0,
         help="multi-process lockstep: wall seconds the bridge waits for a robot's "
         "command each step before counting a miss (default 5)",

@@ -17,6 +17,7 @@ from typing import Any, Literal
 import numpy as np
 
 from agent.core.config import RobotConfig, _read_yaml, robot_config_from_dict, set_path
+from agent.core.keys import validate_id
 from agent.core.schema import ConfigError, load_dataclass, require
 from sim_bridge.faults.spec import FaultSpec, check_robot
 from sim_bridge.world.rendered_camera import RenderedCameraConfig
@@ -30,6 +31,10 @@ class RobotStart:
     pose: list[float]
 
     def validate(self) -> None:
+        try:
+            validate_id(self.id, "id")
+        except ValueError as exc:
+            raise ConfigError("id", self.id, str(exc).partition(": ")[2]) from None
         require(len(self.pose) == 3, "pose", self.pose, "a start pose is [x, y, theta]")
 
 
@@ -88,6 +93,18 @@ class Scenario:
     def validate(self) -> None:
         require(self.duration > 0, "duration", self.duration, "must be > 0")
         require(0 < self.dt <= 0.1, "dt", self.dt, "must be in (0, 0.1]")
+        require(self.seed >= 0, "seed", self.seed, "must be >= 0")
+        try:
+            validate_id(self.fleet, "fleet")
+        except ValueError as exc:
+            raise ConfigError("fleet", self.fleet, str(exc).partition(": ")[2]) from None
+        for key in self.overrides:
+            require(
+                key.split(".")[0] != "robot",
+                f"overrides.{key}",
+                self.overrides[key],
+                "the scenario sets each robot's identity (robot.*) from its robots list",
+            )
         require(len(self.robots) >= 2, "robots", len(self.robots), "a platoon needs >= 2 robots")
         ids = [r.id for r in self.robots]
         require(len(set(ids)) == len(ids), "robots", ids, "robot ids must be unique")
@@ -173,6 +190,34 @@ def check_start(ls: LoadedScenario) -> None:
         require(los > 0, f"robots[{i}].pose", list(poses[i]), "line of sight blocked (eq. 7)")
 
 
+def check_waypoints(ls: LoadedScenario) -> None:
+    """Every waypoint of the leader inside the world's bounds and clear of obstacles by
+    the leader's radius (else the run would only end "goal not reached")."""
+    sc = ls.scenario
+    if "leader.waypoints" in sc.overrides:
+        field_name, waypoints = "overrides.leader.waypoints", ls.configs[0].leader.waypoints
+    else:
+        field_name, waypoints = "leader.waypoints", sc.leader.waypoints
+    if not waypoints:
+        return
+    r = ls.configs[0].geometry.radius
+    pts = np.asarray(waypoints, dtype=float).reshape(-1, 2)
+    clear = ls.world.clearance(pts)
+    b = ls.world.bounds
+    for i, (x, y) in enumerate(pts):
+        where, wp = f"{field_name}[{i}]", [float(x), float(y)]
+        if b is not None and not (b[0] <= x <= b[2] and b[1] <= y <= b[3]):
+            raise ConfigError(where, wp, f"outside the world's bounds {list(b)}")
+        if clear[i] < 0:
+            raise ConfigError(where, wp, "inside an obstacle")
+        if clear[i] < r:
+            raise ConfigError(
+                where,
+                wp,
+                f"{clear[i]:.3f} m from an obstacle, less than the leader's radius {r:g}",
+            )
+
+
 def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> LoadedScenario:
     """Read and validate a scenario and the configs of all its robots."""
     p = Path(path)
@@ -182,8 +227,22 @@ def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ())
     for item in overrides:
         from agent.core.config import parse_override
 
-        k, v = parse_override(item)
-        data.setdefault("overrides", {})[k] = v
+        try:
+            k, v = parse_override(item)
+        except ConfigError as exc:
+            raise exc.in_file(str(p)) from None
+        if k.split(".")[0] == "robot":
+            raise ConfigError(
+                f"--set {k}",
+                v,
+                "would give every robot the same identity; the scenario's robots list "
+                "sets each robot's id, fleet, predecessor and follower",
+                str(p),
+            )
+        overrides = data.setdefault("overrides", {})
+        if not isinstance(overrides, dict):
+            raise ConfigError("overrides", overrides, "must be a mapping", str(p))
+        overrides[k] = v
     try:
         sc = load_dataclass(Scenario, data)
         world = World.from_config(sc.world)
@@ -193,13 +252,26 @@ def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ())
         fld, _, reason = str(exc).partition(": ")
         raise ConfigError(f"world.{fld}", None, reason or str(exc), str(p)) from None
     base_path = (p.parent / sc.robot_config).resolve()
-    base = _read_yaml(base_path) or {}
+    try:
+        base = _read_yaml(base_path)
+    except ConfigError as exc:
+        raise ConfigError("robot_config", sc.robot_config, exc.reason, str(p)) from None
+    if base is None:
+        base = {}
+    if not isinstance(base, dict):
+        raise ConfigError(
+            "robot_config",
+            sc.robot_config,
+            f"{base_path} holds a {type(base).__name__}, not a robot config mapping",
+            str(p),
+        )
     configs = []
     for i in range(len(sc.robots)):
         configs.append(robot_config_from_dict(robot_dict_for(base, sc, i), f"{p} (robot {i})"))
     ls = LoadedScenario(sc, p, world, configs)
     try:
         check_start(ls)
+        check_waypoints(ls)
     except ConfigError as exc:
         raise exc.in_file(str(p)) from None
     return ls
@@ -232,6 +304,10 @@ def load_run(
     """A scenario as a run uses it: loaded with its ``--set`` overrides, the
     ``--fault`` specs added and checked for the backend, ``--duration`` and
     ``--seed`` applied. Raises ConfigError (one line) before anything starts."""
+    if duration is not None:
+        require(math.isfinite(duration) and duration > 0, "--duration", duration, "must be > 0")
+    if seed is not None:
+        require(0 <= seed < 2**63, "--seed", seed, "must be in [0, 2**63)")
     ls = load_scenario(path, overrides)
     add_faults(ls, faults, backend)
     if duration is not None:

@@ -29,6 +29,8 @@ from collections.abc import Sequence
 
 import zenoh
 
+from agent.core.cliargs import OneLineParser, endpoint
+
 _FILE_KEYS = (
     "transport/link/tls/root_ca_certificate",
     "transport/link/tls/listen_certificate",
@@ -110,7 +112,7 @@ def _on_link(event: zenoh.LinkEvent) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
+    ap = OneLineParser(
         prog="platoon-router",
         description="Run the Zenoh router of a platoon fleet from a JSON5 config: TLS with "
         "client certificates, user/password and access-control rules (each robot publishes "
@@ -126,6 +128,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--config", required=True, help="Zenoh router config (JSON5)")
     ap.add_argument(
         "--listen",
+        type=endpoint,
         action="append",
         default=[],
         metavar="ENDPOINT",

@@ -37,6 +37,13 @@ import socket
 import sys
 import time
 
+from agent.core.cliargs import (
+    OneLineParser,
+    add_config_args,
+    endpoint,
+    nonneg_float,
+    positive_float,
+)
 from agent.core.schema import ConfigError
 
 
@@ -102,24 +109,29 @@ def send_operator_message(session, key: str, payload: bytes, wait_s: float) -> b
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
+    ap = OneLineParser(
         prog="platoon-teleop",
         description="Keyboard tele-operation of a platoon's leader over Zenoh.",
         epilog="Keys: w/s faster/slower, a/d left/right, space stop, q quit.",
     )
-    ap.add_argument(
-        "--config", required=True, help="the leader's robot YAML (fleet, id, input set, link)"
+    add_config_args(
+        ap,
+        config_help="the leader's robot YAML (fleet, id, input set, link)",
+        set_help="override a field of that config, e.g. link.connect=[tcp/10.0.0.2:7447]",
     )
     ap.add_argument(
         "--connect",
+        type=endpoint,
         action="append",
         default=[],
         metavar="ENDPOINT",
         help="Zenoh endpoint to connect to (default: the leader's listen endpoints)",
     )
-    ap.add_argument("--rate", type=float, default=10.0, help="publish rate, Hz (default 10)")
-    ap.add_argument("--step-u", type=float, default=0.05, help="m/s per key press")
-    ap.add_argument("--step-w", type=float, default=0.1, help="rad/s per key press")
+    ap.add_argument(
+        "--rate", type=positive_float, default=10.0, help="publish rate, Hz (default 10)"
+    )
+    ap.add_argument("--step-u", type=positive_float, default=0.05, help="m/s per key press")
+    ap.add_argument("--step-w", type=positive_float, default=0.1, help="rad/s per key press")
     act = ap.add_mutually_exclusive_group()
     act.add_argument(
         "--estop",
@@ -134,13 +146,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--robot", help="--detach: the robot whose follower left (default: config's)")
     ap.add_argument("--operator", help="operator name (default: user@host)")
     ap.add_argument(
-        "--wait", type=float, default=2.0, help="seconds to wait for a subscriber (default 2)"
+        "--wait",
+        type=nonneg_float,
+        default=2.0,
+        help="seconds to wait for a subscriber (default 2)",
     )
     args = ap.parse_args(argv)
     from agent.core.config import load_robot_config
 
     try:
-        cfg = load_robot_config(args.config)
+        cfg = load_robot_config(args.config, args.overrides)
     except ConfigError as exc:
         print(f"platoon-teleop: {exc.one_line()}", file=sys.stderr)
         return 2

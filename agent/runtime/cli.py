@@ -11,11 +11,12 @@ from __future__ import annotations
 import argparse
 import sys
 
+from agent.core.cliargs import OneLineParser, add_config_args
 from agent.core.schema import ConfigError
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
+    ap = OneLineParser(
         prog="platoon-agent",
         description="Run one robot of a platoon: drivers -> guard -> APC controller "
         "(follower) or VFO waypoint leader, q signal over Zenoh.",
@@ -25,15 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
         "Exit status: 0 clean stop, 1 fault, 2 bad configuration.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    ap.add_argument("--config", required=True, help="the robot's YAML file")
-    ap.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="PATH=VALUE",
-        help="override a config field, e.g. robot.id=f2 (repeatable; YAML values)",
-    )
+    add_config_args(ap)
     ap.add_argument("--check", action="store_true", help="validate the configuration and exit")
     ap.add_argument(
         "--stats-out",
@@ -52,10 +45,14 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from agent.core.config import load_robot_config
+    from agent.runtime.preflight import check_run_files
 
     try:
         cfg = load_robot_config(args.config, args.overrides)
+        if not args.print_config:
+            check_run_files(cfg)
     except ConfigError as exc:
+        exc = exc if exc.file else exc.in_file(args.config)
         print(f"platoon-agent: {exc.one_line()}", file=sys.stderr)
         return 2
     if args.print_config:

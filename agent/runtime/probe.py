@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from agent.core.cliargs import OneLineParser, add_config_args
 from agent.core.schema import ConfigError
 
 EXIT_OK = 0
@@ -80,29 +81,6 @@ def _run_lidar(dcfg: Any, seconds: float, out: Out, _robot: Any, _calib: Any) ->
     return probe_lidar(dcfg, seconds, out)
 
 
-def _load_calibration(dcfg: Any) -> Any:
-    """The camera's calibration, or a ConfigError naming the field (a config problem)."""
-    from drivers.camera.detector import CameraCalibration
-    from drivers.camera.driver import resolve_calibration_path
-
-    path = resolve_calibration_path(dcfg.calibration_file)
-    try:
-        calib = CameraCalibration.load(path)
-    except ValueError as exc:
-        reason = str(exc).partition(": ")[2] or str(exc)
-        raise ConfigError(
-            "drivers.camera.calibration_file", dcfg.calibration_file, reason
-        ) from None
-    if (calib.width, calib.height) != (dcfg.width, dcfg.height):
-        raise ConfigError(
-            "drivers.camera.calibration_file",
-            dcfg.calibration_file,
-            f"is for {calib.width}x{calib.height} but the camera runs at "
-            f"{dcfg.width}x{dcfg.height} (calibrate at the capture resolution)",
-        )
-    return calib
-
-
 def _run_camera(dcfg: Any, seconds: float, out: Out, robot: Any, calib: Any) -> int:
     from drivers.camera.probe import probe_camera
 
@@ -126,7 +104,7 @@ RUNNERS: dict[str, Callable[[Any, float, Out, Any, Any], int]] = {
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
+    ap = OneLineParser(
         prog="platoon-probe",
         description="Bench-check one device of a robot with the driver and config the agent uses "
         "(never commands motion).",
@@ -138,14 +116,8 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     ap.add_argument("device", choices=DEVICES, help="which device of the robot to check")
-    ap.add_argument("--config", required=True, help="the robot's YAML file")
-    ap.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="PATH=VALUE",
-        help="override a config field, e.g. drivers.motor.port=/dev/ttyUSB0 (repeatable)",
+    add_config_args(
+        ap, set_help="override a config field, e.g. drivers.motor.port=/dev/ttyUSB0 (repeatable)"
     )
     ap.add_argument("--seconds", type=float, default=3.0, help="how long to watch the device")
     return ap
@@ -172,6 +144,7 @@ def _device_config(cfg: Any, device: str) -> Any:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from agent.core.config import load_robot_config
+    from agent.runtime.preflight import load_calibration
 
     def fail_config(exc: ConfigError) -> int:
         err = exc if exc.file else exc.in_file(args.config)
@@ -183,7 +156,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = load_robot_config(args.config, args.overrides)
         dcfg = _device_config(cfg, args.device)
-        calib = _load_calibration(dcfg) if args.device == "camera" else None
+        calib = load_calibration(dcfg) if args.device == "camera" else None
     except ConfigError as exc:
         return fail_config(exc)
 

@@ -7,35 +7,36 @@ started yourself (each with its ``drivers.*.type: sim`` config connecting to
 
 from __future__ import annotations
 
-import argparse
 import json
 import signal
 import sys
 from pathlib import Path
 
+from agent.core.cliargs import OneLineParser, add_config_args, endpoint, positive_float, seed_int
 from agent.core.schema import ConfigError
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
+    ap = OneLineParser(
         prog="platoon-sim-bridge",
         description="Own the simulated world and clock; play every "
         "robot's sensors and motors over Zenoh (lockstep).",
     )
     ap.add_argument("--scenario", type=Path, required=True)
-    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="PATH=VALUE")
+    add_config_args(ap, with_config=False, set_help="override a robot config field for every robot")
     ap.add_argument(
         "--listen",
+        type=endpoint,
         default="tcp/127.0.0.1:7446",
         help="the bridge's router endpoint (default tcp/127.0.0.1:7446)",
     )
     ap.add_argument("--summary", type=Path, default=None, help="write the summary JSON here")
-    ap.add_argument("--duration", type=float, default=None)
-    ap.add_argument("--seed", type=int, default=None)
+    ap.add_argument("--duration", type=positive_float, default=None)
+    ap.add_argument("--seed", type=seed_int, default=None)
     ap.add_argument("--rrd", type=Path, default=None, help="save the bridge's telemetry here")
     ap.add_argument("--viewer-url", default=None, help="also stream to this Rerun viewer")
     ap.add_argument("--recording-id", default="", help="shared Rerun recording id")
-    ap.add_argument("--step-timeout", type=float, default=5.0)
+    ap.add_argument("--step-timeout", type=positive_float, default=5.0)
     ap.add_argument(
         "--pids-file",
         type=Path,

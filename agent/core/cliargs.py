@@ -1,0 +1,99 @@
+"""Command-line pieces every platoon CLI shares: ``--config``/``--set``, checked numbers,
+Zenoh endpoints, and a parser whose errors are one line.
+
+Why one module: the ``--config`` / ``--set PATH=VALUE`` block was written out in
+four CLIs, and each bad flag value (``--duration nan``, ``--rate 0``,
+``--connect garbage``) reached a traceback or a hang in some of them. Here a bad
+value is refused by argparse itself, as one line naming the flag, exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import re
+import sys
+from collections.abc import Callable
+from typing import NoReturn
+
+EXIT_BAD_CONFIG = 2
+
+_ENDPOINT = re.compile(r"^(?P<proto>[a-z][a-z0-9-]*)/(?P<addr>[^\s?#]+)(?:\?[^\s#]*)?(?:#\S*)?$")
+_HOST_PORT = re.compile(r"^(?:\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(?P<port>[0-9]{1,5})$")
+_PORTED = frozenset(("tcp", "udp", "tls", "quic", "ws"))
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An ArgumentParser whose usage errors are one line on stderr, exit 2."""
+
+    def error(self, message: str) -> NoReturn:
+        print(f"{self.prog}: {message} (see --help)", file=sys.stderr)
+        raise SystemExit(EXIT_BAD_CONFIG)
+
+
+def add_config_args(
+    parser: argparse.ArgumentParser,
+    *,
+    config_help: str = "the robot's YAML file",
+    set_help: str = "override a config field, e.g. robot.id=f2 (repeatable; YAML values)",
+    config_required: bool = True,
+    with_config: bool = True,
+) -> None:
+    """``--config FILE`` (unless ``with_config`` is false) and ``--set PATH=VALUE``
+    (repeatable, into ``args.overrides``)."""
+    if with_config:
+        parser.add_argument("--config", required=config_required, help=config_help)
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="PATH=VALUE",
+        type=_override,
+        help=set_help,
+    )
+
+
+def _override(text: str) -> str:
+    key, eq, _ = text.partition("=")
+    if not eq or not key.strip() or any(k.strip() == "" for k in key.split(".")):
+        raise argparse.ArgumentTypeError(f"{text!r} is not PATH=VALUE (e.g. controller.d_des=1.2)")
+    return text
+
+
+def _number(
+    test: Callable[[float], bool], what: str, cast: Callable[[str], float] = float
+) -> Callable[[str], float]:
+    def parse(text: str) -> float:
+        try:
+            value = cast(text)
+        except (ValueError, OverflowError):
+            raise argparse.ArgumentTypeError(f"{text!r} is not {what}") from None
+        if not (math.isfinite(value) and test(value)):
+            raise argparse.ArgumentTypeError(f"{text!r} is not {what}")
+        return value
+
+    parse.__name__ = what  # argparse names the type in some messages
+    return parse
+
+
+positive_float = _number(lambda v: v > 0, "a finite number > 0")
+nonneg_float = _number(lambda v: v >= 0, "a finite number >= 0")
+positive_int = _number(lambda v: 0 < v < 2**31, "an integer in [1, 2**31)", int)
+seed_int = _number(lambda v: 0 <= v < 2**63, "an integer in [0, 2**63)", int)
+
+
+def endpoint(text: str) -> str:
+    """A Zenoh endpoint ``<proto>/<address>`` (``tcp/127.0.0.1:7447``); ports are checked."""
+    m = _ENDPOINT.match(text)
+    if m is None:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a Zenoh endpoint <proto>/<address>, e.g. tcp/127.0.0.1:7447"
+        )
+    if m["proto"] in _PORTED:
+        hp = _HOST_PORT.match(m["addr"])
+        if hp is None or not 0 <= int(hp["port"]) <= 65535:
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: {m['proto']}/ needs <host>:<port> with a port in [0, 65535]"
+            )
+    return text
