@@ -21,6 +21,9 @@ EXIT_OK = 0
 EXIT_PORT_MISSING = 2
 EXIT_NO_ANSWER = 3
 EXIT_NO_SIPS = 4
+EXIT_LOST = 5
+SIP_LOST_S = 1.0
+"""A board streams a SIP every 100 ms; a second without one is a lost board."""
 
 
 def probe_motor(cfg: ArcosConfig, seconds: float, out: Callable[[str], object] = print) -> int:
@@ -62,20 +65,49 @@ def probe_motor(cfg: ArcosConfig, seconds: float, out: Callable[[str], object] =
                 f"battery: {status.battery_v:.1f} V  motors_enabled={status.motors_enabled} "
                 f"estop={status.estop} stall=({status.stall_left}, {status.stall_right})"
             )
-        end = time.monotonic() + seconds
-        while True:
-            odo = board.odometry()
-            if odo is not None:
-                out(
-                    f"odometry: x={odo.x:+.3f} m y={odo.y:+.3f} m theta={odo.theta:+.3f} rad "
-                    f"u={odo.u:+.3f} m/s omega={odo.omega:+.3f} rad/s"
-                )
-            if time.monotonic() >= end:
-                break
-            time.sleep(min(0.5, max(0.0, end - time.monotonic())))
-        return EXIT_OK
+        return _watch_odometry(board, seconds, out)
     finally:
         board.close()
+
+
+def _watch_odometry(board: ArcosMotorBoard, seconds: float, out: Callable[[str], object]) -> int:
+    """Print fresh odometry (never the same SIP twice) every 0.5 s for ``seconds``.
+
+    Fails as soon as the board is lost (the driver reports it disconnected) or sends
+    no SIP for ``SIP_LOST_S``: a probe must never print a stale pose as if the board
+    still answered."""
+    start = time.monotonic()
+    end = start + seconds
+    last = board.odometry()
+    last_new = start
+    next_print = start
+    printed = None
+    while True:
+        now = time.monotonic()
+        status = board.status()
+        if status is not None and not status.connected:
+            why = status.fault or "disconnected"
+            out(f"arcos probe: lost the board after {now - start:.1f} s: {why}")
+            return EXIT_LOST
+        odo = board.odometry()
+        if odo is not None and odo is not last:
+            last, last_new = odo, now
+        elif now - last_new > SIP_LOST_S:
+            out(
+                f"arcos probe: lost the board after {now - start:.1f} s: "
+                f"no SIP for {now - last_new:.1f} s"
+            )
+            return EXIT_LOST
+        if now >= next_print and last is not None and last is not printed:
+            printed = last
+            out(
+                f"odometry: x={last.x:+.3f} m y={last.y:+.3f} m theta={last.theta:+.3f} rad "
+                f"u={last.u:+.3f} m/s omega={last.omega:+.3f} rad/s"
+            )
+            next_print = now + 0.5
+        if now >= end:
+            return EXIT_OK
+        time.sleep(min(0.02, max(0.0, end - now)))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -18,6 +18,9 @@ EXIT_NO_PORT = 2
 EXIT_BAD_HEALTH = 3
 EXIT_NO_SCANS = 4
 EXIT_DEVICE_ERROR = 5
+EXIT_LOST = 6
+SCAN_LOST_S = 1.0
+"""A turn takes 0.1-0.2 s; a second without a full scan once they came is a lost lidar."""
 
 
 def probe_lidar(cfg: RplidarConfig, seconds: float, out: Callable[[str], None] = print) -> int:
@@ -45,13 +48,26 @@ def probe_lidar(cfg: RplidarConfig, seconds: float, out: Callable[[str], None] =
         stamps: list[float] = []
         counts: list[int] = []
         last = None
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
+        start = time.monotonic()
+        end = start + seconds
+        last_new = start
+        while (now := time.monotonic()) < end:
             scan = sensor.latest()
             if scan is not None and scan is not last:
-                last = scan
+                last, last_new = scan, now
                 stamps.append(scan.stamp)
                 counts.append(len(scan.points))
+            lost = sensor.error or (
+                f"no scan for {now - last_new:.1f} s"
+                if stamps and now - last_new > SCAN_LOST_S
+                else ""
+            )
+            if lost:
+                out(
+                    f"FAIL: lost the RPLIDAR on {cfg.port} after {now - start:.1f} s and "
+                    f"{len(stamps)} scans: {lost}"
+                )
+                return EXIT_LOST
             time.sleep(0.005)
         if not stamps:
             out(f"FAIL: no full scan from {cfg.port} in {seconds:.1f} s (motor spinning? baud?)")

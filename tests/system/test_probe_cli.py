@@ -341,3 +341,81 @@ def test_console_script_is_installed() -> None:
     r = subprocess.run([str(exe), "--help"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0
     assert "motor" in r.stdout and "Exit status: 0 device OK" in r.stdout
+
+
+# ------------------------------------------------------------ a device lost mid-check
+
+
+def test_motor_probe_fails_when_the_board_is_unplugged_mid_check(capsys) -> None:
+    """Unplugged after about 1 s of a 4 s check: exit 1, the reason on stderr, and no
+    odometry printed after the loss (the probe used to print the last pose and exit 0)."""
+    import threading
+
+    with FakeArcos(robot="amigo", name="Amigo") as fake:
+        unplug = threading.Timer(1.0, fake.vanish)
+        unplug.start()
+        try:
+            rc, out, err = run(
+                capsys,
+                "motor",
+                "--config",
+                str(AMIGO),
+                "--set",
+                f"drivers.motor.port={fake.path}",
+                "--seconds",
+                "4",
+            )
+        finally:
+            unplug.cancel()
+    assert rc == EXIT_DEVICE_FAILED, (out, err)
+    assert len(err) == 1 and "(check code 5)" in err[0] and "lost the board" in err[0], err
+    assert out[-1].startswith("arcos probe: lost the board after "), out
+    assert sum(line.startswith("odometry:") for line in out) <= 3  # ~1 s at one line per 0.5 s
+
+
+def test_motor_probe_fails_when_the_board_goes_silent(capsys) -> None:
+    """The board stops sending SIPs but the port stays: the probe says so, exit 1."""
+    import threading
+
+    with FakeArcos(robot="amigo", name="Amigo") as fake:
+        mute = threading.Timer(1.0, fake.mute)
+        mute.start()
+        try:
+            rc, out, err = run(
+                capsys,
+                "motor",
+                "--config",
+                str(AMIGO),
+                "--set",
+                f"drivers.motor.port={fake.path}",
+                "--seconds",
+                "4",
+            )
+        finally:
+            mute.cancel()
+    assert rc == EXIT_DEVICE_FAILED, (out, err)
+    assert len(err) == 1 and "lost the board" in err[0], err
+
+
+def test_lidar_probe_fails_when_the_lidar_dies_mid_check(capsys) -> None:
+    import threading
+
+    fake = FakeRplidar(RectRoom(-2.0, -1.5, 3.0, 1.5), rotation_hz=5.5)
+    kill = threading.Timer(1.0, fake.close)
+    kill.start()
+    try:
+        rc, out, err = run(
+            capsys,
+            "lidar",
+            "--config",
+            str(AMIGO),
+            "--set",
+            f"drivers.lidar.port={fake.port}",
+            "--seconds",
+            "4",
+        )
+    finally:
+        kill.cancel()
+        fake.close()
+    assert rc == EXIT_DEVICE_FAILED, (out, err)
+    assert len(err) == 1 and "(check code 6)" in err[0] and "lost the RPLIDAR" in err[0], err
