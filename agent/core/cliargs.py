@@ -57,7 +57,8 @@ def add_config_args(
 def _override(text: str) -> str:
     key, eq, _ = text.partition("=")
     if not eq or not key.strip() or any(k.strip() == "" for k in key.split(".")):
-        raise argparse.ArgumentTypeError(f"{text!r} is not PATH=VALUE (e.g. controller.d_des=1.2)")
+        shown = repr(text) if len(text) <= 40 else f"{text[:30]!r}..."
+        raise argparse.ArgumentTypeError(f"{shown} is not PATH=VALUE (e.g. controller.d_des=1.2)")
     return text
 
 
@@ -65,12 +66,14 @@ def _number(
     test: Callable[[float], bool], what: str, cast: Callable[[str], float] = float
 ) -> Callable[[str], float]:
     def parse(text: str) -> float:
+        shown = repr(text) if len(text) <= 40 else f"{text[:30]!r}... ({len(text)} characters)"
         try:
             value = cast(text)
+            ok = math.isfinite(value) and test(value)
         except (ValueError, OverflowError):
-            raise argparse.ArgumentTypeError(f"{text!r} is not {what}") from None
-        if not (math.isfinite(value) and test(value)):
-            raise argparse.ArgumentTypeError(f"{text!r} is not {what}")
+            ok = False
+        if not ok:
+            raise argparse.ArgumentTypeError(f"{shown} is not {what}")
         return value
 
     parse.__name__ = what  # argparse names the type in some messages
@@ -85,7 +88,7 @@ seed_int = _number(lambda v: 0 <= v < 2**63, "an integer in [0, 2**63)", int)
 
 def endpoint(text: str) -> str:
     """A Zenoh endpoint ``<proto>/<address>`` (``tcp/127.0.0.1:7447``); ports are checked."""
-    m = _ENDPOINT.match(text)
+    m = _ENDPOINT.match(text) if len(text) <= 512 else None
     if m is None:
         raise argparse.ArgumentTypeError(
             f"{text!r} is not a Zenoh endpoint <proto>/<address>, e.g. tcp/127.0.0.1:7447"

@@ -19,6 +19,7 @@ mis-detected views) and exits non-zero with a one-line reason on failure.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from collections.abc import Iterable
@@ -143,10 +144,37 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+# flag -> (lowest, highest, what); nan and inf fail every range
+_LIMITS = {
+    "rows": (2, 100, "inner corners per column"),
+    "cols": (2, 100, "inner corners per row"),
+    "square_m": (1e-4, 10.0, "metres"),
+    "width": (16, 16384, "pixels"),
+    "height": (16, 16384, "pixels"),
+    "fps": (0.1, 1000.0, "frames per second"),
+    "frames": (1, 10_000, "views"),
+    "interval": (0.0, 3600.0, "seconds"),
+    "timeout": (0.1, 86_400.0, "seconds"),
+}
+
+
+def _bad_arg(args: argparse.Namespace) -> str:
+    """The first flag out of its range, as one line ('' when all are fine)."""
+    for name, (lo, hi, what) in _LIMITS.items():
+        v = getattr(args, name)
+        if not (math.isfinite(v) and lo <= v <= hi):
+            return f"--{name.replace('_', '-')} {v}: must be in [{lo:g}, {hi:g}] ({what})"
+    return ""
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.rows < 2 or args.cols < 2 or args.square_m <= 0:
         print("platoon-calibrate: need --rows, --cols >= 2 and --square-m > 0", file=sys.stderr)
+        return 2
+    bad = _bad_arg(args)
+    if bad:
+        print(f"platoon-calibrate: {bad}", file=sys.stderr)
         return 2
     try:
         if args.images:
