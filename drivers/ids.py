@@ -26,16 +26,25 @@ _ID = re.compile(rf"[{ID_CHARS}]+")
 ID_RULE = f"1 to {MAX_ID_LEN} ASCII letters, digits or _ . @ : + = -, not starting with . or -"
 
 
-def validate_id(value: object, what: str = "id") -> str:
-    """Return ``value`` if it is a valid id, else raise ``ValueError("<what>: <reason>")``."""
+def id_problem(value: object) -> str:
+    """Why ``value`` is not a valid id, or ``""`` if it is one."""
     if not isinstance(value, str) or not value:
-        raise ValueError(f"{what}: must be a non-empty string ({ID_RULE})")
+        return f"must be a non-empty string ({ID_RULE})"
     if len(value) > MAX_ID_LEN:
-        raise ValueError(f"{what}: {len(value)} characters, at most {MAX_ID_LEN} ({ID_RULE})")
+        return f"{len(value)} characters, at most {MAX_ID_LEN} ({ID_RULE})"
     if not _ID.fullmatch(value):
         bad = sorted({c for c in value if not _ID.fullmatch(c)})
         shown = " ".join(repr(c) for c in bad[:5])
-        raise ValueError(f"{what}: must not contain {shown} ({ID_RULE})")
+        return f"must not contain {shown} ({ID_RULE})"
     if value[0] in ".-":
-        raise ValueError(f"{what}: must not start with {value[0]!r} ({ID_RULE})")
+        return f"must not start with {value[0]!r} ({ID_RULE})"
+    return ""
+
+
+def validate_id(value: object, what: str = "id") -> str:
+    """Return ``value`` if it is a valid id, else raise ``ValueError("<what>: <reason>")``."""
+    problem = id_problem(value)
+    if problem:
+        raise ValueError(f"{what}: {problem}")
+    assert isinstance(value, str)
     return value

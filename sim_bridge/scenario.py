@@ -17,7 +17,7 @@ from typing import Any, Literal
 import numpy as np
 
 from agent.core.config import RobotConfig, _read_yaml, robot_config_from_dict, set_path
-from agent.core.keys import validate_id
+from agent.core.keys import id_problem
 from agent.core.schema import ConfigError, load_dataclass, require
 from sim_bridge.faults.spec import FaultSpec, check_robot
 from sim_bridge.world.rendered_camera import RenderedCameraConfig
@@ -31,10 +31,7 @@ class RobotStart:
     pose: list[float]
 
     def validate(self) -> None:
-        try:
-            validate_id(self.id, "id")
-        except ValueError as exc:
-            raise ConfigError("id", self.id, str(exc).partition(": ")[2]) from None
+        require(not id_problem(self.id), "id", self.id, id_problem(self.id))
         require(len(self.pose) == 3, "pose", self.pose, "a start pose is [x, y, theta]")
 
 
@@ -94,10 +91,7 @@ class Scenario:
         require(self.duration > 0, "duration", self.duration, "must be > 0")
         require(0 < self.dt <= 0.1, "dt", self.dt, "must be in (0, 0.1]")
         require(self.seed >= 0, "seed", self.seed, "must be >= 0")
-        try:
-            validate_id(self.fleet, "fleet")
-        except ValueError as exc:
-            raise ConfigError("fleet", self.fleet, str(exc).partition(": ")[2]) from None
+        require(not id_problem(self.fleet), "fleet", self.fleet, id_problem(self.fleet))
         for key in self.overrides:
             require(
                 key.split(".")[0] != "robot",

@@ -25,7 +25,7 @@ from typing import Any, Literal
 
 import yaml
 
-from agent.core.keys import validate_id
+from agent.core.keys import id_problem
 from agent.core.schema import ConfigError, load_dataclass, require
 
 QReading = Literal["printed", "excess", "width", "guarded"]
@@ -47,10 +47,8 @@ class RobotIdentity:
             v = getattr(self, name)
             if v is None:
                 continue
-            try:
-                validate_id(v, name)
-            except ValueError as exc:
-                raise ConfigError(name, v, str(exc).partition(": ")[2]) from None
+            problem = id_problem(v)
+            require(not problem, name, v, problem)
         if self.role == "follower":
             require(
                 self.predecessor is not None,

@@ -23,9 +23,17 @@ protocol and live in :mod:`drivers.sim.wire`.
 
 from __future__ import annotations
 
-from drivers.ids import ID_RULE, MAX_ID_LEN, validate_id
+from drivers.ids import ID_RULE, MAX_ID_LEN, id_problem, validate_id
 
-__all__ = ["DEFAULT_PREFIX", "ID_RULE", "MAX_ID_LEN", "FleetKeys", "validate_id", "validate_prefix"]
+__all__ = [
+    "DEFAULT_PREFIX",
+    "ID_RULE",
+    "MAX_ID_LEN",
+    "FleetKeys",
+    "id_problem",
+    "validate_id",
+    "validate_prefix",
+]
 
 DEFAULT_PREFIX = "platoon"
 

@@ -33,8 +33,6 @@ def load_calibration(dcfg: Any, field: str = "drivers.camera.calibration_file") 
     from drivers.camera.driver import resolve_calibration_path
 
     path = resolve_calibration_path(dcfg.calibration_file)
-    if not path.is_file():
-        raise ConfigError(field, dcfg.calibration_file, f"no such file: {path}")
     try:
         calib = CameraCalibration.load(path)
     except (ValueError, OSError, KeyError, TypeError) as exc:

@@ -113,3 +113,24 @@ def test_cli_failures_are_one_line_and_non_zero(tmp_path, capsys) -> None:
     assert main(["--camera", "/dev/video97", *args]) == 1
     assert "cannot open /dev/video97" in capsys.readouterr().err
     assert not (tmp_path / "x.yaml").exists()
+
+
+@pytest.mark.parametrize(
+    ("flag", "value"),
+    [
+        ("--square-m", "nan"),
+        ("--square-m", "inf"),
+        ("--cols", "100000"),
+        ("--timeout", "inf"),
+        ("--fps", "0"),
+        ("--width", "0"),
+        ("--interval", "nan"),
+    ],
+)
+def test_bad_flag_is_one_line_exit_2(tmp_path, capsys, flag: str, value: str) -> None:
+    args = {"--rows": "6", "--cols": "9", "--square-m": "0.03"} | {flag: value}
+    argv = ["--images", str(tmp_path / "*.png"), "--out", str(tmp_path / "x.yaml")]
+    argv += [x for kv in args.items() for x in kv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith(f"platoon-calibrate: {flag} "), err

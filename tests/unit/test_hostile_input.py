@@ -424,11 +424,13 @@ def test_one_id_rule_for_config_link_and_sim_keys() -> None:
     import agent.core.config as config
     import drivers.sim.driver as sim_driver
     import drivers.sim.wire as sim_wire
+    import sim_bridge.scenario as scenario_mod
+    from drivers.ids import id_problem
     from drivers.ids import validate_id as the_rule
 
     assert validate_id is the_rule
     assert sim_wire.validate_id is the_rule and sim_driver.validate_id is the_rule
-    assert config.validate_id is the_rule
+    assert config.id_problem is id_problem and scenario_mod.id_problem is id_problem
     assert not hasattr(sim_wire, "validate_sim_id")
 
 
