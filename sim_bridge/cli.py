@@ -149,6 +149,7 @@ def _exit_on_sigterm(signum: int, _frame: object) -> None:
 def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _exit_on_sigterm)
     args = build_parser().parse_args(argv)
+    from agent.runtime.preflight import check_writable
     from sim_bridge.scenario import load_run
 
     try:
@@ -159,7 +160,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"platoon-sim: {exc.one_line()}", file=sys.stderr)
         return 2
     out = args.out or Path("runs") / f"{ls.scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        check_writable("--out", str(out / "summary.json"))
+    except OSError as exc:
+        print(f"platoon-sim: --out = '{out}': cannot create: {exc.strerror}", file=sys.stderr)
+        return 2
+    except ConfigError as exc:
+        print(f"platoon-sim: {exc.one_line()}", file=sys.stderr)
+        return 2
     if args.backend == "inprocess":
         summary = run_inprocess(args, ls, out)
     else:

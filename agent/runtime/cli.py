@@ -45,8 +45,14 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from agent.core.config import load_robot_config
-    from agent.runtime.preflight import check_run_files
+    from agent.runtime.preflight import check_run_files, check_writable
 
+    try:
+        if args.stats_out and not args.print_config:
+            check_writable("--stats-out", args.stats_out)
+    except ConfigError as exc:
+        print(f"platoon-agent: {exc.one_line()}", file=sys.stderr)
+        return 2
     try:
         cfg = load_robot_config(args.config, args.overrides)
         if not args.print_config:

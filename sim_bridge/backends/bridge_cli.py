@@ -52,12 +52,16 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
+    from agent.runtime.preflight import check_writable
     from sim_bridge.scenario import load_run
 
     try:
         ls = load_run(
             args.scenario, args.overrides, args.fault, "multiprocess", args.duration, args.seed
         )
+        for flag, target in (("--summary", args.summary), ("--rrd", args.rrd)):
+            if target is not None:
+                check_writable(flag, str(target))
     except ConfigError as exc:
         print(f"platoon-sim-bridge: {exc.one_line()}", file=sys.stderr)
         return 2

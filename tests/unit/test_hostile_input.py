@@ -278,6 +278,33 @@ def _cases(tmp: Path) -> dict[str, tuple[str, list[str], str]]:
             ["--scenario", str(SHORT), "--set", "leader.waypoints=[[2, 0], [6, 50]]"],
             "overrides.leader.waypoints[1]",
         ),
+        "sim-out-is-a-file": (
+            "sim",
+            ["--scenario", str(SHORT), "--backend", "inprocess", "--out", str(tmp / "a_file")],
+            "--out",
+        ),
+        "sim-out-under-a-file": (
+            "sim",
+            [
+                "--scenario",
+                str(SHORT),
+                "--backend",
+                "inprocess",
+                "--out",
+                str(tmp / "a_file" / "o"),
+            ],
+            "--out",
+        ),
+        "agent-stats-out-unwritable": (
+            "agent",
+            [*a, "--stats-out", str(tmp / "a_file" / "stats.json")],
+            "--stats-out",
+        ),
+        "bridge-summary-unwritable": (
+            "bridge",
+            ["--scenario", str(SHORT), "--summary", str(tmp / "a_file" / "s.json")],
+            "--summary",
+        ),
         "bridge-listen-garbage": (
             "bridge",
             ["--scenario", str(SHORT), "--listen", "garbage"],
