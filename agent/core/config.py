@@ -143,6 +143,7 @@ class ControllerConfig:
             self.min_gap = min(self.rho_inf_d, self.rho_inf_beta)
 
     def validate(self) -> None:
+        assert self.zeta_beta is not None and self.min_gap is not None  # set by __post_init__
         positive = (
             "d_des",
             "d_col",

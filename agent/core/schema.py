@@ -66,7 +66,7 @@ def convert(tp: Any, value: Any, path: str) -> Any:
         raise ConfigError(path, value, "a value is required")
     tp = inner
     origin = get_origin(tp)
-    if dataclasses.is_dataclass(tp):
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         return load_dataclass(tp, value, path)
     if origin is Literal:
         choices = get_args(tp)

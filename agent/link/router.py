@@ -26,6 +26,7 @@ import signal
 import sys
 import threading
 from collections.abc import Sequence
+from typing import Any
 
 import zenoh
 
@@ -54,6 +55,11 @@ def _get(conf: zenoh.Config, key: str) -> object:
         return json.loads(conf.get_json(key))
     except (zenoh.ZError, ValueError):
         return None
+
+
+def _get_dict(conf: zenoh.Config, key: str) -> dict[str, Any]:
+    value = _get(conf, key)
+    return value if isinstance(value, dict) else {}
 
 
 def load_router_config(path: str, listen: Sequence[str] = ()) -> zenoh.Config:
@@ -86,10 +92,11 @@ def describe(conf: zenoh.Config) -> str:
     eps = _get(conf, "listen/endpoints")
     if isinstance(eps, dict):  # Zenoh's per-mode default
         eps = eps.get("router", [])
-    tls = _get(conf, "transport/link/tls") or {}
-    acl = _get(conf, "access_control") or {}
-    usrpwd = _get(conf, "transport/auth/usrpwd") or {}
-    parts = [f"listening on {', '.join(eps or []) or 'nothing'}"]
+    tls = _get_dict(conf, "transport/link/tls")
+    acl = _get_dict(conf, "access_control")
+    usrpwd = _get_dict(conf, "transport/auth/usrpwd")
+    names = [str(e) for e in eps] if isinstance(eps, list) else []
+    parts = [f"listening on {', '.join(names) or 'nothing'}"]
     if tls.get("root_ca_certificate"):
         parts.append("TLS" + (" with client certificates" if tls.get("enable_mtls") else ""))
     if usrpwd.get("dictionary_file"):

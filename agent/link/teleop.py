@@ -244,6 +244,7 @@ def _operator_action(args: argparse.Namespace, cfg, link) -> int:
     from agent.link.wire import DetachMsg, EstopMsg
 
     keys = FleetKeys(cfg.robot.fleet, link.prefix)
+    msg: EstopMsg | DetachMsg
     try:
         operator = validate_id(args.operator or default_operator(), "operator")
         if args.estop:

@@ -11,6 +11,7 @@ import json
 import signal
 import sys
 from pathlib import Path
+from typing import Literal
 
 from agent.core.cliargs import OneLineParser, add_config_args, endpoint, positive_float, seed_int
 from agent.core.schema import ConfigError
@@ -79,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.rrd is not None or args.viewer_url:
         from agent.telemetry.rrd import Telemetry, TelemetryConfig, default_blueprint
 
-        sink = "grpc" if args.viewer_url else "file"
+        sink: Literal["grpc", "file"] = "grpc" if args.viewer_url else "file"
         tel = Telemetry(
             TelemetryConfig(
                 sink=sink,
