@@ -24,6 +24,9 @@ from sim_bridge.world.rendered_camera import RenderedCameraConfig
 from sim_bridge.world.sensors import CameraConfig, LidarConfig
 from sim_bridge.world.world import World, WorldConfig
 
+MAX_STEPS = 1e8
+"""A run of more steps than this (11.6 days at dt = 0.01 s) is a typo, not a soak."""
+
 
 @dataclass
 class RobotStart:
@@ -91,6 +94,12 @@ class Scenario:
         require(self.duration > 0, "duration", self.duration, "must be > 0")
         require(0 < self.dt <= 0.1, "dt", self.dt, "must be in (0, 0.1]")
         require(self.seed >= 0, "seed", self.seed, "must be >= 0")
+        require(
+            self.duration / self.dt <= MAX_STEPS,
+            "duration",
+            self.duration,
+            f"is more than {MAX_STEPS:.0e} steps of dt = {self.dt:g} s",
+        )
         require(not id_problem(self.fleet), "fleet", self.fleet, id_problem(self.fleet))
         for key in self.overrides:
             require(
@@ -305,6 +314,12 @@ def load_run(
     ls = load_scenario(path, overrides)
     add_faults(ls, faults, backend)
     if duration is not None:
+        require(
+            duration / ls.scenario.dt <= MAX_STEPS,
+            "--duration",
+            duration,
+            f"is more than {MAX_STEPS:.0e} steps of dt = {ls.scenario.dt:g} s",
+        )
         ls.scenario.duration = duration
     if seed is not None:
         ls.scenario.seed = seed

@@ -196,6 +196,11 @@ def _cases(tmp: Path) -> dict[str, tuple[str, list[str], str]]:
         "sim-duration-inf": ("sim", ["--scenario", str(SHORT), "--duration", "inf"], "--duration"),
         "sim-duration-neg": ("sim", ["--scenario", str(SHORT), "--duration", "-1"], "--duration"),
         "sim-duration-zero": ("sim", ["--scenario", str(SHORT), "--duration", "0"], "--duration"),
+        "sim-duration-1e300": (
+            "sim",
+            ["--scenario", str(SHORT), "--duration", "1e300"],
+            "--duration",
+        ),
         "sim-seed-neg": ("sim", ["--scenario", str(SHORT), "--seed", "-1"], "--seed"),
         "sim-seed-huge": ("sim", ["--scenario", str(SHORT), "--seed", BIG], "--seed"),
         "sim-step-timeout-neg": (
