@@ -40,8 +40,8 @@ done
 [[ ${#hosts[@]} -gt 0 ]] || hosts=(127.0.0.1 localhost)
 command -v openssl >/dev/null || { echo "make-fleet-certs: openssl not found" >&2; exit 2; }
 for id in "${robots[@]}" "${operators[@]}"; do
-  # the same rule as agent/core/keys.py validate_id, plus no shell/openssl-subject specials
-  [[ "$id" =~ ^[A-Za-z0-9_.-]{1,64}$ ]] || { echo "make-fleet-certs: bad id '$id'" >&2; exit 2; }
+  # the same rule as drivers/ids.py validate_id (an id is the certificate's CN)
+  [[ "$id" =~ ^[A-Za-z0-9_@:][A-Za-z0-9_.@:-]{0,63}$ ]] || { echo "make-fleet-certs: bad id '$id'" >&2; exit 2; }
 done
 
 mkdir -p "$out"

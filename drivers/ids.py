@@ -6,9 +6,11 @@ certificates) and in a certificate's common name. So it is:
 
 * 1 to 64 characters (64 is the longest X.509 common name, ``ub-common-name``,
   and the wire messages' string fields);
-* ASCII letters, digits and ``_ . @ : + = -`` only: no ``/`` (a key chunk
+* ASCII letters, digits and ``_ . @ : -`` only: no ``/`` (a key chunk
   separator and a path separator), no ``* $ # ?`` (Zenoh wildcards, DSL and
-  selectors), no whitespace, no control or non-ASCII characters;
+  selectors), no ``+ =`` (they split an OpenSSL ``-subj`` into several
+  attributes: ``deploy/make-fleet-certs.sh`` checks the same rule), no
+  whitespace, no control or non-ASCII characters;
 * not starting with ``.`` or ``-`` (no hidden or ``..`` file names, no names a
   command line would take for an option).
 
@@ -21,9 +23,9 @@ from __future__ import annotations
 import re
 
 MAX_ID_LEN = 64
-ID_CHARS = "A-Za-z0-9_.@:+=-"
+ID_CHARS = "A-Za-z0-9_.@:-"
 _ID = re.compile(rf"[{ID_CHARS}]+")
-ID_RULE = f"1 to {MAX_ID_LEN} ASCII letters, digits or _ . @ : + = -, not starting with . or -"
+ID_RULE = f"1 to {MAX_ID_LEN} ASCII letters, digits or _ . @ : -, not starting with . or -"
 
 
 def id_problem(value: object) -> str:

@@ -23,10 +23,11 @@ protocol and live in :mod:`drivers.sim.wire`.
 
 from __future__ import annotations
 
-from drivers.ids import ID_RULE, MAX_ID_LEN, id_problem, validate_id
+from drivers.ids import ID_CHARS, ID_RULE, MAX_ID_LEN, id_problem, validate_id
 
 __all__ = [
     "DEFAULT_PREFIX",
+    "ID_CHARS",
     "ID_RULE",
     "MAX_ID_LEN",
     "FleetKeys",

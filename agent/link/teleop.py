@@ -44,6 +44,7 @@ from agent.core.cliargs import (
     nonneg_float,
     positive_float,
 )
+from agent.core.keys import ID_CHARS, MAX_ID_LEN
 from agent.core.schema import ConfigError
 
 
@@ -77,7 +78,7 @@ def default_operator() -> str:
         who = f"{getpass.getuser()}@{socket.gethostname()}"
     except Exception:
         who = "operator"
-    return re.sub(r"[^A-Za-z0-9_.@:+=-]", "_", who)[:64] or "operator"
+    return re.sub(rf"[^{ID_CHARS}]", "_", who).lstrip(".-")[:MAX_ID_LEN] or "operator"
 
 
 def operator_seq() -> int:

@@ -419,9 +419,7 @@ def test_utf16_with_bom_and_utf8_with_bom_load(tmp_path: Path) -> None:
         assert load_robot_config(robot_file(tmp_path, data, name)).controller.d_des == 1.0
 
 
-@pytest.mark.parametrize(
-    "good", ["leader", "f1", "amigo_2", "op@lab-pc", "a.b", "x" * 64, "A:1+2=3"]
-)
+@pytest.mark.parametrize("good", ["leader", "f1", "amigo_2", "op@lab-pc", "a.b", "x" * 64, "A:1_2"])
 def test_valid_ids(good: str) -> None:
     assert validate_id(good) == good
 
@@ -444,11 +442,32 @@ def test_valid_ids(good: str) -> None:
         "..",
         "a\\b",
         "a\0b",
+        "a+b",
+        "a=b",
     ],
 )
 def test_invalid_ids(bad: str) -> None:
     with pytest.raises(ValueError, match=r"^id: "):
         validate_id(bad)
+
+
+@pytest.mark.parametrize("bad", [".x", "a+b", "a=b", "a/b", "x" * 65])
+def test_the_certificate_script_refuses_what_the_id_rule_refuses(tmp_path, bad: str) -> None:
+    with pytest.raises(ValueError):
+        validate_id(bad)
+    script = REPO / "deploy" / "make-fleet-certs.sh"
+    r = subprocess.run([str(script), str(tmp_path), bad], capture_output=True, text=True)
+    assert r.returncode == 2 and "bad id" in r.stderr, r.stderr
+    assert not (tmp_path / "ca.key").exists()
+
+
+def test_default_operator_is_a_valid_id(monkeypatch) -> None:
+    from agent.link import teleop
+
+    monkeypatch.setattr(teleop.getpass, "getuser", lambda: "-r\u00f6ot+x")
+    monkeypatch.setattr(teleop.socket, "gethostname", lambda: "lab pc=1" + "h" * 80)
+    op = teleop.default_operator()
+    assert validate_id(op) == op
 
 
 def test_one_id_rule_for_config_link_and_sim_keys() -> None:
