@@ -18,12 +18,14 @@ import numpy as np
 
 from agent.core.config import RobotConfig, _read_yaml, robot_config_from_dict, set_path
 from agent.core.keys import id_problem
-from agent.core.schema import ConfigError, load_dataclass, require
+from agent.core.schema import ConfigError, load_dataclass, require, to_dict
 from sim_bridge.faults.spec import FaultSpec, check_robot
 from sim_bridge.world.rendered_camera import RenderedCameraConfig
 from sim_bridge.world.sensors import CameraConfig, LidarConfig
 from sim_bridge.world.world import World, WorldConfig
 
+MAX_COORD = 1e6
+"""Largest |coordinate| (m) of a scenario: beyond it squared distances overflow."""
 MAX_STEPS = 1e8
 """A run of more steps than this (11.6 days at dt = 0.01 s) is a typo, not a soak."""
 
@@ -36,6 +38,12 @@ class RobotStart:
     def validate(self) -> None:
         require(not id_problem(self.id), "id", self.id, id_problem(self.id))
         require(len(self.pose) == 3, "pose", self.pose, "a start pose is [x, y, theta]")
+        require(
+            all(abs(v) <= MAX_COORD for v in self.pose),
+            "pose",
+            self.pose,
+            f"coordinates must be within +-{MAX_COORD:g}",
+        )
 
 
 @dataclass
@@ -51,6 +59,12 @@ class ScenarioLeader:
         require(1 <= self.laps <= 10_000, "laps", self.laps, "must be in [1, 10000]")
         for i, wp in enumerate(self.waypoints):
             require(len(wp) == 2, f"waypoints[{i}]", wp, "a waypoint is [x, y]")
+            require(
+                all(abs(v) <= MAX_COORD for v in wp),
+                f"waypoints[{i}]",
+                wp,
+                f"coordinates must be within +-{MAX_COORD:g}",
+            )
 
 
 @dataclass
@@ -165,7 +179,7 @@ def check_start(ls: LoadedScenario) -> None:
         require(
             cl > r,
             f"robots[{i}].pose",
-            list(poses[i]),
+            [float(v) for v in poses[i]],
             f"starts {cl:.3f} m from an obstacle, radius is {r} (eq. 7)",
         )
         if i == 0:
@@ -179,18 +193,36 @@ def check_start(ls: LoadedScenario) -> None:
         require(
             c.d_col < d < c.d_con,
             f"robots[{i}].pose",
-            list(poses[i]),
+            [float(v) for v in poses[i]],
             f"distance to predecessor {d:.3f} m not in "
             f"(d_col, d_con) = ({c.d_col}, {c.d_con}) (eq. 6)",
         )
         require(
             abs(beta) < c.beta_con,
             f"robots[{i}].pose",
-            list(poses[i]),
+            [float(v) for v in poses[i]],
             f"bearing to predecessor {beta:.3f} rad not within beta_con = {c.beta_con} (eq. 6)",
         )
         los = float(ls.world.segment_clearance(poses[i : i + 1, :2], poses[i - 1 : i, :2])[0])
-        require(los > 0, f"robots[{i}].pose", list(poses[i]), "line of sight blocked (eq. 7)")
+        require(
+            los > 0,
+            f"robots[{i}].pose",
+            [float(v) for v in poses[i]],
+            "line of sight blocked (eq. 7)",
+        )
+
+
+def _check_magnitudes(node: Any, path: str) -> None:
+    """Every number of the world within +-MAX_COORD (ConfigError naming the first one)."""
+    stack = [(path, node)]
+    while stack:
+        where, value = stack.pop()
+        if isinstance(value, dict):
+            stack.extend(reversed([(f"{where}.{k}", v) for k, v in value.items()]))
+        elif isinstance(value, list | tuple):
+            stack.extend(reversed([(f"{where}[{i}]", v) for i, v in enumerate(value)]))
+        elif isinstance(value, int | float) and not isinstance(value, bool):
+            require(abs(value) <= MAX_COORD, where, value, f"must be within +-{MAX_COORD:g}")
 
 
 def check_waypoints(ls: LoadedScenario) -> None:
@@ -248,6 +280,7 @@ def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ())
         overrides[k] = v
     try:
         sc = load_dataclass(Scenario, data)
+        _check_magnitudes(to_dict(sc.world), "world")
         world = World.from_config(sc.world)
     except ConfigError as exc:
         raise exc.in_file(str(p)) from None

@@ -258,6 +258,26 @@ def _cases(tmp: Path) -> dict[str, tuple[str, list[str], str]]:
             ],
             "robots[2].id",
         ),
+        "sim-world-huge": (
+            "sim",
+            [
+                "--scenario",
+                str(
+                    scenario(
+                        tmp, lambda d: d["world"].update(bounds=[-1e308, -3, 1e308, 3]), "h1.yaml"
+                    )
+                ),
+            ],
+            "world.bounds[0]",
+        ),
+        "sim-pose-huge": (
+            "sim",
+            [
+                "--scenario",
+                str(scenario(tmp, lambda d: d["robots"][0].update(pose=[1e200, 0, 0]), "h2.yaml")),
+            ],
+            "robots[0].pose",
+        ),
         "sim-waypoint-outside": (
             "sim",
             [
