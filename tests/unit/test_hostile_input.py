@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 
@@ -567,3 +568,46 @@ def test_fuzz_config_files_give_a_config_or_one_line(tmp_path_factory, raw: byte
     except ConfigError as exc:
         line = exc.one_line()
         assert "\n" not in line and len(line) < 400, line
+
+
+def _scenario_paths() -> list[tuple[str | int, ...]]:
+    base = yaml.safe_load(SHORT.read_text())
+
+    def walk(node: object, pre: tuple[str | int, ...]) -> list[tuple[str | int, ...]]:
+        out = [pre] if pre else []
+        if isinstance(node, dict):
+            out += [p for k, v in node.items() for p in walk(v, (*pre, k))]
+        elif isinstance(node, list):
+            out += [p for i, v in enumerate(node) for p in walk(v, (*pre, i))]
+        return out
+
+    return walk(base, ())
+
+
+_HOSTILE = st.sampled_from(
+    [None, 0, -1, 1e308, -1e308, float("nan"), float("inf"), 10**400, "x", "", [], {}, [1],
+     [[1, 2]], [[1, 2, 3]], {"a": 1}, True, "\u00e9" * 100, [None], [[1e308, 1e308]], [["a", "b"]]]
+)  # fmt: skip
+
+
+@settings(max_examples=200, deadline=None)
+@given(path=st.sampled_from(_scenario_paths()), value=_HOSTILE)
+def test_fuzz_scenario_fields_give_a_run_or_one_line(tmp_path_factory, path, value) -> None:
+    """Any scenario field replaced by a hostile value: loads, or one ConfigError line."""
+    from sim_bridge.scenario import load_scenario
+
+    data = yaml.safe_load(SHORT.read_text())
+    data["robot_config"] = str(STUDY_A)
+    node = data
+    for k in path[:-1]:
+        node = node[k]
+    node[path[-1]] = value
+    p = tmp_path_factory.mktemp("sc") / "sc.yaml"
+    p.write_text(yaml.safe_dump(data))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # numpy overflow would spill on stderr
+        try:
+            load_scenario(p)
+        except ConfigError as exc:
+            line = exc.one_line()
+            assert "\n" not in line and len(line) < 400, line
