@@ -24,6 +24,7 @@ import sys
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import NoReturn
 
 import cv2
 import numpy as np
@@ -124,8 +125,17 @@ def _camera_views(args: argparse.Namespace, out=print) -> list[np.ndarray]:
     return views
 
 
+class _OneLineParser(argparse.ArgumentParser):
+    """Usage errors as one line, exit 2 (as agent.core.cliargs.OneLineParser; drivers/
+    import nothing of ours)."""
+
+    def error(self, message: str) -> NoReturn:
+        print(f"{self.prog}: {message} (see --help)", file=sys.stderr)
+        raise SystemExit(2)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="platoon-calibrate", description=__doc__.split("\n")[0])
+    p = _OneLineParser(prog="platoon-calibrate", description=__doc__.split("\n")[0])
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--images", help="glob or folder of board images (e.g. 'calib/*.png')")
     src.add_argument("--camera", help="V4L2 device, e.g. /dev/video0")

@@ -134,3 +134,12 @@ def test_bad_flag_is_one_line_exit_2(tmp_path, capsys, flag: str, value: str) ->
     assert main(argv) == 2
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 1 and err[0].startswith(f"platoon-calibrate: {flag} "), err
+
+
+@pytest.mark.parametrize("argv", [["--rows", "abc"], ["--images", "x", "--camera", "y"], []])
+def test_usage_error_is_one_line_exit_2(capsys, argv: list[str]) -> None:
+    with pytest.raises(SystemExit) as ei:
+        main(argv)
+    assert ei.value.code == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith("platoon-calibrate: "), err
