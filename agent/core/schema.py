@@ -33,7 +33,8 @@ class ConfigError(ValueError):
         shown = repr(self.value)
         if len(shown) > 80:  # a 400-digit number or a long string: the line stays short
             shown = f"{shown[:60]}... ({len(shown)} characters)"
-        return f"{where}{field} = {shown}: {self.reason}"
+        reason = " ".join(self.reason.splitlines())  # a driver's multi-line message stays one line
+        return f"{where}{field} = {shown}: {reason}"
 
     def in_file(self, file: str) -> ConfigError:
         return ConfigError(self.path, self.value, self.reason, file)

@@ -434,6 +434,11 @@ def test_yaml_12_floats_are_numbers(override: str, field: str, value: float) -> 
     assert getattr(cfg.controller, field) == value
 
 
+def test_config_error_is_one_line_whatever_it_carries() -> None:
+    line = ConfigError("a.b", "x" * 5000 + "\n", "first\nsecond", "f.yaml").one_line()
+    assert "\n" not in line and len(line) < 200 and line.endswith("first second"), line
+
+
 def test_utf16_with_bom_and_utf8_with_bom_load(tmp_path: Path) -> None:
     text = STUDY_A.read_text()
     for name, data in (("u16.yaml", text.encode("utf-16")), ("u8.yaml", text.encode("utf-8-sig"))):
