@@ -17,11 +17,17 @@ from typing import Any, Literal
 import numpy as np
 
 from agent.core.config import RobotConfig, _read_yaml, robot_config_from_dict, set_path
-from agent.core.schema import ConfigError, load_dataclass, require
+from agent.core.keys import id_problem
+from agent.core.schema import ConfigError, load_dataclass, require, to_dict
 from sim_bridge.faults.spec import FaultSpec, check_robot
 from sim_bridge.world.rendered_camera import RenderedCameraConfig
 from sim_bridge.world.sensors import CameraConfig, LidarConfig
 from sim_bridge.world.world import World, WorldConfig
+
+MAX_COORD = 1e6
+"""Largest |coordinate| (m) of a scenario: beyond it squared distances overflow."""
+MAX_STEPS = 1e8
+"""A run of more steps than this (11.6 days at dt = 0.01 s) is a typo, not a soak."""
 
 
 @dataclass
@@ -30,7 +36,14 @@ class RobotStart:
     pose: list[float]
 
     def validate(self) -> None:
+        require(not id_problem(self.id), "id", self.id, id_problem(self.id))
         require(len(self.pose) == 3, "pose", self.pose, "a start pose is [x, y, theta]")
+        require(
+            all(abs(v) <= MAX_COORD for v in self.pose),
+            "pose",
+            self.pose,
+            f"coordinates must be within +-{MAX_COORD:g}",
+        )
 
 
 @dataclass
@@ -46,6 +59,12 @@ class ScenarioLeader:
         require(1 <= self.laps <= 10_000, "laps", self.laps, "must be in [1, 10000]")
         for i, wp in enumerate(self.waypoints):
             require(len(wp) == 2, f"waypoints[{i}]", wp, "a waypoint is [x, y]")
+            require(
+                all(abs(v) <= MAX_COORD for v in wp),
+                f"waypoints[{i}]",
+                wp,
+                f"coordinates must be within +-{MAX_COORD:g}",
+            )
 
 
 @dataclass
@@ -88,6 +107,21 @@ class Scenario:
     def validate(self) -> None:
         require(self.duration > 0, "duration", self.duration, "must be > 0")
         require(0 < self.dt <= 0.1, "dt", self.dt, "must be in (0, 0.1]")
+        require(self.seed >= 0, "seed", self.seed, "must be >= 0")
+        require(
+            self.duration / self.dt <= MAX_STEPS,
+            "duration",
+            self.duration,
+            f"is more than {MAX_STEPS:.0e} steps of dt = {self.dt:g} s",
+        )
+        require(not id_problem(self.fleet), "fleet", self.fleet, id_problem(self.fleet))
+        for key in self.overrides:
+            require(
+                key.split(".")[0] != "robot",
+                f"overrides.{key}",
+                self.overrides[key],
+                "the scenario sets each robot's identity (robot.*) from its robots list",
+            )
         require(len(self.robots) >= 2, "robots", len(self.robots), "a platoon needs >= 2 robots")
         ids = [r.id for r in self.robots]
         require(len(set(ids)) == len(ids), "robots", ids, "robot ids must be unique")
@@ -145,7 +179,7 @@ def check_start(ls: LoadedScenario) -> None:
         require(
             cl > r,
             f"robots[{i}].pose",
-            list(poses[i]),
+            [float(v) for v in poses[i]],
             f"starts {cl:.3f} m from an obstacle, radius is {r} (eq. 7)",
         )
         if i == 0:
@@ -159,18 +193,64 @@ def check_start(ls: LoadedScenario) -> None:
         require(
             c.d_col < d < c.d_con,
             f"robots[{i}].pose",
-            list(poses[i]),
+            [float(v) for v in poses[i]],
             f"distance to predecessor {d:.3f} m not in "
             f"(d_col, d_con) = ({c.d_col}, {c.d_con}) (eq. 6)",
         )
         require(
             abs(beta) < c.beta_con,
             f"robots[{i}].pose",
-            list(poses[i]),
+            [float(v) for v in poses[i]],
             f"bearing to predecessor {beta:.3f} rad not within beta_con = {c.beta_con} (eq. 6)",
         )
         los = float(ls.world.segment_clearance(poses[i : i + 1, :2], poses[i - 1 : i, :2])[0])
-        require(los > 0, f"robots[{i}].pose", list(poses[i]), "line of sight blocked (eq. 7)")
+        require(
+            los > 0,
+            f"robots[{i}].pose",
+            [float(v) for v in poses[i]],
+            "line of sight blocked (eq. 7)",
+        )
+
+
+def _check_magnitudes(node: Any, path: str) -> None:
+    """Every number of the world within +-MAX_COORD (ConfigError naming the first one)."""
+    stack = [(path, node)]
+    while stack:
+        where, value = stack.pop()
+        if isinstance(value, dict):
+            stack.extend(reversed([(f"{where}.{k}", v) for k, v in value.items()]))
+        elif isinstance(value, list | tuple):
+            stack.extend(reversed([(f"{where}[{i}]", v) for i, v in enumerate(value)]))
+        elif isinstance(value, int | float) and not isinstance(value, bool):
+            require(abs(value) <= MAX_COORD, where, value, f"must be within +-{MAX_COORD:g}")
+
+
+def check_waypoints(ls: LoadedScenario) -> None:
+    """Every waypoint of the leader inside the world's bounds and clear of obstacles by
+    the leader's radius (else the run would only end "goal not reached")."""
+    sc = ls.scenario
+    if "leader.waypoints" in sc.overrides:
+        field_name, waypoints = "overrides.leader.waypoints", ls.configs[0].leader.waypoints
+    else:
+        field_name, waypoints = "leader.waypoints", sc.leader.waypoints
+    if not waypoints:
+        return
+    r = ls.configs[0].geometry.radius
+    pts = np.asarray(waypoints, dtype=float).reshape(-1, 2)
+    clear = ls.world.clearance(pts)
+    b = ls.world.bounds
+    for i, (x, y) in enumerate(pts):
+        where, wp = f"{field_name}[{i}]", [float(x), float(y)]
+        if b is not None and not (b[0] <= x <= b[2] and b[1] <= y <= b[3]):
+            raise ConfigError(where, wp, f"outside the world's bounds {list(b)}")
+        if clear[i] < 0:
+            raise ConfigError(where, wp, "inside an obstacle")
+        if clear[i] < r:
+            raise ConfigError(
+                where,
+                wp,
+                f"{clear[i]:.3f} m from an obstacle, less than the leader's radius {r:g}",
+            )
 
 
 def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> LoadedScenario:
@@ -182,10 +262,25 @@ def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ())
     for item in overrides:
         from agent.core.config import parse_override
 
-        k, v = parse_override(item)
-        data.setdefault("overrides", {})[k] = v
+        try:
+            k, v = parse_override(item)
+        except ConfigError as exc:
+            raise exc.in_file(str(p)) from None
+        if k.split(".")[0] == "robot":
+            raise ConfigError(
+                f"--set {k}",
+                v,
+                "would give every robot the same identity; the scenario's robots list "
+                "sets each robot's id, fleet, predecessor and follower",
+                str(p),
+            )
+        overrides = data.setdefault("overrides", {})
+        if not isinstance(overrides, dict):
+            raise ConfigError("overrides", overrides, "must be a mapping", str(p))
+        overrides[k] = v
     try:
         sc = load_dataclass(Scenario, data)
+        _check_magnitudes(to_dict(sc.world), "world")
         world = World.from_config(sc.world)
     except ConfigError as exc:
         raise exc.in_file(str(p)) from None
@@ -193,13 +288,26 @@ def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ())
         fld, _, reason = str(exc).partition(": ")
         raise ConfigError(f"world.{fld}", None, reason or str(exc), str(p)) from None
     base_path = (p.parent / sc.robot_config).resolve()
-    base = _read_yaml(base_path) or {}
+    try:
+        base = _read_yaml(base_path)
+    except ConfigError as exc:
+        raise ConfigError("robot_config", sc.robot_config, exc.reason, str(p)) from None
+    if base is None:
+        base = {}
+    if not isinstance(base, dict):
+        raise ConfigError(
+            "robot_config",
+            sc.robot_config,
+            f"{base_path} holds a {type(base).__name__}, not a robot config mapping",
+            str(p),
+        )
     configs = []
     for i in range(len(sc.robots)):
         configs.append(robot_config_from_dict(robot_dict_for(base, sc, i), f"{p} (robot {i})"))
     ls = LoadedScenario(sc, p, world, configs)
     try:
         check_start(ls)
+        check_waypoints(ls)
     except ConfigError as exc:
         raise exc.in_file(str(p)) from None
     return ls
@@ -232,9 +340,19 @@ def load_run(
     """A scenario as a run uses it: loaded with its ``--set`` overrides, the
     ``--fault`` specs added and checked for the backend, ``--duration`` and
     ``--seed`` applied. Raises ConfigError (one line) before anything starts."""
+    if duration is not None:
+        require(math.isfinite(duration) and duration > 0, "--duration", duration, "must be > 0")
+    if seed is not None:
+        require(0 <= seed < 2**63, "--seed", seed, "must be in [0, 2**63)")
     ls = load_scenario(path, overrides)
     add_faults(ls, faults, backend)
     if duration is not None:
+        require(
+            duration / ls.scenario.dt <= MAX_STEPS,
+            "--duration",
+            duration,
+            f"is more than {MAX_STEPS:.0e} steps of dt = {ls.scenario.dt:g} s",
+        )
         ls.scenario.duration = duration
     if seed is not None:
         ls.scenario.seed = seed

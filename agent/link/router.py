@@ -35,6 +35,7 @@ from typing import Any
 
 import zenoh
 
+from agent.core.cliargs import OneLineParser, endpoint
 from agent.link.estop_register import EstopRegister
 
 _FILE_KEYS = (
@@ -60,6 +61,11 @@ def _get(conf: zenoh.Config, key: str) -> Any:
         return json.loads(conf.get_json(key))
     except (zenoh.ZError, ValueError):
         return None
+
+
+def _get_dict(conf: zenoh.Config, key: str) -> dict[str, Any]:
+    value = _get(conf, key)
+    return value if isinstance(value, dict) else {}
 
 
 def load_router_config(path: str, listen: Sequence[str] = ()) -> zenoh.Config:
@@ -104,10 +110,11 @@ def describe(conf: zenoh.Config) -> str:
     eps = _get(conf, "listen/endpoints")
     if isinstance(eps, dict):  # Zenoh's per-mode default
         eps = eps.get("router", [])
-    tls = _get(conf, "transport/link/tls") or {}
-    acl = _get(conf, "access_control") or {}
-    usrpwd = _get(conf, "transport/auth/usrpwd") or {}
-    parts = [f"listening on {', '.join(eps or []) or 'nothing'}"]
+    tls = _get_dict(conf, "transport/link/tls")
+    acl = _get_dict(conf, "access_control")
+    usrpwd = _get_dict(conf, "transport/auth/usrpwd")
+    names = [str(e) for e in eps] if isinstance(eps, list) else []
+    parts = [f"listening on {', '.join(names) or 'nothing'}"]
     if tls.get("root_ca_certificate"):
         parts.append("TLS" + (" with client certificates" if tls.get("enable_mtls") else ""))
     if usrpwd.get("dictionary_file"):
@@ -124,15 +131,38 @@ def describe(conf: zenoh.Config) -> str:
     return "; ".join(parts)
 
 
-def _on_link(event: zenoh.LinkEvent) -> None:
-    link = event.link
-    state = "up" if event.kind == zenoh.SampleKind.PUT else "down"
-    who = link.auth_identifier or "-"
-    print(f"platoon-router: link {state}: {link.zid} {link.dst} identity {who}", flush=True)
+class _LinkLog:
+    """Prints one line per link event until :meth:`close`, then nothing more.
+
+    Zenoh delivers link events on its own threads, and one already in flight
+    can arrive after the listener is undeclared (a client's link going down
+    while the session closes). Printing under one lock with a closed flag keeps
+    ``platoon-router: closed`` the last line, as the service's log promises.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._closed = False
+
+    def __call__(self, event: zenoh.LinkEvent) -> None:
+        link = event.link
+        state = "up" if event.kind == zenoh.SampleKind.PUT else "down"
+        who = link.auth_identifier or "-"
+        with self._lock:
+            if not self._closed:
+                print(
+                    f"platoon-router: link {state}: {link.zid} {link.dst} identity {who}",
+                    flush=True,
+                )
+
+    def close(self, last_line: str) -> None:
+        with self._lock:
+            self._closed = True
+            print(last_line, flush=True)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
+    ap = OneLineParser(
         prog="platoon-router",
         description="Run the Zenoh router of a platoon fleet from a JSON5 config: TLS with "
         "client certificates, user/password and access-control rules (each robot publishes "
@@ -148,6 +178,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--config", required=True, help="Zenoh router config (JSON5)")
     ap.add_argument(
         "--listen",
+        type=endpoint,
         action="append",
         default=[],
         metavar="ENDPOINT",
@@ -185,9 +216,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"platoon-router: cannot open: {_one_line(exc)}", file=sys.stderr)
         return 1
     register = None
+    link_log = _LinkLog()
     try:
         register = EstopRegister(session, keys, args.estop_state)
-        listener = session.info.declare_link_events_listener(_on_link)
+        listener = session.info.declare_link_events_listener(link_log)
         print(f"platoon-router: {session.zid()} {describe(conf)}", flush=True)
         while not stop.wait(0.5):
             pass
@@ -196,7 +228,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if register is not None:
             register.close()
         session.close()
-    print("platoon-router: closed", flush=True)
+    link_log.close("platoon-router: closed")
     return 0
 
 

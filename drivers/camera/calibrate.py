@@ -19,10 +19,12 @@ mis-detected views) and exits non-zero with a one-line reason on failure.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import NoReturn
 
 import cv2
 import numpy as np
@@ -123,8 +125,17 @@ def _camera_views(args: argparse.Namespace, out=print) -> list[np.ndarray]:
     return views
 
 
+class _OneLineParser(argparse.ArgumentParser):
+    """Usage errors as one line, exit 2 (as agent.core.cliargs.OneLineParser; drivers/
+    import nothing of ours)."""
+
+    def error(self, message: str) -> NoReturn:
+        print(f"{self.prog}: {message} (see --help)", file=sys.stderr)
+        raise SystemExit(2)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="platoon-calibrate", description=__doc__.split("\n")[0])
+    p = _OneLineParser(prog="platoon-calibrate", description=__doc__.split("\n")[0])
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--images", help="glob or folder of board images (e.g. 'calib/*.png')")
     src.add_argument("--camera", help="V4L2 device, e.g. /dev/video0")
@@ -143,10 +154,37 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+# flag -> (lowest, highest, what); nan and inf fail every range
+_LIMITS = {
+    "rows": (2, 100, "inner corners per column"),
+    "cols": (2, 100, "inner corners per row"),
+    "square_m": (1e-4, 10.0, "metres"),
+    "width": (16, 16384, "pixels"),
+    "height": (16, 16384, "pixels"),
+    "fps": (0.1, 1000.0, "frames per second"),
+    "frames": (1, 10_000, "views"),
+    "interval": (0.0, 3600.0, "seconds"),
+    "timeout": (0.1, 86_400.0, "seconds"),
+}
+
+
+def _bad_arg(args: argparse.Namespace) -> str:
+    """The first flag out of its range, as one line ('' when all are fine)."""
+    for name, (lo, hi, what) in _LIMITS.items():
+        v = getattr(args, name)
+        if not (math.isfinite(v) and lo <= v <= hi):
+            return f"--{name.replace('_', '-')} {v}: must be in [{lo:g}, {hi:g}] ({what})"
+    return ""
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.rows < 2 or args.cols < 2 or args.square_m <= 0:
         print("platoon-calibrate: need --rows, --cols >= 2 and --square-m > 0", file=sys.stderr)
+        return 2
+    bad = _bad_arg(args)
+    if bad:
+        print(f"platoon-calibrate: {bad}", file=sys.stderr)
         return 2
     try:
         if args.images:

@@ -39,6 +39,7 @@ from drivers.base import (
     Scan,
     Sensor,
 )
+from drivers.ids import id_problem, validate_id
 from drivers.latch import Latch
 from drivers.sim.wire import (
     DEFAULT_SIM_PREFIX,
@@ -48,7 +49,6 @@ from drivers.sim.wire import (
     SenseMsg,
     SimKeys,
     decode_sense,
-    validate_sim_id,
 )
 
 
@@ -71,11 +71,12 @@ class SimDriverConfig:
         """Raises :class:`DriverConfigError` naming the first bad field."""
         if self.type != "sim":
             raise DriverConfigError("type", "must be sim")
-        try:
-            for chunk in self.prefix.split("/"):
-                validate_sim_id(chunk, "prefix")
-        except (ValueError, AttributeError) as exc:  # the id check says "prefix: why"
-            raise DriverConfigError("prefix", str(exc).removeprefix("prefix: ")) from None
+        if not isinstance(self.prefix, str):
+            raise DriverConfigError("prefix", "must be a string")
+        for chunk in self.prefix.split("/"):
+            problem = id_problem(chunk)
+            if problem:
+                raise DriverConfigError("prefix", problem)
         for name in ("connected_timeout_s", "seq_reset_s"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, float | int) or not math.isfinite(v):
@@ -103,7 +104,7 @@ class SimConnection:
         self.cfg = cfg or SimDriverConfig()
         self.cfg.validate()
         self.keys = SimKeys(fleet, self.cfg.prefix)
-        self.robot_id = validate_sim_id(robot_id, "robot_id")
+        self.robot_id = validate_id(robot_id, "robot_id")
         self._cond = threading.Condition()
         self._closed = False
         # Wall-clock receive times on purpose (module docstring: staleness).

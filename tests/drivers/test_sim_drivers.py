@@ -249,4 +249,4 @@ def test_sim_driver_config_errors_name_their_field():
     with pytest.raises(DriverConfigError) as info:
         SimDriverConfig(prefix="a/*").validate()
     assert info.value.field == "prefix"
-    assert "printable ASCII" in info.value.reason
+    assert "must not contain '*'" in info.value.reason

@@ -197,13 +197,15 @@ def test_procwatch_reads_this_process() -> None:
 
 
 def test_q_between_two_processes_delivers_both_paths() -> None:
+    from agent.link.wire import QMsg
+
     """The cross-process q benchmark's machinery (two real processes, one Zenoh
     session each, loopback): every message is accounted for and matched to its
     round. Arrival counts and shape only, never speed."""
     from benchmarks.cases.runtime import measure_q_two_processes
 
     m = measure_q_two_processes(rounds=2, n=20, period=0.002)
-    assert m["payload_bytes"] == 31  # the ping carries as many bytes as a QMsg
+    assert m["payload_bytes"] == len(QMsg("foll", 1, 0.0, 0.5).encode())  # a q of a 4-char id
     assert [r["round"] for r in m["rounds"]] == [0, 1]
     for r in m["rounds"]:
         # The harness, not the delivery rate, is under test here: both paths publish
