@@ -21,6 +21,19 @@ Set_Controller_Mode + Set_Axis_State CLOSED_LOOP_CONTROL once the errors are
 gone and both heartbeats are back. Even then the wheels stay at zero until a
 fresh :meth:`command` arrives after the recovery, so an old setpoint never
 resumes by surprise. A command older than ``command_timeout`` also means zero.
+
+Firmware lines (``firmware``): "0.5" (ODrive v3.6), "0.6" (ODrive S1 / Pro), or
+"auto". Their heartbeats and error words differ (drivers/odrive/protocol.py), so
+the driver must know which it talks to. At start it always asks each axis
+Get_Version unless told "0.5" (0.6 answers; 0.5 stays silent, and id 0x00 is not
+in its DBC: for node 0 it is CANopen's NMT id, so a 0.5 bus is not sent it
+unasked). "auto" takes the answer (0.5 after ``version_timeout`` of silence);
+"0.6" with no answer runs with a warning (the line cannot be proven from the
+heartbeat, whose first five bytes agree); an answer naming a line this driver
+does not speak is refused with :class:`DriverInitError`, because decoding those
+error bits with the wrong table would name the wrong faults. On 0.6 a fault
+also asks Get_Error, so the latch's message carries the active errors and the
+disarm reason (with a hint), and the clear is 0.6's one-byte Clear_Errors.
 """
 
 from __future__ import annotations
@@ -73,6 +86,9 @@ class OdriveConfig:
     recovery_period: float = 0.5  # s between Clear_Errors / re-arm attempts
     poll_encoders: bool = True  # RTR Get_Encoder_Estimates each period (False if broadcast)
     vbus_period: float = 1.0  # s between RTR Get_Vbus_Voltage (0 = never)
+    firmware: Literal["0.5", "0.6", "auto"] = "0.5"
+    """CANSimple line: "0.5" (v3.6 boards), "0.6" (S1, Pro), "auto" (ask Get_Version)."""
+    version_timeout: float = 0.3  # s to wait for a Get_Version answer at start
 
     def validate(self) -> None:
         """Raises :class:`DriverConfigError` naming the first bad field."""
@@ -108,6 +124,12 @@ class OdriveConfig:
                 raise DriverConfigError(name, f"{v} must be finite and >= 0")
         if self.command_period >= self.heartbeat_timeout:
             raise DriverConfigError("command_period", "must be shorter than heartbeat_timeout")
+        if self.firmware not in (*proto.FIRMWARES, "auto"):
+            raise DriverConfigError("firmware", f"{self.firmware!r} not 0.5, 0.6 or auto")
+        if not (math.isfinite(self.version_timeout) and self.version_timeout > 0.0):
+            raise DriverConfigError("version_timeout", f"{self.version_timeout} must be > 0")
+        if self.version_timeout >= self.startup_timeout:
+            raise DriverConfigError("version_timeout", "must be shorter than startup_timeout")
         if self.input_mode not in ("passthrough", "vel_ramp"):
             raise DriverConfigError("input_mode", f"{self.input_mode!r} not passthrough/vel_ramp")
 
@@ -146,6 +168,9 @@ class _Axis:
     last_clear: float = -math.inf
     last_arm: float = -math.inf
     frames: int = field(default=0)
+    version: proto.Version | None = None
+    errors: proto.ErrorStatus | None = None  # 0.6 Get_Error, newest answer
+    last_error_req: float = -math.inf
 
     def alive(self, now: float, timeout: float) -> bool:
         return self.hb is not None and now - self.hb_time <= timeout
@@ -187,6 +212,9 @@ class OdriveMotorBoard(MotorBoard):
         self._battery = float("nan")
         self._last_vbus_req = -math.inf
         self.recoveries = 0
+        # The line in use: the configured one, or 0.5 until "auto" hears otherwise.
+        self.firmware: str = "0.5" if cfg.firmware == "auto" else cfg.firmware
+        self._version_evt = threading.Event()
         self.frames_dropped = 0
         """Frames for our nodes that did not decode (short, non-finite estimates):
         counted and ignored, never a reason to move or to stop."""
@@ -199,10 +227,51 @@ class OdriveMotorBoard(MotorBoard):
         except (can.CanError, OSError, ValueError, ImportError) as e:
             raise DriverInitError(f"cannot open CAN {cfg.interface}:{cfg.channel}: {e}") from e
         self._notifier = can.Notifier(self._bus, [self._on_message], timeout=0.1)
+        self._detect_firmware()
         self._thread = threading.Thread(target=self._run, name="odrive-cmd", daemon=True)
         self._thread.start()
         if not self._ready.wait(cfg.startup_timeout):
             raise DriverInitError(f"ODrive on {cfg.channel}: {self._startup_failure()}")
+
+    def _detect_firmware(self) -> None:
+        """Ask Get_Version; settle ``self.firmware`` or refuse a mismatch (module doc)."""
+        cfg = self.cfg
+        if cfg.firmware == "0.5":
+            return
+        for ax in (self._left, self._right):
+            self._send(proto.request_version(ax.node))
+        self._version_evt.wait(cfg.version_timeout)
+        with self._lock:
+            versions = [(ax, ax.version) for ax in (self._left, self._right) if ax.version]
+        for ax, v in versions:
+            if v.line not in proto.FIRMWARES:
+                raise DriverInitError(
+                    f"ODrive {ax.name} node {ax.node} runs firmware {v.firmware}, "
+                    f"which speaks no CANSimple line this driver knows ({proto.FIRMWARES})"
+                )
+            if cfg.firmware != "auto" and v.line != cfg.firmware:
+                raise DriverInitError(
+                    f"ODrive {ax.name} node {ax.node} answers Get_Version with firmware "
+                    f"{v.firmware}, but drivers.motor.firmware is {cfg.firmware!r}: "
+                    f"set firmware: {v.line!r} (or 'auto')"
+                )
+        lines = {v.line for _, v in versions}
+        if len(lines) > 1:
+            raise DriverInitError(f"ODrive axes run different firmware lines: {sorted(lines)}")
+        if not versions:
+            log.warning(
+                "ODrive on %s: no Get_Version answer within %.2f s; using firmware line %s",
+                cfg.channel,
+                cfg.version_timeout,
+                "0.5" if cfg.firmware == "auto" else cfg.firmware,
+            )
+        if cfg.firmware == "auto":
+            self.firmware = lines.pop() if lines else "0.5"
+            log.info(
+                "ODrive firmware line %s (%s)",
+                self.firmware,
+                "Get_Version" if versions else "no Get_Version answer",
+            )
 
     def _startup_failure(self) -> str:
         now = time.monotonic()
@@ -217,7 +286,8 @@ class OdriveMotorBoard(MotorBoard):
                 elif ax.hb is not None and ax.hb.axis_error:
                     parts.append(
                         f"{ax.name} node {ax.node} axis error 0x{ax.hb.axis_error:X} "
-                        f"({proto.describe_axis_error(ax.hb.axis_error)}) does not clear"
+                        f"({proto.describe_axis_error(ax.hb.axis_error, self.firmware)}) "
+                        "does not clear"
                     )
                 elif ax.hb is not None and ax.hb.axis_state != proto.AxisState.CLOSED_LOOP_CONTROL:
                     parts.append(
@@ -292,7 +362,8 @@ class OdriveMotorBoard(MotorBoard):
             return
         try:
             if cmd == proto.Cmd.HEARTBEAT:
-                hb = proto.decode_heartbeat(msg.data)
+                hb = proto.decode_heartbeat(msg.data, self.firmware)
+                ask_errors = False
                 with self._lock:
                     ax.hb, ax.hb_time = hb, time.monotonic()
                     bad = hb.axis_error or hb.axis_state != proto.AxisState.CLOSED_LOOP_CONTROL
@@ -302,9 +373,38 @@ class OdriveMotorBoard(MotorBoard):
                     if latch_now:  # react within one frame, not one command period
                         self._latched = True
                         self._fault = self._health(ax.hb_time)
+                    if bad and self.firmware == "0.6":
+                        ask_errors = ax.hb_time - ax.last_error_req >= self.cfg.recovery_period
+                        if ask_errors:
+                            ax.last_error_req = ax.hb_time
                 if latch_now:
                     log.error("ODrive fault, latching zero: %s", self._fault)
                     self._wake.set()
+                if ask_errors:  # 0.6: the disarm reason says why, for the log and status
+                    self._send(proto.request_error(ax.node))
+            elif cmd == proto.Cmd.GET_VERSION:
+                if len(msg.data) < 8:
+                    raise ValueError(f"version: {len(msg.data)} bytes")
+                v = proto.decode_version(msg.data)
+                with self._lock:
+                    ax.version = v
+                    done = all(a.version for a in (self._left, self._right))
+                if done:
+                    self._version_evt.set()
+            elif cmd == proto.Cmd.GET_ERROR and self.firmware == "0.6":
+                st = proto.decode_error_status(msg.data)
+                with self._lock:
+                    ax.errors = st
+                    if self._latched and ax.hb is not None and self._ready.is_set():
+                        self._fault = self._health(time.monotonic()) or self._fault
+                if st.disarm_reason or st.active_errors:
+                    log.warning(
+                        "ODrive %s node %d: active errors %s, disarm reason %s",
+                        ax.name,
+                        ax.node,
+                        proto.describe_axis_error(st.active_errors, "0.6"),
+                        proto.describe_axis_error(st.disarm_reason, "0.6"),
+                    )
             elif cmd == proto.Cmd.GET_ENCODER_ESTIMATES:
                 pos, vel = proto.decode_encoder_estimates(msg.data)
                 if math.isfinite(pos) and math.isfinite(vel):
@@ -373,11 +473,28 @@ class OdriveMotorBoard(MotorBoard):
                 err = ax.hb.axis_error
                 problems.append(
                     f"{ax.name} node {ax.node}: axis error 0x{err:X} "
-                    f"({proto.describe_axis_error(err)})"
+                    f"({proto.describe_axis_error(err, self.firmware)}){self._why(ax)}"
                 )
             elif ax.hb is not None and ax.hb.axis_state != proto.AxisState.CLOSED_LOOP_CONTROL:
-                problems.append(f"{ax.name} node {ax.node}: state {ax.hb.axis_state}")
+                problems.append(
+                    f"{ax.name} node {ax.node}: state {ax.hb.axis_state}{self._why(ax)}"
+                )
         return "; ".join(problems)
+
+    def _why(self, ax: _Axis) -> str:
+        """0.6 only: the disarm reason and procedure result, with a hint; caller holds _lock."""
+        if self.firmware != "0.6" or ax.hb is None:
+            return ""
+        parts = []
+        if ax.hb.procedure_result:
+            name = proto.PROCEDURE_RESULTS_06.get(ax.hb.procedure_result)
+            parts.append(f"procedure result {name or ax.hb.procedure_result}")
+        if ax.errors is not None and ax.errors.disarm_reason:
+            reason = ax.errors.disarm_reason
+            parts.append(f"disarm reason 0x{reason:X} ({proto.describe_axis_error(reason, '0.6')})")
+            hints = [h for bit, h in proto.ERROR_HINTS_06.items() if reason & bit]
+            parts += hints
+        return f" [{'; '.join(parts)}]" if parts else ""
 
     def _recover(self, now: float) -> None:
         """Latched: clear errors, re-arm, and unlatch once both axes are healthy."""
@@ -392,7 +509,7 @@ class OdriveMotorBoard(MotorBoard):
                 if ax.hb.axis_error:
                     if now - ax.last_clear >= cfg.recovery_period:
                         ax.last_clear = now
-                        to_send.append(proto.clear_errors(ax.node))
+                        to_send.append(proto.clear_errors(ax.node, self.firmware))
                 elif (
                     ax.hb.axis_state != proto.AxisState.CLOSED_LOOP_CONTROL
                     and now - ax.last_arm >= cfg.recovery_period
@@ -403,6 +520,8 @@ class OdriveMotorBoard(MotorBoard):
             if not problem:
                 self._latched = False
                 self._fault = ""
+                for ax in axes:
+                    ax.errors = None  # a later fault asks Get_Error afresh
                 self._honour_from_seq = self._cmd_seq + 1
                 first = not self._ready.is_set()
                 self.recoveries += 0 if first else 1
@@ -491,7 +610,7 @@ class OdriveMotorBoard(MotorBoard):
             stamp=self._clock(),
             connected=alive and not any(errors) and not self.closed,
             motors_enabled=alive and all(s == proto.AxisState.CLOSED_LOOP_CONTROL for s in states),
-            estop=any(e & 0x4000 for e in errors),
+            estop=any(e & proto.ESTOP_BIT[self.firmware] for e in errors),
             battery_v=self._battery,
             fault=fault,
         )

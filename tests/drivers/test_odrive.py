@@ -85,8 +85,8 @@ def test_frames_byte_exact_on_the_virtual_bus():
     try:
         cases = [
             (proto.set_input_vel(1, -2.5, 0.25), 0x02D, "00 00 20 C0 00 00 80 3E", False),
-            (proto.set_axis_state(0, 8), 0x007, "08 00 00 00", False),
-            (proto.set_axis_state(1, 1), 0x027, "01 00 00 00", False),
+            (proto.set_axis_state(0, 8), 0x007, "08 00 00 00 00 00 00 00", False),
+            (proto.set_axis_state(1, 1), 0x027, "01 00 00 00 00 00 00 00", False),
             (proto.set_controller_mode(1, 2, 1), 0x02B, "02 00 00 00 01 00 00 00", False),
             (proto.set_limits(0, 10.0, 20.0), 0x00F, "00 00 20 41 00 00 A0 41", False),
             (proto.clear_errors(1), 0x038, "", False),
@@ -110,7 +110,8 @@ def test_frames_byte_exact_on_the_virtual_bus():
 def test_decoders():
     assert proto.split_arbitration_id(0x02D) == (1, proto.Cmd.SET_INPUT_VEL)
     hb = proto.decode_heartbeat(bytes.fromhex("00 08 00 00 08 00 00 80"))
-    assert (hb.axis_error, hb.axis_state, hb.controller_flags) == (0x800, 8, 0x80)
+    assert (hb.axis_error, hb.axis_state, hb.controller_flags) == (0x800, 8, 0)
+    assert hb.trajectory_done  # bit 63 in DBC 0.5.6
     assert proto.decode_heartbeat(bytes.fromhex("00 00 00 00 01")).axis_state == 1
     assert proto.decode_encoder_estimates(struct.pack("<ff", 1.5, -0.25)) == (1.5, -0.25)
     assert proto.decode_vbus_voltage(struct.pack("<f", 24.0)) == 24.0
@@ -170,7 +171,9 @@ def test_startup_sequence_seen_by_fake(rig):
         assert all(fr.data == bytes(8) for fr in f.frames_for(node, proto.Cmd.SET_INPUT_VEL)[:3])
         mode = f.frames_for(node, proto.Cmd.SET_CONTROLLER_MODE)[0].data
         assert mode == bytes.fromhex("02 00 00 00 01 00 00 00")  # VELOCITY, PASSTHROUGH
-        assert f.frames_for(node, proto.Cmd.SET_AXIS_STATE)[0].data == bytes.fromhex("08000000")
+        assert f.frames_for(node, proto.Cmd.SET_AXIS_STATE)[0].data == bytes.fromhex(
+            "08000000 00000000"
+        )
         ax = f.axis(node)
         assert ax.state == proto.AxisState.CLOSED_LOOP_CONTROL
         assert (ax.vel_limit, ax.current_limit) == (4.0, 15.0)
@@ -329,7 +332,7 @@ def test_close_sends_zero_and_idle_and_is_idempotent(rig):
     for node in (0, 1):
         frames = [fr for fr in f.frames_for(node) if not fr.rtr]
         assert (frames[-2].cmd, frames[-2].data) == (proto.Cmd.SET_INPUT_VEL, bytes(8))
-        assert (frames[-1].cmd, frames[-1].data) == (proto.Cmd.SET_AXIS_STATE, b"\x01\0\0\0")
+        assert (frames[-1].cmd, frames[-1].data) == (proto.Cmd.SET_AXIS_STATE, b"\x01" + bytes(7))
         assert f.axis(node).input_vel == 0.0
     assert not board.status().connected
 
@@ -347,7 +350,7 @@ def test_start_fails_when_an_axis_will_not_arm(rig):
     with pytest.raises(DriverInitError, match="right node 1 axis error 0x40"):
         board.start()
     wait_for(lambda: f.axis(0).state == 1, 0.5, "left back to IDLE")
-    assert bytes(sniff.frames(0, proto.Cmd.SET_AXIS_STATE)[-1].data) == b"\x01\0\0\0"
+    assert bytes(sniff.frames(0, proto.Cmd.SET_AXIS_STATE)[-1].data) == b"\x01" + bytes(7)
 
 
 # ------------------------------------------------------------------ base-class contract

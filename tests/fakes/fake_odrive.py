@@ -1,4 +1,9 @@
-"""A fake ODrive (CANSimple, firmware 0.5.x behaviour) on python-can's virtual bus.
+"""A fake ODrive (CANSimple, firmware 0.5.x or 0.6.x behaviour) on python-can's virtual bus.
+
+``firmware="0.6"`` (ODrive S1 / Pro): the 0.6 heartbeat (procedure result,
+trajectory done), 0.6 error bits (watchdog 0x1000000), answers Get_Version and
+Get_Error (active errors, disarm reason) and takes 0.6's one-byte Clear_Errors.
+On "0.5" Get_Version gets no answer, as on the real 0.5 firmware.
 
 Each axis: heartbeats every ``heartbeat_period``; answers RTR Get_Encoder_Estimates
 and Get_Vbus_Voltage; integrates its velocity setpoint into position in closed
@@ -35,6 +40,8 @@ class FakeAxis:
     vel_limit: float = 1e9
     current_limit: float = 10.0
     last_feed: float = 0.0
+    disarm_reason: int = 0
+    procedure_result: int = 0
     heartbeat_silent: bool = False
     disconnected: bool = False
     state_requests: list[int] = field(default_factory=list)
@@ -59,7 +66,11 @@ class FakeOdrive:
         watchdog_timeout: float = 0.5,
         vbus: float = 24.0,
         tick: float = 0.002,
+        firmware: str = "0.5",
+        version: tuple[int, int, int] = (0, 6, 10),
     ) -> None:
+        self.firmware = firmware
+        self.version = version
         self.heartbeat_period = heartbeat_period
         self.watchdog_timeout = watchdog_timeout
         self.vbus = vbus
@@ -83,7 +94,7 @@ class FakeOdrive:
             ax.error |= error
             if sticky:
                 ax.sticky_error |= error
-            self._disarm(ax)
+            self._disarm(ax, error)
 
     def clear_sticky(self, node: int) -> None:
         with self._lock:
@@ -111,8 +122,10 @@ class FakeOdrive:
         self._bus.shutdown()
 
     # -------------------------------------------------------------- firmware behaviour
-    @staticmethod
-    def _disarm(ax: FakeAxis) -> None:
+    def _disarm(self, ax: FakeAxis, reason: int = 0) -> None:
+        if ax.state == proto.AxisState.CLOSED_LOOP_CONTROL and self.firmware == "0.6":
+            ax.disarm_reason = reason
+            ax.procedure_result = 3 if reason else 0  # DISARMED
         ax.state = proto.AxisState.IDLE
         ax.vel = 0.0
 
@@ -129,7 +142,16 @@ class FakeOdrive:
             if cmd == proto.Cmd.GET_ENCODER_ESTIMATES:
                 out.append(proto.encode_encoder_estimates(node, ax.pos, ax.vel))
             elif cmd == proto.Cmd.GET_VBUS_VOLTAGE:
-                out.append(proto.encode_vbus_voltage(node, self.vbus))
+                out.append(proto.encode_vbus_voltage(node, self.vbus, 0.5))
+            elif cmd == proto.Cmd.GET_VERSION and self.firmware == "0.6":
+                major, minor, rev = self.version
+                out.append(
+                    proto.encode_version(node, proto.Version(2, 4, 0, 1, major, minor, rev, 0))
+                )
+            elif cmd == proto.Cmd.GET_ERROR and self.firmware == "0.6":
+                out.append(
+                    proto.encode_error_status(node, proto.ErrorStatus(ax.error, ax.disarm_reason))
+                )
             return out
         if cmd == proto.Cmd.SET_AXIS_STATE:
             state = proto.decode_set_axis_state(data)
@@ -137,6 +159,7 @@ class FakeOdrive:
             if state == proto.AxisState.CLOSED_LOOP_CONTROL:
                 if ax.error == 0:  # the firmware refuses to arm with an active error
                     ax.state = state
+                    ax.procedure_result = 0
             elif state == proto.AxisState.IDLE:
                 self._disarm(ax)
         elif cmd == proto.Cmd.SET_CONTROLLER_MODE:
@@ -147,9 +170,11 @@ class FakeOdrive:
             ax.vel_limit, ax.current_limit = proto.decode_set_limits(data)
         elif cmd == proto.Cmd.CLEAR_ERRORS:
             ax.error = ax.sticky_error
+            if not ax.error:
+                ax.disarm_reason = 0
         elif cmd == proto.Cmd.ESTOP:
-            ax.error |= 0x4000  # ESTOP_REQUESTED
-            self._disarm(ax)
+            ax.error |= proto.ESTOP_BIT[self.firmware]  # ESTOP_REQUESTED
+            self._disarm(ax, proto.ESTOP_BIT[self.firmware])
         return out
 
     def _step(self, ax: FakeAxis, now: float, dt: float) -> None:
@@ -157,8 +182,8 @@ class FakeOdrive:
             ax.vel = 0.0
             return
         if now - ax.last_feed > self.watchdog_timeout:
-            ax.error |= proto.AXIS_ERROR_WATCHDOG_TIMER_EXPIRED
-            self._disarm(ax)
+            ax.error |= proto.WATCHDOG_BIT[self.firmware]
+            self._disarm(ax, proto.WATCHDOG_BIT[self.firmware])
             return
         if ax.control_mode == proto.ControlMode.VELOCITY:
             ax.vel = max(-ax.vel_limit, min(ax.vel_limit, ax.input_vel))
@@ -186,7 +211,14 @@ class FakeOdrive:
                         if not (ax.heartbeat_silent or ax.disconnected):
                             out.append(
                                 proto.encode_heartbeat(
-                                    ax.node, proto.Heartbeat(ax.error, int(ax.state))
+                                    ax.node,
+                                    proto.Heartbeat(
+                                        ax.error,
+                                        int(ax.state),
+                                        procedure_result=ax.procedure_result,
+                                        trajectory_done=True,
+                                    ),
+                                    self.firmware,
                                 )
                             )
             for m in out:

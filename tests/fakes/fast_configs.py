@@ -66,6 +66,7 @@ def odrive_fast_cfg(channel: str, **kw: Any) -> OdriveConfig:
         command_timeout=5.0,
         recovery_period=0.05,
         startup_timeout=1.0,
+        version_timeout=0.05,
     )
     base.update(kw)
     return OdriveConfig(**base)
