@@ -25,6 +25,7 @@ REGISTRY: dict[str, dict[str, str]] = {
     },
     "lidar": {
         "rplidar": "drivers.rplidar.driver:RplidarSensor",
+        "ldlidar": "drivers.ldlidar.driver:LdlidarSensor",
         "sim": "drivers.sim.driver:SimLidar",
     },
     "camera": {

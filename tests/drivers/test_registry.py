@@ -27,7 +27,7 @@ def test_every_entry_is_a_driver_that_names_a_config_dataclass() -> None:
 
 def test_known_types() -> None:
     assert registry.types("motor") == ["arcos", "odrive", "sim"]
-    assert registry.types("lidar") == ["rplidar", "sim"]
+    assert registry.types("lidar") == ["rplidar", "ldlidar", "sim"]
     assert registry.types("camera") == ["ball", "sim"]
     assert registry.types("pose") == ["sim"]
     assert registry.module_of("motor", "odrive") == "drivers.odrive.driver"

@@ -1,0 +1,1 @@
+"""LDRobot LD06 / LD19 / STL-27L: packet protocol, driver, probe."""
