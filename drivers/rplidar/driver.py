@@ -1,4 +1,13 @@
-"""RPLIDAR A1/A2 range sensor over a serial port (pyserial).
+"""RPLIDAR range sensor (A1, A2M8, A2M12, A3, C1, S1, S2) over a serial port (pyserial).
+
+Models (``model``; facts in :data:`drivers.rplidar.protocol.RPLIDAR_MODELS`):
+each has its baud rate, the scan format its useful mode needs (standard 5-byte
+nodes, express capsules 0x82, dense capsules 0x85) and its motor control (A1:
+DTR line; A2/A3: SET_MOTOR_PWM; C1/S1/S2 spin by themselves). GET_INFO's model
+byte is checked against the configured model (its high nibble is the major
+model) and a disagreement is refused with :class:`RplidarModelError`, naming
+the model the device reports: a wrong model means a wrong baud or scan format,
+which would otherwise show only as "no full scan".
 
 Start-up follows the protocol notes and the Slamtec SDK: a lidar left scanning
 by a client that died keeps streaming, so we always send STOP, wait, and flush
@@ -45,6 +54,10 @@ from drivers.rplidar import protocol as proto
 log = logging.getLogger(__name__)
 
 
+class RplidarModelError(DriverInitError):
+    """GET_INFO reports a different model from the configured one."""
+
+
 class RplidarHealthError(DriverInitError):
     """The lidar reports health status 2 (error): it will not scan reliably.
 
@@ -55,9 +68,12 @@ class RplidarHealthError(DriverInitError):
 @dataclass
 class RplidarConfig:
     port: str = "/dev/ttyUSB1"
-    baud: int = 115200
-    model: Literal["a1", "a2"] = "a1"
-    motor_pwm: int = 660  # A2 only; Slamtec's default PWM
+    baud: int = 0  # 0 = the model's (A1/A2M8 115200, A2M12/A3/S1 256000, C1 460800, S2 1M)
+    model: Literal["a1", "a2", "a2m8", "a2m12", "a3", "c1", "s1", "s2"] = "a1"
+    scan_format: Literal["auto", "standard", "express", "dense"] = "auto"  # auto: the model's
+    scan_mode_id: int = -1  # EXPRESS_SCAN working mode; -1 = the model's
+    check_model: bool = True  # refuse when GET_INFO reports another model
+    motor_pwm: int = 660  # A2/A3 only; Slamtec's default PWM
     mount_x: float = 0.0  # m, lidar centre in the robot frame
     mount_y: float = 0.0  # m
     mount_yaw: float = 0.0  # rad, lidar 0 deg direction in the robot frame (CCW)
@@ -79,10 +95,16 @@ class RplidarConfig:
     def validate(self) -> None:
         if not self.port:
             raise DriverConfigError("port", "must not be empty")
-        if self.baud <= 0:
-            raise DriverConfigError("baud", f"{self.baud} must be positive")
-        if self.model not in ("a1", "a2"):
-            raise DriverConfigError("model", f"{self.model!r} must be 'a1' or 'a2'")
+        if self.baud < 0:
+            raise DriverConfigError("baud", f"{self.baud} must be positive (or 0: the model's)")
+        if self.model not in proto.RPLIDAR_MODELS:
+            raise DriverConfigError(
+                "model", f"{self.model!r} not one of {sorted(proto.RPLIDAR_MODELS)}"
+            )
+        if self.scan_format not in ("auto", "standard", "express", "dense"):
+            raise DriverConfigError("scan_format", f"{self.scan_format!r} unknown")
+        if not -1 <= self.scan_mode_id <= 255:
+            raise DriverConfigError("scan_mode_id", f"{self.scan_mode_id} outside -1..255")
         if not 0 <= self.motor_pwm <= proto.MAX_MOTOR_PWM:
             raise DriverConfigError(
                 "motor_pwm", f"{self.motor_pwm} outside 0..{proto.MAX_MOTOR_PWM}"
@@ -104,6 +126,22 @@ class RplidarConfig:
         for name in ("response_timeout_s", "stall_timeout_s", "reopen_period_s"):
             if not getattr(self, name) > 0.0:
                 raise DriverConfigError(name, "must be > 0")
+
+    @property
+    def model_info(self) -> proto.RplidarModel:
+        return proto.RPLIDAR_MODELS[self.model]
+
+    @property
+    def effective_baud(self) -> int:
+        return self.baud or self.model_info.baud
+
+    @property
+    def effective_format(self) -> str:
+        return self.model_info.scan_format if self.scan_format == "auto" else self.scan_format
+
+    @property
+    def effective_mode_id(self) -> int:
+        return self.model_info.scan_mode_id if self.scan_mode_id < 0 else self.scan_mode_id
 
 
 def nodes_to_points(nodes: list[proto.ScanNode], cfg: RplidarConfig) -> np.ndarray:
@@ -152,19 +190,23 @@ class RplidarSensor(Sensor[Scan]):
         self.scans_completed = 0
         self.scans_incomplete = 0
         self.restarts = 0
-        self.parser = proto.ScanNodeParser()
+        fmt = cfg.effective_format
+        self.parser: proto.ScanNodeParser | proto.CapsuleParser = (
+            proto.ScanNodeParser() if fmt == "standard" else proto.CapsuleParser(fmt == "dense")
+        )
         self.error: str = ""
 
     # ---------------------------------------------------------------- start-up
     def _open(self) -> None:
         cfg = self.cfg
         try:
-            self._ser = serial.Serial(cfg.port, cfg.baud, timeout=0.05, write_timeout=1.0)
+            self._ser = serial.Serial(cfg.port, cfg.effective_baud, timeout=0.05, write_timeout=1.0)
         except (serial.SerialException, OSError) as e:
             raise DriverInitError(f"cannot open RPLIDAR port {cfg.port}: {e}") from e
         try:
             self._stop_and_flush()
             self.info = self._get_info()
+            self._check_model(self.info)
             self.health = self._get_health()
             if self.health.status == proto.HEALTH_ERROR:
                 raise RplidarHealthError(
@@ -187,6 +229,19 @@ class RplidarSensor(Sensor[Scan]):
             raise
         self._thread = threading.Thread(target=self._run, name="rplidar-io", daemon=True)
         self._thread.start()
+
+    def _check_model(self, info: proto.DeviceInfo) -> None:
+        want = self.cfg.model_info
+        major = info.model >> 4
+        if not self.cfg.check_model or major == want.major:
+            return
+        names = ", ".join(proto.model_for_major(major)) or "a model this driver does not know"
+        raise RplidarModelError(
+            f"RPLIDAR on {self.cfg.port}: drivers.lidar.model is {self.cfg.model!r} "
+            f"({want.name}, major model {want.major}) but GET_INFO reports model "
+            f"0x{info.model:02X} (major {major}: {names}); set the model to match "
+            "(it picks the baud rate and scan format)"
+        )
 
     def _write(self, data: bytes) -> None:
         assert self._ser is not None
@@ -252,14 +307,24 @@ class RplidarSensor(Sensor[Scan]):
         return proto.parse_health(self._read_exact(proto.HEALTH_LEN, deadline))
 
     def _start_scan(self) -> None:
-        self._write(proto.scan_request())
-        self._read_descriptor(proto.SCAN_DESCRIPTOR)
+        fmt = self.cfg.effective_format
+        if fmt == "standard":
+            self._write(proto.scan_request())
+            self._read_descriptor(proto.SCAN_DESCRIPTOR)
+        else:
+            kind = proto.TYPE_DENSE_CAPSULE if fmt == "dense" else proto.TYPE_EXPRESS_CAPSULE
+            self._write(proto.express_scan_request(self.cfg.effective_mode_id))
+            self._read_descriptor(proto.capsule_descriptor(kind))
         self.parser.reset()
 
     def _motor(self, on: bool) -> None:
-        """A1: the adapter drives the motor from DTR (low = run). A2: SET_MOTOR_PWM."""
+        """A1: the adapter drives the motor from DTR (low = run). A2/A3: SET_MOTOR_PWM.
+        C1/S1/S2 run their motor themselves (nothing to do)."""
         assert self._ser is not None
-        if self.cfg.model == "a2":
+        motor = self.cfg.model_info.motor
+        if motor == "self":
+            return
+        if motor == "pwm":
             self._write(proto.set_motor_pwm_request(self.cfg.motor_pwm if on else 0))
             return
         try:
@@ -332,7 +397,7 @@ class RplidarSensor(Sensor[Scan]):
     def _reopen(self) -> None:
         cfg = self.cfg
         try:
-            self._ser = serial.Serial(cfg.port, cfg.baud, timeout=0.05, write_timeout=1.0)
+            self._ser = serial.Serial(cfg.port, cfg.effective_baud, timeout=0.05, write_timeout=1.0)
             self._stop_and_flush()
             self.health = self._get_health()
             if self.health.status == proto.HEALTH_ERROR:

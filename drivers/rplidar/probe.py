@@ -12,7 +12,13 @@ import time
 from collections.abc import Callable
 
 from drivers.base import DriverInitError
-from drivers.rplidar.driver import RplidarConfig, RplidarHealthError, RplidarSensor
+from drivers.rplidar.driver import (
+    RplidarConfig,
+    RplidarHealthError,
+    RplidarModelError,
+    RplidarSensor,
+)
+from drivers.rplidar.protocol import RPLIDAR_MODELS
 
 EXIT_OK = 0
 EXIT_NO_PORT = 2
@@ -33,6 +39,9 @@ def probe_lidar(cfg: RplidarConfig, seconds: float, out: Callable[[str], None] =
         except RplidarHealthError as e:
             out(f"FAIL: {e}")
             return EXIT_BAD_HEALTH
+        except RplidarModelError as e:
+            out(f"FAIL: {e}")
+            return EXIT_DEVICE_ERROR
         except DriverInitError as e:
             out(f"FAIL: {e}")
             return EXIT_DEVICE_ERROR
@@ -41,6 +50,11 @@ def probe_lidar(cfg: RplidarConfig, seconds: float, out: Callable[[str], None] =
         out(
             f"model 0x{info.model:02X}  firmware {info.firmware}  hardware {info.hardware}  "
             f"serial {info.serial}"
+        )
+        m = cfg.model_info
+        out(
+            f"configured {m.name}: {cfg.effective_baud} baud, {cfg.effective_format} scan "
+            f"(nominal {m.sample_hz} samples/s)"
         )
         out(f"health {health.status_name} (status {health.status}, code 0x{health.error_code:04X})")
         stamps: list[float] = []
@@ -72,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--port", default=RplidarConfig.port)
     p.add_argument("--baud", type=int, default=RplidarConfig.baud)
-    p.add_argument("--model", choices=("a1", "a2"), default=RplidarConfig.model)
+    p.add_argument("--model", choices=sorted(RPLIDAR_MODELS), default=RplidarConfig.model)
     p.add_argument("--seconds", type=float, default=3.0)
     a = p.parse_args(argv)
     return probe_lidar(RplidarConfig(port=a.port, baud=a.baud, model=a.model), a.seconds)

@@ -384,3 +384,279 @@ class RotationAssembler:
 
     def push_many(self, nodes: Iterable[ScanNode]) -> list[list[ScanNode]]:
         return [r for r in (self.push(n) for n in nodes) if r is not None]
+
+
+# ================================================================ models and scan formats
+# Express and dense capsules (Slamtec "RPLIDAR Interface Protocol and Application
+# Notes" v2.x, EXPRESS_SCAN 0x82; the rplidar SDK's ``_capsuleToNormal`` and
+# ``_dense_capsuleToNormal`` decode them and are followed here):
+#
+# * Request ``A5 82 05 mode 00 00 00 00 xor``: mode 0 is the legacy express scan
+#   (answer type 0x82), other ids are the lidar's own scan modes (GET_LIDAR_CONF
+#   lists them; "DenseBoost" answers type 0x85). Descriptor ``A5 5A 54 00 00 40 type``.
+# * Capsule, 84 bytes: b0 = 0xA << 4 | checksum low nibble, b1 = 0x5 << 4 |
+#   checksum high nibble (checksum = XOR of bytes 2..83); u16 LE start angle in
+#   q6 degrees with bit 15 = S (first capsule of the scan); then
+#   express: 16 cabins of 5 bytes (u16 d1, u16 d2, u8 offsets): distance mm =
+#   d >> 2, angle offset q3 = (offsets nibble) | (d & 3) << 4, 2 samples each;
+#   dense: 40 u16 LE distances in mm.
+# * A capsule's samples lie between its start angle and the *next* capsule's,
+#   evenly (32 or 40 of them), each express sample less its offset. So a capsule
+#   is decoded when its successor arrives; a lost capsule in between would
+#   stretch the angles, so after any skipped byte the pending capsule is dropped.
+
+CMD_EXPRESS_SCAN = 0x82
+TYPE_EXPRESS_CAPSULE = 0x82
+TYPE_DENSE_CAPSULE = 0x85
+CAPSULE_LEN = 84
+EXPRESS_CABINS = 16
+EXPRESS_SAMPLES = 32
+DENSE_SAMPLES = 40
+_Q6_FULL = 360 * 64
+
+
+def express_scan_request(mode_id: int) -> bytes:
+    """EXPRESS_SCAN with working mode ``mode_id`` (0 = legacy express)."""
+    return encode_request(CMD_EXPRESS_SCAN, bytes((mode_id & 0xFF, 0, 0, 0, 0)))
+
+
+def capsule_descriptor(data_type: int) -> ResponseDescriptor:
+    return ResponseDescriptor(CAPSULE_LEN, SEND_MODE_MULTI, data_type)
+
+
+@dataclass(frozen=True)
+class RplidarModel:
+    """One model's facts: GET_INFO major model (model byte >> 4), serial baud,
+    the sample rate of the scan mode used, that mode, and how the motor runs."""
+
+    name: str
+    major: int
+    baud: int
+    sample_hz: int
+    scan_format: str  # "standard" (5-byte nodes), "express" (0x82), "dense" (0x85)
+    scan_mode_id: int  # EXPRESS_SCAN working mode (unused for "standard")
+    motor: str  # "dtr" (A1 adapter line), "pwm" (SET_MOTOR_PWM), "self" (spins itself)
+    max_range_m: float
+    verified: str  # where the numbers come from, and what is unsure
+
+
+RPLIDAR_MODELS: dict[str, RplidarModel] = {
+    "a1": RplidarModel(
+        "A1M8", 1, 115200, 2000, "standard", 0, "dtr", 12.0, "datasheet; GET_INFO model 0x18"
+    ),
+    "a2m8": RplidarModel(
+        "A2M8", 2, 115200, 4000, "express", 0, "pwm", 12.0, "datasheet (express 4 kHz)"
+    ),
+    "a2m12": RplidarModel(
+        "A2M12",
+        2,
+        256000,
+        8000,
+        "express",
+        0,
+        "pwm",
+        12.0,
+        "datasheet baud; 16 kHz needs the ultra capsule (0x84), not implemented",
+    ),
+    "a3": RplidarModel(
+        "A3M1",
+        3,
+        256000,
+        8000,
+        "express",
+        0,
+        "pwm",
+        25.0,
+        "datasheet baud; its 16 kHz modes need the ultra capsule (0x84), not implemented",
+    ),
+    "c1": RplidarModel(
+        "C1M1",
+        4,
+        460800,
+        5000,
+        "standard",
+        0,
+        "self",
+        12.0,
+        "datasheet (460800 baud, 5 kHz); rplidar_ros runs it in Standard",
+    ),
+    "s1": RplidarModel(
+        "S1M1",
+        6,
+        256000,
+        9200,
+        "dense",
+        1,
+        "self",
+        40.0,
+        "GET_LIDAR_CONF of an S1 (model 97): mode 1 DenseBoost, type 0x85, 108 us",
+    ),
+    "s2": RplidarModel(
+        "S2M1",
+        7,
+        1000000,
+        32000,
+        "dense",
+        1,
+        "self",
+        30.0,
+        "datasheet (1 Mbaud, 32 kHz DenseBoost); mode id 1 assumed as on the S1",
+    ),
+}
+RPLIDAR_MODELS["a2"] = RPLIDAR_MODELS["a2m8"]  # the name earlier configs used
+
+
+def model_for_major(major: int) -> list[str]:
+    return [k for k, m in RPLIDAR_MODELS.items() if m.major == major and k != "a2"]
+
+
+def capsule_checksum(capsule: bytes | bytearray) -> int:
+    c = 0
+    for b in capsule[2:CAPSULE_LEN]:
+        c ^= b
+    return c
+
+
+def encode_capsule(start_angle_deg: float, start: bool, body: bytes) -> bytes:
+    """Device side: sync nibbles, checksum, start angle (q6, bit 15 = S), body (80 bytes)."""
+    if len(body) != CAPSULE_LEN - 4:
+        raise ValueError("capsule body: 80 bytes")
+    q6 = round(start_angle_deg * 64.0) % _Q6_FULL
+    rest = struct.pack("<H", q6 | (0x8000 if start else 0)) + body
+    c = 0
+    for b in rest:
+        c ^= b
+    return bytes((0xA0 | (c & 0xF), 0x50 | (c >> 4))) + rest
+
+
+def encode_express_body(dists_mm: list[int], offsets_q3: list[int]) -> bytes:
+    """32 samples: distances (mm, < 16384) and angle offsets (q3, 0..63)."""
+    out = bytearray()
+    for i in range(EXPRESS_CABINS):
+        d1, d2 = (min(max(int(d), 0), 0x3FFF) for d in dists_mm[2 * i : 2 * i + 2])
+        o1, o2 = (int(o) & 0x3F for o in offsets_q3[2 * i : 2 * i + 2])
+        out += struct.pack(
+            "<HHB", (d1 << 2) | (o1 >> 4), (d2 << 2) | (o2 >> 4), (o1 & 0xF) | ((o2 & 0xF) << 4)
+        )
+    return bytes(out)
+
+
+def encode_dense_body(dists_mm: list[int]) -> bytes:
+    return struct.pack("<40H", *(min(max(int(d), 0), 0xFFFF) for d in dists_mm))
+
+
+def _capsule_start_q8(capsule: bytes | bytearray) -> int:
+    return ((capsule[2] | (capsule[3] << 8)) & 0x7FFF) << 2
+
+
+def decode_capsule_pair(
+    prev: bytes | bytearray, cur: bytes | bytearray, dense: bool
+) -> list[ScanNode]:
+    """The samples of ``prev``, spread up to ``cur``'s start angle (SDK arithmetic)."""
+    a_q8 = _capsule_start_q8(prev)
+    b_q8 = _capsule_start_q8(cur)
+    diff_q8 = b_q8 - a_q8
+    if a_q8 > b_q8:
+        diff_q8 += 360 << 8
+    full_q16 = 360 << 16
+    nodes: list[ScanNode] = []
+    cur_q16 = a_q8 << 8
+    if dense:
+        inc_q16 = (diff_q8 << 8) // DENSE_SAMPLES
+        dists = struct.unpack_from("<40H", prev, 4)
+        for d in dists:
+            angle_q6 = (cur_q16 >> 10) % _Q6_FULL
+            sync = ((cur_q16 + inc_q16) % full_q16) < inc_q16
+            cur_q16 += inc_q16
+            nodes.append(ScanNode(sync, 47 if d else 0, angle_q6 / 64.0, float(d)))
+        return nodes
+    inc_q16 = diff_q8 << 3  # diff / 32 samples, q8 -> q16
+    for i in range(EXPRESS_CABINS):
+        d1, d2, offs = struct.unpack_from("<HHB", prev, 4 + 5 * i)
+        for d, off in ((d1, (offs & 0xF) | ((d1 & 3) << 4)), (d2, (offs >> 4) | ((d2 & 3) << 4))):
+            angle_q6 = ((cur_q16 - (off << 13)) >> 10) % _Q6_FULL
+            sync = ((cur_q16 + inc_q16) % full_q16) < inc_q16
+            cur_q16 += inc_q16
+            dist = d >> 2
+            nodes.append(ScanNode(sync, 47 if dist else 0, angle_q6 / 64.0, float(dist)))
+    return nodes
+
+
+MAX_CAPSULE_SPAN_DEG = 30.0
+"""A capsule pair further apart than this is not consecutive (32-40 samples span
+~4-9 degrees at the modes' rates): the pending capsule is dropped, not stretched."""
+
+SPAN_JUMP = 1.5
+"""A pair spanning more than this times the previous pair's span means a capsule
+was lost whole in between (no byte skipped, e.g. a dropped USB transfer): the
+pending capsule is dropped. Three such in a row are believed (the speed changed)."""
+
+
+class CapsuleParser:
+    """Streaming express/dense capsule decoder; same interface as :class:`ScanNodeParser`.
+
+    Hunts for the ``Ax 5x`` sync nibbles, checks the XOR checksum, slides one
+    byte on failure; never raises on content.
+    """
+
+    def __init__(self, dense: bool) -> None:
+        self.dense = dense
+        self._buf = bytearray()
+        self._prev: bytes | None = None
+        self.nodes_ok = 0
+        self.bytes_skipped = 0
+        self.capsules_ok = 0
+        self.checksum_errors = 0
+        self.capsules_dropped = 0  # decodable, but not consecutive with their successor
+        self._last_span = 0.0
+        self._jumps = 0
+
+    def reset(self) -> None:
+        self._buf.clear()
+        self._prev = None
+        self._last_span = 0.0
+        self._jumps = 0
+
+    def feed(self, data: bytes | bytearray) -> list[ScanNode]:
+        self._buf += data
+        buf = self._buf
+        out: list[ScanNode] = []
+        i = 0
+        n = len(buf)
+        while n - i >= CAPSULE_LEN:
+            if (buf[i] & 0xF0) != 0xA0 or (buf[i + 1] & 0xF0) != 0x50:
+                i += 1
+                self.bytes_skipped += 1
+                self._prev = None
+                continue
+            cap = bytes(buf[i : i + CAPSULE_LEN])
+            want = (cap[0] & 0xF) | ((cap[1] & 0xF) << 4)
+            if capsule_checksum(cap) != want or (_capsule_start_q8(cap) >> 8) >= 360:
+                self.checksum_errors += 1
+                i += 1
+                self.bytes_skipped += 1
+                self._prev = None
+                continue
+            i += CAPSULE_LEN
+            self.capsules_ok += 1
+            if cap[3] & 0x80:  # S: a new scan starts; nothing pending belongs to it
+                self._prev = cap
+                continue
+            prev = self._prev
+            self._prev = cap
+            if prev is None:
+                continue
+            span = ((_capsule_start_q8(cap) - _capsule_start_q8(prev)) % (360 << 8)) / 256.0
+            if span > MAX_CAPSULE_SPAN_DEG:
+                self.capsules_dropped += 1
+                continue
+            if self._last_span and span > SPAN_JUMP * self._last_span and self._jumps < 2:
+                self._jumps += 1
+                self.capsules_dropped += 1
+                continue
+            self._jumps = 0
+            self._last_span = span
+            out += decode_capsule_pair(prev, cap, self.dense)
+        del buf[:i]
+        self.nodes_ok += len(out)
+        return out

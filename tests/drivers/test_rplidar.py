@@ -321,8 +321,8 @@ def test_warning_health_runs_and_logs(fakes, caplog):
 
 
 def test_a2_motor_pwm_and_idempotent_close(fakes):
-    f = fakes()
-    s = RplidarSensor(rplidar_fast_cfg(f, model="a2", motor_pwm=660))
+    f = fakes(model=0x28)
+    s = RplidarSensor(rplidar_fast_cfg(f, model="a2", motor_pwm=660, scan_format="standard"))
     s.start()
     assert f.motor_pwm == 660
     assert f.commands().index(0xF0) < f.commands().index(proto.CMD_SCAN)
@@ -373,7 +373,8 @@ def test_unplugged_lidar_is_reopened_through_its_symlink(fakes, tmp_path):
 def test_config_validation():
     RplidarConfig().validate()
     for kw, field in [
-        ({"model": "a3"}, "model"),
+        ({"model": "a4"}, "model"),
+        ({"scan_format": "ultra"}, "scan_format"),
         ({"motor_pwm": 2000}, "motor_pwm"),
         ({"max_range": 0.1}, "max_range"),
         ({"min_quality": 64}, "min_quality"),

@@ -4,6 +4,12 @@ The device sits in a rectangular room at a given pose and streams scan nodes of
 the true ranges (ray to the room's walls) at a realistic rate: ``nodes_per_rotation``
 nodes per rotation at ``rotation_hz``. Lidar angles grow clockwise, as on the real
 device. Optionally inserts random bytes into the stream to exercise resync.
+
+``scan_format``: what EXPRESS_SCAN (0x82) answers: "express" (legacy capsules,
+type 0x82, 32 samples each, with non-zero angle offsets so the decoder must
+apply them) or "dense" (type 0x85, 40 samples); SCAN always answers 5-byte
+nodes. ``model`` is the GET_INFO model byte (0x18 A1, 0x28 A2, 0x41 C1, 0x61 S1,
+0x71 S2, ...).
 """
 
 from __future__ import annotations
@@ -73,7 +79,12 @@ class FakeRplidar:
         firmware: tuple[int, int] = (1, 29),
         hardware: int = 7,
         serial: bytes = bytes(range(0x10, 0x20)),
+        scan_format: str = "express",
     ) -> None:
+        self.scan_format = scan_format
+        self.capsule_mode = False  # streaming capsules (after EXPRESS_SCAN) rather than nodes
+        self.express_modes: list[int] = []
+        self._capsule_start = True
         self.room = room
         self.pose = pose  # lidar centre x, y and its 0-degree direction (CCW rad) in the room
         self.health_status = health_status
@@ -137,9 +148,80 @@ class FakeRplidar:
                 proto.encode_descriptor(proto.NODE_LEN, proto.SEND_MODE_MULTI, proto.TYPE_SCAN)
             )
             self.scanning = True
+            self.capsule_mode = False
+            self.mute = False
+        elif req.cmd == proto.CMD_EXPRESS_SCAN and len(req.payload) == 5:
+            self.express_modes.append(req.payload[0])
+            kind = (
+                proto.TYPE_DENSE_CAPSULE
+                if self.scan_format == "dense"
+                else proto.TYPE_EXPRESS_CAPSULE
+            )
+            self._send(proto.encode_descriptor(proto.CAPSULE_LEN, proto.SEND_MODE_MULTI, kind))
+            self.scanning = True
+            self.capsule_mode = True
+            self._capsule_start = True
+            self._node_index -= self._node_index % self._per_capsule
             self.mute = False
         elif req.cmd == proto.CMD_SET_MOTOR_PWM and len(req.payload) == 2:
             self.motor_pwm = int.from_bytes(req.payload, "little")
+
+    @property
+    def _per_capsule(self) -> int:
+        return proto.DENSE_SAMPLES if self.scan_format == "dense" else proto.EXPRESS_SAMPLES
+
+    def capsule_sample(self, index: int) -> tuple[float, int, int]:
+        """(nominal clockwise angle deg, distance mm, offset q3) of sample ``index``.
+
+        The nominal angles are what the decoder computes from two consecutive
+        capsules' q6 start angles; an express sample lies ``offset`` below it,
+        so the range is taken at ``nominal - offset``.
+        """
+        per = self._per_capsule
+        k, j = divmod(index, per)
+        start_q6 = self._capsule_q6(k)
+        diff = (self._capsule_q6(k + 1) - start_q6) % (360 * 64)
+        nominal = (start_q6 + j * diff / per) / 64.0
+        off_q3 = 0 if self.scan_format == "dense" else (j * 5) % 24  # up to 2.875 deg
+        true_cw = nominal - off_q3 / 8.0
+        x, y, yaw = self.pose
+        rng = self.room.range_from(x, y, yaw - math.radians(true_cw))
+        dist = round(rng * 1000.0) if rng <= self.device_max_range_m else 0
+        return nominal % 360.0, dist, off_q3
+
+    def _capsule_q6(self, k: int) -> int:
+        per_rot = self.nodes_per_rotation
+        return round(((k * self._per_capsule) % per_rot) * 360.0 / per_rot * 64.0) % (360 * 64)
+
+    def _capsule(self) -> bytes:
+        per = self._per_capsule
+        k = self._node_index // per
+        samples = [self.capsule_sample(k * per + j) for j in range(per)]
+        if self.scan_format == "dense":
+            body = proto.encode_dense_body([d for _, d, _ in samples])
+        else:
+            body = proto.encode_express_body([d for _, d, _ in samples], [o for *_, o in samples])
+        start, self._capsule_start = self._capsule_start, False
+        if (k * per) % self.nodes_per_rotation < per:
+            self.rotations_sent += 1
+        self._node_index += per
+        return proto.encode_capsule(self._capsule_q6(k) / 64.0, start, body)
+
+    def _stream_capsules(self, n_nodes: int) -> int:
+        """Send whole capsules for up to ``n_nodes`` samples; returns samples sent.
+        ``corrupt_rate`` is per capsule here (one inserted byte costs two capsules)."""
+        per = self._per_capsule
+        out = bytearray()
+        sent = 0
+        while sent + per <= n_nodes:
+            cap = bytearray(self._capsule())
+            if self.corrupt_rate > 0 and self._rng.random() < self.corrupt_rate:
+                cap.insert(self._rng.randrange(0, len(cap) + 1), self._rng.randrange(256))
+                self.corrupt_bytes_inserted += 1
+            out += cap
+            sent += per
+        self._send(bytes(out))
+        return sent
 
     def _stream_chunk(self, n_nodes: int) -> None:
         out = bytearray()
@@ -178,9 +260,12 @@ class FakeRplidar:
             if self.scanning and not self.mute:
                 n = int(credit)
                 if n:
-                    credit -= n
                     with self._lock:
-                        self._stream_chunk(n)
+                        if self.capsule_mode:
+                            credit -= self._stream_capsules(n)
+                        else:
+                            credit -= n
+                            self._stream_chunk(n)
             else:
                 credit = 0.0
 
