@@ -40,7 +40,9 @@ DEVICES = ("motor", "lidar", "camera")
 # (section, driver type) -> name of the bench check in drivers/probe_*.py
 PROBES: dict[tuple[str, str], str] = {
     ("motor", "arcos"): "motor",
+    ("motor", "odrive"): "motor_odrive",
     ("lidar", "rplidar"): "lidar",
+    ("lidar", "ldlidar"): "lidar_ldlidar",
     ("camera", "ball"): "camera",
 }
 
@@ -75,8 +77,20 @@ def _run_motor(dcfg: Any, seconds: float, out: Out, _robot: Any, _calib: Any) ->
     return probe_motor(dcfg, seconds, out)
 
 
+def _run_motor_odrive(dcfg: Any, seconds: float, out: Out, _robot: Any, _calib: Any) -> int:
+    from drivers.odrive.probe import probe_motor
+
+    return probe_motor(dcfg, seconds, out)
+
+
 def _run_lidar(dcfg: Any, seconds: float, out: Out, _robot: Any, _calib: Any) -> int:
     from drivers.rplidar.probe import probe_lidar
+
+    return probe_lidar(dcfg, seconds, out)
+
+
+def _run_lidar_ldlidar(dcfg: Any, seconds: float, out: Out, _robot: Any, _calib: Any) -> int:
+    from drivers.ldlidar.probe import probe_lidar
 
     return probe_lidar(dcfg, seconds, out)
 
@@ -121,9 +135,12 @@ def _run_camera(dcfg: Any, seconds: float, out: Out, robot: Any, calib: Any) -> 
 
 RUNNERS: dict[str, Callable[[Any, float, Out, Any, Any], int]] = {
     "motor": _run_motor,
+    "motor_odrive": _run_motor_odrive,
     "lidar": _run_lidar,
+    "lidar_ldlidar": _run_lidar_ldlidar,
     "camera": _run_camera,
 }
+"""bench-check name (the values of :data:`PROBES`) -> runner."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -195,7 +212,8 @@ def main(argv: list[str] | None = None) -> int:
         print(line, flush=True)
 
     try:
-        rc = RUNNERS[args.device](dcfg, args.seconds, out, cfg, calib)
+        kind = cfg.drivers[args.device].get("type")
+        rc = RUNNERS[PROBES[(args.device, kind)]](dcfg, args.seconds, out, cfg, calib)
     except Exception as exc:  # a driver bug must still end in one line, not a traceback
         print(f"platoon-probe: {args.device}: FAIL: {exc!r}", file=sys.stderr)
         return EXIT_DEVICE_FAILED

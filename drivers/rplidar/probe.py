@@ -47,14 +47,11 @@ def probe_lidar(cfg: RplidarConfig, seconds: float, out: Callable[[str], None] =
             return EXIT_DEVICE_ERROR
         info, health = sensor.info, sensor.health
         assert info is not None and health is not None
-        out(
-            f"model 0x{info.model:02X}  firmware {info.firmware}  hardware {info.hardware}  "
-            f"serial {info.serial}"
-        )
         m = cfg.model_info
         out(
-            f"configured {m.name}: {cfg.effective_baud} baud, {cfg.effective_format} scan "
-            f"(nominal {m.sample_hz} samples/s)"
+            f"model 0x{info.model:02X}  firmware {info.firmware}  hardware {info.hardware}  "
+            f"serial {info.serial}  (configured {m.name}: {cfg.effective_baud} baud, "
+            f"{cfg.effective_format} scan, nominal {m.sample_hz} samples/s)"
         )
         out(f"health {health.status_name} (status {health.status}, code 0x{health.error_code:04X})")
         stamps: list[float] = []

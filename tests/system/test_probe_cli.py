@@ -24,11 +24,16 @@ from drivers.camera.detector import BallDetectorConfig, CameraCalibration, detec
 from drivers.camera.driver import resolve_calibration_path
 from drivers.camera.render import GREEN_BGR, render_ball_view
 from tests.fakes.fake_arcos import FakeArcos
+from tests.fakes.fake_ldlidar import FakeLdlidar
+from tests.fakes.fake_odrive import FakeOdrive
 from tests.fakes.fake_rplidar import FakeRplidar, RectRoom
+from tests.fakes.fast_configs import new_can_channel
 
 REPO = Path(__file__).resolve().parents[2]
 AMIGO = REPO / "configs" / "amigobot.yaml"
 P3DX = REPO / "configs" / "pioneer3dx.yaml"
+S1 = REPO / "configs" / "diffbot_odrive_s1.yaml"
+S1_LD19 = REPO / "configs" / "diffbot_odrive_s1_ld19.yaml"
 CALIB_720P = REPO / "configs" / "camera" / "c270_1280x720.yaml"
 
 
@@ -49,7 +54,7 @@ def write_config(tmp_path: Path, edit) -> Path:
 # ------------------------------------------------------------ the shipped configs
 
 
-@pytest.mark.parametrize("path", [AMIGO, P3DX])
+@pytest.mark.parametrize("path", [AMIGO, P3DX, S1, S1_LD19])
 def test_shipped_configs_load_and_keep_the_ball_in_view(path: Path) -> None:
     cfg = load_robot_config(path)
     assert cfg.robot.role == "follower" and cfg.robot.follower is None
@@ -116,9 +121,11 @@ def test_bad_config_is_exit_2_with_one_line() -> None:
 
 
 def test_bad_driver_field_is_located(capsys) -> None:
-    rc, out, err = run(capsys, "lidar", "--config", str(AMIGO), "--set", "drivers.lidar.baud=0")
+    rc, out, err = run(capsys, "lidar", "--config", str(AMIGO), "--set", "drivers.lidar.baud=-1")
     assert rc == EXIT_BAD_CONFIG and out == []
-    assert err == [f"platoon-probe: {AMIGO}: drivers.lidar.baud = 0: 0 must be positive"]
+    assert err == [
+        f"platoon-probe: {AMIGO}: drivers.lidar.baud = -1: -1 must be positive (or 0: the model's)"
+    ]
 
 
 def test_missing_device_section(capsys, tmp_path) -> None:
@@ -131,15 +138,15 @@ def test_missing_device_section(capsys, tmp_path) -> None:
 
 
 def test_device_type_without_a_bench_check(capsys, tmp_path) -> None:
-    def odrive(d: dict) -> None:
-        d["drivers"]["motor"] = {"type": "odrive", "channel": "vcan0"}
+    def sim(d: dict) -> None:
+        d["drivers"]["motor"] = {"type": "sim"}
 
-    cfg = write_config(tmp_path, odrive)
+    cfg = write_config(tmp_path, sim)
     rc, _, err = run(capsys, "motor", "--config", str(cfg))
     assert rc == EXIT_BAD_CONFIG
     assert err == [
-        f"platoon-probe: {cfg}: drivers.motor.type = 'odrive': no bench check for this "
-        "type (there is one for: arcos)"
+        f"platoon-probe: {cfg}: drivers.motor.type = 'sim': no bench check for this "
+        "type (there is one for: arcos, odrive)"
     ]
 
 
@@ -341,3 +348,151 @@ def test_console_script_is_installed() -> None:
     r = subprocess.run([str(exe), "--help"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0
     assert "motor" in r.stdout and "Exit status: 0 device OK" in r.stdout
+
+
+# ------------------------------------------------------------ today's parts (ODrive S1, C1, LD19)
+
+
+def _odrive_args(channel: str) -> list[str]:
+    return [
+        "--set",
+        "drivers.motor.interface=virtual",
+        "--set",
+        f"drivers.motor.channel={channel}",
+    ]
+
+
+def test_new_configs_mark_what_the_project_cannot_know() -> None:
+    for path in (S1, S1_LD19):
+        text = path.read_text()
+        assert text.count("UNKNOWN:") >= 10
+        for field in ("bitrate:", "left_node:", "wheel_radius:", "left_sign:", "mount_yaw:"):
+            line = next(ln for ln in text.splitlines() if ln.strip().startswith(field))
+            assert "UNKNOWN" in line, line
+
+
+@pytest.mark.parametrize("firmware", ['"0.6"', "auto"])  # quoted, or YAML reads a float
+def test_odrive_probe_is_passive_and_reports_the_06_board(capsys, firmware) -> None:
+    channel = new_can_channel()
+    fake = FakeOdrive(channel, heartbeat_period=0.02, firmware="0.6")
+    try:
+        fake.inject_axis_error(1, 0)  # no error: just a disarmed, idle axis
+        rc, out, err = run(
+            capsys,
+            "motor",
+            "--config",
+            str(S1),
+            *_odrive_args(channel),
+            "--set",
+            f"drivers.motor.firmware={firmware}",
+            "--seconds",
+            "0.4",
+        )
+        sent = fake.frames_for()
+    finally:
+        fake.close()
+    assert rc == 0, (out, err)
+    assert out[0].startswith("firmware 0.6.10 (line 0.6)")
+    assert any(ln.startswith("left node 0: heartbeat") and "state IDLE" in ln for ln in out)
+    assert any(ln.startswith("right node 1: heartbeat") for ln in out)
+    assert any(ln.startswith("bus voltage 24.0 V") for ln in out)
+    assert sent and all(f.rtr for f in sent)  # only requests: nothing armed, nothing moved
+
+
+def test_odrive_probe_names_a_06_error(capsys) -> None:
+    channel = new_can_channel()
+    fake = FakeOdrive(channel, heartbeat_period=0.02, firmware="0.6")
+    try:
+        fake.inject_axis_error(0, 0x200, sticky=True)
+        rc, out, err = run(
+            capsys, "motor", "--config", str(S1), *_odrive_args(channel), "--seconds", "0.4"
+        )
+    finally:
+        fake.close()
+    assert rc == EXIT_DEVICE_FAILED
+    assert any("DC_BUS_UNDER_VOLTAGE" in ln for ln in out)
+    assert "an axis reports an error" in err[-1]
+
+
+def test_odrive_probe_without_heartbeats(capsys) -> None:
+    rc, _out, err = run(
+        capsys, "motor", "--config", str(S1), *_odrive_args(new_can_channel()), "--seconds", "0.2"
+    )
+    assert rc == EXIT_DEVICE_FAILED
+    assert "no heartbeat from left node 0" in err[-1]
+
+
+def test_rplidar_probe_refuses_a_model_mismatch(capsys) -> None:
+    fake = FakeRplidar(RectRoom(-2.0, -1.5, 3.0, 1.5), rotation_hz=10.0)  # says A1 (0x18)
+    try:
+        rc, _out, err = run(
+            capsys, "lidar", "--config", str(S1), "--set", f"drivers.lidar.port={fake.port}"
+        )
+    finally:
+        fake.close()
+    assert rc == EXIT_DEVICE_FAILED
+    assert "drivers.lidar.model is 'c1'" in err[-1] and "model 0x18 (major 1: a1)" in err[-1]
+
+
+def test_rplidar_probe_against_a_fake_c1(capsys) -> None:
+    fake = FakeRplidar(
+        RectRoom(-2.0, -1.5, 3.0, 1.5), rotation_hz=10.0, model=0x41, nodes_per_rotation=500
+    )
+    try:
+        rc, out, err = run(
+            capsys,
+            "lidar",
+            "--config",
+            str(S1),
+            "--set",
+            f"drivers.lidar.port={fake.port}",
+            "--seconds",
+            "1.0",
+        )
+    finally:
+        fake.close()
+    assert rc == 0, (out, err)
+    assert "(configured C1M1: 460800 baud, standard scan" in out[0]
+    m = re.match(r"scans (\d+)  rate ([\d.]+) Hz", out[2])
+    assert m and float(m.group(2)) == pytest.approx(10.0, rel=0.2)
+
+
+def test_ldlidar_probe_against_a_fake_ld19(capsys) -> None:
+    fake = FakeLdlidar(RectRoom(-2.0, -1.5, 3.0, 1.5))
+    try:
+        rc, out, err = run(
+            capsys,
+            "lidar",
+            "--config",
+            str(S1_LD19),
+            "--set",
+            f"drivers.lidar.port={fake.port}",
+            "--seconds",
+            "1.0",
+        )
+    finally:
+        fake.close()
+    assert rc == 0, (out, err)
+    assert out[0].startswith("LD19 on ") and "230400 baud" in out[0]
+    m = re.match(r"scans (\d+)  rate ([\d.]+) Hz  device speed 10.00 rev/s", out[1])
+    assert m and float(m.group(2)) == pytest.approx(10.0, rel=0.2), out
+
+
+def test_ldlidar_probe_silent_device(capsys) -> None:
+    fake = FakeLdlidar(RectRoom(-2.0, -1.5, 3.0, 1.5))
+    fake.mute = True
+    try:
+        rc, _out, err = run(
+            capsys,
+            "lidar",
+            "--config",
+            str(S1_LD19),
+            "--set",
+            f"drivers.lidar.port={fake.port}",
+            "--seconds",
+            "0.5",
+        )
+    finally:
+        fake.close()
+    assert rc == EXIT_DEVICE_FAILED
+    assert "no valid packet" in err[-1]
