@@ -55,6 +55,11 @@ CASES: dict[str, tuple[str, str]] = {
     "ball": ("benchmarks.cases.vision:ball", "detect_ball at 640x480 and 1280x720"),
     "sip": ("benchmarks.cases.parsers:sip", "ARCOS SIP receive + parse"),
     "rplidar": ("benchmarks.cases.parsers:rplidar", "RPLIDAR scan-node parser"),
+    "rplidar_capsules": (
+        "benchmarks.cases.parsers:rplidar_capsules",
+        "RPLIDAR express / dense capsule parser",
+    ),
+    "ldlidar": ("benchmarks.cases.parsers:ldlidar", "LDRobot packet parser (CRC8)"),
     "q_latency": ("benchmarks.cases.link:q_latency", "q over Zenoh vs plain ping"),
     "runtime_q_latency": (
         "benchmarks.cases.runtime:runtime_q_latency",

@@ -1,4 +1,5 @@
-"""Serial protocol parsing throughput: ARCOS SIPs and RPLIDAR scan nodes.
+"""Serial protocol parsing throughput: ARCOS SIPs, RPLIDAR scan nodes, RPLIDAR
+express and dense capsules, LDRobot packets.
 
 Streams are built with the drivers' own encoders (``arcos_packets.frame``,
 ``rplidar_protocol.encode_node``), so the bytes are the real protocol's. Each
@@ -20,6 +21,7 @@ import numpy as np
 
 from benchmarks.cases.common import Baseline, Ctx, Result, make_result, paired, time_each
 from drivers.arcos import protocol as ap
+from drivers.ldlidar import protocol as lp
 from drivers.rplidar import protocol as rp
 
 SIP_RATE_HZ = 10.0
@@ -177,5 +179,151 @@ def rplidar(ctx: Ctx) -> list[Result]:
                     f"{nps:,.0f} nodes/s = {nps / RPLIDAR_A1_SAMPLES_PER_S:.0f}x an A1's 8 kS/s"
                 ),
             },
+        )
+    ]
+
+
+# ------------------------------------------------------------------ newer lidars
+# Device sample rates each format is measured against (the fastest model that
+# uses it, drivers/rplidar/protocol.py RPLIDAR_MODELS, drivers/ldlidar/driver.py):
+EXPRESS_SAMPLES_PER_S = 8000.0  # A2M12 / A3 in legacy express
+DENSE_SAMPLES_PER_S = 32000.0  # S2 DenseBoost
+LDLIDAR_SAMPLES_PER_S = 21600.0  # STL-27L (LD06 / LD19: 4500)
+
+
+def capsule_stream(dense: bool, capsules: int) -> bytes:
+    per = rp.DENSE_SAMPLES if dense else rp.EXPRESS_SAMPLES
+    out = bytearray()
+    span = 360.0 * per / 800.0
+    for k in range(capsules):
+        dists = [0 if (k + j) % 17 == 0 else 500 + (k * 31 + j * 7) % 3000 for j in range(per)]
+        if dense:
+            body = rp.encode_dense_body(dists)
+        else:
+            body = rp.encode_express_body(dists, [(j * 5) % 24 for j in range(per)])
+        out += rp.encode_capsule((k * span) % 360.0, k == 0, body)
+    return bytes(out)
+
+
+def ld_stream(packets: int) -> bytes:
+    out = bytearray()
+    step = 0.8
+    for k in range(packets):
+        a = (k * 12 * step) % 360.0
+        dists = [0 if (k + j) % 13 == 0 else 300 + (k * 17 + j * 11) % 5000 for j in range(12)]
+        out += lp.encode_packet(3600, a, (a + 11 * step) % 360.0, dists, [200] * 12, k % 30000)
+    return bytes(out)
+
+
+def _throughput(
+    ctx: Ctx,
+    *,
+    name: str,
+    title: str,
+    parse,
+    plain,
+    samples_total: int,
+    device_rate: float,
+    device: str,
+    baseline_name: str,
+    baseline_text: str,
+) -> Result:
+    samples = ctx.pick(40, 8)
+    pr = paired(parse, plain, samples=samples, warmup=2)
+    per_us = pr.fn_ns / samples_total / 1e3
+    sps = 1e6 / float(np.median(per_us))
+    return make_result(
+        name=name,
+        title=title,
+        unit="us/sample",
+        samples=per_us,
+        baseline=Baseline(
+            baseline_name,
+            baseline_text,
+            float(np.median(pr.base_ns)) / samples_total / 1e3,
+            "us/sample",
+        ),
+        ratio_meaning="parse time per sample over a bare struct decode of the same bytes",
+        ratio=pr.ratio,
+        extra={
+            "baseline_calls_per_sample": pr.inner_base,
+            "samples_per_s": sps,
+            "device_rate_per_s": device_rate,
+            "device_ratio": sps / device_rate,
+            "core_share_at_device_rate": device_rate / sps,
+            "headline": f"{sps:,.0f} samples/s = {sps / device_rate:.1f}x {device}",
+        },
+    )
+
+
+def rplidar_capsules(ctx: Ctx) -> list[Result]:
+    """CapsuleParser.feed (express 0x82 and dense 0x85) in samples/s, 512-byte reads."""
+    results = []
+    for dense in (False, True):
+        caps = 200
+        stream = capsule_stream(dense, caps)
+        chunks = [stream[i : i + 512] for i in range(0, len(stream), 512)]
+        per = rp.DENSE_SAMPLES if dense else rp.EXPRESS_SAMPLES
+        total = (caps - 1) * per  # the last capsule waits for a successor
+
+        def parse(chunks=chunks, dense=dense) -> int:
+            p = rp.CapsuleParser(dense)
+            return sum(len(p.feed(c)) for c in chunks)
+
+        fmt = "<40H" if dense else "<" + "HHB" * 16
+
+        def plain(stream=stream, fmt=fmt) -> None:
+            st = struct.Struct(fmt)
+            for off in range(0, len(stream), rp.CAPSULE_LEN):
+                st.unpack_from(stream, off + 4)
+
+        assert parse() == total
+        kind = "dense" if dense else "express"
+        results.append(
+            _throughput(
+                ctx,
+                name=f"rplidar.{kind}",
+                title=f"RPLIDAR {kind} capsules: CapsuleParser.feed, 512-byte reads",
+                parse=parse,
+                plain=plain,
+                samples_total=total,
+                device_rate=DENSE_SAMPLES_PER_S if dense else EXPRESS_SAMPLES_PER_S,
+                device="an S2's 32 kS/s" if dense else "an A3 express 8 kS/s",
+                baseline_name="struct_unpack_capsule_bodies",
+                baseline_text="struct.unpack_from of each capsule body (no checksum, no angles)",
+            )
+        )
+    return results
+
+
+def ldlidar(ctx: Ctx) -> list[Result]:
+    """PacketParser.feed + Packet.nodes (LD06/LD19/STL-27L) in samples/s, 512-byte reads."""
+    packets = 400
+    stream = ld_stream(packets)
+    chunks = [stream[i : i + 512] for i in range(0, len(stream), 512)]
+    total = packets * lp.POINTS_PER_PACKET
+    body = struct.Struct("<HH" + "HB" * 12 + "HH")
+
+    def parse() -> int:
+        p = lp.PacketParser()
+        return sum(len(pkt.nodes()) for c in chunks for pkt in p.feed(c))
+
+    def plain() -> None:
+        for off in range(0, len(stream), lp.PACKET_LEN):
+            body.unpack_from(stream, off + 2)
+
+    assert parse() == total
+    return [
+        _throughput(
+            ctx,
+            name="ldlidar.parse",
+            title="LDRobot: PacketParser.feed (CRC8) + Packet.nodes, 512-byte reads",
+            parse=parse,
+            plain=plain,
+            samples_total=total,
+            device_rate=LDLIDAR_SAMPLES_PER_S,
+            device="an STL-27L's 21.6 kS/s",
+            baseline_name="struct_unpack_packet_bodies",
+            baseline_text="struct.unpack_from of each packet's fields (no CRC, no framing)",
         )
     ]
