@@ -12,6 +12,7 @@ bus, in either direction, must decode under that line's DBC with its length.
 
 from __future__ import annotations
 
+import contextlib
 import importlib.resources
 import threading
 import time
@@ -19,11 +20,13 @@ import time
 import can
 import cantools
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from drivers.base import DriverInitError
 from drivers.odrive import protocol as proto
 from drivers.odrive.driver import OdriveMotorBoard
-from tests.fakes.fast_configs import odrive_fast_cfg
+from tests.fakes.fast_configs import new_can_channel, odrive_fast_cfg
 
 DBC_FILES = {"0.5": "odrive-cansimple-0.5.6.dbc", "0.6": "odrive-cansimple-0.6.10.dbc"}
 NODES = (0, 1, 5)  # the DBCs define Axis0..Axis7
@@ -331,3 +334,46 @@ def test_configured_06_against_a_silent_05_board_still_runs_with_a_warning(live,
     board, _, _ = live("0.5", cfg_fw="0.6")
     assert board.firmware == "0.6"
     assert "no Get_Version answer" in caplog.text
+
+
+# ------------------------------------------------------------------ fuzz: no exception, no motion
+_frames = st.builds(
+    lambda node, cmd, data, rtr: can.Message(
+        arbitration_id=(node << 5) | cmd,
+        is_extended_id=False,
+        is_remote_frame=rtr,
+        data=None if rtr else data,
+        dlc=len(data),
+    ),
+    st.sampled_from([0, 1, 2]),
+    st.integers(0, 0x1F),
+    st.binary(max_size=8),
+    st.booleans(),
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(frames=st.lists(_frames, max_size=40), fw=st.sampled_from(["0.5", "0.6"]))
+def test_random_frames_never_raise_and_never_unlatch(frames, fw):
+    """The notifier callback gets arbitrary frames: none may escape as an exception,
+    and none may arm the wheels (only the command thread's recovery unlatches)."""
+    board = OdriveMotorBoard(odrive_fast_cfg(new_can_channel(), firmware=fw))
+    for msg in frames:
+        board._on_message(msg)
+    assert board.latched
+    assert board._setpoints(time.monotonic()) == (0.0, 0.0)
+    board.close()
+
+
+@settings(max_examples=300, deadline=None)
+@given(data=st.binary(max_size=8), fw=st.sampled_from(["0.5", "0.6"]))
+def test_decoders_raise_only_value_error(data, fw):
+    for fn in (
+        lambda d: proto.decode_heartbeat(d, fw),
+        proto.decode_encoder_estimates,
+        proto.decode_vbus_voltage,
+        proto.decode_error_status,
+        proto.decode_version,
+    ):
+        with contextlib.suppress(ValueError):
+            fn(data)

@@ -257,3 +257,11 @@ def test_dense_mounting_yaw(rig):
     s.start()
     for scan in wait_new_scans(s, 2):
         assert wall_err(scan.points).max() < 0.01
+
+
+@settings(max_examples=200, deadline=None, derandomize=True)
+@given(data=st.binary(max_size=3000), dense=st.booleans())
+def test_random_bytes_yield_no_capsule_rotation(data, dense):
+    """No motion from bad input: garbage never becomes a rotation of points."""
+    nodes = proto.CapsuleParser(dense).feed(data)
+    assert proto.RotationAssembler().push_many(nodes) == []
