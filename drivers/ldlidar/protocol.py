@@ -2,7 +2,7 @@
 
 Facts (LDROBOT "LD06 Development Manual", "LD19 Development Manual v2.3",
 "STL-27L Development Manual", and LDROBOT's public ``ldlidar_stl_ros`` driver,
-whose CRC table this reproduces; collected in design/protocols.md):
+whose CRC table this reproduces; not yet in design/protocols.md):
 
 * The device only talks: after power-up it streams, 8N1, with no request or
   reply (LD06 and LD19 at 230400 baud, STL-27L at 921600). Speed is set by a

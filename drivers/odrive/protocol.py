@@ -2,7 +2,7 @@
 
 Facts (ODrive "CAN Protocol" docs for 0.5.6 and 0.6.x, and ODrive's published
 DBC files ``odrive-cansimple-0.5.6.dbc`` / ``odrive-cansimple-0.6.10.dbc``, as
-shipped by the ``odrive-can`` package; summarised in design/protocols.md). Every
+shipped by the ``odrive-can`` package; design/protocols.md has the 0.5 facts). Every
 frame built or parsed here is checked against both DBCs with cantools in
 tests/drivers/test_odrive_dbc.py, so a layout mistake cannot pass:
 
