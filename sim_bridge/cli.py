@@ -139,14 +139,17 @@ def run_inprocess(args: argparse.Namespace, ls: Any, out: Path) -> dict[str, Any
     return summary
 
 
-def _exit_on_sigterm(signum: int, _frame: object) -> None:
+def _exit_on_signal(signum: int, _frame: object) -> None:
     # SystemExit unwinds through every ``finally``: the multi-process backend
     # then terminates the bridge and the agents (none may outlive the run).
+    # SIGKILL runs no finally: then each child notices on its own that its
+    # parent is gone (agent/core/lifetime.py).
     raise SystemExit(128 + signum)
 
 
 def main(argv: list[str] | None = None) -> int:
-    signal.signal(signal.SIGTERM, _exit_on_sigterm)
+    signal.signal(signal.SIGTERM, _exit_on_signal)
+    signal.signal(signal.SIGHUP, _exit_on_signal)  # a closed terminal
     args = build_parser().parse_args(argv)
     from sim_bridge.scenario import load_run
 

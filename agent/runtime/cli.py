@@ -50,6 +50,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from agent.core.lifetime import watch_parent
+
+    watch_parent("platoon-agent")  # started by platoon-sim: end with it
     args = build_parser().parse_args(argv)
     from agent.core.config import load_robot_config
 

@@ -17,6 +17,9 @@ from agent.core.schema import ConfigError
 
 
 def main(argv: list[str] | None = None) -> int:
+    from agent.core.lifetime import watch_parent
+
+    watch_parent("platoon-sim-bridge")  # started by platoon-sim: end with it
     ap = argparse.ArgumentParser(
         prog="platoon-sim-bridge",
         description="Own the simulated world and clock; play every "
@@ -89,6 +92,8 @@ def main(argv: list[str] | None = None) -> int:
     interrupted = {"flag": False}
 
     def on_signal(*_: object) -> None:
+        if interrupted["flag"]:
+            return  # a second SIGTERM (the parent's and its own death signal) must not cut close()
         interrupted["flag"] = True
         raise KeyboardInterrupt
 

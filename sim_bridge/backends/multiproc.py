@@ -29,6 +29,7 @@ from typing import Any
 
 import yaml
 
+from agent.core.lifetime import child_env
 from sim_bridge.faults.spec import RESPAWN_TAG, sim_faults_section
 from sim_bridge.scenario import LoadedScenario, robot_dict_for
 
@@ -177,7 +178,9 @@ def run_multiprocess(args: Any, ls: LoadedScenario, out: Path) -> dict[str, Any]
     procs: dict[str, subprocess.Popen] = {}
     failures: list[dict[str, Any]] = []
     t0 = time.perf_counter()
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    # every child ends with platoon-sim, even if it is SIGKILLed (agent/core/lifetime.py);
+    # they are all started from this (the main) thread, as PR_SET_PDEATHSIG requires
+    env = child_env({**os.environ, "PYTHONUNBUFFERED": "1"})
     files = contextlib.ExitStack()
 
     def log(name: str, mode: str = "w") -> Any:

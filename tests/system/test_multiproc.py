@@ -18,7 +18,17 @@ import pytest
 from sim_bridge.backends.inprocess import BatchSim
 from sim_bridge.paths import SCENARIOS
 from sim_bridge.scenario import load_scenario
-from tests.sim_procs import REPO, SHORT, alive, assert_none_left, platoon_sim, start_sim
+from tests.sim_procs import (
+    REPO,
+    SHORT,
+    alive,
+    assert_none_left,
+    gone_within,
+    platoon_sim,
+    read_pids,
+    start_sim,
+    wait_for,
+)
 
 pytestmark = pytest.mark.slow
 
@@ -128,6 +138,67 @@ def test_interrupted_run_leaves_no_process(tmp_path, sig) -> None:
     proc.send_signal(sig)
     proc.wait(timeout=60)
     assert_none_left(pids)
+
+
+ORPHAN_BOUND_S = 5.0
+"""Seconds within which every child of platoon-sim ends once platoon-sim is gone
+(docs/safety.md, "When platoon-sim dies")."""
+
+AGENTS = ("leader", "f1", "f2")
+
+
+def _recording_started(out: Path) -> bool:
+    """Every agent's recording holds more than its header: they are ticking."""
+    try:
+        return all((out / "rrd" / f"{rid}.rrd").stat().st_size > 4096 for rid in AGENTS)
+    except OSError:
+        return False
+
+
+def _kill_leftovers(pids: dict[str, int], out: Path) -> None:
+    """Test hygiene: a process of this run still there after the check is killed."""
+    for pid in pids.values():
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes()
+        except OSError:
+            continue
+        if str(out).encode() in cmd:
+            os.kill(pid, signal.SIGKILL)
+
+
+@pytest.mark.parametrize("how", ["sigkill_parent", "sighup_group"])
+def test_no_child_outlives_platoon_sim(tmp_path, how: str) -> None:
+    """platoon-sim SIGKILLed alone (no finally runs), or its process group sent
+    SIGHUP (a closed terminal): the bridge and every agent end within
+    ORPHAN_BOUND_S, by their orderly path (each agent's stats are written after
+    its motors were zeroed). --quiet: a bridge that prints nothing never learns
+    from a broken pipe that its reader is gone."""
+    out = tmp_path / how
+    proc = start_sim(
+        out, "--quiet", stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
+    pids: dict[str, int] = {}
+    try:
+        pids = read_pids(out, ("bridge", *AGENTS))
+        assert wait_for(lambda: _recording_started(out), 120), "the run never started"
+        assert proc.poll() is None, "the run ended before the signal"
+        if how == "sigkill_parent":
+            proc.kill()
+        else:
+            os.killpg(proc.pid, signal.SIGHUP)
+        ended = gone_within(pids, ORPHAN_BOUND_S)
+        proc.wait(timeout=60)
+    finally:
+        _kill_leftovers(pids, out)
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    print(f"{how}: ended after {ended} s")
+    left = {name: pid for name, pid in pids.items() if ended[name] is None}
+    assert not left, f"{sorted(left)} outlived platoon-sim by more than {ORPHAN_BOUND_S} s"
+    for rid in AGENTS:
+        stats = json.loads((out / "stats" / f"{rid}.json").read_text())
+        assert stats["robot"] == rid and stats["ticks"] > 0
 
 
 def test_default_run_is_study_a_passes_and_agrees_with_inprocess(tmp_path) -> None:
