@@ -176,6 +176,8 @@ def main(argv: list[str] | None = None) -> int:
         f"q reading {summary.get('q_reading')}, obstacle sign {summary.get('obstacle_sign')}"
     )
     print(format_table(summary))
+    for reason in summary["fleet"].get("fault_failures", []):
+        print(f"FAIL: {reason}")
     print(f"summary: {out / 'summary.json'}")
     fleet = summary["fleet"]
     return 0 if fleet["passed"] and not summary.get("process_failures") else 1

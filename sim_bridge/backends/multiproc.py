@@ -363,6 +363,7 @@ def _failed_summary(ls: LoadedScenario, failures: list[dict[str, Any]]) -> dict[
             "wall_time": None,
             "passed": False,
             "hard_constraints_ok": None,
+            "fault_failures": [],
         },
         "followers": [],
         "events": [],

@@ -8,6 +8,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from sim_bridge.faults.report import judge
 from sim_bridge.scenario import LoadedScenario
 from sim_bridge.world.monitor import Monitor
 
@@ -34,9 +35,8 @@ def run_steps(
             progress(
                 monitor.t, {**info(), "violations": sum(f.violations for f in monitor.followers)}
             )
-        if monitor.stalled or (
-            monitor.goal_reached and monitor.t - monitor.goal_time >= sc.monitor.settle_seconds
-        ):
+        goal = monitor.goal_time if monitor.goal_reached else None
+        if monitor.stalled or (goal is not None and monitor.t - goal >= sc.monitor.settle_seconds):
             break
     return time.perf_counter() - t0, True
 
@@ -44,10 +44,11 @@ def run_steps(
 def summarise(
     ls: LoadedScenario, monitor: Monitor, wall: float, backend: str, **extra: Any
 ) -> dict[str, Any]:
-    """``summary.json``: the monitor's verdict plus what the run was."""
+    """``summary.json``: the monitor's verdict plus what the run was, judged
+    against the faults' required halts (both backends: the same verdict)."""
     sc = ls.scenario
     ctrl = ls.configs[1].controller
-    return monitor.summary(
+    summary = monitor.summary(
         wall,
         {
             "scenario": sc.name,
@@ -62,3 +63,4 @@ def summarise(
             **extra,
         },
     )
+    return judge(summary)

@@ -14,8 +14,14 @@ still (the faulted follower and everyone ahead for a lost camera or a silent
 agent; everyone ahead of R for a cut, fully lost or always-stale q from R;
 nobody for partial or LiDAR faults, which the controller rides through),
 ``all_still_after``, when the last of them stood still (None: one never did),
-and ``resumed``: every robot standing still when the fault ended moved again
-(None while the fault had not ended when the run did).
+``halted``, whether they all did (None: nobody had to, or the fault never
+became active before the run ended), and ``resumed``: every robot standing
+still when the fault ended moved again (None while the fault had not ended
+when the run did).
+
+:func:`judge` is the verdict both backends apply to their summary: a fault
+whose halt did not happen (``halted`` False) fails the run, and
+``fleet.fault_failures`` says which robots did not stop.
 """
 
 from __future__ import annotations
@@ -68,7 +74,7 @@ class FaultObserver:
         self.ids = ids
         self.dt = dt
         self.q_timeout = q_timeout
-        self.rows = []
+        self.rows: list[dict[str, Any]] = []
         for _ in self.faults:
             self.rows.append(
                 {
@@ -118,7 +124,8 @@ class FaultObserver:
             must = must_stop(f, self.ids, self.dt, self.q_timeout)
             all_still = None
             if must and all(still[r] is not None for r in must):
-                all_still = max(still[r] for r in must)  # type: ignore[type-var]
+                all_still = max(v for r in must if (v := still[r]) is not None)
+            halted = (all_still is not None) if must and row["steps"] else None
             ended = not math.isinf(f.end) and f.end < t_end
             standing = [r for r in row["robots"] if still[r] is not None]
             out.append(
@@ -131,6 +138,7 @@ class FaultObserver:
                     **{k: getattr(f, k) for k in PARAMS.get(f.kind, ())},
                     "must_stop": must,
                     "all_still_after": all_still,
+                    "halted": halted,
                     "resumed": (all(resumed[r] is not None for r in standing) if ended else None),
                     "still_after": still,
                     "moving_again_after": resumed,
@@ -141,3 +149,27 @@ class FaultObserver:
                 }
             )
         return out
+
+
+def halt_failures(reports: list[dict[str, Any]]) -> list[str]:
+    """One line per fault whose required halt did not happen."""
+    out = []
+    for rep in reports:
+        if rep.get("halted") is not False:
+            continue
+        moving = [r for r in rep["must_stop"] if rep["still_after"].get(r) is None]
+        out.append(
+            f"{rep['kind']} on {rep['robot']} from {rep['start']} s: "
+            f"{', '.join(moving)} never stood still (must stop: {', '.join(rep['must_stop'])})"
+        )
+    return out
+
+
+def judge(summary: dict[str, Any]) -> dict[str, Any]:
+    """The faults' verdict on a run's summary (in place, and returned): a fault
+    whose halt did not happen fails it, named in ``fleet.fault_failures``."""
+    failures = halt_failures(summary.get("faults") or [])
+    summary["fleet"]["fault_failures"] = failures
+    if failures:
+        summary["fleet"]["passed"] = False
+    return summary

@@ -200,6 +200,24 @@ def test_q_cut_over_zenoh_stops_the_predecessor_and_matches_in_process(tmp_path)
     assert hard_ok(s["fleet"]) and s["fleet"]["passed"]
 
 
+def test_a_halt_that_did_not_happen_fails_the_run_over_zenoh(tmp_path) -> None:
+    """The multi-process path applies the in-process verdict (sim_bridge/faults/
+    report.py ``judge``): with a q_timeout longer than the cut nobody halts, so
+    the run fails (exit 1) and summary.json says why."""
+    out = tmp_path / "nohalt"
+    spec = f"kind=q_cut,robot=f2,start={FREEZE[0]},end={FREEZE[1]}"
+    res = platoon_sim(out, "--fault", spec, "--set", "safety.q_timeout=100")
+    assert res.returncode == 1, res.stdout[-2000:] + res.stderr[-2000:]
+    s = json.loads((out / "summary.json").read_text())
+    (rep,) = s["faults"]
+    assert rep["halted"] is False and rep["all_still_after"] is None
+    assert s["process_failures"] == [] and hard_ok(s["fleet"]) and s["fleet"]["reached_goal"]
+    assert not s["fleet"]["passed"]
+    (reason,) = s["fleet"]["fault_failures"]
+    assert reason.startswith("q_cut on f2 from 10.0 s: leader, f1 never stood still")
+    assert f"FAIL: {reason}" in res.stdout
+
+
 def test_link_and_world_faults_together_are_the_same_over_zenoh(tmp_path) -> None:
     specs = [
         "kind=q_drop,robot=f1,start=8,end=14,p=0.5",

@@ -174,6 +174,47 @@ def test_q_cut_stops_the_predecessor_within_q_timeout_and_the_platoon_resumes() 
     assert hard_ok(s["fleet"]) and s["fleet"]["passed"]
 
 
+def test_a_fault_whose_halt_did_not_happen_fails_the_run() -> None:
+    """With a q_timeout far longer than the cut, f1 rides on its last q and the
+    leader never stands: the report says the robots that had to stop did not
+    (``all_still_after`` None), and that fails the run, with the reason."""
+    ls = load_scenario(SHORT, ["safety.q_timeout=100"])
+    ls.scenario.faults = [FaultSpec("q_cut", "f2", *CUT)]
+    s = BatchSim(ls).run()
+    rep = s["faults"][0]
+    assert rep["must_stop"] == ["leader", "f1"] and rep["all_still_after"] is None
+    assert rep["halted"] is False
+    assert hard_ok(s["fleet"]) and s["fleet"]["reached_goal"]  # nothing else went wrong
+    assert not s["fleet"]["passed"]
+    (reason,) = s["fleet"]["fault_failures"]
+    assert reason.startswith("q_cut on f2 from 10.0 s: leader, f1 never stood still")
+
+
+def test_halt_verdict_judges_only_faults_that_required_and_had_time_for_a_halt() -> None:
+    from sim_bridge.faults.report import FaultObserver, judge
+
+    ids = ["leader", "f1", "f2"]
+    faults = [
+        FaultSpec("q_cut", "f2", 1.0, 2.0),  # leader, f1 must stop; the leader does not
+        FaultSpec("q_drop", "f1", 1.0, 2.0, p=0.5),  # nobody must stop
+        FaultSpec("agent_kill", "f1", 9.0),  # after the run's end: never active
+    ]
+    obs = FaultObserver(faults, ids, DT)
+    for k in range(300):
+        t = k * DT
+        f1_u = 0.0 if 1.5 <= t < 2.0 else 0.3
+        obs.update(t, np.array([0.3, f1_u, 0.3]))
+    reports = obs.report(3.0)
+    assert [r["halted"] for r in reports] == [False, None, None]
+    s = judge({"fleet": {"passed": True}, "faults": reports})
+    assert s["fleet"]["passed"] is False
+    assert s["fleet"]["fault_failures"] == [
+        "q_cut on f2 from 1.0 s: leader never stood still (must stop: leader, f1)"
+    ]
+    ok = judge({"fleet": {"passed": True}, "faults": reports[1:]})
+    assert ok["fleet"]["passed"] is True and ok["fleet"]["fault_failures"] == []
+
+
 def test_q_delay_hands_the_leader_the_q_f1_sent_delay_earlier() -> None:
     delay = 0.3
     sim, s = run(FaultSpec("q_delay", "f1", 8.0, 14.0, delay=delay))
