@@ -42,6 +42,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from agent.core.files import write_atomic  # noqa: E402
 from benchmarks.cases.common import Ctx, Result, loadavg  # noqa: E402
 
 SCHEMA = "platoon-bench/1"
@@ -300,11 +301,11 @@ def main(argv: list[str] | None = None, cases: dict[str, CaseFn] | None = None) 
     doc = run_cases(names, Ctx(quick=args.quick), table)
     print(format_table(doc))
     args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n")
+    write_atomic(args.json, json.dumps(doc, indent=1, allow_nan=False) + "\n")
     print(f"wrote {args.json}")
     if args.markdown is not None:
         args.markdown.parent.mkdir(parents=True, exist_ok=True)
-        args.markdown.write_text(format_markdown(doc))
+        write_atomic(args.markdown, format_markdown(doc))
         print(f"wrote {args.markdown}")
     return 1 if doc["errors"] else 0
 

@@ -44,6 +44,7 @@ from typing import Any
 
 import numpy as np
 
+from agent.core.files import write_json
 from benchmarks.cases.common import ROOT, loadavg
 from benchmarks.cases.procwatch import CLK_TCK, status_kb
 
@@ -295,7 +296,7 @@ def main(argv: list[str] | None = None) -> int:
         "run_dir": str(run_dir),
     }
     args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps(doc, indent=2))
+    write_json(args.json, doc)
     print(format_table(doc))
     print(f"soak: wrote {args.json}")
     return 0 if all(v is True or (isinstance(v, int) and v == 0) for v in checks.values()) else 1

@@ -26,6 +26,8 @@ from typing import Any
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
+from agent.core.files import write_atomic, write_json  # noqa: E402
+
 # course -> (scenario file, fault start, fault end, faulted robot)
 COURSES = {
     "short": ("short.yaml", 10.0, 14.0, "f2"),
@@ -60,7 +62,7 @@ CASES: dict[str, tuple[str, list[tuple[str, str]]]] = {
 
 def specs_for(course: str, faults: list[tuple[str, str]]) -> list[str]:
     _, start, end, robot = COURSES[course]
-    out = []
+    out: list[str] = []
     for kind, extra in faults:
         # a second fault of a combination hits the robot ahead, so two robots suffer
         who = robot if not out or kind.startswith("lidar") else "f1"
@@ -171,7 +173,7 @@ def write_docs(rows: list[dict[str, Any]]) -> None:
     from agent.core.config import load_robot_config
 
     d_col = load_robot_config(REPO / "configs" / "study_a.yaml").controller.d_col
-    (REPO / "docs" / "fault_suite.json").write_text(json.dumps(rows, indent=2))
+    write_json(REPO / "docs" / "fault_suite.json", rows)
     doc = REPO / "docs" / "safety.md"
     text = doc.read_text()
     begin, end = "<!-- fault-suite:begin -->", "<!-- fault-suite:end -->"
@@ -181,7 +183,7 @@ def write_docs(rows: list[dict[str, Any]]) -> None:
         text = pre + table + rest.split(end, 1)[1]
     else:
         text = text.rstrip() + "\n\n## Fault-injection suite results\n\n" + table + "\n"
-    doc.write_text(text)
+    write_atomic(doc, text)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -208,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
             row = run_case(course, name, args.out)
             rows.append(row)
             args.out.mkdir(parents=True, exist_ok=True)
-            (args.out / "rows.json").write_text(json.dumps(rows, indent=2))  # so far
+            write_json(args.out / "rows.json", rows)  # so far
             print(
                 f"{course:<8} {name:<52} exit {row['exit']} "
                 f"still {_fmt(row.get('still_after_s'))} again {_fmt(row.get('moving_again_s'))} "

@@ -9,13 +9,14 @@ default reading on the Study A course.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
+
+from agent.core.files import write_atomic, write_json  # noqa: E402
 
 VARIANTS = [
     ("printed", "closing"),
@@ -41,7 +42,7 @@ def run_one(job: tuple[str, str, str]) -> dict:
     out = REPO / "runs" / "q_study" / f"{scen}-{reading}-{sign}"
     out.mkdir(parents=True, exist_ok=True)
     sim.trace.save(out / "trace.npz")
-    (out / "summary.json").write_text(json.dumps(s, indent=2))
+    write_json(out / "summary.json", s)
     f = s["fleet"]
     return {
         "scenario": scen,
@@ -87,7 +88,7 @@ def main() -> None:
     with ProcessPoolExecutor(args.jobs) as ex:
         rows = list(ex.map(run_one, jobs))
     (REPO / "docs").mkdir(exist_ok=True)
-    (REPO / "docs" / "results.json").write_text(json.dumps(rows, indent=2))
+    write_json(REPO / "docs" / "results.json", rows)
     head = "| course | " + " | ".join(f"{r} / {g}" for r, g in VARIANTS) + " |"
     lines = [head, "|" + "---|" * (len(VARIANTS) + 1)]
     for s in scens:
@@ -103,7 +104,7 @@ def main() -> None:
         ]
         lines.append(f"| {s} | " + " | ".join(cells) + " |")
     table = "\n".join(lines)
-    (REPO / "docs" / "results_table.md").write_text(table + "\n")
+    write_atomic(REPO / "docs" / "results_table.md", table + "\n")
     print(table)
     from sim_bridge.plots import plot_trace
     from sim_bridge.scenario import load_scenario

@@ -5,21 +5,23 @@ multi-process backend: a sim bridge plus one ``platoon-agent`` process per
 robot over Zenoh on loopback. ``--backend inprocess`` runs the same controller
 in one numpy loop (fast; for studies and tests).
 
-Writes ``OUT/summary.json`` and prints a table; exit status 0 only when no
-hard constraint broke and the leader reached its goal (2: bad config,
-1: a constraint broke, the goal was missed, or a process died).
+Writes ``OUT/summary.json`` (atomically) and prints a table; exit status 0
+only when no hard constraint broke, every halt a fault required happened and
+the leader reached its goal (2: bad config, 1: a constraint broke, a halt did
+not happen, the goal was missed, a process died, or OUT is full: one line
+"no space left on OUT").
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import signal
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
+from agent.core.files import no_space, write_json
 from agent.core.schema import ConfigError
 from sim_bridge.paths import DEFAULT_SCENARIO
 
@@ -130,7 +132,7 @@ def run_inprocess(args: argparse.Namespace, ls: Any, out: Path) -> dict[str, Any
         )
     if not args.no_record:
         try:
-            from sim_bridge.record import record_trace
+            from sim_bridge.record import record_trace  # type: ignore[import-not-found]
 
             record_trace(ls, out / "trace.npz", out / "recording.rrd")
             summary["recording"] = str(out / "recording.rrd")
@@ -161,14 +163,33 @@ def main(argv: list[str] | None = None) -> int:
         print(f"platoon-sim: {exc.one_line()}", file=sys.stderr)
         return 2
     out = args.out or Path("runs") / f"{ls.scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
-    out.mkdir(parents=True, exist_ok=True)
-    if args.backend == "inprocess":
-        summary = run_inprocess(args, ls, out)
-    else:
-        from sim_bridge.backends.multiproc import run_multiprocess
+    stage = "the run stopped"
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        # a summary.json left in OUT after this run is this run's
+        (out / "summary.json").unlink(missing_ok=True)
+        summary = _run(args, ls, out)
+        stage = "summary.json not written"
+        write_json(out / "summary.json", summary)
+    except OSError as exc:
+        if not no_space(exc):
+            raise
+        print(f"platoon-sim: no space left on {out} ({stage})", file=sys.stderr)
+        return 1
+    _report(ls, summary, out)
+    fleet = summary["fleet"]
+    return 0 if fleet["passed"] and not summary.get("process_failures") else 1
 
-        summary = run_multiprocess(args, ls, out)
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+
+def _run(args: argparse.Namespace, ls: Any, out: Path) -> dict[str, Any]:
+    if args.backend == "inprocess":
+        return run_inprocess(args, ls, out)
+    from sim_bridge.backends.multiproc import run_multiprocess
+
+    return run_multiprocess(args, ls, out)
+
+
+def _report(ls: Any, summary: dict[str, Any], out: Path) -> None:
     from sim_bridge.world.monitor import format_table
 
     print(
@@ -179,8 +200,6 @@ def main(argv: list[str] | None = None) -> int:
     for reason in summary["fleet"].get("fault_failures", []):
         print(f"FAIL: {reason}")
     print(f"summary: {out / 'summary.json'}")
-    fleet = summary["fleet"]
-    return 0 if fleet["passed"] and not summary.get("process_failures") else 1
 
 
 if __name__ == "__main__":

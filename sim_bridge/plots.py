@@ -9,6 +9,8 @@ from typing import Any
 
 import numpy as np
 
+from agent.core.files import atomic_output
+
 
 def plot_trace(
     trace_path: Path,
@@ -38,7 +40,8 @@ def plot_trace(
     def save(fig: Any, name: str) -> None:
         fig.tight_layout()
         path = out_dir / name
-        fig.savefig(path, dpi=80)
+        with atomic_output(path) as f:  # a full disk leaves no truncated PNG
+            fig.savefig(f, format="png", dpi=80)
         plt.close(fig)
         written.append(path)
 

@@ -30,7 +30,6 @@ tcp/127.0.0.1:P --rounds 8 --n 300 --out S.json``.
 from __future__ import annotations
 
 import argparse
-import json
 import struct
 import sys
 import threading
@@ -43,6 +42,7 @@ if str(ROOT) not in sys.path:
 
 import zenoh  # noqa: E402
 
+from agent.core.files import write_json  # noqa: E402
 from agent.link.link import Link, LinkConfig, make_zenoh_config  # noqa: E402
 from agent.link.wire import QMsg  # noqa: E402
 
@@ -117,8 +117,10 @@ def receive(listen: str, out: Path, timeout: float) -> int:
     for t, payload in pings:
         stamp, rnd, idx = struct.unpack_from(PING_FMT, payload)
         ping_rows.append((rnd, idx, stamp, t, len(payload)))
-    out.write_text(
-        json.dumps({"q": qs, "ping": ping_rows, "done": done.is_set(), "q_size": Q_PAYLOAD_BYTES})
+    write_json(
+        out,
+        {"q": qs, "ping": ping_rows, "done": done.is_set(), "q_size": Q_PAYLOAD_BYTES},
+        indent=None,
     )
     return 0
 
@@ -162,7 +164,7 @@ def send(connect: str, out: Path, rounds: int, n: int, period: float) -> int:
         ctrl.undeclare()
         link.close()
         session.close()
-    out.write_text(json.dumps(info))
+    write_json(out, info, indent=None)
     return 0
 
 

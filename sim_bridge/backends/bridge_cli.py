@@ -8,11 +8,12 @@ started yourself (each with its ``drivers.*.type: sim`` config connecting to
 from __future__ import annotations
 
 import argparse
-import json
 import signal
 import sys
 from pathlib import Path
+from typing import Any
 
+from agent.core.files import no_space, write_json
 from agent.core.schema import ConfigError
 
 
@@ -68,25 +69,49 @@ def main(argv: list[str] | None = None) -> int:
     if args.pids_file is None and any(f.kind in PROCESS_KINDS for f in ls.scenario.faults):
         print("platoon-sim-bridge: process faults need --pids-file", file=sys.stderr)
         return 2
+    return _run(args, ls)
+
+
+def _telemetry(args: argparse.Namespace, ls: Any) -> Any:
+    """The bridge's Rerun telemetry (a file and/or a live viewer), or None."""
+    if args.rrd is None and not args.viewer_url:
+        return None
+    from agent.telemetry.rrd import Telemetry, TelemetryConfig, default_blueprint
+
+    return Telemetry(
+        TelemetryConfig(
+            sink="grpc" if args.viewer_url else "file",
+            path=str(args.rrd or ""),
+            url=args.viewer_url or TelemetryConfig.url,
+            recording_id=args.recording_id,
+        ),
+        blueprint=default_blueprint(ls.ids, ls.ids[1:]),
+    )
+
+
+def _write_summary(path: Path, summary: dict[str, Any]) -> bool:
+    """Atomically (never an empty file); False, said in one line, on a full disk."""
+    try:
+        write_json(path, summary)
+    except OSError as exc:
+        if not no_space(exc):
+            raise
+        print(
+            f"platoon-sim-bridge: no space left on {path.parent} ({path.name} not written)",
+            file=sys.stderr,
+        )
+        return False
+    return True
+
+
+def _run(args: argparse.Namespace, ls: Any) -> int:
+    """Open the router session, run the bridge to the end, close everything."""
     import zenoh
 
     from sim_bridge.backends.bridge import Bridge, bridge_zenoh_config
     from sim_bridge.faults.spec import RESPAWN_TAG
 
-    tel = None
-    if args.rrd is not None or args.viewer_url:
-        from agent.telemetry.rrd import Telemetry, TelemetryConfig, default_blueprint
-
-        sink = "grpc" if args.viewer_url else "file"
-        tel = Telemetry(
-            TelemetryConfig(
-                sink=sink,
-                path=str(args.rrd or ""),
-                url=args.viewer_url or TelemetryConfig.url,
-                recording_id=args.recording_id,
-            ),
-            blueprint=default_blueprint(ls.ids, ls.ids[1:]),
-        )
+    tel = _telemetry(args, ls)
     session = zenoh.open(bridge_zenoh_config(args.listen))
     bridge = None
     interrupted = {"flag": False}
@@ -118,8 +143,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"[bridge] t = {t:6.1f} / {ls.scenario.duration:.0f} s  {bits}", flush=True)
 
         summary = bridge.run(progress)
-        if args.summary:
-            args.summary.write_text(json.dumps(summary, indent=2))
+        if args.summary and not _write_summary(args.summary, summary):
+            return 1
         return 0 if summary.get("handshake_ok") else 1
     except KeyboardInterrupt:
         return 130

@@ -22,6 +22,7 @@ from agent.control.apc import ApcInput, ApcParams, ApcState, apc_step
 from agent.control.guard import clamp_command
 from agent.control.leader import LeaderState, vfo_params, vfo_step
 from agent.control.perception import compensate_motion, obstacle_distances, pad_scans, range_bearing
+from agent.core.files import atomic_output
 from sim_bridge.backends.runloop import Progress, run_steps, summarise
 from sim_bridge.backends.stepper import WorldStepper
 from sim_bridge.faults.report import FaultObserver
@@ -100,7 +101,9 @@ class Trace:
         return out
 
     def save(self, path: Any) -> None:
-        np.savez_compressed(path, **self.arrays())
+        arrays: dict[str, Any] = self.arrays()
+        with atomic_output(path) as f:  # a full disk leaves no partial trace
+            np.savez_compressed(f, **arrays)
 
 
 class BatchSim:

@@ -29,6 +29,7 @@ from typing import Any
 
 import yaml
 
+from agent.core.files import write_atomic, write_json
 from agent.core.lifetime import child_env
 from sim_bridge.faults.spec import RESPAWN_TAG, sim_faults_section
 from sim_bridge.scenario import LoadedScenario, robot_dict_for
@@ -101,7 +102,7 @@ def agent_configs(
         if faults is not None:
             data["sim_faults"] = faults
         p = cfg_dir / f"{rid}.yaml"
-        p.write_text(yaml.safe_dump(data, sort_keys=False))
+        write_atomic(p, yaml.safe_dump(data, sort_keys=False))
         paths.append(p)
     return paths
 
@@ -126,26 +127,23 @@ def _terminate(procs: dict[str, subprocess.Popen]) -> dict[str, int | None]:
 
 
 def run_multiprocess(args: Any, ls: LoadedScenario, out: Path) -> dict[str, Any]:
-    out.mkdir(parents=True, exist_ok=True)
-    bridge_ep = f"tcp/127.0.0.1:{free_port()}"
-    recording_id = str(uuid.uuid4())
-    rrd_dir = None if getattr(args, "no_record", False) else out / "rrd"
-    if rrd_dir is not None:
-        rrd_dir.mkdir(parents=True, exist_ok=True)
-    viewer_url = None
-    if getattr(args, "viewer", False):
-        from sim_bridge.viewer import ensure_viewer
+    """Run the scenario as a bridge plus one agent process per robot; the summary."""
+    return _Run(args, ls, out).execute()
 
-        viewer_url = ensure_viewer()
-    step_timeout = float(getattr(args, "step_timeout", 5.0))
-    paths = agent_configs(ls, out, bridge_ep, rrd_dir, recording_id, viewer_url, step_timeout)
-    stats_dir = out / "stats"
-    stats_dir.mkdir(exist_ok=True)
-    logs = out / "logs"
-    logs.mkdir(exist_ok=True)
-    py = sys.executable
-    bridge_cmd = [
-        py,
+
+def bridge_command(
+    args: Any,
+    ls: LoadedScenario,
+    out: Path,
+    bridge_ep: str,
+    recording_id: str,
+    step_timeout: float,
+    rrd_dir: Path | None,
+    viewer_url: str | None,
+) -> list[str]:
+    """``platoon-sim-bridge``'s command line for this run."""
+    cmd = [
+        sys.executable,
         "-m",
         "sim_bridge.backends.bridge_cli",
         "--scenario",
@@ -166,168 +164,229 @@ def run_multiprocess(args: Any, ls: LoadedScenario, out: Path) -> dict[str, Any]
         str(out / "pids.json"),
     ]
     for spec in getattr(args, "fault", []):
-        bridge_cmd += ["--fault", spec]
+        cmd += ["--fault", spec]
     for o in getattr(args, "overrides", []):
-        bridge_cmd += ["--set", o]
+        cmd += ["--set", o]
     if rrd_dir is not None and not viewer_url:
-        bridge_cmd += ["--rrd", str(rrd_dir / "bridge.rrd")]
+        cmd += ["--rrd", str(rrd_dir / "bridge.rrd")]
     if viewer_url:
-        bridge_cmd += ["--viewer-url", viewer_url]
+        cmd += ["--viewer-url", viewer_url]
     if getattr(args, "quiet", False):
-        bridge_cmd.append("--quiet")
-    procs: dict[str, subprocess.Popen] = {}
-    failures: list[dict[str, Any]] = []
-    t0 = time.perf_counter()
-    # every child ends with platoon-sim, even if it is SIGKILLed (agent/core/lifetime.py);
-    # they are all started from this (the main) thread, as PR_SET_PDEATHSIG requires
-    env = child_env({**os.environ, "PYTHONUNBUFFERED": "1"})
-    files = contextlib.ExitStack()
+        cmd.append("--quiet")
+    return cmd
 
-    def log(name: str, mode: str = "w") -> Any:
-        return files.enter_context(open(logs / name, mode))
 
-    def agent_cmd(rid: str, cfg_path: Path, stats_name: str) -> list[str]:
-        return [
-            py,
+def _clear_stale_results(out: Path, stats_dir: Path) -> None:
+    """An earlier run's result files in OUT would pass for this run's."""
+    for p in [out / "bridge_summary.json", out / "pids.json", *stats_dir.glob("*.json")]:
+        p.unlink(missing_ok=True)
+
+
+class _Run:
+    """One multi-process run: start, supervise (respawns, deaths), tear down, summarise."""
+
+    def __init__(self, args: Any, ls: LoadedScenario, out: Path) -> None:
+        self.ls = ls
+        self.out = out
+        out.mkdir(parents=True, exist_ok=True)
+        self.stats_dir = out / "stats"
+        self.stats_dir.mkdir(exist_ok=True)
+        self.logs = out / "logs"
+        self.logs.mkdir(exist_ok=True)
+        _clear_stale_results(out, self.stats_dir)
+        bridge_ep = f"tcp/127.0.0.1:{free_port()}"
+        self.recording_id = str(uuid.uuid4())
+        self.rrd_dir = None if getattr(args, "no_record", False) else out / "rrd"
+        if self.rrd_dir is not None:
+            self.rrd_dir.mkdir(parents=True, exist_ok=True)
+        viewer_url = None
+        if getattr(args, "viewer", False):
+            from sim_bridge.viewer import ensure_viewer
+
+            viewer_url = ensure_viewer()
+        step_timeout = float(getattr(args, "step_timeout", 5.0))
+        paths = agent_configs(
+            ls, out, bridge_ep, self.rrd_dir, self.recording_id, viewer_url, step_timeout
+        )
+        self.cfg_of = dict(zip(ls.ids, paths, strict=True))
+        self.bridge_cmd = bridge_command(
+            args, ls, out, bridge_ep, self.recording_id, step_timeout, self.rrd_dir, viewer_url
+        )
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.failures: list[dict[str, Any]] = []
+        # every child ends with platoon-sim, even if it is SIGKILLed (agent/core/lifetime.py);
+        # they are all started from this (the main) thread, as PR_SET_PDEATHSIG requires
+        self.env = child_env({**os.environ, "PYTHONUNBUFFERED": "1"})
+        self.files = contextlib.ExitStack()
+        # agent_restart: the bridge kills the agent, later asks for it on stdout
+        self.restartable = {f.robot for f in ls.scenario.faults if f.kind == "agent_restart"}
+        self.killable = {f.robot for f in ls.scenario.faults if f.kind == "agent_kill"}
+        self.killed: list[str] = []
+        self.respawn_asked: queue.Queue[str] = queue.Queue()
+        self.respawn_due: set[str] = set()
+        self.restarts: dict[str, int] = {}
+
+    # -- processes ----------------------------------------------------------------
+
+    def _log(self, name: str, mode: str = "w") -> Any:
+        return self.files.enter_context(open(self.logs / name, mode))
+
+    def _start_agent(
+        self, rid: str, cfg_path: Path, mode: str = "w", life: str | None = None
+    ) -> None:
+        cmd = [
+            sys.executable,
             "-m",
             "agent.runtime.cli",
             "--config",
             str(cfg_path),
             "--stats-out",
-            str(stats_dir / f"{stats_name}.json"),
+            str(self.stats_dir / f"{life or rid}.json"),
         ]
-
-    def start_agent(
-        rid: str, cfg_path: Path, mode: str = "w", stats_name: str | None = None
-    ) -> subprocess.Popen:
-        return subprocess.Popen(
-            agent_cmd(rid, cfg_path, stats_name or rid),
-            stdout=log(f"{rid}.out", mode),
-            stderr=log(f"{rid}.err", mode),
+        self.procs[rid] = subprocess.Popen(
+            cmd,
+            stdout=self._log(f"{rid}.out", mode),
+            stderr=self._log(f"{rid}.err", mode),
             start_new_session=True,
-            env=env,
+            env=self.env,
         )
 
-    def write_pids() -> None:
+    def _write_pids(self) -> None:
         # atomically: the bridge (and a soak benchmark) may read it at any time
-        tmp = out / "pids.json.tmp"
-        tmp.write_text(json.dumps({k: p.pid for k, p in procs.items()}))
-        os.replace(tmp, out / "pids.json")
+        write_json(self.out / "pids.json", {k: p.pid for k, p in self.procs.items()}, indent=None)
 
-    # agent_restart: the bridge kills the agent, later asks for it on stdout
-    restartable = {f.robot for f in ls.scenario.faults if f.kind == "agent_restart"}
-    killable = {f.robot for f in ls.scenario.faults if f.kind == "agent_kill"}
-    killed: list[str] = []
-    respawn_asked: queue.Queue[str] = queue.Queue()
-    respawn_due: set[str] = set()
-    restarts: dict[str, int] = {}
-    cfg_of = dict(zip(ls.ids, paths, strict=True))
-
-    try:
-        procs["bridge"] = subprocess.Popen(
-            bridge_cmd,
+    def _start(self) -> threading.Thread:
+        self.procs["bridge"] = subprocess.Popen(
+            self.bridge_cmd,
             stdout=subprocess.PIPE,
-            stderr=log("bridge.err"),
+            stderr=self._log("bridge.err"),
             text=True,
             start_new_session=True,
-            env=env,
+            env=self.env,
         )
-        for rid, p in zip(ls.ids, paths, strict=True):
-            procs[rid] = start_agent(rid, p)
-
-        write_pids()
-
-        def relay() -> None:
-            assert procs["bridge"].stdout is not None
-            for line in procs["bridge"].stdout:
-                if line.startswith(RESPAWN_TAG):
-                    respawn_asked.put(line[len(RESPAWN_TAG) :].strip())
-                print(line.rstrip(), flush=True)
-
-        th = threading.Thread(target=relay, daemon=True)
+        for rid, path in self.cfg_of.items():
+            self._start_agent(rid, path)
+        self._write_pids()
+        th = threading.Thread(target=self._relay, daemon=True)
         th.start()
-        while procs["bridge"].poll() is None:
-            while not respawn_asked.empty():
-                respawn_due.add(respawn_asked.get())
-            for rid in sorted(respawn_due):
-                if rid in procs and procs[rid].poll() is not None:  # the killed one is gone
-                    n = restarts.get(rid, 0) + 1
-                    # its own recording and stats: the same paths would truncate the
-                    # first life's .rrd (measured in the soak: every earlier life lost)
-                    life = f"{rid}.restart{n}"
-                    procs[rid] = start_agent(rid, _relife(cfg_of[rid], life), "a", life)
-                    restarts[rid] = n
-                    respawn_due.discard(rid)
-                    write_pids()
-                    print(f"[platoon-sim] agent {rid} restarted (pid {procs[rid].pid})", flush=True)
-            for rid in ls.ids:
-                code = procs[rid].poll()
-                if code == -signal.SIGKILL and rid in restartable:
-                    continue  # killed by an agent_restart fault: started again when asked
-                if code == -signal.SIGKILL and rid in killable:
-                    # killed by an agent_kill fault: the run goes on without it (the
-                    # bridge gives its wheels zero), to show what the others do
-                    if rid not in killed:
-                        killed.append(rid)
-                        print(f"[platoon-sim] agent {rid} killed by a fault", flush=True)
-                    continue
-                if code is not None and not any(f["process"] == rid for f in failures):
-                    failures.append(
-                        {
-                            "process": rid,
-                            "exit_code": code,
-                            "stderr_tail": _tail(logs / f"{rid}.err"),
-                        }
-                    )
-                    print(
-                        f"[platoon-sim] agent {rid} died (exit {code}); stopping the run",
-                        flush=True,
-                    )
-            if failures:
+        return th
+
+    def _relay(self) -> None:
+        """The bridge's stdout to ours; its respawn requests to the main loop."""
+        assert self.procs["bridge"].stdout is not None
+        for line in self.procs["bridge"].stdout:
+            if line.startswith(RESPAWN_TAG):
+                self.respawn_asked.put(line[len(RESPAWN_TAG) :].strip())
+            print(line.rstrip(), flush=True)
+
+    # -- supervision --------------------------------------------------------------
+
+    def _supervise(self) -> None:
+        """Until the bridge ends or an agent dies on its own."""
+        while self.procs["bridge"].poll() is None:
+            self._respawn()
+            self._check_agents()
+            if self.failures:
                 break
             time.sleep(0.1)
-        th.join(timeout=2.0)
-    finally:
-        codes = _terminate(procs)
-        files.close()
-    bridge_code = codes.get("bridge")
-    summary_path = out / "bridge_summary.json"
-    if summary_path.exists() and not failures:
-        summary = json.loads(summary_path.read_text())
-    else:
-        summary = _failed_summary(ls, failures)
-        if bridge_code not in (0, None) and not failures:
-            failures.append(
-                {
-                    "process": "bridge",
-                    "exit_code": bridge_code,
-                    "stderr_tail": _tail(logs / "bridge.err"),
-                }
-            )
-    for rid, code in codes.items():
-        if (
-            rid != "bridge"
-            and code not in (0, None, -signal.SIGTERM)
-            and not (rid in killed and code == -signal.SIGKILL)
-            and not any(f["process"] == rid for f in failures)
-        ):
-            failures.append(
-                {"process": rid, "exit_code": code, "stderr_tail": _tail(logs / f"{rid}.err")}
-            )
-    _merge_stats(summary, stats_dir, ls)
-    summary["process_failures"] = failures
-    if killable:
-        summary["killed_by_fault"] = killed
-    if restartable:
-        summary["agent_restarts"] = {rid: restarts.get(rid, 0) for rid in sorted(restartable)}
-    summary["exit_codes"] = codes
-    summary["wall_time_total"] = round(time.perf_counter() - t0, 3)
-    if rrd_dir is not None:
-        summary["recordings"] = sorted(str(p) for p in rrd_dir.glob("*.rrd"))
-        summary["recording_id"] = recording_id
-    if failures:
-        summary["fleet"]["passed"] = False
-    return summary
+
+    def _respawn(self) -> None:
+        while not self.respawn_asked.empty():
+            self.respawn_due.add(self.respawn_asked.get())
+        for rid in sorted(self.respawn_due):
+            if rid in self.procs and self.procs[rid].poll() is not None:  # the killed one is gone
+                n = self.restarts.get(rid, 0) + 1
+                # its own recording and stats: the same paths would truncate the
+                # first life's .rrd (measured in the soak: every earlier life lost)
+                life = f"{rid}.restart{n}"
+                self._start_agent(rid, _relife(self.cfg_of[rid], life), "a", life)
+                self.restarts[rid] = n
+                self.respawn_due.discard(rid)
+                self._write_pids()
+                pid = self.procs[rid].pid
+                print(f"[platoon-sim] agent {rid} restarted (pid {pid})", flush=True)
+
+    def _check_agents(self) -> None:
+        for rid in self.ls.ids:
+            code = self.procs[rid].poll()
+            if code == -signal.SIGKILL and rid in self.restartable:
+                continue  # killed by an agent_restart fault: started again when asked
+            if code == -signal.SIGKILL and rid in self.killable:
+                # killed by an agent_kill fault: the run goes on without it (the
+                # bridge gives its wheels zero), to show what the others do
+                if rid not in self.killed:
+                    self.killed.append(rid)
+                    print(f"[platoon-sim] agent {rid} killed by a fault", flush=True)
+                continue
+            if code is not None and self._add_failure(rid, code):
+                print(f"[platoon-sim] agent {rid} died (exit {code}); stopping the run", flush=True)
+
+    def _add_failure(self, name: str, code: int | None, reason: str | None = None) -> bool:
+        if any(f["process"] == name for f in self.failures):
+            return False
+        failure: dict[str, Any] = {
+            "process": name,
+            "exit_code": code,
+            "stderr_tail": _tail(self.logs / f"{name}.err"),
+        }
+        if reason:
+            failure["reason"] = reason
+        self.failures.append(failure)
+        return True
+
+    # -- the run ------------------------------------------------------------------
+
+    def execute(self) -> dict[str, Any]:
+        t0 = time.perf_counter()
+        try:
+            relay = self._start()
+            self._supervise()
+            relay.join(timeout=2.0)
+        finally:
+            codes = _terminate(self.procs)
+            self.files.close()
+        summary = self._summary(codes)
+        summary["wall_time_total"] = round(time.perf_counter() - t0, 3)
+        return summary
+
+    def _bridge_summary(self, code: int | None) -> dict[str, Any]:
+        """The bridge's summary, or a failed one (a process died, or the bridge
+        wrote none: it failed, or it had no space left, see its stderr tail)."""
+        path = self.out / "bridge_summary.json"
+        if not self.failures:
+            try:
+                return dict(json.loads(path.read_text()))
+            except FileNotFoundError:
+                if code not in (0, None):
+                    self._add_failure("bridge", code)
+            except (OSError, ValueError) as exc:
+                self._add_failure("bridge", code, f"{path.name} unreadable: {exc}")
+        return _failed_summary(self.ls, self.failures)
+
+    def _summary(self, codes: dict[str, int | None]) -> dict[str, Any]:
+        summary = self._bridge_summary(codes.get("bridge"))
+        for rid, code in codes.items():
+            if (
+                rid != "bridge"
+                and code not in (0, None, -signal.SIGTERM)
+                and not (rid in self.killed and code == -signal.SIGKILL)
+            ):
+                self._add_failure(rid, code)
+        _merge_stats(summary, self.stats_dir, self.ls)
+        summary["process_failures"] = self.failures
+        if self.killable:
+            summary["killed_by_fault"] = self.killed
+        if self.restartable:
+            summary["agent_restarts"] = {
+                rid: self.restarts.get(rid, 0) for rid in sorted(self.restartable)
+            }
+        summary["exit_codes"] = codes
+        if self.rrd_dir is not None:
+            summary["recordings"] = sorted(str(p) for p in self.rrd_dir.glob("*.rrd"))
+            summary["recording_id"] = self.recording_id
+        if self.failures:
+            summary["fleet"]["passed"] = False
+        return summary
 
 
 def _relife(cfg_path: Path, life: str) -> Path:
@@ -338,7 +397,7 @@ def _relife(cfg_path: Path, life: str) -> Path:
     if tel.get("sink") == "file" and tel.get("path"):
         tel["path"] = str(Path(tel["path"]).with_name(f"{life}.rrd"))
     path = cfg_path.with_name(f"{life}.yaml")
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    write_atomic(path, yaml.safe_dump(data, sort_keys=False))
     return path
 
 

@@ -1,0 +1,83 @@
+"""Result files written atomically: a temporary file in the same directory,
+flushed and fsynced, then ``os.replace``d over the target. A reader sees the
+old file or the whole new one, never a truncated one; a write that fails
+(a full disk: ``ENOSPC``) leaves the old file as it was and no temporary.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import json
+import os
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import IO, Any
+
+NO_SPACE = frozenset({errno.ENOSPC, errno.EDQUOT})
+
+
+def no_space(exc: BaseException) -> bool:
+    """True for the errors of a full disk (or a quota)."""
+    return isinstance(exc, OSError) and exc.errno in NO_SPACE
+
+
+def _write_all(fd: int, data: bytes) -> None:
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view) :]
+
+
+@contextlib.contextmanager
+def atomic_output(path: str | os.PathLike[str]) -> Iterator[IO[bytes]]:
+    """A binary file object for ``path`` (for writers that want one: numpy,
+    matplotlib); the target is replaced only if the block ends without error."""
+    target = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, target)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    _fsync_dir(target.parent)
+
+
+def write_atomic(path: str | os.PathLike[str], data: str | bytes) -> None:
+    """Write ``data`` (text is UTF-8) to ``path`` atomically."""
+    raw = data.encode() if isinstance(data, str) else data
+    target = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    try:
+        try:
+            _write_all(fd, raw)
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(tmp, target)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    _fsync_dir(target.parent)
+
+
+def write_json(path: str | os.PathLike[str], obj: Any, indent: int | None = 2, **kw: Any) -> None:
+    """``json.dumps(obj)`` to ``path`` atomically (encoded first: an object that
+    does not serialise leaves the old file alone too)."""
+    write_atomic(path, json.dumps(obj, indent=indent, **kw))
+
+
+def _fsync_dir(d: Path) -> None:
+    # the rename itself survives a crash only once the directory is synced
+    with contextlib.suppress(OSError):
+        fd = os.open(d, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
