@@ -179,3 +179,36 @@ def test_a_run_clears_the_previous_runs_result_files(tmp_path: Path) -> None:
         p.write_text(json.dumps(OLD))
     _Run(SimpleNamespace(no_record=True), load_scenario(SHORT), tmp_path)
     assert not any(p.exists() for p in stale)
+
+
+READ_RRDS = (
+    "import glob, sys\n"
+    "from agent.telemetry.rrd import read_entity_paths\n"
+    "for p in sorted(glob.glob(sys.argv[1] + '/rrd/*.rrd')):\n"
+    "    try:\n"
+    "        print('rrd', p.rsplit('/', 1)[1], len(read_entity_paths(p)))\n"
+    "    except Exception as e:\n"
+    "        print('rrd', p.rsplit('/', 1)[1], 'UNREADABLE', repr(e)[:200])\n"
+)
+
+
+@pytest.mark.slow
+def test_recordings_on_a_full_out_read_back_up_to_their_last_whole_message() -> None:
+    """Recording on, 400 KiB (a whole short run records about 1.1 MB): the disk
+    fills mid-run. The run fails in one line; every recording still opens and
+    holds entities (the reader drops only the incomplete last message)."""
+    sim = f"{sys.executable} -m sim_bridge.cli --scenario {SHORT} --quiet --step-timeout 20"
+    script = (
+        f'{sim} --out "$T/run"; echo "exit=$?"; '
+        f'{sys.executable} -c "{READ_RRDS}" "$T/run" 2>/dev/null'
+    )
+    res = _in_tiny_tmpfs(400, script, timeout=240)
+    lines = res.stderr.strip().splitlines()
+    assert lines and lines[-1].startswith("platoon-sim: no space left on "), res.stderr
+    assert "exit=0" not in res.stdout, res.stdout
+    rrds = {
+        ln.split()[1]: ln.split()[2:] for ln in res.stdout.splitlines() if ln.startswith("rrd ")
+    }
+    assert set(rrds) == {"bridge.rrd", "leader.rrd", "f1.rrd", "f2.rrd"}, res.stdout
+    for name, rest in rrds.items():
+        assert rest[0] != "UNREADABLE" and int(rest[0]) > 0, (name, rest)
