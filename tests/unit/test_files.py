@@ -22,7 +22,7 @@ from tests.sim_procs import REPO, SHORT
 
 CHECK_JSON = (
     "for f in $(find \"$T/run\" -name '*.json'); do "
-    "python3 -c 'import json,sys; json.load(open(sys.argv[1]))' \"$f\" 2>/dev/null "
+    f"{sys.executable} -c 'import json,sys; json.load(open(sys.argv[1]))' \"$f\" 2>/dev/null "
     '|| echo "unreadable $f"; done'
 )
 """sh: name every JSON file under $T/run that does not read back."""
