@@ -23,6 +23,26 @@ def no_space(exc: BaseException) -> bool:
     return isinstance(exc, OSError) and exc.errno in NO_SPACE
 
 
+def _umask() -> int:
+    """This process's umask, without changing it (Linux: /proc; else set and restore)."""
+    with contextlib.suppress(OSError, ValueError), open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _temp_for(target: Path) -> tuple[int, str]:
+    """A temporary beside ``target`` with the mode a plain ``open`` would give
+    (mkstemp makes it 0600: a result file others could read before)."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    with contextlib.suppress(OSError):
+        os.fchmod(fd, 0o666 & ~_umask())
+    return fd, tmp
+
+
 def _write_all(fd: int, data: bytes) -> None:
     view = memoryview(data)
     while view:
@@ -34,7 +54,7 @@ def atomic_output(path: str | os.PathLike[str]) -> Iterator[IO[bytes]]:
     """A binary file object for ``path`` (for writers that want one: numpy,
     matplotlib); the target is replaced only if the block ends without error."""
     target = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    fd, tmp = _temp_for(target)
     try:
         with os.fdopen(fd, "wb") as f:
             yield f
@@ -52,7 +72,7 @@ def write_atomic(path: str | os.PathLike[str], data: str | bytes) -> None:
     """Write ``data`` (text is UTF-8) to ``path`` atomically."""
     raw = data.encode() if isinstance(data, str) else data
     target = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    fd, tmp = _temp_for(target)
     try:
         try:
             _write_all(fd, raw)

@@ -46,6 +46,12 @@ def test_write_json_replaces_the_file_whole_and_leaves_no_temporary(tmp_path: Pa
     assert [q.name for q in tmp_path.iterdir()] == ["summary.json"]
 
 
+def test_a_result_file_gets_the_mode_a_plain_open_would_give(tmp_path: Path) -> None:
+    files.write_json(tmp_path / "a.json", OLD)
+    (tmp_path / "b.json").write_text("{}")
+    assert (tmp_path / "a.json").stat().st_mode == (tmp_path / "b.json").stat().st_mode
+
+
 def test_a_full_disk_mid_write_leaves_the_old_file_intact(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
