@@ -166,23 +166,43 @@ def _kill_leftovers(pids: dict[str, int], out: Path) -> None:
             os.kill(pid, signal.SIGKILL)
 
 
-@pytest.mark.parametrize("how", ["sigkill_parent", "sighup_group"])
+def _state(pid: int) -> str:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return "gone"
+
+
+@pytest.mark.parametrize("how", ["sigkill_parent", "sighup_group", "sigkill_parent_while_frozen"])
 def test_no_child_outlives_platoon_sim(tmp_path, how: str) -> None:
     """platoon-sim SIGKILLed alone (no finally runs), or its process group sent
-    SIGHUP (a closed terminal): the bridge and every agent end within
-    ORPHAN_BOUND_S, by their orderly path (each agent's stats are written after
-    its motors were zeroed). --quiet: a bridge that prints nothing never learns
-    from a broken pipe that its reader is gone."""
+    SIGHUP (a closed terminal), or SIGKILLed while an agent_freeze fault holds
+    f2 stopped (a stopped process acts on no signal until continued): the
+    bridge and every agent end within ORPHAN_BOUND_S, by their orderly path
+    (each agent's stats are written after its motors were zeroed). --quiet: a
+    bridge that prints nothing never learns from a broken pipe that its reader
+    is gone."""
     out = tmp_path / how
+    frozen = how.endswith("_while_frozen")
+    extra = ["--fault", "kind=agent_freeze,robot=f2,start=5,end=40"] if frozen else []
     proc = start_sim(
-        out, "--quiet", stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+        out,
+        "--quiet",
+        *extra,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
     )
     pids: dict[str, int] = {}
     try:
         pids = read_pids(out, ("bridge", *AGENTS))
-        assert wait_for(lambda: _recording_started(out), 120), "the run never started"
+        if frozen:
+            assert wait_for(lambda: _state(pids["f2"]) == "T", 180), "f2 was never frozen"
+        else:
+            assert wait_for(lambda: _recording_started(out), 120), "the run never started"
         assert proc.poll() is None, "the run ended before the signal"
-        if how == "sigkill_parent":
+        if how.startswith("sigkill_parent"):
             proc.kill()
         else:
             os.killpg(proc.pid, signal.SIGHUP)
