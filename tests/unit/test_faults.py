@@ -116,7 +116,9 @@ def test_q_delay_holds_the_q_sent_delay_earlier_and_fresh_q_overtakes_at_the_end
     # inside: the newest message that has arrived (sent <= now - dt - delay, or before the fault)
     for k in range(101, 300):
         t = k * DT
-        stamp = held[k][0]
+        h = held[k]
+        assert h is not None
+        stamp = h[0]
         if t < 1.0 + DT + 0.25:
             assert stamp == pytest.approx(0.99)  # the last undelayed one, ageing
         elif t < 2.0 + DT:
