@@ -5,7 +5,8 @@
 :func:`watch_parent` first thing. When that parent is gone, by whatever
 signal (SIGKILL of the parent alone included), the child gets SIGTERM and
 takes its orderly exit path (an agent: motors zeroed, stats written, session
-closed); if it has not ended ``grace_s`` later it exits hard. Two mechanisms:
+closed); if it has not ended ``grace_s`` later it runs the :func:`at_hard_exit`
+hooks and exits hard. Two mechanisms:
 
 - ``prctl(PR_SET_PDEATHSIG, SIGTERM)`` (Linux, through ctypes): the kernel
   sends SIGTERM the moment the parent exits. It fires when the *thread* that
@@ -29,6 +30,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 
 PARENT_ENV = "PLATOON_PARENT_PID"
 PR_SET_PDEATHSIG = 1
@@ -36,6 +38,13 @@ GRACE_S = 3.0
 """Seconds an orphan gets for its orderly exit before it exits hard."""
 POLL_S = 0.1
 ORPHAN_EXIT = 1
+_before_hard_exit: list[Callable[[], None]] = []
+
+
+def at_hard_exit(fn: Callable[[], None]) -> None:
+    """Run ``fn`` before an orphan's hard exit (the bridge continues the agents
+    it froze: a stopped process acts on no signal, its own death signal included)."""
+    _before_hard_exit.append(fn)
 
 
 def child_env(env: dict[str, str] | None = None) -> dict[str, str]:
@@ -78,6 +87,9 @@ def watch_parent(
         if not kernel:
             os.kill(os.getpid(), signal.SIGTERM)
         time.sleep(grace_s)
+        for fn in _before_hard_exit:
+            with contextlib.suppress(Exception):
+                fn()
         os._exit(ORPHAN_EXIT)  # the orderly exit hung: no process outlives its parent
 
     th = threading.Thread(target=watch, name="parent-watch", daemon=True)

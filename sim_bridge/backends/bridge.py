@@ -183,11 +183,12 @@ class Bridge:
             det = None
             if i > 0 and sen.visible[i - 1]:
                 det = (float(sen.rel[i - 1, 0]), float(sen.rel[i - 1, 1]), 1.0)
+            x, y, th, u, w = (float(v) for v in odo[i])
             msg = SenseMsg(
                 step=sen.step,
                 sim_time=sen.t,
-                odom=tuple(float(v) for v in odo[i]),
-                leader_pose=tuple(float(v) for v in P[0]) if i == 0 else None,
+                odom=(x, y, th, u, w),
+                leader_pose=(float(P[0, 0]), float(P[0, 1]), float(P[0, 2])) if i == 0 else None,
                 detection=det,
                 scan=sen.scans[i] if sen.new_scan else None,
             )
@@ -369,6 +370,11 @@ class Bridge:
                     self._signal(j, f.robot, signal.SIGSTOP, t, "stop")
                 elif t >= f.end - eps and (j, "stop") in self._sent:
                     self._signal(j, f.robot, signal.SIGCONT, t, "cont")
+
+    def thaw(self) -> None:
+        """Continue every agent this bridge froze (a stopped process acts on no
+        signal but SIGKILL and SIGCONT)."""
+        self._thaw()
 
     def _thaw(self) -> None:
         """Never leave an agent stopped (a stopped process ignores SIGTERM)."""

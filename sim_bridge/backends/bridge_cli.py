@@ -14,12 +14,11 @@ from pathlib import Path
 from typing import Any
 
 from agent.core.files import no_space, write_json
+from agent.core.lifetime import at_hard_exit, watch_parent
 from agent.core.schema import ConfigError
 
 
 def main(argv: list[str] | None = None) -> int:
-    from agent.core.lifetime import watch_parent
-
     watch_parent("platoon-sim-bridge")  # started by platoon-sim: end with it
     ap = argparse.ArgumentParser(
         prog="platoon-sim-bridge",
@@ -136,6 +135,7 @@ def _run(args: argparse.Namespace, ls: Any) -> int:
             pids_file=args.pids_file,
             on_respawn=respawn,
         )
+        at_hard_exit(bridge.thaw)  # an orphaned bridge continues what it froze, whatever hangs
 
         def progress(t: float, info: dict) -> None:
             if not args.quiet:

@@ -1,6 +1,7 @@
 """agent/core/lifetime.py: a child started with ``child_env`` ends when its
 parent is SIGKILLed, through the kernel's death signal or, without it, the
-polling thread; one that ignores SIGTERM exits hard after the grace."""
+polling thread; one that ignores SIGTERM runs its at_hard_exit hooks and exits
+hard after the grace."""
 
 from __future__ import annotations
 
@@ -24,6 +25,7 @@ if {ignore_term}:
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
 else:
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+lifetime.at_hard_exit(lambda: open({marker!r}, "w").close())
 lifetime.watch_parent("child", grace_s={grace})
 print("ready", flush=True)
 while True:
@@ -66,9 +68,12 @@ def _parent_with_child(child_code: str) -> tuple[subprocess.Popen, int]:
     ids=["pdeathsig", "poll", "hard-exit"],
 )
 def test_child_ends_when_its_parent_is_sigkilled(
-    no_prctl: bool, ignore_term: bool, grace: float, bound: float
+    tmp_path, no_prctl: bool, ignore_term: bool, grace: float, bound: float
 ) -> None:
-    code = textwrap.dedent(CHILD).format(no_prctl=no_prctl, ignore_term=ignore_term, grace=grace)
+    marker = str(tmp_path / "hard-exit-hook-ran")
+    code = textwrap.dedent(CHILD).format(
+        no_prctl=no_prctl, ignore_term=ignore_term, grace=grace, marker=marker
+    )
     parent, child = _parent_with_child(code)
     try:
         time.sleep(0.3)  # the child keeps running while its parent lives
@@ -80,6 +85,8 @@ def test_child_ends_when_its_parent_is_sigkilled(
         if alive(child):
             os.kill(child, signal.SIGKILL)
     assert ended is not None, f"the child outlived its parent by more than {bound} s"
+    # the hard exit (and only it) runs the at_hard_exit hooks first
+    assert os.path.exists(marker) == ignore_term
     if ignore_term:
         assert ended >= grace - 0.2  # it was the hard exit, not SIGTERM
 
