@@ -20,12 +20,14 @@ the drivers, the link and the Zenoh session: see :meth:`AgentRuntime.close`.
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 import signal
 import sys
 import threading
 import time
 from collections import deque
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -35,7 +37,6 @@ from agent.control.guard import Guard
 from agent.control.leader import LeaderState, vfo_params, vfo_step
 from agent.control.perception import compensate_motion, obstacle_distances, range_bearing
 from agent.core.config import RobotConfig
-from agent.core.files import write_json
 from agent.runtime.drivers_factory import build_section, driver_class, load_driver_config
 
 Q_SILENT_GRACE_S = 0.02
@@ -62,7 +63,6 @@ class AgentRuntime:
         self.conn = None
         self.motor = self.lidar = self.camera = self.pose_src = None
         self._closed = False
-        self._stats_error = False  # a failed stats write is reported once
         self._stop = stop if stop is not None else threading.Event()
         self.ticks = 0
         self.telemetry_rows = 0
@@ -430,13 +430,13 @@ class AgentRuntime:
             },
             "events": self.events[-50:],
         }
-        try:
-            write_json(self.stats_path, stats)  # atomically: a full disk leaves no empty file
+        from agent.core.files import write_atomic
+
+        try:  # atomically: a full disk leaves no empty stats file
+            write_atomic(Path(self.stats_path), json.dumps(stats, indent=2))
         except OSError as exc:
-            if not self._stats_error:
-                self._stats_error = True
-                with contextlib.suppress(OSError):
-                    print(f"platoon-agent: {self.stats_path}: {exc.strerror}", file=sys.stderr)
+            with contextlib.suppress(OSError):
+                print(f"platoon-agent: {self.stats_path}: {exc.strerror}", file=sys.stderr)
 
     def close(self) -> None:
         """Motors to zero, then drivers, link, telemetry, session. Idempotent."""
