@@ -68,24 +68,26 @@ def main(argv: list[str] | None = None) -> int:
     if args.pids_file is None and any(f.kind in PROCESS_KINDS for f in ls.scenario.faults):
         print("platoon-sim-bridge: process faults need --pids-file", file=sys.stderr)
         return 2
-    return _run(args, ls)
+    import zenoh
 
+    from sim_bridge.backends.bridge import bridge_zenoh_config
 
-def _telemetry(args: argparse.Namespace, ls: Any) -> Any:
-    """The bridge's Rerun telemetry (a file and/or a live viewer), or None."""
-    if args.rrd is None and not args.viewer_url:
-        return None
-    from agent.telemetry.rrd import Telemetry, TelemetryConfig, default_blueprint
+    tel = None
+    if args.rrd is not None or args.viewer_url:
+        from agent.telemetry.rrd import Telemetry, TelemetryConfig, default_blueprint
 
-    return Telemetry(
-        TelemetryConfig(
-            sink="grpc" if args.viewer_url else "file",
-            path=str(args.rrd or ""),
-            url=args.viewer_url or TelemetryConfig.url,
-            recording_id=args.recording_id,
-        ),
-        blueprint=default_blueprint(ls.ids, ls.ids[1:]),
-    )
+        sink = "grpc" if args.viewer_url else "file"
+        tel = Telemetry(
+            TelemetryConfig(
+                sink=sink,
+                path=str(args.rrd or ""),
+                url=args.viewer_url or TelemetryConfig.url,
+                recording_id=args.recording_id,
+            ),
+            blueprint=default_blueprint(ls.ids, ls.ids[1:]),
+        )
+    session = zenoh.open(bridge_zenoh_config(args.listen))
+    return _run(args, ls, tel, session)
 
 
 def _write_summary(path: Path, summary: dict[str, Any]) -> bool:
@@ -103,15 +105,11 @@ def _write_summary(path: Path, summary: dict[str, Any]) -> bool:
     return True
 
 
-def _run(args: argparse.Namespace, ls: Any) -> int:
-    """Open the router session, run the bridge to the end, close everything."""
-    import zenoh
-
-    from sim_bridge.backends.bridge import Bridge, bridge_zenoh_config
+def _run(args: argparse.Namespace, ls: Any, tel: Any, session: Any) -> int:
+    """Run the bridge on ``session`` to the end; close it, ``tel`` and the session."""
+    from sim_bridge.backends.bridge import Bridge
     from sim_bridge.faults.spec import RESPAWN_TAG
 
-    tel = _telemetry(args, ls)
-    session = zenoh.open(bridge_zenoh_config(args.listen))
     bridge = None
     interrupted = {"flag": False}
 
