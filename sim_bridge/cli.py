@@ -5,15 +5,16 @@ multi-process backend: a sim bridge plus one ``platoon-agent`` process per
 robot over Zenoh on loopback. ``--backend inprocess`` runs the same controller
 in one numpy loop (fast; for studies and tests).
 
-Writes ``OUT/summary.json`` and prints a table; exit status 0 only when no
-hard constraint broke and the leader reached its goal (2: bad config,
-1: a constraint broke, the goal was missed, or a process died).
+Writes ``OUT/summary.json`` (atomically) and prints a table; exit status 0
+only when no hard constraint broke, every halt a fault required happened and
+the leader reached its goal (2: bad config, 1: a constraint broke, a halt did
+not happen, the goal was missed, a process died, or OUT is full: one line
+"no space left on OUT").
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import signal
 import sys
 import time
@@ -21,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from agent.core.cliargs import OneLineParser, add_config_args, positive_float, seed_int
+from agent.core.files import no_space, write_json
 from agent.core.schema import ConfigError
 from sim_bridge.paths import DEFAULT_SCENARIO
 
@@ -131,7 +133,7 @@ def run_inprocess(args: argparse.Namespace, ls: Any, out: Path) -> dict[str, Any
         )
     if not args.no_record:
         try:
-            from sim_bridge.record import record_trace
+            from sim_bridge.record import record_trace  # type: ignore[import-not-found]
 
             record_trace(ls, out / "trace.npz", out / "recording.rrd")
             summary["recording"] = str(out / "recording.rrd")
@@ -140,14 +142,17 @@ def run_inprocess(args: argparse.Namespace, ls: Any, out: Path) -> dict[str, Any
     return summary
 
 
-def _exit_on_sigterm(signum: int, _frame: object) -> None:
+def _exit_on_signal(signum: int, _frame: object) -> None:
     # SystemExit unwinds through every ``finally``: the multi-process backend
     # then terminates the bridge and the agents (none may outlive the run).
+    # SIGKILL runs no finally: then each child notices on its own that its
+    # parent is gone (agent/core/lifetime.py).
     raise SystemExit(128 + signum)
 
 
 def main(argv: list[str] | None = None) -> int:
-    signal.signal(signal.SIGTERM, _exit_on_sigterm)
+    signal.signal(signal.SIGTERM, _exit_on_signal)
+    signal.signal(signal.SIGHUP, _exit_on_signal)  # a closed terminal
     args = build_parser().parse_args(argv)
     from agent.runtime.preflight import check_writable
     from sim_bridge.scenario import load_run
@@ -169,13 +174,32 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"platoon-sim: {exc.one_line()}", file=sys.stderr)
         return 2
-    if args.backend == "inprocess":
-        summary = run_inprocess(args, ls, out)
-    else:
-        from sim_bridge.backends.multiproc import run_multiprocess
+    stage = "the run stopped"
+    try:
+        # a summary.json left in OUT after this run is this run's
+        (out / "summary.json").unlink(missing_ok=True)
+        summary = _run(args, ls, out)
+        stage = "summary.json not written"
+        write_json(out / "summary.json", summary)
+    except OSError as exc:
+        if not no_space(exc):
+            raise
+        print(f"platoon-sim: no space left on {out} ({stage})", file=sys.stderr)
+        return 1
+    _report(ls, summary, out)
+    fleet = summary["fleet"]
+    return 0 if fleet["passed"] and not summary.get("process_failures") else 1
 
-        summary = run_multiprocess(args, ls, out)
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+
+def _run(args: argparse.Namespace, ls: Any, out: Path) -> dict[str, Any]:
+    if args.backend == "inprocess":
+        return run_inprocess(args, ls, out)
+    from sim_bridge.backends.multiproc import run_multiprocess
+
+    return run_multiprocess(args, ls, out)
+
+
+def _report(ls: Any, summary: dict[str, Any], out: Path) -> None:
     from sim_bridge.world.monitor import format_table
 
     print(
@@ -183,9 +207,9 @@ def main(argv: list[str] | None = None) -> int:
         f"q reading {summary.get('q_reading')}, obstacle sign {summary.get('obstacle_sign')}"
     )
     print(format_table(summary))
+    for reason in summary["fleet"].get("fault_failures", []):
+        print(f"FAIL: {reason}")
     print(f"summary: {out / 'summary.json'}")
-    fleet = summary["fleet"]
-    return 0 if fleet["passed"] and not summary.get("process_failures") else 1
 
 
 if __name__ == "__main__":

@@ -298,8 +298,13 @@ class AgentRuntime:
     def write_stats(self) -> None:
         if not self.stats_path:
             return
-        with contextlib.suppress(OSError):
-            Path(self.stats_path).write_text(json.dumps(self.stats(), indent=2))
+        from agent.core.files import write_atomic
+
+        try:  # atomically: a full disk leaves no empty stats file
+            write_atomic(Path(self.stats_path), json.dumps(self.stats(), indent=2))
+        except OSError as exc:
+            with contextlib.suppress(OSError):
+                print(f"platoon-agent: {self.stats_path}: {exc.strerror}", file=sys.stderr)
 
     def _write_stats_if_built(self) -> None:
         if self._built:

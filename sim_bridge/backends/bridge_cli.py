@@ -7,17 +7,20 @@ started yourself (each with its ``drivers.*.type: sim`` config connecting to
 
 from __future__ import annotations
 
-import json
+import argparse
 import signal
 import sys
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 from agent.core.cliargs import OneLineParser, add_config_args, endpoint, positive_float, seed_int
+from agent.core.files import no_space, write_json
+from agent.core.lifetime import at_hard_exit, watch_parent
 from agent.core.schema import ConfigError
 
 
 def main(argv: list[str] | None = None) -> int:
+    watch_parent("platoon-sim-bridge")  # started by platoon-sim: end with it
     ap = OneLineParser(
         prog="platoon-sim-bridge",
         description="Own the simulated world and clock; play every "
@@ -73,8 +76,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     import zenoh
 
-    from sim_bridge.backends.bridge import Bridge, bridge_zenoh_config
-    from sim_bridge.faults.spec import RESPAWN_TAG
+    from sim_bridge.backends.bridge import bridge_zenoh_config
 
     tel = None
     if args.rrd is not None or args.viewer_url:
@@ -92,10 +94,35 @@ def main(argv: list[str] | None = None) -> int:
             blueprint=default_blueprint(ls.ids, ls.ids[1:]),
         )
     session = zenoh.open(bridge_zenoh_config(args.listen))
+    return _run(args, ls, tel, session)
+
+
+def _write_summary(path: Path, summary: dict[str, Any]) -> bool:
+    """Atomically (never an empty file); False, said in one line, on a full disk."""
+    try:
+        write_json(path, summary)
+    except OSError as exc:
+        if not no_space(exc):
+            raise
+        print(
+            f"platoon-sim-bridge: no space left on {path.parent} ({path.name} not written)",
+            file=sys.stderr,
+        )
+        return False
+    return True
+
+
+def _run(args: argparse.Namespace, ls: Any, tel: Any, session: Any) -> int:
+    """Run the bridge on ``session`` to the end; close it, ``tel`` and the session."""
+    from sim_bridge.backends.bridge import Bridge
+    from sim_bridge.faults.spec import RESPAWN_TAG
+
     bridge = None
     interrupted = {"flag": False}
 
     def on_signal(*_: object) -> None:
+        if interrupted["flag"]:
+            return  # a second SIGTERM (the parent's and its own death signal) must not cut close()
         interrupted["flag"] = True
         raise KeyboardInterrupt
 
@@ -113,6 +140,7 @@ def main(argv: list[str] | None = None) -> int:
             pids_file=args.pids_file,
             on_respawn=respawn,
         )
+        at_hard_exit(bridge.thaw)  # an orphaned bridge continues what it froze, whatever hangs
 
         def progress(t: float, info: dict) -> None:
             if not args.quiet:
@@ -120,8 +148,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"[bridge] t = {t:6.1f} / {ls.scenario.duration:.0f} s  {bits}", flush=True)
 
         summary = bridge.run(progress)
-        if args.summary:
-            args.summary.write_text(json.dumps(summary, indent=2))
+        if args.summary and not _write_summary(args.summary, summary):
+            return 1
         return 0 if summary.get("handshake_ok") else 1
     except KeyboardInterrupt:
         return 130
