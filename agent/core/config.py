@@ -304,7 +304,7 @@ class RobotConfig:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     drivers: dict[str, dict[str, Any]] = field(default_factory=dict)
     """Per-device sections (``motor``, ``lidar``, ``camera``, ``pose``), each with a
-    ``type`` key; validated against the driver's own dataclass by agent.runtime.drivers_factory."""
+    ``type`` key; validated against the driver's own dataclass by agent.core.sections."""
     link: dict[str, Any] = field(default_factory=dict)
     telemetry: dict[str, Any] = field(default_factory=dict)
     sim_faults: dict[str, Any] = field(default_factory=dict)
@@ -435,7 +435,7 @@ def parse_override(item: str) -> tuple[str, Any]:
 def robot_config_from_dict(data: Any, file: str = "") -> RobotConfig:
     try:
         cfg = load_dataclass(RobotConfig, data)
-        from agent.runtime.drivers_factory import validate_sections  # late: optional driver modules
+        from agent.core.sections import validate_sections  # late: optional driver modules
 
         validate_sections(cfg)
         return cfg

@@ -166,9 +166,9 @@ def main(argv: list[str] | None = None) -> int:
     import zenoh
 
     from agent.core.keys import FleetKeys
+    from agent.core.sections import build_section
     from agent.link.link import make_zenoh_config
     from agent.link.wire import TeleopMsg
-    from agent.runtime.drivers_factory import build_section
 
     link = build_section(cfg, "link")
     if link.security.enabled:

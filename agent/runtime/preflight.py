@@ -89,7 +89,7 @@ def check_writable(field: str, path: str) -> None:
 
 def check_run_files(cfg: Any) -> None:
     """Every file a run of ``cfg`` reads or writes at start; raises ConfigError."""
-    from agent.runtime.drivers_factory import build_section, load_driver_config
+    from agent.core.sections import build_section, load_driver_config
 
     cam = cfg.drivers.get("camera")
     if isinstance(cam, dict) and cam.get("type") == "ball":

@@ -3,7 +3,7 @@
 The first thing to run on a freshly wired robot, before ``platoon-agent``: it
 reads the *same* robot YAML the agent will run with (so a wrong port or baud
 shows here, not at the first control tick), builds that one device's config
-exactly as the agent does (:func:`agent.runtime.drivers_factory.load_driver_config`)
+exactly as the agent does (:func:`agent.core.sections.load_driver_config`)
 and runs the matching bench check of ``drivers/probe_*.py``. None of them
 commands motion.
 
@@ -142,7 +142,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _device_config(cfg: Any, device: str) -> Any:
     """The device's driver config dataclass, exactly as the agent builds it."""
-    from agent.runtime.drivers_factory import load_driver_config
+    from agent.core.sections import load_driver_config
 
     section = cfg.drivers.get(device)
     if section is None:

@@ -38,8 +38,8 @@ from typing import Any
 import numpy as np
 
 from agent.core.config import RobotConfig
+from agent.core.sections import build_section, driver_class, load_driver_config
 from agent.runtime.act import Actuator, NullTelemetry, TelemetryWriter, TickCounters
-from agent.runtime.drivers_factory import build_section, driver_class, load_driver_config
 from agent.runtime.scheduler import LockstepScheduler, PeriodicScheduler, Scheduler
 from agent.runtime.sense import (
     FollowerDevices,

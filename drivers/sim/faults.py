@@ -26,7 +26,7 @@ leaves it with an older stamp, which its ``safety.q_timeout`` turns into
 q = 0, exactly as for a real lossy link.
 
 This module is for simulation only: ``sim_faults`` in a robot config is
-refused unless all the robot's drivers are ``sim`` (agent.runtime.drivers_factory).
+refused unless all the robot's drivers are ``sim`` (agent.core.sections).
 """
 
 from __future__ import annotations

@@ -6,8 +6,8 @@ import dataclasses
 
 import pytest
 
+from agent.core import sections
 from agent.core.schema import ConfigError
-from agent.runtime import drivers_factory
 from drivers import registry
 from drivers.base import Driver, MotorBoard, Sensor
 from drivers.sim.driver import SimDriverConfig
@@ -36,14 +36,12 @@ def test_known_types() -> None:
 
 
 def test_the_agent_keeps_no_table_of_its_own() -> None:
-    assert not hasattr(drivers_factory, "REGISTRY")
-    assert drivers_factory.driver_class("lidar", "rplidar") is registry.driver_class(
-        "lidar", "rplidar"
-    )
+    assert not hasattr(sections, "REGISTRY")
+    assert sections.driver_class("lidar", "rplidar") is registry.driver_class("lidar", "rplidar")
 
 
 def test_load_driver_config_builds_the_named_config_class() -> None:
-    cfg = drivers_factory.load_driver_config(
+    cfg = sections.load_driver_config(
         "motor", {"type": "odrive", "channel": "can1"}, "drivers.motor"
     )
     assert type(cfg) is registry.config_class("motor", "odrive") and cfg.channel == "can1"
@@ -68,7 +66,7 @@ def test_a_driver_config_error_is_located_by_its_field(section, data, path, valu
     """Drivers raise DriverConfigError(field, reason); the agent reports the full
     path and the offending value from the attributes (nothing parsed back)."""
     with pytest.raises(ConfigError) as info:
-        drivers_factory.load_driver_config(section, data, f"drivers.{section}")
+        sections.load_driver_config(section, data, f"drivers.{section}")
     assert info.value.path == path
     assert info.value.value == value
     field = path.rsplit(".", 1)[-1]

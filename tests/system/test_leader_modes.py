@@ -41,9 +41,9 @@ from agent.control.guard import Guard
 from agent.control.leader import LeaderState, vfo_params, vfo_step
 from agent.core.config import robot_config_from_dict
 from agent.core.keys import FleetKeys
+from agent.core.sections import load_driver_config
 from agent.link.link import LinkConfig, make_zenoh_config
 from agent.link.wire import EstopMsg, PoseMsg, QMsg, TeleopMsg
-from agent.runtime.drivers_factory import load_driver_config
 from drivers.arcos.driver import motion_frames
 from tests.system.test_hardware_e2e import REPO, free_port, lab_config_dict, read_frames, wait_until
 
