@@ -189,7 +189,7 @@ def test_a_run_clears_the_previous_runs_result_files(tmp_path: Path) -> None:
 
 READ_RRDS = (
     "import glob, sys\n"
-    "from agent.telemetry.rrd import read_entity_paths\n"
+    "from agent.telemetry.read import read_entity_paths\n"
     "for p in sorted(glob.glob(sys.argv[1] + '/rrd/*.rrd')):\n"
     "    try:\n"
     "        print('rrd', p.rsplit('/', 1)[1], len(read_entity_paths(p)))\n"
