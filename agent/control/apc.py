@@ -37,6 +37,7 @@ Array = np.ndarray
 
 Q_READINGS = ("printed", "excess", "width", "guarded")
 OBSTACLE_SIGNS = ("printed", "closing")
+START_ENVELOPES = ("printed", "centred")
 
 _COS_MIN = 0.05
 """Floor of cos(beta) in eq. (20): |beta| is kept below pi/2 by the envelope,
@@ -74,12 +75,15 @@ class ApcParams:
     f_max: Any = 50.0
     q_reading: str = "guarded"
     obstacle_sign: str = "closing"
+    start_envelope: str = "centred"
 
     def __post_init__(self) -> None:
         if self.q_reading not in Q_READINGS:
             raise ValueError(f"q_reading: must be one of {Q_READINGS}")
         if self.obstacle_sign not in OBSTACLE_SIGNS:
             raise ValueError(f"obstacle_sign: must be one of {OBSTACLE_SIGNS}")
+        if self.start_envelope not in START_ENVELOPES:
+            raise ValueError(f"start_envelope: must be one of {START_ENVELOPES}")
 
     @classmethod
     def from_config(cls, ctrl: Any, radius: float) -> ApcParams:
@@ -108,6 +112,7 @@ class ApcParams:
             f_max=ctrl.f_max,
             q_reading=ctrl.q_reading,
             obstacle_sign=ctrl.obstacle_sign,
+            start_envelope=getattr(ctrl, "start_envelope", "centred"),
         )
 
     def with_(self, **kw: Any) -> ApcParams:
@@ -139,7 +144,12 @@ class ApcParams:
 
 @dataclass(frozen=True)
 class ApcState:
-    """The four adaptive performance functions and the envelope-exit counters."""
+    """The four adaptive performance functions and the envelope-exit counters.
+
+    ``started`` is False until the first valid measurement when
+    ``start_envelope = "centred"``: that tick sets the envelope (see
+    :func:`centred_start`). A state built by hand is started.
+    """
 
     rho_lo_d: Array
     rho_hi_d: Array
@@ -147,6 +157,7 @@ class ApcState:
     rho_hi_b: Array
     exits_d: Array
     exits_b: Array
+    started: Any = True
 
     @classmethod
     def initial_scalar(cls, p: ApcParams) -> ApcState:
@@ -158,11 +169,13 @@ class ApcState:
             rho_hi_b=float(p.beta_con),
             exits_d=0,
             exits_b=0,
+            started=p.start_envelope == "printed",
         )
 
     @classmethod
     def initial(cls, p: ApcParams, m: int) -> ApcState:
-        """Initial values below eq. (29): the widest envelope the constraints allow."""
+        """Initial values below eq. (29): the widest envelope the constraints allow
+        (with ``start_envelope = "centred"`` re-centred on the first valid tick)."""
         ones = np.ones(m)
         return cls(
             rho_lo_d=-(p.d_des - np.asarray(p.d_col)) * ones,
@@ -171,10 +184,15 @@ class ApcState:
             rho_hi_b=np.asarray(p.beta_con) * ones,
             exits_d=np.zeros(m, dtype=np.int64),
             exits_b=np.zeros(m, dtype=np.int64),
+            started=np.full(m, p.start_envelope == "printed"),
         )
 
     def take(self, idx: Any) -> ApcState:
-        return ApcState(*(np.asarray(getattr(self, f))[idx] for f in self.__dataclass_fields__))
+        def one(v: Any) -> Any:
+            a = np.asarray(v)
+            return a if a.ndim == 0 else a[idx]
+
+        return ApcState(*(one(getattr(self, f)) for f in self.__dataclass_fields__))
 
 
 @dataclass(frozen=True)
@@ -406,6 +424,26 @@ def _enforce_order(
     return lo, hi
 
 
+def centred_start(
+    e: Array, lo_min: Any, hi_max: Any, rho_inf: Any, xp: Any = NUMPY
+) -> tuple[Array, Array]:
+    """The widest envelope centred on the first measured error ``e`` that the
+    projection sets of eq. (30) allow: half-width ``a = min(e - lo_min, hi_max - e)``,
+    each bound then kept inside its own interval. At the first tick eps = 0, so
+    u_d = 0: nobody backs off or closes in while the envelopes shrink (26-29),
+    and since no follower is then held back by its follower's q, no f_u widens
+    an envelope and the start-up wait does not cascade down the chain.
+    Theorem 1 needs only ``rho_lo(0) < e(0) < rho_hi(0)`` (eps(0) finite,
+    Step 2) and the bounds inside (30); both hold. Where ``e`` is not strictly
+    inside ``(lo_min, hi_max)`` (a start that breaks eq. 6) the printed initial
+    values are kept."""
+    a = xp.minimum(e - lo_min, hi_max - e)
+    ok = a > 0
+    lo = xp.minimum(e - a, hi_max - 2 * rho_inf)
+    hi = xp.maximum(e + a, lo_min + 2 * rho_inf)
+    return xp.where(ok, lo, lo_min), xp.where(ok, hi, hi_max)
+
+
 def apc_step(p: ApcParams, st: ApcState, x: ApcInput, dt: float, xp: Any = None) -> ApcOutput:
     """One control tick of eqs. (8)-(30) for M followers at once.
 
@@ -433,6 +471,20 @@ def _step(p: ApcParams, st: ApcState, x: ApcInput, dt: float, xp: Any) -> ApcOut
     # Step 1, eqs. (8, 9)
     e_d = d - p.d_des
     e_b = beta
+    started = st.started
+    init = valid & xp.not_(started)
+    if xp.any(init):
+        # First valid tick, ``start_envelope = "centred"``: see centred_start.
+        lo0, hi0 = centred_start(e_d, -(p.d_des - p.d_col), p.d_con - p.d_des, p.rho_inf_d, xp)
+        lb0, hb0 = centred_start(e_b, -p.beta_con, p.beta_con, p.rho_inf_b, xp)
+        st = replace(
+            st,
+            rho_lo_d=xp.where(init, lo0, st.rho_lo_d),
+            rho_hi_d=xp.where(init, hi0, st.rho_hi_d),
+            rho_lo_b=xp.where(init, lb0, st.rho_lo_b),
+            rho_hi_b=xp.where(init, hb0, st.rho_hi_b),
+        )
+        started = started | valid
     # Step 2, transformed errors and eqs. (20, 21)
     eps_d, xi_d, exit_d = transformed_error(e_d, st.rho_lo_d, st.rho_hi_d, p.eta, xp)
     eps_b, xi_b, exit_b = transformed_error(e_b, st.rho_lo_b, st.rho_hi_b, p.eta, xp)
@@ -472,7 +524,13 @@ def _step(p: ApcParams, st: ApcState, x: ApcInput, dt: float, xp: Any) -> ApcOut
     exit_d = exit_d & valid
     exit_b = exit_b & valid
     new = ApcState(
-        lo_d, hi_d, lo_b, hi_b, st.exits_d + xp.count(exit_d), st.exits_b + xp.count(exit_b)
+        lo_d,
+        hi_d,
+        lo_b,
+        hi_b,
+        st.exits_d + xp.count(exit_d),
+        st.exits_b + xp.count(exit_b),
+        started,
     )
     q_out = xp.where(valid, q_signal(p.q_reading, new, e_d, beta, p, xp), 0.0)
     u = xp.where(valid, u, 0.0)

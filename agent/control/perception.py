@@ -9,6 +9,15 @@ the control law (eq. 3 and the obstacle distances below eq. 29).
 * ``d_Wl, d_Wr``: least distance from the robot to points on each side.
 * Points within ``mask_radius`` of the predecessor's estimate are the
   predecessor itself (it shows up in a real scan) and are ignored.
+* ``rear_mask`` (half-angle, rad; 0 = off): points within that angle of
+  straight behind are ignored. A robot whose follower is present (its q
+  arrives) passes it, so that follower, which keeps the robot in its own
+  camera at about ``d_des`` behind, does not drive the robot's f_l, f_r: the
+  paper defines those terms from the static obstacles (Sec. 3, eqs. 26-29),
+  and counting the follower pulls the platoon together (a positive feedback).
+  With a half-angle below pi/2 the mask never hides a point the robot is
+  closing on while it drives forward: for a point at bearing b the range rate
+  is ``-u cos b >= 0`` when ``|b| > pi/2`` and ``u >= 0``.
 
 Vectorised over a leading robot axis: ``points`` has shape (M, K, 2) with NaN
 rows for missing returns (scans of different lengths are padded); a single
@@ -40,9 +49,10 @@ def pad_scans(scans: list[Array], k: int | None = None) -> Array:
 
 
 def obstacle_distances(
-    points: Array, pred: Array, mask_radius: float | Array
+    points: Array, pred: Array, mask_radius: float | Array, rear_mask: float | Array = 0.0
 ) -> tuple[Array, Array, Array, Array]:
-    """``(d_l, d_r, d_wl, d_wr)``; ``inf`` where a side has no obstacle point."""
+    """``(d_l, d_r, d_wl, d_wr)``; ``inf`` where a side has no obstacle point.
+    ``rear_mask``: half-angle of the follower's sector behind (0: none)."""
     pts = np.asarray(points, dtype=float)
     single = pts.ndim == 2
     if single:
@@ -54,6 +64,10 @@ def obstacle_distances(
     # Mask the predecessor's own returns.
     mr = np.asarray(mask_radius, dtype=float).reshape(-1, 1)
     ok &= np.hypot(ox - px, oy - py) > mr
+    rm = np.asarray(rear_mask, dtype=float).reshape(-1, 1)
+    if np.any(rm > 0):
+        # |bearing| >= pi - rear_mask <=> the point lies in the sector behind
+        ok &= ~((rm > 0) & (np.abs(np.arctan2(oy, ox)) >= np.pi - rm))
     cross = px * oy - py * ox
     left = ok & (cross >= 0)
     right = ok & (cross < 0)

@@ -28,6 +28,8 @@ from agent.core.schema import ConfigError, load_dataclass, require
 
 QReading = Literal["printed", "excess", "width", "guarded"]
 ObstacleSign = Literal["printed", "closing"]
+StartEnvelope = Literal["printed", "centred"]
+FollowerMask = Literal["none", "sector"]
 
 
 @dataclass
@@ -125,6 +127,18 @@ class ControllerConfig:
     mask_margin: float = 0.15
     """Scan points within predecessor_radius + mask_margin of the camera's
     estimate are the predecessor itself, not an obstacle."""
+    start_envelope: StartEnvelope = "centred"
+    """Initial performance functions: ``printed`` (the values below eq. 29, the
+    widest envelope, centred beyond d_des) or ``centred`` (the widest envelope
+    inside the projection sets of eq. 30 centred on the first measured error:
+    nobody must back off, so start-up does not cascade down the platoon)."""
+    follower_mask: FollowerMask = "sector"
+    """``sector``: a robot with a follower ignores scan points in the sector
+    behind it where that follower is expected (half-angle
+    ``follower_mask_angle``), so its own follower does not feed f_l, f_r (the
+    paper defines them from the static obstacles); ``none``: every return counts."""
+    follower_mask_angle: float = 1.0
+    """Half-angle (rad) about straight behind of the follower mask."""
 
     def __post_init__(self) -> None:
         if self.zeta_beta is None:
@@ -156,6 +170,12 @@ class ControllerConfig:
         for name in positive:
             require(getattr(self, name) > 0, name, getattr(self, name), "must be > 0")
         require(self.mask_margin >= 0, "mask_margin", self.mask_margin, "must be >= 0")
+        require(
+            0 <= self.follower_mask_angle < math.pi,
+            "follower_mask_angle",
+            self.follower_mask_angle,
+            "must be in [0, pi)",
+        )
         require(
             self.d_col < self.d_des,
             "d_des",
@@ -230,6 +250,15 @@ class LeaderConfig:
     """Orientation gain of VFO's angular channel."""
     goal_tolerance: float = 0.3
     waypoint_tolerance: float = 0.5
+    clearance_check: bool = True
+    """Use the leader's LiDAR to keep it clear of obstacles (false: the plain VFO
+    of the paper's [39], which trusts the waypoints)."""
+    clearance_margin: float = 0.1
+    """With a LiDAR the leader keeps radius + this off every obstacle: a
+    barrier on u and a line check before it moves on to the next waypoint
+    (agent/control/leader.py, docs/control-law.md)."""
+    k_clear: float = 2.0
+    """Rate (1/s) of the leader's clearance barrier."""
     waypoints: list[list[float]] = field(default_factory=list)
     pose_source: Literal["sim", "odometry", "external", "teleop"] = "sim"
     teleop_timeout: float = 0.5
@@ -242,8 +271,12 @@ class LeaderConfig:
             "goal_tolerance",
             "waypoint_tolerance",
             "teleop_timeout",
+            "k_clear",
         ):
             require(getattr(self, name) > 0, name, getattr(self, name), "must be > 0")
+        require(
+            self.clearance_margin >= 0, "clearance_margin", self.clearance_margin, "must be >= 0"
+        )
         for i, wp in enumerate(self.waypoints):
             require(len(wp) == 2, f"waypoints[{i}]", wp, "a waypoint is [x, y]")
 

@@ -98,6 +98,9 @@ class AgentRuntime:
         self.vfo = vfo_params(cfg)
         self.waypoints = np.asarray(cfg.leader.waypoints, dtype=float).reshape(-1, 2)
         self.mask_r = cfg.geometry.predecessor_radius + c.mask_margin
+        # follower mask (docs/control-law.md): only with a follower, while its q arrives
+        has_follower = cfg.robot.follower is not None and c.follower_mask == "sector"
+        self.rear_mask = c.follower_mask_angle if has_follower else 0.0
         self.odom_hist: deque[tuple[float, np.ndarray]] = deque(maxlen=64)
         self.lost = False
         self.last_q_out = 0.0
@@ -116,6 +119,8 @@ class AgentRuntime:
         need = ["motor", "pose"] if self.is_leader else ["motor", "lidar", "camera"]
         if self.is_leader and self.cfg.leader.pose_source != "sim":
             need = ["motor"]
+        if self.is_leader and self.cfg.leader.clearance_check and "lidar" in d:
+            need.append("lidar")  # optional: the leader's clearance rules use it
         for section in need:
             if section not in d:
                 raise RuntimeError(
@@ -304,7 +309,9 @@ class AgentRuntime:
             pts = compensate_motion(pts, then, cur)
         d_l = d_r = d_wl = d_wr = math.inf  # no scan points: no obstacle
         if seen and len(pts):
-            d_l, d_r, d_wl, d_wr = obstacle_distances(pts, rel, self.mask_r)
+            d_l, d_r, d_wl, d_wr = obstacle_distances(
+                pts, rel, self.mask_r, 0.0 if q_stale else self.rear_mask
+            )
         x = ApcInput(*(float(v) for v in (d, beta, d_l, d_r, d_wl, d_wr, q_in)))
         out = apc_step(self.params, self.state, x, 1.0 / self.cfg.loop.rate_hz, SCALAR)
         self.state = out.state
@@ -346,7 +353,14 @@ class AgentRuntime:
             stale.append("pose")
             return {"u": 0.0, "w": 0.0, "q_in": q_in}
         was_done = self.leader_state.done
-        out = vfo_step(self.vfo, self.leader_state, np.array(p[1:]), self.waypoints, q_in)
+        pts = None  # the leader's LiDAR, for its clearance rules (agent/control/leader.py)
+        scan = self.lidar.latest() if ld.clearance_check and self.lidar is not None else None
+        if scan is not None and not self._stale(scan.stamp, s.scan_timeout, now):
+            cur, then = self._pose_at(now), self._pose_at(scan.stamp)
+            pts = scan.points
+            if len(pts) and cur is not None and then is not None:
+                pts = compensate_motion(pts, then, cur)
+        out = vfo_step(self.vfo, self.leader_state, np.array(p[1:]), self.waypoints, q_in, pts)
         self.leader_state = out.state
         if out.state.done and not was_done:
             self._event(now, "goal reached", level="INFO")

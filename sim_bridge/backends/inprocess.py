@@ -118,6 +118,15 @@ class BatchSim:
         self.mask_r = np.array(
             [c.geometry.predecessor_radius + c.controller.mask_margin for c in fcfg]
         )
+        # Half-angle of each robot's follower mask (0: none, or no follower).
+        self.rear_mask = np.array(
+            [
+                c.controller.follower_mask_angle
+                if c.controller.follower_mask == "sector" and i + 1 < self.m
+                else 0.0
+                for i, c in enumerate(ls.configs)
+            ]
+        )
         self.vfo = vfo_params(ls.configs[0])
         self.waypoints = np.asarray(ls.configs[0].leader.waypoints, dtype=float)
         self.leader = LeaderState()
@@ -154,13 +163,15 @@ class BatchSim:
         t = sen.t
         pts = compensate_motion(pad_scans(sen.scans[1:]), sen.scan_poses[1:], P[1:])
         d, beta = range_bearing(sen.rel)
-        d_l, d_r, d_wl, d_wr = obstacle_distances(pts, sen.rel, self.mask_r)
+        q_rx, q_stale, halt_rx = self._received_q(sen.step, t)
+        # The follower mask only while the follower's q arrives (it is there).
+        rear = np.where(np.append(q_stale, False), 0.0, self.rear_mask)
+        d_l, d_r, d_wl, d_wr = obstacle_distances(pts, sen.rel, self.mask_r, rear[1:])
         # Lost predecessor: stop translating, send q = 0 (docs/safety.md).
         faults = self.ls.scenario.faults
         blind = active(faults, "camera_blind", self.ls.ids, t)[1:] if faults else None
         visible = sen.visible & ~blind if blind is not None else sen.visible
         d = np.where(visible, d, np.nan)
-        q_rx, q_stale, halt_rx = self._received_q(sen.step, t)
         q_in = np.append(q_rx[1:], 1.0)
         out = apc_step(
             self.params, self.state, ApcInput(d, beta, d_l, d_r, d_wl, d_wr, q_in), self.dt
@@ -176,7 +187,10 @@ class BatchSim:
             self.monitor.event(t, self.ls.ids[j + 1], "lost_predecessor", "predecessor not seen")
         self.lost = ~visible
         self.state = out.state
-        lead = vfo_step(self.vfo, self.leader, P[0], self.waypoints, float(q_rx[0]))
+        lead_pts = None
+        if self.ls.configs[0].leader.clearance_check:
+            lead_pts = compensate_motion(sen.scans[0], sen.scan_poses[0], P[0])
+        lead = vfo_step(self.vfo, self.leader, P[0], self.waypoints, float(q_rx[0]), lead_pts)
         self.leader = lead.state
         u = np.concatenate([[lead.u], out.u])
         w = np.concatenate([[lead.w], out.w])

@@ -67,7 +67,9 @@ def agent_configs(
         # (a CI run lost bit-for-bit reproducibility to one such step).
         sim = {"type": "sim", "connected_timeout_s": max(1.0, float(step_timeout))}
         data["drivers"] = (
-            {"motor": sim, "pose": sim} if i == 0 else {"motor": sim, "lidar": sim, "camera": sim}
+            {"motor": sim, "pose": sim, "lidar": sim}  # the lidar: the leader's clearance rules
+            if i == 0
+            else {"motor": sim, "lidar": sim, "camera": sim}
         )
         data["loop"] = {
             **data.get("loop", {}),

@@ -5,8 +5,10 @@ Hard (a break fails the run): collision of a robot with an obstacle
 (clearance < r) or with another robot; per follower ``d_col < d < d_con``,
 ``|beta| < beta_con`` and a clear line of sight (LOS). Soft (reported):
 errors outside their adaptive envelopes, LOS clearance below r (eq. 5 asks
-``d_l, d_r > r``). Progress: the leader short of its goal and not moving for
-``stall_seconds`` is a stall, and the run stops instead of waiting it out.
+``d_l, d_r > r``). Progress: the leader short of its goal and *no robot of
+the platoon* moving ``stall_distance`` for ``stall_seconds`` is a stall, and
+the run stops instead of waiting it out (a platoon that is still forming up,
+its tail closing in while the leader waits, is progressing).
 
 Both backends (in-process and multi-process) feed the same monitor, so their
 ``summary.json`` files have the same keys.
@@ -89,7 +91,11 @@ class Monitor:
     stall_time: float | None = None
     events: list[dict[str, Any]] = field(default_factory=list)
     _anchor: np.ndarray | None = None
-    _anchor_t: float = 0.0
+    """(M, 2) where each robot was when it last moved stall_distance."""
+    _anchor_t: np.ndarray | None = None
+    """(M,) when that was."""
+    leader_min_clearance: float = math.inf
+    """The leader's least clearance (distance to the nearest obstacle minus its radius)."""
     _q_sum: np.ndarray | None = None
 
     def __post_init__(self) -> None:
@@ -168,28 +174,41 @@ class Monitor:
                 q = float(diag["q_out"][j])
                 fs.q_out_min = min(fs.q_out_min, q)
                 self._q_sum[j] += q
-        # Progress of the leader.
+        self.leader_min_clearance = min(self.leader_min_clearance, float(clear[0]))
+        # Progress of the whole platoon: each robot's anchor moves when the robot
+        # has moved stall_distance from it; a stall is every anchor older than
+        # stall_seconds with the leader short of its goal.
         if leader_done and not self.goal_reached:
             self.goal_reached = True
             self.goal_time = round(t, 3)
             self.event(t, self.ids[0], "goal", "leader reached its goal")
-        if self._anchor is None or np.hypot(*(p[0] - self._anchor)) > self.stall_distance:
-            self._anchor = p[0].copy()
-            self._anchor_t = t
-        elif not self.goal_reached and t - self._anchor_t > self.stall_seconds and not self.stalled:
+        if self._anchor is None or self._anchor_t is None:
+            self._anchor = p.copy()
+            self._anchor_t = np.full(len(p), t)
+        else:
+            moved = np.hypot(*(p - self._anchor).T) > self.stall_distance
+            self._anchor[moved] = p[moved]
+            self._anchor_t[moved] = t
+        idle = t - float(self._anchor_t.max())
+        if not self.goal_reached and idle > self.stall_seconds and not self.stalled:
             self.stalled = True
             self.stall_time = round(t, 3)
             self.event(
                 t,
                 self.ids[0],
                 "stall",
-                f"leader moved < {self.stall_distance} m in {self.stall_seconds} s",
+                f"no robot moved {self.stall_distance} m in {self.stall_seconds} s",
             )
+
+    @property
+    def leader_collided(self) -> bool:
+        return self.leader_min_clearance < 0
 
     @property
     def hard_ok(self) -> bool:
         return (
-            self.collisions_obstacle == 0
+            not self.leader_collided
+            and self.collisions_obstacle == 0
             and self.collisions_robot == 0
             and all(f.violations == 0 for f in self.followers)
         )
@@ -219,6 +238,12 @@ class Monitor:
             "sim_time": round(self.t, 3),
             "wall_time": round(wall_time, 3),
             "steps": self.steps,
+            "leader_min_clearance": (
+                round(self.leader_min_clearance, 4)
+                if math.isfinite(self.leader_min_clearance)
+                else None
+            ),
+            "leader_collided": self.leader_collided,
             "hard_constraints_ok": self.hard_ok,
             "passed": self.hard_ok and self.goal_reached,
         }

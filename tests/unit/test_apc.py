@@ -104,10 +104,11 @@ def test_guarded_reading_slows_near_hard_limits() -> None:
 
 
 def test_initial_envelope_and_startup_backs_off() -> None:
-    s0 = ApcState.initial(P, 1)
+    p = P.with_(start_envelope="printed")  # the initial values printed below eq. (29)
+    s0 = ApcState.initial(p, 1)
     assert (s0.rho_lo_d[0], s0.rho_hi_d[0]) == (-0.5, 3.0)
     assert (s0.rho_lo_b[0], s0.rho_hi_b[0]) == (-0.48, 0.48)
-    out = apc_step(P, s0, inp(d=1.0), 0.01)
+    out = apc_step(p, s0, inp(d=1.0), 0.01)
     assert out.u[0] < 0  # centre of the initial envelope lies beyond d_des
     assert out.q_out[0] == 0.0  # and the predecessor waits (start-up wait)
 
@@ -159,7 +160,7 @@ def _state_strategy():
         lo_d, hi_d, lo_b, hi_b = vals
         if hi_d - lo_d < 0.1 or hi_b - lo_b < 0.1:
             return None
-        return ApcState(one(lo_d), one(hi_d), one(lo_b), one(hi_b), one(0), one(0))
+        return ApcState(one(lo_d), one(hi_d), one(lo_b), one(hi_b), one(0), one(0), one(1))
 
     return (
         st.lists(st.floats(0, 1), min_size=4, max_size=4).map(build).filter(lambda s: s is not None)
@@ -277,3 +278,63 @@ def test_scalar_step_is_the_batch_step(s, d, beta, dl, dr, dwl, dwr, q, reading,
         assert getattr(sca.state, f) == pytest.approx(float(getattr(arr.state, f)[0]), abs=1e-12)
     for k, v in arr.diag.items():
         assert float(sca.diag[k]) == pytest.approx(float(v[0]), rel=1e-9, abs=1e-9), k
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(0.5001, 3.9999), st.floats(-0.4799, 0.4799), st.floats(0, 1))
+def test_centred_start_contains_the_error_in_the_projection_sets(d, beta, q) -> None:
+    """Issue 9 item 12: the centred start (first valid tick) keeps what Theorem 1
+    needs, rho_lo(0) < e(0) < rho_hi(0) (eps(0) finite) and every bound inside its
+    set of eq. (30), for every start that meets eq. (6); and the same on both paths."""
+    from agent.control.apc import SCALAR
+
+    s0 = ApcState.initial(P, 1)
+    assert not s0.started[0]
+    out = apc_step(P, s0, inp(d=d, beta=beta, q=q), 0.01)
+    assert not out.diag["exit_d"][0] and not out.diag["exit_b"][0]
+    assert 0.0 < out.diag["xi_d"][0] < 1.0 and 0.0 < out.diag["xi_beta"][0] < 1.0
+    ns = out.state
+    assert ns.started[0]
+    for key, val in zip(
+        ("lo_d", "hi_d", "lo_b", "hi_b"),
+        (ns.rho_lo_d, ns.rho_hi_d, ns.rho_lo_b, ns.rho_hi_b),
+        strict=True,
+    ):
+        lo, hi = P.intervals()[key]
+        assert lo - 1e-12 <= val[0] <= hi + 1e-12, key
+    sca = apc_step(
+        P, ApcState.initial_scalar(P), ApcInput(d, beta, *(math.inf,) * 4, q), 0.01, SCALAR
+    )
+    assert sca.u == pytest.approx(float(out.u[0]), rel=1e-12, abs=1e-12)
+    assert sca.state.rho_hi_d == pytest.approx(float(ns.rho_hi_d[0]), abs=1e-12)
+
+
+def test_centred_start_at_d_des_needs_no_motion_and_releases_the_predecessor_fast() -> None:
+    """Issue 9 item 12: a follower started at d_des, beta = 0 and held by its own
+    follower (q_in = 0) neither backs off nor widens its envelope (u_d = 0, so no
+    f_u), so its q rises as soon as the envelope has shrunk (~0.6 s with Study A's
+    numbers), whatever the platoon's length; with the printed start the same
+    follower keeps q = 0 as long as it is held (the start-up wait then cascades
+    down the chain, one robot at a time)."""
+    p = P.with_(start_envelope="centred")
+    s = ApcState.initial(p, 1)
+    q_first = None
+    for k in range(100):  # 1 s, held by q_in = 0 throughout
+        out = apc_step(p, s, inp(d=1.0, q=0.0), 0.01)
+        s = out.state
+        assert abs(out.diag["u_d"][0]) < 1e-6 and out.diag["f_u"][0] < 1e-6
+        if q_first is None and out.q_out[0] > 0:
+            q_first = 0.01 * (k + 1)
+    assert q_first is not None and q_first < 1.0
+    p = P.with_(start_envelope="printed")
+    s = ApcState.initial(p, 1)
+    for _ in range(500):  # 5 s
+        out = apc_step(p, s, inp(d=1.0, q=0.0), 0.01)
+        s = out.state
+        assert out.q_out[0] == 0.0 and out.diag["u_d"][0] < 0  # wants to back off
+
+
+def test_invalid_first_tick_does_not_start_the_envelope() -> None:
+    s0 = ApcState.initial(P, 1)
+    out = apc_step(P, s0, inp(d=math.nan), 0.01)
+    assert not out.state.started[0] and out.q_out[0] == 0.0

@@ -48,3 +48,61 @@ def test_q_scales_speed() -> None:
 def test_bad_pose_means_zero() -> None:
     out = vfo_step(P, LeaderState(), np.array([np.nan, 0, 0]), np.array([[5.0, 0.0]]), 1.0)
     assert (out.u, out.w) == (0.0, 0.0)
+
+
+def _corner_run(check: bool, steps: int = 4000) -> tuple[float, bool]:
+    """The leader alone in a corridor 1.4 m wide (surfaces) with a 90-degree left
+    corner, waypoints on the centre line, switching 1 m early; LiDAR each tick.
+    Returns its least clearance (distance to the walls minus its radius) and done."""
+    from sim_bridge.world.sensors import LidarConfig, simulate_scan
+    from sim_bridge.world.world import WallConfig, World, WorldConfig
+
+    world = World.from_config(
+        WorldConfig(
+            walls=[
+                WallConfig(start=[-2.0, -0.75], end=[10.75, -0.75], thickness=0.1),
+                WallConfig(start=[10.75, -0.75], end=[10.75, 12.0], thickness=0.1),
+                WallConfig(start=[-2.0, 0.75], end=[9.25, 0.75], thickness=0.1),
+                WallConfig(start=[9.25, 0.75], end=[9.25, 12.0], thickness=0.1),
+            ]
+        )
+    )
+    p = VfoParams(waypoint_tolerance=1.0)
+    lidar = LidarConfig(range_noise_std=0.0)
+    rng = np.random.default_rng(0)
+    st, pose, least = LeaderState(), np.array([[6.0, 0.0, 0.0]]), np.inf
+    wps = np.array([[10.0, 0.0], [10.0, 8.0]])
+    for _ in range(steps):
+        scan = simulate_scan(world, pose, np.array([p.radius]), lidar, rng)[0] if check else None
+        out = vfo_step(p, st, pose[0], wps, 1.0, scan)
+        st = out.state
+        pose = integrate_unicycle(pose, np.array([out.u]), np.array([out.w]), 0.01)
+        least = min(least, float(world.clearance(pose[:, :2])[0]) - p.radius)
+        if st.done:
+            break
+    return least, st.done
+
+
+def test_leader_keeps_its_clearance_margin_at_an_inner_corner() -> None:
+    """Issue 9 item 13: switching waypoints early cuts the inner corner; with its
+    LiDAR the leader keeps radius + clearance_margin off the walls (line check
+    before the switch, barrier on u) and still reaches its goal."""
+    blind, _ = _corner_run(False)
+    assert blind < VfoParams().clearance_margin  # the plain VFO cuts the corner
+    least, done = _corner_run(True)
+    assert done
+    assert least >= VfoParams().clearance_margin - 0.01  # discrete time: up to u dt
+
+
+def test_clearance_barrier_stops_only_the_approach() -> None:
+    from agent.control.leader import clearance_cap
+
+    p = VfoParams()
+    wall_ahead = np.array([[p.radius + p.clearance_margin - 1e-9, 0.0]])
+    assert clearance_cap(wall_ahead, p) == 0.0
+    assert clearance_cap(np.array([[0.5, 0.0]]), p) == pytest.approx(p.k_clear * 0.2)
+    out = vfo_step(p, LeaderState(), np.zeros(3), np.array([[5.0, 0.0]]), 1.0, wall_ahead)
+    assert out.u == 0.0
+    behind = np.array([[-0.35, 0.0]])  # the follower behind never slows the leader
+    free = vfo_step(p, LeaderState(), np.zeros(3), np.array([[5.0, 0.0]]), 1.0, behind)
+    assert free.u == pytest.approx(p.cruise_speed)

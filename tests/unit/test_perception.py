@@ -62,3 +62,32 @@ def test_motion_compensation_round_trip() -> None:
     assert out[0] == pytest.approx([0.0, 0.0], abs=1e-12)
     assert out[1] == pytest.approx([2.0, 1.0], abs=1e-12)
     assert compensate_motion(out, b, a) == pytest.approx(pts)
+
+
+def test_follower_mask_hides_the_sector_behind_only() -> None:
+    """Issue 9 item 14: the follower behind (0.4 m, in the rear sector) must not
+    count as an obstacle; a static point beside or ahead still does."""
+    pred = np.array([1.0, 0.0])
+    follower = np.array([[-0.4, 0.05], [-0.45, -0.1]])
+    beside = np.array([[0.2, 0.6]])
+    off = obstacle_distances(np.vstack([follower, beside]), pred, 0.3)
+    on = obstacle_distances(np.vstack([follower, beside]), pred, 0.3, 1.0)
+    assert off[2] == pytest.approx(math.hypot(0.4, 0.05))  # unmasked: the follower is nearest
+    assert on[2] == pytest.approx(math.hypot(0.2, 0.6))  # masked: the static point remains
+    assert on[3] == math.inf  # nothing else on the right
+    # the batch path masks per robot: (M,) half-angles, 0 = off
+    batch = obstacle_distances(
+        pad_scans([follower, follower]), np.stack([pred, pred]), 0.3, np.array([1.0, 0.0])
+    )
+    assert batch[3][0] == math.inf and batch[3][1] == pytest.approx(math.hypot(0.45, 0.1))
+
+
+@given(st.floats(-math.pi, math.pi), st.floats(0.05, 3.0), st.floats(0.0, 1.5))
+def test_follower_mask_never_hides_a_point_the_robot_drives_towards(b, r, half) -> None:
+    """A masked point has |bearing| >= pi - half > pi/2: forward motion moves away from it."""
+    pt = np.array([[r * math.cos(b), r * math.sin(b)]])
+    pred = np.array([1.0, 0.0])
+    seen = obstacle_distances(pt, pred, 0.0)
+    masked = obstacle_distances(pt, pred, 0.0, half) != seen
+    if masked:
+        assert math.cos(b) < 0

@@ -53,15 +53,19 @@ def test_printed_reading_deadlocks_in_the_corridor_and_the_stall_is_reported() -
     assert any(e["kind"] == "stall" for e in s["events"])
 
 
-def _straight(duration: float, faults: list[FaultSpec] | None = None) -> BatchSim:
-    ls = load_scenario(SCENARIOS / "straight.yaml")
+def _straight(
+    duration: float, faults: list[FaultSpec] | None = None, overrides: tuple[str, ...] = ()
+) -> BatchSim:
+    ls = load_scenario(SCENARIOS / "straight.yaml", overrides)
     ls.scenario.duration = duration
     ls.scenario.faults = faults or []
     return BatchSim(ls, trace_every=1)
 
 
 def test_startup_wait_leader_holds_until_the_envelopes_shrink() -> None:
-    sim = _straight(20.0)
+    # the paper's start (initial values printed below eq. 29); the default centred
+    # start is test_startup_time_does_not_grow_with_the_platoon
+    sim = _straight(20.0, overrides=("controller.start_envelope=printed",))
     sim.run()
     tr = sim.trace.arrays()
     t, lu = tr["t"], tr["leader_u"]
@@ -138,3 +142,89 @@ def test_laps_repeat_the_waypoints_and_are_validated(tmp_path: Path) -> None:
     bad.write_text(text.replace("../study_a.yaml", str(SCENARIOS.parent / "study_a.yaml")))
     with pytest.raises(ConfigError, match="laps"):
         load_scenario(bad)
+
+
+@pytest.mark.parametrize("name", ["straight_15", "straight_30"])
+def test_startup_time_does_not_grow_with_the_platoon(name: str) -> None:
+    """Issue 9 item 12: with the printed start the tail released one robot at a
+    time (~3.1 s each: the leader of 15 first moved after 43 s). With the centred
+    start envelope the leader moves within 5 s for any length, nobody backs off,
+    and every start condition of eq. (6) and every constraint still holds."""
+    ls = load_scenario(SCENARIOS / f"{name}.yaml")
+    ls.scenario.duration = 5.0
+    sim = BatchSim(ls, trace_every=1)
+    s = sim.run()
+    tr = sim.trace.arrays()
+    assert tr["leader_u"].max() > 0.05, "the leader has not moved within 5 s"
+    assert tr["u"].min() > -1e-6  # no follower backs off
+    assert s["fleet"]["constraint_violations"] == 0 and s["fleet"]["collisions"] == 0
+
+
+def test_stall_is_judged_on_the_whole_platoon() -> None:
+    """Issue 9 item 12: a leader that waits while its platoon forms up is not a
+    stall (the fixed 30 s window on the leader ended every run of > 10 robots);
+    a platoon in which nobody moves is."""
+    from sim_bridge.world.monitor import Monitor
+    from sim_bridge.world.world import World, WorldConfig
+
+    world = World.from_config(WorldConfig())
+    m = Monitor(
+        world,
+        ["l", "a", "b"],
+        np.full(3, 0.2),
+        np.full(2, 0.5),
+        np.full(2, 4.0),
+        np.full(2, 0.48),
+        stall_seconds=30.0,
+        stall_distance=0.05,
+    )
+    poses = np.array([[0.0, 0, 0], [-1.0, 0, 0], [-2.0, 0, 0]])
+    t = 0.0
+    for _ in range(400):  # 40 s: the leader waits, the tail closes in 1 mm a step
+        poses[2, 0] += 0.001
+        t += 0.1
+        m.update(t, poses, None, False)
+    assert not m.stalled
+    for _ in range(320):  # then nobody moves for 32 s
+        t += 0.1
+        m.update(t, poses, None, False)
+    assert m.stalled and m.stall_time is not None and m.stall_time > 60.0  # last move ~36 s
+
+
+def test_leader_clearance_is_reported_and_a_leader_collision_breaks_the_run() -> None:
+    """Issue 9 item 13: the leader's least clearance is in summary.json, and a
+    leader touching an obstacle is a broken hard constraint."""
+    from sim_bridge.world.monitor import Monitor
+    from sim_bridge.world.world import DiscConfig, World, WorldConfig
+
+    world = World.from_config(WorldConfig(discs=[DiscConfig(center=[1.0, 0.5], radius=0.3)]))
+    m = Monitor(
+        world, ["l", "a"], np.full(2, 0.2), np.full(1, 0.5), np.full(1, 4.0), np.full(1, 0.48)
+    )
+    m.update(0.1, np.array([[0.0, 0, 0], [-1.0, 0, 0]]), None, False)
+    fl = m.summary(0.0)["fleet"]
+    assert fl["leader_min_clearance"] == pytest.approx(np.hypot(1.0, 0.5) - 0.5, abs=1e-4)
+    assert fl["hard_constraints_ok"]
+    m.update(0.2, np.array([[0.75, 0.2, 0], [-0.25, 0.2, 0]]), None, False)  # leader in the disc
+    fl = m.summary(0.0)["fleet"]
+    assert fl["leader_min_clearance"] < 0 and fl["leader_collided"]
+    assert not fl["hard_constraints_ok"] and not fl["passed"]
+
+
+def test_a_follower_does_not_feed_its_predecessors_obstacle_terms() -> None:
+    """Issue 9 item 14: on an obstacle-free course, robots 0.7 m apart (each
+    follower's disc 0.3 m inside its predecessor's r + delta): the LiDAR sees the
+    follower, but f_l = f_r = 0 for every robot, because each masks the sector
+    behind it where its follower is; with the mask off they are not."""
+    for mask, zero in (("sector", True), ("none", False)):
+        ls = load_scenario(SCENARIOS / "straight.yaml", [f"controller.follower_mask={mask}"])
+        for i, r in enumerate(ls.scenario.robots):
+            r.pose = [-0.7 * i, 0.0, 0.0]
+        ls.scenario.duration = 0.2
+        sim = BatchSim(ls, trace_every=1)
+        sim.run()
+        tr = sim.trace.arrays()
+        f = np.maximum(tr["f_l"], tr["f_r"])
+        assert (f.max() == 0.0) == zero, mask
+        if not zero:
+            assert f[:, :-1].min() > 0 and f[:, -1].max() == 0  # the last has no follower
