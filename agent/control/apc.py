@@ -151,12 +151,12 @@ class ApcState:
     :func:`centred_start`). A state built by hand is started.
     """
 
-    rho_lo_d: Array
-    rho_hi_d: Array
-    rho_lo_b: Array
-    rho_hi_b: Array
-    exits_d: Array
-    exits_b: Array
+    rho_lo_d: Any  # (M,) arrays, or floats on the SCALAR path
+    rho_hi_d: Any
+    rho_lo_b: Any
+    rho_hi_b: Any
+    exits_d: Any
+    exits_b: Any
     started: Any = True
 
     @classmethod
@@ -494,7 +494,7 @@ def _step(p: ApcParams, st: ApcState, x: ApcInput, dt: float, xp: Any) -> ApcOut
     u = q_in * u_s
     w = w_s
     # Step 4, eqs. (26)-(29)
-    f_l, f_r, f_d = obstacle_terms(*obst, p, xp)
+    f_l, f_r, f_d = obstacle_terms(obst[0], obst[1], obst[2], obst[3], p, xp)
     f_u = xp.abs(u_d - u)
     f_w = xp.abs(w_d - w)
     sign = 1.0 if p.obstacle_sign == "printed" else -1.0

@@ -100,7 +100,7 @@ class Trace:
         return out
 
     def save(self, path: Any) -> None:
-        np.savez_compressed(path, **self.arrays())
+        np.savez_compressed(path, **self.arrays())  # type: ignore[arg-type]
 
 
 class BatchSim:

@@ -34,8 +34,9 @@ def run_steps(
             progress(
                 monitor.t, {**info(), "violations": sum(f.violations for f in monitor.followers)}
             )
+        goal_t = monitor.goal_time
         if monitor.stalled or (
-            monitor.goal_reached and monitor.t - monitor.goal_time >= sc.monitor.settle_seconds
+            goal_t is not None and monitor.t - goal_t >= sc.monitor.settle_seconds
         ):
             break
     return time.perf_counter() - t0, True

@@ -96,7 +96,7 @@ class Monitor:
     """(M,) when that was."""
     leader_min_clearance: float = math.inf
     """The leader's least clearance (distance to the nearest obstacle minus its radius)."""
-    _q_sum: np.ndarray | None = None
+    _q_sum: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
         self.followers = [FollowerStats(i) for i in self.ids[1:]]
