@@ -275,6 +275,7 @@ def format_table(summary: dict[str, Any]) -> str:
     fl = summary["fleet"]
     lines.append("")
     lines.append(
+        f"leader min clearance {fl['leader_min_clearance']} m  "
         f"collisions {fl['collisions']}  visibility breaks {fl['visibility_breaks']}  "
         f"violations {fl['constraint_violations']}  reached goal {fl['reached_goal']}"
         f" (t = {fl['goal_time']})  stall {fl['stall']}  sim {fl['sim_time']} s  "
