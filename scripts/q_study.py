@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
@@ -122,22 +122,30 @@ def main() -> None:
     ap.add_argument(
         "--table-only", action="store_true", help="rebuild the tables from runs/q_study/rows.jsonl"
     )
+    ap.add_argument("--resume", action="store_true", help="run only what rows.jsonl lacks")
     args = ap.parse_args()
     scens = args.scenarios.split(",")
     jobs = [
         (s, c) for s in scens for c in range(len(VARIANTS)) if s not in LONG or c in LONG_COLUMNS
     ]
-    # the longest first, so that two workers finish together
-    jobs.sort(key=lambda j: (j[0] not in LONG, j[1] not in (0, 1)))
+    # the default, the unmasked default and the literal law first, then the rest
+    jobs.sort(key=lambda j: {4: 0, 7: 1, 0: 2}.get(j[1], 3))
     partial = REPO / "runs" / "q_study" / "rows.jsonl"
-    if args.table_only:
+    if args.table_only or args.resume:
         rows = [json.loads(x) for x in partial.read_text().splitlines() if x.strip()]
+        done = {(r["scenario"], r["column"]) for r in rows}
+        jobs = [j for j in jobs if (j[0], VARIANTS[j[1]][0]) not in done]
+    if args.table_only:
+        pass
     else:
         partial.parent.mkdir(parents=True, exist_ok=True)
-        partial.write_text("")
-        rows = []
+        if not args.resume:
+            partial.write_text("")
+            rows = []
         with ProcessPoolExecutor(args.jobs) as ex:
-            for row in ex.map(run_one, jobs):  # each row saved as it comes
+            futures = [ex.submit(run_one, j) for j in jobs]
+            for fut in as_completed(futures):  # each row saved as it comes
+                row = fut.result()
                 rows.append(row)
                 with partial.open("a") as fh:
                     fh.write(json.dumps(row) + "\n")
