@@ -206,13 +206,13 @@ class ApcInput:
     (1 for the last robot).
     """
 
-    d: Array
-    beta: Array
-    d_l: Array
-    d_r: Array
-    d_wl: Array
-    d_wr: Array
-    q_in: Array
+    d: Any  # (M,) arrays, or floats on the SCALAR path
+    beta: Any
+    d_l: Any
+    d_r: Any
+    d_wl: Any
+    d_wr: Any
+    q_in: Any
 
 
 @dataclass(frozen=True)
@@ -284,7 +284,7 @@ def _clip(x: Array, lo: Any, hi: Any, xp: Any = NUMPY) -> Array:
     return xp.minimum(xp.maximum(x, lo), hi)
 
 
-def bump(x: Array, r: Any, xp: Any = NUMPY) -> Array:
+def bump(x: Any, r: Any, xp: Any = NUMPY) -> Any:
     """S(x; r) of eq. (25): 1 - x/r on [0, r], 0 beyond (and 1 below 0)."""
     return _clip(1.0 - x / r, 0.0, 1.0, xp)
 

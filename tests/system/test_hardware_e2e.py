@@ -51,7 +51,11 @@ ROOM = RectRoom(-3.0, -4.0, 14.0, 4.0)  # walls >= 3 m from the LOS: no obstacle
 
 
 def lab_config_dict() -> dict:
-    return yaml.safe_load(CONFIG.read_text())
+    data = yaml.safe_load(CONFIG.read_text())
+    # The premise of these tests is the paper's start (initial values below eq. 29:
+    # the follower moves from the first tick); the default centred start waits ~1 s.
+    data.setdefault("controller", {})["start_envelope"] = "printed"
+    return data
 
 
 def render_frames(folder: Path, ball: bool, n: int = 4) -> None:
