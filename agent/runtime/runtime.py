@@ -185,6 +185,8 @@ class AgentRuntime:
             need = ["motor", "pose"]
         else:
             need = ["motor"]
+        if cfg.robot.role == "leader" and cfg.leader.clearance_check and "lidar" in cfg.drivers:
+            need.append("lidar")  # optional: the leader's clearance rules use it
         for section in need:
             if section not in cfg.drivers:
                 raise RuntimeError(f"drivers.{section}: missing (needed by a {cfg.robot.role})")
@@ -213,7 +215,7 @@ class AgentRuntime:
 
             return LeaderTeleop(teleop)
         if source == "sim":
-            return LeaderPose(devices["pose"].latest)
+            return LeaderPose(devices["pose"].latest, devices.get("lidar"))
         if source == "external":
 
             def external() -> Pose2D | None:
@@ -222,14 +224,14 @@ class AgentRuntime:
                     return None
                 return Pose2D(rx.rx_stamp, rx.msg.x, rx.msg.y, rx.msg.theta)
 
-            return LeaderPose(external)
+            return LeaderPose(external, devices.get("lidar"))
         motor: MotorBoard = devices["motor"]
 
         def odometry() -> Pose2D | None:
             o = motor.odometry()
             return None if o is None else Pose2D(o.stamp, o.x, o.y, o.theta)
 
-        return LeaderPose(odometry)
+        return LeaderPose(odometry, devices.get("lidar"))
 
     def _open_telemetry(self) -> TelemetryWriter:
         if self.cfg.telemetry:

@@ -191,13 +191,18 @@ class FollowerDevices:
 
 
 class LeaderPose:
-    """A leader's localisation (``pose_source`` sim, external or odometry)."""
+    """A leader's localisation (``pose_source`` sim, external or odometry), and
+    its LiDAR when it has one for its clearance rules (agent/control/leader.py)."""
 
-    def __init__(self, latest: Callable[[], Pose2D | None]) -> None:
+    def __init__(
+        self, latest: Callable[[], Pose2D | None], lidar: RangeSensor | None = None
+    ) -> None:
         self.latest = latest
+        self.lidar = lidar
 
     def read(self) -> RoleReadings:
-        return RoleReadings(pose=self.latest())
+        scan = None if self.lidar is None else self.lidar.latest()
+        return RoleReadings(pose=self.latest(), scan=scan)
 
 
 class LeaderTeleop:

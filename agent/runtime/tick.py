@@ -186,6 +186,11 @@ class Policy:
     w_max: float
     mask_r: float
     """Radius masked around the predecessor in the scan (it is no obstacle)."""
+    rear_mask: float
+    """Half-angle (rad) of the sector behind us masked while our follower's q
+    arrives (``controller.follower_mask``, docs/control-law.md); 0: none."""
+    clearance_check: bool
+    """The leader's clearance rules read its LiDAR (``leader.clearance_check``)."""
     detection_timeout: float
     scan_timeout: float
     q_timeout: float
@@ -209,6 +214,12 @@ class Policy:
             u_max=c.u_max,
             w_max=c.w_max,
             mask_r=cfg.geometry.predecessor_radius + c.mask_margin,
+            rear_mask=(
+                c.follower_mask_angle
+                if cfg.robot.follower is not None and c.follower_mask == "sector"
+                else 0.0
+            ),
+            clearance_check=cfg.leader.clearance_check,
             detection_timeout=s.detection_timeout,
             scan_timeout=s.scan_timeout,
             q_timeout=s.q_timeout,
@@ -323,7 +334,9 @@ def _follower(
         pts = compensate_motion(pts, then, cur)
     obstacles: tuple[Any, ...] = (math.inf,) * 4  # no scan points: no obstacle
     if seen and len(pts):
-        obstacles = tuple(obstacle_distances(pts, rel, policy.mask_r))
+        # The follower mask only while its q arrives: a stale q may mean no follower.
+        rear = 0.0 if q_stale else policy.rear_mask
+        obstacles = tuple(obstacle_distances(pts, rel, policy.mask_r, rear))
     # The scalar path of the law: ApcInput holds Python floats (SCALAR ops).
     values: Any = [float(v) for v in (d, beta, *obstacles, q_in)]
     inp = ApcInput(*values)
@@ -361,7 +374,15 @@ def _leader(
     if p is None or is_stale(p.stamp, policy.pose_timeout, x.now):
         stale.append("pose")
         return {"u": 0.0, "w": 0.0, "q_in": q_in}, st
-    out = vfo_step(policy.vfo, st.leader, np.array([p.x, p.y, p.theta]), policy.waypoints, q_in)
+    pts = None  # the leader's LiDAR, for its clearance rules (agent/control/leader.py)
+    scan = x.scan if policy.clearance_check else None
+    if scan is not None and not is_stale(scan.stamp, policy.scan_timeout, x.now):
+        pts = scan.points
+        cur, then = _pose_at(st.odom, x.now), _pose_at(st.odom, scan.stamp)
+        if len(pts) and cur is not None and then is not None:
+            pts = compensate_motion(pts, then, cur)
+    pose = np.array([p.x, p.y, p.theta])
+    out = vfo_step(policy.vfo, st.leader, pose, policy.waypoints, q_in, pts)
     if out.state.done and not st.leader.done:
         events.append(Event("goal reached", level="INFO"))
     diag = {"u": out.u, "w": out.w, "q_in": q_in, "waypoint": float(out.state.waypoint)}
