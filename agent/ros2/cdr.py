@@ -85,7 +85,7 @@ class Stamp:
 
     @staticmethod
     def from_epoch(t: float) -> Stamp:
-        ns = int(round(t * 1e9))
+        ns = round(t * 1e9)
         return Stamp(ns // 1_000_000_000, ns % 1_000_000_000)
 
 

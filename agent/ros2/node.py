@@ -25,6 +25,8 @@ received. Callbacks only decode, encode and put; they never raise (errors are co
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import math
 import threading
 import time
@@ -142,10 +144,10 @@ class _Topic:
         if not self.rmw:
             self.pub.put(payload)
             return
-        with self.lock:
+        with self.lock:  # several robots' callbacks share /tf: seq order is wire order
             self.seq += 1
-            seq = self.seq
-        self.pub.put(payload, attachment=encode_attachment(seq, time.time_ns(), self.gid))
+            att = encode_attachment(self.seq, time.time_ns(), self.gid)
+            self.pub.put(payload, attachment=att)
 
     def close(self) -> None:
         if self.token is not None:
@@ -195,10 +197,10 @@ class Ros2Node:
         for rid in o.robots:
             for leaf, ros_type in OUT_TOPICS.items():
                 self.topics[(rid, leaf)] = self._topic(f"/{o.fleet}/{rid}/{leaf}", ros_type)
-            self._subscribe(keys.status(rid), lambda s, rid=rid: self._on_status(rid, s))
+            self._subscribe(keys.status(rid), functools.partial(self._on_status, rid))
             if o.sim_prefix is not None:
                 sim = SimKeys(o.fleet, o.sim_prefix)
-                self._subscribe(sim.sense(rid), lambda s, rid=rid: self._on_sense(rid, s))
+                self._subscribe(sim.sense(rid), functools.partial(self._on_sense, rid))
         self.estop_pub = self.session.declare_publisher(keys.estop())
         self._closers.append(self.estop_pub.undeclare)
         self._ros_subscription(f"/{o.fleet}/estop", BOOL, self._on_estop)
@@ -361,10 +363,8 @@ class Ros2Node:
             return
         self._closed = True
         for c in reversed(self._closers):
-            try:
+            with contextlib.suppress(Exception):
                 c()
-            except Exception:
-                pass
 
 
 def diagnostic_status(fleet: str, msg: StatusMsg) -> cdr.DiagStatus:

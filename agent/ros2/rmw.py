@@ -35,9 +35,15 @@ CONVENTIONS: tuple[str, ...] = ("rmw_zenoh", "bridge")
 # rosbags' ``hash_rihs01`` (tests/unit/test_ros2_rmw.py); std_msgs/String is the
 # example in rmw_zenoh's design document.
 TYPE_HASHES: dict[str, str] = {
-    "std_msgs/msg/String": "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18",
-    "std_msgs/msg/Float64": "RIHS01_705ba9c3d1a09df43737eb67095534de36fd426c0587779bda2bc51fe790182a",
-    "std_msgs/msg/Bool": "RIHS01_feb91e995ff9ebd09c0cb3d2aed18b11077585839fb5db80193b62d74528f6c9",
+    "std_msgs/msg/String": (
+        "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18"
+    ),
+    "std_msgs/msg/Float64": (
+        "RIHS01_705ba9c3d1a09df43737eb67095534de36fd426c0587779bda2bc51fe790182a"
+    ),
+    "std_msgs/msg/Bool": (
+        "RIHS01_feb91e995ff9ebd09c0cb3d2aed18b11077585839fb5db80193b62d74528f6c9"
+    ),
     "sensor_msgs/msg/LaserScan": (
         "RIHS01_64c191398013af96509d518dac71d5164f9382553fce5c1f8cca5be7924bd828"
     ),

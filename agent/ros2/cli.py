@@ -1,0 +1,212 @@
+"""``platoon-ros2``: a robot's (or a whole fleet's) platoon keys as ROS 2 topics over Zenoh.
+
+No ROS installation is needed: messages are CDR-encoded here (agent/ros2/cdr.py) and the
+keys, attachment and liveliness tokens follow rmw_zenoh or zenoh-bridge-ros2dds
+(agent/ros2/rmw.py). See docs/ros2.md.
+
+    platoon-ros2 --config configs/amigobot.yaml --convention rmw_zenoh
+    platoon-ros2 --config runs/x/configs/f1.yaml --robot leader --robot f1 --robot f2
+
+Exit status: 0 after SIGTERM / SIGINT / ``--duration``, 2 for a bad flag or config
+(one line naming it), 1 if the Zenoh session cannot open.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import sys
+import threading
+import time
+
+from agent.core.cliargs import (
+    OneLineParser,
+    add_config_args,
+    endpoint,
+    nonneg_float,
+    positive_float,
+)
+from agent.core.schema import ConfigError
+from agent.ros2.rmw import CONVENTIONS
+
+PROG = "platoon-ros2"
+
+
+def _domain(text: str) -> int:
+    import argparse
+
+    try:
+        v = int(text)
+    except ValueError:
+        v = -1
+    if not 0 <= v <= 232:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a ROS 2 domain id in [0, 232]")
+    return v
+
+
+def build_parser() -> OneLineParser:
+    ap = OneLineParser(
+        prog=PROG,
+        description="Republish a robot's platoon keys as ROS 2 topics (rmw_zenoh or "
+        "zenoh-bridge-ros2dds keys, CDR), and take the leader's cmd_vel and a Bool e-stop "
+        "from ROS 2.",
+    )
+    add_config_args(ap, config_help="a robot YAML of the fleet (fleet, id, link)")
+    ap.add_argument("--convention", choices=CONVENTIONS, default="rmw_zenoh")
+    ap.add_argument("--domain", type=_domain, default=0, help="ROS_DOMAIN_ID (rmw_zenoh)")
+    ap.add_argument(
+        "--robot",
+        action="append",
+        default=[],
+        metavar="ID",
+        help="robot to republish (repeatable; default: the config's robot)",
+    )
+    ap.add_argument(
+        "--teleop",
+        metavar="LEADER",
+        help="take ROS 2 cmd_vel for LEADER (default: the config's robot if it is a "
+        "leader with leader.pose_source teleop)",
+    )
+    ap.add_argument("--no-teleop", action="store_true", help="never forward ROS 2 cmd_vel")
+    ap.add_argument(
+        "--sense",
+        choices=("sim", "none"),
+        default=None,
+        help="where odom/tf/scan come from: the sim bridge's sense keys, or none "
+        "(default: sim when the config's drivers are sim drivers)",
+    )
+    ap.add_argument(
+        "--operator",
+        default="ros2",
+        help="operator name of the e-stops sent for ROS 2 (default: ros2)",
+    )
+    ap.add_argument(
+        "--operator-release",
+        action="store_true",
+        help="this process acts for --operator: a Bool false on /<fleet>/estop releases "
+        "that operator's e-stop (without it a release from ROS 2 is refused)",
+    )
+    ap.add_argument(
+        "--connect",
+        type=endpoint,
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to connect to (default: the config's listen endpoints)",
+    )
+    ap.add_argument(
+        "--listen",
+        type=endpoint,
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="Zenoh endpoint a ROS 2 node or router may connect to (default: none)",
+    )
+    ap.add_argument(
+        "--scan-resolution-deg", type=positive_float, default=1.0, help="LaserScan bin width"
+    )
+    ap.add_argument("--range-max", type=positive_float, default=12.0, help="LaserScan range_max")
+    ap.add_argument("--duration", type=nonneg_float, default=0.0, help="wall seconds (0: forever)")
+    ap.add_argument("--stats-out", default=None, help="write the counters as JSON here at exit")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    from agent.core.lifetime import watch_parent
+
+    watch_parent(PROG)
+    args = build_parser().parse_args(argv)
+    from agent.core.config import load_robot_config
+
+    try:
+        cfg = load_robot_config(args.config, args.overrides)
+    except ConfigError as exc:
+        exc = exc if exc.file else exc.in_file(args.config)
+        print(f"{PROG}: {exc.one_line()}", file=sys.stderr)
+        return 2
+    from agent.core.keys import validate_id
+    from agent.ros2.node import Ros2Node, Ros2Options
+    from agent.runtime.drivers_factory import build_section
+
+    r = cfg.robot
+    try:
+        robots = [validate_id(x, "--robot") for x in args.robot] or [r.id]
+        teleop = None
+        if not args.no_teleop:
+            if args.teleop:
+                teleop = validate_id(args.teleop, "--teleop")
+            elif r.role == "leader" and cfg.leader.pose_source == "teleop":
+                teleop = r.id
+        operator = validate_id(args.operator, "--operator")
+    except ValueError as exc:
+        print(f"{PROG}: {exc}", file=sys.stderr)
+        return 2
+    sense = args.sense
+    if sense is None:
+        kinds = {d.get("type") for d in cfg.drivers.values()}
+        sense = "sim" if "sim" in kinds else "none"
+    opts = Ros2Options(
+        fleet=r.fleet,
+        robots=robots,
+        convention=args.convention,
+        domain=args.domain,
+        sim_prefix="sim" if sense == "sim" else None,
+        teleop_robot=teleop,
+        operator=operator,
+        operator_release=args.operator_release,
+        scan_resolution=math.radians(args.scan_resolution_deg),
+        range_max=args.range_max,
+    )
+    probs = opts.problems()
+    if probs:
+        print(f"{PROG}: {probs[0]}", file=sys.stderr)
+        return 2
+    link = build_section(cfg, "link")
+    opts.prefix = link.prefix
+    if not link.security.enabled:
+        link.mode = "peer"
+        link.connect = list(args.connect) or [
+            ep.replace("0.0.0.0", "127.0.0.1") for ep in link.listen
+        ]
+    else:
+        link.connect = list(args.connect) or list(link.connect)
+    link.listen = list(args.listen)
+    import zenoh
+
+    from agent.link.link import make_zenoh_config
+
+    try:
+        session = zenoh.open(make_zenoh_config(link))
+    except Exception as exc:
+        print(f"{PROG}: cannot open the Zenoh session: {exc}", file=sys.stderr)
+        return 1
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    node = None
+    try:
+        node = Ros2Node(session, opts)
+        print(
+            f"{PROG}: {args.convention} domain {args.domain}, fleet {r.fleet}, robots "
+            f"{','.join(robots)}, teleop {teleop or '-'}; connect {','.join(link.connect)}"
+            + (f"; ROS 2 nodes connect to {','.join(link.listen)}" if link.listen else ""),
+            flush=True,
+        )
+        deadline = time.monotonic() + args.duration if args.duration else math.inf
+        while not stop.is_set() and time.monotonic() < deadline:
+            stop.wait(min(0.2, max(0.0, deadline - time.monotonic())))
+    finally:
+        if node is not None:
+            node.close()
+            if args.stats_out:
+                from dataclasses import asdict
+
+                from agent.core.files import write_json
+
+                write_json(args.stats_out, asdict(node.counters))
+        session.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,302 @@
+"""End to end on loopback: a multi-process sim, platoon-ros2 for the fleet, and a plain
+zenoh-python session acting as a ROS 2 node (rmw_zenoh keys, attachment required, CDR
+decoded by rosbags). One short run shared by every check (module-scoped fixture).
+
+The leader runs tele-operated (``leader.pose_source=teleop``); the "ROS 2 node" publishes
+a Twist the rmw_zenoh way on ``/sim/leader/cmd_vel`` for a while, then falls silent.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import defaultdict
+from typing import Any
+
+import pytest
+import yaml
+import zenoh
+
+from agent.link.wire import decode_status
+from agent.ros2 import cdr, rmw
+from tests.sim_procs import REPO, sim_cmd
+from tests.support import free_port
+
+rosbags = pytest.importorskip("rosbags.typesys")
+TS = rosbags.get_typestore(rosbags.Stores.ROS2_JAZZY)
+
+pytestmark = pytest.mark.slow
+
+FLEET, ROBOTS = "sim", ("leader", "f1", "f2")
+TWIST_KEY = rmw.data_key("rmw_zenoh", "/sim/leader/cmd_vel", "geometry_msgs/msg/Twist")
+DRIVE_U = 0.25
+
+
+def _wait(pred, timeout: float, what: str) -> None:
+    t0 = time.monotonic()
+    while not pred():
+        if time.monotonic() - t0 > timeout:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.02)
+
+
+def _log(files: contextlib.ExitStack, path) -> Any:
+    return files.enter_context(open(path, "w"))
+
+
+def _stop(p: subprocess.Popen) -> int | None:
+    if p.poll() is None:
+        os.killpg(p.pid, signal.SIGTERM)
+        try:
+            return p.wait(10)
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            return p.wait(5)
+    return p.returncode
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory) -> dict[str, Any]:
+    out = tmp_path_factory.mktemp("ros2")
+    logs = out / "test-logs"
+    logs.mkdir()
+    procs: list[subprocess.Popen] = []
+    got: dict[str, list] = defaultdict(list)
+    lock = threading.Lock()
+    session = None
+    files = contextlib.ExitStack()
+    try:
+        sim = subprocess.Popen(
+            sim_cmd(
+                out / "sim",
+                "--duration",
+                "20",
+                "--no-record",
+                "--quiet",
+                "--set",
+                "leader.pose_source=teleop",
+            ),
+            stdout=_log(files, logs / "sim.out"),
+            stderr=subprocess.STDOUT,
+            cwd=REPO,
+            start_new_session=True,
+        )
+        procs.append(sim)
+        cfg = out / "sim" / "configs" / "f1.yaml"
+        _wait(cfg.exists, 60, "the sim's agent configs")
+        ep = yaml.safe_load(cfg.read_text())["link"]["connect"][0]
+        common = [sys.executable, "-m", "agent.ros2.cli", "--config", str(cfg), "--connect", ep]
+        # each listens: peers behind the bridge's router reach each other directly
+        # (gossip), not through it (docs/architecture.md)
+        rmw_ep, bridge_ep = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
+        rmw_cmd = [
+            *common,
+            "--listen",
+            rmw_ep,
+            "--teleop",
+            "leader",
+            "--stats-out",
+            str(out / "rmw.json"),
+        ]
+        for r in ROBOTS:
+            rmw_cmd += ["--robot", r]
+        bridge_cmd = [
+            *common,
+            "--listen",
+            bridge_ep,
+            "--convention",
+            "bridge",
+            "--robot",
+            "f1",
+            "--no-teleop",
+        ]
+        for name, cmd in (("rmw", rmw_cmd), ("bridge", bridge_cmd)):
+            procs.append(
+                subprocess.Popen(
+                    cmd,
+                    stdout=_log(files, logs / f"{name}.out"),
+                    stderr=subprocess.STDOUT,
+                    cwd=REPO,
+                    start_new_session=True,
+                )
+            )
+        zc = zenoh.Config()
+        zc.insert_json5("mode", '"peer"')
+        zc.insert_json5("connect/endpoints", json.dumps([ep, rmw_ep, bridge_ep]))
+        zc.insert_json5("listen/endpoints", "[]")
+        zc.insert_json5("scouting/multicast/enabled", "false")
+        session = zenoh.open(zc)
+
+        def on(kind: str):
+            def cb(sample: zenoh.Sample) -> None:
+                att = sample.attachment
+                rec = (
+                    str(sample.key_expr),
+                    sample.payload.to_bytes(),
+                    None if att is None else att.to_bytes(),
+                    time.monotonic(),
+                )
+                with lock:
+                    got[kind].append(rec)
+
+            return cb
+
+        subs = [
+            session.declare_subscriber("0/**", on("rmw")),
+            session.declare_subscriber(f"{FLEET}/f1/*", on("bridge")),
+            session.declare_subscriber(f"platoon/{FLEET}/*/status", on("status")),
+        ]
+        twist_pub = session.declare_publisher(TWIST_KEY)
+        gid = bytes(range(16))
+
+        def leader_odom() -> list[Any]:
+            with lock:
+                recs = [r for r in got["rmw"] if r[0].startswith("0/sim/leader/odom/")]
+            return [TS.deserialize_cdr(r[1], "nav_msgs/msg/Odometry") for r in recs]
+
+        _wait(lambda: len(leader_odom()) > 20, 90, "the leader's odometry on ROS 2")
+        before = max(abs(o.twist.twist.linear.x) for o in leader_odom())
+        # drive: a Twist at 20 Hz (wall), the rmw_zenoh way, until the leader moves
+        seq = 0
+        t_drive = time.monotonic()
+        while time.monotonic() - t_drive < 15:
+            seq += 1
+            att = rmw.encode_attachment(seq, time.time_ns(), gid)
+            twist_pub.put(cdr.encode_twist(DRIVE_U, 0.0), attachment=att)
+            time.sleep(0.05)
+            if seq > 20 and leader_odom()[-1].twist.twist.linear.x > 0.1:
+                break
+        driven = max(o.twist.twist.linear.x for o in leader_odom())
+        n_at_silence = len(leader_odom())
+        # silent: wait for 1.5 s of sim time (150 steps of odometry) after the last Twist
+        _wait(lambda: len(leader_odom()) > n_at_silence + 150, 60, "1.5 s of sim time")
+        after = leader_odom()[-1].twist.twist.linear.x
+        with lock:
+            n_twists = seq
+        lv = [str(r.ok.key_expr) for r in session.liveliness().get("@ros2_lv/0/**", timeout=2.0)]
+        for s in subs:
+            s.undeclare()
+        twist_pub.undeclare()
+        rc_sim = sim.wait(180)
+        codes = {"sim": rc_sim}
+        for name, p in zip(("rmw", "bridge"), procs[1:], strict=True):
+            codes[name] = _stop(p)
+        stats = json.loads((out / "rmw.json").read_text())
+        with lock:
+            data = {k: list(v) for k, v in got.items()}
+        return {
+            "got": data,
+            "before": before,
+            "driven": driven,
+            "after": after,
+            "twists": n_twists,
+            "liveliness": lv,
+            "codes": codes,
+            "stats": stats,
+            "logs": logs,
+        }
+    finally:
+        if session is not None:
+            session.close()
+        for p in procs:
+            _stop(p)
+        files.close()
+
+
+def _by_topic(recs) -> dict[str, list]:
+    out: dict[str, list] = defaultdict(list)
+    for key, payload, att, t in recs:
+        out[key].append((payload, att, t))
+    return out
+
+
+def _topic(key: str) -> str:
+    return "/" + key.split("/", 1)[1].rsplit("/", 2)[0]
+
+
+def test_every_topic_arrives_with_the_rmw_zenoh_attachment_and_decodes(run) -> None:
+    topics = _by_topic(run["got"]["rmw"])
+    names = {_topic(k): k for k in topics}
+    want = {f"/sim/{r}/{leaf}" for r in ROBOTS for leaf in ("odom", "cmd_vel_out", "q")}
+    want |= {f"/sim/{r}/diagnostics" for r in ROBOTS} | {"/tf", "/sim/leader/cmd_vel"}
+    want |= {"/sim/f1/scan", "/sim/f2/scan", "/sim/f1/detection", "/sim/f2/detection"}
+    assert want <= set(names), sorted(want - set(names))
+    for key, samples in topics.items():
+        _, ros_type, hash_ = key.rsplit("/", 2)
+        pkg, _, name = ros_type.split("::")[0], None, ros_type.split("::")[-1][:-1]
+        typename = f"{pkg}/msg/{name}"
+        assert hash_ == rmw.TYPE_HASHES[typename] == TS.hash_rihs01(typename)
+        seqs = []
+        for payload, att, _ in samples:
+            a = rmw.decode_attachment(att)
+            assert a is not None, key
+            seqs.append(a.seq)
+            assert abs(a.stamp_ns / 1e9 - time.time()) < 600  # epoch time
+            TS.deserialize_cdr(payload, typename)
+        if "/cmd_vel/" not in key:  # each publisher counts up by one: nothing lost on loopback
+            assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), key
+
+
+def test_content_matches_what_the_platoon_published(run) -> None:
+    topics = {_topic(k): v for k, v in _by_topic(run["got"]["rmw"]).items()}
+    dec = TS.deserialize_cdr
+    # q and cmd_vel_out: one per status message, same values
+    status = [decode_status(p) for _, p, _, _ in run["got"]["status"]]
+    f1_status = [s for s in status if s is not None and s.robot == "f1"]
+    qs = [dec(p, "std_msgs/msg/Float64").data for p, _, _ in topics["/sim/f1/q"]]
+    assert len(qs) >= 5
+    assert abs(len(qs) - len(f1_status)) <= 2  # at the status rate (start/end may differ)
+    assert set(qs) <= {s.q_out for s in f1_status} | set(qs[:1] + qs[-1:])
+    tw = [dec(p, "geometry_msgs/msg/Twist") for p, _, _ in topics["/sim/f1/cmd_vel_out"]]
+    assert {(t.linear.x, t.angular.z) for t in tw[1:-1]} <= {(s.u, s.omega) for s in f1_status}
+    det = [dec(p, "geometry_msgs/msg/PointStamped") for p, _, _ in topics["/sim/f1/detection"]]
+    assert all(0.3 < d.point.x < 3.0 and d.header.frame_id == "sim/f1/base_link" for d in det)
+    assert all(abs(d.header.stamp.sec - time.time()) < 600 for d in det)
+    scans = [dec(p, "sensor_msgs/msg/LaserScan") for p, _, _ in topics["/sim/f1/scan"]]
+    assert scans and all(len(s.ranges) == 360 for s in scans)
+    odom = [dec(p, "nav_msgs/msg/Odometry") for p, _, _ in topics["/sim/f1/odom"]]
+    assert len(odom) > 100 and odom[0].child_frame_id == "sim/f1/base_link"
+    tf = [dec(p, "tf2_msgs/msg/TFMessage") for p, _, _ in topics["/tf"]]
+    assert {t.transforms[0].child_frame_id for t in tf} == {f"sim/{r}/base_link" for r in ROBOTS}
+    diag = [
+        dec(p, "diagnostic_msgs/msg/DiagnosticArray") for p, _, _ in topics["/sim/f1/diagnostics"]
+    ]
+    assert diag and diag[-1].status[0].name == "sim/f1"
+    assert {kv.key for kv in diag[-1].status[0].values} >= {"mode", "q_in", "q_out", "flags"}
+
+
+def test_a_ros2_twist_moves_the_teleoperated_leader_and_silence_stops_it(run) -> None:
+    assert run["before"] < 1e-6, run["before"]  # a tele-operated leader waits for commands
+    assert run["driven"] > 0.1, run["driven"]
+    assert abs(run["after"]) < 1e-3, run["after"]
+    assert run["stats"]["teleop_forwarded"] >= run["twists"] - 2
+
+
+def test_topics_appear_in_the_ros2_graph(run) -> None:
+    lv = run["liveliness"]
+    nodes = [k for k in lv if "/NN/" in k]
+    assert any(k.endswith("/NN/%/%/platoon_ros2") for k in nodes)
+    pubs = {k.split("/MP/%/%/platoon_ros2/")[1].split("/")[0] for k in lv if "/MP/" in k}
+    assert {"%sim%f1%scan", "%sim%leader%odom", "%tf", "%sim%f2%diagnostics"} <= pubs
+    subs = {k.split("/MS/%/%/platoon_ros2/")[1].split("/")[0] for k in lv if "/MS/" in k}
+    assert {"%sim%leader%cmd_vel", "%sim%estop"} <= subs
+
+
+def test_bridge_convention_is_plain_cdr_on_namespace_topic(run) -> None:
+    topics = _by_topic(run["got"]["bridge"])
+    assert {"sim/f1/odom", "sim/f1/q", "sim/f1/scan"} <= set(topics)
+    for payload, att, _ in topics["sim/f1/odom"]:
+        assert att is None
+        TS.deserialize_cdr(payload, "nav_msgs/msg/Odometry")
+
+
+def test_processes_ended_cleanly(run) -> None:
+    # the sim itself may fail its goal (a tele-operated leader has none to reach)
+    assert run["codes"]["rmw"] == 0 and run["codes"]["bridge"] == 0, run["codes"]
+    assert run["stats"]["errors"] == 0
