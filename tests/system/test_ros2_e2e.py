@@ -184,6 +184,10 @@ def run(tmp_path_factory) -> dict[str, Any]:
             s.undeclare()
         twist_pub.undeclare()
         rc_sim = sim.wait(180)
+        rmw_proc = procs[1]
+        with open(f"/proc/{rmw_proc.pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        cpu_s = (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
         codes = {"sim": rc_sim}
         for name, p in zip(("rmw", "bridge"), procs[1:], strict=True):
             codes[name] = _stop(p)
@@ -199,6 +203,7 @@ def run(tmp_path_factory) -> dict[str, Any]:
             "liveliness": lv,
             "codes": codes,
             "stats": stats,
+            "cpu_s": cpu_s,
             "logs": logs,
         }
     finally:
@@ -300,3 +305,8 @@ def test_processes_ended_cleanly(run) -> None:
     # the sim itself may fail its goal (a tele-operated leader has none to reach)
     assert run["codes"]["rmw"] == 0 and run["codes"]["bridge"] == 0, run["codes"]
     assert run["stats"]["errors"] == 0
+    pub = run["stats"]["published"]
+    print(
+        f"platoon-ros2 (3 robots): {sum(pub.values())} messages, "
+        f"{pub.get('/sim/f1/odom', 0)} odom of f1, CPU {run['cpu_s']:.2f} s in total"
+    )
