@@ -22,11 +22,13 @@ REGISTRY: dict[str, dict[str, str]] = {
         "arcos": "drivers.arcos.driver:ArcosMotorBoard",
         "odrive": "drivers.odrive.driver:OdriveMotorBoard",
         "sim": "drivers.sim.driver:SimMotorBoard",
+        "ros2_twist": "drivers.ros2.driver:Ros2TwistMotor",
     },
     "lidar": {
         "rplidar": "drivers.rplidar.driver:RplidarSensor",
         "ldlidar": "drivers.ldlidar.driver:LdlidarSensor",
         "sim": "drivers.sim.driver:SimLidar",
+        "ros2_scan": "drivers.ros2.driver:Ros2ScanSensor",
     },
     "camera": {
         "ball": "drivers.camera.driver:BallCamera",

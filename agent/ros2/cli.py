@@ -1,8 +1,8 @@
 """``platoon-ros2``: a robot's (or a whole fleet's) platoon keys as ROS 2 topics over Zenoh.
 
-No ROS installation is needed: messages are CDR-encoded here (agent/ros2/cdr.py) and the
+No ROS installation is needed: messages are CDR-encoded by drivers/ros2/cdr.py and the
 keys, attachment and liveliness tokens follow rmw_zenoh or zenoh-bridge-ros2dds
-(agent/ros2/rmw.py). See docs/ros2.md.
+(drivers/ros2/rmw.py). See docs/ros2.md.
 
     platoon-ros2 --config configs/amigobot.yaml --convention rmw_zenoh
     platoon-ros2 --config runs/x/configs/f1.yaml --robot leader --robot f1 --robot f2
@@ -27,7 +27,7 @@ from agent.core.cliargs import (
     positive_float,
 )
 from agent.core.schema import ConfigError
-from agent.ros2.rmw import CONVENTIONS
+from drivers.ros2.rmw import CONVENTIONS
 
 PROG = "platoon-ros2"
 

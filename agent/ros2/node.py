@@ -46,8 +46,8 @@ from agent.link.wire import (
     TeleopMsg,
     decode_status,
 )
-from agent.ros2 import cdr
-from agent.ros2.rmw import (
+from drivers.ros2 import cdr
+from drivers.ros2.rmw import (
     Convention,
     NodeName,
     data_key,

@@ -24,7 +24,7 @@ import yaml
 import zenoh
 
 from agent.link.wire import decode_status
-from agent.ros2 import cdr, rmw
+from drivers.ros2 import cdr, rmw
 from tests.sim_procs import REPO, sim_cmd
 from tests.support import free_port
 

@@ -14,8 +14,8 @@ import pytest
 import zenoh
 
 from agent.link.wire import StatusMsg, decode_estop, decode_teleop
-from agent.ros2 import cdr, rmw
 from agent.ros2.node import Ros2Node, Ros2Options
+from drivers.ros2 import cdr, rmw
 from tests.support import free_port, wait_until
 
 FLEET = "t"

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from agent.ros2 import cdr
+from drivers.ros2 import cdr
 
 rosbags = pytest.importorskip("rosbags.typesys")
 TS = rosbags.get_typestore(rosbags.Stores.ROS2_JAZZY)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import zenoh.ext as zext
 
-from agent.ros2 import rmw
+from drivers.ros2 import rmw
 
 rosbags = pytest.importorskip("rosbags.typesys")
 

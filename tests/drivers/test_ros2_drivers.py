@@ -1,0 +1,141 @@
+"""ros2_twist / ros2_scan against a fake ROS 2 base: a zenoh-python session that speaks
+rmw_zenoh's keys (attachment on every sample), CDR by rosbags."""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+from drivers.registry import driver_class
+from drivers.ros2 import rmw
+from drivers.ros2.driver import Ros2ScanConfig, Ros2TwistConfig
+from tests.support import free_port, wait_until
+
+rosbags = pytest.importorskip("rosbags.typesys")
+TS = rosbags.get_typestore(rosbags.Stores.ROS2_JAZZY)
+T = TS.types
+
+
+class FakeBase:
+    """The ROS 2 side: publishes odom and scan under /tb1, hears cmd_vel."""
+
+    def __init__(self) -> None:
+        self.ep = f"tcp/127.0.0.1:{free_port()}"
+        zc = zenoh.Config()
+        zc.insert_json5("mode", '"peer"')
+        zc.insert_json5("listen/endpoints", json.dumps([self.ep]))
+        zc.insert_json5("scouting/multicast/enabled", "false")
+        self.s = zenoh.open(zc)
+        self.twists: list = []
+        self.atts: list = []
+        self.lock = threading.Lock()
+
+        def on_twist(sample: zenoh.Sample) -> None:
+            with self.lock:
+                self.atts.append(rmw.decode_attachment(sample.attachment.to_bytes()))
+                self.twists.append(
+                    TS.deserialize_cdr(sample.payload.to_bytes(), "geometry_msgs/msg/Twist")
+                )
+
+        self.sub = self.s.declare_subscriber(
+            rmw.data_key_any_hash("/tb1/cmd_vel", "geometry_msgs/msg/Twist"), on_twist
+        )
+        self.odom = self.s.declare_publisher(
+            rmw.data_key("rmw_zenoh", "/tb1/odom", "nav_msgs/msg/Odometry")
+        )
+        self.scan = self.s.declare_publisher(
+            rmw.data_key("rmw_zenoh", "/tb1/scan", "sensor_msgs/msg/LaserScan")
+        )
+        self.seq = 0
+
+    def _att(self) -> bytes:
+        self.seq += 1
+        return rmw.encode_attachment(self.seq, time.time_ns(), b"\x07" * 16)
+
+    def put_odom(self, x: float, y: float, th: float, u: float, w: float) -> None:
+        from drivers.ros2 import cdr
+
+        st = cdr.Stamp.from_epoch(time.time())
+        self.odom.put(
+            cdr.encode_odometry(st, "odom", "base_link", x, y, th, u, w), attachment=self._att()
+        )
+
+    def put_scan(self, ranges: list[float]) -> None:
+        from drivers.ros2 import cdr
+
+        st = cdr.Stamp.from_epoch(time.time())
+        inc = 2 * math.pi / len(ranges)
+        payload = cdr.encode_laser_scan(
+            st, "laser", 0.0, 2 * math.pi - inc, inc, 0.0, 0.1, 0.15, 12.0, np.array(ranges)
+        )
+        self.scan.put(payload, attachment=self._att())
+        self.scan.put(payload)  # no attachment: a rmw_zenoh subscriber drops it
+
+    def close(self) -> None:
+        self.sub.undeclare()
+        self.odom.undeclare()
+        self.scan.undeclare()
+        self.s.close()
+
+
+@pytest.fixture
+def base():
+    b = FakeBase()
+    try:
+        yield b
+    finally:
+        b.close()
+
+
+def test_registry_names_the_ros2_drivers() -> None:
+    assert driver_class("motor", "ros2_twist").config_type is Ros2TwistConfig
+    assert driver_class("lidar", "ros2_scan").config_type is Ros2ScanConfig
+    with pytest.raises(ValueError, match="convention"):
+        Ros2TwistConfig(convention="dds").validate()
+
+
+def test_twist_motor_publishes_cmd_vel_and_reads_odom(base) -> None:
+    cls = driver_class("motor", "ros2_twist")
+    m = cls(Ros2TwistConfig(connect=[base.ep], namespace="/tb1", timeout_s=0.3))
+    with m:
+        assert m.status().connected is False  # no odometry yet
+        wait_until(lambda: base.odom.matching_status.matching, 10)
+        wait_until(lambda: m._put is not None, 5)
+        time.sleep(0.3)
+        base.put_odom(1.0, 2.0, 0.5, 0.2, -0.1)
+        wait_until(lambda: m.odometry() is not None, 5)
+        o = m.odometry()
+        assert (o.x, o.y, o.u, o.omega) == (1.0, 2.0, 0.2, -0.1)
+        assert abs(o.theta - 0.5) < 1e-12
+        assert m.status().connected
+        m.command(0.25, 0.3)
+        m.command(math.nan, 0.3)  # never forwarded as NaN: zero
+        wait_until(lambda: len(base.twists) >= 2, 5)
+        time.sleep(0.4)
+        assert m.status().connected is False  # odometry went stale
+    with base.lock:
+        got = [(t.linear.x, t.angular.z) for t in base.twists]
+        seqs = [a.seq for a in base.atts]
+    assert got[:2] == [(0.25, 0.3), (0.0, 0.0)]
+    assert got[-1] == (0.0, 0.0)  # close() sends zero
+    assert seqs == list(range(1, len(seqs) + 1))
+
+
+def test_scan_sensor_keeps_raw_returns_as_points(base) -> None:
+    cls = driver_class("lidar", "ros2_scan")
+    s = cls(Ros2ScanConfig(connect=[base.ep], namespace="/tb1", mount_x=0.1))
+    with s:
+        wait_until(lambda: base.scan.matching_status.matching, 10)
+        time.sleep(0.3)
+        base.put_scan([1.0, math.inf, 0.05, 2.0])  # 0.05 < range_min: dropped
+        wait_until(lambda: s.latest() is not None, 5)
+        pts = s.latest().points
+        time.sleep(0.2)
+        assert s._ep.dropped == 1  # the copy without an attachment
+    np.testing.assert_allclose(pts, [[1.1, 0.0], [0.1, -2.0]], atol=1e-6)
