@@ -139,3 +139,16 @@ def test_scan_sensor_keeps_raw_returns_as_points(base) -> None:
         time.sleep(0.2)
         assert s._ep.dropped == 1  # the copy without an attachment
     np.testing.assert_allclose(pts, [[1.1, 0.0], [0.1, -2.0]], atol=1e-6)
+
+
+def test_turtlebot4_config_loads_with_the_ros2_drivers() -> None:
+    from agent.core.config import load_robot_config
+    from agent.runtime.drivers_factory import load_driver_config
+    from sim_bridge.paths import CONFIGS
+
+    cfg = load_robot_config(CONFIGS / "turtlebot4.yaml", [])
+    motor = load_driver_config("motor", cfg.drivers["motor"], "drivers.motor")
+    lidar = load_driver_config("lidar", cfg.drivers["lidar"], "drivers.lidar")
+    assert isinstance(motor, Ros2TwistConfig) and motor.topic(motor.cmd_vel_topic) == "/cmd_vel"
+    assert isinstance(lidar, Ros2ScanConfig) and lidar.max_range == 12.0
+    assert cfg.geometry.max_wheel_speed == 0.306
