@@ -92,6 +92,13 @@ def build_parser() -> argparse.ArgumentParser:
         "camera_blind); repeatable, see docs/safety.md",
     )
     ap.add_argument(
+        "--ros2",
+        choices=("rmw_zenoh", "bridge"),
+        default=None,
+        help="multi-process: also run platoon-ros2 for the fleet (docs/ros2.md) and print "
+        "the endpoint a ROS 2 node or router connects to",
+    )
+    ap.add_argument(
         "--step-timeout",
         type=positive_float,
         default=5.0,
@@ -164,6 +171,14 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"platoon-sim: {exc.one_line()}", file=sys.stderr)
         return 2
+    if args.ros2:
+        from drivers.ros2.rmw import ros_name_problem
+
+        bad = [p for p in map(ros_name_problem, [ls.scenario.fleet, *ls.ids]) if p]
+        if args.backend != "multiprocess" or bad:
+            why = bad[0] if bad else "needs --backend multiprocess"
+            print(f"platoon-sim: --ros2: {why}", file=sys.stderr)
+            return 2
     out = args.out or Path("runs") / f"{ls.scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     try:
         out.mkdir(parents=True, exist_ok=True)

@@ -212,6 +212,8 @@ class _Run:
         self.bridge_cmd = bridge_command(
             args, ls, out, bridge_ep, self.recording_id, step_timeout, self.rrd_dir, viewer_url
         )
+        self.ros2 = getattr(args, "ros2", None)
+        self.ros2_ep = f"tcp/127.0.0.1:{free_port()}" if self.ros2 else ""
         self.procs: dict[str, subprocess.Popen] = {}
         self.failures: list[dict[str, Any]] = []
         # every child ends with platoon-sim, even if it is SIGKILLed (agent/core/lifetime.py);
@@ -251,6 +253,23 @@ class _Run:
             env=self.env,
         )
 
+    def _start_ros2(self) -> None:
+        """platoon-ros2 for the whole fleet (docs/ros2.md); it ends with the run."""
+        bridge_ep = self.bridge_cmd[self.bridge_cmd.index("--listen") + 1]
+        cmd = [sys.executable, "-m", "agent.ros2.cli", "--config", str(self.cfg_of[self.ls.ids[0]])]
+        cmd += ["--convention", str(self.ros2), "--connect", bridge_ep, "--listen", self.ros2_ep]
+        cmd += ["--stats-out", str(self.out / "ros2.json")]
+        for rid in self.ls.ids:
+            cmd += ["--robot", rid]
+        self.procs["ros2"] = subprocess.Popen(
+            cmd,
+            stdout=self._log("ros2.out"),
+            stderr=self._log("ros2.err"),
+            start_new_session=True,
+            env=self.env,
+        )
+        print(f"[platoon-sim] ROS 2 ({self.ros2}) at {self.ros2_ep}", flush=True)
+
     def _write_pids(self) -> None:
         # atomically: the bridge (and a soak benchmark) may read it at any time
         write_json(self.out / "pids.json", {k: p.pid for k, p in self.procs.items()}, indent=None)
@@ -266,6 +285,8 @@ class _Run:
         )
         for rid, path in self.cfg_of.items():
             self._start_agent(rid, path)
+        if self.ros2:
+            self._start_ros2()
         self._write_pids()
         th = threading.Thread(target=self._relay, daemon=True)
         th.start()

@@ -81,6 +81,8 @@ def run(tmp_path_factory) -> dict[str, Any]:
                 "--quiet",
                 "--set",
                 "leader.pose_source=teleop",
+                "--ros2",
+                "rmw_zenoh",
             ),
             stdout=_log(files, logs / "sim.out"),
             stderr=subprocess.STDOUT,
@@ -89,43 +91,25 @@ def run(tmp_path_factory) -> dict[str, Any]:
         )
         procs.append(sim)
         cfg = out / "sim" / "configs" / "f1.yaml"
-        _wait(cfg.exists, 60, "the sim's agent configs")
+        line = "[platoon-sim] ROS 2 (rmw_zenoh) at "
+        _wait(lambda: line in (logs / "sim.out").read_text(), 60, "platoon-sim's ROS 2 line")
+        rmw_ep = (logs / "sim.out").read_text().split(line)[1].split()[0]
         ep = yaml.safe_load(cfg.read_text())["link"]["connect"][0]
-        common = [sys.executable, "-m", "agent.ros2.cli", "--config", str(cfg), "--connect", ep]
-        # each listens: peers behind the bridge's router reach each other directly
-        # (gossip), not through it (docs/architecture.md)
-        rmw_ep, bridge_ep = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
-        rmw_cmd = [
-            *common,
-            "--listen",
-            rmw_ep,
-            "--teleop",
-            "leader",
-            "--stats-out",
-            str(out / "rmw.json"),
-        ]
-        for r in ROBOTS:
-            rmw_cmd += ["--robot", r]
-        bridge_cmd = [
-            *common,
-            "--listen",
-            bridge_ep,
-            "--convention",
-            "bridge",
-            "--robot",
-            "f1",
-            "--no-teleop",
-        ]
-        for name, cmd in (("rmw", rmw_cmd), ("bridge", bridge_cmd)):
-            procs.append(
-                subprocess.Popen(
-                    cmd,
-                    stdout=_log(files, logs / f"{name}.out"),
-                    stderr=subprocess.STDOUT,
-                    cwd=REPO,
-                    start_new_session=True,
-                )
+        # zenoh-bridge-ros2dds keys for f1, started by hand; it listens too: peers behind
+        # the bridge's router reach each other directly (gossip), not through it
+        bridge_ep = f"tcp/127.0.0.1:{free_port()}"
+        bridge_cmd = [sys.executable, "-m", "agent.ros2.cli", "--config", str(cfg)]
+        bridge_cmd += ["--connect", ep, "--listen", bridge_ep, "--convention", "bridge"]
+        bridge_cmd += ["--robot", "f1", "--no-teleop"]
+        procs.append(
+            subprocess.Popen(
+                bridge_cmd,
+                stdout=_log(files, logs / "bridge.out"),
+                stderr=subprocess.STDOUT,
+                cwd=REPO,
+                start_new_session=True,
             )
+        )
         zc = zenoh.Config()
         zc.insert_json5("mode", '"peer"')
         zc.insert_json5("connect/endpoints", json.dumps([ep, rmw_ep, bridge_ep]))
@@ -183,15 +167,18 @@ def run(tmp_path_factory) -> dict[str, Any]:
         for s in subs:
             s.undeclare()
         twist_pub.undeclare()
+        pids = json.loads((out / "sim" / "pids.json").read_text())
+        try:
+            with open(f"/proc/{pids['ros2']}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+            cpu_s: float | None = (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        except OSError:  # the run already ended
+            cpu_s = None
         rc_sim = sim.wait(180)
-        rmw_proc = procs[1]
-        with open(f"/proc/{rmw_proc.pid}/stat") as f:
-            fields = f.read().rsplit(")", 1)[1].split()
-        cpu_s = (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-        codes = {"sim": rc_sim}
-        for name, p in zip(("rmw", "bridge"), procs[1:], strict=True):
-            codes[name] = _stop(p)
-        stats = json.loads((out / "rmw.json").read_text())
+        summary = json.loads((out / "sim" / "summary.json").read_text())
+        codes = {"sim": rc_sim, "rmw": summary["exit_codes"]["ros2"]}
+        codes["bridge"] = _stop(procs[1])
+        stats = json.loads((out / "sim" / "ros2.json").read_text())
         with lock:
             data = {k: list(v) for k, v in got.items()}
         return {
@@ -308,5 +295,17 @@ def test_processes_ended_cleanly(run) -> None:
     pub = run["stats"]["published"]
     print(
         f"platoon-ros2 (3 robots): {sum(pub.values())} messages, "
-        f"{pub.get('/sim/f1/odom', 0)} odom of f1, CPU {run['cpu_s']:.2f} s in total"
+        f"{pub.get('/sim/f1/odom', 0)} odom of f1, CPU so far {run['cpu_s']} s"
     )
+
+
+def test_platoon_sim_refuses_ros2_where_it_cannot_run(tmp_path) -> None:
+    p = subprocess.run(
+        sim_cmd(tmp_path, "--backend", "inprocess", "--ros2", "bridge"),
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=60,
+    )
+    assert p.returncode == 2
+    assert p.stderr.strip().splitlines() == ["platoon-sim: --ros2: needs --backend multiprocess"]
