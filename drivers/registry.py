@@ -33,6 +33,7 @@ REGISTRY: dict[str, dict[str, str]] = {
     "camera": {
         "ball": "drivers.camera.driver:BallCamera",
         "sim": "drivers.sim.driver:SimCamera",
+        "ros2_image": "drivers.ros2.image:Ros2ImageCamera",
     },
     "pose": {
         "sim": "drivers.sim.driver:SimPose",

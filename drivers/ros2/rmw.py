@@ -59,6 +59,12 @@ TYPE_HASHES: dict[str, str] = {
     "geometry_msgs/msg/Twist": (
         "RIHS01_9c45bf16fe0983d80e3cfe750d6835843d265a9a6c46bd2e609fcddde6fb8d2a"
     ),
+    "sensor_msgs/msg/Image": (
+        "RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47"
+    ),
+    "sensor_msgs/msg/CompressedImage": (
+        "RIHS01_15640771531571185e2efc8a100baf923961a4d15d5569652e6cb6691e8e371a"
+    ),
     "diagnostic_msgs/msg/DiagnosticArray": (
         "RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e"
     ),

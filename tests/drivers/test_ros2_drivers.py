@@ -152,3 +152,61 @@ def test_turtlebot4_config_loads_with_the_ros2_drivers() -> None:
     assert isinstance(motor, Ros2TwistConfig) and motor.topic(motor.cmd_vel_topic) == "/cmd_vel"
     assert isinstance(lidar, Ros2ScanConfig) and lidar.max_range == 12.0
     assert cfg.geometry.max_wheel_speed == 0.306
+
+
+@pytest.mark.parametrize("compressed", [False, True])
+def test_image_source_feeds_the_ball_detector(base, compressed: bool) -> None:
+    import cv2
+
+    from drivers.camera.detector import CameraCalibration
+    from drivers.camera.render import GREEN_BGR, render_ball_view
+    from drivers.ros2.driver import Ros2BaseConfig
+    from drivers.ros2.image import Ros2ImageCamera, Ros2ImageConfig
+
+    w, h, f = 640, 480, 710.0
+    calib = CameraCalibration(
+        np.array([[f, 0, 319.5], [0, f, 239.5], [0, 0, 1]]), np.zeros(5), w, h
+    )
+    assert driver_class("camera", "ros2_image") is Ros2ImageCamera
+    topic = "/tb1/oakd/rgb/image" + ("/compressed" if compressed else "")
+    ros_type = "sensor_msgs/msg/CompressedImage" if compressed else "sensor_msgs/msg/Image"
+    pub = base.s.declare_publisher(rmw.data_key("rmw_zenoh", topic, ros_type))
+    cfg = Ros2ImageConfig(
+        width=w,
+        height=h,
+        mount_x_m=0.1,
+        max_age_s=5.0,
+        ros=Ros2BaseConfig(connect=[base.ep], namespace="/tb1"),
+        image_topic="oakd/rgb/image" + ("/compressed" if compressed else ""),
+        compressed=compressed,
+    )
+    frame = render_ball_view(calib, [(1.5, 0.2, 0.0, 0.05, GREEN_BGR)], 0.0)
+    hdr = T["std_msgs/msg/Header"](
+        stamp=T["builtin_interfaces/msg/Time"](sec=1, nanosec=0), frame_id="oakd"
+    )
+    if compressed:
+        _ok, jpg = cv2.imencode(".png", frame)
+        msg = T[ros_type](header=hdr, format="png", data=np.asarray(jpg, dtype=np.uint8).ravel())
+    else:
+        rgb = cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
+        msg = T[ros_type](
+            header=hdr,
+            height=h,
+            width=w,
+            encoding="rgb8",
+            is_bigendian=0,
+            step=w * 3,
+            data=rgb.ravel(),
+        )
+    payload = bytes(TS.serialize_cdr(msg, ros_type))
+    cam = Ros2ImageCamera(cfg, calibration=calib)
+    try:
+        with cam:
+            wait_until(lambda: pub.matching_status.matching, 10)
+            time.sleep(0.3)
+            pub.put(payload, attachment=rmw.encode_attachment(1, time.time_ns(), b"\x01" * 16))
+            wait_until(lambda: cam.latest() is not None, 10)
+            det = cam.latest()
+    finally:
+        pub.undeclare()
+    assert abs(det.x - 1.6) < 0.1 and abs(det.y - 0.2) < 0.05, det
