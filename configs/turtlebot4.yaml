@@ -11,9 +11,8 @@
 # namespace, whether its firmware runs rmw_zenoh (Create 3 firmware for Jazzy) or needs
 # zenoh-bridge-ros2dds next to it, the LiDAR's mount pose, the real odometry rate.
 #
-# The camera: the OAK-D is reachable only as a ROS 2 image topic, and the ros2_image
-# source is NOT implemented yet; a USB webcam ball tracker on the robot's computer stands
-# in for it (the same detector; calibrate it, docs/camera.md).
+# The camera: the OAK-D's ROS 2 image topic through ros2_image into the same ball
+# detector as a USB camera (calibrate it at the streamed size, docs/camera.md).
 robot:
   id: tb2
   fleet: lab
@@ -85,14 +84,22 @@ drivers:
     min_range: 0.15           # RPLIDAR A1: 0.15-12 m
     max_range: 12.0
   camera:
-    type: ball                # stand-in for the OAK-D (ros2_image not implemented)
-    source: /dev/video0
+    type: ros2_image          # the OAK-D's colour stream into the ball detector
+    ros:
+      connect: ["tcp/127.0.0.1:7447"]
+      convention: rmw_zenoh
+      domain: 0
+      namespace: ""
+    # UNKNOWN: the topic and size depend on the robot's oakd launch parameters; frames
+    # must have the calibration's size (others count as size_mismatches, no detection)
+    image_topic: oakd/rgb/image_raw
+    compressed: false         # true for .../image_raw/compressed (jpeg/png)
     width: 1280
     height: 720
-    fps: 30.0
-    fourcc: MJPG
-    calibration_file: configs/camera/c270_1280x720.yaml   # nominal: calibrate yours
-    mount_x_m: 0.0
+    # UNKNOWN: a nominal webcam calibration of the same size; calibrate the OAK-D
+    # (platoon-calibrate, docs/camera.md) and point here
+    calibration_file: configs/camera/c270_1280x720.yaml
+    mount_x_m: 0.0            # UNKNOWN: measure the OAK-D's position and yaw in the body frame
     mount_y_m: 0.0
     mount_yaw_rad: 0.0
     max_age_s: 0.3

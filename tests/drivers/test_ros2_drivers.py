@@ -152,6 +152,8 @@ def test_turtlebot4_config_loads_with_the_ros2_drivers() -> None:
     assert isinstance(motor, Ros2TwistConfig) and motor.topic(motor.cmd_vel_topic) == "/cmd_vel"
     assert isinstance(lidar, Ros2ScanConfig) and lidar.max_range == 12.0
     assert cfg.geometry.max_wheel_speed == 0.306
+    cam = load_driver_config("camera", cfg.drivers["camera"], "drivers.camera")
+    assert cam.ros.connect == ["tcp/127.0.0.1:7447"] and cam.image_topic == "oakd/rgb/image_raw"
 
 
 @pytest.mark.parametrize("compressed", [False, True])
