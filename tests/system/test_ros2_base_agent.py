@@ -98,10 +98,11 @@ def test_turtlebot4_config_follows_a_ball_through_the_ros2_drivers(tmp_path) -> 
     base = FakeBase(ep)
     agent = None
     x = y = th = 0.0
+    log = open(tmp_path / "agent.out", "w")  # noqa: SIM115 - closed in the finally
     try:
         agent = subprocess.Popen(
             [sys.executable, "-m", "agent.runtime.cli", "--config", str(p)],
-            stdout=open(tmp_path / "agent.out", "w"),  # noqa: SIM115 - closed with the process
+            stdout=log,
             stderr=subprocess.STDOUT,
             cwd=REPO,
             start_new_session=True,
@@ -175,3 +176,4 @@ def test_turtlebot4_config_follows_a_ball_through_the_ros2_drivers(tmp_path) -> 
             os.killpg(agent.pid, signal.SIGKILL)
             agent.wait(5)
         base.close()
+        log.close()

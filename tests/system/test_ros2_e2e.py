@@ -139,10 +139,15 @@ def run(tmp_path_factory) -> dict[str, Any]:
         twist_pub = session.declare_publisher(TWIST_KEY)
         gid = bytes(range(16))
 
+        decoded: list[Any] = []
+
         def leader_odom() -> list[Any]:
+            """The leader's odometry on ROS 2 so far (each sample decoded once)."""
             with lock:
                 recs = [r for r in got["rmw"] if r[0].startswith("0/sim/leader/odom/")]
-            return [TS.deserialize_cdr(r[1], "nav_msgs/msg/Odometry") for r in recs]
+            for r in recs[len(decoded) :]:
+                decoded.append(TS.deserialize_cdr(r[1], "nav_msgs/msg/Odometry"))
+            return decoded
 
         _wait(lambda: len(leader_odom()) > 20, 90, "the leader's odometry on ROS 2")
         before = max(abs(o.twist.twist.linear.x) for o in leader_odom())
