@@ -125,8 +125,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{PROG}: {exc.one_line()}", file=sys.stderr)
         return 2
     from agent.core.keys import validate_id
+    from agent.core.sections import build_section
     from agent.ros2.node import Ros2Node, Ros2Options
-    from agent.runtime.drivers_factory import build_section
 
     r = cfg.robot
     try:

@@ -143,7 +143,7 @@ def test_scan_sensor_keeps_raw_returns_as_points(base) -> None:
 
 def test_turtlebot4_config_loads_with_the_ros2_drivers() -> None:
     from agent.core.config import load_robot_config
-    from agent.runtime.drivers_factory import load_driver_config
+    from agent.core.sections import load_driver_config
     from sim_bridge.paths import CONFIGS
 
     cfg = load_robot_config(CONFIGS / "turtlebot4.yaml", [])

@@ -1,6 +1,6 @@
 """Benchmark of platoon-ros2: CPU per robot at 100 Hz and the added latency.
 
-    python -m agent.ros2.bench [--seconds 5] [--robots 1]
+    python -m benchmarks.ros2_bench [--seconds 5] [--robots 1]
 
 Starts ``platoon-ros2`` (rmw_zenoh) as a subprocess on loopback and plays, from this
 process, what a robot in simulation sends: a sense message per robot at 100 Hz (odometry
@@ -36,7 +36,7 @@ def _cpu_s(pid: int) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m agent.ros2.bench")
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.ros2_bench")
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--robots", type=int, default=1)
     args = ap.parse_args(argv)
