@@ -34,6 +34,8 @@ from typing import Any
 import numpy as np
 
 Array = np.ndarray
+Value = np.ndarray | float
+"""A state value: an array of shape (M,) with :data:`NUMPY`, a float with :data:`SCALAR`."""
 
 Q_READINGS = ("printed", "excess", "width", "guarded")
 OBSTACLE_SIGNS = ("printed", "closing")
@@ -141,12 +143,12 @@ class ApcParams:
 class ApcState:
     """The four adaptive performance functions and the envelope-exit counters."""
 
-    rho_lo_d: Array
-    rho_hi_d: Array
-    rho_lo_b: Array
-    rho_hi_b: Array
-    exits_d: Array
-    exits_b: Array
+    rho_lo_d: Value
+    rho_hi_d: Value
+    rho_lo_b: Value
+    rho_hi_b: Value
+    exits_d: Value
+    exits_b: Value
 
     @classmethod
     def initial_scalar(cls, p: ApcParams) -> ApcState:
@@ -277,7 +279,7 @@ def wrap_angle(a: Array, xp: Any = NUMPY) -> Array:
 
 
 def transformed_error(
-    e: Array, lo: Array, hi: Array, eta: float, xp: Any = NUMPY
+    e: Array, lo: Value, hi: Value, eta: float, xp: Any = NUMPY
 ) -> tuple[Array, Array, Array]:
     """Step 2: eps = ln((e - lo)/(hi - e)), on the clamped normalised error.
 
@@ -340,7 +342,7 @@ def obstacle_terms(
     return f_l, f_r, f_d
 
 
-def projection(rate: Array, rho: Array, lo: Any, hi: Any, eps: Any, xp: Any = NUMPY) -> Array:
+def projection(rate: Array, rho: Value, lo: Any, hi: Any, eps: Any, xp: Any = NUMPY) -> Array:
     """Eq. (30), the smooth projection onto [lo, hi].
 
     The printed w(rho) is garbled; the standard operator is
@@ -442,7 +444,8 @@ def _step(p: ApcParams, st: ApcState, x: ApcInput, dt: float, xp: Any) -> ApcOut
     u = q_in * u_s
     w = w_s
     # Step 4, eqs. (26)-(29)
-    f_l, f_r, f_d = obstacle_terms(*obst, p, xp)
+    o_l, o_r, o_wl, o_wr = obst
+    f_l, f_r, f_d = obstacle_terms(o_l, o_r, o_wl, o_wr, p, xp)
     f_u = xp.abs(u_d - u)
     f_w = xp.abs(w_d - w)
     sign = 1.0 if p.obstacle_sign == "printed" else -1.0

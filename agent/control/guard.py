@@ -15,7 +15,10 @@ import numpy as np
 
 
 def clamp_command(
-    u: np.ndarray | float, w: np.ndarray | float, u_max: float, w_max: float
+    u: np.ndarray | float,
+    w: np.ndarray | float,
+    u_max: np.ndarray | float,
+    w_max: np.ndarray | float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Vectorised: NaN/inf -> 0, then scale into |u|/u_max + |w|/w_max <= 1."""
     u = np.asarray(u, dtype=float)
@@ -50,8 +53,8 @@ class Guard:
             self._count("estop")
             return 0.0, 0.0
         if stale:
-            for s in stale:
-                self._count(f"stale:{s}")
+            for name in stale:
+                self._count(f"stale:{name}")
             return 0.0, 0.0
         if not (math.isfinite(u) and math.isfinite(w)):
             self._count("non_finite")

@@ -253,9 +253,7 @@ def _operator_action(args: argparse.Namespace, cfg, link) -> int:
         operator = validate_id(args.operator or default_operator(), "operator")
         if args.estop:
             key = keys.estop()
-            msg: EstopMsg | DetachMsg = EstopMsg(
-                args.estop == "engage", operator_seq(), time.time(), operator
-            )
+            msg = EstopMsg(args.estop == "engage", operator_seq(), time.time(), operator)
             what = f"e-stop {args.estop} as {operator}"
         else:
             robot = validate_id(args.robot or cfg.robot.id, "robot")

@@ -184,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
         print(line, flush=True)
 
     try:
-        kind = cfg.drivers[args.device].get("type")
+        kind: str = cfg.drivers[args.device]["type"]  # _device_config checked it is a PROBES type
         rc = RUNNERS[PROBES[(args.device, kind)]](dcfg, args.seconds, out, cfg, calib)
     except Exception as exc:  # a driver bug must still end in one line, not a traceback
         print(f"platoon-probe: {args.device}: FAIL: {exc!r}", file=sys.stderr)

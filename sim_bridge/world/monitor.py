@@ -90,7 +90,7 @@ class Monitor:
     events: list[dict[str, Any]] = field(default_factory=list)
     _anchor: np.ndarray | None = None
     _anchor_t: float = 0.0
-    _q_sum: np.ndarray | None = None
+    _q_sum: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
         self.followers = [FollowerStats(i) for i in self.ids[1:]]

@@ -27,11 +27,13 @@ import numpy as np
 from sim_bridge.world.world import World, point_segment_sq
 
 
-def _check_nonneg(value: object, name: str) -> None:
+def _check_nonneg(value: object, name: str) -> float:
+    """``value`` itself, once it is a finite number >= 0."""
     if not isinstance(value, int | float) or isinstance(value, bool):
         raise ValueError(f"{name}: must be a number")
     if not math.isfinite(value) or value < 0:
         raise ValueError(f"{name}: must be a finite number >= 0, got {value!r}")
+    return value
 
 
 def _check_positive(value: object, name: str) -> None:
@@ -41,8 +43,7 @@ def _check_positive(value: object, name: str) -> None:
 
 
 def _check_prob(value: object, name: str) -> None:
-    _check_nonneg(value, name)
-    if value > 1:
+    if _check_nonneg(value, name) > 1:
         raise ValueError(f"{name}: must be a probability in [0, 1], got {value!r}")
 
 
@@ -210,7 +211,7 @@ def _robots_block(
     touch = d2 <= discs[:, 2] ** 2  # (M, E)
     cols = np.arange(len(discs))
     touch &= (cols != ign[:, 0:1]) & (cols != ign[:, 1:2])
-    return touch.any(axis=1)
+    return np.asarray(touch.any(axis=1))  # numpy's stub says "bool or array"; (M,) here
 
 
 def camera_sector_polygon(
