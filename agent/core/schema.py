@@ -14,6 +14,7 @@ import dataclasses
 import math
 import types
 import typing
+from collections.abc import Callable
 from typing import Any, Literal, get_args, get_origin, get_type_hints
 
 from drivers.base import DriverConfigError
@@ -72,56 +73,88 @@ def convert(tp: Any, value: Any, path: str) -> Any:
     if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         return load_dataclass(tp, value, path)
     if origin is Literal:
-        choices = get_args(tp)
-        if value not in choices:
-            raise ConfigError(path, value, f"must be one of {', '.join(map(str, choices))}")
-        return value
+        return _convert_literal(tp, value, path)
     if origin in (list, tuple):
-        if not isinstance(value, list | tuple):
-            raise ConfigError(path, value, "must be a list")
-        args = get_args(tp)
-        if origin is tuple and args and args[-1] is not Ellipsis:
-            if len(value) != len(args):
-                raise ConfigError(path, value, f"must have exactly {len(args)} items")
-            return tuple(
-                convert(a, v, _join(path, i))
-                for i, (a, v) in enumerate(zip(args, value, strict=True))
-            )
-        item = args[0] if args else Any
-        out = [convert(item, v, _join(path, i)) for i, v in enumerate(value)]
-        return tuple(out) if origin is tuple else out
+        return _convert_sequence(tp, origin, value, path)
     if origin is dict:
-        if not isinstance(value, dict):
-            raise ConfigError(path, value, "must be a mapping")
-        _, vt = get_args(tp) or (str, Any)
-        return {str(k): convert(vt, v, _join(path, str(k))) for k, v in value.items()}
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(path, value, "must be true or false")
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(path, value, "must be an integer")
-        if not -INT_LIMIT <= value < INT_LIMIT:
-            raise ConfigError(path, value, "must be an integer in [-2**63, 2**63)")
-        return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(path, value, "must be a number")
-        try:
-            number = float(value)
-        except OverflowError:
-            number = math.inf
-        if not math.isfinite(number):
-            raise ConfigError(path, value, "must be finite")
-        return number
-    if tp is str:
-        if not isinstance(value, str):
-            raise ConfigError(path, value, "must be a string")
-        return value
+        return _convert_mapping(tp, value, path)
+    for scalar, check in _SCALARS:
+        if tp is scalar:
+            return check(value, path)
     if tp is Any:
         return value
     raise ConfigError(path, value, f"unsupported field type {tp!r}")  # pragma: no cover
+
+
+def _convert_literal(tp: Any, value: Any, path: str) -> Any:
+    choices = get_args(tp)
+    if value not in choices:
+        raise ConfigError(path, value, f"must be one of {', '.join(map(str, choices))}")
+    return value
+
+
+def _convert_sequence(tp: Any, origin: Any, value: Any, path: str) -> list[Any] | tuple[Any, ...]:
+    """``list[T]``, ``tuple[T, ...]`` or a fixed-length ``tuple[A, B]``."""
+    if not isinstance(value, list | tuple):
+        raise ConfigError(path, value, "must be a list")
+    args = get_args(tp)
+    if origin is tuple and args and args[-1] is not Ellipsis:
+        if len(value) != len(args):
+            raise ConfigError(path, value, f"must have exactly {len(args)} items")
+        return tuple(
+            convert(a, v, _join(path, i)) for i, (a, v) in enumerate(zip(args, value, strict=True))
+        )
+    item = args[0] if args else Any
+    out = [convert(item, v, _join(path, i)) for i, v in enumerate(value)]
+    return tuple(out) if origin is tuple else out
+
+
+def _convert_mapping(tp: Any, value: Any, path: str) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise ConfigError(path, value, "must be a mapping")
+    _, vt = get_args(tp) or (str, Any)
+    return {str(k): convert(vt, v, _join(path, str(k))) for k, v in value.items()}
+
+
+def _convert_bool(value: Any, path: str) -> bool:
+    if not isinstance(value, bool):
+        raise ConfigError(path, value, "must be true or false")
+    return value
+
+
+def _convert_int(value: Any, path: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ConfigError(path, value, "must be an integer")
+    if not -INT_LIMIT <= value < INT_LIMIT:
+        raise ConfigError(path, value, "must be an integer in [-2**63, 2**63)")
+    return value
+
+
+def _convert_float(value: Any, path: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(path, value, "must be a number")
+    try:
+        number = float(value)
+    except OverflowError:
+        number = math.inf
+    if not math.isfinite(number):
+        raise ConfigError(path, value, "must be finite")
+    return number
+
+
+def _convert_str(value: Any, path: str) -> str:
+    if not isinstance(value, str):
+        raise ConfigError(path, value, "must be a string")
+    return value
+
+
+_SCALARS: tuple[tuple[type, Callable[[Any, str], Any]], ...] = (
+    (bool, _convert_bool),
+    (int, _convert_int),
+    (float, _convert_float),
+    (str, _convert_str),
+)
+"""The scalar field types and their checks (matched by identity, in this order)."""
 
 
 def load_dataclass(cls: type, data: Any, path: str = "") -> Any:
@@ -135,6 +168,21 @@ def load_dataclass(cls: type, data: Any, path: str = "") -> Any:
         data = {}
     if not isinstance(data, dict):
         raise ConfigError(path, data, "must be a mapping")
+    obj = cls(**_field_values(cls, data, path))
+    validate = getattr(obj, "validate", None)
+    if callable(validate):
+        try:
+            validate()
+        except ValueError as exc:
+            located = _as_config_error(exc, data)
+            sub = located.path
+            full = f"{path}.{sub}" if path and sub and not sub.startswith("[") else f"{path}{sub}"
+            raise ConfigError(full if sub else path, located.value, located.reason) from None
+    return obj
+
+
+def _field_values(cls: type, data: dict[Any, Any], path: str) -> dict[str, Any]:
+    """The converted keyword arguments of ``cls`` from ``data``: no unknown key, none missing."""
     hints = get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     for key in data:
@@ -147,25 +195,21 @@ def load_dataclass(cls: type, data: Any, path: str = "") -> Any:
             kwargs[name] = convert(hints[name], data[name], _join(path, name))
         elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
             raise ConfigError(_join(path, name), None, "missing required field")
-    obj = cls(**kwargs)
-    validate = getattr(obj, "validate", None)
-    if callable(validate):
-        try:
-            validate()
-        except ValueError as exc:
-            if isinstance(exc, DriverConfigError):
-                # drivers/ cannot import us: its error names the field; locate it here.
-                top = exc.field.split(".")[0].split("[")[0]
-                exc = ConfigError(exc.field, data.get(top), exc.reason)
-            elif not isinstance(exc, ConfigError):
-                # The world (sim_bridge) still says "field: reason"; locate it here.
-                fld, _, reason = str(exc).partition(": ")
-                value = data.get(fld.split(".")[0].split("[")[0]) if reason else data
-                exc = ConfigError(fld if reason else "", value, reason or str(exc))
-            sub = exc.path
-            full = f"{path}.{sub}" if path and sub and not sub.startswith("[") else f"{path}{sub}"
-            raise ConfigError(full if sub else path, exc.value, exc.reason) from None
-    return obj
+    return kwargs
+
+
+def _as_config_error(exc: ValueError, data: dict[Any, Any]) -> ConfigError:
+    """A section's ``validate()`` error as a ConfigError with a path relative to the section."""
+    if isinstance(exc, DriverConfigError):
+        # drivers/ cannot import us: its error names the field; locate it here.
+        top = exc.field.split(".")[0].split("[")[0]
+        return ConfigError(exc.field, data.get(top), exc.reason)
+    if not isinstance(exc, ConfigError):
+        # The world (sim_bridge) still says "field: reason"; locate it here.
+        fld, _, reason = str(exc).partition(": ")
+        value = data.get(fld.split(".")[0].split("[")[0]) if reason else data
+        return ConfigError(fld if reason else "", value, reason or str(exc))
+    return exc
 
 
 def to_dict(obj: Any) -> Any:
