@@ -43,6 +43,7 @@ from drivers.base import (
 )
 from drivers.ldlidar import protocol as proto
 from drivers.rplidar.protocol import RotationAssembler, ScanNode, largest_gap_deg
+from drivers.scan_config import check_baud, check_max_gap, check_mount_and_range, check_port
 
 log = logging.getLogger(__name__)
 
@@ -95,23 +96,14 @@ class LdlidarConfig:
         return self.baud or self.model_info.baud
 
     def validate(self) -> None:
-        if not self.port:
-            raise DriverConfigError("port", "must not be empty")
+        check_port(self)
         if self.model not in LD_MODELS:
             raise DriverConfigError("model", f"{self.model!r} not one of {sorted(LD_MODELS)}")
-        if self.baud < 0:
-            raise DriverConfigError("baud", f"{self.baud} must be positive (or 0: the model's)")
-        for name in ("mount_x", "mount_y", "mount_yaw"):
-            if not math.isfinite(getattr(self, name)):
-                raise DriverConfigError(name, "must be finite")
-        if not (math.isfinite(self.min_range) and self.min_range >= 0.0):
-            raise DriverConfigError("min_range", f"{self.min_range} must be finite and >= 0")
-        if not (math.isfinite(self.max_range) and self.max_range > self.min_range):
-            raise DriverConfigError("max_range", f"{self.max_range} must be finite and > min_range")
+        check_baud(self)
+        check_mount_and_range(self)
         if not 0 <= self.min_intensity <= 255:
             raise DriverConfigError("min_intensity", f"{self.min_intensity} outside 0..255")
-        if not (math.isfinite(self.max_gap_deg) and 0.0 < self.max_gap_deg <= 360.0):
-            raise DriverConfigError("max_gap_deg", f"{self.max_gap_deg} must be in (0, 360]")
+        check_max_gap(self)
         for name in ("response_timeout_s", "stall_timeout_s", "reopen_period_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):

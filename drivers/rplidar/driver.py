@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import errno
 import logging
-import math
 import threading
 import time
 from dataclasses import dataclass
@@ -50,6 +49,7 @@ from drivers.base import (
     monotonic_clock,
 )
 from drivers.rplidar import protocol as proto
+from drivers.scan_config import check_baud, check_max_gap, check_mount_and_range, check_port
 
 log = logging.getLogger(__name__)
 
@@ -93,10 +93,8 @@ class RplidarConfig:
     if too many are, the scan goes stale and the guard stops the robot."""
 
     def validate(self) -> None:
-        if not self.port:
-            raise DriverConfigError("port", "must not be empty")
-        if self.baud < 0:
-            raise DriverConfigError("baud", f"{self.baud} must be positive (or 0: the model's)")
+        check_port(self)
+        check_baud(self)
         if self.model not in proto.RPLIDAR_MODELS:
             raise DriverConfigError(
                 "model", f"{self.model!r} not one of {sorted(proto.RPLIDAR_MODELS)}"
@@ -109,20 +107,13 @@ class RplidarConfig:
             raise DriverConfigError(
                 "motor_pwm", f"{self.motor_pwm} outside 0..{proto.MAX_MOTOR_PWM}"
             )
-        for name in ("mount_x", "mount_y", "mount_yaw"):
-            if not math.isfinite(getattr(self, name)):
-                raise DriverConfigError(name, "must be finite")
-        if not (math.isfinite(self.min_range) and self.min_range >= 0.0):
-            raise DriverConfigError("min_range", f"{self.min_range} must be finite and >= 0")
-        if not (math.isfinite(self.max_range) and self.max_range > self.min_range):
-            raise DriverConfigError("max_range", f"{self.max_range} must be finite and > min_range")
+        check_mount_and_range(self)
         if not 0 <= self.min_quality <= 63:
             raise DriverConfigError("min_quality", f"{self.min_quality} outside 0..63")
         for name in ("stop_settle_s", "motor_spinup_s"):
             if not getattr(self, name) >= 0.0:
                 raise DriverConfigError(name, "must be >= 0")
-        if not (math.isfinite(self.max_gap_deg) and 0.0 < self.max_gap_deg <= 360.0):
-            raise DriverConfigError("max_gap_deg", f"{self.max_gap_deg} must be in (0, 360]")
+        check_max_gap(self)
         for name in ("response_timeout_s", "stall_timeout_s", "reopen_period_s"):
             if not getattr(self, name) > 0.0:
                 raise DriverConfigError(name, "must be > 0")
