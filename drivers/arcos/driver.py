@@ -131,6 +131,12 @@ class ArcosConfig:
 
     def validate(self) -> None:
         """Raises :class:`DriverConfigError` naming the first bad field."""
+        self._check_choices()
+        self._check_periods()
+        self._check_relations()
+
+    def _check_choices(self) -> None:
+        """Port, baud rates, parameter set and command packet."""
         if not self.port:
             raise DriverConfigError("port", "must not be empty")
         if self.baud not in ap.HOSTBAUD_INDEX:
@@ -143,6 +149,9 @@ class ArcosConfig:
             raise DriverConfigError("robot_params", f"must be one of {', '.join(PARAM_SETS)}")
         if self.command not in ("vel_rvel", "vel2"):
             raise DriverConfigError("command", "must be vel_rvel or vel2")
+
+    def _check_periods(self) -> None:
+        """Every period, timeout and speed limit is a positive number."""
         for name in (
             "resend_period",
             "watchdog_s",
@@ -161,6 +170,9 @@ class ArcosConfig:
                 raise DriverConfigError(name, "must be a positive number")
         if not (math.isfinite(self.min_send_interval) and self.min_send_interval >= 0):
             raise DriverConfigError("min_send_interval", "must be >= 0")
+
+    def _check_relations(self) -> None:
+        """The bounds between fields (resend vs watchdog, SIP period, VEL2's range)."""
         if self.resend_period > self.watchdog_s / 2:
             raise DriverConfigError("resend_period", "must be at most half of watchdog_s")
         if self.silence_timeout < 0.3:

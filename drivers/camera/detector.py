@@ -92,6 +92,10 @@ class BallDetectorConfig:
     morph_kernel_px: int = 5
 
     def validate(self) -> None:
+        self._check_hsv_ranges()
+        self._check_shape_filters()
+
+    def _check_hsv_ranges(self) -> None:
         if not isinstance(self.hsv_ranges, list) or not self.hsv_ranges:
             raise DriverConfigError(
                 "hsv_ranges", "need at least one [h_lo,s_lo,v_lo,h_hi,s_hi,v_hi]"
@@ -106,6 +110,9 @@ class BallDetectorConfig:
                 raise DriverConfigError(
                     f"hsv_ranges[{i}]", "S and V must satisfy 0 <= lo <= hi <= 255"
                 )
+
+    def _check_shape_filters(self) -> None:
+        """Ball size, blob shape limits and the image filters' kernels."""
         if not (self.ball_radius_m > 0 and math.isfinite(self.ball_radius_m)):
             raise DriverConfigError("ball_radius_m", "must be a positive number of metres")
         if not self.min_radius_px >= 1.0:
@@ -425,17 +432,21 @@ def _solve_cone(area_n: float, rho_n: float) -> tuple[float, float]:
     return alpha, theta_of(alpha)
 
 
+def _centroid(contour: np.ndarray) -> tuple[float, float]:
+    """The contour's centroid in pixels (its vertices' mean if it has no area)."""
+    m = cv2.moments(contour)
+    if m["m00"] > 0:
+        return m["m10"] / m["m00"], m["m01"] / m["m00"]
+    return float(contour[:, 0, 0].mean()), float(contour[:, 0, 1].mean())
+
+
 def _evaluate(
     contour: np.ndarray, size: tuple[int, int], cfg: BallDetectorConfig, calib: CameraCalibration
 ) -> BallObservation:
     w, h = size
     filled, _ = _filled_area(contour)
     r_eq = math.sqrt(filled / math.pi)
-    m = cv2.moments(contour)
-    if m["m00"] > 0:
-        u, v = m["m10"] / m["m00"], m["m01"] / m["m00"]
-    else:
-        u, v = float(contour[:, 0, 0].mean()), float(contour[:, 0, 1].mean())
+    u, v = _centroid(contour)
 
     def rejected(reason: str, **kw: float) -> BallObservation:
         nan = float("nan")

@@ -92,6 +92,12 @@ class OdriveConfig:
 
     def validate(self) -> None:
         """Raises :class:`DriverConfigError` naming the first bad field."""
+        self._check_bus()
+        self._check_numbers()
+        self._check_protocol()
+
+    def _check_bus(self) -> None:
+        """Node ids, bitrate and wheel signs."""
         for name in ("left_node", "right_node"):
             v = getattr(self, name)
             if not 0 <= v <= proto.MAX_NODE_ID:
@@ -103,6 +109,9 @@ class OdriveConfig:
         for name in ("left_sign", "right_sign"):
             if getattr(self, name) not in (1, -1):
                 raise DriverConfigError(name, "must be +1 or -1")
+
+    def _check_numbers(self) -> None:
+        """Geometry, periods and limits: finite, positive (or >= 0 where 0 means off)."""
         positive = (
             "wheel_radius",
             "half_wheelbase",
@@ -122,6 +131,9 @@ class OdriveConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise DriverConfigError(name, f"{v} must be finite and >= 0")
+
+    def _check_protocol(self) -> None:
+        """Heartbeat and version timing, firmware line and input mode."""
         if self.command_period >= self.heartbeat_timeout:
             raise DriverConfigError("command_period", "must be shorter than heartbeat_timeout")
         if self.firmware not in (*proto.FIRMWARES, "auto"):
@@ -362,62 +374,73 @@ class OdriveMotorBoard(MotorBoard):
             return
         try:
             if cmd == proto.Cmd.HEARTBEAT:
-                hb = proto.decode_heartbeat(msg.data, self.firmware)
-                ask_errors = False
-                with self._lock:
-                    ax.hb, ax.hb_time = hb, time.monotonic()
-                    bad = hb.axis_error or hb.axis_state != proto.AxisState.CLOSED_LOOP_CONTROL
-                    latch_now = (
-                        bad and not self._latched and self._ready.is_set() and not self.closed
-                    )
-                    if latch_now:  # react within one frame, not one command period
-                        self._latched = True
-                        self._fault = self._health(ax.hb_time)
-                    if bad and self.firmware == "0.6":
-                        ask_errors = ax.hb_time - ax.last_error_req >= self.cfg.recovery_period
-                        if ask_errors:
-                            ax.last_error_req = ax.hb_time
-                if latch_now:
-                    log.error("ODrive fault, latching zero: %s", self._fault)
-                    self._wake.set()
-                if ask_errors:  # 0.6: the disarm reason says why, for the log and status
-                    self._send(proto.request_error(ax.node))
+                self._on_heartbeat(ax, msg.data)
             elif cmd == proto.Cmd.GET_VERSION:
-                if len(msg.data) < 8:
-                    raise ValueError(f"version: {len(msg.data)} bytes")
-                v = proto.decode_version(msg.data)
-                with self._lock:
-                    ax.version = v
-                    done = all(a.version for a in (self._left, self._right))
-                if done:
-                    self._version_evt.set()
+                self._on_version(ax, msg.data)
             elif cmd == proto.Cmd.GET_ERROR and self.firmware == "0.6":
-                st = proto.decode_error_status(msg.data)
-                with self._lock:
-                    ax.errors = st
-                    if self._latched and ax.hb is not None and self._ready.is_set():
-                        self._fault = self._health(time.monotonic()) or self._fault
-                if st.disarm_reason or st.active_errors:
-                    log.warning(
-                        "ODrive %s node %d: active errors %s, disarm reason %s",
-                        ax.name,
-                        ax.node,
-                        proto.describe_axis_error(st.active_errors, "0.6"),
-                        proto.describe_axis_error(st.disarm_reason, "0.6"),
-                    )
+                self._on_error_status(ax, msg.data)
             elif cmd == proto.Cmd.GET_ENCODER_ESTIMATES:
-                pos, vel = proto.decode_encoder_estimates(msg.data)
-                if math.isfinite(pos) and math.isfinite(vel):
-                    with self._lock:
-                        ax.pos, ax.vel, ax.fresh = pos, vel, True
-                        self._integrate()
-                else:
-                    self.frames_dropped += 1
+                self._on_encoder_estimates(ax, msg.data)
             elif cmd == proto.Cmd.GET_VBUS_VOLTAGE:
                 self._battery = proto.decode_vbus_voltage(msg.data)
         except ValueError as e:  # short frame: ignore it, never kill the notifier
             self.frames_dropped += 1
             log.debug("bad frame %s: %s", msg, e)
+
+    def _on_heartbeat(self, ax: _Axis, data: bytes | bytearray) -> None:
+        hb = proto.decode_heartbeat(data, self.firmware)
+        ask_errors = False
+        with self._lock:
+            ax.hb, ax.hb_time = hb, time.monotonic()
+            bad = hb.axis_error or hb.axis_state != proto.AxisState.CLOSED_LOOP_CONTROL
+            latch_now = bad and not self._latched and self._ready.is_set() and not self.closed
+            if latch_now:  # react within one frame, not one command period
+                self._latched = True
+                self._fault = self._health(ax.hb_time)
+            if bad and self.firmware == "0.6":
+                ask_errors = ax.hb_time - ax.last_error_req >= self.cfg.recovery_period
+                if ask_errors:
+                    ax.last_error_req = ax.hb_time
+        if latch_now:
+            log.error("ODrive fault, latching zero: %s", self._fault)
+            self._wake.set()
+        if ask_errors:  # 0.6: the disarm reason says why, for the log and status
+            self._send(proto.request_error(ax.node))
+
+    def _on_version(self, ax: _Axis, data: bytes | bytearray) -> None:
+        if len(data) < 8:
+            raise ValueError(f"version: {len(data)} bytes")
+        v = proto.decode_version(data)
+        with self._lock:
+            ax.version = v
+            done = all(a.version for a in (self._left, self._right))
+        if done:
+            self._version_evt.set()
+
+    def _on_error_status(self, ax: _Axis, data: bytes | bytearray) -> None:
+        """0.6's Get_Error answer: kept for status, logged when an error is active."""
+        st = proto.decode_error_status(data)
+        with self._lock:
+            ax.errors = st
+            if self._latched and ax.hb is not None and self._ready.is_set():
+                self._fault = self._health(time.monotonic()) or self._fault
+        if st.disarm_reason or st.active_errors:
+            log.warning(
+                "ODrive %s node %d: active errors %s, disarm reason %s",
+                ax.name,
+                ax.node,
+                proto.describe_axis_error(st.active_errors, "0.6"),
+                proto.describe_axis_error(st.disarm_reason, "0.6"),
+            )
+
+    def _on_encoder_estimates(self, ax: _Axis, data: bytes | bytearray) -> None:
+        pos, vel = proto.decode_encoder_estimates(data)
+        if math.isfinite(pos) and math.isfinite(vel):
+            with self._lock:
+                ax.pos, ax.vel, ax.fresh = pos, vel, True
+                self._integrate()
+        else:
+            self.frames_dropped += 1
 
     def _integrate(self) -> None:
         """Dead-reckon from wheel positions (midpoint rule); caller holds _lock.
@@ -505,17 +528,7 @@ class OdriveMotorBoard(MotorBoard):
             if not all(ax.alive(now, cfg.heartbeat_timeout) for ax in axes):
                 return
             for ax in axes:
-                assert ax.hb is not None
-                if ax.hb.axis_error:
-                    if now - ax.last_clear >= cfg.recovery_period:
-                        ax.last_clear = now
-                        to_send.append(proto.clear_errors(ax.node, self.firmware))
-                elif (
-                    ax.hb.axis_state != proto.AxisState.CLOSED_LOOP_CONTROL
-                    and now - ax.last_arm >= cfg.recovery_period
-                ):
-                    ax.last_arm = now
-                    to_send += self._arm_messages(ax.node)
+                to_send += self._recovery_messages(ax, now)
             problem = self._health(now)
             if not problem:
                 self._latched = False
@@ -533,6 +546,22 @@ class OdriveMotorBoard(MotorBoard):
                 self._ready.set()
             else:
                 log.warning("ODrive recovered; holding zero until a fresh command")
+
+    def _recovery_messages(self, ax: _Axis, now: float) -> list[can.Message]:
+        """What one live axis needs now (caller holds _lock): clear its error, or re-arm it,
+        each at most once per recovery_period."""
+        assert ax.hb is not None
+        if ax.hb.axis_error:
+            if now - ax.last_clear >= self.cfg.recovery_period:
+                ax.last_clear = now
+                return [proto.clear_errors(ax.node, self.firmware)]
+        elif (
+            ax.hb.axis_state != proto.AxisState.CLOSED_LOOP_CONTROL
+            and now - ax.last_arm >= self.cfg.recovery_period
+        ):
+            ax.last_arm = now
+            return self._arm_messages(ax.node)
+        return []
 
     def _arm_messages(self, node: int) -> list[can.Message]:
         cfg = self.cfg
