@@ -14,12 +14,45 @@ from collections.abc import Callable
 
 from drivers.base import Detection
 from drivers.camera.detector import CameraCalibration
-from drivers.camera.driver import BallCamera, BallCameraConfig
+from drivers.camera.driver import BallCamera, BallCameraConfig, BallCameraStats
 
 EXIT_OK = 0
 EXIT_NO_CAMERA = 2
 EXIT_NO_FRAMES = 3
 EXIT_NO_BALL = 4
+
+
+def _capture(cam: BallCamera, seconds: float) -> float:
+    """Run the camera for ``seconds`` (less if its source ends), close it; the time taken."""
+    t0 = time.monotonic()
+    cam.start()
+    try:
+        deadline = t0 + seconds
+        while time.monotonic() < deadline:
+            st = cam.stats()
+            if st.finished and cam.wait_finished(0.0):
+                break
+            time.sleep(0.05)
+    finally:
+        cam.close()
+    return max(time.monotonic() - t0, 1e-6)
+
+
+def _report_stream(
+    cfg: BallCameraConfig, st: BallCameraStats, elapsed: float, out: Callable[[str], None]
+) -> None:
+    """The frame rate, the mode the device chose and its last fault, if any."""
+    out(
+        f"camera: {cfg.source} {st.frames} frames in {elapsed:.1f} s = "
+        f"{st.frames / elapsed:.1f} fps"
+        f" (processed {st.processed}, dropped {st.dropped}, read failures {st.read_failures})"
+    )
+    if st.mode:
+        out(
+            f"camera: mode {st.mode} (asked for {cfg.width}x{cfg.height} {cfg.fourcc} {cfg.fps}fps)"
+        )
+    if st.fault:
+        out(f"camera: warning: {st.fault}")
 
 
 def probe_camera(
@@ -42,34 +75,13 @@ def probe_camera(
     except ValueError as exc:
         out(f"camera: FAIL {exc}")
         return EXIT_NO_CAMERA
-    t0 = time.monotonic()
-    cam.start()
-    try:
-        deadline = t0 + seconds
-        while time.monotonic() < deadline:
-            st = cam.stats()
-            if st.finished and cam.wait_finished(0.0):
-                break
-            time.sleep(0.05)
-    finally:
-        cam.close()
-    elapsed = max(time.monotonic() - t0, 1e-6)
+    elapsed = _capture(cam, seconds)
     st = cam.stats()
     if st.frames == 0:
         reason = st.fault or "no frames"
         out(f"camera: FAIL {cfg.source}: {reason}")
         return EXIT_NO_CAMERA if "cannot open" in reason else EXIT_NO_FRAMES
-    out(
-        f"camera: {cfg.source} {st.frames} frames in {elapsed:.1f} s = "
-        f"{st.frames / elapsed:.1f} fps"
-        f" (processed {st.processed}, dropped {st.dropped}, read failures {st.read_failures})"
-    )
-    if st.mode:
-        out(
-            f"camera: mode {st.mode} (asked for {cfg.width}x{cfg.height} {cfg.fourcc} {cfg.fps}fps)"
-        )
-    if st.fault:
-        out(f"camera: warning: {st.fault}")
+    _report_stream(cfg, st, elapsed, out)
     if not dets:
         why = ", ".join(f"{k} x{v}" for k, v in sorted(st.rejection_reasons.items()))
         out(
