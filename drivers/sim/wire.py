@@ -98,6 +98,35 @@ def _finite(name: str, v: float, bound: float) -> None:
         raise ValueError(f"{name}: |value| must be <= {bound}")
 
 
+def _finite_tuple(
+    field: str, values: tuple[float, ...], names: tuple[str, ...], bound: float
+) -> None:
+    """``values`` has one finite number within ``bound`` per name."""
+    if len(values) != len(names):
+        raise ValueError(f"{field}: must be ({', '.join(names)})")
+    for name, v in zip(names, values, strict=True):
+        _finite(f"{field}.{name}", v, bound)
+
+
+def _check_detection(detection: tuple[float, float, float]) -> None:
+    if len(detection) != 3:
+        raise ValueError("detection: must be (x, y, confidence)")
+    _finite("detection.x", detection[0], MAX_RANGE_M)
+    _finite("detection.y", detection[1], MAX_RANGE_M)
+    conf = detection[2]
+    _finite("detection.confidence", conf, 1.0)
+    if not 0.0 < conf <= 1.0:
+        raise ValueError("detection.confidence: must be in (0, 1]")
+
+
+def _check_scan(scan: np.ndarray) -> None:
+    pts = np.asarray(scan)
+    if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) > MAX_SCAN_POINTS:
+        raise ValueError(f"scan: must be (N, 2) with N <= {MAX_SCAN_POINTS}")
+    if not np.all(np.isfinite(pts)) or np.any(np.abs(pts) > MAX_RANGE_M):
+        raise ValueError(f"scan: points must be finite and within {MAX_RANGE_M} m")
+
+
 def _step(v: int) -> None:
     if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < (1 << 64):
         raise ValueError("step: must be an integer in [0, 2**64)")
@@ -125,30 +154,13 @@ class SenseMsg:
         if self.sim_time < 0:
             raise ValueError("sim_time: must be >= 0")
         if self.odom is not None:
-            if len(self.odom) != 5:
-                raise ValueError("odom: must be (x, y, theta, u, omega)")
-            for name, v in zip(("x", "y", "theta", "u", "omega"), self.odom, strict=True):
-                _finite(f"odom.{name}", v, MAX_WORLD_M)
+            _finite_tuple("odom", self.odom, ("x", "y", "theta", "u", "omega"), MAX_WORLD_M)
         if self.leader_pose is not None:
-            if len(self.leader_pose) != 3:
-                raise ValueError("leader_pose: must be (x, y, theta)")
-            for name, v in zip(("x", "y", "theta"), self.leader_pose, strict=True):
-                _finite(f"leader_pose.{name}", v, MAX_WORLD_M)
+            _finite_tuple("leader_pose", self.leader_pose, ("x", "y", "theta"), MAX_WORLD_M)
         if self.detection is not None:
-            if len(self.detection) != 3:
-                raise ValueError("detection: must be (x, y, confidence)")
-            _finite("detection.x", self.detection[0], MAX_RANGE_M)
-            _finite("detection.y", self.detection[1], MAX_RANGE_M)
-            conf = self.detection[2]
-            _finite("detection.confidence", conf, 1.0)
-            if not 0.0 < conf <= 1.0:
-                raise ValueError("detection.confidence: must be in (0, 1]")
+            _check_detection(self.detection)
         if self.scan is not None:
-            pts = np.asarray(self.scan)
-            if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) > MAX_SCAN_POINTS:
-                raise ValueError(f"scan: must be (N, 2) with N <= {MAX_SCAN_POINTS}")
-            if not np.all(np.isfinite(pts)) or np.any(np.abs(pts) > MAX_RANGE_M):
-                raise ValueError(f"scan: points must be finite and within {MAX_RANGE_M} m")
+            _check_scan(self.scan)
 
     @property
     def flags(self) -> int:
