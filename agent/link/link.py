@@ -84,6 +84,7 @@ from agent.link.wire import (
     decode_teleop,
 )
 from drivers.base import Clock, monotonic_clock
+from drivers.latch import Latch, Stamped
 
 T = TypeVar("T")
 M = TypeVar("M", QMsg, EstopMsg, StatusMsg)
@@ -164,6 +165,12 @@ class LinkConfig:
     """TLS and user/password towards a secure fleet's router (agent.link.security)."""
 
     def validate(self) -> None:
+        self._check_endpoints()
+        self._check_session_numbers()
+        self._check_security()
+
+    def _check_endpoints(self) -> None:
+        """Mode, endpoint syntax, and that the session can reach someone."""
         if self.mode not in ("peer", "client"):
             raise ValueError("mode: must be peer or client")
         for name in ("listen", "connect"):
@@ -174,6 +181,9 @@ class LinkConfig:
             raise ValueError("connect: a client needs at least one router endpoint")
         if not (self.listen or self.connect or self.multicast_scouting):
             raise ValueError("listen: a peer without listen, connect or scouting is alone")
+
+    def _check_session_numbers(self) -> None:
+        """Lease, keep-alive, key prefix, and the seq, status and resend periods."""
         if not isinstance(self.lease_ms, int) or not 100 <= self.lease_ms <= 600_000:
             raise ValueError("lease_ms: must be an integer in [100, 600000]")
         if not isinstance(self.keep_alive, int) or not 1 <= self.keep_alive <= 100:
@@ -188,6 +198,9 @@ class LinkConfig:
             raise ValueError("status_hz: must be in [0, 100]")
         if not isinstance(self.q_resend_ms, int) or not 0 <= self.q_resend_ms <= 10_000:
             raise ValueError("q_resend_ms: must be an integer in [0, 10000]")
+
+    def _check_security(self) -> None:
+        """The security section, a client of the router with it, tls/ endpoints with TLS."""
         try:
             self.security.validate()
         except ValueError as exc:
@@ -265,6 +278,23 @@ class Received(Generic[T]):
     msg: T
     rx_stamp: float
 
+    @classmethod
+    def of(cls, held: Stamped[T] | None) -> Received[T] | None:
+        """What a :class:`~drivers.latch.Latch` holds, as the link hands it out."""
+        return None if held is None else cls(held.value, held.rx)
+
+
+RETIRED_LIFE = -math.inf
+"""The order stamp of a q from a retired life (a replay): older than any latched q."""
+
+
+def _lower_q(held: QMsg, late: QMsg) -> QMsg | None:
+    """An out-of-order q may lower the latched one, never raise it: the smaller q,
+    and a halt is never dropped (``Link._on_q``); None if it asks for nothing less."""
+    if late.q < held.q or (late.halt and not held.halt):
+        return replace(held, q=min(late.q, held.q), halt=held.halt or late.halt)
+    return None
+
 
 class Link:
     """One robot's link. See the module docstring for the topology.
@@ -297,8 +327,9 @@ class Link:
         self._closed = False
         self._entities: list[Any] = []
         self._counters: dict[str, DropCounter] = {}
-        self._q: Received[QMsg] | None = None
-        self._q_hist: deque[Received[QMsg]] = deque(maxlen=16)
+        self._q: Latch[QMsg] = Latch(clock=clock)
+        """Order: seq within the sender's life; a new life resets it (``_on_q``)."""
+        self._q_hist: deque[Stamped[QMsg]] = deque(maxlen=16)
         self._q_head: QMsg | None = None
         self._q_lives_retired: deque[int] = deque(maxlen=64)
         self.boot = secrets.randbits(64)
@@ -321,8 +352,10 @@ class Link:
         self._estop_synced = False
         self._fleet_alive: set[str] = set()
         self._detach: Received[DetachMsg] | None = None
-        self._teleop: Received[TeleopMsg] | None = None
-        self._pose: Received[PoseMsg] | None = None
+        self._teleop: Latch[TeleopMsg] = Latch(reset_after=cfg.seq_reset_s, clock=clock)
+        """Order: the operator's seq."""
+        self._pose: Latch[PoseMsg] = Latch(reset_after=cfg.seq_reset_s, clock=clock)
+        """Order: the sender's stamp."""
         self._q_seq = 0
         self._estop_seq = 0
         self._status_seq = 0
@@ -433,9 +466,6 @@ class Link:
 
     # -- callbacks: decode, order, latch; return the outcome to tally ---------
 
-    def _fresh(self, last: Received | None, newer: bool, now: float) -> bool:
-        return last is None or newer or now - last.rx_stamp > self.cfg.seq_reset_s
-
     def _on_q(self, sample: zenoh.Sample) -> str:
         """Newest (boot, seq) wins; anything else is dropped but may still LOWER
         the latched q.
@@ -464,31 +494,29 @@ class Link:
             return "malformed"
         now = self._clock()
         with self._lock:
-            last = self._q
-            if last is not None:
+            held = self._q.get()
+            order: float = msg.seq
+            if held is not None:
                 head = self._q_head  # as received (the latch may have been lowered)
                 assert head is not None
                 if msg == head:
                     return "repeat"
-                if msg.boot == head.boot:
-                    newer = msg.seq > head.seq
-                else:
-                    newer = msg.boot not in self._q_lives_retired
-                    if newer:
+                if msg.boot != head.boot:
+                    if msg.boot in self._q_lives_retired:
+                        order = RETIRED_LIFE
+                    else:  # a restarted follower: its first q wins whatever its seq
                         self._q_lives_retired.append(head.boot)
-                if not newer:
-                    if msg.q < last.msg.q or (msg.halt and not last.msg.halt):
-                        # lower only: the smaller q, and a halt is never dropped
-                        lowered = replace(
-                            last.msg, q=min(msg.q, last.msg.q), halt=last.msg.halt or msg.halt
-                        )
-                        self._q = Received(lowered, last.rx_stamp)
-                        if self._q_hist and self._q_hist[-1] is last:
-                            self._q_hist[-1] = self._q
-                    return "out_of_order"
-            self._q = Received(msg, now)
+                        self._q.reset()
+            if not self._q.offer(msg, order, now=now, merge=_lower_q):
+                lowered = self._q.get()
+                if lowered is not held and self._q_hist and self._q_hist[-1] is held:
+                    assert lowered is not None
+                    self._q_hist[-1] = lowered
+                return "out_of_order"
+            latched = self._q.get()
+            assert latched is not None
             self._q_head = msg
-            self._q_hist.append(self._q)
+            self._q_hist.append(latched)
         return "accepted"
 
     def _on_alive(self, sample: zenoh.Sample) -> str:
@@ -594,24 +622,16 @@ class Link:
         msg = decode_teleop(sample.payload.to_bytes())
         if msg is None:
             return "malformed"
-        now = self._clock()
-        with self._lock:
-            last = self._teleop
-            if not self._fresh(last, last is None or msg.seq > last.msg.seq, now):
-                return "out_of_order"
-            self._teleop = Received(msg, now)
+        if not self._teleop.offer(msg, msg.seq, now=self._clock()):
+            return "out_of_order"
         return "accepted"
 
     def _on_pose(self, sample: zenoh.Sample) -> str:
         msg = decode_pose(sample.payload.to_bytes())
         if msg is None:
             return "malformed"
-        now = self._clock()
-        with self._lock:
-            last = self._pose
-            if not self._fresh(last, last is None or msg.stamp > last.msg.stamp, now):
-                return "out_of_order"
-            self._pose = Received(msg, now)
+        if not self._pose.offer(msg, msg.stamp, now=self._clock()):
+            return "out_of_order"
         return "accepted"
 
     # -- the control loop's side ------------------------------------------
@@ -623,14 +643,13 @@ class Link:
         follower has already sent the next one."""
         with self._lock:
             for rx in reversed(self._q_hist):
-                if rx.msg.stamp <= stamp + tol:
-                    return rx
+                if rx.value.stamp <= stamp + tol:
+                    return Received.of(rx)
         return None
 
     def latest_q(self) -> Received[QMsg] | None:
         """The newest q from the follower, or None (none yet / no follower)."""
-        with self._lock:
-            return self._q
+        return Received.of(self._q.get())
 
     def follower_alive(self) -> bool | None:
         """True/False from the follower's liveliness token; None: nothing heard yet."""
@@ -672,12 +691,10 @@ class Link:
             return self._estop.holders()
 
     def latest_teleop(self) -> Received[TeleopMsg] | None:
-        with self._lock:
-            return self._teleop
+        return Received.of(self._teleop.get())
 
     def latest_pose_ext(self) -> Received[PoseMsg] | None:
-        with self._lock:
-            return self._pose
+        return Received.of(self._pose.get())
 
     def publish_q(self, q: float, stamp: float | None = None, halt: bool = False) -> QMsg | None:
         """Send q to the predecessor (``halt``: a fault behind us, q must be 0).
