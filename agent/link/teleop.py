@@ -39,6 +39,7 @@ import select
 import socket
 import sys
 import time
+from typing import TYPE_CHECKING
 
 from agent.core.cliargs import (
     OneLineParser,
@@ -49,6 +50,10 @@ from agent.core.cliargs import (
 )
 from agent.core.keys import ID_CHARS, MAX_ID_LEN
 from agent.core.schema import ConfigError
+
+if TYPE_CHECKING:  # the CLI imports zenoh (via the link) only once it needs it
+    from agent.core.config import RobotConfig
+    from agent.link.link import LinkConfig
 
 
 def apply_key(
@@ -112,7 +117,7 @@ def send_operator_message(session, key: str, payload: bytes, wait_s: float) -> b
         pub.undeclare()
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> OneLineParser:
     ap = OneLineParser(
         prog="platoon-teleop",
         description="Keyboard tele-operation of a platoon's leader over Zenoh.",
@@ -155,7 +160,11 @@ def main(argv: list[str] | None = None) -> int:
         default=2.0,
         help="seconds to wait for a subscriber (default 2)",
     )
-    args = ap.parse_args(argv)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     from agent.core.config import load_robot_config
 
     try:
@@ -163,26 +172,36 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"platoon-teleop: {exc.one_line()}", file=sys.stderr)
         return 2
+    from agent.runtime.drivers_factory import build_section
+
+    link = build_section(cfg, "link")
+    _as_operator_session(link, args.connect)
+    if args.estop or args.detach:
+        return _operator_action(args, cfg, link)
+    return _drive(args, cfg, link)
+
+
+def _as_operator_session(link: LinkConfig, connect: list[str]) -> None:
+    """Turn the leader's link section into this tool's session: no listening; it
+    connects to ``connect``, else to the leader's own endpoints."""
+    if link.security.enabled:
+        # a secure fleet: stay a client of the router with this config's own
+        # certificate and login (the router's access control names operators)
+        link.connect = list(connect) or list(link.connect)
+    else:
+        link.mode = "peer"
+        link.connect = list(connect) or [ep.replace("0.0.0.0", "127.0.0.1") for ep in link.listen]
+    link.listen = []
+
+
+def _drive(args: argparse.Namespace, cfg: RobotConfig, link: LinkConfig) -> int:
+    """The keyboard mode: publish (u, w) at ``--rate``, and zero on the way out."""
     import zenoh
 
     from agent.core.keys import FleetKeys
     from agent.link.link import make_zenoh_config
     from agent.link.wire import TeleopMsg
-    from agent.runtime.drivers_factory import build_section
 
-    link = build_section(cfg, "link")
-    if link.security.enabled:
-        # a secure fleet: stay a client of the router with this config's own
-        # certificate and login (the router's access control names operators)
-        link.connect = list(args.connect) or list(link.connect)
-    else:
-        link.mode = "peer"
-        link.connect = list(args.connect) or [
-            ep.replace("0.0.0.0", "127.0.0.1") for ep in link.listen
-        ]
-    link.listen = []
-    if args.estop or args.detach:
-        return _operator_action(args, cfg, link)
     session = zenoh.open(make_zenoh_config(link))
     key = FleetKeys(cfg.robot.fleet, link.prefix).teleop(cfg.robot.id)
     pub = session.declare_publisher(key, express=True)
