@@ -45,6 +45,25 @@ def plot_trace(
         plt.close(fig)
         written.append(path)
 
+    save(_errors_figure(plt, tr, ids, title), "errors.png")
+    save(_velocities_figure(plt, tr, ids, title), "velocities.png")
+    save(_q_figure(plt, tr, ids, title), "q.png")
+    fig, ax = plt.subplots(figsize=(10, 7))
+    poses = tr["poses"]
+    if world is not None:
+        _draw_world(ax, world, poses, t, beta_con, d_con, radius)
+    for i in range(poses.shape[1]):
+        ax.plot(poses[:, i, 0], poses[:, i, 1], lw=1, color="red" if i == 0 else None)
+    ax.set_aspect("equal")
+    ax.set_title(f"{title}: paths and snapshots (leader red, camera sectors black)")
+    save(fig, "paths.png")
+    return written
+
+
+def _errors_figure(plt: Any, tr: Any, ids: list[str], title: str) -> Any:
+    """Fig. 5: e_d and e_beta of each follower between their bounds."""
+    t = tr["t"]
+    n = tr["e_d"].shape[1]
     fig, axes = plt.subplots(n, 2, figsize=(11, 2.1 * n + 0.6), sharex=True, squeeze=False)
     for j in range(n):
         ax = axes[j, 0]
@@ -61,8 +80,13 @@ def plot_trace(
     axes[-1, 0].set_xlabel("t [s]")
     axes[-1, 1].set_xlabel("t [s]")
     fig.suptitle(f"{title}: errors and their adaptive performance bounds")
-    save(fig, "errors.png")
+    return fig
 
+
+def _velocities_figure(plt: Any, tr: Any, ids: list[str], title: str) -> Any:
+    """Fig. 6: desired and applied u and w of each follower."""
+    t = tr["t"]
+    n = tr["e_d"].shape[1]
     fig, axes = plt.subplots(n, 2, figsize=(11, 2.1 * n + 0.6), sharex=True, squeeze=False)
     for j in range(n):
         axes[j, 0].plot(t, np.clip(tr["u_d"][:, j], -1, 1), "b", lw=0.8, label="desired")
@@ -73,8 +97,13 @@ def plot_trace(
         axes[j, 1].set_ylabel("w [rad/s]")
     axes[0, 0].legend(loc="upper right", fontsize=7)
     fig.suptitle(f"{title}: desired (blue, clipped for display) and applied (red) velocities")
-    save(fig, "velocities.png")
+    return fig
 
+
+def _q_figure(plt: Any, tr: Any, ids: list[str], title: str) -> Any:
+    """The slow-down signal each follower sent."""
+    t = tr["t"]
+    n = tr["e_d"].shape[1]
     fig, ax = plt.subplots(figsize=(9, 3))
     for j in range(n):
         ax.plot(t, tr["q_out"][:, j], lw=1, label=f"q from {ids[j]}")
@@ -83,40 +112,38 @@ def plot_trace(
     ax.set_ylim(-0.05, 1.05)
     ax.legend(fontsize=7, ncol=min(n, 5))
     ax.set_title(f"{title}: slow-down signals (eq. 23)")
-    save(fig, "q.png")
+    return fig
 
-    poses = tr["poses"]
-    fig, ax = plt.subplots(figsize=(10, 7))
-    if world is not None:
-        from matplotlib.patches import Circle, Polygon
 
-        from sim_bridge.world.sensors import camera_sector_polygon
+def _draw_world(
+    ax: Any,
+    world: Any,
+    poses: np.ndarray,
+    t: np.ndarray,
+    beta_con: float,
+    d_con: float,
+    radius: float,
+) -> None:
+    """Fig. 4: obstacles, and six snapshots of the platoon with the followers' camera sectors."""
+    from matplotlib.patches import Circle, Polygon
 
-        g = world.as_geometry()
-        for poly in g.polygons:
-            ax.add_patch(Polygon(np.asarray(poly), closed=True, color="0.35"))
-        for cx, cy, r in g.discs:
-            ax.add_patch(Circle((cx, cy), r, color="0.35"))
-        snaps = np.linspace(0, len(t) - 1, 6).astype(int)
-        for k in snaps:
-            for i in range(poses.shape[1]):
-                x, y, _ = poses[k, i]
-                ax.add_patch(
-                    Circle((x, y), radius, fill=False, lw=0.8, color="red" if i == 0 else "c")
-                )
-                if i > 0:
-                    sec = camera_sector_polygon(poses[k, i], beta_con, d_con)
-                    ax.add_patch(
-                        Polygon(sec, closed=True, fill=False, lw=0.4, color="k", alpha=0.4)
-                    )
-            ax.annotate(f"{t[k]:.0f} s", poses[k, 0, :2], fontsize=7, color="red")
-        bb = world.bounding_box()
-        if bb is not None:
-            ax.set_xlim(bb[0], bb[2])
-            ax.set_ylim(bb[1], bb[3])
-    for i in range(poses.shape[1]):
-        ax.plot(poses[:, i, 0], poses[:, i, 1], lw=1, color="red" if i == 0 else None)
-    ax.set_aspect("equal")
-    ax.set_title(f"{title}: paths and snapshots (leader red, camera sectors black)")
-    save(fig, "paths.png")
-    return written
+    from sim_bridge.world.sensors import camera_sector_polygon
+
+    g = world.as_geometry()
+    for poly in g.polygons:
+        ax.add_patch(Polygon(np.asarray(poly), closed=True, color="0.35"))
+    for cx, cy, r in g.discs:
+        ax.add_patch(Circle((cx, cy), r, color="0.35"))
+    snaps = np.linspace(0, len(t) - 1, 6).astype(int)
+    for k in snaps:
+        for i in range(poses.shape[1]):
+            x, y, _ = poses[k, i]
+            ax.add_patch(Circle((x, y), radius, fill=False, lw=0.8, color="red" if i == 0 else "c"))
+            if i > 0:
+                sec = camera_sector_polygon(poses[k, i], beta_con, d_con)
+                ax.add_patch(Polygon(sec, closed=True, fill=False, lw=0.4, color="k", alpha=0.4))
+        ax.annotate(f"{t[k]:.0f} s", poses[k, 0, :2], fontsize=7, color="red")
+    bb = world.bounding_box()
+    if bb is not None:
+        ax.set_xlim(bb[0], bb[2])
+        ax.set_ylim(bb[1], bb[3])
