@@ -100,7 +100,7 @@ class Monitor:
         if len(self.events) < 1000:
             self.events.append({"t": round(t, 3), "robot": robot, "kind": kind, "text": text})
 
-    def update(
+    def update(  # noqa: C901 - left whole while monitor.py is edited on another branch
         self,
         t: float,
         poses: np.ndarray,
