@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -259,6 +260,23 @@ def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ())
     data = _read_yaml(p)
     if not isinstance(data, dict):
         raise ConfigError("", data, "the top level must be a mapping", str(p))
+    _apply_overrides(data, overrides, p)
+    sc, world = _scenario_and_world(data, p)
+    base = _base_robot_config(sc, p)
+    configs = []
+    for i in range(len(sc.robots)):
+        configs.append(robot_config_from_dict(robot_dict_for(base, sc, i), f"{p} (robot {i})"))
+    ls = LoadedScenario(sc, p, world, configs)
+    try:
+        check_start(ls)
+        check_waypoints(ls)
+    except ConfigError as exc:
+        raise exc.in_file(str(p)) from None
+    return ls
+
+
+def _apply_overrides(data: dict[str, Any], overrides: Sequence[str], p: Path) -> None:
+    """Add each ``--set PATH=VALUE`` to the scenario's ``overrides`` mapping (not ``robot.*``)."""
     for item in overrides:
         from agent.core.config import parse_override
 
@@ -274,10 +292,13 @@ def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ())
                 "sets each robot's id, fleet, predecessor and follower",
                 str(p),
             )
-        overrides = data.setdefault("overrides", {})
-        if not isinstance(overrides, dict):
-            raise ConfigError("overrides", overrides, "must be a mapping", str(p))
-        overrides[k] = v
+        section = data.setdefault("overrides", {})
+        if not isinstance(section, dict):
+            raise ConfigError("overrides", section, "must be a mapping", str(p))
+        section[k] = v
+
+
+def _scenario_and_world(data: dict[str, Any], p: Path) -> tuple[Scenario, World]:
     try:
         sc = load_dataclass(Scenario, data)
         _check_magnitudes(to_dict(sc.world), "world")
@@ -287,6 +308,11 @@ def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ())
     except ValueError as exc:
         fld, _, reason = str(exc).partition(": ")
         raise ConfigError(f"world.{fld}", None, reason or str(exc), str(p)) from None
+    return sc, world
+
+
+def _base_robot_config(sc: Scenario, p: Path) -> dict[str, Any]:
+    """The robot YAML the scenario names (``robot_config``, relative to it), as a mapping."""
     base_path = (p.parent / sc.robot_config).resolve()
     try:
         base = _read_yaml(base_path)
@@ -301,16 +327,7 @@ def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ())
             f"{base_path} holds a {type(base).__name__}, not a robot config mapping",
             str(p),
         )
-    configs = []
-    for i in range(len(sc.robots)):
-        configs.append(robot_config_from_dict(robot_dict_for(base, sc, i), f"{p} (robot {i})"))
-    ls = LoadedScenario(sc, p, world, configs)
-    try:
-        check_start(ls)
-        check_waypoints(ls)
-    except ConfigError as exc:
-        raise exc.in_file(str(p)) from None
-    return ls
+    return base
 
 
 def add_faults(ls: LoadedScenario, specs: list[str], backend: str) -> None:
