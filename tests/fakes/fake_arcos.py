@@ -287,35 +287,43 @@ class FakeArcos:
             if master is None:
                 time.sleep(timeout or 0.01)
             else:
-                try:
-                    ready, _, _ = select.select([master], [], [], timeout)
-                except (OSError, ValueError):
-                    ready = []
-                if ready:
-                    try:
-                        chunk = os.read(master, 4096)
-                    except BlockingIOError:
-                        chunk = b""
-                    except OSError:  # EIO: no client has the slave open right now
-                        chunk = b""
-                        time.sleep(0.005)
-                    if chunk:
-                        self._on_bytes(chunk)
+                self._read_pty(master, timeout)
             now = time.monotonic()
             with self._lock:
                 self._integrate(now - last_tick)
                 last_tick = now
-                expired = now - self._last_cmd_t > self.watchdog_s
-                if self.is_open and not self.watchdog_tripped and expired:
-                    self.watchdog_tripped = True
-                    self.watchdog_trips += 1
-                    self._event("watchdog_stop")
+                self._check_watchdog(now)
             if now >= next_sip:
                 next_sip += self.sip_period
                 if next_sip < now:
                     next_sip = now + self.sip_period
                 if self.is_open:
                     self._send_sip()
+
+    def _read_pty(self, master: int, timeout: float) -> None:
+        """Wait up to ``timeout`` for the client's bytes and take what came."""
+        try:
+            ready, _, _ = select.select([master], [], [], timeout)
+        except (OSError, ValueError):
+            ready = []
+        if ready:
+            try:
+                chunk = os.read(master, 4096)
+            except BlockingIOError:
+                chunk = b""
+            except OSError:  # EIO: no client has the slave open right now
+                chunk = b""
+                time.sleep(0.005)
+            if chunk:
+                self._on_bytes(chunk)
+
+    def _check_watchdog(self, now: float) -> None:
+        """Caller holds _lock: trip the watchdog once commands stopped for watchdog_s."""
+        expired = now - self._last_cmd_t > self.watchdog_s
+        if self.is_open and not self.watchdog_tripped and expired:
+            self.watchdog_tripped = True
+            self.watchdog_trips += 1
+            self._event("watchdog_stop")
 
     def _integrate(self, dt: float) -> None:
         v_left, v_right = self.wheel_speeds()
@@ -431,31 +439,34 @@ class FakeArcos:
                 self.watchdog_tripped = False
                 self.watchdog_resumes += 1
                 self._event("watchdog_resume")
-            arg = rec.arg
-            if cmd == 2:  # CLOSE
-                self.is_open = False
-                self.sync_state = 0
-                self.enabled = False
-                self.set_vel = self.set_rvel = 0.0
-                self.set_wheels = None
-                self._event("closed")
-            elif cmd == 4 and arg is not None:  # ENABLE
-                self.enabled = arg != 0
-            elif cmd == 11 and arg is not None:  # VEL mm/s
-                self.set_vel = float(arg)
-                self.set_wheels = None
-            elif cmd == 21 and arg is not None:  # RVEL deg/s
-                self.set_rvel = float(arg)
-                self.set_wheels = None
-            elif cmd == 32 and arg is not None:  # VEL2
-                w = arg & 0xFFFF
-                left, right = struct.unpack("bb", bytes([w >> 8, w & 0xFF]))
-                self.set_wheels = (left * 20.0, right * 20.0)
-            elif cmd == 29:  # STOP
-                self.set_vel = self.set_rvel = 0.0
-                self.set_wheels = None
-            elif cmd == 50 and arg is not None:  # HOSTBAUD (a pty has no baud rate)
-                self.hostbaud = arg
+            self._on_open_command(cmd, rec.arg)
+
+    def _on_open_command(self, cmd: int, arg: int | None) -> None:
+        """A command of an open connection (caller holds _lock)."""
+        if cmd == 2:  # CLOSE
+            self.is_open = False
+            self.sync_state = 0
+            self.enabled = False
+            self.set_vel = self.set_rvel = 0.0
+            self.set_wheels = None
+            self._event("closed")
+        elif cmd == 4 and arg is not None:  # ENABLE
+            self.enabled = arg != 0
+        elif cmd == 11 and arg is not None:  # VEL mm/s
+            self.set_vel = float(arg)
+            self.set_wheels = None
+        elif cmd == 21 and arg is not None:  # RVEL deg/s
+            self.set_rvel = float(arg)
+            self.set_wheels = None
+        elif cmd == 32 and arg is not None:  # VEL2
+            w = arg & 0xFFFF
+            left, right = struct.unpack("bb", bytes([w >> 8, w & 0xFF]))
+            self.set_wheels = (left * 20.0, right * 20.0)
+        elif cmd == 29:  # STOP
+            self.set_vel = self.set_rvel = 0.0
+            self.set_wheels = None
+        elif cmd == 50 and arg is not None:  # HOSTBAUD (a pty has no baud rate)
+            self.hostbaud = arg
 
     def _on_sync_or_open(self, cmd: int) -> None:
         if cmd == 0:

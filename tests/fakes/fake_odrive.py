@@ -137,31 +137,31 @@ class FakeOdrive:
         data = bytes(msg.data)
         self.frames.append(Frame(now, node, cmd, data, msg.is_remote_frame))
         ax.last_feed = now
-        out: list[can.Message] = []
         if msg.is_remote_frame:
-            if cmd == proto.Cmd.GET_ENCODER_ESTIMATES:
-                out.append(proto.encode_encoder_estimates(node, ax.pos, ax.vel))
-            elif cmd == proto.Cmd.GET_VBUS_VOLTAGE:
-                out.append(proto.encode_vbus_voltage(node, self.vbus, 0.5))
-            elif cmd == proto.Cmd.GET_VERSION and self.firmware == "0.6":
-                major, minor, rev = self.version
-                out.append(
-                    proto.encode_version(node, proto.Version(2, 4, 0, 1, major, minor, rev, 0))
-                )
-            elif cmd == proto.Cmd.GET_ERROR and self.firmware == "0.6":
-                out.append(
-                    proto.encode_error_status(node, proto.ErrorStatus(ax.error, ax.disarm_reason))
-                )
-            return out
+            return self._answer(ax, node, cmd)
+        self._apply(ax, cmd, data)
+        return []
+
+    def _answer(self, ax: FakeAxis, node: int, cmd: int) -> list[can.Message]:
+        """A remote (request) frame: the answer, if this firmware has one."""
+        out: list[can.Message] = []
+        if cmd == proto.Cmd.GET_ENCODER_ESTIMATES:
+            out.append(proto.encode_encoder_estimates(node, ax.pos, ax.vel))
+        elif cmd == proto.Cmd.GET_VBUS_VOLTAGE:
+            out.append(proto.encode_vbus_voltage(node, self.vbus, 0.5))
+        elif cmd == proto.Cmd.GET_VERSION and self.firmware == "0.6":
+            major, minor, rev = self.version
+            out.append(proto.encode_version(node, proto.Version(2, 4, 0, 1, major, minor, rev, 0)))
+        elif cmd == proto.Cmd.GET_ERROR and self.firmware == "0.6":
+            out.append(
+                proto.encode_error_status(node, proto.ErrorStatus(ax.error, ax.disarm_reason))
+            )
+        return out
+
+    def _apply(self, ax: FakeAxis, cmd: int, data: bytes) -> None:
+        """A command frame: change the axis as the firmware would."""
         if cmd == proto.Cmd.SET_AXIS_STATE:
-            state = proto.decode_set_axis_state(data)
-            ax.state_requests.append(state)
-            if state == proto.AxisState.CLOSED_LOOP_CONTROL:
-                if ax.error == 0:  # the firmware refuses to arm with an active error
-                    ax.state = state
-                    ax.procedure_result = 0
-            elif state == proto.AxisState.IDLE:
-                self._disarm(ax)
+            self._request_state(ax, proto.decode_set_axis_state(data))
         elif cmd == proto.Cmd.SET_CONTROLLER_MODE:
             ax.control_mode, ax.input_mode = proto.decode_set_controller_mode(data)
         elif cmd == proto.Cmd.SET_INPUT_VEL:
@@ -175,7 +175,15 @@ class FakeOdrive:
         elif cmd == proto.Cmd.ESTOP:
             ax.error |= proto.ESTOP_BIT[self.firmware]  # ESTOP_REQUESTED
             self._disarm(ax, proto.ESTOP_BIT[self.firmware])
-        return out
+
+    def _request_state(self, ax: FakeAxis, state: int) -> None:
+        ax.state_requests.append(state)
+        if state == proto.AxisState.CLOSED_LOOP_CONTROL:
+            if ax.error == 0:  # the firmware refuses to arm with an active error
+                ax.state = state
+                ax.procedure_result = 0
+        elif state == proto.AxisState.IDLE:
+            self._disarm(ax)
 
     def _step(self, ax: FakeAxis, now: float, dt: float) -> None:
         if ax.state != proto.AxisState.CLOSED_LOOP_CONTROL:
