@@ -16,10 +16,20 @@ much the validation and resync logic cost.
 from __future__ import annotations
 
 import struct
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
-from benchmarks.cases.common import Baseline, Ctx, Result, make_result, paired, time_each
+from benchmarks.cases.common import (
+    Baseline,
+    Ctx,
+    Paired,
+    Result,
+    make_result,
+    paired,
+    time_each,
+)
 from drivers.arcos import protocol as ap
 from drivers.ldlidar import protocol as lp
 from drivers.rplidar import protocol as rp
@@ -79,35 +89,25 @@ def sip(ctx: Ctx) -> list[Result]:
     assert one_per_read() == count and chunked() == count
     samples = ctx.pick(60, 10)
     pr = paired(one_per_read, plain, samples=samples, warmup=3)
-    f_ns, b_ns = pr.fn_ns, pr.base_ns
     c_ns = time_each(chunked, samples=samples, warmup=3)
-    per_pkt_us = f_ns / count / 1e3
-    pps = 1e6 / float(np.median(per_pkt_us))
     pps_chunked = count / (float(np.median(c_ns)) / 1e9)
     return [
-        make_result(
+        throughput_result(
+            pr,
+            count,
             name="sip.parse",
             title="ARCOS: PacketReceiver.feed + parse_sip, one SIP per read",
-            unit="us/packet",
-            samples=per_pkt_us,
-            baseline=Baseline(
-                "struct_unpack_sip_head",
-                "struct.unpack_from of the SIP's fixed header (no framing, no checksum)",
-                float(np.median(b_ns)) / count / 1e3,
-                "us/packet",
-            ),
+            item="packet",
+            baseline_name="struct_unpack_sip_head",
+            baseline_text="struct.unpack_from of the SIP's fixed header (no framing, no checksum)",
             ratio_meaning="parse time per packet over a bare struct unpack of its header",
-            ratio=pr.ratio,
-            extra={
-                "baseline_calls_per_sample": pr.inner_base,
-                "packets_per_s": pps,
-                "device_rate_hz": SIP_RATE_HZ,
-                "device_ratio": pps / SIP_RATE_HZ,
-                "core_share_at_device_rate": SIP_RATE_HZ / pps,
-                "packets_per_s_32B_chunks": pps_chunked,
-                "sip_bytes": len(frames[0]),
-                "headline": f"{pps:,.0f} packets/s = {pps / SIP_RATE_HZ:,.0f}x the 10 Hz SIP rate",
-            },
+            rate_key="packets_per_s",
+            device_rate=SIP_RATE_HZ,
+            device_rate_key="device_rate_hz",
+            more={"packets_per_s_32B_chunks": pps_chunked, "sip_bytes": len(frames[0])},
+            headline=lambda rate, ratio: (
+                f"{rate:,.0f} packets/s = {ratio:,.0f}x the 10 Hz SIP rate"
+            ),
         )
     ]
 
@@ -148,37 +148,27 @@ def rplidar(ctx: Ctx) -> list[Result]:
     assert parse() == total
     samples = ctx.pick(60, 10)
     pr = paired(parse, plain, samples=samples, warmup=3)
-    f_ns, b_ns = pr.fn_ns, pr.base_ns
     a_ns = time_each(parse_assemble, samples=samples, warmup=3)
-    per_node_us = f_ns / total / 1e3
-    nps = 1e6 / float(np.median(per_node_us))
     nps_asm = total / (float(np.median(a_ns)) / 1e9)
     return [
-        make_result(
+        throughput_result(
+            pr,
+            total,
             name="rplidar.parse",
             title="RPLIDAR: ScanNodeParser.feed, 250-byte reads",
-            unit="us/node",
-            samples=per_node_us,
-            baseline=Baseline(
-                "struct_iter_unpack_nodes",
-                "list(struct.iter_unpack('<BHH', stream)) over the same bytes (no checks)",
-                float(np.median(b_ns)) / total / 1e3,
-                "us/node",
+            item="node",
+            baseline_name="struct_iter_unpack_nodes",
+            baseline_text=(
+                "list(struct.iter_unpack('<BHH', stream)) over the same bytes (no checks)"
             ),
             ratio_meaning="parse time per node over a bare struct decode of the node",
-            ratio=pr.ratio,
-            extra={
-                "baseline_calls_per_sample": pr.inner_base,
-                "nodes_per_s": nps,
-                "device_rate_per_s": RPLIDAR_A1_SAMPLES_PER_S,
-                "device_ratio": nps / RPLIDAR_A1_SAMPLES_PER_S,
-                "core_share_at_device_rate": RPLIDAR_A1_SAMPLES_PER_S / nps,
+            rate_key="nodes_per_s",
+            device_rate=RPLIDAR_A1_SAMPLES_PER_S,
+            more={
                 "nodes_per_s_with_rotation_assembler": nps_asm,
                 "device_ratio_with_rotation_assembler": nps_asm / RPLIDAR_A1_SAMPLES_PER_S,
-                "headline": (
-                    f"{nps:,.0f} nodes/s = {nps / RPLIDAR_A1_SAMPLES_PER_S:.0f}x an A1's 8 kS/s"
-                ),
             },
+            headline=lambda rate, ratio: f"{rate:,.0f} nodes/s = {ratio:.0f}x an A1's 8 kS/s",
         )
     ]
 
@@ -215,6 +205,51 @@ def ld_stream(packets: int) -> bytes:
     return bytes(out)
 
 
+def throughput_result(
+    pr: Paired,
+    count: int,
+    *,
+    name: str,
+    title: str,
+    item: str,
+    baseline_name: str,
+    baseline_text: str,
+    ratio_meaning: str,
+    rate_key: str,
+    device_rate: float,
+    device_rate_key: str = "device_rate_per_s",
+    more: dict[str, Any] | None = None,
+    headline: Callable[[float, float], str],
+) -> Result:
+    """A parser's time per ``item`` (``count`` of them per call) against a bare struct
+    decode, and its rate against the device's; ``headline(rate, ratio to the device)``."""
+    per_us = pr.fn_ns / count / 1e3
+    rate = 1e6 / float(np.median(per_us))
+    return make_result(
+        name=name,
+        title=title,
+        unit=f"us/{item}",
+        samples=per_us,
+        baseline=Baseline(
+            baseline_name,
+            baseline_text,
+            float(np.median(pr.base_ns)) / count / 1e3,
+            f"us/{item}",
+        ),
+        ratio_meaning=ratio_meaning,
+        ratio=pr.ratio,
+        extra={
+            "baseline_calls_per_sample": pr.inner_base,
+            rate_key: rate,
+            device_rate_key: device_rate,
+            "device_ratio": rate / device_rate,
+            "core_share_at_device_rate": device_rate / rate,
+            **(more or {}),
+            "headline": headline(rate, rate / device_rate),
+        },
+    )
+
+
 def _throughput(
     ctx: Ctx,
     *,
@@ -230,29 +265,18 @@ def _throughput(
 ) -> Result:
     samples = ctx.pick(40, 8)
     pr = paired(parse, plain, samples=samples, warmup=2)
-    per_us = pr.fn_ns / samples_total / 1e3
-    sps = 1e6 / float(np.median(per_us))
-    return make_result(
+    return throughput_result(
+        pr,
+        samples_total,
         name=name,
         title=title,
-        unit="us/sample",
-        samples=per_us,
-        baseline=Baseline(
-            baseline_name,
-            baseline_text,
-            float(np.median(pr.base_ns)) / samples_total / 1e3,
-            "us/sample",
-        ),
+        item="sample",
+        baseline_name=baseline_name,
+        baseline_text=baseline_text,
         ratio_meaning="parse time per sample over a bare struct decode of the same bytes",
-        ratio=pr.ratio,
-        extra={
-            "baseline_calls_per_sample": pr.inner_base,
-            "samples_per_s": sps,
-            "device_rate_per_s": device_rate,
-            "device_ratio": sps / device_rate,
-            "core_share_at_device_rate": device_rate / sps,
-            "headline": f"{sps:,.0f} samples/s = {sps / device_rate:.1f}x {device}",
-        },
+        rate_key="samples_per_s",
+        device_rate=device_rate,
+        headline=lambda rate, ratio: f"{rate:,.0f} samples/s = {ratio:.1f}x {device}",
     )
 
 
