@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import struct
-import threading
 import time
 
 import can
@@ -13,6 +12,7 @@ import pytest
 from drivers.base import DriverConfigError, DriverInitError
 from drivers.odrive import protocol as proto
 from drivers.odrive.driver import OdriveConfig, OdriveMotorBoard, wheel_turns_per_s
+from tests.fakes.can_sniffer import CanSniffer, wait_for
 from tests.fakes.fast_configs import (
     ODRIVE_HALF_WHEELBASE,
     ODRIVE_WHEEL_RADIUS,
@@ -23,39 +23,6 @@ from tests.fakes.fast_configs import (
 R, B = ODRIVE_WHEEL_RADIUS, ODRIVE_HALF_WHEELBASE  # wheel radius, half wheelbase (m)
 
 
-class Sniffer:
-    """A third node on the bus that records every frame it sees."""
-
-    def __init__(self, channel: str) -> None:
-        self.bus = can.Bus(interface="virtual", channel=channel)
-        self.msgs: list[can.Message] = []
-        self._lock = threading.Lock()
-        self._notifier = can.Notifier(self.bus, [self._on], timeout=0.05)
-
-    def _on(self, msg: can.Message) -> None:
-        with self._lock:
-            self.msgs.append(msg)
-
-    def frames(self, node: int, cmd: int) -> list[can.Message]:
-        arb = proto.arbitration_id(node, cmd)
-        with self._lock:
-            return [m for m in self.msgs if m.arbitration_id == arb]
-
-    def close(self) -> None:
-        self._notifier.stop()
-        self.bus.shutdown()
-
-
-def wait_for(pred, timeout: float = 2.0, what: str = "condition"):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        v = pred()
-        if v:
-            return v
-        time.sleep(0.005)
-    raise AssertionError(f"timed out waiting for {what}")
-
-
 @pytest.fixture
 def rig(odrive_bus):
     """Fake ODrive + board factory with short periods; everything closed afterwards
@@ -64,7 +31,7 @@ def rig(odrive_bus):
 
     def make(start: bool = True, fake: bool = True, **kw):
         channel, f = odrive_bus(fake=fake)
-        sniff = Sniffer(channel)
+        sniff = CanSniffer(channel)
         board = OdriveMotorBoard(odrive_fast_cfg(channel, **kw))
         made.append((board, sniff))
         if start:

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import contextlib
 import importlib.resources
-import threading
 import time
 
 import can
@@ -26,6 +25,7 @@ from hypothesis import strategies as st
 from drivers.base import DriverInitError
 from drivers.odrive import protocol as proto
 from drivers.odrive.driver import OdriveMotorBoard
+from tests.fakes.can_sniffer import CanSniffer, wait_for
 from tests.fakes.fast_configs import new_can_channel, odrive_fast_cfg
 
 DBC_FILES = {"0.5": "odrive-cansimple-0.5.6.dbc", "0.6": "odrive-cansimple-0.6.10.dbc"}
@@ -213,43 +213,13 @@ def test_error_tables_match_the_dbc_value_tables():
 
 
 # ------------------------------------------------------------------ live bus, both lines
-class Recorder:
-    def __init__(self, channel: str) -> None:
-        self.bus = can.Bus(interface="virtual", channel=channel)
-        self.msgs: list[can.Message] = []
-        self._lock = threading.Lock()
-        self._notifier = can.Notifier(self.bus, [self._on], timeout=0.05)
-
-    def _on(self, msg: can.Message) -> None:
-        with self._lock:
-            self.msgs.append(msg)
-
-    def snapshot(self) -> list[can.Message]:
-        with self._lock:
-            return list(self.msgs)
-
-    def close(self) -> None:
-        self._notifier.stop()
-        self.bus.shutdown()
-
-
-def wait_for(pred, timeout: float = 2.0, what: str = "condition"):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        v = pred()
-        if v:
-            return v
-        time.sleep(0.005)
-    raise AssertionError(f"timed out waiting for {what}")
-
-
 @pytest.fixture
 def live(odrive_bus):
     made = []
 
     def make(fw: str, cfg_fw: str | None = None, start: bool = True, **kw):
         channel, fake = odrive_bus(firmware=fw)
-        rec = Recorder(channel)
+        rec = CanSniffer(channel)
         board = OdriveMotorBoard(odrive_fast_cfg(channel, firmware=cfg_fw or fw, **kw))
         made.append((board, rec))
         if start:
