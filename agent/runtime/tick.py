@@ -332,8 +332,7 @@ def _follower(
     # predecessor, a stale input, a stale q from our follower (it froze,
     # died, its link is cut), or a halt our follower forwarded. Everyone
     # ahead then stops within a tick each, instead of waiting for its own
-    # envelope to widen through eq. (23) (that took 2.7 s to the leader of
-    # 3 robots, 5.1 s of 5).
+    # envelope to widen through eq. (23) (seconds: docs/safety.md, fail-safe table).
     halt = bool(stale) or q_stale or not seen or q_in_halt
     q_out = 0.0 if halt else float(out.q_out)
     if out.diag["exit_d"] or out.diag["exit_b"]:

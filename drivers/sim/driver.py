@@ -117,8 +117,8 @@ class SimConnection:
         self.counts = {"received": 0, "accepted": 0, "malformed": 0, "out_of_order": 0, "errors": 0}
         self._session = session
         # BLOCK, not Zenoh's default DROP: a lockstep bridge waits for every
-        # command, and a command dropped under load stalls the step (measured:
-        # one in a few thousand on a loaded 2-core machine).
+        # command, and a command dropped under load stalls the step (how often:
+        # docs/benchmarks.md "Figures behind the tests' bounds").
         self._pub = session.declare_publisher(
             self.keys.cmd_vel(self.robot_id),
             priority=zenoh.Priority.INTERACTIVE_HIGH,

@@ -65,8 +65,8 @@ def agent_configs(
         data = robot_dict_for(base, ls.scenario, i)
         # Lockstep: a tick comes only with a sense message, and the bridge may
         # take up to its step timeout for one under load; judging the sim motor
-        # "disconnected" after 1 s of wall time then zeroed a step at random
-        # (a CI run lost bit-for-bit reproducibility to one such step).
+        # "disconnected" after 1 s of wall time would zero a step at random and
+        # break bit-for-bit reproducibility (docs/benchmarks.md "Figures behind the tests' bounds").
         sim = {"type": "sim", "connected_timeout_s": max(1.0, float(step_timeout))}
         data["drivers"] = (
             {"motor": sim, "pose": sim} if i == 0 else {"motor": sim, "lidar": sim, "camera": sim}

@@ -180,7 +180,7 @@ def test_dead_follower_holds_translation_until_an_operator_removes_it(bench, tmp
         t_held = first_vel(bench, lambda v: v == 0, t_back, 10.0)
         time.sleep(0.5)
         # held: no VEL but 0 since (the driver may send none at all while the
-        # setpoint stays 0: an idle CI run saw an empty window)
+        # setpoint stays 0, so the window may be empty)
         assert {f["arg"] for f in vel_frames(bench, t_held + 0.2)} <= {0}
         q_now[0] = 1.0
         t_go2 = first_vel(bench, lambda v: v > 0, time.monotonic(), 10.0)

@@ -167,9 +167,9 @@ def test_flood_on_every_subscribed_key_is_counted_and_never_moves_the_robot(benc
         assert flood_rate >= 0.5 * rate, (flood_rate, rate)
         assert after_rate >= 0.8 * rate, (after_rate, rate)
         assert rss2 - rss0 < RSS_GROWTH_BOUND_MB, (rss0, rss1, rss2)
-        # measured: a one-off ~27 MB (Zenoh's buffers for the 1 MB fragments) in the
-        # first second, then flat (16 s of flood: 178 -> 182 MB); growth after the
-        # first second would be a leak per message
+        # a one-off growth (Zenoh's buffers for the 1 MB fragments) in the first
+        # second, then flat (figures: docs/benchmarks.md "Figures behind the tests'
+        # bounds"); growth after the first second would be a leak per message
         assert rss2 - rss_trace[min(2, len(rss_trace) - 1)] < 10.0, rss_trace
         for p in pubs.values():
             p.undeclare()

@@ -329,7 +329,8 @@ def test_no_ball_in_view_means_no_translation(bench, tmp_path):
     assert set(rvel) == {0}, rvel
     assert [f["name"] for f in frames][-2:] == ["STOP", "CLOSE"]
     stats = json.loads(bench.stats.read_text())
-    # it decided many times (30 Hz for ~4 s unloaded; a loaded CI ran 21 ticks in 2.5 s)
+    # it decided many times (30 Hz for ~4 s; the bound leaves room for a loaded
+    # machine, docs/benchmarks.md "Figures behind the tests' bounds")
     assert stats["ticks"] > 20
     assert any("lost predecessor" in e for e in stats["events"])
     assert not any("seen again" in e for e in stats["events"])

@@ -209,8 +209,9 @@ def test_q_between_two_processes_delivers_both_paths() -> None:
     assert [r["round"] for r in m["rounds"]] == [0, 1]
     for r in m["rounds"]:
         # The harness, not the delivery rate, is under test here: both paths publish
-        # with Zenoh's DROP congestion control, and a loaded CI machine lost 4 of 20
-        # (a put right after matching may be lost too). Most must arrive, none twice.
+        # with Zenoh's DROP congestion control, which sheds puts on a loaded machine
+        # (docs/benchmarks.md "Figures behind the tests' bounds"; a put right after
+        # matching may be lost too). Most must arrive, none twice.
         assert 10 <= r["q_received"] <= 20 and 10 <= r["ping_received"] <= 20
         assert 0 < r["q_p50_us"] <= r["q_p99_us"] and 0 < r["ping_p50_us"] <= r["ping_p99_us"]
 

@@ -168,7 +168,8 @@ def test_q_cut_stops_the_predecessor_within_q_timeout_and_the_platoon_resumes() 
     assert rep["must_stop"] == ["leader", "f1"]
     assert rep["still_after"]["f1"] <= 0.5 + 0.02
     # f1's q from f2 is stale, so f1 forwards q = 0 at once: the leader stands
-    # within q_timeout plus a tick per robot (it took ~2.7 s through eq. 23 alone)
+    # within q_timeout plus a tick per robot (through eq. 23 alone it takes seconds,
+    # docs/safety.md)
     assert np.all(tr["leader_q"][window(t, CUT[0] + 0.5 + 2 * DT, CUT[1])] == 0.0)
     assert rep["all_still_after"] is not None and rep["all_still_after"] <= 0.5 + 3 * DT
     assert rep["resumed"] is True
