@@ -353,27 +353,32 @@ def test_console_script_is_installed() -> None:
 # ------------------------------------------------------------ a device lost mid-check
 
 
+def run_losing(capsys, lose, device: str, port: str) -> tuple[int, list[str], list[str]]:
+    """A 4 s probe of ``device`` on ``port`` (Amigo config), ``lose()`` called 1 s into it."""
+    import threading
+
+    timer = threading.Timer(1.0, lose)
+    timer.start()
+    try:
+        return run(
+            capsys,
+            device,
+            "--config",
+            str(AMIGO),
+            "--set",
+            f"drivers.{device}.port={port}",
+            "--seconds",
+            "4",
+        )
+    finally:
+        timer.cancel()
+
+
 def test_motor_probe_fails_when_the_board_is_unplugged_mid_check(capsys) -> None:
     """Unplugged after about 1 s of a 4 s check: exit 1, the reason on stderr, and no
     odometry printed after the loss (the probe used to print the last pose and exit 0)."""
-    import threading
-
     with FakeArcos(robot="amigo", name="Amigo") as fake:
-        unplug = threading.Timer(1.0, fake.vanish)
-        unplug.start()
-        try:
-            rc, out, err = run(
-                capsys,
-                "motor",
-                "--config",
-                str(AMIGO),
-                "--set",
-                f"drivers.motor.port={fake.path}",
-                "--seconds",
-                "4",
-            )
-        finally:
-            unplug.cancel()
+        rc, out, err = run_losing(capsys, fake.vanish, "motor", fake.path)
     assert rc == EXIT_DEVICE_FAILED, (out, err)
     assert len(err) == 1 and "(check code 5)" in err[0] and "lost the board" in err[0], err
     assert out[-1].startswith("arcos probe: lost the board after "), out
@@ -382,47 +387,17 @@ def test_motor_probe_fails_when_the_board_is_unplugged_mid_check(capsys) -> None
 
 def test_motor_probe_fails_when_the_board_goes_silent(capsys) -> None:
     """The board stops sending SIPs but the port stays: the probe says so, exit 1."""
-    import threading
-
     with FakeArcos(robot="amigo", name="Amigo") as fake:
-        mute = threading.Timer(1.0, fake.mute)
-        mute.start()
-        try:
-            rc, out, err = run(
-                capsys,
-                "motor",
-                "--config",
-                str(AMIGO),
-                "--set",
-                f"drivers.motor.port={fake.path}",
-                "--seconds",
-                "4",
-            )
-        finally:
-            mute.cancel()
+        rc, out, err = run_losing(capsys, fake.mute, "motor", fake.path)
     assert rc == EXIT_DEVICE_FAILED, (out, err)
     assert len(err) == 1 and "lost the board" in err[0], err
 
 
 def test_lidar_probe_fails_when_the_lidar_dies_mid_check(capsys) -> None:
-    import threading
-
     fake = FakeRplidar(RectRoom(-2.0, -1.5, 3.0, 1.5), rotation_hz=5.5)
-    kill = threading.Timer(1.0, fake.close)
-    kill.start()
     try:
-        rc, out, err = run(
-            capsys,
-            "lidar",
-            "--config",
-            str(AMIGO),
-            "--set",
-            f"drivers.lidar.port={fake.port}",
-            "--seconds",
-            "4",
-        )
+        rc, out, err = run_losing(capsys, fake.close, "lidar", fake.port)
     finally:
-        kill.cancel()
         fake.close()
     assert rc == EXIT_DEVICE_FAILED, (out, err)
     assert len(err) == 1 and "(check code 6)" in err[0] and "lost the RPLIDAR" in err[0], err
