@@ -17,6 +17,7 @@ from drivers.ldlidar.driver import LD_MODELS, LdlidarConfig, LdlidarSensor
 from drivers.rplidar.protocol import RotationAssembler
 from tests.fakes.fake_ldlidar import FakeLdlidar
 from tests.fakes.fake_rplidar import RectRoom
+from tests.fakes.lidar_rig import LidarRig, wait_scans
 
 ROOM = RectRoom(-2.0, -0.5, 3.0, 2.0)
 
@@ -159,32 +160,17 @@ def test_model_table_and_config_validation():
 # ------------------------------------------------------------------ driver + fake
 @pytest.fixture
 def rig():
-    made: list[FakeLdlidar] = []
-    sensors: list[LdlidarSensor] = []
+    made = LidarRig()
 
     def make(fake_kw=None, **cfg_kw):
-        f = FakeLdlidar(ROOM, **(fake_kw or {}))
-        made.append(f)
+        f = made.fake(FakeLdlidar(ROOM, **(fake_kw or {})))
         base = dict(port=f.port, model="ld19", stall_timeout_s=0.3, reopen_period_s=0.1)
         base.update(cfg_kw)
-        s = LdlidarSensor(LdlidarConfig(**base))
-        sensors.append(s)
+        s = made.sensor(LdlidarSensor(LdlidarConfig(**base)))
         return f, s
 
     yield make
-    for s in sensors:
-        s.close()
-    for f in made:
-        f.close()
-
-
-def wait_scans(sensor, n: int, timeout: float = 3.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if sensor.scans_completed >= n:
-            return sensor.latest()
-        time.sleep(0.01)
-    raise AssertionError(f"only {sensor.scans_completed} scans in {timeout} s")
+    made.close()
 
 
 def wall_error(points: np.ndarray, pose=(0.0, 0.0, 0.0)) -> np.ndarray:

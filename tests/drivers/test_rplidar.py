@@ -18,6 +18,7 @@ from drivers.rplidar.driver import RplidarConfig, RplidarHealthError, RplidarSen
 from drivers.rplidar.probe import probe_lidar
 from tests.fakes.fake_rplidar import FakeRplidar, RectRoom
 from tests.fakes.fast_configs import rplidar_fast_cfg
+from tests.fakes.lidar_rig import LidarRig, wait_scans
 
 # An asymmetric room: from the origin the left wall (y = 2) is 4x farther than the right one.
 ROOM = RectRoom(-1.0, -0.5, 3.0, 2.0)
@@ -172,30 +173,15 @@ def test_rotation_assembler_survives_a_real_gap():
 # ------------------------------------------------------------------ driver on the fake device
 @pytest.fixture
 def fakes():
-    made: list[FakeRplidar] = []
-    sensors: list[RplidarSensor] = []
+    made = LidarRig()
 
     def make(room=ROOM, pose=(0.0, 0.0, 0.0), **kw):
         kw.setdefault("rotation_hz", 10.0)
-        f = FakeRplidar(room, pose, **kw)
-        made.append(f)
-        return f
+        return made.fake(FakeRplidar(room, pose, **kw))
 
-    make.sensors = sensors
+    make.sensors = made.sensors
     yield make
-    for s in sensors:
-        s.close()
-    for f in made:
-        f.close()
-
-
-def wait_scans(sensor: RplidarSensor, n: int, timeout: float = 3.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if sensor.scans_completed >= n:
-            return sensor.latest()
-        time.sleep(0.01)
-    raise AssertionError(f"only {sensor.scans_completed} scans in {timeout} s")
+    made.close()
 
 
 def lidar_world_pose(robot, mount):

@@ -16,6 +16,7 @@ from drivers.rplidar import protocol as proto
 from drivers.rplidar.driver import RplidarConfig, RplidarModelError, RplidarSensor
 from tests.fakes.fake_rplidar import FakeRplidar, RectRoom
 from tests.fakes.fast_configs import rplidar_fast_cfg
+from tests.fakes.lidar_rig import LidarRig
 
 ROOM = RectRoom(-2.0, -0.5, 3.0, 2.0)
 
@@ -157,23 +158,17 @@ def test_valid_capsule_pairs_after_garbage_decode_exactly(garbage, dense):
 # ------------------------------------------------------------------ fake device
 @pytest.fixture
 def rig():
-    made: list[FakeRplidar] = []
-    sensors: list[RplidarSensor] = []
+    made = LidarRig()
 
     def make(model: str, fake_kw=None, **cfg_kw):
         kw = dict(rotation_hz=10.0, model=MODEL_BYTE[model])
         kw.update(fake_kw or {})
-        f = FakeRplidar(ROOM, (0.0, 0.0, 0.0), **kw)
-        made.append(f)
-        s = RplidarSensor(rplidar_fast_cfg(f, model=model, **cfg_kw))
-        sensors.append(s)
+        f = made.fake(FakeRplidar(ROOM, (0.0, 0.0, 0.0), **kw))
+        s = made.sensor(RplidarSensor(rplidar_fast_cfg(f, model=model, **cfg_kw)))
         return f, s
 
     yield make
-    for s in sensors:
-        s.close()
-    for f in made:
-        f.close()
+    made.close()
 
 
 def wait_new_scans(s, k: int, timeout: float = 4.0):
