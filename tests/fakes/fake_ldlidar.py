@@ -19,10 +19,9 @@ import random
 import select
 import threading
 import time
-import tty
 
 from drivers.ldlidar import protocol as proto
-from tests.fakes.fake_rplidar import RectRoom
+from tests.fakes.fake_rplidar import RectRoom, open_raw_pty
 
 
 class FakeLdlidar:
@@ -51,11 +50,7 @@ class FakeLdlidar:
         self.corrupted_packets = 0
         self._index = 0  # next point of the endless sweep
         self._pending = bytearray()
-        self._master, self._slave = os.openpty()
-        tty.setraw(self._slave)
-        tty.setraw(self._master)
-        os.set_blocking(self._master, False)
-        self.port = os.ttyname(self._slave)
+        self._master, self._slave, self.port = open_raw_pty()
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._closed = False

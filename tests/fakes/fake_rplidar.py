@@ -27,6 +27,16 @@ from dataclasses import dataclass
 from drivers.rplidar import protocol as proto
 
 
+def open_raw_pty() -> tuple[int, int, str]:
+    """A pty for a fake serial device: (master, slave, the slave's path); both ends raw
+    (no echo, no line discipline), the master non-blocking."""
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    tty.setraw(master)
+    os.set_blocking(master, False)
+    return master, slave, os.ttyname(slave)
+
+
 @dataclass(frozen=True)
 class RectRoom:
     """Axis-aligned walls x0 <= x <= x1, y0 <= y <= y1 (world frame, metres)."""
@@ -102,11 +112,7 @@ class FakeRplidar:
         self.scanning = streaming_at_start
         self.mute = False  # True: stop streaming silently (simulates a glitch)
         self._node_index = 0
-        self._master, self._slave = os.openpty()
-        tty.setraw(self._slave)
-        tty.setraw(self._master)
-        os.set_blocking(self._master, False)
-        self.port = os.ttyname(self._slave)
+        self._master, self._slave, self.port = open_raw_pty()
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._thread = threading.Thread(target=self._run, name="fake-rplidar", daemon=True)
