@@ -43,6 +43,23 @@ def run(capsys, *argv: str) -> tuple[int, list[str], list[str]]:
     return rc, cap.out.splitlines(), cap.err.splitlines()
 
 
+def probe_lidar(capsys, fake, config: Path, seconds: str) -> tuple[int, list[str], list[str]]:
+    """``platoon-probe lidar`` with ``config`` on the fake's port; the fake is closed after."""
+    try:
+        return run(
+            capsys,
+            "lidar",
+            "--config",
+            str(config),
+            "--set",
+            f"drivers.lidar.port={fake.port}",
+            "--seconds",
+            seconds,
+        )
+    finally:
+        fake.close()
+
+
 def write_config(tmp_path: Path, edit) -> Path:
     data = yaml.safe_load(AMIGO.read_text())
     edit(data)
@@ -197,19 +214,7 @@ def test_motor_probe_port_missing(capsys) -> None:
 
 def test_lidar_probe_against_the_fake_rplidar(capsys) -> None:
     fake = FakeRplidar(RectRoom(-2.0, -1.5, 3.0, 1.5), rotation_hz=5.5)
-    try:
-        rc, out, err = run(
-            capsys,
-            "lidar",
-            "--config",
-            str(AMIGO),
-            "--set",
-            f"drivers.lidar.port={fake.port}",
-            "--seconds",
-            "1.5",
-        )
-    finally:
-        fake.close()
+    rc, out, err = probe_lidar(capsys, fake, AMIGO, "1.5")
     assert rc == 0, (out, err)
     assert out[0].startswith("model 0x18  firmware ")
     assert out[1] == "health good (status 0, code 0x0000)"
@@ -491,19 +496,7 @@ def test_rplidar_probe_against_a_fake_c1(capsys) -> None:
     fake = FakeRplidar(
         RectRoom(-2.0, -1.5, 3.0, 1.5), rotation_hz=10.0, model=0x41, nodes_per_rotation=500
     )
-    try:
-        rc, out, err = run(
-            capsys,
-            "lidar",
-            "--config",
-            str(S1),
-            "--set",
-            f"drivers.lidar.port={fake.port}",
-            "--seconds",
-            "1.0",
-        )
-    finally:
-        fake.close()
+    rc, out, err = probe_lidar(capsys, fake, S1, "1.0")
     assert rc == 0, (out, err)
     assert "(configured C1M1: 460800 baud, standard scan" in out[0]
     m = re.match(r"scans (\d+)  rate ([\d.]+) Hz", out[2])
@@ -512,19 +505,7 @@ def test_rplidar_probe_against_a_fake_c1(capsys) -> None:
 
 def test_ldlidar_probe_against_a_fake_ld19(capsys) -> None:
     fake = FakeLdlidar(RectRoom(-2.0, -1.5, 3.0, 1.5))
-    try:
-        rc, out, err = run(
-            capsys,
-            "lidar",
-            "--config",
-            str(S1_LD19),
-            "--set",
-            f"drivers.lidar.port={fake.port}",
-            "--seconds",
-            "1.0",
-        )
-    finally:
-        fake.close()
+    rc, out, err = probe_lidar(capsys, fake, S1_LD19, "1.0")
     assert rc == 0, (out, err)
     assert out[0].startswith("LD19 on ") and "230400 baud" in out[0]
     m = re.match(r"scans (\d+)  rate ([\d.]+) Hz  device speed 10.00 rev/s", out[1])
