@@ -17,7 +17,7 @@ from drivers.ldlidar.driver import LD_MODELS, LdlidarConfig, LdlidarSensor
 from drivers.rplidar.protocol import RotationAssembler
 from tests.fakes.fake_ldlidar import FakeLdlidar
 from tests.fakes.fake_rplidar import RectRoom
-from tests.fakes.lidar_rig import LidarRig, wait_scans
+from tests.fakes.lidar_rig import LidarRig, feed_in_pieces, wait_scans
 
 ROOM = RectRoom(-2.0, -0.5, 3.0, 2.0)
 
@@ -100,13 +100,7 @@ def test_parser_resyncs_after_known_garbage_and_a_fake_header():
 @given(data=st.binary(max_size=800), cuts=st.lists(st.integers(0, 800), max_size=8))
 def test_parser_never_raises_and_chunking_does_not_matter(data, cuts):
     whole = proto.PacketParser().feed(data)
-    p = proto.PacketParser()
-    got = []
-    prev = 0
-    for c in [*sorted(c for c in cuts if c <= len(data)), len(data)]:
-        got += p.feed(data[prev:c])
-        prev = c
-    assert got == whole
+    assert feed_in_pieces(proto.PacketParser(), data, cuts) == whole
 
 
 @settings(max_examples=200, deadline=None, derandomize=True)

@@ -16,7 +16,7 @@ from drivers.rplidar import protocol as proto
 from drivers.rplidar.driver import RplidarConfig, RplidarModelError, RplidarSensor
 from tests.fakes.fake_rplidar import FakeRplidar, RectRoom
 from tests.fakes.fast_configs import rplidar_fast_cfg
-from tests.fakes.lidar_rig import LidarRig
+from tests.fakes.lidar_rig import LidarRig, feed_in_pieces
 
 ROOM = RectRoom(-2.0, -0.5, 3.0, 2.0)
 
@@ -125,13 +125,7 @@ def test_capsule_parser_resyncs_and_never_stretches_across_a_lost_capsule():
 )
 def test_capsule_parser_never_raises_and_chunking_does_not_matter(data, cuts, dense):
     whole = proto.CapsuleParser(dense).feed(data)
-    p = proto.CapsuleParser(dense)
-    got = []
-    prev = 0
-    for c in [*sorted(c for c in cuts if c <= len(data)), len(data)]:
-        got += p.feed(data[prev:c])
-        prev = c
-    assert got == whole
+    assert feed_in_pieces(proto.CapsuleParser(dense), data, cuts) == whole
 
 
 @settings(max_examples=150, deadline=None, derandomize=True)

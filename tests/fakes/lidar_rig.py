@@ -44,3 +44,13 @@ def wait_scans(sensor: Any, n: int, timeout: float = 3.0) -> Any:
             return sensor.latest()
         time.sleep(0.01)
     raise AssertionError(f"only {sensor.scans_completed} scans in {timeout} s")
+
+
+def feed_in_pieces(parser: Any, data: bytes, cuts: list[int]) -> list[Any]:
+    """What ``parser.feed`` returns over ``data`` cut at ``cuts`` (those within it, sorted)."""
+    got: list[Any] = []
+    prev = 0
+    for c in [*sorted(c for c in cuts if c <= len(data)), len(data)]:
+        got += parser.feed(data[prev:c])
+        prev = c
+    return got
