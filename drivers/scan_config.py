@@ -1,9 +1,13 @@
-"""Config checks the two LiDAR drivers (RPLIDAR, LDRobot) share: mount pose and range."""
+"""What the two LiDAR drivers (RPLIDAR, LDRobot) share: their config checks (port,
+baud, mount pose, range, gap) and the conversion of a rotation to body-frame points."""
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
+
+import numpy as np
 
 from drivers.base import DriverConfigError
 
@@ -27,6 +31,29 @@ def check_mount_and_range(cfg: Any) -> None:
         raise DriverConfigError("min_range", f"{cfg.min_range} must be finite and >= 0")
     if not (math.isfinite(cfg.max_range) and cfg.max_range > cfg.min_range):
         raise DriverConfigError("max_range", f"{cfg.max_range} must be finite and > min_range")
+
+
+def body_points(nodes: Sequence[Any], cfg: Any, min_quality: int, clockwise: bool) -> np.ndarray:
+    """One rotation -> (N, 2) body-frame points at ``cfg``'s mount; no-returns, nodes
+    outside [min_range, max_range] and below ``min_quality`` dropped. ``clockwise``:
+    the device's angles grow clockwise (the body frame's grow counter-clockwise)."""
+    if not nodes:
+        return np.zeros((0, 2))
+    arr = np.array([(n.angle_deg, n.distance_mm, n.quality) for n in nodes], dtype=np.float64)
+    rng = arr[:, 1] / 1000.0
+    keep = (
+        (arr[:, 1] > 0.0)
+        & (rng >= cfg.min_range)
+        & (rng <= cfg.max_range)
+        & (arr[:, 2] >= min_quality)
+    )
+    sign = -1.0 if clockwise else 1.0
+    phi = cfg.mount_yaw + sign * np.radians(arr[keep, 0])
+    r = rng[keep]
+    pts = np.empty((r.size, 2))
+    pts[:, 0] = cfg.mount_x + r * np.cos(phi)
+    pts[:, 1] = cfg.mount_y + r * np.sin(phi)
+    return pts
 
 
 def check_max_gap(cfg: Any) -> None:

@@ -43,7 +43,13 @@ from drivers.base import (
 )
 from drivers.ldlidar import protocol as proto
 from drivers.rplidar.protocol import RotationAssembler, ScanNode, largest_gap_deg
-from drivers.scan_config import check_baud, check_max_gap, check_mount_and_range, check_port
+from drivers.scan_config import (
+    body_points,
+    check_baud,
+    check_max_gap,
+    check_mount_and_range,
+    check_port,
+)
 
 log = logging.getLogger(__name__)
 
@@ -112,23 +118,7 @@ class LdlidarConfig:
 
 def nodes_to_points(nodes: list[ScanNode], cfg: LdlidarConfig) -> np.ndarray:
     """One rotation -> (N, 2) body-frame points; no-returns and filtered nodes dropped."""
-    if not nodes:
-        return np.zeros((0, 2))
-    arr = np.array([(n.angle_deg, n.distance_mm, n.quality) for n in nodes], dtype=np.float64)
-    rng = arr[:, 1] / 1000.0
-    keep = (
-        (arr[:, 1] > 0.0)
-        & (rng >= cfg.min_range)
-        & (rng <= cfg.max_range)
-        & (arr[:, 2] >= cfg.min_intensity)
-    )
-    sign = -1.0 if cfg.clockwise else 1.0
-    phi = cfg.mount_yaw + sign * np.radians(arr[keep, 0])
-    r = rng[keep]
-    pts = np.empty((r.size, 2))
-    pts[:, 0] = cfg.mount_x + r * np.cos(phi)
-    pts[:, 1] = cfg.mount_y + r * np.sin(phi)
-    return pts
+    return body_points(nodes, cfg, cfg.min_intensity, cfg.clockwise)
 
 
 class LdlidarSensor(Sensor[Scan]):

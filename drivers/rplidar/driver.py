@@ -49,7 +49,13 @@ from drivers.base import (
     monotonic_clock,
 )
 from drivers.rplidar import protocol as proto
-from drivers.scan_config import check_baud, check_max_gap, check_mount_and_range, check_port
+from drivers.scan_config import (
+    body_points,
+    check_baud,
+    check_max_gap,
+    check_mount_and_range,
+    check_port,
+)
 
 log = logging.getLogger(__name__)
 
@@ -137,23 +143,8 @@ class RplidarConfig:
 
 def nodes_to_points(nodes: list[proto.ScanNode], cfg: RplidarConfig) -> np.ndarray:
     """Convert one rotation to (N, 2) body-frame points, dropping no-returns and filtered nodes."""
-    if not nodes:
-        return np.zeros((0, 2))
-    arr = np.array([(n.angle_deg, n.distance_mm, n.quality) for n in nodes], dtype=np.float64)
-    rng = arr[:, 1] / 1000.0
-    keep = (
-        (arr[:, 1] > 0.0)
-        & (rng >= cfg.min_range)
-        & (rng <= cfg.max_range)
-        & (arr[:, 2] >= cfg.min_quality)
-    )
     # Clockwise lidar angle -> counter-clockwise body angle, then the mounting yaw.
-    phi = cfg.mount_yaw - np.radians(arr[keep, 0])
-    r = rng[keep]
-    pts = np.empty((r.size, 2))
-    pts[:, 0] = cfg.mount_x + r * np.cos(phi)
-    pts[:, 1] = cfg.mount_y + r * np.sin(phi)
-    return pts
+    return body_points(nodes, cfg, cfg.min_quality, clockwise=True)
 
 
 class RplidarSensor(Sensor[Scan]):
