@@ -16,6 +16,7 @@ from drivers.rplidar import protocol as proto
 from drivers.rplidar.driver import RplidarConfig, RplidarModelError, RplidarSensor
 from tests.fakes.fake_rplidar import FakeRplidar, RectRoom
 from tests.fakes.fast_configs import rplidar_fast_cfg
+from tests.fakes.lidar_rig import LidarRig, feed_in_pieces
 
 ROOM = RectRoom(-2.0, -0.5, 3.0, 2.0)
 
@@ -124,13 +125,7 @@ def test_capsule_parser_resyncs_and_never_stretches_across_a_lost_capsule():
 )
 def test_capsule_parser_never_raises_and_chunking_does_not_matter(data, cuts, dense):
     whole = proto.CapsuleParser(dense).feed(data)
-    p = proto.CapsuleParser(dense)
-    got = []
-    prev = 0
-    for c in [*sorted(c for c in cuts if c <= len(data)), len(data)]:
-        got += p.feed(data[prev:c])
-        prev = c
-    assert got == whole
+    assert feed_in_pieces(proto.CapsuleParser(dense), data, cuts) == whole
 
 
 @settings(max_examples=150, deadline=None, derandomize=True)
@@ -157,23 +152,17 @@ def test_valid_capsule_pairs_after_garbage_decode_exactly(garbage, dense):
 # ------------------------------------------------------------------ fake device
 @pytest.fixture
 def rig():
-    made: list[FakeRplidar] = []
-    sensors: list[RplidarSensor] = []
+    made = LidarRig()
 
     def make(model: str, fake_kw=None, **cfg_kw):
         kw = dict(rotation_hz=10.0, model=MODEL_BYTE[model])
         kw.update(fake_kw or {})
-        f = FakeRplidar(ROOM, (0.0, 0.0, 0.0), **kw)
-        made.append(f)
-        s = RplidarSensor(rplidar_fast_cfg(f, model=model, **cfg_kw))
-        sensors.append(s)
+        f = made.fake(FakeRplidar(ROOM, (0.0, 0.0, 0.0), **kw))
+        s = made.sensor(RplidarSensor(rplidar_fast_cfg(f, model=model, **cfg_kw)))
         return f, s
 
     yield make
-    for s in sensors:
-        s.close()
-    for f in made:
-        f.close()
+    made.close()
 
 
 def wait_new_scans(s, k: int, timeout: float = 4.0):
