@@ -307,6 +307,8 @@ class RobotConfig:
     ``type`` key; validated against the driver's own dataclass by agent.runtime.drivers_factory."""
     link: dict[str, Any] = field(default_factory=dict)
     telemetry: dict[str, Any] = field(default_factory=dict)
+    recorder: dict[str, Any] = field(default_factory=dict)
+    """Every tick's inputs and record (agent.replay.config.RecorderConfig)."""
     sim_faults: dict[str, Any] = field(default_factory=dict)
     """Simulation only: link faults on the q from the follower (written by
     ``platoon-sim``; drivers/sim/faults.py). Refused unless every driver is sim."""

@@ -43,6 +43,7 @@ def load_driver_config(section: str, data: dict[str, Any], path: str) -> Any:
 _SECTIONS = {
     "link": ("agent.link.link", "LinkConfig"),
     "telemetry": ("agent.telemetry.config", "TelemetryConfig"),
+    "recorder": ("agent.replay.config", "RecorderConfig"),
     "sim_faults": ("drivers.sim.faults", "SimFaultsConfig"),
 }
 """Top-level sections with a schema of their own: section -> (module, class)."""

@@ -53,6 +53,7 @@ from agent.runtime.sense import (
     RoleSensors,
     Sensors,
 )
+from agent.replay.recorder import open_recorder
 from agent.runtime.tick import Policy, Teleop, TickRecord, TickState, decide
 from drivers.base import MotorBoard, Pose2D
 
@@ -107,6 +108,8 @@ class AgentRuntime:
         stack.callback(_quietly("stats", self._write_stats_if_built))
         self.telemetry = self._open_telemetry()
         stack.callback(_quietly("telemetry", self.telemetry.close))
+        self.recorder = open_recorder(cfg)
+        stack.callback(_quietly("recorder", self.recorder.close))
 
         need = self._needed_drivers()
         drivers = cfg.drivers
@@ -250,6 +253,7 @@ class AgentRuntime:
         x = self.sensors.sense(self.state, prev_t, q_due)
         r = decide(self.policy, x)
         self.actuator.act(x, r)
+        self.recorder.record(x, r)
         self.counters.latency_ns.append(time.perf_counter_ns() - t_start)
         self.state = r.state
         self.actuator.report(x, r)
@@ -287,6 +291,7 @@ class AgentRuntime:
                 else {}
             ),
             "sense_counters": self._sense_counters(),
+            "recorder": self.recorder.counters(),
             "q_faults": self.q.counters(),
             "tick_latency_ms": {
                 "median": float(np.median(lat)) if len(lat) else None,

@@ -98,6 +98,12 @@ def agent_configs(
         else:
             tel.update(enabled=False)
         data["telemetry"] = tel
+        # every tick's inputs and record, for platoon-replay (the whole run: unbounded)
+        data["recorder"] = (
+            {"enabled": False}
+            if rrd_dir is None
+            else {**data.get("recorder", {}), "dir": str(out / "ticks"), "max_mb": 0}
+        )
         faults = sim_faults_section(ls, i)  # q_drop / q_delay / q_cut on the q from i's follower
         if faults is not None:
             data["sim_faults"] = faults
@@ -178,7 +184,8 @@ def bridge_command(
 
 def _clear_stale_results(out: Path, stats_dir: Path) -> None:
     """An earlier run's result files in OUT would pass for this run's."""
-    for p in [out / "bridge_summary.json", out / "pids.json", *stats_dir.glob("*.json")]:
+    ticks = [*(out / "ticks").glob("*.ticks")]  # an earlier run's tick logs would be replayed too
+    for p in [out / "bridge_summary.json", out / "pids.json", *stats_dir.glob("*.json"), *ticks]:
         p.unlink(missing_ok=True)
 
 

@@ -1,0 +1,292 @@
+"""``platoon-replay RUN``: re-run every recorded tick through the same ``decide()``.
+
+Open loop: the recorded inputs go through :func:`agent.runtime.tick.decide`
+with the recorded config (``RUN/configs/<robot>.yaml``, else the config the
+log's header carries); the controller's state is carried on by the replay from
+each keyframe. Without ``--set`` it reports per robot whether every tick's
+record (command, q out, halt, diagnostics, events) is identical bit for bit, or
+the first tick that differs, in what and by how much. With ``--set`` the same
+inputs go through a changed config: what the robot would have commanded.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from agent.core.cliargs import EXIT_BAD_CONFIG, OneLineParser, add_config_args
+from agent.core.config import (
+    ConfigError,
+    RobotConfig,
+    load_robot_config,
+    parse_override,
+    robot_config_from_dict,
+    set_path,
+)
+from agent.replay.ticklog import Segment, encode_record, iter_robot_segments, segments_of
+from agent.runtime.tick import Policy, TickState, decide
+
+COMPARED = ("u", "w", "q_out", "halt", "q_in", "q_stale", "stale", "zeroed", "events", "diag")
+
+
+def same_bits(a: Any, b: Any) -> bool:
+    """Equal, floats bit for bit (NaN equals itself, -0.0 differs from 0.0)."""
+    if isinstance(a, float) and isinstance(b, float):
+        return struct.pack("<d", a) == struct.pack("<d", b)
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(same_bits(a[k], b[k]) for k in a)
+    if isinstance(a, list | tuple) and isinstance(b, list | tuple):
+        return len(a) == len(b) and all(same_bits(x, y) for x, y in zip(a, b, strict=True))
+    return type(a) is type(b) and a == b
+
+
+def _delta(a: Any, b: Any) -> float | None:
+    if isinstance(a, int | float) and isinstance(b, int | float):
+        return abs(float(a) - float(b)) if math.isfinite(a) and math.isfinite(b) else math.inf
+    return None
+
+
+@dataclass
+class Difference:
+    tick: int
+    """The tick's index in the recording (``k``)."""
+    t: float
+    """The robot's clock at that tick."""
+    field: str
+    recorded: Any
+    replayed: Any
+    delta: float | None
+
+
+@dataclass
+class RobotReplay:
+    robot: str
+    ticks: int = 0
+    first: Difference | None = None
+    """The first tick whose record differs (None: all identical)."""
+    first_command: Difference | None = None
+    """The first tick whose command (u, w) or q out differs."""
+    differing: int = 0
+    """Ticks whose command (u, w) or q out differs."""
+    truncated: bool = False
+    """A segment ended mid-frame (a killed process): replayed to its last whole tick."""
+    max_du: float = 0.0
+    max_dw: float = 0.0
+    max_dq: float = 0.0
+    series: dict[str, list[float]] = field(default_factory=dict)
+    """t, recorded and replayed u, w, q_out, e_d, e_beta (for the plot)."""
+    wall_s: float = 0.0
+
+    @property
+    def identical(self) -> bool:
+        return self.first is None
+
+    def line(self) -> str:
+        cut = " (truncated: up to the last whole tick)" if self.truncated else ""
+        if self.first is None:
+            return f"{self.robot}: {self.ticks} ticks, identical bit for bit{cut}"
+        d = self.first
+        by = f" by {d.delta:.6g}" if d.delta is not None else ""
+        c = self.first_command
+        cmd = (
+            "command and q identical"
+            if c is None
+            else f"command first differs at tick {c.tick} (t={c.t:.4f} s) in {c.field}: "
+            f"recorded {c.recorded!r}, replayed {c.replayed!r}"
+        )
+        return (
+            f"{self.robot}: {self.ticks} ticks, first difference at tick {d.tick} "
+            f"(t={d.t:.4f} s) in {d.field}: recorded {d.recorded!r}, replayed {d.replayed!r}{by}; "
+            f"{cmd}; {self.differing} ticks differ in command or q (max |du| {self.max_du:.3g}, "
+            f"|dw| {self.max_dw:.3g}, |dq| {self.max_dq:.3g}){cut}"
+        )
+
+
+def _first_field(rec: dict[str, Any], new: dict[str, Any]) -> tuple[str, Any, Any] | None:
+    for name in COMPARED:
+        a, b = rec.get(name), new.get(name)
+        if name == "diag" and isinstance(a, dict) and isinstance(b, dict):
+            for k in sorted(a.keys() | b.keys()):
+                if not same_bits(a.get(k), b.get(k)):
+                    return f"diag.{k}", a.get(k), b.get(k)
+        elif not same_bits(a, b):
+            return name, a, b
+    return None
+
+
+def _num(v: Any) -> float:
+    return math.nan if v is None else float(v)
+
+
+def replay_segments(policy: Policy, robot: str, segments: list[Segment]) -> RobotReplay:
+    """Replay one robot's segments (each from its first keyframe) through ``decide``."""
+    res = RobotReplay(robot)
+    keys = ("t", "u", "u_new", "w", "w_new", "q", "q_new", "e_d", "e_d_new", "e_b", "e_b_new")
+    s = res.series = {k: [] for k in keys}
+    t0 = time.perf_counter()
+    for seg in segments:
+        res.truncated |= not seg.clean
+        state: TickState | None = None
+        for tick in seg.ticks:
+            x = tick.inputs
+            if tick.keyframe:
+                state = x.state
+            if state is None:
+                continue  # no keyframe yet in this segment (cannot happen when written whole)
+            r = decide(policy, replace(x, state=state) if not tick.keyframe else x)
+            state = r.state
+            new = encode_record(r)
+            rec = tick.record
+            res.ticks += 1
+            diff = _first_field(rec, new)
+            if diff is not None and res.first is None:
+                res.first = Difference(tick.k, x.now, *diff, _delta(diff[1], diff[2]))
+            du = abs(rec["u"] - new["u"])
+            dw = abs(rec["w"] - new["w"])
+            dq = abs(_num(rec["q_out"]) - _num(new["q_out"])) if rec["q_out"] is not None else 0.0
+            if not (same_bits(rec["u"], new["u"]) and same_bits(rec["w"], new["w"])) or not (
+                same_bits(rec["q_out"], new["q_out"])
+            ):
+                res.differing += 1
+                if res.first_command is None:
+                    name = next(n for n in ("u", "w", "q_out") if not same_bits(rec[n], new[n]))
+                    d = _delta(rec[name], new[name])
+                    res.first_command = Difference(tick.k, x.now, name, rec[name], new[name], d)
+            res.max_du, res.max_dw = max(res.max_du, du), max(res.max_dw, dw)
+            res.max_dq = max(res.max_dq, dq if math.isfinite(dq) else 0.0)
+            rd, nd = rec["diag"], new["diag"]
+            for name, a, b in (
+                ("t", x.now, x.now),
+                ("u", rec["u"], new["u"]),
+                ("w", rec["w"], new["w"]),
+                ("q", _num(rec["q_out"]), _num(new["q_out"])),
+                ("e_d", rd.get("e_d", math.nan), nd.get("e_d", math.nan)),
+                ("e_b", rd.get("e_beta", math.nan), nd.get("e_beta", math.nan)),
+            ):
+                if name == "t":
+                    s["t"].append(a)
+                else:
+                    s[name].append(a)
+                    s[f"{name}_new"].append(b)
+    res.wall_s = time.perf_counter() - t0
+    return res
+
+
+def load_config_for(run: Path, robot: str, header: dict[str, Any], overrides: Sequence[str]) -> RobotConfig:
+    """The config the robot ran with (``RUN/configs/<robot>.yaml`` or the log's
+    header), with ``overrides`` applied."""
+    yaml_path = run / "configs" / f"{robot}.yaml" if run.is_dir() else None
+    if yaml_path is not None and yaml_path.is_file():
+        return load_robot_config(yaml_path, list(overrides))
+    data = header.get("config") or {}
+    for item in overrides:
+        k, v = parse_override(item)
+        set_path(data, k, v)
+    return robot_config_from_dict(data, f"{robot}'s recorded config")
+
+
+def replay_run(
+    run: str | Path, robots: Sequence[str] = (), overrides: Sequence[str] = ()
+) -> list[RobotReplay]:
+    run = Path(run)
+    out = []
+    for rid, segs in iter_robot_segments(run):
+        if robots and rid not in robots:
+            continue
+        cfg = load_config_for(run, rid, segs[0].header, overrides)
+        out.append(replay_segments(Policy.from_config(cfg), rid, segs))
+    return out
+
+
+def plot(results: list[RobotReplay], path: Path) -> None:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        raise SystemExit(
+            "platoon-replay: --plot needs matplotlib: pip install 'platoon[replay-plots]'"
+        ) from None
+    from agent.core.files import atomic_output
+
+    fig, axes = plt.subplots(4, len(results), figsize=(4.5 * len(results), 9), squeeze=False)
+    for j, r in enumerate(results):
+        s = r.series
+        for i, (key, label) in enumerate(
+            (("u", "u [m/s]"), ("w", "w [rad/s]"), ("e_d", "e_d [m]"), ("e_b", "e_beta [rad]"))
+        ):
+            ax = axes[i][j]
+            ax.plot(s["t"], s[key], "k-", lw=1, label="recorded")
+            ax.plot(s["t"], s[f"{key}_new"], "r--", lw=1, label="what-if")
+            ax.set_ylabel(label)
+            if i == 0:
+                ax.set_title(r.robot)
+                ax.legend(loc="best", fontsize=7)
+        axes[-1][j].set_xlabel("t [s]")
+    fig.tight_layout()
+    with atomic_output(path) as f:
+        fig.savefig(f, format="png", dpi=90)
+    plt.close(fig)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = OneLineParser(
+        prog="platoon-replay",
+        description=(
+            "Re-run a recording's ticks through the same decide() with the recorded config "
+            "and report per robot whether every command and q out is identical bit for bit "
+            "(exit 0), or the first tick that differs and by how much (exit 1). With --set, "
+            "replay the same inputs through a changed config (open loop: what the robot "
+            "would have commanded) and report the difference (exit 0)."
+        ),
+    )
+    p.add_argument("run", metavar="RUN", help="a run directory (with ticks/), a ticks/ directory or one .ticks file")
+    p.add_argument("--robot", action="append", default=[], metavar="ID", help="only this robot (repeatable)")
+    add_config_args(
+        p,
+        with_config=False,
+        set_help="what-if: override a config field, e.g. controller.k_d=2 (repeatable; YAML values)",
+    )
+    p.add_argument("--plot", metavar="PNG", help="plot recorded vs replayed u, w, e_d, e_beta (needs matplotlib)")
+    args = p.parse_args(argv)
+    run = Path(args.run)
+    if not run.exists():
+        print(f"platoon-replay: {run}: no such file or directory", file=sys.stderr)
+        return EXIT_BAD_CONFIG
+    if not segments_of(run):
+        print(f"platoon-replay: {run}: no tick log (*.ticks) there", file=sys.stderr)
+        return EXIT_BAD_CONFIG
+    try:
+        results = replay_run(run, args.robot, args.overrides)
+    except ConfigError as exc:
+        print(f"platoon-replay: {exc}", file=sys.stderr)
+        return EXIT_BAD_CONFIG
+    except ValueError as exc:
+        print(f"platoon-replay: {exc}", file=sys.stderr)
+        return EXIT_BAD_CONFIG
+    if not results:
+        print(f"platoon-replay: --robot {','.join(args.robot)}: not in {run}", file=sys.stderr)
+        return EXIT_BAD_CONFIG
+    what_if = bool(args.overrides)
+    if what_if:
+        print(f"what-if {' '.join(args.overrides)} (open loop, the recorded inputs):")
+    for r in results:
+        rate = r.ticks / max(r.wall_s, 1e-9)
+        print(f"{r.line()} [{rate:.0f} ticks/s]")
+    if args.plot:
+        plot(results, Path(args.plot))
+        print(f"plot: {args.plot}")
+    if what_if:
+        return 0
+    return 0 if all(r.identical for r in results) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
