@@ -73,7 +73,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="stream telemetry to a Rerun viewer (started if needed) as well",
     )
-    ap.add_argument("--no-record", action="store_true", help="do not save a .rrd recording")
+    ap.add_argument("--no-record", action="store_true", help="do not save a .rrd recording nor the tick log (OUT/ticks/)")
     ap.add_argument("--quiet", action="store_true", help="no progress lines")
     ap.add_argument(
         "--plots",
@@ -114,8 +114,13 @@ def _progress(quiet: bool, duration: float):
 def run_inprocess(args: argparse.Namespace, ls: Any, out: Path) -> dict[str, Any]:
     from sim_bridge.backends.inprocess import BatchSim
 
-    sim = BatchSim(ls)
-    summary = sim.run(_progress(args.quiet, ls.scenario.duration))
+    # every robot's ticks in OUT/ticks/ for platoon-replay, as the agents write them
+    sim = BatchSim(ls, ticks_dir=None if args.no_record else out / "ticks")
+    try:
+        summary = sim.run(_progress(args.quiet, ls.scenario.duration))
+    finally:
+        if sim.recorder is not None:
+            sim.recorder.close()
     sim.trace.save(out / "trace.npz")
     if args.plots:
         from sim_bridge.plots import plot_trace

@@ -52,6 +52,16 @@ def _delta(a: Any, b: Any) -> float | None:
     return None
 
 
+def ulps(a: float, b: float) -> int:
+    """How many float64 values lie between ``a`` and ``b`` (0: the same bits)."""
+
+    def key(v: float) -> int:
+        (i,) = struct.unpack("<q", struct.pack("<d", v))
+        return i if i >= 0 else -(i & 0x7FFFFFFFFFFFFFFF)
+
+    return abs(key(a) - key(b))
+
+
 @dataclass
 class Difference:
     tick: int
@@ -62,6 +72,20 @@ class Difference:
     recorded: Any
     replayed: Any
     delta: float | None
+
+    @property
+    def ulps(self) -> int | None:
+        a, b = self.recorded, self.replayed
+        ok = isinstance(a, float) and isinstance(b, float) and math.isfinite(a) and math.isfinite(b)
+        return ulps(a, b) if ok else None
+
+    def text(self) -> str:
+        by = f" by {self.delta:.6g}" if self.delta is not None else ""
+        u = f" ({self.ulps} ulp)" if self.ulps is not None else ""
+        return (
+            f"tick {self.tick} (t={self.t:.4f} s) in {self.field}: recorded {self.recorded!r}, "
+            f"replayed {self.replayed!r}{by}{u}"
+        )
 
 
 @dataclass
@@ -79,6 +103,8 @@ class RobotReplay:
     max_du: float = 0.0
     max_dw: float = 0.0
     max_dq: float = 0.0
+    max_ulps: int = 0
+    """The largest difference in u, w or q out, in float64 steps (ulp)."""
     series: dict[str, list[float]] = field(default_factory=dict)
     """t, recorded and replayed u, w, q_out, e_d, e_beta (for the plot)."""
     wall_s: float = 0.0
@@ -91,25 +117,19 @@ class RobotReplay:
         cut = " (truncated: up to the last whole tick)" if self.truncated else ""
         if self.first is None:
             return f"{self.robot}: {self.ticks} ticks, identical bit for bit{cut}"
-        d = self.first
-        by = f" by {d.delta:.6g}" if d.delta is not None else ""
         c = self.first_command
-        cmd = (
-            "command and q identical"
-            if c is None
-            else f"command first differs at tick {c.tick} (t={c.t:.4f} s) in {c.field}: "
-            f"recorded {c.recorded!r}, replayed {c.replayed!r}"
-        )
+        cmd = "command and q identical" if c is None else f"command first differs at {c.text()}"
         return (
-            f"{self.robot}: {self.ticks} ticks, first difference at tick {d.tick} "
-            f"(t={d.t:.4f} s) in {d.field}: recorded {d.recorded!r}, replayed {d.replayed!r}{by}; "
+            f"{self.robot}: {self.ticks} ticks, first difference at {self.first.text()}; "
             f"{cmd}; {self.differing} ticks differ in command or q (max |du| {self.max_du:.3g}, "
-            f"|dw| {self.max_dw:.3g}, |dq| {self.max_dq:.3g}){cut}"
+            f"|dw| {self.max_dw:.3g}, |dq| {self.max_dq:.3g}, {self.max_ulps} ulp){cut}"
         )
 
 
-def _first_field(rec: dict[str, Any], new: dict[str, Any]) -> tuple[str, Any, Any] | None:
-    for name in COMPARED:
+def _first_field(
+    rec: dict[str, Any], new: dict[str, Any], compared: Sequence[str] = COMPARED
+) -> tuple[str, Any, Any] | None:
+    for name in compared:
         a, b = rec.get(name), new.get(name)
         if name == "diag" and isinstance(a, dict) and isinstance(b, dict):
             for k in sorted(a.keys() | b.keys()):
@@ -132,6 +152,7 @@ def replay_segments(policy: Policy, robot: str, segments: list[Segment]) -> Robo
     t0 = time.perf_counter()
     for seg in segments:
         res.truncated |= not seg.clean
+        compared = seg.header.get("compare") or COMPARED
         state: TickState | None = None
         for tick in seg.ticks:
             x = tick.inputs
@@ -144,7 +165,7 @@ def replay_segments(policy: Policy, robot: str, segments: list[Segment]) -> Robo
             new = encode_record(r)
             rec = tick.record
             res.ticks += 1
-            diff = _first_field(rec, new)
+            diff = _first_field(rec, new, compared)
             if diff is not None and res.first is None:
                 res.first = Difference(tick.k, x.now, *diff, _delta(diff[1], diff[2]))
             du = abs(rec["u"] - new["u"])
@@ -158,6 +179,11 @@ def replay_segments(policy: Policy, robot: str, segments: list[Segment]) -> Robo
                     name = next(n for n in ("u", "w", "q_out") if not same_bits(rec[n], new[n]))
                     d = _delta(rec[name], new[name])
                     res.first_command = Difference(tick.k, x.now, name, rec[name], new[name], d)
+            for n in ("u", "w", "q_out"):
+                a, b = rec[n], new[n]
+                if isinstance(a, float) and isinstance(b, float):
+                    if math.isfinite(a) and math.isfinite(b):
+                        res.max_ulps = max(res.max_ulps, ulps(a, b))
             res.max_du, res.max_dw = max(res.max_du, du), max(res.max_dw, dw)
             res.max_dq = max(res.max_dq, dq if math.isfinite(dq) else 0.0)
             rd, nd = rec["diag"], new["diag"]

@@ -321,6 +321,7 @@ class TickLog:
         queue_size: int = 20000,
         clock_start: float | None = None,
         threaded: bool = True,
+        header_extra: dict[str, Any] | None = None,
     ) -> None:
         self.dir = Path(directory)
         self.dir.mkdir(parents=True, exist_ok=True)
@@ -331,6 +332,7 @@ class TickLog:
         self.stats = _Stats()
         self.session = f"{time.strftime('%Y%m%dT%H%M%S', time.gmtime())}-{os.getpid()}"
         self._clock_start = clock_start
+        self._extra = header_extra or {}
         self._seq = -1
         self._file: Any = None
         self._z: Any = None
@@ -425,6 +427,7 @@ class TickLog:
             "clock_start": self._clock_start if self._clock_start is not None else now,
             "segment_clock": now,
             "config": self.config,
+            **self._extra,
         }
         j = json.dumps(header).encode()
         self._put(_U32.pack(len(j)) + j)

@@ -109,7 +109,9 @@ class Trace:
 class BatchSim:
     """Step a whole platoon in one process."""
 
-    def __init__(self, ls: LoadedScenario, trace_every: int = 10) -> None:
+    def __init__(
+        self, ls: LoadedScenario, trace_every: int = 10, ticks_dir: Any = None
+    ) -> None:
         self.ls = ls
         sc = ls.scenario
         self.dt = sc.dt
@@ -146,6 +148,12 @@ class BatchSim:
         self.observer = FaultObserver(
             sc.faults, ls.ids, self.dt, float(min(c.safety.q_timeout for c in ls.configs))
         )
+        self.recorder: Any = None
+        """Every robot's ticks for platoon-replay (sim_bridge/backends/inprocess_record.py)."""
+        if ticks_dir is not None:
+            from sim_bridge.backends.inprocess_record import BatchTickRecorder
+
+            self.recorder = BatchTickRecorder(self, ticks_dir)
 
     @property
     def poses(self) -> np.ndarray:
@@ -184,6 +192,8 @@ class BatchSim:
         u = np.concatenate([[lead.u], out.u])
         w = np.concatenate([[lead.w], out.w])
         u, w = clamp_command(u, w, self.u_max, self.w_max)
+        if self.recorder is not None:
+            self.recorder.record(self, sen, visible, q_rx, q_stale, halt_rx, out, lead, u, w, halt)
         self.q_prev = out.q_out
         self.monitor.update(t, P, out.diag, self.leader.done, los=sen.los_clearance)
         if faults:
