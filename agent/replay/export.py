@@ -1,0 +1,285 @@
+"""``platoon-export RUN --mcap FILE``: a run's tick logs as ROS 2 messages in MCAP.
+
+CDR-serialised with ``rosbags`` (no ROS install needed), written with the
+``mcap`` library (profile ``ros2``, schemas ``ros2msg``), so the run opens in
+Foxglove Studio or ``ros2 bag``. Per robot ``<id>``:
+
+* ``/<id>/cmd_vel`` geometry_msgs/msg/Twist: the command after the guard, every tick;
+* ``/<id>/q`` std_msgs/msg/Float64: q out, every tick (followers; the leader sends none);
+* ``/<id>/odom`` nav_msgs/msg/Odometry: the motor board's odometry (frame ``<id>/odom``);
+* ``/<id>/detection`` geometry_msgs/msg/PointStamped: the predecessor in the body
+  frame, on every tick that had one;
+* ``/<id>/scan`` sensor_msgs/msg/LaserScan: every new scan (not every tick),
+  binned into ``--beams`` beams over [-pi, pi) (a beam with no return is +inf);
+* ``/tf`` tf2_msgs/msg/TFMessage: ``<id>/odom -> <id>`` every tick (the sim's
+  odometry is exact: ground truth), ``/tf_static`` ``world -> <id>/odom`` from the
+  scenario's start poses (in-process logs: odometry is already in the world frame).
+
+Stamps: a message's header stamp and its MCAP log time are the robot's clock
+mapped onto the wall-clock epoch. In simulation all robots share one clock, so
+one offset (the earliest ``wall - now`` of any robot) keeps them aligned; on
+hardware each robot's monotonic clock gets its own offset (its first tick's).
+Both the robot's own stamp and the epoch stamp are in the log (``now``, ``wall``).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agent.core.cliargs import EXIT_BAD_CONFIG, OneLineParser
+from agent.replay.ticklog import Segment, iter_robot_segments, segments_of
+
+TYPES = {
+    "scan": "sensor_msgs/msg/LaserScan",
+    "cmd_vel": "geometry_msgs/msg/Twist",
+    "odom": "nav_msgs/msg/Odometry",
+    "detection": "geometry_msgs/msg/PointStamped",
+    "q": "std_msgs/msg/Float64",
+}
+TF = "tf2_msgs/msg/TFMessage"
+
+_MISSING = "platoon-export needs mcap and rosbags: pip install 'platoon[replay]'"
+
+
+def _is_sim(seg: Segment) -> bool:
+    if seg.header.get("source") == "inprocess":
+        return True
+    drivers = (seg.header.get("config") or {}).get("drivers") or {}
+    return bool(drivers) and all(d.get("type") == "sim" for d in drivers.values())
+
+
+def scan_ranges(points: np.ndarray, beams: int) -> np.ndarray:
+    """Body-frame points -> ``beams`` ranges over [-pi, pi) (nearest per beam, inf: none)."""
+    out = np.full(beams, np.inf, dtype=np.float32)
+    if len(points) == 0:
+        return out
+    r = np.hypot(points[:, 0], points[:, 1])
+    inc = 2.0 * math.pi / beams
+    k = np.round((np.arctan2(points[:, 1], points[:, 0]) + math.pi) / inc).astype(int) % beams
+    order = np.argsort(-r)  # nearest last: it wins the assignment
+    out[k[order]] = r[order].astype(np.float32)
+    return out
+
+
+def _start_poses(run: Path, ids: list[str], scenario: str | None) -> dict[str, tuple[float, ...]]:
+    """World pose of each robot's odometry frame: the scenario's start poses."""
+    import json
+
+    from sim_bridge.paths import SCENARIOS
+    from sim_bridge.scenario import load_scenario
+
+    path: Path | None = Path(scenario) if scenario else None
+    if path is None:
+        try:
+            name = json.loads((run / "summary.json").read_text())["scenario"]
+            path = SCENARIOS / f"{name}.yaml"
+        except (OSError, ValueError, KeyError, TypeError):
+            return {}
+    if not path.is_file():
+        return {}
+    ls = load_scenario(path)
+    poses = ls.start_poses()
+    return {rid: tuple(float(v) for v in poses[i]) for i, rid in enumerate(ls.ids) if rid in ids}
+
+
+def export_mcap(
+    run: str | Path, out: str | Path, beams: int = 360, scenario: str | None = None
+) -> dict[str, int]:
+    """Write the MCAP file; returns the message count per topic."""
+    try:
+        from mcap.writer import Writer
+        from rosbags.typesys import Stores, get_typestore
+    except ImportError:
+        raise SystemExit(_MISSING) from None
+    from agent.core.files import atomic_output
+
+    run = Path(run)
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    T = ts.types
+    Time = T["builtin_interfaces/msg/Time"]
+    Header = T["std_msgs/msg/Header"]
+    Vector3 = T["geometry_msgs/msg/Vector3"]
+    Point = T["geometry_msgs/msg/Point"]
+    Quat = T["geometry_msgs/msg/Quaternion"]
+    Pose = T["geometry_msgs/msg/Pose"]
+    Twist = T["geometry_msgs/msg/Twist"]
+    Transform = T["geometry_msgs/msg/Transform"]
+    TransformStamped = T["geometry_msgs/msg/TransformStamped"]
+    cov = np.zeros(36, dtype=np.float64)
+
+    def stamp(t: float) -> Any:
+        sec = math.floor(t)
+        return Time(sec=int(sec), nanosec=min(int(round((t - sec) * 1e9)), 999_999_999))
+
+    def header(t: float, frame: str) -> Any:
+        return Header(stamp=stamp(t), frame_id=frame)
+
+    def quat(th: float) -> Any:
+        return Quat(x=0.0, y=0.0, z=math.sin(th / 2), w=math.cos(th / 2))
+
+    def tf(t: float, parent: str, child: str, x: float, y: float, th: float) -> Any:
+        return TransformStamped(
+            header=header(t, parent),
+            child_frame_id=child,
+            transform=Transform(translation=Vector3(x=x, y=y, z=0.0), rotation=quat(th)),
+        )
+
+    robots = list(iter_robot_segments(run))
+    sim = all(_is_sim(s[0]) for _, s in robots)
+    offsets: dict[str, float] = {}
+    for rid, segs in robots:
+        first = next((t for s in segs for t in s.ticks), None)
+        offsets[rid] = 0.0 if first is None else first.wall - first.inputs.now
+    if sim and offsets:
+        common = min(offsets.values())
+        offsets = dict.fromkeys(offsets, common)
+    inprocess = all(s[0].header.get("source") == "inprocess" for _, s in robots)
+    starts = {} if inprocess else _start_poses(run, [r for r, _ in robots], scenario)
+
+    counts: dict[str, int] = {}
+    with atomic_output(out) as f:
+        w = Writer(f)
+        w.start(profile="ros2", library="platoon-export")
+        schemas: dict[str, int] = {}
+        channels: dict[str, int] = {}
+
+        def channel(topic: str, typename: str) -> int:
+            if typename not in schemas:
+                text, _ = ts.generate_msgdef(typename, ros_version=2)
+                schemas[typename] = w.register_schema(typename, "ros2msg", text.encode())
+            if topic not in channels:
+                channels[topic] = w.register_channel(topic, "cdr", schemas[typename])
+                counts[topic] = 0
+            return channels[topic]
+
+        def put(topic: str, typename: str, msg: Any, t: float) -> None:
+            ch = channel(topic, typename)
+            ns = int(round(t * 1e9))
+            w.add_message(ch, log_time=ns, data=ts.serialize_cdr(msg, typename), publish_time=ns)
+            counts[topic] += 1
+
+        t0 = min(
+            (t.inputs.now + offsets[rid] for rid, segs in robots for s in segs for t in s.ticks[:1]),
+            default=0.0,
+        )
+        statics = []
+        for rid, _ in robots:
+            sx, sy, sth = starts.get(rid, (0.0, 0.0, 0.0))
+            statics.append(tf(t0, "world", f"{rid}/odom", sx, sy, sth))
+        put("/tf_static", TF, T[TF](transforms=statics), t0)
+        for rid, segs in robots:
+            off = offsets[rid]
+            last_scan = None
+            for seg in segs:
+                for tick in seg.ticks:
+                    x, rec = tick.inputs, tick.record
+                    t = x.now + off
+                    put(
+                        f"/{rid}/cmd_vel",
+                        TYPES["cmd_vel"],
+                        Twist(
+                            linear=Vector3(x=float(rec["u"]), y=0.0, z=0.0),
+                            angular=Vector3(x=0.0, y=0.0, z=float(rec["w"])),
+                        ),
+                        t,
+                    )
+                    if rec["q_out"] is not None:
+                        put(f"/{rid}/q", TYPES["q"], T[TYPES["q"]](data=float(rec["q_out"])), t)
+                    o = x.odometry
+                    if o is not None:
+                        to = o.stamp + off
+                        odo = T[TYPES["odom"]](
+                            header=header(to, f"{rid}/odom"),
+                            child_frame_id=rid,
+                            pose=T["geometry_msgs/msg/PoseWithCovariance"](
+                                pose=Pose(position=Point(x=o.x, y=o.y, z=0.0), orientation=quat(o.theta)),
+                                covariance=cov,
+                            ),
+                            twist=T["geometry_msgs/msg/TwistWithCovariance"](
+                                twist=Twist(
+                                    linear=Vector3(x=o.u, y=0.0, z=0.0),
+                                    angular=Vector3(x=0.0, y=0.0, z=o.omega),
+                                ),
+                                covariance=cov,
+                            ),
+                        )
+                        put(f"/{rid}/odom", TYPES["odom"], odo, to)
+                        tfm = T[TF](transforms=[tf(to, f"{rid}/odom", rid, o.x, o.y, o.theta)])
+                        put("/tf", TF, tfm, to)
+                    d = x.detection
+                    if d is not None:
+                        pt = T[TYPES["detection"]](
+                            header=header(d.stamp + off, rid), point=Point(x=d.x, y=d.y, z=0.0)
+                        )
+                        put(f"/{rid}/detection", TYPES["detection"], pt, d.stamp + off)
+                    sc = x.scan
+                    if sc is not None and sc is not last_scan:
+                        last_scan = sc
+                        ranges = scan_ranges(sc.points, beams)
+                        finite = ranges[np.isfinite(ranges)]
+                        msg = T[TYPES["scan"]](
+                            header=header(sc.stamp + off, rid),
+                            angle_min=-math.pi,
+                            angle_max=math.pi - 2 * math.pi / beams,
+                            angle_increment=2 * math.pi / beams,
+                            time_increment=0.0,
+                            scan_time=0.0,
+                            range_min=0.0,
+                            range_max=float(finite.max()) if len(finite) else 0.0,
+                            ranges=ranges,
+                            intensities=np.zeros(0, dtype=np.float32),
+                        )
+                        put(f"/{rid}/scan", TYPES["scan"], msg, sc.stamp + off)
+        w.finish()
+    return counts
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = OneLineParser(
+        prog="platoon-export",
+        description=(
+            "Write a run's tick logs as ROS 2 messages (CDR) in an MCAP file for Foxglove "
+            "Studio / ros2 bag: per robot /<id>/scan, /cmd_vel, /odom, /detection, /q, and "
+            "/tf, /tf_static. Needs the replay extra (mcap, rosbags)."
+        ),
+    )
+    p.add_argument("run", metavar="RUN", help="a run directory (with ticks/), a ticks/ directory or one .ticks file")
+    p.add_argument("--mcap", required=True, metavar="FILE", help="the MCAP file to write (atomically)")
+    p.add_argument("--beams", type=int, default=360, help="LaserScan beams over 360 degrees (default 360)")
+    p.add_argument(
+        "--scenario",
+        metavar="YAML",
+        help="the scenario, for the robots' start poses in /tf_static (default: OUT/summary.json's)",
+    )
+    args = p.parse_args(argv)
+    run = Path(args.run)
+    if not run.exists():
+        print(f"platoon-export: {run}: no such file or directory", file=sys.stderr)
+        return EXIT_BAD_CONFIG
+    if not segments_of(run):
+        print(f"platoon-export: {run}: no tick log (*.ticks) there", file=sys.stderr)
+        return EXIT_BAD_CONFIG
+    if args.beams < 1:
+        print(f"platoon-export: --beams {args.beams}: must be >= 1", file=sys.stderr)
+        return EXIT_BAD_CONFIG
+    target = Path(args.mcap)
+    if not target.parent.is_dir():
+        print(f"platoon-export: --mcap {target}: no directory {target.parent}", file=sys.stderr)
+        return EXIT_BAD_CONFIG
+    try:
+        counts = export_mcap(run, target, args.beams, args.scenario)
+    except ValueError as exc:
+        print(f"platoon-export: {exc}", file=sys.stderr)
+        return EXIT_BAD_CONFIG
+    print(f"{target}: " + ", ".join(f"{k} {n}" for k, n in sorted(counts.items())))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
