@@ -32,6 +32,9 @@ from agent.core.config import (
 from agent.replay.ticklog import Segment, encode_record, iter_robot_segments, segments_of
 from agent.runtime.tick import Policy, TickState, decide
 
+MATERIAL = 1e-9
+"""A difference in u (m/s), w (rad/s) or q above this is more than rounding."""
+
 COMPARED = ("u", "w", "q_out", "halt", "q_in", "q_stale", "stale", "zeroed", "events", "diag")
 
 
@@ -96,6 +99,9 @@ class RobotReplay:
     """The first tick whose record differs (None: all identical)."""
     first_command: Difference | None = None
     """The first tick whose command (u, w) or q out differs."""
+    first_material: Difference | None = None
+    """The first tick whose u, w or q out differs by more than :data:`MATERIAL`
+    (a what-if's first real effect; a saturated command may differ by an ulp)."""
     differing: int = 0
     """Ticks whose command (u, w) or q out differs."""
     truncated: bool = False
@@ -119,6 +125,8 @@ class RobotReplay:
             return f"{self.robot}: {self.ticks} ticks, identical bit for bit{cut}"
         c = self.first_command
         cmd = "command and q identical" if c is None else f"command first differs at {c.text()}"
+        if self.first_material is not None:
+            cmd += f"; first by more than {MATERIAL:g} at {self.first_material.text()}"
         return (
             f"{self.robot}: {self.ticks} ticks, first difference at {self.first.text()}; "
             f"{cmd}; {self.differing} ticks differ in command or q (max |du| {self.max_du:.3g}, "
@@ -184,6 +192,10 @@ def replay_segments(policy: Policy, robot: str, segments: list[Segment]) -> Robo
                 if isinstance(a, float) and isinstance(b, float):
                     if math.isfinite(a) and math.isfinite(b):
                         res.max_ulps = max(res.max_ulps, ulps(a, b))
+            if res.first_material is None and max(du, dw, dq) > MATERIAL:
+                name = "u" if du > MATERIAL else "w" if dw > MATERIAL else "q_out"
+                d = _delta(rec[name], new[name])
+                res.first_material = Difference(tick.k, x.now, name, rec[name], new[name], d)
             res.max_du, res.max_dw = max(res.max_du, du), max(res.max_dw, dw)
             res.max_dq = max(res.max_dq, dq if math.isfinite(dq) else 0.0)
             rd, nd = rec["diag"], new["diag"]
