@@ -62,6 +62,10 @@ CASES: dict[str, tuple[str, str]] = {
     ),
     "ldlidar": ("benchmarks.cases.parsers:ldlidar", "LDRobot packet parser (CRC8)"),
     "q_latency": ("benchmarks.cases.link:q_latency", "q over Zenoh vs plain ping"),
+    "replay": (
+        "benchmarks.cases.replay:replay",
+        "tick log: cost per tick, size per robot-hour, replay speed",
+    ),
     "runtime_q_latency": (
         "benchmarks.cases.runtime:runtime_q_latency",
         "q between two agent processes vs a plain 2-process ping (slow)",

@@ -11,6 +11,7 @@ inputs go through a changed config: what the robot would have commanded.
 
 from __future__ import annotations
 
+import json
 import math
 import struct
 import sys
@@ -173,7 +174,9 @@ def replay_segments(policy: Policy, robot: str, segments: list[Segment]) -> Robo
             new = encode_record(r)
             rec = tick.record
             res.ticks += 1
-            diff = _first_field(rec, new, compared)
+            # fast path: equal JSON text means equal bits (repr round-trips float64)
+            same = json.dumps(rec) == json.dumps(new) if compared is COMPARED else False
+            diff = None if same else _first_field(rec, new, compared)
             if diff is not None and res.first is None:
                 res.first = Difference(tick.k, x.now, *diff, _delta(diff[1], diff[2]))
             du = abs(rec["u"] - new["u"])
@@ -234,9 +237,7 @@ def replay_run(
 ) -> list[RobotReplay]:
     run = Path(run)
     out = []
-    for rid, segs in iter_robot_segments(run):
-        if robots and rid not in robots:
-            continue
+    for rid, segs in iter_robot_segments(run, robots):
         cfg = load_config_for(run, rid, segs[0].header, overrides)
         out.append(replay_segments(Policy.from_config(cfg), rid, segs))
     return out

@@ -39,7 +39,7 @@ import struct
 import threading
 import time
 import zlib
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -460,10 +460,34 @@ def segments_of(path: str | os.PathLike[str]) -> list[Path]:
     return []
 
 
-def iter_robot_segments(path: str | os.PathLike[str]) -> Iterator[tuple[str, list[Segment]]]:
-    """(robot, its segments oldest first) for every robot recorded under ``path``."""
+def read_header(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The header frame alone (decompresses only the file's beginning)."""
+    head = MAGIC + f"{VERSION}\n".encode()
+    with open(path, "rb") as fh:
+        raw = fh.read(len(head) + 65536)
+    if not raw.startswith(head):
+        return read_segment(path).header  # raises the reason
+    d = zlib.decompressobj()
+    try:
+        data = d.decompress(raw[len(head) :])
+        n, crc = _HEAD.unpack_from(data)
+        payload = data[_HEAD.size : _HEAD.size + n]
+        if len(payload) == n and zlib.crc32(payload) == crc:
+            return _split(payload)[0]
+    except (zlib.error, struct.error):
+        pass
+    return read_segment(path).header
+
+
+def iter_robot_segments(
+    path: str | os.PathLike[str], robots: Sequence[str] = ()
+) -> Iterator[tuple[str, list[Segment]]]:
+    """(robot, its segments oldest first) for every robot (of ``robots``, if
+    given) recorded under ``path``."""
     by: dict[str, list[Segment]] = {}
     for f in segments_of(path):
+        if robots and read_header(f).get("robot") not in robots:
+            continue
         seg = read_segment(f)
         by.setdefault(seg.header["robot"], []).append(seg)
     for rid in sorted(by):
