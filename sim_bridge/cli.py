@@ -73,7 +73,11 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="stream telemetry to a Rerun viewer (started if needed) as well",
     )
-    ap.add_argument("--no-record", action="store_true", help="do not save a .rrd recording nor the tick log (OUT/ticks/)")
+    ap.add_argument(
+        "--no-record",
+        action="store_true",
+        help="do not save a .rrd recording nor the tick log (OUT/ticks/)",
+    )
     ap.add_argument("--quiet", action="store_true", help="no progress lines")
     ap.add_argument(
         "--plots",

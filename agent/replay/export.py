@@ -115,7 +115,7 @@ def export_mcap(
 
     def stamp(t: float) -> Any:
         sec = math.floor(t)
-        return Time(sec=int(sec), nanosec=min(int(round((t - sec) * 1e9)), 999_999_999))
+        return Time(sec=int(sec), nanosec=min(round((t - sec) * 1e9), 999_999_999))
 
     def header(t: float, frame: str) -> Any:
         return Header(stamp=stamp(t), frame_id=frame)
@@ -160,12 +160,17 @@ def export_mcap(
 
         def put(topic: str, typename: str, msg: Any, t: float) -> None:
             ch = channel(topic, typename)
-            ns = int(round(t * 1e9))
-            w.add_message(ch, log_time=ns, data=ts.serialize_cdr(msg, typename), publish_time=ns)
+            ns = round(t * 1e9)
+            w.add_message(ch, log_time=ns, data=bytes(ts.serialize_cdr(msg, typename)), publish_time=ns)
             counts[topic] += 1
 
         t0 = min(
-            (t.inputs.now + offsets[rid] for rid, segs in robots for s in segs for t in s.ticks[:1]),
+            (
+                t.inputs.now + offsets[rid]
+                for rid, segs in robots
+                for s in segs
+                for t in s.ticks[:1]
+            ),
             default=0.0,
         )
         statics = []
@@ -198,7 +203,9 @@ def export_mcap(
                             header=header(to, f"{rid}/odom"),
                             child_frame_id=rid,
                             pose=T["geometry_msgs/msg/PoseWithCovariance"](
-                                pose=Pose(position=Point(x=o.x, y=o.y, z=0.0), orientation=quat(o.theta)),
+                                pose=Pose(
+                                    position=Point(x=o.x, y=o.y, z=0.0), orientation=quat(o.theta)
+                                ),
                                 covariance=cov,
                             ),
                             twist=T["geometry_msgs/msg/TwistWithCovariance"](
@@ -249,13 +256,21 @@ def main(argv: Sequence[str] | None = None) -> int:
             "/tf, /tf_static. Needs the replay extra (mcap, rosbags)."
         ),
     )
-    p.add_argument("run", metavar="RUN", help="a run directory (with ticks/), a ticks/ directory or one .ticks file")
-    p.add_argument("--mcap", required=True, metavar="FILE", help="the MCAP file to write (atomically)")
-    p.add_argument("--beams", type=int, default=360, help="LaserScan beams over 360 degrees (default 360)")
+    p.add_argument(
+        "run",
+        metavar="RUN",
+        help="a run directory (with ticks/), a ticks/ directory or one .ticks file",
+    )
+    p.add_argument(
+        "--mcap", required=True, metavar="FILE", help="the MCAP file to write (atomically)"
+    )
+    p.add_argument(
+        "--beams", type=int, default=360, help="LaserScan beams over 360 degrees (default 360)"
+    )
     p.add_argument(
         "--scenario",
         metavar="YAML",
-        help="the scenario, for the robots' start poses in /tf_static (default: OUT/summary.json's)",
+        help="the scenario, for the start poses in /tf_static (default: RUN/summary.json's)",
     )
     args = p.parse_args(argv)
     run = Path(args.run)

@@ -192,9 +192,9 @@ def replay_segments(policy: Policy, robot: str, segments: list[Segment]) -> Robo
                     res.first_command = Difference(tick.k, x.now, name, rec[name], new[name], d)
             for n in ("u", "w", "q_out"):
                 a, b = rec[n], new[n]
-                if isinstance(a, float) and isinstance(b, float):
-                    if math.isfinite(a) and math.isfinite(b):
-                        res.max_ulps = max(res.max_ulps, ulps(a, b))
+                finite = isinstance(a, float) and isinstance(b, float)
+                if finite and math.isfinite(a) and math.isfinite(b):
+                    res.max_ulps = max(res.max_ulps, ulps(a, b))
             if res.first_material is None and max(du, dw, dq) > MATERIAL:
                 name = "u" if du > MATERIAL else "w" if dw > MATERIAL else "q_out"
                 d = _delta(rec[name], new[name])
@@ -219,7 +219,9 @@ def replay_segments(policy: Policy, robot: str, segments: list[Segment]) -> Robo
     return res
 
 
-def load_config_for(run: Path, robot: str, header: dict[str, Any], overrides: Sequence[str]) -> RobotConfig:
+def load_config_for(
+    run: Path, robot: str, header: dict[str, Any], overrides: Sequence[str]
+) -> RobotConfig:
     """The config the robot ran with (``RUN/configs/<robot>.yaml`` or the log's
     header), with ``overrides`` applied."""
     yaml_path = run / "configs" / f"{robot}.yaml" if run.is_dir() else None
@@ -286,14 +288,24 @@ def main(argv: Sequence[str] | None = None) -> int:
             "would have commanded) and report the difference (exit 0)."
         ),
     )
-    p.add_argument("run", metavar="RUN", help="a run directory (with ticks/), a ticks/ directory or one .ticks file")
-    p.add_argument("--robot", action="append", default=[], metavar="ID", help="only this robot (repeatable)")
+    p.add_argument(
+        "run",
+        metavar="RUN",
+        help="a run directory (with ticks/), a ticks/ directory or one .ticks file",
+    )
+    p.add_argument(
+        "--robot", action="append", default=[], metavar="ID", help="only this robot (repeatable)"
+    )
     add_config_args(
         p,
         with_config=False,
-        set_help="what-if: override a config field, e.g. controller.k_d=2 (repeatable; YAML values)",
+        set_help="what-if: override a config field, e.g. controller.k_d=2 (repeatable; YAML)",
     )
-    p.add_argument("--plot", metavar="PNG", help="plot recorded vs replayed u, w, e_d, e_beta (needs matplotlib)")
+    p.add_argument(
+        "--plot",
+        metavar="PNG",
+        help="plot recorded vs replayed u, w, e_d, e_beta (needs matplotlib)",
+    )
     args = p.parse_args(argv)
     run = Path(args.run)
     if not run.exists():

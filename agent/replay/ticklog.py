@@ -32,6 +32,7 @@ whose CRC fails: a killed process leaves a log readable up to its last tick.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import queue
@@ -70,6 +71,12 @@ def _f(v: Any) -> Any:
     return float(v)
 
 
+def scalar_apc(*values: Any) -> ApcState:
+    """The on-board (scalar) APC state: four floats and two counters (the
+    dataclass is typed for the batch's arrays)."""
+    return ApcState(*values)
+
+
 def encode_state(s: TickState) -> dict[str, Any]:
     a = s.apc
     return {
@@ -87,7 +94,7 @@ def decode_state(d: dict[str, Any]) -> TickState:
     ex_d, ex_b = d["exits"]
     wp, done, prev_u = d["leader"]
     return TickState(
-        apc=ApcState(lo_d, hi_d, lo_b, hi_b, ex_d, ex_b),
+        apc=scalar_apc(lo_d, hi_d, lo_b, hi_b, ex_d, ex_b),
         leader=LeaderState(waypoint=wp, done=done, prev_u=prev_u),
         lost=d["lost"],
         follower_was_alive=d["fwa"],
@@ -129,9 +136,7 @@ class Encoder:
     def reset(self) -> None:
         self._scan = None
 
-    def tick(
-        self, k: int, wall: float, x: TickInputs, r: TickRecord, keyframe: bool
-    ) -> bytes:
+    def tick(self, k: int, wall: float, x: TickInputs, r: TickRecord, keyframe: bool) -> bytes:
         blobs: list[bytes] = []
         xi: dict[str, Any] = {"now": _f(x.now), "mc": bool(x.motor_connected)}
         o = x.odometry
@@ -279,7 +284,7 @@ def read_segment(path: str | os.PathLike[str]) -> Segment:
         raise ValueError(f"{path}: no header frame (empty or cut before it)")
     header, _ = _split(frames[0])
     dec = Decoder()
-    placeholder = TickState(apc=ApcState(0.0, 0.0, 0.0, 0.0, 0, 0))
+    placeholder = TickState(apc=scalar_apc(0.0, 0.0, 0.0, 0.0, 0, 0))
     ticks = [dec.tick(f, placeholder) for f in frames[1:]]
     return Segment(Path(path), header, ticks, clean)
 
@@ -364,10 +369,8 @@ class TickLog:
 
     def close(self, timeout_s: float = 5.0) -> None:
         if self._thread is not None:
-            try:
+            with contextlib.suppress(queue.Full):
                 self._q.put(None, timeout=timeout_s)
-            except queue.Full:
-                pass
             self._thread.join(timeout_s)
             self._thread = None
         if self._file is not None:
@@ -435,10 +438,8 @@ class TickLog:
         self.stats.segments += 1
         while len(self._files) > self.segments:
             old = self._files.pop(0)
-            try:
+            with contextlib.suppress(OSError):
                 old.unlink()
-            except OSError:
-                pass
 
     def _finish(self) -> None:
         try:
@@ -491,4 +492,10 @@ def iter_robot_segments(
         seg = read_segment(f)
         by.setdefault(seg.header["robot"], []).append(seg)
     for rid in sorted(by):
-        yield rid, sorted(by[rid], key=lambda s: (s.header["wall_start"], s.header["session"], s.header["segment"]))
+        yield (
+            rid,
+            sorted(
+                by[rid],
+                key=lambda s: (s.header["wall_start"], s.header["session"], s.header["segment"]),
+            ),
+        )

@@ -12,7 +12,6 @@ from __future__ import annotations
 import math
 import tempfile
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -95,9 +94,9 @@ def replay(ctx: Ctx) -> list[Result]:
         (path,) = segments_of(Path(d) / "b")
         size = path.stat().st_size
         mb_per_hour = size / n * RATE_HZ * 3600 / 1e6
-        t0 = time.perf_counter()
+        t_read = time.perf_counter()
         seg = read_segment(path)
-        read_s = time.perf_counter() - t0
+        read_s = time.perf_counter() - t_read
         res = replay_segments(policy, "f1", [seg])
         assert res.identical and res.ticks == n, res.line()
         replay_s = read_s + res.wall_s
@@ -129,7 +128,9 @@ def replay(ctx: Ctx) -> list[Result]:
             title="tick log: size per robot-hour, 100 Hz, 360-beam float64 scan at 10 Hz",
             unit="MB/h",
             samples=[mb_per_hour],
-            baseline=Baseline("raw_scan", "the scan's float64 points alone, raw", raw_scan_mb, "MB/h"),
+            baseline=Baseline(
+                "raw_scan", "the scan's float64 points alone, raw", raw_scan_mb, "MB/h"
+            ),
             ratio_meaning="size over the raw float64 scan points",
             target=Target("<", 50.0, "MB/h", stat="value"),
             value=mb_per_hour,

@@ -109,9 +109,7 @@ class Trace:
 class BatchSim:
     """Step a whole platoon in one process."""
 
-    def __init__(
-        self, ls: LoadedScenario, trace_every: int = 10, ticks_dir: Any = None
-    ) -> None:
+    def __init__(self, ls: LoadedScenario, trace_every: int = 10, ticks_dir: Any = None) -> None:
         self.ls = ls
         sc = ls.scenario
         self.dt = sc.dt

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from agent.control.apc import ApcState
-from agent.replay.ticklog import TickLog
+from agent.replay.ticklog import TickLog, scalar_apc
 from agent.runtime.tick import (
     ODOM_HISTORY,
     FollowerQ,
@@ -71,14 +71,14 @@ class BatchTickRecorder:
     def _state(self, i: int) -> TickState:
         a = self._apc
         if i == 0:
-            apc = ApcState(0.0, 0.0, 0.0, 0.0, 0, 0)  # the leader runs no APC
+            apc = scalar_apc(0.0, 0.0, 0.0, 0.0, 0, 0)  # the leader runs no APC
             return TickState(apc=apc, leader=self._leader, odom=self._odom[0])
         j = i - 1
 
         def at(v: Any) -> Any:
             return np.broadcast_to(v, (self.m - 1,))[j]
 
-        apc = ApcState(
+        apc = scalar_apc(
             float(at(a.rho_lo_d)),
             float(at(a.rho_hi_d)),
             float(at(a.rho_lo_b)),
@@ -109,8 +109,12 @@ class BatchTickRecorder:
         for i in range(m):
             st = self._state(i)
             odo = Odometry(
-                t, float(P[i, 0]), float(P[i, 1]), float(P[i, 2]),
-                float(np.broadcast_to(last_u, (m,))[i]), float(np.broadcast_to(last_w, (m,))[i]),
+                t,
+                float(P[i, 0]),
+                float(P[i, 1]),
+                float(P[i, 2]),
+                float(np.broadcast_to(last_u, (m,))[i]),
+                float(np.broadcast_to(last_w, (m,))[i]),
             )
             # q from robot i's follower (robot i+1): the batch's q_rx[i]
             q: FollowerQ | None = None
@@ -122,7 +126,9 @@ class BatchTickRecorder:
                 pose = Pose2D(t, float(P[0, 0]), float(P[0, 1]), float(P[0, 2]))
                 q_in = 1.0 if waived else (float(q_rx[0]) if q is not None else 0.0)
                 diag = {
-                    "u": float(lead.u), "w": float(lead.w), "q_in": q_in,
+                    "u": float(lead.u),
+                    "w": float(lead.w),
+                    "q_in": q_in,
                     "waypoint": float(lead.state.waypoint),
                 }
                 diag["u"], diag["w"] = float(u[0]), float(w[0])
@@ -156,12 +162,20 @@ class BatchTickRecorder:
                 pose=pose,
             )
             r = TickRecord(
-                u=float(u[i]), w=float(w[i]), q_out=q_out, halt=h, stale=(), zeroed=(),
-                diag=diag, events=(), state=st, q_in=q_in,
+                u=float(u[i]),
+                w=float(w[i]),
+                q_out=q_out,
+                halt=h,
+                stale=(),
+                zeroed=(),
+                diag=diag,
+                events=(),
+                state=st,
+                q_in=q_in,
                 q_stale=bool(i < m - 1 and k > 0 and q_stale[i]),
             )
             self.logs[i].record(x, r)
-            self._odom[i] = (*self._odom[i][-(ODOM_HISTORY - 1):], (t, odo.x, odo.y, odo.theta))
+            self._odom[i] = (*self._odom[i][-(ODOM_HISTORY - 1) :], (t, odo.x, odo.y, odo.theta))
         self._apc, self._leader = sim.state, sim.leader
         self._lost = [False, *(not v for v in visible)]
 

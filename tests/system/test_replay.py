@@ -65,6 +65,7 @@ def test_multiprocess_run_replays_bit_for_bit_with_faults(mp_run: Path, capsys) 
     # the faults did happen in the recorded inputs: q missing, predecessor lost
     by = {rid: [t for s in segs for t in s.ticks] for rid, segs in iter_robot_segments(mp_run)}
     f1 = by["f1"]
+
     def unseen(t) -> bool:  # dropped: none latched yet, or the latched one is older
         d = t.inputs.detection
         return d is None or d.stamp < t.inputs.now - 1e-9
@@ -147,9 +148,7 @@ while True:  # forever, until killed
             print("ready", flush=True)
         time.sleep(0.0005)
 """
-    p = subprocess.Popen(
-        [sys.executable, "-c", code], cwd=REPO, stdout=subprocess.PIPE, text=True
-    )
+    p = subprocess.Popen([sys.executable, "-c", code], cwd=REPO, stdout=subprocess.PIPE, text=True)
     try:
         assert p.stdout is not None and p.stdout.readline().strip() == "ready"
         os.kill(p.pid, signal.SIGKILL)
@@ -193,11 +192,12 @@ def test_mcap_export_reads_back_with_mcap_and_rosbags(mp_run: Path, tmp_path) ->
                 msgs.setdefault(channel.topic, []).append(
                     ts.deserialize_cdr(message.data, schema.name)
                 )
-    n = len(ticks["f1"])
     for rid in ("f1", "f2"):
         for topic in ("cmd_vel", "odom", "q"):
             assert counts[f"/{rid}/{topic}"] == len(ticks[rid])
-        assert counts[f"/{rid}/detection"] == sum(t.inputs.detection is not None for t in ticks[rid])
+        assert counts[f"/{rid}/detection"] == sum(
+            t.inputs.detection is not None for t in ticks[rid]
+        )
         scans = {t.inputs.scan.stamp for t in ticks[rid] if t.inputs.scan is not None}
         assert counts[f"/{rid}/scan"] == len(scans) > 0
     assert counts["/leader/cmd_vel"] == counts["/leader/odom"] == len(ticks["leader"])
@@ -209,7 +209,9 @@ def test_mcap_export_reads_back_with_mcap_and_rosbags(mp_run: Path, tmp_path) ->
     # a LaserScan with the scan's ranges (float32, one beam per degree)
     first = next(t.inputs.scan for t in ticks["f1"] if t.inputs.scan is not None)
     ls = msgs["/f1/scan"][0]
-    assert len(ls.ranges) == 360 and math.isclose(ls.angle_increment, 2 * math.pi / 360, rel_tol=1e-6)
+    assert len(ls.ranges) == 360 and math.isclose(
+        ls.angle_increment, 2 * math.pi / 360, rel_tol=1e-6
+    )
     np.testing.assert_array_equal(ls.ranges, scan_ranges(first.points, 360))
     finite = np.sort(ls.ranges[np.isfinite(ls.ranges)])
     expect = np.sort(np.hypot(first.points[:, 0], first.points[:, 1]).astype(np.float32))
