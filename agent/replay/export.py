@@ -161,7 +161,8 @@ def export_mcap(
         def put(topic: str, typename: str, msg: Any, t: float) -> None:
             ch = channel(topic, typename)
             ns = round(t * 1e9)
-            w.add_message(ch, log_time=ns, data=bytes(ts.serialize_cdr(msg, typename)), publish_time=ns)
+            data = bytes(ts.serialize_cdr(msg, typename))
+            w.add_message(ch, log_time=ns, data=data, publish_time=ns)
             counts[topic] += 1
 
         t0 = min(
