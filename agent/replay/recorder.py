@@ -59,6 +59,7 @@ class LogRecorder:
             "errors": s.errors,
             "bytes": s.bytes,
             "segments": s.segments,
+            "deleted": s.deleted,
             **({"first_error": s.first_error} if s.first_error else {}),
         }
 

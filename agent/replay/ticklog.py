@@ -33,6 +33,8 @@ whose CRC fails: a killed process leaves a log readable up to its last tick.
 from __future__ import annotations
 
 import contextlib
+import glob
+import itertools
 import json
 import os
 import queue
@@ -56,6 +58,8 @@ MAGIC = b"PLATOON-TICKS\n"
 VERSION = 1
 SUFFIX = ".ticks"
 _HEAD = struct.Struct("<II")
+_SESSIONS = itertools.count()
+"""Logs opened by this process: part of the session name, so two never share files."""
 _U32 = struct.Struct("<I")
 
 
@@ -302,6 +306,8 @@ class _Stats:
     errors: int = 0
     bytes: int = 0
     segments: int = 0
+    deleted: int = 0
+    """Old segments deleted to keep the bound."""
     first_error: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -333,9 +339,11 @@ class TickLog:
         self.robot = robot
         self.config = config
         self.segments = segments
+        self.max_bytes = max_bytes
         self.seg_bytes = max_bytes / segments if max_bytes > 0 else 0.0
         self.stats = _Stats()
-        self.session = f"{time.strftime('%Y%m%dT%H%M%S', time.gmtime())}-{os.getpid()}"
+        stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime())
+        self.session = f"{stamp}-{os.getpid()}-{next(_SESSIONS)}"
         self._clock_start = clock_start
         self._extra = header_extra or {}
         self._seq = -1
@@ -414,7 +422,7 @@ class TickLog:
             self._finish()
         self._seq += 1
         path = self.dir / f"{self.robot}.{self.session}.{self._seq:04d}{SUFFIX}"
-        self._file = open(path, "wb")  # noqa: SIM115 (closed in _finish)
+        self._file = open(path, "xb")  # noqa: SIM115 (closed in _finish); never overwrite
         self._file.write(MAGIC + f"{VERSION}\n".encode())
         self._z = zlib.compressobj(6)
         self._size = 0
@@ -436,10 +444,32 @@ class TickLog:
         self._put(_U32.pack(len(j)) + j)
         self._files.append(path)
         self.stats.segments += 1
-        while len(self._files) > self.segments:
-            old = self._files.pop(0)
+        if self.seg_bytes:
+            self._enforce_bound(path)
+
+    def _enforce_bound(self, current: Path) -> None:
+        """Delete this robot's oldest segments (of any session: a robot restarted
+        by systemd a hundred times must not fill its disk) until they and the
+        new one's budget fit in ``max_bytes``."""
+        mine = []
+        for p in self.dir.glob(f"{glob.escape(self.robot)}.*{SUFFIX}"):
+            if p == current:
+                continue
+            try:
+                st = p.stat()
+                if read_header(p).get("robot") == self.robot:
+                    mine.append((st.st_mtime, p.name, p, st.st_size))
+            except (OSError, ValueError):
+                continue
+        mine.sort()
+        total = sum(m[3] for m in mine) + self.seg_bytes
+        for _, _, p, size in mine:
+            if total <= self.max_bytes + 1e-9:
+                break
             with contextlib.suppress(OSError):
-                old.unlink()
+                p.unlink()
+                self.stats.deleted += 1
+            total -= size
 
     def _finish(self) -> None:
         try:
