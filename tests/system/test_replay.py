@@ -11,6 +11,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -53,6 +54,49 @@ def ip_run(tmp_path_factory) -> Path:
 
 def _ticks(out: Path) -> dict[str, int]:
     return {rid: sum(len(s.ticks) for s in segs) for rid, segs in iter_robot_segments(out)}
+
+
+AGENT_YAML = """
+robot: {id: f1, fleet: rec, role: follower, predecessor: leader, follower: f2}
+loop: {rate_hz: 100.0, lockstep: false}
+link: {mode: peer, listen: ["tcp/127.0.0.1:PORT"], connect: [], multicast_scouting: false}
+drivers:
+  motor: {type: sim, connected_timeout_s: 1.0}
+  lidar: {type: sim}
+  camera: {type: sim}
+telemetry: {enabled: false}
+"""
+
+
+def test_an_agent_records_by_default_bounded_and_its_log_replays(tmp_path, monkeypatch) -> None:
+    """A periodic (hardware-like) AgentRuntime with no recorder section: on, in
+    $XDG_STATE_HOME/platoon/ticks, with the default bound; its ticks replay."""
+    import threading
+
+    import yaml
+
+    from agent.core.config import robot_config_from_dict
+    from agent.replay.config import RecorderConfig
+    from agent.runtime.runtime import AgentRuntime
+    from tests.support import free_port
+
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path))
+    cfg = robot_config_from_dict(yaml.safe_load(AGENT_YAML.replace("PORT", str(free_port()))))
+    stop = threading.Event()
+    rt = AgentRuntime(cfg, str(tmp_path / "f1.json"), stop)
+    try:
+        assert rt.recorder.log.max_bytes == RecorderConfig().max_mb * 1e6 > 0
+        th = threading.Thread(target=rt.run)
+        th.start()
+        time.sleep(0.5)
+        stop.set()
+        th.join(5)
+    finally:
+        rt.close()
+    s = json.loads((tmp_path / "f1.json").read_text())
+    assert s["recorder"]["written"] == s["ticks"] > 10 and s["recorder"]["dropped"] == 0
+    (r,) = replay_run(tmp_path / "platoon" / "ticks")  # the header's config: no run dir
+    assert r.identical and r.ticks == s["ticks"], r.line()
 
 
 def test_multiprocess_run_replays_bit_for_bit_with_faults(mp_run: Path, capsys) -> None:

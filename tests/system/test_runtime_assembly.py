@@ -27,6 +27,7 @@ drivers:
   lidar: {type: sim}
   camera: {type: sim}
 telemetry: {enabled: false}
+recorder: {enabled: false}
 """
 
 
