@@ -27,6 +27,12 @@ class NullRecorder:
         return {}
 
 
+def recorded_config(cfg: RobotConfig) -> dict[str, Any]:
+    """The config as the log's header keeps it: all of it (``link.security``
+    names certificate and password *files*, never a secret itself)."""
+    return dataclasses.asdict(cfg)
+
+
 class LogRecorder:
     """A :class:`~agent.replay.ticklog.TickLog` of this robot's ticks."""
 
@@ -38,7 +44,7 @@ class LogRecorder:
         self.log = TickLog(
             Path(rc.dir) if rc.dir else default_dir(),
             cfg.robot.id,
-            dataclasses.asdict(cfg),
+            recorded_config(cfg),
             max_bytes=rc.max_mb * 1e6,
             segments=rc.segments,
             queue_size=rc.queue,

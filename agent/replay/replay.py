@@ -314,6 +314,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not segments_of(run):
         print(f"platoon-replay: {run}: no tick log (*.ticks) there", file=sys.stderr)
         return EXIT_BAD_CONFIG
+    if args.plot and not Path(args.plot).parent.is_dir():
+        print(f"platoon-replay: --plot {args.plot}: no such directory", file=sys.stderr)
+        return EXIT_BAD_CONFIG
     try:
         results = replay_run(run, args.robot, args.overrides)
     except ConfigError as exc:

@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from agent.core.config import RobotConfig
+from agent.replay.recorder import open_recorder
 from agent.runtime.act import Actuator, NullTelemetry, TelemetryWriter, TickCounters
 from agent.runtime.drivers_factory import build_section, driver_class, load_driver_config
 from agent.runtime.scheduler import LockstepScheduler, PeriodicScheduler, Scheduler
@@ -53,7 +54,6 @@ from agent.runtime.sense import (
     RoleSensors,
     Sensors,
 )
-from agent.replay.recorder import open_recorder
 from agent.runtime.tick import Policy, Teleop, TickRecord, TickState, decide
 from drivers.base import MotorBoard, Pose2D
 

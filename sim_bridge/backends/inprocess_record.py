@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from agent.control.apc import ApcState
+from agent.replay.recorder import recorded_config
 from agent.replay.ticklog import TickLog, scalar_apc
 from agent.runtime.tick import (
     ODOM_HISTORY,
@@ -44,8 +45,6 @@ class BatchTickRecorder:
     """One :class:`TickLog` per robot of a :class:`~sim_bridge.backends.inprocess.BatchSim`."""
 
     def __init__(self, sim: Any, directory: str | Path) -> None:
-        import dataclasses
-
         ls = sim.ls
         # OUT/ticks is this run's: an earlier run's logs there would be replayed too
         for old in Path(directory).glob("*.ticks"):
@@ -56,7 +55,7 @@ class BatchTickRecorder:
             TickLog(
                 directory,
                 rid,
-                dataclasses.asdict(cfg),
+                recorded_config(cfg),
                 header_extra={"source": "inprocess", "compare": list(COMPARE)},
             )
             for rid, cfg in zip(self.ids, ls.configs, strict=True)
