@@ -11,7 +11,6 @@ inputs go through a changed config: what the robot would have commanded.
 
 from __future__ import annotations
 
-import json
 import math
 import struct
 import sys
@@ -149,6 +148,21 @@ def _first_field(
     return None
 
 
+def _fast_same(rec: dict[str, Any], new: dict[str, Any]) -> bool:
+    """Equal values (C-level dict compare; NaN makes it False) and the same bits
+    for every float (0.0 == -0.0 would pass the compare): the common case fast."""
+    if rec != new:
+        return False
+    rd, nd = rec["diag"], new["diag"]
+    try:
+        fmt = f"<{len(rd)}d"
+        if struct.pack(fmt, *rd.values()) != struct.pack(fmt, *nd.values()):
+            return False
+    except struct.error:
+        return same_bits(rd, nd)
+    return all(same_bits(rec[k], new[k]) for k in ("u", "w", "q_out", "q_in"))
+
+
 def _num(v: Any) -> float:
     return math.nan if v is None else float(v)
 
@@ -174,8 +188,7 @@ def replay_segments(policy: Policy, robot: str, segments: list[Segment]) -> Robo
             new = encode_record(r)
             rec = tick.record
             res.ticks += 1
-            # fast path: equal JSON text means equal bits (repr round-trips float64)
-            same = json.dumps(rec) == json.dumps(new) if compared is COMPARED else False
+            same = compared is COMPARED and _fast_same(rec, new)
             diff = None if same else _first_field(rec, new, compared)
             if diff is not None and res.first is None:
                 res.first = Difference(tick.k, x.now, *diff, _delta(diff[1], diff[2]))

@@ -60,7 +60,7 @@ def _ticks(n: int, seed: int = 0) -> tuple[Policy, list[tuple[TickInputs, TickRe
 
 
 def replay(ctx: Ctx) -> list[Result]:
-    n = ctx.pick(6000, 1500)  # 60 s / 15 s of ticks at 100 Hz
+    n = ctx.pick(3000, 1000)  # 30 s / 10 s of ticks at 100 Hz
     policy, ticks = _ticks(n)
     ns = time.perf_counter_ns
     # the tick's own work (decide alone: a lower bound of sense + decide + act)
@@ -94,12 +94,20 @@ def replay(ctx: Ctx) -> list[Result]:
         (path,) = segments_of(Path(d) / "b")
         size = path.stat().st_size
         mb_per_hour = size / n * RATE_HZ * 3600 / 1e6
-        t_read = time.perf_counter()
-        seg = read_segment(path)
-        read_s = time.perf_counter() - t_read
-        res = replay_segments(policy, "f1", [seg])
-        assert res.identical and res.ticks == n, res.line()
-        replay_s = read_s + res.wall_s
+        # interleaved, best of 3: decide() alone, then read + replay, same load
+        decide_s, replay_s, read_s = math.inf, math.inf, math.inf
+        for _ in range(3):
+            t_dec = time.perf_counter()
+            for x, _r in ticks:
+                decide(policy, x)
+            decide_s = min(decide_s, time.perf_counter() - t_dec)
+            t_read = time.perf_counter()
+            seg = read_segment(path)
+            rd = time.perf_counter() - t_read
+            res = replay_segments(policy, "f1", [seg])
+            assert res.identical and res.ticks == n, res.line()
+            if rd + res.wall_s < replay_s:
+                replay_s, read_s = rd + res.wall_s, rd
     speed = n / RATE_HZ / replay_s
     dec_med = float(np.median(dec_us))
     base = Baseline("decide", "decide() of the same ticks (the tick's own work)", dec_med, "us")
@@ -141,10 +149,15 @@ def replay(ctx: Ctx) -> list[Result]:
             title="replay: read + decide() + compare, times real time per robot",
             unit="x",
             samples=[speed],
-            baseline=Baseline("decide", "decide() alone would allow", 1e6 / dec_med / RATE_HZ, "x"),
+            baseline=Baseline(
+                "decide",
+                "decide() alone over the same ticks (best of 3, interleaved) would allow",
+                n / RATE_HZ / decide_s,
+                "x",
+            ),
             ratio_meaning="replay speed over the bound decide() alone sets",
             target=Target(">=", 100.0, "x", stat="value"),
             value=speed,
-            extra={"read_s": read_s, "replay_s": res.wall_s, "ticks": n},
+            extra={"read_s": read_s, "replay_s": replay_s, "decide_s": decide_s, "ticks": n},
         ),
     ]
