@@ -181,7 +181,7 @@ def export_mcap(
         put("/tf_static", TF, T[TF](transforms=statics), t0)
         for rid, segs in robots:
             off = offsets[rid]
-            last_scan = None
+            last_scan: float | None = None  # stamp: a segment's first tick repeats its scan
             for seg in segs:
                 for tick in seg.ticks:
                     x, rec = tick.inputs, tick.record
@@ -227,8 +227,8 @@ def export_mcap(
                         )
                         put(f"/{rid}/detection", TYPES["detection"], pt, d.stamp + off)
                     sc = x.scan
-                    if sc is not None and sc is not last_scan:
-                        last_scan = sc
+                    if sc is not None and sc.stamp != last_scan:
+                        last_scan = sc.stamp
                         ranges = scan_ranges(sc.points, beams)
                         finite = ranges[np.isfinite(ranges)]
                         msg = T[TYPES["scan"]](

@@ -1,7 +1,8 @@
 """Record every tick, replay it bit for bit, export it as MCAP (issue 11).
 
-One multi-process run of the short course (8 s, with a q drop and a camera
-dropout) and one in-process run are shared by every test here."""
+One multi-process run of the short course (8 s, with a q drop, a camera
+dropout and f2's agent SIGKILLed at 6.5 s and started again at 7 s) and one
+in-process run are shared by every test here."""
 
 from __future__ import annotations
 
@@ -30,6 +31,8 @@ FAULTS = (
     "kind=q_drop,robot=f2,start=1,end=6,p=0.3",
     "--fault",
     "kind=camera_dropout,robot=f1,start=2,end=5,p=0.3",
+    "--fault",
+    "kind=agent_restart,robot=f2,start=6.5,end=7",
 )
 
 
@@ -101,10 +104,16 @@ def test_an_agent_records_by_default_bounded_and_its_log_replays(tmp_path, monke
 
 def test_multiprocess_run_replays_bit_for_bit_with_faults(mp_run: Path, capsys) -> None:
     steps = round(float(DURATION) / 0.01)
-    assert _ticks(mp_run) == {"leader": steps, "f1": steps, "f2": steps}
+    n = _ticks(mp_run)
+    assert n["leader"] == n["f1"] == steps
+    # f2: killed at 6.5 s, its second life from 7 s: two sessions, the first cut
+    (f2,) = [segs for rid, segs in iter_robot_segments(mp_run) if rid == "f2"]
+    assert len(f2) == 2 and not f2[0].clean and f2[1].clean
+    assert 640 <= len(f2[0].ticks) <= 651 and 90 <= len(f2[1].ticks) <= 101
+    assert f2[0].ticks[0].keyframe and f2[1].ticks[0].keyframe
     stats = {p.stem: json.loads(p.read_text()) for p in (mp_run / "stats").glob("*.json")}
-    for st in stats.values():  # every tick went to the log: nothing dropped, no error
-        rec = st["recorder"]
+    for rid in ("leader", "f1"):  # every tick went to the log: nothing dropped, no error
+        rec = stats[rid]["recorder"]
         assert rec["written"] == rec["ticks"] == steps and rec["dropped"] == rec["errors"] == 0
     # the faults did happen in the recorded inputs: q missing, predecessor lost
     by = {rid: [t for s in segs for t in s.ticks] for rid, segs in iter_robot_segments(mp_run)}
@@ -121,7 +130,7 @@ def test_multiprocess_run_replays_bit_for_bit_with_faults(mp_run: Path, capsys) 
     assert max(ages) > 0.025 and sum(a > 0.015 for a in ages) > 20
     for r in replay_run(mp_run):
         assert r.identical, r.line()
-        assert r.ticks == steps and not r.truncated
+        assert r.ticks == n[r.robot] and r.truncated == (r.robot == "f2")
     assert replay_main([str(mp_run)]) == 0
     assert capsys.readouterr().out.count("identical bit for bit") == 3
 
