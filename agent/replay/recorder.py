@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import sys
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -76,4 +77,12 @@ def open_recorder(cfg: RobotConfig) -> Recorder:
 
     if not build_section(cfg, "recorder").enabled:
         return NullRecorder()
-    return LogRecorder(cfg)
+    try:
+        return LogRecorder(cfg)
+    except OSError as exc:  # the robot still drives; --check reports this as an error
+        where = exc.filename or "recorder.dir"
+        print(
+            f"platoon-agent: {cfg.robot.id}: recorder off: {where}: {exc.strerror}",
+            file=sys.stderr,
+        )
+        return NullRecorder()

@@ -104,3 +104,11 @@ def check_run_files(cfg: Any) -> None:
         tel = build_section(cfg, "telemetry")
         if tel.enabled and tel.path and tel.sink in ("file", "grpc", "serve"):
             check_writable("telemetry.path", tel.path)
+    rec = build_section(cfg, "recorder")
+    if rec.enabled:
+        from agent.replay.ticklog import default_dir
+
+        d = Path(rec.dir).expanduser() if rec.dir else default_dir()
+        if d.exists() and not d.is_dir():
+            raise ConfigError("recorder.dir", str(d), "is a file, not a directory")
+        check_writable("recorder.dir", str(d / "probe.ticks"))

@@ -179,3 +179,20 @@ def test_same_bits_and_ulps() -> None:
     assert ulps(1.0, math.nextafter(1.0, 2.0)) == 1 and ulps(-0.0, 0.0) == 0
     assert ulps(-(2.0**-1074), 2.0**-1074) == 2
     assert struct.calcsize("<d") == 8
+
+
+def test_an_unwritable_recorder_dir_leaves_the_robot_driving_and_check_refuses_it(
+    tmp_path, capsys
+) -> None:
+    from agent.core.schema import ConfigError
+    from agent.replay.recorder import NullRecorder, open_recorder
+    from agent.runtime.preflight import check_run_files
+
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    cfg = load_robot_config(ROOT / "configs" / "study_a.yaml", [f"recorder.dir={blocker}/ticks"])
+    assert isinstance(open_recorder(cfg), NullRecorder)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "recorder off" in err[0] and str(blocker) in err[0]
+    with pytest.raises(ConfigError, match="recorder.dir"):
+        check_run_files(cfg)
