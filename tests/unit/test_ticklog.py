@@ -194,5 +194,5 @@ def test_an_unwritable_recorder_dir_leaves_the_robot_driving_and_check_refuses_i
     assert isinstance(open_recorder(cfg), NullRecorder)
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "recorder off" in err[0] and str(blocker) in err[0]
-    with pytest.raises(ConfigError, match="recorder.dir"):
+    with pytest.raises(ConfigError, match=r"recorder\.dir"):
         check_run_files(cfg)
