@@ -117,9 +117,10 @@ def _progress(quiet: bool, duration: float):
 
 def run_inprocess(args: argparse.Namespace, ls: Any, out: Path) -> dict[str, Any]:
     from sim_bridge.backends.inprocess import BatchSim
+    from sim_bridge.backends.inprocess_record import ticks_dir
 
     # every robot's ticks in OUT/ticks/ for platoon-replay, as the agents write them
-    sim = BatchSim(ls, ticks_dir=None if args.no_record else out / "ticks")
+    sim = BatchSim(ls, ticks_dir=ticks_dir(out, record=not args.no_record))
     try:
         summary = sim.run(_progress(args.quiet, ls.scenario.duration))
     finally:

@@ -41,14 +41,20 @@ from drivers.base import Detection, Odometry, Pose2D, Scan
 COMPARE = ("u", "w", "q_out", "halt", "q_in", "q_stale", "diag")
 
 
+def ticks_dir(out: Path, record: bool) -> Path | None:
+    """``OUT/ticks`` when recording, else None; an earlier run's logs there are
+    removed either way (they would be replayed as this run's)."""
+    d = Path(out) / "ticks"
+    for old in d.glob("*.ticks"):
+        old.unlink()
+    return d if record else None
+
+
 class BatchTickRecorder:
     """One :class:`TickLog` per robot of a :class:`~sim_bridge.backends.inprocess.BatchSim`."""
 
     def __init__(self, sim: Any, directory: str | Path) -> None:
         ls = sim.ls
-        # OUT/ticks is this run's: an earlier run's logs there would be replayed too
-        for old in Path(directory).glob("*.ticks"):
-            old.unlink()
         self.ids = list(ls.ids)
         self.m = len(self.ids)
         self.logs = [
