@@ -80,6 +80,7 @@ def test_an_agent_records_by_default_bounded_and_its_log_replays(tmp_path, monke
 
     from agent.core.config import robot_config_from_dict
     from agent.replay.config import RecorderConfig
+    from agent.replay.recorder import LogRecorder
     from agent.runtime.runtime import AgentRuntime
     from tests.support import free_port
 
@@ -88,6 +89,7 @@ def test_an_agent_records_by_default_bounded_and_its_log_replays(tmp_path, monke
     stop = threading.Event()
     rt = AgentRuntime(cfg, str(tmp_path / "f1.json"), stop)
     try:
+        assert isinstance(rt.recorder, LogRecorder)
         assert rt.recorder.log.max_bytes == RecorderConfig().max_mb * 1e6 > 0
         th = threading.Thread(target=rt.run)
         th.start()
@@ -239,7 +241,8 @@ def test_mcap_export_reads_back_with_mcap_and_rosbags(mp_run: Path, tmp_path) ->
         reader = make_reader(f)
         assert reader.get_header().profile == "ros2"
         for schema, channel, message in reader.iter_messages():
-            assert channel.message_encoding == "cdr" and schema.encoding == "ros2msg"
+            assert schema is not None and channel.message_encoding == "cdr"
+            assert schema.encoding == "ros2msg"
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
             if channel.topic in ("/f1/cmd_vel", "/f1/scan", "/f2/q", "/f1/odom"):
                 msgs.setdefault(channel.topic, []).append(
@@ -270,7 +273,8 @@ def test_mcap_export_reads_back_with_mcap_and_rosbags(mp_run: Path, tmp_path) ->
     expect = np.sort(np.hypot(first.points[:, 0], first.points[:, 1]).astype(np.float32))
     assert len(finite) > 0 and set(finite) <= set(expect)
     odo = msgs["/f1/odom"][5].pose.pose.position
-    assert odo.x == ticks["f1"][5].inputs.odometry.x
+    rec_odo = ticks["f1"][5].inputs.odometry
+    assert rec_odo is not None and odo.x == rec_odo.x
 
 
 def test_bad_arguments_are_one_line_exit_2(tmp_path, capsys) -> None:

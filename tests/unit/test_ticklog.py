@@ -68,14 +68,16 @@ def test_inputs_come_back_lossless_and_the_replay_is_bit_for_bit(tmp_path) -> No
     assert seg.ticks[0].inputs.state == ticks[0][0].state
     for t, (x, _) in zip(seg.ticks, ticks, strict=True):
         got = t.inputs
+        assert got.scan is not None and x.scan is not None
         assert got.odometry == x.odometry and got.detection == x.detection and got.q == x.q
         assert same_bits(got.now, x.now) and got.q_due == x.q_due
         assert got.scan.stamp == x.scan.stamp
         assert got.scan.points.dtype == np.float64
         assert got.scan.points.tobytes() == x.scan.points.tobytes()  # float64, bit for bit
-    assert math.copysign(1.0, seg.ticks[5].inputs.odometry.omega) == -1.0  # -0.0 kept
-    (r,) = [replay_segments(policy, "f1", [seg])]
-    assert r.identical and r.ticks == 120, r.line()
+    odo = seg.ticks[5].inputs.odometry
+    assert odo is not None and math.copysign(1.0, odo.omega) == -1.0  # -0.0 kept
+    rep = replay_segments(policy, "f1", [seg])
+    assert rep.identical and rep.ticks == 120, rep.line()
 
 
 def test_float32_exact_scans_are_stored_as_float32(tmp_path) -> None:
@@ -90,7 +92,9 @@ def test_float32_exact_scans_are_stored_as_float32(tmp_path) -> None:
         sizes[f32] = p.stat().st_size
         seg = read_segment(p)
         assert all(
-            t.inputs.scan.points.tobytes() == x.scan.points.tobytes()
+            t.inputs.scan is not None
+            and x.scan is not None
+            and t.inputs.scan.points.tobytes() == x.scan.points.tobytes()
             for t, (x, _) in zip(seg.ticks, ticks, strict=True)
         )
     assert sizes[True] < 0.7 * sizes[False]
@@ -111,8 +115,8 @@ def test_a_ring_keeps_its_bound_across_sessions_and_each_segment_replays(tmp_pat
     (rid, segs), *_ = list(iter_robot_segments(tmp_path))
     for seg in segs:  # every kept segment starts with a keyframe: replays on its own
         assert seg.ticks[0].keyframe
-        r = replay_segments(policy, rid, [seg])
-        assert r.identical and r.ticks == len(seg.ticks) > 0, r.line()
+        rep = replay_segments(policy, rid, [seg])
+        assert rep.identical and rep.ticks == len(seg.ticks) > 0, rep.line()
 
 
 def test_a_gap_writes_a_keyframe_and_the_replay_goes_on(tmp_path) -> None:
@@ -126,8 +130,8 @@ def test_a_gap_writes_a_keyframe_and_the_replay_goes_on(tmp_path) -> None:
     log.close()
     (seg,) = [read_segment(p) for p in segments_of(tmp_path)]
     assert [t.k for t in seg.ticks if t.keyframe] == [0, 25]
-    r = replay_segments(policy, "f1", [seg])
-    assert r.identical and r.ticks == 55, r.line()
+    rep = replay_segments(policy, "f1", [seg])
+    assert rep.identical and rep.ticks == 55, rep.line()
 
 
 def test_a_cut_file_reads_to_its_last_whole_tick(tmp_path) -> None:
@@ -144,8 +148,8 @@ def test_a_cut_file_reads_to_its_last_whole_tick(tmp_path) -> None:
         seg = read_segment(p)
         assert not seg.clean and 0 < len(seg.ticks) <= most
         assert [t.k for t in seg.ticks] == list(range(len(seg.ticks)))
-        r = replay_segments(policy, "f1", [seg])
-        assert r.identical and r.truncated
+        rep = replay_segments(policy, "f1", [seg])
+        assert rep.identical and rep.truncated
     log.close()
 
 
@@ -157,10 +161,10 @@ def test_a_changed_record_is_reported_with_its_tick_and_size(tmp_path) -> None:
             r = replace(r, u=math.nextafter(r.u, math.inf))
         log.record(x, r)
     log.close()
-    r = replay_segments(policy, "f1", [read_segment(p) for p in segments_of(tmp_path)])
-    assert not r.identical and r.first.tick == 42 and r.first.field == "u"
-    assert r.first.ulps == 1 and r.differing == 1 and r.first_material is None
-    assert "tick 42" in r.line() and "1 ulp" in r.line()
+    rep = replay_segments(policy, "f1", [read_segment(p) for p in segments_of(tmp_path)])
+    assert rep.first is not None and rep.first.tick == 42 and rep.first.field == "u"
+    assert rep.first.ulps == 1 and rep.differing == 1 and rep.first_material is None
+    assert "tick 42" in rep.line() and "1 ulp" in rep.line()
 
 
 def test_other_files_and_versions_are_refused(tmp_path) -> None:
