@@ -33,6 +33,7 @@ whose CRC fails: a killed process leaves a log readable up to its last tick.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import glob
 import itertools
 import json
@@ -75,17 +76,18 @@ def _f(v: Any) -> Any:
     return float(v)
 
 
-def scalar_apc(*values: Any) -> ApcState:
-    """The on-board (scalar) APC state: four floats and two counters (the
-    dataclass is typed for the batch's arrays)."""
-    return ApcState(*values)
+def scalar_apc(*values: Any, **named: Any) -> ApcState:
+    """The on-board (scalar) APC state: four floats, two counters and whether
+    the envelope has started (the dataclass is typed for the batch's arrays)."""
+    return ApcState(*values, **named)
 
 
 def encode_state(s: TickState) -> dict[str, Any]:
     a = s.apc
     return {
-        "apc": [_f(a.rho_lo_d), _f(a.rho_hi_d), _f(a.rho_lo_b), _f(a.rho_hi_b)],
-        "exits": [_f(a.exits_d), _f(a.exits_b)],
+        # every field of ApcState by name, so a field added to the law's state
+        # is recorded (and compared on replay) without a change here
+        "apc": {f.name: _f(getattr(a, f.name)) for f in dataclasses.fields(a)},
         "leader": [int(s.leader.waypoint), bool(s.leader.done), _f(s.leader.prev_u)],
         "lost": bool(s.lost),
         "fwa": s.follower_was_alive,
@@ -94,11 +96,9 @@ def encode_state(s: TickState) -> dict[str, Any]:
 
 
 def decode_state(d: dict[str, Any]) -> TickState:
-    lo_d, hi_d, lo_b, hi_b = d["apc"]
-    ex_d, ex_b = d["exits"]
     wp, done, prev_u = d["leader"]
     return TickState(
-        apc=scalar_apc(lo_d, hi_d, lo_b, hi_b, ex_d, ex_b),
+        apc=scalar_apc(**d["apc"]),
         leader=LeaderState(waypoint=wp, done=done, prev_u=prev_u),
         lost=d["lost"],
         follower_was_alive=d["fwa"],

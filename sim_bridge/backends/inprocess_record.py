@@ -90,6 +90,7 @@ class BatchTickRecorder:
             float(at(a.rho_hi_b)),
             int(at(a.exits_d)),
             int(at(a.exits_b)),
+            bool(at(a.started)),
         )
         return TickState(apc=apc, lost=self._lost[i], odom=self._odom[i])
 
