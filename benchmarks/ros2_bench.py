@@ -24,6 +24,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import yaml
@@ -35,26 +36,11 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m benchmarks.ros2_bench")
-    ap.add_argument("--seconds", type=float, default=5.0)
-    ap.add_argument("--robots", type=int, default=1)
-    args = ap.parse_args(argv)
-    import zenoh
-
-    from agent.link.wire import StatusMsg
-    from drivers.ros2.rmw import data_key
-    from drivers.sim.wire import SenseMsg, SimKeys
-    from sim_bridge.backends.multiproc import free_port
+def _start_ros2(robots: list[str], ep: str) -> subprocess.Popen[bytes]:
+    """``platoon-ros2`` for ``robots`` as a subprocess (its own process group, so
+    it can be stopped as a whole), connected to this process' listening session."""
     from sim_bridge.paths import CONFIGS
 
-    robots = [f"r{i}" for i in range(args.robots)]
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    zc = zenoh.Config()
-    zc.insert_json5("mode", '"peer"')
-    zc.insert_json5("listen/endpoints", json.dumps([ep]))
-    zc.insert_json5("scouting/multicast/enabled", "false")
-    session = zenoh.open(zc)
     tmp = Path(tempfile.mkdtemp(prefix="ros2bench-"))
     cfg = yaml.safe_load((CONFIGS / "study_a.yaml").read_text())
     cfg["robot"].update(fleet="bench", id=robots[0])
@@ -64,56 +50,107 @@ def main(argv: list[str] | None = None) -> int:
     cmd += ["--connect", ep, "--sense", "sim", "--no-teleop"]
     for r in robots:
         cmd += ["--robot", r]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, start_new_session=True)
+    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, start_new_session=True)
+
+
+def _play(
+    sense: dict[str, Any],
+    status: dict[str, Any],
+    robots: list[str],
+    pts: np.ndarray,
+    t0: float,
+    seconds: float,
+    sent: dict[int, float],
+    lock: threading.Lock,
+) -> int:
+    """Send what robots in simulation send, for ``seconds``: sense at 100 Hz (a scan
+    every 10th step), status at 10 Hz (the first robot's put time kept in ``sent``
+    by sequence number), paced from ``t0``. Returns the number of steps."""
+    from agent.link.wire import StatusMsg
+    from drivers.sim.wire import SenseMsg
+
+    step = 0
+    q_seq = 0
+    while time.monotonic() - t0 < seconds:
+        step += 1
+        for r in robots:
+            msg = SenseMsg(
+                step,
+                step * 0.01,
+                odom=(0.01 * step, 0.0, 0.0, 0.2, 0.0),
+                scan=pts if step % 10 == 0 else None,
+            )
+            sense[r].put(msg.encode())
+        if step % 10 == 0:
+            q_seq += 1
+            for r in robots:
+                st = StatusMsg(r, step, step * 0.01, "follow", 1.0, 0.9, 1.0, 0.1, 0.2, 0.0)
+                if r == robots[0]:
+                    with lock:
+                        sent[q_seq] = time.perf_counter()
+                status[r].put(st.encode())
+        time.sleep(max(0.0, t0 + step * 0.01 - time.monotonic()))
+    return step
+
+
+def _measure(
+    session: Any, proc: subprocess.Popen[bytes], robots: list[str], seconds: float
+) -> tuple[int, float, float, list[float]]:
+    """Wait until platoon-ros2 listens, then play and measure: (steps, wall s,
+    its CPU s over the window, status -> q latencies in s)."""
+    from drivers.ros2.rmw import data_key
+    from drivers.sim.wire import SimKeys
+
     lat: list[float] = []
     sent: dict[int, float] = {}
     lock = threading.Lock()
+    sim = SimKeys("bench")
+    sense = {r: session.declare_publisher(sim.sense(r)) for r in robots}
+    status = {r: session.declare_publisher(f"platoon/bench/{r}/status") for r in robots}
+    q_key = data_key("rmw_zenoh", f"/bench/{robots[0]}/q", "std_msgs/msg/Float64")
+
+    def on_q(sample) -> None:
+        t = time.perf_counter()
+        seq = int.from_bytes(sample.attachment.to_bytes()[:8], "little")
+        with lock:
+            if seq in sent:
+                lat.append(t - sent.pop(seq))
+
+    sub = session.declare_subscriber(q_key, on_q)
+    deadline = time.monotonic() + 20
+    while not sub_matched(status[robots[0]]) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(1.0)
+    pts = np.random.default_rng(0).uniform(-5, 5, (360, 2))
+    cpu0, t0 = _cpu_s(proc.pid), time.monotonic()
+    step = _play(sense, status, robots, pts, t0, seconds, sent, lock)
+    wall = time.monotonic() - t0
+    cpu = _cpu_s(proc.pid) - cpu0
+    sub.undeclare()
+    for p in [*sense.values(), *status.values()]:
+        p.undeclare()
+    return step, wall, cpu, lat
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.ros2_bench")
+    ap.add_argument("--seconds", type=float, default=5.0)
+    ap.add_argument("--robots", type=int, default=1)
+    args = ap.parse_args(argv)
+    import zenoh
+
+    from sim_bridge.backends.multiproc import free_port
+
+    robots = [f"r{i}" for i in range(args.robots)]
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    zc = zenoh.Config()
+    zc.insert_json5("mode", '"peer"')
+    zc.insert_json5("listen/endpoints", json.dumps([ep]))
+    zc.insert_json5("scouting/multicast/enabled", "false")
+    session = zenoh.open(zc)
+    proc = _start_ros2(robots, ep)
     try:
-        sim = SimKeys("bench")
-        sense = {r: session.declare_publisher(sim.sense(r)) for r in robots}
-        status = {r: session.declare_publisher(f"platoon/bench/{r}/status") for r in robots}
-        q_key = data_key("rmw_zenoh", f"/bench/{robots[0]}/q", "std_msgs/msg/Float64")
-
-        def on_q(sample) -> None:
-            t = time.perf_counter()
-            seq = int.from_bytes(sample.attachment.to_bytes()[:8], "little")
-            with lock:
-                if seq in sent:
-                    lat.append(t - sent.pop(seq))
-
-        sub = session.declare_subscriber(q_key, on_q)
-        deadline = time.monotonic() + 20
-        while not sub_matched(status[robots[0]]) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        time.sleep(1.0)
-        pts = np.random.default_rng(0).uniform(-5, 5, (360, 2))
-        cpu0, t0 = _cpu_s(proc.pid), time.monotonic()
-        step = 0
-        q_seq = 0
-        while time.monotonic() - t0 < args.seconds:
-            step += 1
-            for r in robots:
-                msg = SenseMsg(
-                    step,
-                    step * 0.01,
-                    odom=(0.01 * step, 0.0, 0.0, 0.2, 0.0),
-                    scan=pts if step % 10 == 0 else None,
-                )
-                sense[r].put(msg.encode())
-            if step % 10 == 0:
-                q_seq += 1
-                for r in robots:
-                    st = StatusMsg(r, step, step * 0.01, "follow", 1.0, 0.9, 1.0, 0.1, 0.2, 0.0)
-                    if r == robots[0]:
-                        with lock:
-                            sent[q_seq] = time.perf_counter()
-                    status[r].put(st.encode())
-            time.sleep(max(0.0, t0 + step * 0.01 - time.monotonic()))
-        wall = time.monotonic() - t0
-        cpu = _cpu_s(proc.pid) - cpu0
-        sub.undeclare()
-        for p in [*sense.values(), *status.values()]:
-            p.undeclare()
+        step, wall, cpu, lat = _measure(session, proc, robots, args.seconds)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGTERM)

@@ -117,22 +117,21 @@ def cell(r: dict | None) -> str:
     return f"not done in {r['sim_time']:.0f} s"
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--jobs", type=int, default=2)
-    ap.add_argument("--scenarios", default=ALL)
-    ap.add_argument(
-        "--table-only", action="store_true", help="rebuild the tables from runs/q_study/rows.jsonl"
-    )
-    ap.add_argument("--resume", action="store_true", help="run only what rows.jsonl lacks")
-    args = ap.parse_args()
-    scens = args.scenarios.split(",")
+def _jobs(scens: list[str]) -> list[tuple[str, int]]:
+    """(scenario, variant column) pairs to run; the long courses only in
+    :data:`LONG_COLUMNS`. The default, the unmasked default and the literal law
+    first (the columns read most), then the rest."""
     jobs = [
         (s, c) for s in scens for c in range(len(VARIANTS)) if s not in LONG or c in LONG_COLUMNS
     ]
-    # the default, the unmasked default and the literal law first, then the rest
     jobs.sort(key=lambda j: {4: 0, 7: 1, 0: 2}.get(j[1], 3))
-    partial = REPO / "runs" / "q_study" / "rows.jsonl"
+    return jobs
+
+
+def _rows(args: argparse.Namespace, jobs: list[tuple[str, int]], partial: Path) -> list[dict]:
+    """The result rows: read from ``partial`` (--table-only, --resume), then the
+    jobs still missing run in parallel (not with --table-only), each row appended
+    to ``partial`` as it comes so an interrupted study can resume."""
     if args.table_only or args.resume:
         rows = [json.loads(x) for x in partial.read_text().splitlines() if x.strip()]
         done = {(r["scenario"], r["column"]) for r in rows}
@@ -151,8 +150,12 @@ def main() -> None:
                 rows.append(row)
                 with partial.open("a") as fh:
                     fh.write(json.dumps(row) + "\n")
-    (REPO / "docs").mkdir(exist_ok=True)
-    write_json(REPO / "docs" / "results.json", rows)
+    return rows
+
+
+def _table(rows: list[dict], scens: list[str]) -> str:
+    """The two markdown tables of docs/results_table.md: outcome per course and
+    variant, then start-up, clearance and obstacle term."""
 
     def find(s: str, c: int) -> dict | None:
         label = VARIANTS[c][0]
@@ -188,9 +191,11 @@ def main() -> None:
             f"{num(dft, 'leader_min_clearance', '.3f')} | "
             f"{num(dft, 'max_f_obstacle', '.2f')} / {num(nom, 'max_f_obstacle', '.2f')} |"
         )
-    table = "\n".join(lines)
-    write_atomic(REPO / "docs" / "results_table.md", table + "\n")
-    print(table)
+    return "\n".join(lines)
+
+
+def _plots(scens: list[str]) -> None:
+    """The default variant's trace plots (docs/img) of the courses the docs show."""
     from sim_bridge.plots import plot_trace
     from sim_bridge.scenario import load_scenario
 
@@ -209,6 +214,25 @@ def main() -> None:
                 d_con=c.controller.d_con,
                 radius=c.geometry.radius,
             )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--scenarios", default=ALL)
+    ap.add_argument(
+        "--table-only", action="store_true", help="rebuild the tables from runs/q_study/rows.jsonl"
+    )
+    ap.add_argument("--resume", action="store_true", help="run only what rows.jsonl lacks")
+    args = ap.parse_args()
+    scens = args.scenarios.split(",")
+    rows = _rows(args, _jobs(scens), REPO / "runs" / "q_study" / "rows.jsonl")
+    (REPO / "docs").mkdir(exist_ok=True)
+    write_json(REPO / "docs" / "results.json", rows)
+    table = _table(rows, scens)
+    write_atomic(REPO / "docs" / "results_table.md", table + "\n")
+    print(table)
+    _plots(scens)
 
 
 if __name__ == "__main__":

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from agent.core.cliargs import EXIT_BAD_CONFIG, OneLineParser
-from agent.replay.ticklog import Segment, iter_robot_segments, segments_of
+from agent.replay.ticklog import Segment, Tick, iter_robot_segments, segments_of
 
 TYPES = {
     "scan": "sensor_msgs/msg/LaserScan",
@@ -88,6 +88,186 @@ def _start_poses(run: Path, ids: list[str], scenario: str | None) -> dict[str, t
     return {rid: tuple(float(v) for v in poses[i]) for i, rid in enumerate(ls.ids) if rid in ids}
 
 
+class _Messages:
+    """The ROS 2 message constructors export needs, built once from one typestore.
+
+    Kept apart from the writing so each topic's message is one small method and
+    the per-tick loop reads as "which topics does this tick feed"."""
+
+    def __init__(self, ts: Any) -> None:
+        self.T = T = ts.types
+        self.Time = T["builtin_interfaces/msg/Time"]
+        self.Header = T["std_msgs/msg/Header"]
+        self.Vector3 = T["geometry_msgs/msg/Vector3"]
+        self.Point = T["geometry_msgs/msg/Point"]
+        self.Quat = T["geometry_msgs/msg/Quaternion"]
+        self.Pose = T["geometry_msgs/msg/Pose"]
+        self.Twist = T["geometry_msgs/msg/Twist"]
+        self.Transform = T["geometry_msgs/msg/Transform"]
+        self.TransformStamped = T["geometry_msgs/msg/TransformStamped"]
+        self.cov = np.zeros(36, dtype=np.float64)
+
+    def stamp(self, t: float) -> Any:
+        sec = math.floor(t)
+        return self.Time(sec=int(sec), nanosec=min(round((t - sec) * 1e9), 999_999_999))
+
+    def header(self, t: float, frame: str) -> Any:
+        return self.Header(stamp=self.stamp(t), frame_id=frame)
+
+    def quat(self, th: float) -> Any:
+        return self.Quat(x=0.0, y=0.0, z=math.sin(th / 2), w=math.cos(th / 2))
+
+    def tf(self, t: float, parent: str, child: str, x: float, y: float, th: float) -> Any:
+        return self.TransformStamped(
+            header=self.header(t, parent),
+            child_frame_id=child,
+            transform=self.Transform(
+                translation=self.Vector3(x=x, y=y, z=0.0), rotation=self.quat(th)
+            ),
+        )
+
+    def twist(self, u: float, w: float) -> Any:
+        return self.Twist(
+            linear=self.Vector3(x=u, y=0.0, z=0.0),
+            angular=self.Vector3(x=0.0, y=0.0, z=w),
+        )
+
+    def odometry(self, o: Any, t: float, rid: str) -> Any:
+        T = self.T
+        return T[TYPES["odom"]](
+            header=self.header(t, f"{rid}/odom"),
+            child_frame_id=rid,
+            pose=T["geometry_msgs/msg/PoseWithCovariance"](
+                pose=self.Pose(
+                    position=self.Point(x=o.x, y=o.y, z=0.0), orientation=self.quat(o.theta)
+                ),
+                covariance=self.cov,
+            ),
+            twist=T["geometry_msgs/msg/TwistWithCovariance"](
+                twist=self.twist(o.u, o.omega), covariance=self.cov
+            ),
+        )
+
+    def scan(self, points: np.ndarray, t: float, rid: str, beams: int) -> Any:
+        ranges = scan_ranges(points, beams)
+        finite = ranges[np.isfinite(ranges)]
+        return self.T[TYPES["scan"]](
+            header=self.header(t, rid),
+            angle_min=-math.pi,
+            angle_max=math.pi - 2 * math.pi / beams,
+            angle_increment=2 * math.pi / beams,
+            time_increment=0.0,
+            scan_time=0.0,
+            range_min=0.0,
+            range_max=float(finite.max()) if len(finite) else 0.0,
+            ranges=ranges,
+            intensities=np.zeros(0, dtype=np.float32),
+        )
+
+
+class _McapOut:
+    """An MCAP writer that registers a schema and a channel on a topic's first
+    message and counts the messages per topic (what export returns)."""
+
+    def __init__(self, writer: Any, ts: Any) -> None:
+        self.w = writer
+        self.ts = ts
+        self.schemas: dict[str, int] = {}
+        self.channels: dict[str, int] = {}
+        self.counts: dict[str, int] = {}
+
+    def channel(self, topic: str, typename: str) -> int:
+        if typename not in self.schemas:
+            text, _ = self.ts.generate_msgdef(typename, ros_version=2)
+            self.schemas[typename] = self.w.register_schema(typename, "ros2msg", text.encode())
+        if topic not in self.channels:
+            self.channels[topic] = self.w.register_channel(topic, "cdr", self.schemas[typename])
+            self.counts[topic] = 0
+        return self.channels[topic]
+
+    def put(self, topic: str, typename: str, msg: Any, t: float) -> None:
+        ch = self.channel(topic, typename)
+        ns = round(t * 1e9)
+        data = bytes(self.ts.serialize_cdr(msg, typename))
+        self.w.add_message(ch, log_time=ns, data=data, publish_time=ns)
+        self.counts[topic] += 1
+
+
+def _clock_offsets(robots: list[tuple[str, list[Segment]]]) -> dict[str, float]:
+    """Per robot, what maps its clock onto the wall-clock epoch: its first tick's
+    ``wall - now``; in simulation (one shared clock) the earliest of them for all,
+    so the robots stay aligned."""
+    sim = all(_is_sim(s[0]) for _, s in robots)
+    offsets: dict[str, float] = {}
+    for rid, segs in robots:
+        first = next((t for s in segs for t in s.ticks), None)
+        offsets[rid] = 0.0 if first is None else first.wall - first.inputs.now
+    if sim and offsets:
+        common = min(offsets.values())
+        offsets = dict.fromkeys(offsets, common)
+    return offsets
+
+
+def _put_tf_static(
+    out: _McapOut,
+    m: _Messages,
+    robots: list[tuple[str, list[Segment]]],
+    offsets: dict[str, float],
+    starts: dict[str, tuple[float, ...]],
+) -> None:
+    """``world -> <id>/odom`` for every robot, stamped at the earliest first tick."""
+    t0 = min(
+        (t.inputs.now + offsets[rid] for rid, segs in robots for s in segs for t in s.ticks[:1]),
+        default=0.0,
+    )
+    statics = []
+    for rid, _ in robots:
+        sx, sy, sth = starts.get(rid, (0.0, 0.0, 0.0))
+        statics.append(m.tf(t0, "world", f"{rid}/odom", sx, sy, sth))
+    out.put("/tf_static", TF, m.T[TF](transforms=statics), t0)
+
+
+def _put_tick(
+    out: _McapOut,
+    m: _Messages,
+    rid: str,
+    tick: Tick,
+    off: float,
+    beams: int,
+    last_scan: float | None,
+) -> float | None:
+    """One tick's messages, in a fixed order (cmd_vel, q, odom, tf, detection,
+    scan: the order channels get registered in, so the file is reproducible).
+    Returns the stamp of the last scan written (a segment's first tick repeats it)."""
+    x, rec = tick.inputs, tick.record
+    t = x.now + off
+    out.put(f"/{rid}/cmd_vel", TYPES["cmd_vel"], m.twist(float(rec["u"]), float(rec["w"])), t)
+    if rec["q_out"] is not None:
+        out.put(f"/{rid}/q", TYPES["q"], m.T[TYPES["q"]](data=float(rec["q_out"])), t)
+    o = x.odometry
+    if o is not None:
+        to = o.stamp + off
+        out.put(f"/{rid}/odom", TYPES["odom"], m.odometry(o, to, rid), to)
+        tfm = m.T[TF](transforms=[m.tf(to, f"{rid}/odom", rid, o.x, o.y, o.theta)])
+        out.put("/tf", TF, tfm, to)
+    d = x.detection
+    if d is not None:
+        pt = m.T[TYPES["detection"]](
+            header=m.header(d.stamp + off, rid), point=m.Point(x=d.x, y=d.y, z=0.0)
+        )
+        out.put(f"/{rid}/detection", TYPES["detection"], pt, d.stamp + off)
+    sc = x.scan
+    if sc is not None and sc.stamp != last_scan:
+        last_scan = sc.stamp
+        out.put(
+            f"/{rid}/scan",
+            TYPES["scan"],
+            m.scan(sc.points, sc.stamp + off, rid, beams),
+            sc.stamp + off,
+        )
+    return last_scan
+
+
 def export_mcap(
     run: str | Path, out: str | Path, beams: int = 360, scenario: str | None = None
 ) -> dict[str, int]:
@@ -101,151 +281,24 @@ def export_mcap(
 
     run = Path(run)
     ts = get_typestore(Stores.ROS2_HUMBLE)
-    T = ts.types
-    Time = T["builtin_interfaces/msg/Time"]
-    Header = T["std_msgs/msg/Header"]
-    Vector3 = T["geometry_msgs/msg/Vector3"]
-    Point = T["geometry_msgs/msg/Point"]
-    Quat = T["geometry_msgs/msg/Quaternion"]
-    Pose = T["geometry_msgs/msg/Pose"]
-    Twist = T["geometry_msgs/msg/Twist"]
-    Transform = T["geometry_msgs/msg/Transform"]
-    TransformStamped = T["geometry_msgs/msg/TransformStamped"]
-    cov = np.zeros(36, dtype=np.float64)
-
-    def stamp(t: float) -> Any:
-        sec = math.floor(t)
-        return Time(sec=int(sec), nanosec=min(round((t - sec) * 1e9), 999_999_999))
-
-    def header(t: float, frame: str) -> Any:
-        return Header(stamp=stamp(t), frame_id=frame)
-
-    def quat(th: float) -> Any:
-        return Quat(x=0.0, y=0.0, z=math.sin(th / 2), w=math.cos(th / 2))
-
-    def tf(t: float, parent: str, child: str, x: float, y: float, th: float) -> Any:
-        return TransformStamped(
-            header=header(t, parent),
-            child_frame_id=child,
-            transform=Transform(translation=Vector3(x=x, y=y, z=0.0), rotation=quat(th)),
-        )
-
+    m = _Messages(ts)
     robots = list(iter_robot_segments(run))
-    sim = all(_is_sim(s[0]) for _, s in robots)
-    offsets: dict[str, float] = {}
-    for rid, segs in robots:
-        first = next((t for s in segs for t in s.ticks), None)
-        offsets[rid] = 0.0 if first is None else first.wall - first.inputs.now
-    if sim and offsets:
-        common = min(offsets.values())
-        offsets = dict.fromkeys(offsets, common)
+    offsets = _clock_offsets(robots)
     inprocess = all(s[0].header.get("source") == "inprocess" for _, s in robots)
     starts = {} if inprocess else _start_poses(run, [r for r, _ in robots], scenario)
 
-    counts: dict[str, int] = {}
     with atomic_output(out) as f:
         w = Writer(f)
         w.start(profile="ros2", library="platoon-export")
-        schemas: dict[str, int] = {}
-        channels: dict[str, int] = {}
-
-        def channel(topic: str, typename: str) -> int:
-            if typename not in schemas:
-                text, _ = ts.generate_msgdef(typename, ros_version=2)
-                schemas[typename] = w.register_schema(typename, "ros2msg", text.encode())
-            if topic not in channels:
-                channels[topic] = w.register_channel(topic, "cdr", schemas[typename])
-                counts[topic] = 0
-            return channels[topic]
-
-        def put(topic: str, typename: str, msg: Any, t: float) -> None:
-            ch = channel(topic, typename)
-            ns = round(t * 1e9)
-            data = bytes(ts.serialize_cdr(msg, typename))
-            w.add_message(ch, log_time=ns, data=data, publish_time=ns)
-            counts[topic] += 1
-
-        t0 = min(
-            (
-                t.inputs.now + offsets[rid]
-                for rid, segs in robots
-                for s in segs
-                for t in s.ticks[:1]
-            ),
-            default=0.0,
-        )
-        statics = []
-        for rid, _ in robots:
-            sx, sy, sth = starts.get(rid, (0.0, 0.0, 0.0))
-            statics.append(tf(t0, "world", f"{rid}/odom", sx, sy, sth))
-        put("/tf_static", TF, T[TF](transforms=statics), t0)
+        mc = _McapOut(w, ts)
+        _put_tf_static(mc, m, robots, offsets, starts)
         for rid, segs in robots:
-            off = offsets[rid]
             last_scan: float | None = None  # stamp: a segment's first tick repeats its scan
             for seg in segs:
                 for tick in seg.ticks:
-                    x, rec = tick.inputs, tick.record
-                    t = x.now + off
-                    put(
-                        f"/{rid}/cmd_vel",
-                        TYPES["cmd_vel"],
-                        Twist(
-                            linear=Vector3(x=float(rec["u"]), y=0.0, z=0.0),
-                            angular=Vector3(x=0.0, y=0.0, z=float(rec["w"])),
-                        ),
-                        t,
-                    )
-                    if rec["q_out"] is not None:
-                        put(f"/{rid}/q", TYPES["q"], T[TYPES["q"]](data=float(rec["q_out"])), t)
-                    o = x.odometry
-                    if o is not None:
-                        to = o.stamp + off
-                        odo = T[TYPES["odom"]](
-                            header=header(to, f"{rid}/odom"),
-                            child_frame_id=rid,
-                            pose=T["geometry_msgs/msg/PoseWithCovariance"](
-                                pose=Pose(
-                                    position=Point(x=o.x, y=o.y, z=0.0), orientation=quat(o.theta)
-                                ),
-                                covariance=cov,
-                            ),
-                            twist=T["geometry_msgs/msg/TwistWithCovariance"](
-                                twist=Twist(
-                                    linear=Vector3(x=o.u, y=0.0, z=0.0),
-                                    angular=Vector3(x=0.0, y=0.0, z=o.omega),
-                                ),
-                                covariance=cov,
-                            ),
-                        )
-                        put(f"/{rid}/odom", TYPES["odom"], odo, to)
-                        tfm = T[TF](transforms=[tf(to, f"{rid}/odom", rid, o.x, o.y, o.theta)])
-                        put("/tf", TF, tfm, to)
-                    d = x.detection
-                    if d is not None:
-                        pt = T[TYPES["detection"]](
-                            header=header(d.stamp + off, rid), point=Point(x=d.x, y=d.y, z=0.0)
-                        )
-                        put(f"/{rid}/detection", TYPES["detection"], pt, d.stamp + off)
-                    sc = x.scan
-                    if sc is not None and sc.stamp != last_scan:
-                        last_scan = sc.stamp
-                        ranges = scan_ranges(sc.points, beams)
-                        finite = ranges[np.isfinite(ranges)]
-                        msg = T[TYPES["scan"]](
-                            header=header(sc.stamp + off, rid),
-                            angle_min=-math.pi,
-                            angle_max=math.pi - 2 * math.pi / beams,
-                            angle_increment=2 * math.pi / beams,
-                            time_increment=0.0,
-                            scan_time=0.0,
-                            range_min=0.0,
-                            range_max=float(finite.max()) if len(finite) else 0.0,
-                            ranges=ranges,
-                            intensities=np.zeros(0, dtype=np.float32),
-                        )
-                        put(f"/{rid}/scan", TYPES["scan"], msg, sc.stamp + off)
+                    last_scan = _put_tick(mc, m, rid, tick, offsets[rid], beams, last_scan)
         w.finish()
-    return counts
+    return mc.counts
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -11,6 +11,7 @@ inputs go through a changed config: what the robot would have commanded.
 
 from __future__ import annotations
 
+import argparse
 import math
 import struct
 import sys
@@ -167,11 +168,81 @@ def _num(v: Any) -> float:
     return math.nan if v is None else float(v)
 
 
+_SERIES = ("t", "u", "u_new", "w", "w_new", "q", "q_new", "e_d", "e_d_new", "e_b", "e_b_new")
+
+
+def _command_differs(rec: dict[str, Any], new: dict[str, Any]) -> bool:
+    """The command (u, w) or q out is not the same bits."""
+    return not (same_bits(rec["u"], new["u"]) and same_bits(rec["w"], new["w"])) or not (
+        same_bits(rec["q_out"], new["q_out"])
+    )
+
+
+def _max_ulps(res: RobotReplay, rec: dict[str, Any], new: dict[str, Any]) -> None:
+    """Raise ``res.max_ulps`` to this tick's largest finite u, w or q out ulp gap."""
+    for n in ("u", "w", "q_out"):
+        a, b = rec[n], new[n]
+        finite = isinstance(a, float) and isinstance(b, float)
+        if finite and math.isfinite(a) and math.isfinite(b):
+            res.max_ulps = max(res.max_ulps, ulps(a, b))
+
+
+def _append_series(
+    s: dict[str, list[float]], now: float, rec: dict[str, Any], new: dict[str, Any]
+) -> None:
+    """One tick's recorded and replayed values for the plot."""
+    rd, nd = rec["diag"], new["diag"]
+    s["t"].append(now)
+    for name, a, b in (
+        ("u", rec["u"], new["u"]),
+        ("w", rec["w"], new["w"]),
+        ("q", _num(rec["q_out"]), _num(new["q_out"])),
+        ("e_d", rd.get("e_d", math.nan), nd.get("e_d", math.nan)),
+        ("e_b", rd.get("e_beta", math.nan), nd.get("e_beta", math.nan)),
+    ):
+        s[name].append(a)
+        s[f"{name}_new"].append(b)
+
+
+def _compare_tick(
+    res: RobotReplay,
+    k: int,
+    now: float,
+    rec: dict[str, Any],
+    new: dict[str, Any],
+    compared: Sequence[str],
+) -> None:
+    """Fold one tick's recorded vs replayed record into ``res``: the first
+    difference (any field, the command, a material one), the counts and maxima,
+    and the plot series."""
+    res.ticks += 1
+    same = compared is COMPARED and _fast_same(rec, new)
+    diff = None if same else _first_field(rec, new, compared)
+    if diff is not None and res.first is None:
+        res.first = Difference(k, now, *diff, _delta(diff[1], diff[2]))
+    du = abs(rec["u"] - new["u"])
+    dw = abs(rec["w"] - new["w"])
+    dq = abs(_num(rec["q_out"]) - _num(new["q_out"])) if rec["q_out"] is not None else 0.0
+    if _command_differs(rec, new):
+        res.differing += 1
+        if res.first_command is None:
+            name = next(n for n in ("u", "w", "q_out") if not same_bits(rec[n], new[n]))
+            d = _delta(rec[name], new[name])
+            res.first_command = Difference(k, now, name, rec[name], new[name], d)
+    _max_ulps(res, rec, new)
+    if res.first_material is None and max(du, dw, dq) > MATERIAL:
+        name = "u" if du > MATERIAL else "w" if dw > MATERIAL else "q_out"
+        d = _delta(rec[name], new[name])
+        res.first_material = Difference(k, now, name, rec[name], new[name], d)
+    res.max_du, res.max_dw = max(res.max_du, du), max(res.max_dw, dw)
+    res.max_dq = max(res.max_dq, dq if math.isfinite(dq) else 0.0)
+    _append_series(res.series, now, rec, new)
+
+
 def replay_segments(policy: Policy, robot: str, segments: list[Segment]) -> RobotReplay:
     """Replay one robot's segments (each from its first keyframe) through ``decide``."""
     res = RobotReplay(robot)
-    keys = ("t", "u", "u_new", "w", "w_new", "q", "q_new", "e_d", "e_d_new", "e_b", "e_b_new")
-    s = res.series = {k: [] for k in keys}
+    res.series = {k: [] for k in _SERIES}
     t0 = time.perf_counter()
     for seg in segments:
         res.truncated |= not seg.clean
@@ -185,49 +256,7 @@ def replay_segments(policy: Policy, robot: str, segments: list[Segment]) -> Robo
                 continue  # no keyframe yet in this segment (cannot happen when written whole)
             r = decide(policy, replace(x, state=state) if not tick.keyframe else x)
             state = r.state
-            new = encode_record(r)
-            rec = tick.record
-            res.ticks += 1
-            same = compared is COMPARED and _fast_same(rec, new)
-            diff = None if same else _first_field(rec, new, compared)
-            if diff is not None and res.first is None:
-                res.first = Difference(tick.k, x.now, *diff, _delta(diff[1], diff[2]))
-            du = abs(rec["u"] - new["u"])
-            dw = abs(rec["w"] - new["w"])
-            dq = abs(_num(rec["q_out"]) - _num(new["q_out"])) if rec["q_out"] is not None else 0.0
-            if not (same_bits(rec["u"], new["u"]) and same_bits(rec["w"], new["w"])) or not (
-                same_bits(rec["q_out"], new["q_out"])
-            ):
-                res.differing += 1
-                if res.first_command is None:
-                    name = next(n for n in ("u", "w", "q_out") if not same_bits(rec[n], new[n]))
-                    d = _delta(rec[name], new[name])
-                    res.first_command = Difference(tick.k, x.now, name, rec[name], new[name], d)
-            for n in ("u", "w", "q_out"):
-                a, b = rec[n], new[n]
-                finite = isinstance(a, float) and isinstance(b, float)
-                if finite and math.isfinite(a) and math.isfinite(b):
-                    res.max_ulps = max(res.max_ulps, ulps(a, b))
-            if res.first_material is None and max(du, dw, dq) > MATERIAL:
-                name = "u" if du > MATERIAL else "w" if dw > MATERIAL else "q_out"
-                d = _delta(rec[name], new[name])
-                res.first_material = Difference(tick.k, x.now, name, rec[name], new[name], d)
-            res.max_du, res.max_dw = max(res.max_du, du), max(res.max_dw, dw)
-            res.max_dq = max(res.max_dq, dq if math.isfinite(dq) else 0.0)
-            rd, nd = rec["diag"], new["diag"]
-            for name, a, b in (
-                ("t", x.now, x.now),
-                ("u", rec["u"], new["u"]),
-                ("w", rec["w"], new["w"]),
-                ("q", _num(rec["q_out"]), _num(new["q_out"])),
-                ("e_d", rd.get("e_d", math.nan), nd.get("e_d", math.nan)),
-                ("e_b", rd.get("e_beta", math.nan), nd.get("e_beta", math.nan)),
-            ):
-                if name == "t":
-                    s["t"].append(a)
-                else:
-                    s[name].append(a)
-                    s[f"{name}_new"].append(b)
+            _compare_tick(res, tick.k, x.now, tick.record, encode_record(r), compared)
     res.wall_s = time.perf_counter() - t0
     return res
 
@@ -290,7 +319,8 @@ def plot(results: list[RobotReplay], path: Path) -> None:
     plt.close(fig)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def _parser() -> OneLineParser:
+    """platoon-replay's command line (kept apart so main reads as check, replay, report)."""
     p = OneLineParser(
         prog="platoon-replay",
         description=(
@@ -319,28 +349,23 @@ def main(argv: Sequence[str] | None = None) -> int:
         metavar="PNG",
         help="plot recorded vs replayed u, w, e_d, e_beta (needs matplotlib)",
     )
-    args = p.parse_args(argv)
-    run = Path(args.run)
+    return p
+
+
+def _bad_args(run: Path, args: argparse.Namespace) -> str | None:
+    """Why the command line cannot be replayed (checked before any work), or None."""
     if not run.exists():
-        print(f"platoon-replay: {run}: no such file or directory", file=sys.stderr)
-        return EXIT_BAD_CONFIG
+        return f"{run}: no such file or directory"
     if not segments_of(run):
-        print(f"platoon-replay: {run}: no tick log (*.ticks) there", file=sys.stderr)
-        return EXIT_BAD_CONFIG
+        return f"{run}: no tick log (*.ticks) there"
     if args.plot and not Path(args.plot).parent.is_dir():
-        print(f"platoon-replay: --plot {args.plot}: no such directory", file=sys.stderr)
-        return EXIT_BAD_CONFIG
-    try:
-        results = replay_run(run, args.robot, args.overrides)
-    except ConfigError as exc:
-        print(f"platoon-replay: {exc}", file=sys.stderr)
-        return EXIT_BAD_CONFIG
-    except ValueError as exc:
-        print(f"platoon-replay: {exc}", file=sys.stderr)
-        return EXIT_BAD_CONFIG
-    if not results:
-        print(f"platoon-replay: --robot {','.join(args.robot)}: not in {run}", file=sys.stderr)
-        return EXIT_BAD_CONFIG
+        return f"--plot {args.plot}: no such directory"
+    return None
+
+
+def _report(results: list[RobotReplay], args: argparse.Namespace) -> int:
+    """Print one line per robot (and the plot); the exit code: 1 only when a plain
+    replay (no --set) is not identical bit for bit."""
     what_if = bool(args.overrides)
     if what_if:
         print(f"what-if {' '.join(args.overrides)} (open loop, the recorded inputs):")
@@ -353,6 +378,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     if what_if:
         return 0
     return 0 if all(r.identical for r in results) else 1
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    run = Path(args.run)
+    bad = _bad_args(run, args)
+    if bad is not None:
+        print(f"platoon-replay: {bad}", file=sys.stderr)
+        return EXIT_BAD_CONFIG
+    try:
+        results = replay_run(run, args.robot, args.overrides)
+    except ConfigError as exc:
+        print(f"platoon-replay: {exc}", file=sys.stderr)
+        return EXIT_BAD_CONFIG
+    except ValueError as exc:
+        print(f"platoon-replay: {exc}", file=sys.stderr)
+        return EXIT_BAD_CONFIG
+    if not results:
+        print(f"platoon-replay: --robot {','.join(args.robot)}: not in {run}", file=sys.stderr)
+        return EXIT_BAD_CONFIG
+    return _report(results, args)
 
 
 if __name__ == "__main__":

@@ -13,11 +13,13 @@ Exit status: 0 after SIGTERM / SIGINT / ``--duration``, 2 for a bad flag or conf
 
 from __future__ import annotations
 
+import argparse
 import math
 import signal
 import sys
 import threading
 import time
+from typing import TYPE_CHECKING
 
 from agent.core.cliargs import (
     OneLineParser,
@@ -28,6 +30,13 @@ from agent.core.cliargs import (
 )
 from agent.core.schema import ConfigError
 from drivers.ros2.rmw import CONVENTIONS
+
+if TYPE_CHECKING:
+    import zenoh
+
+    from agent.core.config import RobotConfig
+    from agent.link.link import LinkConfig
+    from agent.ros2.node import Ros2Options
 
 PROG = "platoon-ros2"
 
@@ -111,42 +120,39 @@ def build_parser() -> OneLineParser:
     return ap
 
 
-def main(argv: list[str] | None = None) -> int:
-    from agent.core.lifetime import watch_parent
-
-    watch_parent(PROG)
-    args = build_parser().parse_args(argv)
-    from agent.core.config import load_robot_config
-
-    try:
-        cfg = load_robot_config(args.config, args.overrides)
-    except ConfigError as exc:
-        exc = exc if exc.file else exc.in_file(args.config)
-        print(f"{PROG}: {exc.one_line()}", file=sys.stderr)
-        return 2
+def _ids(args: argparse.Namespace, cfg: RobotConfig) -> tuple[list[str], str | None, str]:
+    """The robots to bridge, the tele-operated one (None: none) and the operator,
+    each checked as a key segment (ValueError names the flag)."""
     from agent.core.keys import validate_id
-    from agent.core.sections import build_section
-    from agent.ros2.node import Ros2Node, Ros2Options
 
     r = cfg.robot
-    try:
-        robots = [validate_id(x, "--robot") for x in args.robot] or [r.id]
-        teleop = None
-        if not args.no_teleop:
-            if args.teleop:
-                teleop = validate_id(args.teleop, "--teleop")
-            elif r.role == "leader" and cfg.leader.pose_source == "teleop":
-                teleop = r.id
-        operator = validate_id(args.operator, "--operator")
-    except ValueError as exc:
-        print(f"{PROG}: {exc}", file=sys.stderr)
-        return 2
+    robots = [validate_id(x, "--robot") for x in args.robot] or [r.id]
+    teleop = None
+    if not args.no_teleop:
+        if args.teleop:
+            teleop = validate_id(args.teleop, "--teleop")
+        elif r.role == "leader" and cfg.leader.pose_source == "teleop":
+            teleop = r.id
+    operator = validate_id(args.operator, "--operator")
+    return robots, teleop, operator
+
+
+def _options(
+    args: argparse.Namespace,
+    cfg: RobotConfig,
+    robots: list[str],
+    teleop: str | None,
+    operator: str,
+) -> Ros2Options:
+    """The node's options; ``--sense`` defaults to ``sim`` when the config has a sim driver."""
+    from agent.ros2.node import Ros2Options
+
     sense = args.sense
     if sense is None:
         kinds = {d.get("type") for d in cfg.drivers.values()}
         sense = "sim" if "sim" in kinds else "none"
-    opts = Ros2Options(
-        fleet=r.fleet,
+    return Ros2Options(
+        fleet=cfg.robot.fleet,
         robots=robots,
         convention=args.convention,
         domain=args.domain,
@@ -157,12 +163,15 @@ def main(argv: list[str] | None = None) -> int:
         scan_resolution=math.radians(args.scan_resolution_deg),
         range_max=args.range_max,
     )
-    probs = opts.problems()
-    if probs:
-        print(f"{PROG}: {probs[0]}", file=sys.stderr)
-        return 2
-    link = build_section(cfg, "link")
-    opts.prefix = link.prefix
+
+
+def _link(args: argparse.Namespace, cfg: RobotConfig) -> LinkConfig:
+    """The config's link section turned into this process' own: without security a
+    peer connecting to the robot's listen endpoints (unless ``--connect``), listening
+    only on ``--listen``."""
+    from agent.core.sections import build_section
+
+    link: LinkConfig = build_section(cfg, "link")
     if not link.security.enabled:
         link.mode = "peer"
         link.connect = list(args.connect) or [
@@ -171,15 +180,19 @@ def main(argv: list[str] | None = None) -> int:
     else:
         link.connect = list(args.connect) or list(link.connect)
     link.listen = list(args.listen)
-    import zenoh
+    return link
 
-    from agent.link.link import make_zenoh_config
 
-    try:
-        session = zenoh.open(make_zenoh_config(link))
-    except Exception as exc:
-        print(f"{PROG}: cannot open the Zenoh session: {exc}", file=sys.stderr)
-        return 1
+def _serve(
+    session: zenoh.Session,
+    opts: Ros2Options,
+    args: argparse.Namespace,
+    link: LinkConfig,
+) -> None:
+    """Run the node until SIGTERM/SIGINT or ``--duration``; then close it (writing
+    ``--stats-out``) and the session, whatever happened."""
+    from agent.ros2.node import Ros2Node
+
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
@@ -187,8 +200,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         node = Ros2Node(session, opts)
         print(
-            f"{PROG}: {args.convention} domain {args.domain}, fleet {r.fleet}, robots "
-            f"{','.join(robots)}, teleop {teleop or '-'}; connect {','.join(link.connect)}"
+            f"{PROG}: {args.convention} domain {args.domain}, fleet {opts.fleet}, robots "
+            f"{','.join(opts.robots)}, teleop {opts.teleop_robot or '-'}; "
+            f"connect {','.join(link.connect)}"
             + (f"; ROS 2 nodes connect to {','.join(link.listen)}" if link.listen else ""),
             flush=True,
         )
@@ -205,6 +219,43 @@ def main(argv: list[str] | None = None) -> int:
 
                 write_json(args.stats_out, asdict(node.counters))
         session.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    from agent.core.lifetime import watch_parent
+
+    watch_parent(PROG)
+    args = build_parser().parse_args(argv)
+    from agent.core.config import load_robot_config
+
+    try:
+        cfg = load_robot_config(args.config, args.overrides)
+    except ConfigError as exc:
+        exc = exc if exc.file else exc.in_file(args.config)
+        print(f"{PROG}: {exc.one_line()}", file=sys.stderr)
+        return 2
+    try:
+        robots, teleop, operator = _ids(args, cfg)
+    except ValueError as exc:
+        print(f"{PROG}: {exc}", file=sys.stderr)
+        return 2
+    opts = _options(args, cfg, robots, teleop, operator)
+    probs = opts.problems()
+    if probs:
+        print(f"{PROG}: {probs[0]}", file=sys.stderr)
+        return 2
+    link = _link(args, cfg)
+    opts.prefix = link.prefix
+    import zenoh
+
+    from agent.link.link import make_zenoh_config
+
+    try:
+        session = zenoh.open(make_zenoh_config(link))
+    except Exception as exc:
+        print(f"{PROG}: cannot open the Zenoh session: {exc}", file=sys.stderr)
+        return 1
+    _serve(session, opts, args, link)
     return 0
 
 

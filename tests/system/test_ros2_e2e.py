@@ -17,6 +17,8 @@ import sys
 import threading
 import time
 from collections import defaultdict
+from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -61,6 +63,109 @@ def _stop(p: subprocess.Popen) -> int | None:
     return p.returncode
 
 
+def _start_sim(out: Path, logs: Path, files: contextlib.ExitStack) -> subprocess.Popen:
+    """platoon-sim for 20 s with the leader tele-operated and ROS 2 on rmw_zenoh."""
+    return subprocess.Popen(
+        sim_cmd(
+            out / "sim",
+            "--duration",
+            "20",
+            "--no-record",
+            "--quiet",
+            "--set",
+            "leader.pose_source=teleop",
+            "--ros2",
+            "rmw_zenoh",
+        ),
+        stdout=_log(files, logs / "sim.out"),
+        stderr=subprocess.STDOUT,
+        cwd=REPO,
+        start_new_session=True,
+    )
+
+
+def _wait_rmw_endpoint(logs: Path) -> str:
+    """platoon-sim's ROS 2 (rmw_zenoh) endpoint, once it has printed it."""
+    line = "[platoon-sim] ROS 2 (rmw_zenoh) at "
+    _wait(lambda: line in (logs / "sim.out").read_text(), 60, "platoon-sim's ROS 2 line")
+    return (logs / "sim.out").read_text().split(line)[1].split()[0]
+
+
+def _start_bridge(
+    cfg: Path, ep: str, logs: Path, files: contextlib.ExitStack
+) -> tuple[subprocess.Popen, str]:
+    """platoon-ros2 with zenoh-bridge-ros2dds keys for f1, started by hand; it listens
+    too: peers behind the bridge's router reach each other directly (gossip), not
+    through it. Returns it and its listen endpoint."""
+    bridge_ep = f"tcp/127.0.0.1:{free_port()}"
+    bridge_cmd = [sys.executable, "-m", "agent.ros2.cli", "--config", str(cfg)]
+    bridge_cmd += ["--connect", ep, "--listen", bridge_ep, "--convention", "bridge"]
+    bridge_cmd += ["--robot", "f1", "--no-teleop"]
+    proc = subprocess.Popen(
+        bridge_cmd,
+        stdout=_log(files, logs / "bridge.out"),
+        stderr=subprocess.STDOUT,
+        cwd=REPO,
+        start_new_session=True,
+    )
+    return proc, bridge_ep
+
+
+def _open_session(endpoints: list[str]) -> zenoh.Session:
+    """The "ROS 2 node": a plain peer connected to ``endpoints`` only."""
+    zc = zenoh.Config()
+    zc.insert_json5("mode", '"peer"')
+    zc.insert_json5("connect/endpoints", json.dumps(endpoints))
+    zc.insert_json5("listen/endpoints", "[]")
+    zc.insert_json5("scouting/multicast/enabled", "false")
+    return zenoh.open(zc)
+
+
+def _recorder(
+    got: dict[str, list], lock: threading.Lock, kind: str
+) -> Callable[[zenoh.Sample], None]:
+    """A subscriber callback appending (key, payload, attachment, receive time) to ``got[kind]``."""
+
+    def cb(sample: zenoh.Sample) -> None:
+        att = sample.attachment
+        rec = (
+            str(sample.key_expr),
+            sample.payload.to_bytes(),
+            None if att is None else att.to_bytes(),
+            time.monotonic(),
+        )
+        with lock:
+            got[kind].append(rec)
+
+    return cb
+
+
+def _drive(twist_pub: Any, leader_odom: Callable[[], list[Any]]) -> int:
+    """A Twist at 20 Hz (wall), the rmw_zenoh way, until the leader moves (at most
+    15 s); returns how many were sent."""
+    gid = bytes(range(16))
+    seq = 0
+    t_drive = time.monotonic()
+    while time.monotonic() - t_drive < 15:
+        seq += 1
+        att = rmw.encode_attachment(seq, time.time_ns(), gid)
+        twist_pub.put(cdr.encode_twist(DRIVE_U, 0.0), attachment=att)
+        time.sleep(0.05)
+        if seq > 20 and leader_odom()[-1].twist.twist.linear.x > 0.1:
+            break
+    return seq
+
+
+def _cpu_s(pid: int) -> float | None:
+    """The process' CPU time so far (None: it already ended)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except OSError:  # the run already ended
+        return None
+
+
 @pytest.fixture(scope="module")
 def run(tmp_path_factory) -> dict[str, Any]:
     out = tmp_path_factory.mktemp("ros2")
@@ -72,72 +177,20 @@ def run(tmp_path_factory) -> dict[str, Any]:
     session = None
     files = contextlib.ExitStack()
     try:
-        sim = subprocess.Popen(
-            sim_cmd(
-                out / "sim",
-                "--duration",
-                "20",
-                "--no-record",
-                "--quiet",
-                "--set",
-                "leader.pose_source=teleop",
-                "--ros2",
-                "rmw_zenoh",
-            ),
-            stdout=_log(files, logs / "sim.out"),
-            stderr=subprocess.STDOUT,
-            cwd=REPO,
-            start_new_session=True,
-        )
+        sim = _start_sim(out, logs, files)
         procs.append(sim)
         cfg = out / "sim" / "configs" / "f1.yaml"
-        line = "[platoon-sim] ROS 2 (rmw_zenoh) at "
-        _wait(lambda: line in (logs / "sim.out").read_text(), 60, "platoon-sim's ROS 2 line")
-        rmw_ep = (logs / "sim.out").read_text().split(line)[1].split()[0]
+        rmw_ep = _wait_rmw_endpoint(logs)
         ep = yaml.safe_load(cfg.read_text())["link"]["connect"][0]
-        # zenoh-bridge-ros2dds keys for f1, started by hand; it listens too: peers behind
-        # the bridge's router reach each other directly (gossip), not through it
-        bridge_ep = f"tcp/127.0.0.1:{free_port()}"
-        bridge_cmd = [sys.executable, "-m", "agent.ros2.cli", "--config", str(cfg)]
-        bridge_cmd += ["--connect", ep, "--listen", bridge_ep, "--convention", "bridge"]
-        bridge_cmd += ["--robot", "f1", "--no-teleop"]
-        procs.append(
-            subprocess.Popen(
-                bridge_cmd,
-                stdout=_log(files, logs / "bridge.out"),
-                stderr=subprocess.STDOUT,
-                cwd=REPO,
-                start_new_session=True,
-            )
-        )
-        zc = zenoh.Config()
-        zc.insert_json5("mode", '"peer"')
-        zc.insert_json5("connect/endpoints", json.dumps([ep, rmw_ep, bridge_ep]))
-        zc.insert_json5("listen/endpoints", "[]")
-        zc.insert_json5("scouting/multicast/enabled", "false")
-        session = zenoh.open(zc)
-
-        def on(kind: str):
-            def cb(sample: zenoh.Sample) -> None:
-                att = sample.attachment
-                rec = (
-                    str(sample.key_expr),
-                    sample.payload.to_bytes(),
-                    None if att is None else att.to_bytes(),
-                    time.monotonic(),
-                )
-                with lock:
-                    got[kind].append(rec)
-
-            return cb
-
+        bridge, bridge_ep = _start_bridge(cfg, ep, logs, files)
+        procs.append(bridge)
+        session = _open_session([ep, rmw_ep, bridge_ep])
         subs = [
-            session.declare_subscriber("0/**", on("rmw")),
-            session.declare_subscriber(f"{FLEET}/f1/*", on("bridge")),
-            session.declare_subscriber(f"platoon/{FLEET}/*/status", on("status")),
+            session.declare_subscriber("0/**", _recorder(got, lock, "rmw")),
+            session.declare_subscriber(f"{FLEET}/f1/*", _recorder(got, lock, "bridge")),
+            session.declare_subscriber(f"platoon/{FLEET}/*/status", _recorder(got, lock, "status")),
         ]
         twist_pub = session.declare_publisher(TWIST_KEY)
-        gid = bytes(range(16))
 
         decoded: list[Any] = []
 
@@ -151,16 +204,7 @@ def run(tmp_path_factory) -> dict[str, Any]:
 
         _wait(lambda: len(leader_odom()) > 20, 90, "the leader's odometry on ROS 2")
         before = max(abs(o.twist.twist.linear.x) for o in leader_odom())
-        # drive: a Twist at 20 Hz (wall), the rmw_zenoh way, until the leader moves
-        seq = 0
-        t_drive = time.monotonic()
-        while time.monotonic() - t_drive < 15:
-            seq += 1
-            att = rmw.encode_attachment(seq, time.time_ns(), gid)
-            twist_pub.put(cdr.encode_twist(DRIVE_U, 0.0), attachment=att)
-            time.sleep(0.05)
-            if seq > 20 and leader_odom()[-1].twist.twist.linear.x > 0.1:
-                break
+        seq = _drive(twist_pub, leader_odom)
         driven = max(o.twist.twist.linear.x for o in leader_odom())
         n_at_silence = len(leader_odom())
         # silent: wait for 1.5 s of sim time (150 steps of odometry) after the last Twist
@@ -173,12 +217,7 @@ def run(tmp_path_factory) -> dict[str, Any]:
             s.undeclare()
         twist_pub.undeclare()
         pids = json.loads((out / "sim" / "pids.json").read_text())
-        try:
-            with open(f"/proc/{pids['ros2']}/stat") as f:
-                fields = f.read().rsplit(")", 1)[1].split()
-            cpu_s: float | None = (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-        except OSError:  # the run already ended
-            cpu_s = None
+        cpu_s = _cpu_s(pids["ros2"])
         rc_sim = sim.wait(180)
         summary = json.loads((out / "sim" / "summary.json").read_text())
         codes = {"sim": rc_sim, "rmw": summary["exit_codes"]["ros2"]}
