@@ -34,7 +34,19 @@ from agent.replay.ticklog import Segment, encode_record, iter_robot_segments, se
 from agent.runtime.tick import Policy, TickState, decide
 
 MATERIAL = 1e-9
-"""A difference in u (m/s), w (rad/s) or q above this is more than rounding."""
+"""A difference in u, w or q larger than this share of the larger of the two
+values is more than rounding (a few ulp are ~1e-16 of it). Relative, because a
+what-if's first effect can be on a command of 1e-10 m/s (the centred start
+begins with the error at the envelope's centre, so the first commands are tiny)."""
+
+
+def _material(a: object, b: object) -> bool:
+    """``a`` and ``b`` (floats; None for no q) differ by more than rounding."""
+    x, y = _num(a), _num(b)
+    if math.isnan(x) or math.isnan(y):
+        return math.isnan(x) != math.isnan(y)
+    return abs(x - y) > MATERIAL * max(abs(x), abs(y))
+
 
 COMPARED = ("u", "w", "q_out", "halt", "q_in", "q_stale", "stale", "zeroed", "events", "diag")
 
@@ -101,7 +113,7 @@ class RobotReplay:
     first_command: Difference | None = None
     """The first tick whose command (u, w) or q out differs."""
     first_material: Difference | None = None
-    """The first tick whose u, w or q out differs by more than :data:`MATERIAL`
+    """The first tick whose u, w or q out differs by more than :data:`MATERIAL` of itself
     (a what-if's first real effect; a saturated command may differ by an ulp)."""
     differing: int = 0
     """Ticks whose command (u, w) or q out differs."""
@@ -127,7 +139,8 @@ class RobotReplay:
         c = self.first_command
         cmd = "command and q identical" if c is None else f"command first differs at {c.text()}"
         if self.first_material is not None:
-            cmd += f"; first by more than {MATERIAL:g} at {self.first_material.text()}"
+            first = self.first_material.text()
+            cmd += f"; first by more than {MATERIAL:g} of the value at {first}"
         return (
             f"{self.robot}: {self.ticks} ticks, first difference at {self.first.text()}; "
             f"{cmd}; {self.differing} ticks differ in command or q (max |du| {self.max_du:.3g}, "
@@ -230,8 +243,9 @@ def _compare_tick(
             d = _delta(rec[name], new[name])
             res.first_command = Difference(k, now, name, rec[name], new[name], d)
     _max_ulps(res, rec, new)
-    if res.first_material is None and max(du, dw, dq) > MATERIAL:
-        name = "u" if du > MATERIAL else "w" if dw > MATERIAL else "q_out"
+    moved = [n for n in ("u", "w", "q_out") if _material(rec[n], new[n])]
+    if res.first_material is None and moved:
+        name = moved[0]
         d = _delta(rec[name], new[name])
         res.first_material = Difference(k, now, name, rec[name], new[name], d)
     res.max_du, res.max_dw = max(res.max_du, du), max(res.max_dw, dw)
