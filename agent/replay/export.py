@@ -68,24 +68,19 @@ def scan_ranges(points: np.ndarray, beams: int) -> np.ndarray:
 
 
 def _start_poses(run: Path, ids: list[str], scenario: str | None) -> dict[str, tuple[float, ...]]:
-    """World pose of each robot's odometry frame: the scenario's start poses."""
+    """World pose of each robot's odometry frame: the start poses ``platoon-sim``
+    wrote into ``summary.json`` (or into the summary named by ``scenario``).
+
+    Read from the run, not from the scenario file: the exporter is a tool of the
+    robot side and loads nothing of the simulator (tests/unit/test_layering.py)."""
     import json
 
-    from sim_bridge.paths import SCENARIOS
-    from sim_bridge.scenario import load_scenario
-
-    path: Path | None = Path(scenario) if scenario else None
-    if path is None:
-        try:
-            name = json.loads((run / "summary.json").read_text())["scenario"]
-            path = SCENARIOS / f"{name}.yaml"
-        except (OSError, ValueError, KeyError, TypeError):
-            return {}
-    if not path.is_file():
+    path = Path(scenario) if scenario else run / "summary.json"
+    try:
+        poses = json.loads(path.read_text())["start_poses"]
+        return {rid: tuple(float(v) for v in poses[rid]) for rid in ids if rid in poses}
+    except (OSError, ValueError, KeyError, TypeError):
         return {}
-    ls = load_scenario(path)
-    poses = ls.start_poses()
-    return {rid: tuple(float(v) for v in poses[i]) for i, rid in enumerate(ls.ids) if rid in ids}
 
 
 class _Messages:
@@ -324,7 +319,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument(
         "--scenario",
         metavar="YAML",
-        help="the scenario, for the start poses in /tf_static (default: RUN/summary.json's)",
+        help="a summary.json with start_poses, for /tf_static (default: RUN/summary.json)",
     )
     args = p.parse_args(argv)
     run = Path(args.run)

@@ -60,6 +60,12 @@ def summarise(
             "seed": sc.seed,
             "expect": sc.expect,
             "realtime_factor": round(monitor.t / max(wall, 1e-9), 2),
+            # where each robot's odometry frame sits in the world (platoon-export's
+            # /tf_static): a tool reading the run needs no scenario loader
+            "start_poses": {
+                rid: [float(v) for v in pose]
+                for rid, pose in zip(ls.ids, ls.start_poses(), strict=True)
+            },
             **extra,
         },
     )
