@@ -24,6 +24,7 @@ from typing import Any
 from agent.core.cliargs import OneLineParser, add_config_args, positive_float, seed_int
 from agent.core.files import no_space, write_json
 from agent.core.schema import ConfigError
+from drivers.extras import MissingExtra, extra_hint, require
 from sim_bridge.paths import DEFAULT_SCENARIO
 
 
@@ -33,7 +34,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Simulate a platoon of camera-following unicycle robots on a scenario, "
         "check every step against the paper's constraints, write OUT/summary.json.",
         epilog="Examples:\n  platoon-sim                       # Study A course, multi-process\n"
-        "  platoon-sim --backend inprocess --scenario configs/scenarios/slalom.yaml\n"
+        "  platoon-sim --list-scenarios      # the shipped courses\n"
+        "  platoon-sim --backend inprocess --scenario slalom --plots\n"
+        "  platoon-sim --scenario my_course.yaml --out runs/mine\n"
         "  platoon-sim --set controller.q_reading=printed --out runs/printed\n"
         "Exit status: 0 pass, 1 constraint broken / goal missed / process died, "
         "2 bad configuration.",
@@ -41,9 +44,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument(
         "--scenario",
-        type=Path,
-        default=DEFAULT_SCENARIO,
-        help=f"scenario YAML (default: {DEFAULT_SCENARIO.name})",
+        default=DEFAULT_SCENARIO.stem,
+        help="a shipped scenario's name (see --list-scenarios) or a scenario YAML file "
+        f"(docs/scenarios.md; default: {DEFAULT_SCENARIO.stem})",
+    )
+    ap.add_argument(
+        "--list-scenarios",
+        action="store_true",
+        help="print the shipped scenarios (name, robots, description) and exit",
     )
     ap.add_argument(
         "--backend",
@@ -71,14 +79,21 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--viewer",
         action="store_true",
-        help="stream telemetry to a Rerun viewer (started if needed) as well",
+        help="stream the run to a live Rerun viewer on 127.0.0.1:9876 (started if none "
+        "runs) as well; both backends; needs the 'rerun' extra",
     )
-    ap.add_argument("--no-record", action="store_true", help="do not save a .rrd recording")
+    ap.add_argument(
+        "--no-record",
+        action="store_true",
+        help="do not save the .rrd recording (OUT/rrd/*.rrd multi-process, "
+        "OUT/recording.rrd in-process; recording needs the 'rerun' extra)",
+    )
     ap.add_argument("--quiet", action="store_true", help="no progress lines")
     ap.add_argument(
         "--plots",
         action="store_true",
-        help="write PNG plots of errors against their bounds (in-process backend)",
+        help="also write PNG plots (errors against their bounds, velocities, q, paths) "
+        "to OUT after summary.json; both backends; needs the 'plots' extra",
     )
     ap.add_argument(
         "--fault",
@@ -115,31 +130,81 @@ def run_inprocess(args: argparse.Namespace, ls: Any, out: Path) -> dict[str, Any
     from sim_bridge.backends.inprocess import BatchSim
 
     sim = BatchSim(ls)
-    summary = sim.run(_progress(args.quiet, ls.scenario.duration))
+    tel = None
+    rrd = None if args.no_record else out / "recording.rrd"
+    viewer_url = _viewer_url() if args.viewer else None
+    if rrd is not None or viewer_url:
+        from sim_bridge.backends.inprocess_telemetry import attach
+
+        if rrd is not None:
+            rrd.unlink(missing_ok=True)  # a recording left in OUT after this run is this run's
+        tel = attach(sim, rrd, viewer_url)
+    try:
+        summary = sim.run(_progress(args.quiet, ls.scenario.duration))
+    finally:
+        if tel is not None:
+            tel.close()
     sim.trace.save(out / "trace.npz")
-    if args.plots:
-        from sim_bridge.plots import plot_trace
-
-        c = ls.configs[1]
-        plot_trace(
-            out / "trace.npz",
-            out,
-            title=ls.scenario.name,
-            ids=ls.ids[1:],
-            world=ls.world,
-            beta_con=c.controller.beta_con,
-            d_con=c.controller.d_con,
-            radius=c.geometry.radius,
-        )
-    if not args.no_record:
-        try:
-            from sim_bridge.record import record_trace  # type: ignore[import-not-found]
-
-            record_trace(ls, out / "trace.npz", out / "recording.rrd")
-            summary["recording"] = str(out / "recording.rrd")
-        except ImportError:
-            pass
+    if rrd is not None:
+        summary["recording"] = str(rrd)
+        summary["recording_id"] = tel.recording_id if tel is not None else ""
+    if tel is not None and tel.stats["errors"]:
+        summary["telemetry_errors"] = tel.last_error
     return summary
+
+
+def _viewer_url() -> str:
+    from sim_bridge.viewer import ensure_viewer
+
+    return ensure_viewer()
+
+
+def _plots(args: argparse.Namespace, ls: Any, out: Path) -> None:
+    """``--plots``: after summary.json, from the in-process trace or, multi-process,
+    from the agents' recordings (their follower series) and the bridge's poses."""
+    from sim_bridge.plots import plot_trace
+
+    trace = out / "trace.npz"
+    if args.backend != "inprocess":
+        from sim_bridge.plots import trace_from_recordings
+
+        trace = trace_from_recordings(sorted((out / "rrd").glob("*.rrd")), ls, out / "trace.npz")
+    c = ls.configs[1]
+    plot_trace(
+        trace,
+        out,
+        title=ls.scenario.name,
+        ids=ls.ids[1:],
+        world=ls.world,
+        beta_con=c.controller.beta_con,
+        d_con=c.controller.d_con,
+        radius=c.geometry.radius,
+    )
+
+
+def list_scenarios() -> int:
+    """``--list-scenarios``: the shipped courses, one per line."""
+    import configs
+    from agent.core.config import _read_yaml
+
+    for name in configs.list_scenarios():
+        data = _read_yaml(configs.SCENARIOS / f"{name}.yaml")
+        robots = len(data.get("robots", [])) if isinstance(data, dict) else 0
+        text = str(data.get("description", "")) if isinstance(data, dict) else ""
+        first = " ".join(text.split())
+        first = first if len(first) <= 70 else first[:67] + "..."
+        print(f"{name:<16} {robots:>2} robots  {first}")
+    return 0
+
+
+def _check_extras(args: argparse.Namespace) -> None:
+    """Every optional library the flags need, before anything runs (MissingExtra)."""
+    if args.plots:
+        require("matplotlib", "--plots")
+    if args.viewer:
+        require("rerun", "--viewer")
+    if not args.no_record:
+        require("rerun", "the recording (or pass --no-record)")
 
 
 def _exit_on_signal(signum: int, _frame: object) -> None:
@@ -154,13 +219,32 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _exit_on_signal)
     signal.signal(signal.SIGHUP, _exit_on_signal)  # a closed terminal
     args = build_parser().parse_args(argv)
+    if args.list_scenarios:
+        return list_scenarios()
+    import configs
     from agent.runtime.preflight import check_writable
     from sim_bridge.scenario import load_run
 
     try:
+        _check_extras(args)
+    except MissingExtra as exc:
+        print(f"platoon-sim: {exc}", file=sys.stderr)
+        return 2
+    try:
         ls = load_run(
-            args.scenario, args.overrides, args.fault, args.backend, args.duration, args.seed
+            configs.resolve(args.scenario, "scenario"),
+            args.overrides,
+            args.fault,
+            args.backend,
+            args.duration,
+            args.seed,
         )
+    except ImportError as exc:
+        hint = extra_hint(exc)
+        if hint is None:
+            raise
+        print(f"platoon-sim: {hint}", file=sys.stderr)
+        return 2
     except ConfigError as exc:
         print(f"platoon-sim: {exc.one_line()}", file=sys.stderr)
         return 2
@@ -180,13 +264,19 @@ def main(argv: list[str] | None = None) -> int:
         (out / "summary.json").unlink(missing_ok=True)
         summary = _run(args, ls, out)
         stage = "summary.json not written"
+        # the verdict first: nothing optional (plots) can keep it from OUT
         write_json(out / "summary.json", summary)
+        if args.plots:
+            stage = "plots not written"
+            _plots(args, ls, out)
     except OSError as exc:
         if not no_space(exc):
             raise
         print(f"platoon-sim: no space left on {out} ({stage})", file=sys.stderr)
         return 1
     _report(ls, summary, out)
+    if args.plots:
+        print(f"plots: {out}/{{errors,velocities,q,paths}}.png")
     fleet = summary["fleet"]
     return 0 if fleet["passed"] and not summary.get("process_failures") else 1
 

@@ -1,10 +1,11 @@
-"""Where the shipped configuration lives (``configs/`` beside the packages)."""
+"""Where the shipped configuration lives: the ``configs`` package (package data,
+read through importlib.resources, so a wheel install finds it too)."""
 
 from __future__ import annotations
 
-from pathlib import Path
+from configs import ROOT as CONFIGS
+from configs import SCENARIOS
 
-REPO = Path(__file__).resolve().parent.parent
-CONFIGS = REPO / "configs"
-SCENARIOS = CONFIGS / "scenarios"
 DEFAULT_SCENARIO = SCENARIOS / "study_a.yaml"
+
+__all__ = ["CONFIGS", "DEFAULT_SCENARIO", "SCENARIOS"]

@@ -33,6 +33,8 @@ from agent.telemetry.writer import _RateGate
 __all__ = [
     "WorldTelemetry",
     "default_blueprint",
+    "log_platoon_step",
+    "log_world_of",
     "robot_colour",
 ]
 
@@ -229,6 +231,40 @@ class WorldTelemetry(Telemetry):
             self._style_series(path, colour, name)
             self._send_series(path, t, values)
         return True
+
+
+def log_world_of(tel: WorldTelemetry, world: Any) -> None:
+    """The scenario's static obstacles (both backends: the same entities)."""
+    g = world.as_geometry()
+    tel.log_world(
+        np.asarray(g.segments).reshape(-1, 2, 2), np.asarray(g.discs).reshape(-1, 3), g.polygons
+    )
+
+
+def log_platoon_step(tel: WorldTelemetry, ls: Any, radii: Any, t: float, P: Any, sen: Any) -> None:
+    """One step of the world as the bridge sees it: every robot's pose, each
+    follower's camera sector and line of sight, the new scans in world frame.
+
+    ``sen`` is the step's :class:`sim_bridge.backends.stepper.Senses`; shared by
+    the multi-process bridge and the in-process backend, so both recordings hold
+    the same entity paths (rate limits drop most rows; the calls are cheap).
+    """
+    from sim_bridge.world.sensors import camera_sector_polygon
+
+    for i, rid in enumerate(ls.ids):
+        tel.log_robot_pose(
+            rid, t, float(P[i, 0]), float(P[i, 1]), float(P[i, 2]), float(radii[i]), i == 0
+        )
+        if i > 0:
+            c = ls.configs[i].controller
+            los = P[[i, i - 1], :2] if sen.visible[i - 1] else None
+            tel.log_camera(rid, t, camera_sector_polygon(P[i], c.beta_con, c.d_con), los)
+        if sen.new_scan and len(sen.scans[i]):
+            pts = sen.scans[i]
+            cth, sth = np.cos(sen.scan_poses[i, 2]), np.sin(sen.scan_poses[i, 2])
+            wx = sen.scan_poses[i, 0] + cth * pts[:, 0] - sth * pts[:, 1]
+            wy = sen.scan_poses[i, 1] + sth * pts[:, 0] + cth * pts[:, 1]
+            tel.log_scan(rid, t, np.column_stack([wx, wy]))
 
 
 def _series_view(origin: str, name: str) -> rrb.TimeSeriesView:

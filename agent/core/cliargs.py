@@ -34,7 +34,7 @@ class OneLineParser(argparse.ArgumentParser):
 def add_config_args(
     parser: argparse.ArgumentParser,
     *,
-    config_help: str = "the robot's YAML file",
+    config_help: str = "the robot's YAML file, or a shipped config's name (e.g. amigobot)",
     set_help: str = "override a config field, e.g. robot.id=f2 (repeatable; YAML values)",
     config_required: bool = True,
     with_config: bool = True,

@@ -444,8 +444,13 @@ def robot_config_from_dict(data: Any, file: str = "") -> RobotConfig:
 
 
 def load_robot_config(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> RobotConfig:
-    """Read, override and validate one robot's YAML; raises ConfigError."""
-    p = Path(path)
+    """Read, override and validate one robot's YAML; raises ConfigError.
+
+    ``path`` is a file, or the name of a shipped robot config (``amigobot``:
+    ``configs/amigobot.yaml``, installed as package data)."""
+    from configs import resolve
+
+    p = resolve(path, "robot")
     data = _read_yaml(p)
     if data is None:
         data = {}

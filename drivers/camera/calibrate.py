@@ -24,13 +24,18 @@ import sys
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import NoReturn
+from typing import TYPE_CHECKING, NoReturn
 
-import cv2
 import numpy as np
 
 from drivers.camera.detector import CameraCalibration
 from drivers.camera.driver import list_images, open_v4l2
+from drivers.extras import require
+
+if TYPE_CHECKING:
+    import cv2
+else:
+    cv2 = require("cv2", "platoon-calibrate")  # the `opencv` extra
 
 MIN_VIEWS = 5
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-4)

@@ -40,11 +40,17 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import cv2
 import numpy as np
 
 from drivers.base import DriverConfigError
+from drivers.extras import lazy
+
+if TYPE_CHECKING:
+    import cv2
+else:
+    cv2 = lazy("cv2")  # OpenCV is the `opencv` extra; first use without it: one line
 
 REJECT_TOO_SMALL = "too_small"
 REJECT_TOO_ELONGATED = "too_elongated"
@@ -57,7 +63,7 @@ GREEN_HSV = [35, 80, 40, 85, 255, 255]
 RED_HSV = [[0, 100, 50, 10, 255, 255], [170, 100, 50, 179, 255, 255]]
 """Red straddles hue 0/180, so it needs two ranges."""
 
-_UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-4)
+_UNDISTORT_CRITERIA = (3, 30, 1e-4)  # cv2.TERM_CRITERIA_COUNT | EPS (1 | 2), 30 iterations
 
 
 @dataclass

@@ -31,9 +31,8 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import cv2
 import numpy as np
 
 from drivers.base import Clock, Detection, DriverConfigError, Sensor, monotonic_clock
@@ -43,6 +42,12 @@ from drivers.camera.detector import (
     CameraCalibration,
     detect_ball,
 )
+from drivers.extras import require
+
+if TYPE_CHECKING:
+    import cv2
+else:
+    cv2 = require("cv2", "the ball camera")  # the `opencv` extra
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm")
 

@@ -19,11 +19,17 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
-import cv2
 import numpy as np
 
 from drivers.camera.detector import CameraCalibration
+from drivers.extras import lazy
+
+if TYPE_CHECKING:
+    import cv2
+else:
+    cv2 = lazy("cv2")  # OpenCV is the `opencv` extra; first use without it: one line
 
 Ball = tuple[float, float, float, float, tuple[int, int, int]]
 """(x_fwd, y_left, z_up, radius_m, (b, g, r))"""

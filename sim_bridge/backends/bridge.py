@@ -386,40 +386,17 @@ class Bridge:
             self._frozen.discard(robot)
 
     def _log(self, P: np.ndarray) -> None:
-        from sim_bridge.world.sensors import camera_sector_polygon
+        from sim_bridge.telemetry import log_platoon_step
 
-        tel = self.telemetry
-        t = self.stepper.t
-        sen = self._last_senses
-        for i, rid in enumerate(self.ids):
-            tel.log_robot_pose(
-                rid,
-                t,
-                float(P[i, 0]),
-                float(P[i, 1]),
-                float(P[i, 2]),
-                float(self.stepper.radii[i]),
-                i == 0,
-            )
-            if i > 0:
-                c = self.ls.configs[i].controller
-                los = P[[i, i - 1], :2] if sen.visible[i - 1] else None
-                tel.log_camera(rid, t, camera_sector_polygon(P[i], c.beta_con, c.d_con), los)
-            if sen.new_scan and len(sen.scans[i]):
-                pts = sen.scans[i]
-                cth, sth = np.cos(sen.scan_poses[i, 2]), np.sin(sen.scan_poses[i, 2])
-                wx = sen.scan_poses[i, 0] + cth * pts[:, 0] - sth * pts[:, 1]
-                wy = sen.scan_poses[i, 1] + sth * pts[:, 0] + cth * pts[:, 1]
-                tel.log_scan(rid, t, np.column_stack([wx, wy]))
+        log_platoon_step(
+            self.telemetry, self.ls, self.stepper.radii, self.stepper.t, P, self._last_senses
+        )
 
     def run(self, progress: Progress | None = None, progress_every: float = 5.0) -> dict[str, Any]:
         if self.telemetry is not None:
-            g = self.ls.world.as_geometry()
-            self.telemetry.log_world(
-                np.asarray(g.segments).reshape(-1, 2, 2),
-                np.asarray(g.discs).reshape(-1, 3),
-                g.polygons,
-            )
+            from sim_bridge.telemetry import log_world_of
+
+            log_world_of(self.telemetry, self.ls.world)
 
         def info() -> dict[str, Any]:
             return {

@@ -13,6 +13,7 @@ does the same; the world integrates exactly over dt.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -29,6 +30,8 @@ from sim_bridge.faults.report import FaultObserver
 from sim_bridge.faults.spec import active, q_filters
 from sim_bridge.scenario import LoadedScenario
 from sim_bridge.world.monitor import Monitor
+
+StepHook = Callable[[float, np.ndarray, Any, dict[str, np.ndarray]], None]
 
 TRACE_KEYS = (
     "e_d",
@@ -146,6 +149,9 @@ class BatchSim:
         self.observer = FaultObserver(
             sc.faults, ls.ids, self.dt, float(min(c.safety.q_timeout for c in ls.configs))
         )
+        self.on_step: StepHook | None = None
+        """Called each step with (t, poses, senses, diag) before the world moves
+        (platoon-sim's recording / --viewer: sim_bridge/backends/inprocess_telemetry.py)."""
 
     @property
     def poses(self) -> np.ndarray:
@@ -186,6 +192,8 @@ class BatchSim:
         u, w = clamp_command(u, w, self.u_max, self.w_max)
         self.q_prev = out.q_out
         self.monitor.update(t, P, out.diag, self.leader.done, los=sen.los_clearance)
+        if self.on_step is not None:
+            self.on_step(t, P, sen, out.diag)
         if faults:
             stuck = active(faults, "motor_stuck", self.ls.ids, t)
             u, w = np.where(stuck, 0.0, u), np.where(stuck, 0.0, w)
