@@ -197,6 +197,17 @@ def list_scenarios() -> int:
     return 0
 
 
+def _check_flags(args: argparse.Namespace) -> str | None:
+    """Flags that cannot work together: one line, before anything runs."""
+    if args.plots and args.backend == "multiprocess" and (args.no_record or args.viewer):
+        flag = "--no-record" if args.no_record else "--viewer"
+        return (
+            f"--plots: the multi-process backend plots from OUT/rrd/*.rrd, which {flag} "
+            "does not write (use --backend inprocess, or drop one of the flags)"
+        )
+    return None
+
+
 def _check_extras(args: argparse.Namespace) -> None:
     """Every optional library the flags need, before anything runs (MissingExtra)."""
     if args.plots:
@@ -225,6 +236,10 @@ def main(argv: list[str] | None = None) -> int:
     from agent.runtime.preflight import check_writable
     from sim_bridge.scenario import load_run
 
+    problem = _check_flags(args)
+    if problem:
+        print(f"platoon-sim: {problem}", file=sys.stderr)
+        return 2
     try:
         _check_extras(args)
     except MissingExtra as exc:

@@ -120,3 +120,73 @@ def plot_trace(
     ax.set_title(f"{title}: paths and snapshots (leader red, camera sectors black)")
     save(fig, "paths.png")
     return written
+
+
+def trace_from_recordings(rrd_paths: list[Path], ls: Any, out_path: Path) -> Path:
+    """The multi-process run's trace for :func:`plot_trace`, read back from its
+    recordings: each agent's follower series (``plots/<id>/<group>/<key>``) and the
+    bridge's poses (``world/robots/<id>``: centre and heading arrow), resampled on
+    the first follower's series times (10 Hz by default). Written atomically as
+    ``out_path`` (the same arrays as the in-process ``trace.npz``)."""
+    from agent.telemetry.read import _stores
+    from agent.telemetry.rrd import FOLLOWER_SERIES
+
+    series: dict[str, tuple[list[float], list[Any]]] = {}
+    for path in rrd_paths:
+        for reader, entry in _stores(path):
+            for chunk in reader.stream(store=entry).to_chunks():
+                if chunk.is_static:
+                    continue
+                name = chunk.entity_path.lstrip("/")
+                if not name.startswith(("plots/", "world/robots/")):
+                    continue
+                rb = chunk.to_record_batch()
+                cols = rb.schema.names
+                if "sim_time" not in cols:
+                    continue
+                ts = [d.total_seconds() for d in rb.column(cols.index("sim_time")).to_pylist()]
+                if "Scalars:scalars" in cols:
+                    vals = [
+                        v[0] if v else np.nan
+                        for v in rb.column(cols.index("Scalars:scalars")).to_pylist()
+                    ]
+                elif "Ellipses2D:centers" in cols and "Arrows2D:vectors" in cols:
+                    centres = rb.column(cols.index("Ellipses2D:centers")).to_pylist()
+                    vectors = rb.column(cols.index("Arrows2D:vectors")).to_pylist()
+                    vals = [
+                        (c[0][0], c[0][1], float(np.arctan2(v[0][1], v[0][0])))
+                        if c and v
+                        else (np.nan, np.nan, np.nan)
+                        for c, v in zip(centres, vectors, strict=True)
+                    ]
+                else:
+                    continue
+                times, values = series.setdefault(name, ([], []))
+                times.extend(ts)
+                values.extend(vals)
+    ids = ls.ids
+    first = series.get(f"plots/{ids[1]}/distance/e_d")
+    if first is None:
+        raise ValueError("no follower series in the recordings (was the run recorded?)")
+    grid = np.unique(np.asarray(first[0]))
+
+    def resample(name: str, width: int = 0) -> np.ndarray:
+        if name not in series:
+            return np.full((len(grid), width) if width else len(grid), np.nan)
+        t = np.asarray(series[name][0])
+        v = np.asarray(series[name][1], dtype=float)
+        order = np.argsort(t, kind="stable")
+        t, v = t[order], v[order]
+        if width:
+            return np.column_stack([np.interp(grid, t, v[:, i]) for i in range(width)])
+        return np.interp(grid, t, v)
+
+    arrays: dict[str, Any] = {"t": grid}
+    for group, key, _, _ in FOLLOWER_SERIES:
+        arrays[key] = np.column_stack([resample(f"plots/{r}/{group}/{key}") for r in ids[1:]])
+    arrays["poses"] = np.stack([resample(f"world/robots/{r}", 3) for r in ids], axis=1)
+    arrays["leader_u"] = np.full(len(grid), np.nan)
+    arrays["leader_q"] = np.full(len(grid), np.nan)
+    with atomic_output(out_path) as f:
+        np.savez_compressed(f, **arrays)
+    return out_path
