@@ -78,9 +78,13 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=seed_int, default=None, help="override the scenario seed")
     ap.add_argument(
         "--viewer",
-        action="store_true",
-        help="stream the run to a live Rerun viewer on 127.0.0.1:9876 (started if none "
-        "runs) as well; both backends; needs the 'rerun' extra",
+        nargs="?",
+        const=9876,
+        default=None,
+        type=_port,
+        metavar="PORT",
+        help="stream the run to a live Rerun viewer on 127.0.0.1:PORT (default 9876; "
+        "started if none listens) as well; both backends; needs the 'rerun' extra",
     )
     ap.add_argument(
         "--no-record",
@@ -116,6 +120,16 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _port(text: str) -> int:
+    try:
+        port = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a port number: {text!r}") from None
+    if not 1 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"port {port} not in [1, 65535]")
+    return port
+
+
 def _progress(quiet: bool, duration: float):
     def report(t: float, info: dict[str, Any]) -> None:
         if quiet:
@@ -132,7 +146,7 @@ def run_inprocess(args: argparse.Namespace, ls: Any, out: Path) -> dict[str, Any
     sim = BatchSim(ls)
     tel = None
     rrd = None if args.no_record else out / "recording.rrd"
-    viewer_url = _viewer_url() if args.viewer else None
+    viewer_url = _viewer_url(args.viewer) if args.viewer else None
     if rrd is not None or viewer_url:
         from sim_bridge.backends.inprocess_telemetry import attach
 
@@ -153,10 +167,10 @@ def run_inprocess(args: argparse.Namespace, ls: Any, out: Path) -> dict[str, Any
     return summary
 
 
-def _viewer_url() -> str:
+def _viewer_url(port: int) -> str:
     from sim_bridge.viewer import ensure_viewer
 
-    return ensure_viewer()
+    return ensure_viewer(port)
 
 
 def _plots(args: argparse.Namespace, ls: Any, out: Path) -> None:

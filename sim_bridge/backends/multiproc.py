@@ -203,7 +203,7 @@ class _Run:
         if getattr(args, "viewer", False):
             from sim_bridge.viewer import ensure_viewer
 
-            viewer_url = ensure_viewer()
+            viewer_url = ensure_viewer(int(args.viewer))  # --viewer [PORT]
         step_timeout = float(getattr(args, "step_timeout", 5.0))
         paths = agent_configs(
             ls, out, bridge_ep, self.rrd_dir, self.recording_id, viewer_url, step_timeout

@@ -1,0 +1,273 @@
+"""A new user's first hour (issue 14): shipped names, --list-scenarios, the
+in-process recording and --viewer, --plots on both backends and without
+matplotlib, one line naming the extra. Each runs the real CLI in a subprocess."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+import configs
+from agent.telemetry.read import read_entity_paths
+
+REPO = Path(__file__).resolve().parents[2]
+SIM = [sys.executable, "-m", "sim_bridge.cli"]
+ENV = {**os.environ, "PYTHONPATH": str(REPO)}
+
+# what the multi-process run's bridge and agents write between them (per robot)
+WORLD = {"world/obstacles/segments", "world/obstacles/discs", "world/obstacles/polygons"}
+PER_ROBOT = {"world/robots/{r}", "world/robots/{r}/scan"}
+PER_FOLLOWER = {
+    "world/robots/{r}/fov",
+    "world/robots/{r}/los",
+    *(
+        f"plots/{{r}}/{g}/{k}"
+        for g, k in [
+            ("distance", "e_d"),
+            ("distance", "rho_hi_d"),
+            ("bearing", "e_beta"),
+            ("velocity", "u"),
+            ("q", "q_out"),
+        ]
+    ),
+}
+
+
+def _sim(*args: str, cwd: Path, timeout: float = 120, env: dict | None = None):
+    return subprocess.run(
+        [*SIM, *args], capture_output=True, text=True, cwd=cwd, timeout=timeout, env=env or ENV
+    )
+
+
+def _expected(ids: list[str]) -> set[str]:
+    out = set(WORLD)
+    for i, r in enumerate(ids):
+        out |= {p.format(r=r) for p in PER_ROBOT}
+        if i:
+            out |= {p.format(r=r) for p in PER_FOLLOWER}
+    return out
+
+
+def test_list_scenarios_names_every_shipped_course(tmp_path: Path) -> None:
+    r = _sim("--list-scenarios", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    names = [line.split()[0] for line in r.stdout.splitlines()]
+    assert names == configs.list_scenarios()
+    assert {"study_a", "short", "ten_robots"} <= set(names)
+
+
+def test_shipped_names_resolve_and_paths_stay_paths(tmp_path: Path) -> None:
+    assert configs.resolve("short", "scenario") == configs.SCENARIOS / "short.yaml"
+    assert configs.resolve("amigobot", "robot") == configs.ROOT / "amigobot.yaml"
+    mine = tmp_path / "short.yaml"
+    assert configs.resolve(mine, "scenario") == mine  # a path is never a name
+    assert configs.resolve("nosuch", "scenario") == Path("nosuch")  # "cannot read nosuch"
+
+
+def test_unknown_scenario_name_is_one_line_exit_2(tmp_path: Path) -> None:
+    r = _sim("--scenario", "nosuch", "--backend", "inprocess", cwd=tmp_path)
+    assert r.returncode == 2
+    assert len(r.stderr.strip().splitlines()) == 1 and "nosuch" in r.stderr
+
+
+def test_inprocess_run_writes_a_recording_with_the_bridge_entities(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    t0 = time.monotonic()
+    r = _sim(
+        "--backend",
+        "inprocess",
+        "--scenario",
+        "short",
+        "--duration",
+        "3",
+        "--out",
+        str(out),
+        "--quiet",
+        cwd=tmp_path,
+    )
+    assert r.returncode in (0, 1), r.stderr  # 3 s: the goal is not reached
+    summary = json.loads((out / "summary.json").read_text())
+    rrd = out / "recording.rrd"
+    assert summary["recording"] == str(rrd) and rrd.stat().st_size > 0
+    ids = summary["robots"]
+    assert _expected(ids) <= read_entity_paths(rrd)
+    assert time.monotonic() - t0 < 60
+
+
+def test_no_record_writes_no_recording(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    r = _sim(
+        "--backend",
+        "inprocess",
+        "--scenario",
+        "short",
+        "--duration",
+        "1",
+        "--out",
+        str(out),
+        "--quiet",
+        "--no-record",
+        cwd=tmp_path,
+    )
+    assert r.returncode in (0, 1), r.stderr
+    assert not (out / "recording.rrd").exists()
+    assert "recording" not in json.loads((out / "summary.json").read_text())
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_viewer_on_the_inprocess_backend_streams_the_run(tmp_path: Path) -> None:
+    """A headless Rerun server (``rerun --port P --save F``) stands in for the viewer."""
+    from agent.telemetry.read import rerun_cli
+
+    port = _free_port()
+    saved = tmp_path / "viewer.rrd"
+    viewer = subprocess.Popen(
+        [*rerun_cli(), "--port", str(port), "--save", str(saved)],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,  # the `rerun` wrapper execs a binary: end the whole group
+    )
+    try:
+        for _ in range(200):
+            with socket.socket() as s:
+                if s.connect_ex(("127.0.0.1", port)) == 0:
+                    break
+            time.sleep(0.05)
+        r = _sim(
+            "--backend",
+            "inprocess",
+            "--scenario",
+            "short",
+            "--duration",
+            "2",
+            "--out",
+            str(tmp_path / "out"),
+            "--quiet",
+            "--no-record",
+            "--viewer",
+            str(port),
+            cwd=tmp_path,
+        )
+        assert r.returncode in (0, 1), r.stderr
+        for _ in range(100):  # the server writes as it receives
+            if saved.exists() and {"world/robots/f1"} <= read_entity_paths(saved):
+                break
+            time.sleep(0.1)
+    finally:
+        os.killpg(viewer.pid, signal.SIGTERM)
+        viewer.wait(timeout=10)
+    assert _expected(["leader", "f1", "f2"]) <= read_entity_paths(saved)
+
+
+@pytest.fixture
+def no_matplotlib(tmp_path: Path) -> dict[str, str]:
+    """An environment in which ``import matplotlib`` fails as on a plain install."""
+    shadow = tmp_path / "shadow"
+    shadow.mkdir()
+    (shadow / "matplotlib.py").write_text(
+        "raise ModuleNotFoundError(\"No module named 'matplotlib'\", name='matplotlib')\n"
+    )
+    return {**ENV, "PYTHONPATH": f"{shadow}{os.pathsep}{REPO}"}
+
+
+@pytest.mark.parametrize("backend", ["inprocess", "multiprocess"])
+def test_plots_without_matplotlib_is_one_line_before_the_run(
+    tmp_path: Path, no_matplotlib: dict[str, str], backend: str
+) -> None:
+    out = tmp_path / "out"
+    r = _sim(
+        "--backend",
+        backend,
+        "--scenario",
+        "short",
+        "--plots",
+        "--out",
+        str(out),
+        cwd=tmp_path,
+        env=no_matplotlib,
+        timeout=60,
+    )
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "platoon[plots]" in lines[0] and "--plots" in lines[0]
+    assert not out.exists()  # checked before anything ran
+
+
+def test_plots_inprocess_after_summary(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    r = _sim(
+        "--backend",
+        "inprocess",
+        "--scenario",
+        "short",
+        "--duration",
+        "2",
+        "--plots",
+        "--no-record",
+        "--out",
+        str(out),
+        "--quiet",
+        cwd=tmp_path,
+    )
+    assert r.returncode in (0, 1), r.stderr
+    assert (out / "summary.json").exists()
+    for name in ("errors", "velocities", "q", "paths"):
+        assert (out / f"{name}.png").stat().st_size > 1000
+
+
+@pytest.mark.slow
+def test_plots_multiprocess_from_the_recordings(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    r = _sim(
+        "--scenario",
+        "short",
+        "--duration",
+        "3",
+        "--plots",
+        "--out",
+        str(out),
+        "--quiet",
+        cwd=tmp_path,
+        timeout=180,
+    )
+    assert r.returncode in (0, 1), r.stderr
+    assert (out / "summary.json").exists() and (out / "trace.npz").exists()
+    for name in ("errors", "velocities", "q", "paths"):
+        assert (out / f"{name}.png").stat().st_size > 1000
+    # the two backends' recordings hold the same entities
+    paths = set().union(*(read_entity_paths(p) for p in (out / "rrd").glob("*.rrd")))
+    assert _expected(["leader", "f1", "f2"]) <= paths
+
+
+def test_plots_multiprocess_without_a_recording_is_refused(tmp_path: Path) -> None:
+    r = _sim(
+        "--scenario", "short", "--plots", "--no-record", "--out", str(tmp_path / "o"), cwd=tmp_path
+    )
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+    assert "--no-record" in r.stderr
+
+
+def test_agent_check_takes_a_shipped_config_name(tmp_path: Path) -> None:
+    r = subprocess.run(
+        [sys.executable, "-m", "agent.runtime.cli", "--config", "study_a", "--check"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=60,
+        env=ENV,
+    )
+    assert r.returncode == 0, r.stderr
