@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -26,10 +27,16 @@ REPO = Path(__file__).resolve().parents[2]
 def installed(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The wheel, installed into a target folder (about 15 s on this machine)."""
     root = tmp_path_factory.mktemp("wheel")
-    dist, target = root / "dist", root / "site"
+    dist, target, src = root / "dist", root / "site", root / "src"
+    # build from a copy: setuptools writes build/ and *.egg-info beside pyproject.toml
+    skip = shutil.ignore_patterns("__pycache__", "*.pyc", "*.egg-info", "build")
+    for part in ("agent", "drivers", "sim_bridge", "configs"):
+        shutil.copytree(REPO / part, src / part, ignore=skip)
+    for name in ("pyproject.toml", "README.md"):
+        shutil.copy2(REPO / name, src / name)
     pip = [sys.executable, "-m", "pip", "--disable-pip-version-check", "-q"]
     subprocess.run(
-        [*pip, "wheel", "--no-deps", "-w", str(dist), str(REPO)],
+        [*pip, "wheel", "--no-deps", "-w", str(dist), str(src)],
         check=True,
         capture_output=True,
         timeout=240,
