@@ -80,8 +80,16 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 0
     from agent.runtime.runtime import run_agent
+    from drivers.extras import extra_hint
 
-    return run_agent(cfg, args.stats_out)
+    try:
+        return run_agent(cfg, args.stats_out)
+    except ImportError as exc:  # an optional library (opencv, can, rerun) not installed
+        hint = extra_hint(exc)
+        if hint is None:
+            raise
+        print(f"platoon-agent: {hint}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -14,6 +14,7 @@ from typing import Any
 from agent.core.schema import ConfigError, load_dataclass
 from drivers import registry
 from drivers.base import DriverConfigError
+from drivers.extras import extra_hint
 
 
 def _load_class(module: str, name: str) -> Any:
@@ -59,8 +60,11 @@ def validate_sections(cfg: Any) -> None:
         if module_known:
             try:
                 registry.driver_class(section, data["type"])
-            except ImportError:
-                continue  # driver not installed in this build; the agent will refuse to start it
+            except ImportError as exc:
+                hint = extra_hint(exc)  # its library is an extra that is not installed
+                if hint is None:
+                    raise
+                raise ConfigError(f"drivers.{section}.type", data["type"], hint) from None
         load_driver_config(section, data, f"drivers.{section}")
     if cfg.sim_faults:
         hardware = [f"drivers.{k}" for k, v in cfg.drivers.items() if v.get("type") != "sim"]

@@ -271,3 +271,55 @@ def test_agent_check_takes_a_shipped_config_name(tmp_path: Path) -> None:
         env=ENV,
     )
     assert r.returncode == 0, r.stderr
+
+
+def _without(tmp_path: Path, *modules: str) -> dict[str, str]:
+    """An environment in which importing ``modules`` fails as on a plain install."""
+    shadow = tmp_path / ("shadow_" + "_".join(modules))
+    shadow.mkdir(exist_ok=True)
+    for m in modules:
+        (shadow / f"{m}.py").write_text(
+            f"raise ModuleNotFoundError(\"No module named '{m}'\", name='{m}')\n"
+        )
+    return {**ENV, "PYTHONPATH": f"{shadow}{os.pathsep}{REPO}"}
+
+
+def test_without_opencv_the_sim_runs_and_a_camera_robot_names_the_extra(tmp_path: Path) -> None:
+    env = _without(tmp_path, "cv2")
+    r = _sim(
+        "--backend",
+        "inprocess",
+        "--scenario",
+        "short",
+        "--duration",
+        "1",
+        "--no-record",
+        "--out",
+        str(tmp_path / "o"),
+        "--quiet",
+        cwd=tmp_path,
+        env=env,
+    )
+    assert r.returncode in (0, 1), r.stderr  # the sim never needs OpenCV
+    a = subprocess.run(
+        [sys.executable, "-m", "agent.runtime.cli", "--config", "amigobot", "--check"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=60,
+        env=env,
+    )
+    assert a.returncode == 2, a.stderr
+    lines = a.stderr.strip().splitlines()
+    assert len(lines) == 1 and "drivers.camera.type" in lines[0] and "platoon[opencv]" in lines[0]
+
+
+def test_without_rerun_the_recording_names_the_extra(tmp_path: Path) -> None:
+    env = _without(tmp_path, "rerun")
+    out = tmp_path / "o"
+    r = _sim(
+        "--backend", "inprocess", "--scenario", "short", "--out", str(out), cwd=tmp_path, env=env
+    )
+    assert r.returncode == 2 and not out.exists()
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "platoon[rerun]" in lines[0] and "--no-record" in lines[0]
