@@ -288,10 +288,20 @@ def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ())
         fld, _, reason = str(exc).partition(": ")
         raise ConfigError(f"world.{fld}", None, reason or str(exc), str(p)) from None
     base_path = (p.parent / sc.robot_config).resolve()
+    if not base_path.exists():
+        from configs import resolve
+
+        base_path = resolve(sc.robot_config, "robot")  # a shipped name: study_a, amigobot
+        if not base_path.is_absolute():
+            base_path = (p.parent / sc.robot_config).resolve()
     try:
         base = _read_yaml(base_path)
     except ConfigError as exc:
-        raise ConfigError("robot_config", sc.robot_config, exc.reason, str(p)) from None
+        reason = f"{exc.reason} ({base_path})"
+        if "robot_config" not in data:
+            reason += "; robot_config is not set and defaults to ../study_a.yaml beside the "
+            reason += "scenario: set it to a robot YAML or a shipped name (study_a)"
+        raise ConfigError("robot_config", sc.robot_config, reason, str(p)) from None
     if base is None:
         base = {}
     if not isinstance(base, dict):
