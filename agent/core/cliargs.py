@@ -14,7 +14,7 @@ import math
 import re
 import sys
 from collections.abc import Callable
-from typing import NoReturn
+from typing import Any, NoReturn
 
 EXIT_BAD_CONFIG = 2
 
@@ -23,12 +23,69 @@ _HOST_PORT = re.compile(r"^(?:\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(?P<port>[0-9]
 _PORTED = frozenset(("tcp", "udp", "tls", "quic", "ws"))
 
 
+LOG_LEVELS = ("debug", "info", "warning", "error")
+
+
 class OneLineParser(argparse.ArgumentParser):
-    """An ArgumentParser whose usage errors are one line on stderr, exit 2."""
+    """An ArgumentParser whose usage errors are one line on stderr, exit 2.
+
+    Every platoon command gets ``--version`` and ``--log-level`` here: parsing
+    sets up :mod:`logging` (level, logger name and level in each line, on stderr)
+    and starts Zenoh's own log at the matching level (``RUST_LOG`` wins)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+        self.add_argument(
+            "--log-level",
+            choices=LOG_LEVELS,
+            default="info",
+            help="messages at this level and above on stderr, as 'LEVEL logger: text' "
+            "(default info; debug also shows Zenoh's own log)",
+        )
 
     def error(self, message: str) -> NoReturn:
         print(f"{self.prog}: {message} (see --help)", file=sys.stderr)
         raise SystemExit(EXIT_BAD_CONFIG)
+
+    def parse_args(self, args: Any = None, namespace: Any = None) -> Any:  # type: ignore[override]
+        ns = super().parse_args(args, namespace)
+        setup_logging(ns.log_level)
+        return ns
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("platoon")
+    except PackageNotFoundError:  # a source tree that was never installed
+        return "unknown (not installed)"
+
+
+def setup_logging(level: str) -> None:
+    """Root logger at ``level`` on stderr ("INFO agent.runtime: ..."), and Zenoh's
+    Rust log at the same level (info maps to warn: Zenoh's info is per-link chatter)."""
+    import logging
+
+    root = logging.getLogger()
+    if not any(getattr(h, "platoon_cli", False) for h in root.handlers):
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+        handler.platoon_cli = True  # type: ignore[attr-defined]  # one per process
+        root.addHandler(handler)
+    root.setLevel(getattr(logging, level.upper()))
+    try:
+        import zenoh
+    except ImportError:
+        return
+    zenoh_level = {"info": "warn", "warning": "warn"}.get(level, level)
+    init = getattr(zenoh, "init_log_from_env_or", None)
+    if init is not None:
+        try:
+            init(zenoh_level)
+        except Exception as exc:  # already initialised in this process: keep the first
+            logging.getLogger(__name__).debug("zenoh log not re-initialised: %s", exc)
 
 
 def add_config_args(

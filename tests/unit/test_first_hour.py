@@ -323,3 +323,36 @@ def test_without_rerun_the_recording_names_the_extra(tmp_path: Path) -> None:
     assert r.returncode == 2 and not out.exists()
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "platoon[rerun]" in lines[0] and "--no-record" in lines[0]
+
+
+CLIS = [
+    "agent.runtime.cli",
+    "sim_bridge.cli",
+    "sim_bridge.backends.bridge_cli",
+    "agent.runtime.probe",
+    "agent.link.teleop",
+    "agent.link.router",
+]
+
+
+@pytest.mark.parametrize("module", CLIS)
+def test_every_command_has_version_and_log_level(module: str, tmp_path: Path) -> None:
+    v = subprocess.run(
+        [sys.executable, "-m", module, "--version"],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=60,
+        env=ENV,
+    )
+    assert v.returncode == 0 and "0.1.0" in v.stdout + v.stderr, v.stderr
+    bad = subprocess.run(
+        [sys.executable, "-m", module, "--log-level", "loud"],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=60,
+        env=ENV,
+    )
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
+    assert "--log-level" in bad.stderr
