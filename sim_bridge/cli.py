@@ -66,8 +66,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_config_args(
         ap,
         with_config=False,
-        set_help="override a robot config field for every robot, e.g. "
-        "controller.q_reading=printed (repeatable)",
+        set_help="override a field (repeatable; YAML values): a scenario field "
+        "(dt=0.005, monitor.stall_seconds=90, lidar.beams=180: docs/scenarios.md) or "
+        "one of every robot's config (controller.q_reading=printed)",
     )
     ap.add_argument(
         "--duration",

@@ -253,8 +253,24 @@ def check_waypoints(ls: LoadedScenario) -> None:
             )
 
 
+SCENARIO_ONLY = frozenset(
+    {
+        *("name", "description", "robot_config", "fleet", "duration", "dt", "seed"),
+        *("world", "robots", "lidar", "camera", "rendered_camera", "monitor", "expect"),
+        "faults",
+    }
+)
+"""Top-level scenario keys no robot config has: ``--set dt=0.001`` or
+``--set monitor.stall_seconds=90`` changes the scenario; every other path (also
+``leader.*``, which the scenario copies into the leader's config) every robot's config."""
+
+
 def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> LoadedScenario:
-    """Read and validate a scenario and the configs of all its robots."""
+    """Read and validate a scenario and the configs of all its robots.
+
+    ``overrides`` are ``--set PATH=VALUE`` items: a path starting with one of
+    :data:`SCENARIO_ONLY` sets that scenario field, any other a field of every
+    robot's config (``controller.q_reading=printed``)."""
     p = Path(path)
     data = _read_yaml(p)
     if not isinstance(data, dict):
@@ -266,6 +282,14 @@ def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ())
             k, v = parse_override(item)
         except ConfigError as exc:
             raise exc.in_file(str(p)) from None
+        if k.split(".")[0] in SCENARIO_ONLY:
+            # the scenario's own fields (dt, duration, monitor.*, lidar.*, ...): the
+            # same --set syntax, applied to the scenario before it is validated
+            try:
+                set_path(data, k, v)
+            except ConfigError as exc:
+                raise exc.in_file(str(p)) from None
+            continue
         if k.split(".")[0] == "robot":
             raise ConfigError(
                 f"--set {k}",

@@ -356,3 +356,34 @@ def test_every_command_has_version_and_log_level(module: str, tmp_path: Path) ->
     )
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
     assert "--log-level" in bad.stderr
+
+
+def test_set_reaches_the_scenario_fields_too(tmp_path: Path) -> None:
+    from sim_bridge.scenario import load_scenario
+
+    ls = load_scenario(
+        configs.SCENARIOS / "short.yaml",
+        [
+            "dt=0.005",
+            "monitor.stall_seconds=90",
+            "lidar.beams=180",
+            "controller.q_reading=printed",
+            "leader.goal_tolerance=0.2",
+        ],
+    )
+    assert ls.scenario.dt == 0.005 and ls.scenario.monitor.stall_seconds == 90
+    assert ls.scenario.lidar.beams == 180
+    assert all(c.controller.q_reading == "printed" for c in ls.configs)
+    assert ls.configs[0].leader.goal_tolerance == 0.2
+    r = _sim(
+        "--backend",
+        "inprocess",
+        "--scenario",
+        "short",
+        "--set",
+        "dt=0.5",
+        "--out",
+        str(tmp_path / "o"),
+        cwd=tmp_path,
+    )
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "dt" in r.stderr
