@@ -25,6 +25,7 @@ from agent.core.cliargs import OneLineParser, add_config_args, positive_float, s
 from agent.core.files import no_space, write_json
 from agent.core.schema import ConfigError
 from drivers.extras import MissingExtra, extra_hint, require
+from sim_bridge.backends.runloop import ProgressReport
 from sim_bridge.paths import DEFAULT_SCENARIO
 
 
@@ -131,14 +132,8 @@ def _port(text: str) -> int:
     return port
 
 
-def _progress(quiet: bool, duration: float):
-    def report(t: float, info: dict[str, Any]) -> None:
-        if quiet:
-            return
-        bits = " ".join(f"{k}={v}" for k, v in info.items())
-        print(f"[platoon-sim] t = {t:6.1f} / {duration:.0f} s  {bits}", flush=True)
-
-    return report
+def _progress(quiet: bool, duration: float) -> ProgressReport:
+    return ProgressReport("[platoon-sim]", quiet, duration, sys.stdout.isatty())
 
 
 def run_inprocess(args: argparse.Namespace, ls: Any, out: Path) -> dict[str, Any]:
@@ -154,9 +149,11 @@ def run_inprocess(args: argparse.Namespace, ls: Any, out: Path) -> dict[str, Any
         if rrd is not None:
             rrd.unlink(missing_ok=True)  # a recording left in OUT after this run is this run's
         tel = attach(sim, rrd, viewer_url)
+    progress = _progress(args.quiet, ls.scenario.duration)
     try:
-        summary = sim.run(_progress(args.quiet, ls.scenario.duration))
+        summary = sim.run(progress)
     finally:
+        progress.end()
         if tel is not None:
             tel.close()
     sim.trace.save(out / "trace.npz")

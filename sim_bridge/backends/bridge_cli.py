@@ -142,10 +142,10 @@ def _run(args: argparse.Namespace, ls: Any, tel: Any, session: Any) -> int:
         )
         at_hard_exit(bridge.thaw)  # an orphaned bridge continues what it froze, whatever hangs
 
-        def progress(t: float, info: dict) -> None:
-            if not args.quiet:
-                bits = " ".join(f"{k}={v}" for k, v in info.items())
-                print(f"[bridge] t = {t:6.1f} / {ls.scenario.duration:.0f} s  {bits}", flush=True)
+        from sim_bridge.backends.runloop import ProgressReport
+
+        # lines, never a bar: platoon-sim relays them from a pipe
+        progress = ProgressReport("[bridge]", args.quiet, ls.scenario.duration, tty=False)
 
         summary = bridge.run(progress)
         if args.summary and not _write_summary(args.summary, summary):

@@ -4,15 +4,64 @@ progress every ``progress_every`` seconds of sim time; summarise."""
 
 from __future__ import annotations
 
+import shutil
 import time
 from collections.abc import Callable
 from typing import Any
+
+import numpy as np
 
 from sim_bridge.faults.report import judge
 from sim_bridge.scenario import LoadedScenario
 from sim_bridge.world.monitor import Monitor
 
 Progress = Callable[[float, dict[str, Any]], None]
+
+
+def _fmt(value: Any) -> str:
+    """A progress value a person reads: floats to 3 decimals, numpy scalars as numbers."""
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, float | np.floating):
+        return f"{float(value):.3f}"
+    if isinstance(value, int | np.integer):
+        return str(int(value))
+    return str(value)
+
+
+class ProgressReport:
+    """Every ``progress_every`` s of sim time: on a terminal one bar redrawn in place
+    (sim time, real-time factor, ETA), otherwise (a log, a pipe) one line each."""
+
+    def __init__(self, prefix: str, quiet: bool, duration: float, tty: bool) -> None:
+        self.prefix, self.quiet, self.duration, self.tty = prefix, quiet, duration, tty
+        self.start = time.monotonic()
+        self.drawn = False
+
+    def __call__(self, t: float, info: dict[str, Any]) -> None:
+        if self.quiet:
+            return
+        wall = max(time.monotonic() - self.start, 1e-9)
+        rtf = t / wall
+        eta = (self.duration - t) / rtf if rtf > 0 else float("inf")
+        bits = " ".join(f"{k}={_fmt(v)}" for k, v in info.items())
+        timing = f"x{rtf:.1f} real time, ETA <= {eta:.0f} s"
+        if self.tty:
+            done = int(24 * min(t / self.duration, 1.0))
+            bar = "#" * done + "." * (24 - done)
+            line = f"[{bar}] t = {t:6.1f} / {self.duration:.0f} s  {timing}  {bits}"
+            width = shutil.get_terminal_size((100, 20)).columns - 1
+            print("\r" + line[:width].ljust(width), end="", flush=True)
+            self.drawn = True
+        else:
+            print(
+                f"{self.prefix} t = {t:6.1f} / {self.duration:.0f} s  {timing}  {bits}", flush=True
+            )
+
+    def end(self) -> None:
+        if self.drawn:
+            print(flush=True)  # leave the bar; the table starts on its own line
+            self.drawn = False
 
 
 def run_steps(

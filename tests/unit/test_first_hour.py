@@ -387,3 +387,24 @@ def test_set_reaches_the_scenario_fields_too(tmp_path: Path) -> None:
         cwd=tmp_path,
     )
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "dt" in r.stderr
+
+
+def test_progress_lines_are_readable_when_not_a_terminal(tmp_path: Path) -> None:
+    import re
+
+    r = _sim(
+        "--backend",
+        "inprocess",
+        "--scenario",
+        "short",
+        "--duration",
+        "5.5",
+        "--no-record",
+        "--out",
+        str(tmp_path / "o"),
+        cwd=tmp_path,
+    )
+    lines = [ln for ln in r.stdout.splitlines() if ln.startswith("[platoon-sim] t =")]
+    assert lines and "\r" not in r.stdout  # a pipe gets lines, not a bar
+    assert "real time" in lines[0] and "ETA" in lines[0]
+    assert not re.search(r"\d\.\d{4,}", lines[0]) and "np.float" not in r.stdout
