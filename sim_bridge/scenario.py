@@ -176,12 +176,16 @@ def check_start(ls: LoadedScenario) -> None:
     for i, cfg in enumerate(ls.configs):
         r = cfg.geometry.radius
         cl = float(ls.world.clearance(poses[i : i + 1, :2])[0])
-        require(
-            cl > r,
-            f"robots[{i}].pose",
-            [float(v) for v in poses[i]],
-            f"starts {cl:.3f} m from an obstacle, radius is {r} (eq. 7)",
-        )
+        b = ls.world.bounds
+        x, y = float(poses[i, 0]), float(poses[i, 1])
+        outside = b is not None and not (b[0] <= x <= b[2] and b[1] <= y <= b[3])
+        if outside:
+            why = f"starts outside the world's bounds {[float(v) for v in b]}"
+        elif cl <= 0:
+            why = f"starts inside an obstacle ({-cl:.3f} m deep)"
+        else:
+            why = f"starts {cl:.3f} m from an obstacle, less than its radius {r:g} (eq. 7)"
+        require(cl > r, f"robots[{i}].pose", [round(float(v), 6) for v in poses[i]], why)
         if i == 0:
             continue
         c = cfg.controller

@@ -408,3 +408,17 @@ def test_progress_lines_are_readable_when_not_a_terminal(tmp_path: Path) -> None
     assert lines and "\r" not in r.stdout  # a pipe gets lines, not a bar
     assert "real time" in lines[0] and "ETA" in lines[0]
     assert not re.search(r"\d\.\d{4,}", lines[0]) and "np.float" not in r.stdout
+
+
+def test_a_start_outside_the_world_says_so(tmp_path: Path) -> None:
+    import yaml
+
+    data = yaml.safe_load((configs.SCENARIOS / "short.yaml").read_text())
+    data["robot_config"] = "study_a"  # a shipped name, from a scenario outside configs/
+    data["robots"][0]["pose"] = [-100, 0, 0]
+    path = tmp_path / "outside.yaml"
+    path.write_text(yaml.safe_dump(data))
+    r = _sim("--backend", "inprocess", "--scenario", str(path), cwd=tmp_path)
+    assert r.returncode == 2, r.stderr
+    assert "outside the world's bounds" in r.stderr and "np.float" not in r.stderr
+    assert "[-100.0, 0.0, 0.0]" in r.stderr
