@@ -31,7 +31,8 @@ class OneLineParser(argparse.ArgumentParser):
 
     Every platoon command gets ``--version`` and ``--log-level`` here: parsing
     sets up :mod:`logging` (level, logger name and level in each line, on stderr)
-    and starts Zenoh's own log at the matching level (``RUST_LOG`` wins)."""
+    and starts Zenoh's own log at the matching level (``RUST_LOG`` wins). Zenoh
+    1.x offers no hook into Python's logging: its Rust logger writes to stdout."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
@@ -41,7 +42,8 @@ class OneLineParser(argparse.ArgumentParser):
             choices=LOG_LEVELS,
             default="info",
             help="messages at this level and above on stderr, as 'LEVEL logger: text' "
-            "(default info; debug also shows Zenoh's own log)",
+            "(default info); also starts Zenoh's own log at that level (warn for info), "
+            "which Zenoh writes to stdout in its own format",
         )
 
     def error(self, message: str) -> NoReturn:

@@ -173,6 +173,7 @@ def bridge_command(
         cmd += ["--viewer-url", viewer_url]
     if getattr(args, "quiet", False):
         cmd.append("--quiet")
+    cmd += ["--log-level", str(getattr(args, "log_level", "info"))]
     return cmd
 
 
@@ -188,6 +189,7 @@ class _Run:
     def __init__(self, args: Any, ls: LoadedScenario, out: Path) -> None:
         self.ls = ls
         self.out = out
+        self.log_level = str(getattr(args, "log_level", "info"))
         out.mkdir(parents=True, exist_ok=True)
         self.stats_dir = out / "stats"
         self.stats_dir.mkdir(exist_ok=True)
@@ -242,6 +244,9 @@ class _Run:
             str(cfg_path),
             "--stats-out",
             str(self.stats_dir / f"{life or rid}.json"),
+            # platoon-sim's --log-level reaches every process (OUT/logs/<robot>.err)
+            "--log-level",
+            self.log_level,
         ]
         self.procs[rid] = subprocess.Popen(
             cmd,

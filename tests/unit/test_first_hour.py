@@ -422,3 +422,28 @@ def test_a_start_outside_the_world_says_so(tmp_path: Path) -> None:
     assert r.returncode == 2, r.stderr
     assert "outside the world's bounds" in r.stderr and "np.float" not in r.stderr
     assert "[-100.0, 0.0, 0.0]" in r.stderr
+
+
+def test_log_level_debug_starts_zenohs_log(tmp_path: Path) -> None:
+    code = (
+        "import zenoh\n"
+        "from agent.core.cliargs import OneLineParser\n"
+        "import logging\n"
+        "OneLineParser(prog='x').parse_args(['--log-level', 'debug'])\n"
+        "logging.getLogger('agent.test').info('armed')\n"
+        'c = zenoh.Config.from_json5(\'{mode: "peer", scouting: {multicast: {enabled: false}},'
+        ' listen: {endpoints: ["tcp/127.0.0.1:0"]}}\')\n'
+        "zenoh.open(c).close()\n"
+    )
+    env = {k: v for k, v in ENV.items() if k != "RUST_LOG"}
+    r = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=60,
+        env=env,
+    )
+    assert r.returncode == 0, r.stderr
+    assert "INFO agent.test: armed" in r.stderr  # our logger: level and name on each line
+    assert "zenoh" in r.stdout and "DEBUG" in r.stdout  # Zenoh's own log, started
