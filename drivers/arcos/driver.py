@@ -52,6 +52,12 @@ from drivers.base import (
     monotonic_clock,
 )
 
+
+def is_url(port: str) -> bool:
+    """A pyserial URL (``socket://host:port``, ``rfc2217://...``), not a device path."""
+    return "://" in port
+
+
 log = logging.getLogger(__name__)
 
 
@@ -529,9 +535,13 @@ class ArcosMotorBoard(MotorBoard):
 
     def _open_port(self, baud: int) -> serial.Serial:
         port = self._cfg.port
-        if not os.path.exists(port):
-            raise DriverInitError(f"port missing: {port}")
         try:
+            if is_url(port):  # socket://host:8101 (MobileSim, serial-to-network adapters)
+                return serial.serial_for_url(
+                    port, baudrate=baud, timeout=self._cfg.read_timeout, write_timeout=1.0
+                )
+            if not os.path.exists(port):
+                raise DriverInitError(f"port missing: {port}")
             ser = serial.Serial(
                 port,
                 baud,
@@ -539,7 +549,7 @@ class ArcosMotorBoard(MotorBoard):
                 write_timeout=1.0,
                 exclusive=True,
             )
-        except (OSError, ValueError) as exc:
+        except (OSError, ValueError) as exc:  # SerialException is an OSError
             raise DriverInitError(f"cannot open {port}: {exc}") from exc
         return ser
 

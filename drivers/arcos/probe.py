@@ -15,7 +15,7 @@ import sys
 import time
 from collections.abc import Callable
 
-from drivers.arcos.driver import ArcosConfig, ArcosMotorBoard
+from drivers.arcos.driver import ArcosConfig, ArcosMotorBoard, is_url
 from drivers.base import DriverConfigError
 
 EXIT_OK = 0
@@ -34,7 +34,7 @@ def probe_motor(cfg: ArcosConfig, seconds: float, out: Callable[[str], object] =
     except DriverConfigError as exc:
         out(f"arcos probe: bad config: {exc.field}: {exc.reason}")
         return 1
-    if not os.path.exists(cfg.port):
+    if not is_url(cfg.port) and not os.path.exists(cfg.port):
         out(f"arcos probe: port missing: {cfg.port}")
         return EXIT_PORT_MISSING
     board = ArcosMotorBoard(cfg)
