@@ -178,8 +178,7 @@ def check_start(ls: LoadedScenario) -> None:
         cl = float(ls.world.clearance(poses[i : i + 1, :2])[0])
         b = ls.world.bounds
         x, y = float(poses[i, 0]), float(poses[i, 1])
-        outside = b is not None and not (b[0] <= x <= b[2] and b[1] <= y <= b[3])
-        if outside:
+        if b is not None and not (b[0] <= x <= b[2] and b[1] <= y <= b[3]):
             why = f"starts outside the world's bounds {[float(v) for v in b]}"
         elif cl <= 0:
             why = f"starts inside an obstacle ({-cl:.3f} m deep)"

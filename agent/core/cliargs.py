@@ -50,7 +50,7 @@ class OneLineParser(argparse.ArgumentParser):
         print(f"{self.prog}: {message} (see --help)", file=sys.stderr)
         raise SystemExit(EXIT_BAD_CONFIG)
 
-    def parse_args(self, args: Any = None, namespace: Any = None) -> Any:  # type: ignore[override]
+    def parse_args(self, args: Any = None, namespace: Any = None) -> Any:
         ns = super().parse_args(args, namespace)
         setup_logging(ns.log_level)
         return ns
