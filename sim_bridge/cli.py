@@ -55,6 +55,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="print the shipped scenarios (name, robots, description) and exit",
     )
     ap.add_argument(
+        "--schema",
+        action="store_true",
+        help="print the scenario file's JSON Schema (keys and types, docs/scenarios.md) "
+        "and exit",
+    )
+    ap.add_argument(
         "--backend",
         choices=("multiprocess", "inprocess"),
         default="multiprocess",
@@ -244,6 +250,12 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.list_scenarios:
         return list_scenarios()
+    if args.schema:
+        from agent.core.json_schema import dump
+        from sim_bridge.scenario import Scenario
+
+        print(dump(Scenario, "platoon scenario"))
+        return 0
     import configs
     from agent.runtime.preflight import check_writable
     from sim_bridge.scenario import load_run

@@ -20,14 +20,22 @@ def build_parser() -> argparse.ArgumentParser:
         prog="platoon-agent",
         description="Run one robot of a platoon: drivers -> guard -> APC controller "
         "(follower) or VFO waypoint leader, q signal over Zenoh.",
-        epilog="Examples:\n  platoon-agent --config configs/amigobot.yaml --check\n"
+        epilog="Examples:\n  platoon-agent --config amigobot --check   # a shipped config by name\n"
+        "  platoon-agent --config configs/amigobot.yaml --check\n"
+        "  platoon-agent --schema > robot.schema.json   # for an editor's YAML checks\n"
         "  platoon-agent --config configs/amigobot.yaml "
         "--set drivers.motor.port=/dev/ttyUSB0\n"
         "Exit status: 0 clean stop, 1 fault, 2 bad configuration.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    add_config_args(ap)
+    add_config_args(ap, config_required=False)
     ap.add_argument("--check", action="store_true", help="validate the configuration and exit")
+    ap.add_argument(
+        "--schema",
+        action="store_true",
+        help="print the robot config's JSON Schema (keys and types; ranges are checked "
+        "at load) and exit",
+    )
     ap.add_argument(
         "--stats-out",
         default=None,
@@ -46,7 +54,16 @@ def main(argv: list[str] | None = None) -> int:
     from agent.core.lifetime import watch_parent
 
     watch_parent("platoon-agent")  # started by platoon-sim: end with it
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.schema:
+        from agent.core.config import RobotConfig
+        from agent.core.json_schema import dump
+
+        print(dump(RobotConfig, "platoon robot config"))
+        return 0
+    if not args.config:
+        parser.error("the following arguments are required: --config")
     from agent.core.config import load_robot_config
     from agent.runtime.preflight import check_run_files, check_writable
 

@@ -80,3 +80,46 @@ def test_the_documented_example_loads(tmp_path: Path) -> None:
     path.write_text(example)
     ls = load_scenario(path)
     assert ls.ids == ["leader", "f1"] and yaml.safe_load(example)["name"] == "my_course"
+
+
+def _schema(module: str) -> dict[str, Any]:
+    import json
+    import subprocess
+    import sys
+
+    repo = DOC.parents[1]
+    r = subprocess.run([sys.executable, "-m", module, "--schema"], capture_output=True,
+                       text=True, cwd=repo, timeout=60)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout)
+
+
+def test_the_schemas_accept_every_shipped_file_and_reject_a_mutated_one() -> None:
+    import copy
+
+    import jsonschema
+
+    import configs
+
+    cases = {
+        "sim_bridge.cli": sorted(configs.SCENARIOS.glob("*.yaml")),
+        "agent.runtime.cli": sorted(configs.ROOT.glob("*.yaml"))
+        + sorted((configs.ROOT / "secure").glob("*.yaml")),
+    }
+    for module, files in cases.items():
+        schema = _schema(module)
+        jsonschema.Draft202012Validator.check_schema(schema)
+        v = jsonschema.Draft202012Validator(schema)
+        assert files
+        for f in files:
+            data = yaml.safe_load(f.read_text())
+            assert not list(v.iter_errors(data)), f
+        data = yaml.safe_load(files[0].read_text())
+        typo = {**copy.deepcopy(data), "contoller": {}}  # an unknown key
+        assert not v.is_valid(typo)
+        wrong = copy.deepcopy(data)
+        if module == "sim_bridge.cli":
+            wrong["dt"] = "fast"
+        else:
+            wrong["controller"]["k_d"] = [1]
+        assert not v.is_valid(wrong)
