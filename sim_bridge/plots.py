@@ -190,3 +190,80 @@ def trace_from_recordings(rrd_paths: list[Path], ls: Any, out_path: Path) -> Pat
     with atomic_output(out_path) as f:
         np.savez_compressed(f, **arrays)
     return out_path
+
+
+def plot_course(ls: Any, path: Path) -> Path:
+    """A picture of a scenario as its file describes it (docs/scenarios.md): walls as
+    their rectangles, discs, polygons, the bounds, each robot's start pose with its
+    radius and heading, the leader's waypoints in order. Written atomically."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle, Polygon, Rectangle
+
+    sc = ls.scenario
+    fig, ax = plt.subplots(figsize=(8, 5))
+    g = ls.world.as_geometry()
+    for poly in g.polygons:
+        ax.add_patch(Polygon(np.asarray(poly), closed=True, color="0.35"))
+    for cx, cy, r in g.discs:
+        ax.add_patch(Circle((cx, cy), r, color="0.35"))
+    for (x0, y0), (x1, y1) in np.asarray(g.segments).reshape(-1, 2, 2):
+        ax.plot([x0, x1], [y0, y1], color="0.35", lw=1)
+    b = ls.world.bounds
+    if b is not None:
+        ax.add_patch(Rectangle((b[0], b[1]), b[2] - b[0], b[3] - b[1], fill=False, lw=1.5))
+    for i, (x, y, th) in enumerate(ls.start_poses()):
+        colour = "red" if i == 0 else "tab:blue"
+        r = ls.configs[i].geometry.radius
+        ax.add_patch(Circle((x, y), r, fill=False, color=colour, lw=1))
+        ax.arrow(x, y, 1.5 * r * np.cos(th), 1.5 * r * np.sin(th), color=colour, width=0.01)
+    wp = np.asarray(ls.configs[0].leader.waypoints[: len(sc.leader.waypoints)], dtype=float)
+    if len(wp):
+        start = ls.start_poses()[0, :2]
+        route = np.vstack([start, wp])
+        ax.plot(route[:, 0], route[:, 1], "r--", lw=0.8)
+        ax.plot(wp[:, 0], wp[:, 1], "rx")
+        for k, (x, y) in enumerate(wp):
+            ax.annotate(str(k), (x, y), fontsize=7, color="red", xytext=(3, 3),
+                        textcoords="offset points")  # fmt: skip
+    bb = ls.world.bounding_box()
+    if bb is not None:
+        pad = 0.5
+        ax.set_xlim(bb[0] - pad, bb[2] + pad)
+        ax.set_ylim(bb[1] - pad, bb[3] + pad)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(f"{sc.name}: {len(ls.ids)} robots (leader red), waypoints in order")
+    fig.tight_layout()
+    with atomic_output(path) as f:
+        fig.savefig(f, format="png", dpi=80)
+    plt.close(fig)
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m sim_bridge.plots --courses docs/scenarios``: a picture of every
+    shipped scenario (the ones docs/scenarios.md shows)."""
+    import argparse
+
+    import configs
+    from sim_bridge.scenario import load_scenario
+
+    ap = argparse.ArgumentParser(description=main.__doc__)
+    ap.add_argument("--courses", type=Path, required=True, help="output folder")
+    args = ap.parse_args(argv)
+    args.courses.mkdir(parents=True, exist_ok=True)
+    for name in configs.list_scenarios():
+        print(
+            plot_course(
+                load_scenario(configs.SCENARIOS / f"{name}.yaml"), args.courses / f"{name}.png"
+            )
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -123,3 +123,20 @@ def test_the_schemas_accept_every_shipped_file_and_reject_a_mutated_one() -> Non
         else:
             wrong["controller"]["k_d"] = [1]
         assert not v.is_valid(wrong)
+
+
+def test_every_shipped_course_has_its_picture() -> None:
+    import configs
+
+    text = DOC.read_text()
+    for name in configs.list_scenarios():
+        assert f"![{name}](scenarios/{name}.png)" in text, name
+        assert (DOC.parent / "scenarios" / f"{name}.png").stat().st_size > 5000, name
+
+
+def test_plot_course_draws_a_file(tmp_path: Path) -> None:
+    import configs
+    from sim_bridge.plots import plot_course
+
+    out = plot_course(load_scenario(configs.SCENARIOS / "short.yaml"), tmp_path / "short.png")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
