@@ -57,8 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--schema",
         action="store_true",
-        help="print the scenario file's JSON Schema (keys and types, docs/scenarios.md) "
-        "and exit",
+        help="print the scenario file's JSON Schema (keys and types, docs/scenarios.md) and exit",
     )
     ap.add_argument(
         "--backend",

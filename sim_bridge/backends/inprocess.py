@@ -31,7 +31,8 @@ from sim_bridge.faults.spec import active, q_filters
 from sim_bridge.scenario import LoadedScenario
 from sim_bridge.world.monitor import Monitor
 
-StepHook = Callable[[float, np.ndarray, Any, dict[str, np.ndarray]], None]
+StepHook = Callable[[float, np.ndarray, Any, dict[str, np.ndarray], dict[str, float]], None]
+"""(t, poses, senses, the followers' diag (M-1,) arrays, the leader's u, w, q_in)"""
 
 TRACE_KEYS = (
     "e_d",
@@ -150,7 +151,7 @@ class BatchSim:
             sc.faults, ls.ids, self.dt, float(min(c.safety.q_timeout for c in ls.configs))
         )
         self.on_step: StepHook | None = None
-        """Called each step with (t, poses, senses, diag) before the world moves
+        """Called each step with (t, poses, senses, diag, leader) before the world moves
         (platoon-sim's recording / --viewer: sim_bridge/backends/inprocess_telemetry.py)."""
 
     @property
@@ -192,13 +193,14 @@ class BatchSim:
         u, w = clamp_command(u, w, self.u_max, self.w_max)
         self.q_prev = out.q_out
         self.monitor.update(t, P, out.diag, self.leader.done, los=sen.los_clearance)
-        if self.on_step is not None:
-            self.on_step(t, P, sen, out.diag)
         if faults:
             stuck = active(faults, "motor_stuck", self.ls.ids, t)
             u, w = np.where(stuck, 0.0, u), np.where(stuck, 0.0, w)
         if faults:
             self.observer.update(t, u)
+        if self.on_step is not None:  # the applied commands, as the agents log theirs
+            lead_log = {"u": float(u[0]), "w": float(w[0]), "q_in": float(q_rx[0])}
+            self.on_step(t, P, sen, out.diag, lead_log)
         self.world.advance(u, w)
         if self.world.k % self.trace.every == 0:
             # the leader's own q_in (from f1); q_in[0] is f1's, from f2

@@ -5,7 +5,9 @@ run's bridge and agents write between them, on the same entity paths: the
 world (``world/obstacles/*``), every robot's pose, camera sector, line of sight
 and scan (``world/robots/<id>/*``, through the bridge's own
 :func:`~sim_bridge.telemetry.log_platoon_step`) and each follower's errors,
-bounds, velocities and q (``plots/<id>/*``, as an agent's ``log_follower``).
+bounds, velocities and q (``plots/<id>/*``, as an agent's ``log_follower``), and
+the leader's applied u, w and received q_in (``plots/<leader>/*``, as the leader
+agent logs them).
 The rate limits are the telemetry defaults, as on the multi-process backend.
 """
 
@@ -44,8 +46,11 @@ def attach(sim: BatchSim, path: Path | None, viewer_url: str | None) -> WorldTel
     radii = sim.world.radii
     keys = [key for _, key, _, _ in FOLLOWER_SERIES]
 
-    def on_step(t: float, P: np.ndarray, sen: Any, diag: dict[str, np.ndarray]) -> None:
+    def on_step(
+        t: float, P: np.ndarray, sen: Any, diag: dict[str, np.ndarray], lead: dict[str, float]
+    ) -> None:
         log_platoon_step(tel, ls, radii, t, P, sen)
+        tel.log_follower(ls.ids[0], t, lead)  # the leader agent's own u, w, q_in series
         for j, rid in enumerate(followers):
             tel.log_follower(rid, t, {k: diag[k][j] for k in keys if k in diag})
 

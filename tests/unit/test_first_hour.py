@@ -48,7 +48,7 @@ def _sim(*args: str, cwd: Path, timeout: float = 120, env: dict | None = None):
 
 
 def _expected(ids: list[str]) -> set[str]:
-    out = set(WORLD)
+    out = set(WORLD) | {f"plots/{ids[0]}/{k}" for k in ("q/q_in", "velocity/u", "velocity/w")}
     for i, r in enumerate(ids):
         out |= {p.format(r=r) for p in PER_ROBOT}
         if i:
@@ -251,6 +251,11 @@ def test_plots_multiprocess_from_the_recordings(tmp_path: Path) -> None:
     # the two backends' recordings hold the same entities
     paths = set().union(*(read_entity_paths(p) for p in (out / "rrd").glob("*.rrd")))
     assert _expected(["leader", "f1", "f2"]) <= paths
+    single = tmp_path / "single"
+    r = _sim("--backend", "inprocess", "--scenario", "short", "--duration", "3",
+             "--out", str(single), "--quiet", cwd=tmp_path)  # fmt: skip
+    assert r.returncode in (0, 1), r.stderr
+    assert read_entity_paths(single / "recording.rrd") == paths
 
 
 def test_plots_multiprocess_without_a_recording_is_refused(tmp_path: Path) -> None:
