@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -95,7 +96,9 @@ def _run_lidar_ldlidar(dcfg: Any, seconds: float, out: Out, _robot: Any, _calib:
     return probe_lidar(dcfg, seconds, out)
 
 
-def _run_camera(dcfg: Any, seconds: float, out: Out, robot: Any, calib: Any) -> int:
+def _run_camera(
+    dcfg: Any, seconds: float, out: Out, robot: Any, calib: Any, viewer_port: int | None = None
+) -> int:
     from drivers.camera.probe import probe_camera
 
     det = dcfg.detector
@@ -107,7 +110,65 @@ def _run_camera(dcfg: Any, seconds: float, out: Out, robot: Any, calib: Any) -> 
         f"camera: controller.beta_con = {beta_con:.3f} rad; a {det.ball_radius_m:g} m ball at "
         f"d_col = {d_min:g} m stays in view up to {limit:.3f} rad: {verdict}"
     )
-    return probe_camera(dcfg, seconds, out, calibration=calib)
+    if viewer_port is None:
+        return probe_camera(dcfg, seconds, out, calibration=calib)
+    show = CameraViewer(viewer_port, dcfg.detector)
+    try:
+        return probe_camera(dcfg, seconds, out, calibration=calib, frame_hook=show)
+    finally:
+        show.close()
+
+
+class CameraViewer:
+    """``platoon-probe camera --viewer``: each frame (at most ``rate_hz``) to a Rerun
+    viewer: the image with the ball's outline and range, the HSV mask the detector
+    thresholds, and the range as a time series, so the colour thresholds can be tuned
+    by looking. A viewer is spawned on 127.0.0.1:PORT if none listens."""
+
+    def __init__(self, port: int, detector_cfg: Any, rate_hz: float = 5.0) -> None:
+        from drivers.extras import require
+
+        self.rr = require("rerun", "--viewer")
+        self.cfg = detector_cfg
+        self.every = 1.0 / rate_hz
+        self.last = -math.inf
+        self.rec = self.rr.RecordingStream("platoon-probe", make_default=False)
+        self.rec.spawn(port=port, connect=True)
+
+    def __call__(self, stamp: float, frame: Any, obs: Any) -> None:
+        if stamp - self.last < self.every:
+            return
+        self.last = stamp
+        from drivers.camera.detector import colour_mask
+
+        rr, rec = self.rr, self.rec
+        rec.set_time("wall_time", timestamp=time.time())
+        rec.log("camera/image", rr.Image(frame, color_model="BGR"))
+        rec.log("camera/mask", rr.Image(colour_mask(frame, self.cfg)))
+        if obs is None:
+            rec.log("camera/image/ball", rr.Clear(recursive=False))
+            return
+        ok = obs.accepted
+        label = (
+            f"{obs.range_m:.2f} m, {math.degrees(obs.bearing_rad):+.1f} deg"
+            if ok
+            else (f"rejected: {obs.rejection}")
+        )
+        rec.log(
+            "camera/image/ball",
+            rr.Ellipses2D(
+                centers=[[obs.u_px, obs.v_px]],
+                half_sizes=[[obs.radius_px, obs.radius_px]],
+                colors=[(0, 220, 0) if ok else (230, 0, 0)],
+                labels=[label],
+            ),
+        )
+        if ok:
+            rec.log("camera/range_m", rr.Scalars(obs.range_m))
+
+    def close(self) -> None:
+        self.rec.flush(timeout_sec=5.0)
+        self.rec.disconnect()
 
 
 RUNNERS: dict[str, Callable[[Any, float, Out, Any, Any], int]] = {
@@ -137,6 +198,17 @@ def build_parser() -> argparse.ArgumentParser:
         ap, set_help="override a config field, e.g. drivers.motor.port=/dev/ttyUSB0 (repeatable)"
     )
     ap.add_argument("--seconds", type=float, default=3.0, help="how long to watch the device")
+    ap.add_argument(
+        "--viewer",
+        nargs="?",
+        const=9876,
+        default=None,
+        type=int,
+        metavar="PORT",
+        help="camera only: show each frame, the ball's outline and range and the HSV mask "
+        "in a Rerun viewer on 127.0.0.1:PORT (default 9876; spawned if none listens), "
+        "to tune the colour thresholds by looking; needs the 'rerun' extra",
+    )
     return ap
 
 
@@ -170,6 +242,17 @@ def main(argv: list[str] | None = None) -> int:
 
     if not (math.isfinite(args.seconds) and args.seconds > 0):
         return fail_config(ConfigError("--seconds", args.seconds, "must be a positive number"))
+    if args.viewer is not None:
+        from drivers.extras import MissingExtra, require
+
+        problem = "" if args.device == "camera" else "--viewer: only the camera probe shows one"
+        try:
+            require("rerun", "--viewer")
+        except MissingExtra as exc:
+            problem = problem or str(exc)
+        if problem:
+            print(f"platoon-probe: {problem}", file=sys.stderr)
+            return EXIT_BAD_CONFIG
     try:
         cfg = load_robot_config(args.config, args.overrides)
         dcfg = _device_config(cfg, args.device)
@@ -185,7 +268,11 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         kind = cfg.drivers[args.device].get("type")
-        rc = RUNNERS[PROBES[(args.device, kind)]](dcfg, args.seconds, out, cfg, calib)
+        runner = RUNNERS[PROBES[(args.device, kind)]]
+        if args.viewer is not None:
+            rc = _run_camera(dcfg, args.seconds, out, cfg, calib, viewer_port=args.viewer)
+        else:
+            rc = runner(dcfg, args.seconds, out, cfg, calib)
     except Exception as exc:  # a driver bug must still end in one line, not a traceback
         print(f"platoon-probe: {args.device}: FAIL: {exc!r}", file=sys.stderr)
         return EXIT_DEVICE_FAILED

@@ -52,6 +52,7 @@ else:
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm")
 
 FrameListener = Callable[[float, "Detection | None", "BallObservation | None"], None]
+FrameHook = Callable[[float, np.ndarray, "BallObservation | None"], None]
 """Called on the processor thread for every processed frame: (stamp, detection, observation)."""
 
 
@@ -188,7 +189,10 @@ class BallCamera(Sensor[Detection]):
         clock: Clock = monotonic_clock,
         calibration: CameraCalibration | None = None,
         listener: FrameListener | None = None,
+        frame_hook: FrameHook | None = None,
     ) -> None:
+        """``frame_hook(stamp, frame, obs)``: every processed frame with its
+        observation, on the detect thread (``platoon-probe camera --viewer``)."""
         cfg.validate()
         self._cfg = cfg
         self._clock = clock
@@ -196,6 +200,7 @@ class BallCamera(Sensor[Detection]):
             calibration = CameraCalibration.load(resolve_calibration_path(cfg.calibration_file))
         self._calib = calibration
         self._listener = listener
+        self._frame_hook = frame_hook
         c, s = math.cos(cfg.mount_yaw_rad), math.sin(cfg.mount_yaw_rad)
         self._rot = np.array([[c, -s], [s, c]])
         self._offset = np.array([cfg.mount_x_m, cfg.mount_y_m])
@@ -409,6 +414,8 @@ class BallCamera(Sensor[Detection]):
                 det, obs = self._detect(stamp, frame)
                 if self._listener is not None:
                     self._listener(stamp, det, obs)
+                if self._frame_hook is not None:
+                    self._frame_hook(stamp, frame, obs)
             except Exception as exc:  # a bad frame or listener must not kill the thread
                 with self._lock:
                     self._fault = f"processing failed: {exc!r}"

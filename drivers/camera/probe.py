@@ -14,7 +14,7 @@ from collections.abc import Callable
 
 from drivers.base import Detection
 from drivers.camera.detector import CameraCalibration
-from drivers.camera.driver import BallCamera, BallCameraConfig
+from drivers.camera.driver import BallCamera, BallCameraConfig, FrameHook
 
 EXIT_OK = 0
 EXIT_NO_CAMERA = 2
@@ -27,6 +27,7 @@ def probe_camera(
     seconds: float = 3.0,
     out: Callable[[str], None] = print,
     calibration: CameraCalibration | None = None,
+    frame_hook: FrameHook | None = None,
 ) -> int:
     dets: list[Detection] = []
     obs_seen: list = []
@@ -38,7 +39,7 @@ def probe_camera(
             obs_seen.append(obs)
 
     try:
-        cam = BallCamera(cfg, calibration=calibration, listener=listener)
+        cam = BallCamera(cfg, calibration=calibration, listener=listener, frame_hook=frame_hook)
     except ValueError as exc:
         out(f"camera: FAIL {exc}")
         return EXIT_NO_CAMERA
