@@ -267,7 +267,7 @@ def main(argv: list[str] | None = None) -> int:
         print(line, flush=True)
 
     try:
-        kind = cfg.drivers[args.device].get("type")
+        kind = str(cfg.drivers[args.device].get("type"))
         runner = RUNNERS[PROBES[(args.device, kind)]]
         if args.viewer is not None:
             rc = _run_camera(dcfg, args.seconds, out, cfg, calib, viewer_port=args.viewer)
