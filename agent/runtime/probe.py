@@ -84,16 +84,32 @@ def _run_motor_odrive(dcfg: Any, seconds: float, out: Out, _robot: Any, _calib: 
     return probe_motor(dcfg, seconds, out)
 
 
-def _run_lidar(dcfg: Any, seconds: float, out: Out, _robot: Any, _calib: Any) -> int:
+def _run_lidar(
+    dcfg: Any, seconds: float, out: Out, _robot: Any, _calib: Any, viewer_port: int | None = None
+) -> int:
     from drivers.rplidar.probe import probe_lidar
 
-    return probe_lidar(dcfg, seconds, out)
+    if viewer_port is None:
+        return probe_lidar(dcfg, seconds, out)
+    show = ScanViewer(viewer_port)
+    try:
+        return probe_lidar(dcfg, seconds, out, scan_hook=show)
+    finally:
+        show.close()
 
 
-def _run_lidar_ldlidar(dcfg: Any, seconds: float, out: Out, _robot: Any, _calib: Any) -> int:
+def _run_lidar_ldlidar(
+    dcfg: Any, seconds: float, out: Out, _robot: Any, _calib: Any, viewer_port: int | None = None
+) -> int:
     from drivers.ldlidar.probe import probe_lidar
 
-    return probe_lidar(dcfg, seconds, out)
+    if viewer_port is None:
+        return probe_lidar(dcfg, seconds, out)
+    show = ScanViewer(viewer_port)
+    try:
+        return probe_lidar(dcfg, seconds, out, scan_hook=show)
+    finally:
+        show.close()
 
 
 def _run_camera(
@@ -119,21 +135,41 @@ def _run_camera(
         show.close()
 
 
-class CameraViewer:
+class _Viewer:
+    def __init__(self, port: int) -> None:
+        from drivers.extras import require
+
+        self.rr = require("rerun", "--viewer")
+        self.rec = self.rr.RecordingStream("platoon-probe", make_default=False)
+        self.rec.spawn(port=port, connect=True)
+
+    def close(self) -> None:
+        self.rec.flush(timeout_sec=5.0)
+        self.rec.disconnect()
+
+
+class ScanViewer(_Viewer):
+    """``platoon-probe lidar --viewer``: every scan's points (body frame, x forward)
+    and the sensor's origin in a Rerun viewer."""
+
+    def __call__(self, scan: Any) -> None:
+        rr, rec = self.rr, self.rec
+        rec.set_time("wall_time", timestamp=time.time())
+        rec.log("lidar/origin", rr.Points2D([[0.0, 0.0]], radii=[0.05], colors=[(230, 0, 0)]))
+        rec.log("lidar/scan", rr.Points2D(np.asarray(scan.points, dtype=np.float32), radii=[0.02]))
+
+
+class CameraViewer(_Viewer):
     """``platoon-probe camera --viewer``: each frame (at most ``rate_hz``) to a Rerun
     viewer: the image with the ball's outline and range, the HSV mask the detector
     thresholds, and the range as a time series, so the colour thresholds can be tuned
     by looking. A viewer is spawned on 127.0.0.1:PORT if none listens."""
 
     def __init__(self, port: int, detector_cfg: Any, rate_hz: float = 5.0) -> None:
-        from drivers.extras import require
-
-        self.rr = require("rerun", "--viewer")
+        super().__init__(port)
         self.cfg = detector_cfg
         self.every = 1.0 / rate_hz
         self.last = -math.inf
-        self.rec = self.rr.RecordingStream("platoon-probe", make_default=False)
-        self.rec.spawn(port=port, connect=True)
 
     def __call__(self, stamp: float, frame: Any, obs: Any) -> None:
         if stamp - self.last < self.every:
@@ -166,12 +202,8 @@ class CameraViewer:
         if ok:
             rec.log("camera/range_m", rr.Scalars(obs.range_m))
 
-    def close(self) -> None:
-        self.rec.flush(timeout_sec=5.0)
-        self.rec.disconnect()
 
-
-RUNNERS: dict[str, Callable[[Any, float, Out, Any, Any], int]] = {
+RUNNERS: dict[str, Callable[..., int]] = {  # (dcfg, seconds, out, robot, calib[, viewer_port])
     "motor": _run_motor,
     "motor_odrive": _run_motor_odrive,
     "lidar": _run_lidar,
@@ -205,9 +237,10 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         type=int,
         metavar="PORT",
-        help="camera only: show each frame, the ball's outline and range and the HSV mask "
-        "in a Rerun viewer on 127.0.0.1:PORT (default 9876; spawned if none listens), "
-        "to tune the colour thresholds by looking; needs the 'rerun' extra",
+        help="show what the device sees in a Rerun viewer on 127.0.0.1:PORT (default 9876; "
+        "spawned if none listens): camera: each frame, the ball's outline and range and the "
+        "HSV mask, to tune the colour thresholds by looking; lidar: each scan; needs the "
+        "'rerun' extra",
     )
     return ap
 
@@ -245,7 +278,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.viewer is not None:
         from drivers.extras import MissingExtra, require
 
-        problem = "" if args.device == "camera" else "--viewer: only the camera probe shows one"
+        problem = "" if args.device != "motor" else "--viewer: the motor probe has nothing to show"
         try:
             require("rerun", "--viewer")
         except MissingExtra as exc:
@@ -270,7 +303,7 @@ def main(argv: list[str] | None = None) -> int:
         kind = str(cfg.drivers[args.device].get("type"))
         runner = RUNNERS[PROBES[(args.device, kind)]]
         if args.viewer is not None:
-            rc = _run_camera(dcfg, args.seconds, out, cfg, calib, viewer_port=args.viewer)
+            rc = runner(dcfg, args.seconds, out, cfg, calib, viewer_port=args.viewer)
         else:
             rc = runner(dcfg, args.seconds, out, cfg, calib)
     except Exception as exc:  # a driver bug must still end in one line, not a traceback

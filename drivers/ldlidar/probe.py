@@ -12,7 +12,7 @@ import os
 import time
 from collections.abc import Callable
 
-from drivers.base import DriverInitError
+from drivers.base import DriverInitError, Scan
 from drivers.ldlidar.driver import LdlidarConfig, LdlidarSensor
 
 EXIT_OK = 0
@@ -21,7 +21,12 @@ EXIT_NO_SCANS = 4
 EXIT_DEVICE_ERROR = 5
 
 
-def probe_lidar(cfg: LdlidarConfig, seconds: float, out: Callable[[str], None] = print) -> int:
+def probe_lidar(
+    cfg: LdlidarConfig,
+    seconds: float,
+    out: Callable[[str], None] = print,
+    scan_hook: Callable[[Scan], None] | None = None,
+) -> int:
     if not os.path.exists(cfg.port):
         out(f"FAIL: {cfg.model_info.name} port {cfg.port} does not exist (cable, udev rule?)")
         return EXIT_NO_PORT
@@ -43,6 +48,8 @@ def probe_lidar(cfg: LdlidarConfig, seconds: float, out: Callable[[str], None] =
             if scan is not None and scan is not last:
                 last = scan
                 stamps.append(scan.stamp)
+                if scan_hook is not None:  # platoon-probe lidar --viewer
+                    scan_hook(scan)
                 counts.append(len(scan.points))
             time.sleep(0.005)
         if not stamps:

@@ -11,7 +11,7 @@ import os
 import time
 from collections.abc import Callable
 
-from drivers.base import DriverInitError
+from drivers.base import DriverInitError, Scan
 from drivers.rplidar.driver import (
     RplidarConfig,
     RplidarHealthError,
@@ -30,7 +30,12 @@ SCAN_LOST_S = 1.0
 """A turn takes 0.1-0.2 s; a second without a full scan once they came is a lost lidar."""
 
 
-def probe_lidar(cfg: RplidarConfig, seconds: float, out: Callable[[str], None] = print) -> int:
+def probe_lidar(
+    cfg: RplidarConfig,
+    seconds: float,
+    out: Callable[[str], None] = print,
+    scan_hook: Callable[[Scan], None] | None = None,
+) -> int:
     """Run the lidar for ``seconds`` and report; returns 0 when it scans."""
     if not os.path.exists(cfg.port):
         out(f"FAIL: RPLIDAR port {cfg.port} does not exist (cable, udev rule, config port?)")
@@ -68,6 +73,8 @@ def probe_lidar(cfg: RplidarConfig, seconds: float, out: Callable[[str], None] =
             if scan is not None and scan is not last:
                 last, last_new = scan, now
                 stamps.append(scan.stamp)
+                if scan_hook is not None:  # platoon-probe lidar --viewer
+                    scan_hook(scan)
                 counts.append(len(scan.points))
             lost = sensor.error or (
                 f"no scan for {now - last_new:.1f} s"
