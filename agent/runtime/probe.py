@@ -292,6 +292,14 @@ def main(argv: list[str] | None = None) -> int:
         calib = load_calibration(dcfg) if args.device == "camera" else None
     except ConfigError as exc:
         return fail_config(exc)
+    except ImportError as exc:  # the camera's calibration reader is OpenCV's
+        from drivers.extras import extra_hint
+
+        hint = extra_hint(exc)
+        if hint is None:
+            raise
+        print(f"platoon-probe: {args.device}: {hint}", file=sys.stderr)
+        return EXIT_BAD_CONFIG
 
     lines: list[str] = []
 
@@ -306,6 +314,14 @@ def main(argv: list[str] | None = None) -> int:
             rc = runner(dcfg, args.seconds, out, cfg, calib, viewer_port=args.viewer)
         else:
             rc = runner(dcfg, args.seconds, out, cfg, calib)
+    except ImportError as exc:  # an optional library (opencv, can, rerun) not installed
+        from drivers.extras import extra_hint
+
+        hint = extra_hint(exc)
+        if hint is None:
+            raise
+        print(f"platoon-probe: {args.device}: {hint}", file=sys.stderr)
+        return EXIT_BAD_CONFIG
     except Exception as exc:  # a driver bug must still end in one line, not a traceback
         print(f"platoon-probe: {args.device}: FAIL: {exc!r}", file=sys.stderr)
         return EXIT_DEVICE_FAILED

@@ -452,3 +452,14 @@ def test_log_level_debug_starts_zenohs_log(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr
     assert "INFO agent.test: armed" in r.stderr  # our logger: level and name on each line
     assert "zenoh" in r.stdout and "DEBUG" in r.stdout  # Zenoh's own log, started
+
+
+def test_camera_probe_without_opencv_names_the_extra(tmp_path: Path) -> None:
+    env = _without(tmp_path, "cv2")
+    r = subprocess.run(
+        [sys.executable, "-m", "agent.runtime.probe", "camera", "--config", "amigobot"],
+        capture_output=True, text=True, cwd=tmp_path, timeout=60, env=env,
+    )  # fmt: skip
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "platoon[opencv]" in lines[0]
