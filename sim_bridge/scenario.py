@@ -53,6 +53,11 @@ class ScenarioLeader:
     laps: int = 1
     """Drive the waypoint list this many times (a closed course for soak runs:
     the list is repeated, so the goal is the last waypoint of the last lap)."""
+    goal_tolerance: float | None = None
+    """m; None: the robot config's ``leader.goal_tolerance`` (the goal counts as reached
+    within it)."""
+    waypoint_tolerance: float | None = None
+    """m; None: the robot config's ``leader.waypoint_tolerance``."""
 
     def validate(self) -> None:
         require(len(self.waypoints) >= 1, "waypoints", self.waypoints, "need at least one")
@@ -162,8 +167,10 @@ def robot_dict_for(base: dict[str, Any], sc: Scenario, i: int) -> dict[str, Any]
     )
     lead = data.setdefault("leader", {})
     lead["waypoints"] = [list(w) for w in sc.leader.waypoints] * sc.leader.laps
-    if sc.leader.cruise_speed is not None:
-        lead["cruise_speed"] = sc.leader.cruise_speed
+    for key in ("cruise_speed", "goal_tolerance", "waypoint_tolerance"):
+        value = getattr(sc.leader, key)
+        if value is not None:  # else the robot config's (its validation checks the range)
+            lead[key] = value
     for k, v in sc.overrides.items():
         set_path(data, k, v)
     return data

@@ -380,6 +380,8 @@ def test_set_reaches_the_scenario_fields_too(tmp_path: Path) -> None:
     assert ls.scenario.lidar.beams == 180
     assert all(c.controller.q_reading == "printed" for c in ls.configs)
     assert ls.configs[0].leader.goal_tolerance == 0.2
+    ls = load_scenario(configs.SCENARIOS / "short.yaml", ["leader.goal_tolerance=0.25"])
+    assert ls.configs[0].leader.goal_tolerance == 0.25
     r = _sim(
         "--backend",
         "inprocess",
@@ -463,3 +465,16 @@ def test_camera_probe_without_opencv_names_the_extra(tmp_path: Path) -> None:
     assert r.returncode == 2, r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "platoon[opencv]" in lines[0]
+
+
+def test_scenario_leader_takes_the_goal_tolerance(tmp_path: Path) -> None:
+    import yaml
+
+    from sim_bridge.scenario import load_scenario
+
+    data = yaml.safe_load((configs.SCENARIOS / "short.yaml").read_text())
+    data["robot_config"] = "study_a"
+    data["leader"]["goal_tolerance"] = 0.15
+    path = tmp_path / "tol.yaml"
+    path.write_text(yaml.safe_dump(data))
+    assert load_scenario(path).configs[0].leader.goal_tolerance == 0.15
