@@ -247,6 +247,24 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _exit_on_signal)
     signal.signal(signal.SIGHUP, _exit_on_signal)  # a closed terminal
     args = build_parser().parse_args(argv)
+    early = _before_the_run(args)
+    if early is not None:
+        return early
+    try:
+        ls = _load(args)
+    except ConfigError as exc:
+        print(f"platoon-sim: {exc.one_line()}", file=sys.stderr)
+        return 2
+    out = args.out or Path("runs") / f"{ls.scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    problem = _prepare_out(out)
+    if problem:
+        print(f"platoon-sim: {problem}", file=sys.stderr)
+        return 2
+    return _execute(args, ls, out)
+
+
+def _before_the_run(args: argparse.Namespace) -> int | None:
+    """--list-scenarios / --schema (exit 0), or a flag that cannot work: one line, 2."""
     if args.list_scenarios:
         return list_scenarios()
     if args.schema:
@@ -255,21 +273,25 @@ def main(argv: list[str] | None = None) -> int:
 
         print(dump(Scenario, "platoon scenario"))
         return 0
-    import configs
-    from agent.runtime.preflight import check_writable
-    from sim_bridge.scenario import load_run
-
     problem = _check_flags(args)
+    if not problem:
+        try:
+            _check_extras(args)
+        except MissingExtra as exc:
+            problem = str(exc)
     if problem:
         print(f"platoon-sim: {problem}", file=sys.stderr)
         return 2
+    return None
+
+
+def _load(args: argparse.Namespace) -> Any:
+    """The scenario as this run uses it (ConfigError: one line; a missing extra too)."""
+    import configs
+    from sim_bridge.scenario import load_run
+
     try:
-        _check_extras(args)
-    except MissingExtra as exc:
-        print(f"platoon-sim: {exc}", file=sys.stderr)
-        return 2
-    try:
-        ls = load_run(
+        return load_run(
             configs.resolve(args.scenario, "scenario"),
             args.overrides,
             args.fault,
@@ -281,21 +303,25 @@ def main(argv: list[str] | None = None) -> int:
         hint = extra_hint(exc)
         if hint is None:
             raise
-        print(f"platoon-sim: {hint}", file=sys.stderr)
-        return 2
-    except ConfigError as exc:
-        print(f"platoon-sim: {exc.one_line()}", file=sys.stderr)
-        return 2
-    out = args.out or Path("runs") / f"{ls.scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+        raise ConfigError("--scenario", args.scenario, hint) from None
+
+
+def _prepare_out(out: Path) -> str:
+    """Create OUT and check it is writable; the problem in one line, or ""."""
+    from agent.runtime.preflight import check_writable
+
     try:
         out.mkdir(parents=True, exist_ok=True)
         check_writable("--out", str(out / "summary.json"))
     except OSError as exc:
-        print(f"platoon-sim: --out = '{out}': cannot create: {exc.strerror}", file=sys.stderr)
-        return 2
+        return f"--out = '{out}': cannot create: {exc.strerror}"
     except ConfigError as exc:
-        print(f"platoon-sim: {exc.one_line()}", file=sys.stderr)
-        return 2
+        return exc.one_line()
+    return ""
+
+
+def _execute(args: argparse.Namespace, ls: Any, out: Path) -> int:
+    """Run, write summary.json (before anything optional), plots, the table; exit code."""
     stage = "the run stopped"
     try:
         # a summary.json left in OUT after this run is this run's

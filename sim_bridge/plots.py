@@ -122,48 +122,55 @@ def plot_trace(
     return written
 
 
+def _chunk_values(rb: Any) -> tuple[list[float], list[Any]] | None:
+    """(times, values) of one chunk: scalars, or (x, y, theta) from a robot's pose rows."""
+    cols = rb.schema.names
+    if "sim_time" not in cols:
+        return None
+    ts = [d.total_seconds() for d in rb.column(cols.index("sim_time")).to_pylist()]
+    if "Scalars:scalars" in cols:
+        rows = rb.column(cols.index("Scalars:scalars")).to_pylist()
+        return ts, [v[0] if v else np.nan for v in rows]
+    if "Ellipses2D:centers" in cols and "Arrows2D:vectors" in cols:
+        centres = rb.column(cols.index("Ellipses2D:centers")).to_pylist()
+        vectors = rb.column(cols.index("Arrows2D:vectors")).to_pylist()
+        return ts, [
+            (c[0][0], c[0][1], float(np.arctan2(v[0][1], v[0][0])))
+            if c and v
+            else (np.nan, np.nan, np.nan)
+            for c, v in zip(centres, vectors, strict=True)
+        ]
+    return None
+
+
+def _read_series(rrd_paths: list[Path]) -> dict[str, tuple[list[float], list[Any]]]:
+    """Entity path -> (times, values) of every follower series and robot pose."""
+    from agent.telemetry.read import _stores
+
+    series: dict[str, tuple[list[float], list[Any]]] = {}
+    for path in rrd_paths:
+        for reader, entry in _stores(path):
+            for chunk in reader.stream(store=entry).to_chunks():
+                name = chunk.entity_path.lstrip("/")
+                if chunk.is_static or not name.startswith(("plots/", "world/robots/")):
+                    continue
+                got = _chunk_values(chunk.to_record_batch())
+                if got is not None:
+                    times, values = series.setdefault(name, ([], []))
+                    times.extend(got[0])
+                    values.extend(got[1])
+    return series
+
+
 def trace_from_recordings(rrd_paths: list[Path], ls: Any, out_path: Path) -> Path:
     """The multi-process run's trace for :func:`plot_trace`, read back from its
     recordings: each agent's follower series (``plots/<id>/<group>/<key>``) and the
     bridge's poses (``world/robots/<id>``: centre and heading arrow), resampled on
     the first follower's series times (10 Hz by default). Written atomically as
     ``out_path`` (the same arrays as the in-process ``trace.npz``)."""
-    from agent.telemetry.read import _stores
     from agent.telemetry.rrd import FOLLOWER_SERIES
 
-    series: dict[str, tuple[list[float], list[Any]]] = {}
-    for path in rrd_paths:
-        for reader, entry in _stores(path):
-            for chunk in reader.stream(store=entry).to_chunks():
-                if chunk.is_static:
-                    continue
-                name = chunk.entity_path.lstrip("/")
-                if not name.startswith(("plots/", "world/robots/")):
-                    continue
-                rb = chunk.to_record_batch()
-                cols = rb.schema.names
-                if "sim_time" not in cols:
-                    continue
-                ts = [d.total_seconds() for d in rb.column(cols.index("sim_time")).to_pylist()]
-                if "Scalars:scalars" in cols:
-                    vals = [
-                        v[0] if v else np.nan
-                        for v in rb.column(cols.index("Scalars:scalars")).to_pylist()
-                    ]
-                elif "Ellipses2D:centers" in cols and "Arrows2D:vectors" in cols:
-                    centres = rb.column(cols.index("Ellipses2D:centers")).to_pylist()
-                    vectors = rb.column(cols.index("Arrows2D:vectors")).to_pylist()
-                    vals = [
-                        (c[0][0], c[0][1], float(np.arctan2(v[0][1], v[0][0])))
-                        if c and v
-                        else (np.nan, np.nan, np.nan)
-                        for c, v in zip(centres, vectors, strict=True)
-                    ]
-                else:
-                    continue
-                times, values = series.setdefault(name, ([], []))
-                times.extend(ts)
-                values.extend(vals)
+    series = _read_series(rrd_paths)
     ids = ls.ids
     first = series.get(f"plots/{ids[1]}/distance/e_d")
     if first is None:

@@ -332,7 +332,7 @@ def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ())
         base = _read_yaml(base_path)
     except ConfigError as exc:
         reason = f"{exc.reason} ({base_path})"
-        if "robot_config" not in data:
+        if sc.robot_config == Scenario.robot_config:  # the default: likely not set
             reason += "; robot_config is not set and defaults to ../study_a.yaml beside the "
             reason += "scenario: set it to a robot YAML or a shipped name (study_a)"
         raise ConfigError("robot_config", sc.robot_config, reason, str(p)) from None

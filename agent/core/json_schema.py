@@ -20,39 +20,44 @@ __all__ = ["dump", "json_schema"]
 DIALECT = "https://json-schema.org/draft/2020-12/schema"
 
 
+_SCALARS: dict[Any, dict[str, Any]] = {
+    bool: {"type": "boolean"},
+    int: {"type": "integer", "minimum": -INT_LIMIT, "exclusiveMaximum": INT_LIMIT},
+    float: {"type": "number"},
+    str: {"type": "string"},
+    Any: {},
+}
+
+
 def _type(tp: Any, defs: dict[str, Any]) -> dict[str, Any]:
     optional, tp = _is_optional(tp)
     if optional:
         return {"anyOf": [_type(tp, defs), {"type": "null"}]}
-    origin = get_origin(tp)
     if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         if tp.__name__ not in defs:
             defs[tp.__name__] = {}  # recursion guard
             defs[tp.__name__] = _object(tp, defs)
         return {"$ref": f"#/$defs/{tp.__name__}"}
+    origin = get_origin(tp)
     if origin is Literal:
         return {"enum": list(get_args(tp))}
-    if origin in (list, tuple):
-        args = get_args(tp)
-        if origin is tuple and args and args[-1] is not Ellipsis:
-            items = [_type(a, defs) for a in args]
-            return {"type": "array", "prefixItems": items, "minItems": len(items),
-                    "maxItems": len(items)}  # fmt: skip
-        return {"type": "array", "items": _type(args[0] if args else Any, defs)}
-    if origin is dict:
-        _, vt = get_args(tp) or (str, Any)
-        return {"type": "object", "additionalProperties": _type(vt, defs)}
-    if tp is bool:
-        return {"type": "boolean"}
-    if tp is int:
-        return {"type": "integer", "minimum": -INT_LIMIT, "exclusiveMaximum": INT_LIMIT}
-    if tp is float:
-        return {"type": "number"}
-    if tp is str:
-        return {"type": "string"}
-    if tp is Any:
-        return {}
+    if origin in (list, tuple, dict):
+        return _container(tp, origin, defs)
+    if tp in _SCALARS:
+        return dict(_SCALARS[tp])
     raise TypeError(f"no JSON Schema for {tp!r}")
+
+
+def _container(tp: Any, origin: Any, defs: dict[str, Any]) -> dict[str, Any]:
+    args = get_args(tp)
+    if origin is dict:
+        _, vt = args or (str, Any)
+        return {"type": "object", "additionalProperties": _type(vt, defs)}
+    if origin is tuple and args and args[-1] is not Ellipsis:
+        items = [_type(a, defs) for a in args]
+        return {"type": "array", "prefixItems": items, "minItems": len(items),
+                "maxItems": len(items)}  # fmt: skip
+    return {"type": "array", "items": _type(args[0] if args else Any, defs)}
 
 
 def _default(value: Any) -> Any:

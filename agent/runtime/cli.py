@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import Any
 
 from agent.core.cliargs import OneLineParser, add_config_args
 from agent.core.schema import ConfigError
@@ -57,11 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.schema:
-        from agent.core.config import RobotConfig
-        from agent.core.json_schema import dump
-
-        print(dump(RobotConfig, "platoon robot config"))
-        return 0
+        return _print_schema()
     if not args.config:
         parser.error("the following arguments are required: --config")
     from agent.core.config import load_robot_config
@@ -96,12 +93,26 @@ def main(argv: list[str] | None = None) -> int:
             + ")"
         )
         return 0
+    return _run(cfg, args.stats_out)
+
+
+def _print_schema() -> int:
+    """``--schema``: the robot config's JSON Schema on stdout."""
+    from agent.core.config import RobotConfig
+    from agent.core.json_schema import dump
+
+    print(dump(RobotConfig, "platoon robot config"))
+    return 0
+
+
+def _run(cfg: Any, stats_out: str | None) -> int:
+    """Run the agent; a missing optional library (opencv, can, rerun) is one line, exit 2."""
     from agent.runtime.runtime import run_agent
     from drivers.extras import extra_hint
 
     try:
-        return run_agent(cfg, args.stats_out)
-    except ImportError as exc:  # an optional library (opencv, can, rerun) not installed
+        return run_agent(cfg, stats_out)
+    except ImportError as exc:
         hint = extra_hint(exc)
         if hint is None:
             raise

@@ -263,6 +263,41 @@ def _device_config(cfg: Any, device: str) -> Any:
     return load_driver_config(device, section, f"drivers.{device}")
 
 
+def _probe(args: argparse.Namespace, cfg: Any, dcfg: Any, calib: Any, out: Out) -> int:
+    """Run the device's bench check (with its viewer when ``--viewer``)."""
+    kind = str(cfg.drivers[args.device].get("type"))
+    runner = RUNNERS[PROBES[(args.device, kind)]]
+    if args.viewer is not None:
+        return runner(dcfg, args.seconds, out, cfg, calib, viewer_port=args.viewer)
+    return runner(dcfg, args.seconds, out, cfg, calib)
+
+
+def _viewer_problem(args: argparse.Namespace) -> str:
+    """Why ``--viewer`` cannot work here ("" if it can): a motor, or no Rerun."""
+    if args.viewer is None:
+        return ""
+    if args.device == "motor":
+        return "--viewer: the motor probe has nothing to show"
+    from drivers.extras import MissingExtra, require
+
+    try:
+        require("rerun", "--viewer")
+    except MissingExtra as exc:
+        return str(exc)
+    return ""
+
+
+def _missing_extra(device: str, exc: ImportError) -> int:
+    """An optional library's ImportError as one line naming the extra (others re-raised)."""
+    from drivers.extras import extra_hint
+
+    hint = extra_hint(exc)
+    if hint is None:
+        raise exc
+    print(f"platoon-probe: {device}: {hint}", file=sys.stderr)
+    return EXIT_BAD_CONFIG
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from agent.core.config import load_robot_config
@@ -275,17 +310,10 @@ def main(argv: list[str] | None = None) -> int:
 
     if not (math.isfinite(args.seconds) and args.seconds > 0):
         return fail_config(ConfigError("--seconds", args.seconds, "must be a positive number"))
-    if args.viewer is not None:
-        from drivers.extras import MissingExtra, require
-
-        problem = "" if args.device != "motor" else "--viewer: the motor probe has nothing to show"
-        try:
-            require("rerun", "--viewer")
-        except MissingExtra as exc:
-            problem = problem or str(exc)
-        if problem:
-            print(f"platoon-probe: {problem}", file=sys.stderr)
-            return EXIT_BAD_CONFIG
+    problem = _viewer_problem(args)
+    if problem:
+        print(f"platoon-probe: {problem}", file=sys.stderr)
+        return EXIT_BAD_CONFIG
     try:
         cfg = load_robot_config(args.config, args.overrides)
         dcfg = _device_config(cfg, args.device)
@@ -293,13 +321,7 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         return fail_config(exc)
     except ImportError as exc:  # the camera's calibration reader is OpenCV's
-        from drivers.extras import extra_hint
-
-        hint = extra_hint(exc)
-        if hint is None:
-            raise
-        print(f"platoon-probe: {args.device}: {hint}", file=sys.stderr)
-        return EXIT_BAD_CONFIG
+        return _missing_extra(args.device, exc)
 
     lines: list[str] = []
 
@@ -308,20 +330,9 @@ def main(argv: list[str] | None = None) -> int:
         print(line, flush=True)
 
     try:
-        kind = str(cfg.drivers[args.device].get("type"))
-        runner = RUNNERS[PROBES[(args.device, kind)]]
-        if args.viewer is not None:
-            rc = runner(dcfg, args.seconds, out, cfg, calib, viewer_port=args.viewer)
-        else:
-            rc = runner(dcfg, args.seconds, out, cfg, calib)
+        rc = _probe(args, cfg, dcfg, calib, out)
     except ImportError as exc:  # an optional library (opencv, can, rerun) not installed
-        from drivers.extras import extra_hint
-
-        hint = extra_hint(exc)
-        if hint is None:
-            raise
-        print(f"platoon-probe: {args.device}: {hint}", file=sys.stderr)
-        return EXIT_BAD_CONFIG
+        return _missing_extra(args.device, exc)
     except Exception as exc:  # a driver bug must still end in one line, not a traceback
         print(f"platoon-probe: {args.device}: FAIL: {exc!r}", file=sys.stderr)
         return EXIT_DEVICE_FAILED
