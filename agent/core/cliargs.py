@@ -10,6 +10,7 @@ value is refused by argparse itself, as one line naming the flag, exit 2.
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import re
 import sys
@@ -40,10 +41,11 @@ class OneLineParser(argparse.ArgumentParser):
         self.add_argument(
             "--log-level",
             choices=LOG_LEVELS,
-            default="info",
+            default="warning",
             help="messages at this level and above on stderr, as 'LEVEL logger: text' "
-            "(default info); also starts Zenoh's own log at that level (warn for info), "
-            "which Zenoh writes to stdout in its own format",
+            "(default warning; info adds e.g. 'ARCOS connected', 'ODrive axes armed'); also "
+            "starts Zenoh's own log at that level (warn for info), which Zenoh writes to "
+            "stdout in its own format",
         )
 
     def error(self, message: str) -> NoReturn:
@@ -65,18 +67,31 @@ def _version() -> str:
         return "unknown (not installed)"
 
 
+class _StderrHandler(logging.StreamHandler):
+    """Writes to whatever ``sys.stderr`` is at each message (a test's capture, a
+    redirected stream), never to a stream closed since the handler was made."""
+
+    @property
+    def stream(self) -> Any:
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, _value: Any) -> None:
+        pass
+
+
 def setup_logging(level: str) -> None:
     """Root logger at ``level`` on stderr ("INFO agent.runtime: ..."), and Zenoh's
     Rust log at the same level (info maps to warn: Zenoh's info is per-link chatter)."""
-    import logging
 
     root = logging.getLogger()
-    if not any(getattr(h, "platoon_cli", False) for h in root.handlers):
-        handler = logging.StreamHandler(sys.stderr)
-        handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
-        handler.platoon_cli = True  # type: ignore[attr-defined]  # one per process
-        root.addHandler(handler)
-    root.setLevel(getattr(logging, level.upper()))
+    ours = [h for h in root.handlers if isinstance(h, _StderrHandler)]
+    if ours or not root.handlers:  # else the embedding program (or pytest) configured logging
+        if not ours:
+            handler = _StderrHandler()
+            handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+            root.addHandler(handler)
+        root.setLevel(getattr(logging, level.upper()))
     try:
         import zenoh
     except ImportError:
