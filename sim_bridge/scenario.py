@@ -54,6 +54,11 @@ class ScenarioLeader:
     laps: int = 1
     """Drive the waypoint list this many times (a closed course for soak runs:
     the list is repeated, so the goal is the last waypoint of the last lap)."""
+    goal_tolerance: float | None = None
+    """m; None: the robot config's ``leader.goal_tolerance`` (the goal counts as reached
+    within it)."""
+    waypoint_tolerance: float | None = None
+    """m; None: the robot config's ``leader.waypoint_tolerance``."""
 
     def validate(self) -> None:
         require(len(self.waypoints) >= 1, "waypoints", self.waypoints, "need at least one")
@@ -163,8 +168,10 @@ def robot_dict_for(base: dict[str, Any], sc: Scenario, i: int) -> dict[str, Any]
     )
     lead = data.setdefault("leader", {})
     lead["waypoints"] = [list(w) for w in sc.leader.waypoints] * sc.leader.laps
-    if sc.leader.cruise_speed is not None:
-        lead["cruise_speed"] = sc.leader.cruise_speed
+    for key in ("cruise_speed", "goal_tolerance", "waypoint_tolerance"):
+        value = getattr(sc.leader, key)
+        if value is not None:  # else the robot config's (its validation checks the range)
+            lead[key] = value
     for k, v in sc.overrides.items():
         set_path(data, k, v)
     return data
@@ -177,12 +184,15 @@ def check_start(ls: LoadedScenario) -> None:
     for i, cfg in enumerate(ls.configs):
         r = cfg.geometry.radius
         cl = float(ls.world.clearance(poses[i : i + 1, :2])[0])
-        require(
-            cl > r,
-            f"robots[{i}].pose",
-            [float(v) for v in poses[i]],
-            f"starts {cl:.3f} m from an obstacle, radius is {r} (eq. 7)",
-        )
+        b = ls.world.bounds
+        x, y = float(poses[i, 0]), float(poses[i, 1])
+        if b is not None and not (b[0] <= x <= b[2] and b[1] <= y <= b[3]):
+            why = f"starts outside the world's bounds {[float(v) for v in b]}"
+        elif cl <= 0:
+            why = f"starts inside an obstacle ({-cl:.3f} m deep)"
+        else:
+            why = f"starts {cl:.3f} m from an obstacle, less than its radius {r:g} (eq. 7)"
+        require(cl > r, f"robots[{i}].pose", [round(float(v), 6) for v in poses[i]], why)
         if i == 0:
             continue
         c = cfg.controller
@@ -254,8 +264,24 @@ def check_waypoints(ls: LoadedScenario) -> None:
             )
 
 
+SCENARIO_ONLY = frozenset(
+    {
+        *("name", "description", "robot_config", "fleet", "duration", "dt", "seed"),
+        *("world", "robots", "lidar", "camera", "rendered_camera", "monitor", "expect"),
+        "faults",
+    }
+)
+"""Top-level scenario keys no robot config has: ``--set dt=0.001`` or
+``--set monitor.stall_seconds=90`` changes the scenario; every other path (also
+``leader.*``, which the scenario copies into the leader's config) every robot's config."""
+
+
 def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> LoadedScenario:
-    """Read and validate a scenario and the configs of all its robots."""
+    """Read and validate a scenario and the configs of all its robots.
+
+    ``overrides`` are ``--set PATH=VALUE`` items: a path starting with one of
+    :data:`SCENARIO_ONLY` sets that scenario field, any other a field of every
+    robot's config (``controller.q_reading=printed``)."""
     p = Path(path)
     data = _read_yaml(p)
     if not isinstance(data, dict):
@@ -284,6 +310,14 @@ def _apply_overrides(data: dict[str, Any], overrides: Sequence[str], p: Path) ->
             k, v = parse_override(item)
         except ConfigError as exc:
             raise exc.in_file(str(p)) from None
+        if k.split(".")[0] in SCENARIO_ONLY:
+            # the scenario's own fields (dt, duration, monitor.*, lidar.*, ...): the
+            # same --set syntax, applied to the scenario before it is validated
+            try:
+                set_path(data, k, v)
+            except ConfigError as exc:
+                raise exc.in_file(str(p)) from None
+            continue
         if k.split(".")[0] == "robot":
             raise ConfigError(
                 f"--set {k}",
@@ -314,10 +348,20 @@ def _scenario_and_world(data: dict[str, Any], p: Path) -> tuple[Scenario, World]
 def _base_robot_config(sc: Scenario, p: Path) -> dict[str, Any]:
     """The robot YAML the scenario names (``robot_config``, relative to it), as a mapping."""
     base_path = (p.parent / sc.robot_config).resolve()
+    if not base_path.exists():
+        from configs import resolve
+
+        base_path = resolve(sc.robot_config, "robot")  # a shipped name: study_a, amigobot
+        if not base_path.is_absolute():
+            base_path = (p.parent / sc.robot_config).resolve()
     try:
         base = _read_yaml(base_path)
     except ConfigError as exc:
-        raise ConfigError("robot_config", sc.robot_config, exc.reason, str(p)) from None
+        reason = f"{exc.reason} ({base_path})"
+        if sc.robot_config == Scenario.robot_config:  # the default: likely not set
+            reason += "; robot_config is not set and defaults to ../study_a.yaml beside the "
+            reason += "scenario: set it to a robot YAML or a shipped name (study_a)"
+        raise ConfigError("robot_config", sc.robot_config, reason, str(p)) from None
     if base is None:
         base = {}
     if not isinstance(base, dict):

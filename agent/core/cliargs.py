@@ -10,11 +10,12 @@ value is refused by argparse itself, as one line naming the flag, exit 2.
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import re
 import sys
 from collections.abc import Callable
-from typing import NoReturn
+from typing import Any, NoReturn
 
 EXIT_BAD_CONFIG = 2
 
@@ -23,18 +24,91 @@ _HOST_PORT = re.compile(r"^(?:\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(?P<port>[0-9]
 _PORTED = frozenset(("tcp", "udp", "tls", "quic", "ws"))
 
 
+LOG_LEVELS = ("debug", "info", "warning", "error")
+
+
 class OneLineParser(argparse.ArgumentParser):
-    """An ArgumentParser whose usage errors are one line on stderr, exit 2."""
+    """An ArgumentParser whose usage errors are one line on stderr, exit 2.
+
+    Every platoon command gets ``--version`` and ``--log-level`` here: parsing
+    sets up :mod:`logging` (level, logger name and level in each line, on stderr)
+    and starts Zenoh's own log at the matching level (``RUST_LOG`` wins). Zenoh
+    1.x offers no hook into Python's logging: its Rust logger writes to stdout."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+        self.add_argument(
+            "--log-level",
+            choices=LOG_LEVELS,
+            default="warning",
+            help="messages at this level and above on stderr, as 'LEVEL logger: text' "
+            "(default warning; info adds e.g. 'ARCOS connected', 'ODrive axes armed'); also "
+            "starts Zenoh's own log at that level (warn for info), which Zenoh writes to "
+            "stdout in its own format",
+        )
 
     def error(self, message: str) -> NoReturn:
         print(f"{self.prog}: {message} (see --help)", file=sys.stderr)
         raise SystemExit(EXIT_BAD_CONFIG)
 
+    def parse_args(self, args: Any = None, namespace: Any = None) -> Any:
+        ns = super().parse_args(args, namespace)
+        setup_logging(ns.log_level)
+        return ns
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("platoon")
+    except PackageNotFoundError:  # a source tree that was never installed
+        return "unknown (not installed)"
+
+
+class _StderrHandler(logging.StreamHandler):
+    """Writes to whatever ``sys.stderr`` is at each message (a test's capture, a
+    redirected stream), never to a stream closed since the handler was made."""
+
+    @property
+    def stream(self) -> Any:
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, _value: Any) -> None:
+        pass
+
+
+def setup_logging(level: str) -> None:
+    """Root logger at ``level`` on stderr ("INFO agent.runtime: ..."), and Zenoh's
+    Rust log at the same level (info maps to warn: Zenoh's info is per-link chatter)."""
+
+    root = logging.getLogger()
+    ours = [h for h in root.handlers if isinstance(h, _StderrHandler)]
+    if ours or not root.handlers:  # else the embedding program (or pytest) configured logging
+        if not ours:
+            handler = _StderrHandler()
+            handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+            root.addHandler(handler)
+        root.setLevel(getattr(logging, level.upper()))
+    try:
+        import zenoh
+    except ImportError:
+        return
+    zenoh_level = {"info": "warn", "warning": "warn"}.get(level, level)
+    init = getattr(zenoh, "init_log_from_env_or", None)
+    if init is not None:
+        try:
+            init(zenoh_level)
+        except Exception as exc:  # already initialised in this process: keep the first
+            logging.getLogger(__name__).debug("zenoh log not re-initialised: %s", exc)
+
 
 def add_config_args(
     parser: argparse.ArgumentParser,
     *,
-    config_help: str = "the robot's YAML file",
+    config_help: str = "the robot's YAML file, or a shipped config's name (e.g. amigobot)",
     set_help: str = "override a config field, e.g. robot.id=f2 (repeatable; YAML values)",
     config_required: bool = True,
     with_config: bool = True,

@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -83,19 +84,37 @@ def _run_motor_odrive(dcfg: Any, seconds: float, out: Out, _robot: Any, _calib: 
     return probe_motor(dcfg, seconds, out)
 
 
-def _run_lidar(dcfg: Any, seconds: float, out: Out, _robot: Any, _calib: Any) -> int:
+def _run_lidar(
+    dcfg: Any, seconds: float, out: Out, _robot: Any, _calib: Any, viewer_port: int | None = None
+) -> int:
     from drivers.rplidar.probe import probe_lidar
 
-    return probe_lidar(dcfg, seconds, out)
+    if viewer_port is None:
+        return probe_lidar(dcfg, seconds, out)
+    show = ScanViewer(viewer_port)
+    try:
+        return probe_lidar(dcfg, seconds, out, scan_hook=show)
+    finally:
+        show.close()
 
 
-def _run_lidar_ldlidar(dcfg: Any, seconds: float, out: Out, _robot: Any, _calib: Any) -> int:
+def _run_lidar_ldlidar(
+    dcfg: Any, seconds: float, out: Out, _robot: Any, _calib: Any, viewer_port: int | None = None
+) -> int:
     from drivers.ldlidar.probe import probe_lidar
 
-    return probe_lidar(dcfg, seconds, out)
+    if viewer_port is None:
+        return probe_lidar(dcfg, seconds, out)
+    show = ScanViewer(viewer_port)
+    try:
+        return probe_lidar(dcfg, seconds, out, scan_hook=show)
+    finally:
+        show.close()
 
 
-def _run_camera(dcfg: Any, seconds: float, out: Out, robot: Any, calib: Any) -> int:
+def _run_camera(
+    dcfg: Any, seconds: float, out: Out, robot: Any, calib: Any, viewer_port: int | None = None
+) -> int:
     from drivers.camera.probe import probe_camera
 
     det = dcfg.detector
@@ -107,10 +126,84 @@ def _run_camera(dcfg: Any, seconds: float, out: Out, robot: Any, calib: Any) -> 
         f"camera: controller.beta_con = {beta_con:.3f} rad; a {det.ball_radius_m:g} m ball at "
         f"d_col = {d_min:g} m stays in view up to {limit:.3f} rad: {verdict}"
     )
-    return probe_camera(dcfg, seconds, out, calibration=calib)
+    if viewer_port is None:
+        return probe_camera(dcfg, seconds, out, calibration=calib)
+    show = CameraViewer(viewer_port, dcfg.detector)
+    try:
+        return probe_camera(dcfg, seconds, out, calibration=calib, frame_hook=show)
+    finally:
+        show.close()
 
 
-RUNNERS: dict[str, Callable[[Any, float, Out, Any, Any], int]] = {
+class _Viewer:
+    def __init__(self, port: int) -> None:
+        from drivers.extras import require
+
+        self.rr = require("rerun", "--viewer")
+        self.rec = self.rr.RecordingStream("platoon-probe", make_default=False)
+        self.rec.spawn(port=port, connect=True)
+
+    def close(self) -> None:
+        self.rec.flush(timeout_sec=5.0)
+        self.rec.disconnect()
+
+
+class ScanViewer(_Viewer):
+    """``platoon-probe lidar --viewer``: every scan's points (body frame, x forward)
+    and the sensor's origin in a Rerun viewer."""
+
+    def __call__(self, scan: Any) -> None:
+        rr, rec = self.rr, self.rec
+        rec.set_time("wall_time", timestamp=time.time())
+        rec.log("lidar/origin", rr.Points2D([[0.0, 0.0]], radii=[0.05], colors=[(230, 0, 0)]))
+        rec.log("lidar/scan", rr.Points2D(np.asarray(scan.points, dtype=np.float32), radii=[0.02]))
+
+
+class CameraViewer(_Viewer):
+    """``platoon-probe camera --viewer``: each frame (at most ``rate_hz``) to a Rerun
+    viewer: the image with the ball's outline and range, the HSV mask the detector
+    thresholds, and the range as a time series, so the colour thresholds can be tuned
+    by looking. A viewer is spawned on 127.0.0.1:PORT if none listens."""
+
+    def __init__(self, port: int, detector_cfg: Any, rate_hz: float = 5.0) -> None:
+        super().__init__(port)
+        self.cfg = detector_cfg
+        self.every = 1.0 / rate_hz
+        self.last = -math.inf
+
+    def __call__(self, stamp: float, frame: Any, obs: Any) -> None:
+        if stamp - self.last < self.every:
+            return
+        self.last = stamp
+        from drivers.camera.detector import colour_mask
+
+        rr, rec = self.rr, self.rec
+        rec.set_time("wall_time", timestamp=time.time())
+        rec.log("camera/image", rr.Image(frame, color_model="BGR"))
+        rec.log("camera/mask", rr.Image(colour_mask(frame, self.cfg)))
+        if obs is None:
+            rec.log("camera/image/ball", rr.Clear(recursive=False))
+            return
+        ok = obs.accepted
+        label = (
+            f"{obs.range_m:.2f} m, {math.degrees(obs.bearing_rad):+.1f} deg"
+            if ok
+            else (f"rejected: {obs.rejection}")
+        )
+        rec.log(
+            "camera/image/ball",
+            rr.Ellipses2D(
+                centers=[[obs.u_px, obs.v_px]],
+                half_sizes=[[obs.radius_px, obs.radius_px]],
+                colors=[(0, 220, 0) if ok else (230, 0, 0)],
+                labels=[label],
+            ),
+        )
+        if ok:
+            rec.log("camera/range_m", rr.Scalars(obs.range_m))
+
+
+RUNNERS: dict[str, Callable[..., int]] = {  # (dcfg, seconds, out, robot, calib[, viewer_port])
     "motor": _run_motor,
     "motor_odrive": _run_motor_odrive,
     "lidar": _run_lidar,
@@ -137,6 +230,18 @@ def build_parser() -> argparse.ArgumentParser:
         ap, set_help="override a config field, e.g. drivers.motor.port=/dev/ttyUSB0 (repeatable)"
     )
     ap.add_argument("--seconds", type=float, default=3.0, help="how long to watch the device")
+    ap.add_argument(
+        "--viewer",
+        nargs="?",
+        const=9876,
+        default=None,
+        type=int,
+        metavar="PORT",
+        help="show what the device sees in a Rerun viewer on 127.0.0.1:PORT (default 9876; "
+        "spawned if none listens): camera: each frame, the ball's outline and range and the "
+        "HSV mask, to tune the colour thresholds by looking; lidar: each scan; needs the "
+        "'rerun' extra",
+    )
     return ap
 
 
@@ -158,6 +263,41 @@ def _device_config(cfg: Any, device: str) -> Any:
     return load_driver_config(device, section, f"drivers.{device}")
 
 
+def _probe(args: argparse.Namespace, cfg: Any, dcfg: Any, calib: Any, out: Out) -> int:
+    """Run the device's bench check (with its viewer when ``--viewer``)."""
+    kind = str(cfg.drivers[args.device].get("type"))
+    runner = RUNNERS[PROBES[(args.device, kind)]]
+    if args.viewer is not None:
+        return runner(dcfg, args.seconds, out, cfg, calib, viewer_port=args.viewer)
+    return runner(dcfg, args.seconds, out, cfg, calib)
+
+
+def _viewer_problem(args: argparse.Namespace) -> str:
+    """Why ``--viewer`` cannot work here ("" if it can): a motor, or no Rerun."""
+    if args.viewer is None:
+        return ""
+    if args.device == "motor":
+        return "--viewer: the motor probe has nothing to show"
+    from drivers.extras import MissingExtra, require
+
+    try:
+        require("rerun", "--viewer")
+    except MissingExtra as exc:
+        return str(exc)
+    return ""
+
+
+def _missing_extra(device: str, exc: ImportError) -> int:
+    """An optional library's ImportError as one line naming the extra (others re-raised)."""
+    from drivers.extras import extra_hint
+
+    hint = extra_hint(exc)
+    if hint is None:
+        raise exc
+    print(f"platoon-probe: {device}: {hint}", file=sys.stderr)
+    return EXIT_BAD_CONFIG
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from agent.core.config import load_robot_config
@@ -170,12 +310,18 @@ def main(argv: list[str] | None = None) -> int:
 
     if not (math.isfinite(args.seconds) and args.seconds > 0):
         return fail_config(ConfigError("--seconds", args.seconds, "must be a positive number"))
+    problem = _viewer_problem(args)
+    if problem:
+        print(f"platoon-probe: {problem}", file=sys.stderr)
+        return EXIT_BAD_CONFIG
     try:
         cfg = load_robot_config(args.config, args.overrides)
         dcfg = _device_config(cfg, args.device)
         calib = load_calibration(dcfg) if args.device == "camera" else None
     except ConfigError as exc:
         return fail_config(exc)
+    except ImportError as exc:  # the camera's calibration reader is OpenCV's
+        return _missing_extra(args.device, exc)
 
     lines: list[str] = []
 
@@ -184,8 +330,9 @@ def main(argv: list[str] | None = None) -> int:
         print(line, flush=True)
 
     try:
-        kind: str = cfg.drivers[args.device]["type"]  # _device_config checked it is a PROBES type
-        rc = RUNNERS[PROBES[(args.device, kind)]](dcfg, args.seconds, out, cfg, calib)
+        rc = _probe(args, cfg, dcfg, calib, out)
+    except ImportError as exc:  # an optional library (opencv, can, rerun) not installed
+        return _missing_extra(args.device, exc)
     except Exception as exc:  # a driver bug must still end in one line, not a traceback
         print(f"platoon-probe: {args.device}: FAIL: {exc!r}", file=sys.stderr)
         return EXIT_DEVICE_FAILED

@@ -13,6 +13,7 @@ does the same; the world integrates exactly over dt.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -29,6 +30,9 @@ from sim_bridge.faults.report import FaultObserver
 from sim_bridge.faults.spec import active, q_filters
 from sim_bridge.scenario import LoadedScenario
 from sim_bridge.world.monitor import Monitor
+
+StepHook = Callable[[float, np.ndarray, Any, dict[str, np.ndarray], dict[str, float]], None]
+"""(t, poses, senses, the followers' diag (M-1,) arrays, the leader's u, w, q_in)"""
 
 TRACE_KEYS = (
     "e_d",
@@ -155,6 +159,9 @@ class BatchSim:
         self.observer = FaultObserver(
             sc.faults, ls.ids, self.dt, float(min(c.safety.q_timeout for c in ls.configs))
         )
+        self.on_step: StepHook | None = None
+        """Called each step with (t, poses, senses, diag, leader) before the world moves
+        (platoon-sim's recording / --viewer: sim_bridge/backends/inprocess_telemetry.py)."""
         self.recorder: Any = None
         """Every robot's ticks for platoon-replay (sim_bridge/backends/inprocess_record.py)."""
         if ticks_dir is not None:
@@ -213,6 +220,9 @@ class BatchSim:
             u, w = np.where(stuck, 0.0, u), np.where(stuck, 0.0, w)
         if faults:
             self.observer.update(t, u)
+        if self.on_step is not None:  # the applied commands, as the agents log theirs
+            lead_log = {"u": float(u[0]), "w": float(w[0]), "q_in": float(q_rx[0])}
+            self.on_step(t, P, sen, out.diag, lead_log)
         self.world.advance(u, w)
         if self.world.k % self.trace.every == 0:
             # the leader's own q_in (from f1); q_in[0] is f1's, from f2

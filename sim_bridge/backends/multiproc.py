@@ -181,6 +181,7 @@ def bridge_command(
         cmd += ["--viewer-url", viewer_url]
     if getattr(args, "quiet", False):
         cmd.append("--quiet")
+    cmd += ["--log-level", str(getattr(args, "log_level", "info"))]
     return cmd
 
 
@@ -197,6 +198,7 @@ class _Run:
     def __init__(self, args: Any, ls: LoadedScenario, out: Path) -> None:
         self.ls = ls
         self.out = out
+        self.log_level = str(getattr(args, "log_level", "info"))
         out.mkdir(parents=True, exist_ok=True)
         self.stats_dir = out / "stats"
         self.stats_dir.mkdir(exist_ok=True)
@@ -212,7 +214,7 @@ class _Run:
         if getattr(args, "viewer", False):
             from sim_bridge.viewer import ensure_viewer
 
-            viewer_url = ensure_viewer()
+            viewer_url = ensure_viewer(int(args.viewer))  # --viewer [PORT]
         step_timeout = float(getattr(args, "step_timeout", 5.0))
         paths = agent_configs(
             ls, out, bridge_ep, self.rrd_dir, self.recording_id, viewer_url, step_timeout
@@ -253,6 +255,9 @@ class _Run:
             str(cfg_path),
             "--stats-out",
             str(self.stats_dir / f"{life or rid}.json"),
+            # platoon-sim's --log-level reaches every process (OUT/logs/<robot>.err)
+            "--log-level",
+            self.log_level,
         ]
         self.procs[rid] = subprocess.Popen(
             cmd,
