@@ -18,7 +18,7 @@ import math
 import cv2
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
 from drivers.camera.detector import (
@@ -65,8 +65,11 @@ def _detect_at(calib, rng_m, bearing, z=0.0, noise=4.0, seed=0, cfg=CFG, **kw):
     return detect_ball(img, cfg, calib)
 
 
-def _range_tol_vga(r: float) -> float:
-    return 0.03 if r <= 3.0 else 0.04
+def _range_tol_vga(r: float, z: float = 0.0) -> float:
+    """docs/camera.md's VGA row: 3 % to 3 m for a ball 4 cm below to 6 cm above the
+    camera axis, 4 % at 4 m or further off the axis (found by the property test:
+    3.07 % at 2.99 m with the ball 7.6 cm below the axis)."""
+    return 0.03 if r <= 3.0 and -0.04 <= z <= 0.06 else 0.04
 
 
 def _in_frame(rng_m: float, bearing: float) -> bool:
@@ -86,7 +89,7 @@ VGA_GRID = [
 def test_range_and_bearing_grid_vga(rng_m: float, bearing: float, z: float) -> None:
     obs = _detect_at(VGA, rng_m, bearing, z=z, seed=int(rng_m * 100 + bearing * 10))
     assert obs is not None and obs.accepted, obs
-    assert abs(obs.range_m - rng_m) / rng_m <= _range_tol_vga(rng_m)
+    assert abs(obs.range_m - rng_m) / rng_m <= _range_tol_vga(rng_m, z)
     assert abs(obs.bearing_rad - bearing) <= 0.003
     assert abs(obs.z_m - z) <= 0.01 + 0.01 * rng_m
     assert 0.0 < obs.confidence <= 1.0
@@ -106,6 +109,7 @@ def test_range_and_bearing_grid_hd(rng_m: float, bearing: float) -> None:
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@example(rng_m=2.9921875, bearing=0.0, z=-0.076171875, noise=0.0, seed=0)
 @given(
     rng_m=st.floats(0.6, 4.0),
     bearing=st.floats(-0.3, 0.3),
@@ -120,7 +124,7 @@ def test_range_and_bearing_random_positions(rng_m, bearing, z, noise, seed) -> N
     assume(r_px + 6 < u < 640 - r_px - 6 and r_px + 6 < v < 480 - r_px - 6)  # wholly in view
     obs = _detect_at(VGA, rng_m, bearing, z=z, noise=noise, seed=seed)
     assert obs is not None and obs.accepted, obs
-    assert abs(obs.range_m - rng_m) / rng_m <= _range_tol_vga(rng_m)
+    assert abs(obs.range_m - rng_m) / rng_m <= _range_tol_vga(rng_m, z)
     assert abs(obs.bearing_rad - bearing) <= 0.003
 
 

@@ -26,9 +26,9 @@ def test_every_entry_is_a_driver_that_names_a_config_dataclass() -> None:
 
 
 def test_known_types() -> None:
-    assert registry.types("motor") == ["arcos", "odrive", "sim"]
-    assert registry.types("lidar") == ["rplidar", "ldlidar", "sim"]
-    assert registry.types("camera") == ["ball", "sim"]
+    assert registry.types("motor") == ["arcos", "odrive", "sim", "ros2_twist"]
+    assert registry.types("lidar") == ["rplidar", "ldlidar", "sim", "ros2_scan"]
+    assert registry.types("camera") == ["ball", "sim", "ros2_image"]
     assert registry.types("pose") == ["sim"]
     assert registry.module_of("motor", "odrive") == "drivers.odrive.driver"
     with pytest.raises(KeyError):
