@@ -100,3 +100,8 @@ def endpoint(text: str) -> str:
                 f"{text!r}: {m['proto']}/ needs <host>:<port> with a port in [0, 65535]"
             )
     return text
+
+
+def add_endpoint_arg(ap: argparse.ArgumentParser, flag: str, help: str) -> None:
+    """A repeatable Zenoh endpoint option (``--connect``, ``--listen``), empty by default."""
+    ap.add_argument(flag, type=endpoint, action="append", default=[], metavar="ENDPOINT", help=help)

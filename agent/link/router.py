@@ -35,7 +35,7 @@ from typing import Any
 
 import zenoh
 
-from agent.core.cliargs import OneLineParser, endpoint
+from agent.core.cliargs import OneLineParser, add_endpoint_arg
 from agent.link.estop_register import EstopRegister
 
 _FILE_KEYS = (
@@ -176,13 +176,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     ap.add_argument("--config", required=True, help="Zenoh router config (JSON5)")
-    ap.add_argument(
+    add_endpoint_arg(
+        ap,
         "--listen",
-        type=endpoint,
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="replace the config's listen endpoints (repeatable), e.g. tls/127.0.0.1:7447",
+        "replace the config's listen endpoints (repeatable), e.g. tls/127.0.0.1:7447",
     )
     ap.add_argument(
         "--log",

@@ -44,7 +44,7 @@ from typing import TYPE_CHECKING
 from agent.core.cliargs import (
     OneLineParser,
     add_config_args,
-    endpoint,
+    add_endpoint_arg,
     nonneg_float,
     positive_float,
 )
@@ -128,13 +128,10 @@ def build_parser() -> OneLineParser:
         config_help="the leader's robot YAML (fleet, id, input set, link)",
         set_help="override a field of that config, e.g. link.connect=[tcp/10.0.0.2:7447]",
     )
-    ap.add_argument(
+    add_endpoint_arg(
+        ap,
         "--connect",
-        type=endpoint,
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="Zenoh endpoint to connect to (default: the leader's listen endpoints)",
+        "Zenoh endpoint to connect to (default: the leader's listen endpoints)",
     )
     ap.add_argument(
         "--rate", type=positive_float, default=10.0, help="publish rate, Hz (default 10)"

@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING
 from agent.core.cliargs import (
     OneLineParser,
     add_config_args,
-    endpoint,
+    add_endpoint_arg,
     nonneg_float,
     positive_float,
 )
@@ -95,21 +95,15 @@ def build_parser() -> OneLineParser:
         help="this process acts for --operator: a Bool false on /<fleet>/estop releases "
         "that operator's e-stop (without it a release from ROS 2 is refused)",
     )
-    ap.add_argument(
+    add_endpoint_arg(
+        ap,
         "--connect",
-        type=endpoint,
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="Zenoh endpoint to connect to (default: the config's listen endpoints)",
+        "Zenoh endpoint to connect to (default: the config's listen endpoints)",
     )
-    ap.add_argument(
+    add_endpoint_arg(
+        ap,
         "--listen",
-        type=endpoint,
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="Zenoh endpoint a ROS 2 node or router may connect to (default: none)",
+        "Zenoh endpoint a ROS 2 node or router may connect to (default: none)",
     )
     ap.add_argument(
         "--scan-resolution-deg", type=positive_float, default=1.0, help="LaserScan bin width"
