@@ -43,19 +43,16 @@ def run(capsys, *argv: str) -> tuple[int, list[str], list[str]]:
     return rc, cap.out.splitlines(), cap.err.splitlines()
 
 
-def probe_lidar(capsys, fake, config: Path, seconds: str) -> tuple[int, list[str], list[str]]:
-    """``platoon-probe lidar`` with ``config`` on the fake's port; the fake is closed after."""
+def probe_lidar(
+    capsys, fake, config: Path, seconds: str | None = None
+) -> tuple[int, list[str], list[str]]:
+    """``platoon-probe lidar`` with ``config`` on the fake's port (``--seconds`` when
+    given, else the probe's default); the fake is closed after."""
+    argv = ["lidar", "--config", str(config), "--set", f"drivers.lidar.port={fake.port}"]
+    if seconds is not None:
+        argv += ["--seconds", seconds]
     try:
-        return run(
-            capsys,
-            "lidar",
-            "--config",
-            str(config),
-            "--set",
-            f"drivers.lidar.port={fake.port}",
-            "--seconds",
-            seconds,
-        )
+        return run(capsys, *argv)
     finally:
         fake.close()
 
@@ -227,12 +224,7 @@ def test_lidar_probe_against_the_fake_rplidar(capsys) -> None:
 
 def test_lidar_probe_bad_health(capsys) -> None:
     fake = FakeRplidar(RectRoom(-2.0, -1.5, 3.0, 1.5), health_status=2, health_code=0x8001)
-    try:
-        rc, _, err = run(
-            capsys, "lidar", "--config", str(AMIGO), "--set", f"drivers.lidar.port={fake.port}"
-        )
-    finally:
-        fake.close()
+    rc, _, err = probe_lidar(capsys, fake, AMIGO)
     assert rc == EXIT_DEVICE_FAILED
     assert len(err) == 1 and "(check code 3)" in err[0] and "health ERROR" in err[0], err
 
@@ -482,12 +474,7 @@ def test_odrive_probe_without_heartbeats(capsys) -> None:
 
 def test_rplidar_probe_refuses_a_model_mismatch(capsys) -> None:
     fake = FakeRplidar(RectRoom(-2.0, -1.5, 3.0, 1.5), rotation_hz=10.0)  # says A1 (0x18)
-    try:
-        rc, _out, err = run(
-            capsys, "lidar", "--config", str(S1), "--set", f"drivers.lidar.port={fake.port}"
-        )
-    finally:
-        fake.close()
+    rc, _out, err = probe_lidar(capsys, fake, S1)
     assert rc == EXIT_DEVICE_FAILED
     assert "drivers.lidar.model is 'c1'" in err[-1] and "model 0x18 (major 1: a1)" in err[-1]
 
@@ -515,18 +502,6 @@ def test_ldlidar_probe_against_a_fake_ld19(capsys) -> None:
 def test_ldlidar_probe_silent_device(capsys) -> None:
     fake = FakeLdlidar(RectRoom(-2.0, -1.5, 3.0, 1.5))
     fake.mute = True
-    try:
-        rc, _out, err = run(
-            capsys,
-            "lidar",
-            "--config",
-            str(S1_LD19),
-            "--set",
-            f"drivers.lidar.port={fake.port}",
-            "--seconds",
-            "0.5",
-        )
-    finally:
-        fake.close()
+    rc, _out, err = probe_lidar(capsys, fake, S1_LD19, "0.5")
     assert rc == EXIT_DEVICE_FAILED
     assert "no valid packet" in err[-1]
