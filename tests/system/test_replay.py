@@ -22,6 +22,7 @@ from agent.replay.replay import main as replay_main
 from agent.replay.replay import replay_run
 from agent.replay.ticklog import iter_robot_segments, read_segment, segments_of
 from tests.sim_procs import REPO, platoon_sim
+from tests.support import SIM_PEER_YAML
 
 pytestmark = pytest.mark.slow
 
@@ -59,16 +60,13 @@ def _ticks(out: Path) -> dict[str, int]:
     return {rid: sum(len(s.ticks) for s in segs) for rid, segs in iter_robot_segments(out)}
 
 
-AGENT_YAML = """
+AGENT_YAML = (
+    """
 robot: {id: f1, fleet: rec, role: follower, predecessor: leader, follower: f2}
 loop: {rate_hz: 100.0, lockstep: false}
-link: {mode: peer, listen: ["tcp/127.0.0.1:PORT"], connect: [], multicast_scouting: false}
-drivers:
-  motor: {type: sim, connected_timeout_s: 1.0}
-  lidar: {type: sim}
-  camera: {type: sim}
-telemetry: {enabled: false}
 """
+    + SIM_PEER_YAML
+)
 
 
 def test_an_agent_records_by_default_bounded_and_its_log_replays(tmp_path, monkeypatch) -> None:
@@ -76,16 +74,13 @@ def test_an_agent_records_by_default_bounded_and_its_log_replays(tmp_path, monke
     $XDG_STATE_HOME/platoon/ticks, with the default bound; its ticks replay."""
     import threading
 
-    import yaml
-
-    from agent.core.config import robot_config_from_dict
     from agent.replay.config import RecorderConfig
     from agent.replay.recorder import LogRecorder
     from agent.runtime.runtime import AgentRuntime
-    from tests.support import free_port
+    from tests.support import sim_peer_config
 
     monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path))
-    cfg = robot_config_from_dict(yaml.safe_load(AGENT_YAML.replace("PORT", str(free_port()))))
+    cfg = sim_peer_config(AGENT_YAML)
     stop = threading.Event()
     rt = AgentRuntime(cfg, str(tmp_path / "f1.json"), stop)
     try:

@@ -11,28 +11,25 @@ import time
 from pathlib import Path
 
 import pytest
-import yaml
 
-from agent.core.config import robot_config_from_dict
 from agent.runtime.runtime import AgentRuntime
 from drivers.sim import driver as sim_driver
-from tests.support import free_port
+from tests.support import SIM_PEER_YAML, sim_peer_config
 
-FOLLOWER_YAML = """
+FOLLOWER_YAML = (
+    """
 robot: {id: f1, fleet: asm, role: follower, predecessor: leader, follower: f2}
 loop: {rate_hz: 50.0, lockstep: false}
-link: {mode: peer, listen: ["tcp/127.0.0.1:PORT"], connect: [], multicast_scouting: false}
-drivers:
-  motor: {type: sim, connected_timeout_s: 1.0}
-  lidar: {type: sim}
-  camera: {type: sim}
-telemetry: {enabled: false}
+"""
+    + SIM_PEER_YAML
+    + """\
 recorder: {enabled: false}
 """
+)
 
 
 def _cfg() -> object:
-    return robot_config_from_dict(yaml.safe_load(FOLLOWER_YAML.replace("PORT", str(free_port()))))
+    return sim_peer_config(FOLLOWER_YAML)
 
 
 @pytest.fixture
