@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import logging
 import math
-import threading
 import time
 from dataclasses import dataclass
 from typing import Literal
@@ -37,12 +36,10 @@ from drivers.base import (
     DriverConfigError,
     DriverInitError,
     DriverTimeoutError,
-    Scan,
-    Sensor,
     monotonic_clock,
 )
 from drivers.ldlidar import protocol as proto
-from drivers.rplidar.protocol import RotationAssembler, ScanNode, largest_gap_deg
+from drivers.rplidar.protocol import RotationAssembler, ScanNode
 from drivers.scan_config import (
     body_points,
     check_baud,
@@ -50,6 +47,7 @@ from drivers.scan_config import (
     check_mount_and_range,
     check_port,
 )
+from drivers.serial_scan import SerialScanSensor
 
 log = logging.getLogger(__name__)
 
@@ -121,27 +119,24 @@ def nodes_to_points(nodes: list[ScanNode], cfg: LdlidarConfig) -> np.ndarray:
     return body_points(nodes, cfg, cfg.min_intensity, cfg.clockwise)
 
 
-class LdlidarSensor(Sensor[Scan]):
+class LdlidarSensor(SerialScanSensor[LdlidarConfig]):
     """Range sensor for LDRobot LD06 / LD19 / STL-27L; see the module docstring."""
 
     config_type = LdlidarConfig
+    _log = log
+    _close_fail_log = "ldlidar close: %s"
 
     def __init__(self, cfg: LdlidarConfig, clock: Clock = monotonic_clock) -> None:
-        cfg.validate()
-        self.cfg = cfg
-        self._clock = clock
-        self._ser: serial.Serial | None = None
-        self._lock = threading.Lock()
-        self._latest: Scan | None = None
-        self._thread: threading.Thread | None = None
-        self._stop_evt = threading.Event()
+        super().__init__(cfg, clock)
         self.parser = proto.PacketParser()
         self.assembler = RotationAssembler()
-        self.scans_completed = 0
-        self.scans_incomplete = 0
-        self.restarts = 0
         self.speed_deg_s = 0  # the device's own rotation speed report, newest packet
-        self.error = ""
+
+    def _who(self) -> str:
+        return f"{self.cfg.model_info.name} on {self.cfg.port}"
+
+    def _points(self, rotation: list[ScanNode]) -> np.ndarray:
+        return nodes_to_points(rotation, self.cfg)
 
     # ---------------------------------------------------------------- start-up
     def _open_port(self) -> serial.Serial:
@@ -159,8 +154,7 @@ class LdlidarSensor(Sensor[Scan]):
         except BaseException:
             self._drop_port()
             raise
-        self._thread = threading.Thread(target=self._run, name="ldlidar-io", daemon=True)
-        self._thread.start()
+        self._start_io("ldlidar-io")
 
     def _wait_first_packet(self) -> None:
         assert self._ser is not None
@@ -190,44 +184,25 @@ class LdlidarSensor(Sensor[Scan]):
         for pkt in packets:
             self.speed_deg_s = pkt.speed_deg_s
             for rotation in self.assembler.push_many(pkt.nodes()):
-                if largest_gap_deg(rotation) > self.cfg.max_gap_deg:
-                    self.scans_incomplete += 1
-                    continue
-                scan = Scan(stamp=self._clock(), points=nodes_to_points(rotation, self.cfg))
-                with self._lock:
-                    self._latest = scan
-                    self.scans_completed += 1
+                self._publish(rotation)
         return len(packets)
 
     def _run(self) -> None:
+        self._io_loop(self._on_data, self._reopen)
+
+    def _on_data(self, data: bytes, now: float, last_packet: float) -> float:
+        """Bytes read at ``now``: the new time of the last valid packet; a stall
+        longer than ``stall_timeout_s`` sets ``error`` and drops the port."""
         cfg = self.cfg
-        last_packet = time.monotonic()
-        while not self._stop_evt.is_set():
-            ser = self._ser
-            if ser is None:
-                if self._stop_evt.wait(cfg.reopen_period_s):
-                    return
-                self._reopen()
-                last_packet = time.monotonic()
-                continue
-            try:
-                data = ser.read(max(1, ser.in_waiting))
-            except (serial.SerialException, OSError) as e:
-                if self._stop_evt.is_set():
-                    return
-                self.error = f"read failed: {e}"
-                log.error("%s on %s: %s; will reopen", cfg.model_info.name, cfg.port, self.error)
-                self._drop_port()
-                continue
-            now = time.monotonic()
-            if self._consume(data):
-                last_packet = now
-                if self.error:
-                    self.error = ""
-            elif now - last_packet > cfg.stall_timeout_s:
-                self.error = f"no valid packet for {cfg.stall_timeout_s:.1f} s"
-                log.error("%s on %s: %s; reopening", cfg.model_info.name, cfg.port, self.error)
-                self._drop_port()
+        if self._consume(data):
+            last_packet = now
+            if self.error:
+                self.error = ""
+        elif now - last_packet > cfg.stall_timeout_s:
+            self.error = f"no valid packet for {cfg.stall_timeout_s:.1f} s"
+            log.error("%s on %s: %s; reopening", cfg.model_info.name, cfg.port, self.error)
+            self._drop_port()
+        return last_packet
 
     def _reopen(self) -> None:
         try:
@@ -240,23 +215,6 @@ class LdlidarSensor(Sensor[Scan]):
         self.assembler.reset()
         self.restarts += 1
 
-    def _drop_port(self) -> None:
-        ser, self._ser = self._ser, None
+    def _port_dropped(self) -> None:
         self.parser.reset()
         self.assembler.reset()
-        if ser is not None:
-            try:
-                ser.close()
-            except (serial.SerialException, OSError) as e:
-                log.debug("ldlidar close: %s", e)
-
-    # ---------------------------------------------------------------- interface
-    def latest(self) -> Scan | None:
-        with self._lock:
-            return self._latest
-
-    def _shutdown(self) -> None:
-        self._stop_evt.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-        self._drop_port()

@@ -44,8 +44,6 @@ from drivers.base import (
     DriverError,
     DriverInitError,
     DriverTimeoutError,
-    Scan,
-    Sensor,
     monotonic_clock,
 )
 from drivers.rplidar import protocol as proto
@@ -56,6 +54,7 @@ from drivers.scan_config import (
     check_mount_and_range,
     check_port,
 )
+from drivers.serial_scan import SerialScanSensor
 
 log = logging.getLogger(__name__)
 
@@ -147,7 +146,7 @@ def nodes_to_points(nodes: list[proto.ScanNode], cfg: RplidarConfig) -> np.ndarr
     return body_points(nodes, cfg, cfg.min_quality, clockwise=True)
 
 
-class RplidarSensor(Sensor[Scan]):
+class RplidarSensor(SerialScanSensor[RplidarConfig]):
     """Range sensor for RPLIDAR A1/A2; ``latest()`` is the newest full rotation.
 
     :meth:`start` raises :class:`DriverInitError` (no port, no answer: the
@@ -156,27 +155,24 @@ class RplidarSensor(Sensor[Scan]):
     """
 
     config_type = RplidarConfig
+    _log = log
+    _close_fail_log = "RPLIDAR close after error: %s"
 
     def __init__(self, cfg: RplidarConfig, clock: Clock = monotonic_clock) -> None:
-        cfg.validate()
-        self.cfg = cfg
-        self._clock = clock
-        self._ser: serial.Serial | None = None
-        self._lock = threading.Lock()
+        super().__init__(cfg, clock)
         self._io_lock = threading.Lock()  # serialises writes from start/close/thread
-        self._latest: Scan | None = None
-        self._thread: threading.Thread | None = None
-        self._stop_evt = threading.Event()
         self.info: proto.DeviceInfo | None = None
         self.health: proto.HealthInfo | None = None
-        self.scans_completed = 0
-        self.scans_incomplete = 0
-        self.restarts = 0
         fmt = cfg.effective_format
         self.parser: proto.ScanNodeParser | proto.CapsuleParser = (
             proto.ScanNodeParser() if fmt == "standard" else proto.CapsuleParser(fmt == "dense")
         )
-        self.error: str = ""
+
+    def _who(self) -> str:
+        return f"RPLIDAR on {self.cfg.port}"
+
+    def _points(self, rotation: list[proto.ScanNode]) -> np.ndarray:
+        return nodes_to_points(rotation, self.cfg)
 
     # ---------------------------------------------------------------- start-up
     def _open(self) -> None:
@@ -209,8 +205,7 @@ class RplidarSensor(Sensor[Scan]):
         except BaseException:
             self._shutdown_device()
             raise
-        self._thread = threading.Thread(target=self._run, name="rplidar-io", daemon=True)
-        self._thread.start()
+        self._start_io("rplidar-io")
 
     def _check_model(self, info: proto.DeviceInfo) -> None:
         want = self.cfg.model_info
@@ -319,42 +314,24 @@ class RplidarSensor(Sensor[Scan]):
     # ---------------------------------------------------------------- I/O thread
     def _run(self) -> None:
         assembler = proto.RotationAssembler()
-        last_node = time.monotonic()
-        while not self._stop_evt.is_set():
-            ser = self._ser
-            if ser is None:  # lost the port: wait, reopen (a udev symlink may point anew)
-                if self._stop_evt.wait(self.cfg.reopen_period_s):
-                    return
-                self._reopen()
-                assembler.reset()
-                last_node = time.monotonic()
-                continue
-            try:
-                data = ser.read(max(1, ser.in_waiting))
-            except (serial.SerialException, OSError) as e:
-                if self._stop_evt.is_set():
-                    return
-                self.error = f"read failed: {e}"
-                log.error("RPLIDAR on %s: %s; will reopen", self.cfg.port, self.error)
-                self._drop_port()
-                continue
-            now = time.monotonic()
+
+        def reopen() -> None:  # lost the port: reopen (a udev symlink may point anew)
+            self._reopen()
+            assembler.reset()
+
+        def on_data(data: bytes, now: float, last_node: float) -> float:
             nodes = self.parser.feed(data) if data else []
             if nodes:
                 last_node = now
             for rotation in assembler.push_many(nodes):
-                if proto.largest_gap_deg(rotation) > self.cfg.max_gap_deg:
-                    self.scans_incomplete += 1
-                    continue
-                # Stamped as the rotation completes; its first node is ~1/rate older.
-                scan = Scan(stamp=self._clock(), points=nodes_to_points(rotation, self.cfg))
-                with self._lock:
-                    self._latest = scan
-                    self.scans_completed += 1
+                self._publish(rotation)
             if now - last_node > self.cfg.stall_timeout_s:
                 last_node = now
                 assembler.reset()
                 self._restart_scan()
+            return last_node
+
+        self._io_loop(on_data, reopen)
 
     def _restart_scan(self) -> None:
         log.warning("RPLIDAR on %s: no data, restarting the scan", self.cfg.port)
@@ -367,14 +344,6 @@ class RplidarSensor(Sensor[Scan]):
         except (DriverError, ValueError, serial.SerialException, OSError) as e:
             self.error = f"scan restart failed: {e}"
             log.error("RPLIDAR on %s: %s", self.cfg.port, self.error)
-
-    def _drop_port(self) -> None:
-        ser, self._ser = self._ser, None
-        if ser is not None:
-            try:
-                ser.close()
-            except (serial.SerialException, OSError) as e:
-                log.debug("RPLIDAR close after error: %s", e)
 
     def _reopen(self) -> None:
         cfg = self.cfg
@@ -398,16 +367,6 @@ class RplidarSensor(Sensor[Scan]):
         log.warning("RPLIDAR on %s: port reopened, scanning again", cfg.port)
 
     # ---------------------------------------------------------------- interface
-    def latest(self) -> Scan | None:
-        with self._lock:
-            return self._latest
-
-    def _shutdown(self) -> None:
-        self._stop_evt.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-        self._shutdown_device()
-
     def _shutdown_device(self) -> None:
         """STOP, motor off, close; every step guarded so close() works on any exit path."""
         ser = self._ser
