@@ -43,16 +43,27 @@ def run(capsys, *argv: str) -> tuple[int, list[str], list[str]]:
     return rc, cap.out.splitlines(), cap.err.splitlines()
 
 
+def probe(
+    capsys, device: str, *sets: str, config: Path = AMIGO, seconds: str | None = None
+) -> tuple[int, list[str], list[str]]:
+    """``platoon-probe <device> --config <config>``, a ``--set`` for each of ``sets``,
+    then ``--seconds`` when given (else the probe's default)."""
+    argv = [device, "--config", str(config)]
+    for field in sets:
+        argv += ["--set", field]
+    if seconds is not None:
+        argv += ["--seconds", seconds]
+    return run(capsys, *argv)
+
+
 def probe_lidar(
     capsys, fake, config: Path, seconds: str | None = None
 ) -> tuple[int, list[str], list[str]]:
-    """``platoon-probe lidar`` with ``config`` on the fake's port (``--seconds`` when
-    given, else the probe's default); the fake is closed after."""
-    argv = ["lidar", "--config", str(config), "--set", f"drivers.lidar.port={fake.port}"]
-    if seconds is not None:
-        argv += ["--seconds", seconds]
+    """``platoon-probe lidar`` with ``config`` on the fake's port; the fake is closed after."""
     try:
-        return run(capsys, *argv)
+        return probe(
+            capsys, "lidar", f"drivers.lidar.port={fake.port}", config=config, seconds=seconds
+        )
     finally:
         fake.close()
 
@@ -175,16 +186,7 @@ def test_seconds_must_be_positive(capsys) -> None:
 
 def test_motor_probe_against_the_fake_amigobot(capsys) -> None:
     with FakeArcos(robot="amigo", name="Amigo", battery_v=12.3) as fake:
-        rc, out, err = run(
-            capsys,
-            "motor",
-            "--config",
-            str(AMIGO),
-            "--set",
-            f"drivers.motor.port={fake.path}",
-            "--seconds",
-            "0.5",
-        )
+        rc, out, err = probe(capsys, "motor", f"drivers.motor.port={fake.path}", seconds="0.5")
         assert fake.wait_for(lambda: not fake.is_open)
         vel = [f.arg for f in fake.frames() if f.name in ("VEL", "RVEL", "VEL2")]
     assert rc == 0, (out, err)
@@ -196,9 +198,7 @@ def test_motor_probe_against_the_fake_amigobot(capsys) -> None:
 
 
 def test_motor_probe_port_missing(capsys) -> None:
-    rc, out, err = run(
-        capsys, "motor", "--config", str(AMIGO), "--set", "drivers.motor.port=/nonexistent/ttyX"
-    )
+    rc, out, err = probe(capsys, "motor", "drivers.motor.port=/nonexistent/ttyX")
     assert rc == EXIT_DEVICE_FAILED
     assert out == ["arcos probe: port missing: /nonexistent/ttyX"]
     assert err == [
@@ -244,14 +244,7 @@ def render_folder(folder: Path, ball: tuple[float, float] | None, n: int = 3) ->
 def test_camera_probe_ranges_the_ball(capsys, tmp_path) -> None:
     d, b = 2.0, -0.15
     render_folder(tmp_path / "views", (d * math.cos(b), d * math.sin(b)))
-    rc, out, err = run(
-        capsys,
-        "camera",
-        "--config",
-        str(AMIGO),
-        "--set",
-        f"drivers.camera.source={tmp_path / 'views'}",
-    )
+    rc, out, err = probe(capsys, "camera", f"drivers.camera.source={tmp_path / 'views'}")
     assert rc == 0, (out, err)
     assert out[0] == (
         "camera: controller.beta_con = 0.280 rad; a 0.05 m ball at d_col = 0.4 m stays in "
@@ -271,16 +264,11 @@ def test_camera_probe_ranges_the_ball(capsys, tmp_path) -> None:
 
 def test_camera_probe_warns_when_beta_con_exceeds_the_view(capsys, tmp_path) -> None:
     render_folder(tmp_path / "views", (1.5, 0.0), n=1)
-    rc, out, _ = run(
+    rc, out, _ = probe(
         capsys,
         "camera",
-        "--config",
-        str(AMIGO),
-        "--set",
         f"drivers.camera.source={tmp_path / 'views'}",
-        "--set",
         "controller.beta_con=0.48",  # the paper's lab value
-        "--set",
         "controller.zeta_beta=0.408",
     )
     assert rc == 0  # the device works; the configuration is what is wrong
@@ -290,30 +278,14 @@ def test_camera_probe_warns_when_beta_con_exceeds_the_view(capsys, tmp_path) -> 
 
 def test_camera_probe_without_a_ball(capsys, tmp_path) -> None:
     render_folder(tmp_path / "views", None, n=2)
-    rc, out, err = run(
-        capsys,
-        "camera",
-        "--config",
-        str(AMIGO),
-        "--set",
-        f"drivers.camera.source={tmp_path / 'views'}",
-    )
+    rc, out, err = probe(capsys, "camera", f"drivers.camera.source={tmp_path / 'views'}")
     assert rc == EXIT_DEVICE_FAILED
     assert out[-1] == "ball: FAIL not seen in 2 frames"
     assert err == ["platoon-probe: camera: FAIL (check code 4): ball: FAIL not seen in 2 frames"]
 
 
 def test_camera_calibration_must_match_the_capture_size(capsys) -> None:
-    rc, out, err = run(
-        capsys,
-        "camera",
-        "--config",
-        str(AMIGO),
-        "--set",
-        "drivers.camera.width=640",
-        "--set",
-        "drivers.camera.height=480",
-    )
+    rc, out, err = probe(capsys, "camera", "drivers.camera.width=640", "drivers.camera.height=480")
     assert rc == EXIT_BAD_CONFIG and out == []
     assert err == [
         f"platoon-probe: {AMIGO}: drivers.camera.calibration_file = "
@@ -323,14 +295,7 @@ def test_camera_calibration_must_match_the_capture_size(capsys) -> None:
 
 
 def test_camera_calibration_file_missing(capsys) -> None:
-    rc, _, err = run(
-        capsys,
-        "camera",
-        "--config",
-        str(AMIGO),
-        "--set",
-        "drivers.camera.calibration_file=configs/camera/nope.yaml",
-    )
+    rc, _, err = probe(capsys, "camera", "drivers.camera.calibration_file=configs/camera/nope.yaml")
     assert rc == EXIT_BAD_CONFIG
     assert (
         len(err) == 1 and "drivers.camera.calibration_file = 'configs/camera/nope.yaml'" in err[0]
@@ -357,16 +322,7 @@ def run_losing(capsys, lose, device: str, port: str) -> tuple[int, list[str], li
     timer = threading.Timer(1.0, lose)
     timer.start()
     try:
-        return run(
-            capsys,
-            device,
-            "--config",
-            str(AMIGO),
-            "--set",
-            f"drivers.{device}.port={port}",
-            "--seconds",
-            "4",
-        )
+        return probe(capsys, device, f"drivers.{device}.port={port}", seconds="4")
     finally:
         timer.cancel()
 
