@@ -43,18 +43,26 @@ def run(capsys, *argv: str) -> tuple[int, list[str], list[str]]:
     return rc, cap.out.splitlines(), cap.err.splitlines()
 
 
-def probe_lidar(capsys, fake, config: Path, seconds: str) -> tuple[int, list[str], list[str]]:
+def probe(
+    capsys, device: str, *sets: str, config: Path = AMIGO, seconds: str | None = None
+) -> tuple[int, list[str], list[str]]:
+    """``platoon-probe <device> --config <config>``, a ``--set`` for each of ``sets``,
+    then ``--seconds`` when given (else the probe's default)."""
+    argv = [device, "--config", str(config)]
+    for field in sets:
+        argv += ["--set", field]
+    if seconds is not None:
+        argv += ["--seconds", seconds]
+    return run(capsys, *argv)
+
+
+def probe_lidar(
+    capsys, fake, config: Path, seconds: str | None = None
+) -> tuple[int, list[str], list[str]]:
     """``platoon-probe lidar`` with ``config`` on the fake's port; the fake is closed after."""
     try:
-        return run(
-            capsys,
-            "lidar",
-            "--config",
-            str(config),
-            "--set",
-            f"drivers.lidar.port={fake.port}",
-            "--seconds",
-            seconds,
+        return probe(
+            capsys, "lidar", f"drivers.lidar.port={fake.port}", config=config, seconds=seconds
         )
     finally:
         fake.close()
@@ -178,16 +186,7 @@ def test_seconds_must_be_positive(capsys) -> None:
 
 def test_motor_probe_against_the_fake_amigobot(capsys) -> None:
     with FakeArcos(robot="amigo", name="Amigo", battery_v=12.3) as fake:
-        rc, out, err = run(
-            capsys,
-            "motor",
-            "--config",
-            str(AMIGO),
-            "--set",
-            f"drivers.motor.port={fake.path}",
-            "--seconds",
-            "0.5",
-        )
+        rc, out, err = probe(capsys, "motor", f"drivers.motor.port={fake.path}", seconds="0.5")
         assert fake.wait_for(lambda: not fake.is_open)
         vel = [f.arg for f in fake.frames() if f.name in ("VEL", "RVEL", "VEL2")]
     assert rc == 0, (out, err)
@@ -199,9 +198,7 @@ def test_motor_probe_against_the_fake_amigobot(capsys) -> None:
 
 
 def test_motor_probe_port_missing(capsys) -> None:
-    rc, out, err = run(
-        capsys, "motor", "--config", str(AMIGO), "--set", "drivers.motor.port=/nonexistent/ttyX"
-    )
+    rc, out, err = probe(capsys, "motor", "drivers.motor.port=/nonexistent/ttyX")
     assert rc == EXIT_DEVICE_FAILED
     assert out == ["arcos probe: port missing: /nonexistent/ttyX"]
     assert err == [
@@ -227,12 +224,7 @@ def test_lidar_probe_against_the_fake_rplidar(capsys) -> None:
 
 def test_lidar_probe_bad_health(capsys) -> None:
     fake = FakeRplidar(RectRoom(-2.0, -1.5, 3.0, 1.5), health_status=2, health_code=0x8001)
-    try:
-        rc, _, err = run(
-            capsys, "lidar", "--config", str(AMIGO), "--set", f"drivers.lidar.port={fake.port}"
-        )
-    finally:
-        fake.close()
+    rc, _, err = probe_lidar(capsys, fake, AMIGO)
     assert rc == EXIT_DEVICE_FAILED
     assert len(err) == 1 and "(check code 3)" in err[0] and "health ERROR" in err[0], err
 
@@ -252,14 +244,7 @@ def render_folder(folder: Path, ball: tuple[float, float] | None, n: int = 3) ->
 def test_camera_probe_ranges_the_ball(capsys, tmp_path) -> None:
     d, b = 2.0, -0.15
     render_folder(tmp_path / "views", (d * math.cos(b), d * math.sin(b)))
-    rc, out, err = run(
-        capsys,
-        "camera",
-        "--config",
-        str(AMIGO),
-        "--set",
-        f"drivers.camera.source={tmp_path / 'views'}",
-    )
+    rc, out, err = probe(capsys, "camera", f"drivers.camera.source={tmp_path / 'views'}")
     assert rc == 0, (out, err)
     assert out[0] == (
         "camera: controller.beta_con = 0.280 rad; a 0.05 m ball at d_col = 0.4 m stays in "
@@ -279,16 +264,11 @@ def test_camera_probe_ranges_the_ball(capsys, tmp_path) -> None:
 
 def test_camera_probe_warns_when_beta_con_exceeds_the_view(capsys, tmp_path) -> None:
     render_folder(tmp_path / "views", (1.5, 0.0), n=1)
-    rc, out, _ = run(
+    rc, out, _ = probe(
         capsys,
         "camera",
-        "--config",
-        str(AMIGO),
-        "--set",
         f"drivers.camera.source={tmp_path / 'views'}",
-        "--set",
         "controller.beta_con=0.48",  # the paper's lab value
-        "--set",
         "controller.zeta_beta=0.408",
     )
     assert rc == 0  # the device works; the configuration is what is wrong
@@ -298,30 +278,14 @@ def test_camera_probe_warns_when_beta_con_exceeds_the_view(capsys, tmp_path) -> 
 
 def test_camera_probe_without_a_ball(capsys, tmp_path) -> None:
     render_folder(tmp_path / "views", None, n=2)
-    rc, out, err = run(
-        capsys,
-        "camera",
-        "--config",
-        str(AMIGO),
-        "--set",
-        f"drivers.camera.source={tmp_path / 'views'}",
-    )
+    rc, out, err = probe(capsys, "camera", f"drivers.camera.source={tmp_path / 'views'}")
     assert rc == EXIT_DEVICE_FAILED
     assert out[-1] == "ball: FAIL not seen in 2 frames"
     assert err == ["platoon-probe: camera: FAIL (check code 4): ball: FAIL not seen in 2 frames"]
 
 
 def test_camera_calibration_must_match_the_capture_size(capsys) -> None:
-    rc, out, err = run(
-        capsys,
-        "camera",
-        "--config",
-        str(AMIGO),
-        "--set",
-        "drivers.camera.width=640",
-        "--set",
-        "drivers.camera.height=480",
-    )
+    rc, out, err = probe(capsys, "camera", "drivers.camera.width=640", "drivers.camera.height=480")
     assert rc == EXIT_BAD_CONFIG and out == []
     assert err == [
         f"platoon-probe: {AMIGO}: drivers.camera.calibration_file = "
@@ -331,14 +295,7 @@ def test_camera_calibration_must_match_the_capture_size(capsys) -> None:
 
 
 def test_camera_calibration_file_missing(capsys) -> None:
-    rc, _, err = run(
-        capsys,
-        "camera",
-        "--config",
-        str(AMIGO),
-        "--set",
-        "drivers.camera.calibration_file=configs/camera/nope.yaml",
-    )
+    rc, _, err = probe(capsys, "camera", "drivers.camera.calibration_file=configs/camera/nope.yaml")
     assert rc == EXIT_BAD_CONFIG
     assert (
         len(err) == 1 and "drivers.camera.calibration_file = 'configs/camera/nope.yaml'" in err[0]
@@ -365,16 +322,7 @@ def run_losing(capsys, lose, device: str, port: str) -> tuple[int, list[str], li
     timer = threading.Timer(1.0, lose)
     timer.start()
     try:
-        return run(
-            capsys,
-            device,
-            "--config",
-            str(AMIGO),
-            "--set",
-            f"drivers.{device}.port={port}",
-            "--seconds",
-            "4",
-        )
+        return probe(capsys, device, f"drivers.{device}.port={port}", seconds="4")
     finally:
         timer.cancel()
 
@@ -482,12 +430,7 @@ def test_odrive_probe_without_heartbeats(capsys) -> None:
 
 def test_rplidar_probe_refuses_a_model_mismatch(capsys) -> None:
     fake = FakeRplidar(RectRoom(-2.0, -1.5, 3.0, 1.5), rotation_hz=10.0)  # says A1 (0x18)
-    try:
-        rc, _out, err = run(
-            capsys, "lidar", "--config", str(S1), "--set", f"drivers.lidar.port={fake.port}"
-        )
-    finally:
-        fake.close()
+    rc, _out, err = probe_lidar(capsys, fake, S1)
     assert rc == EXIT_DEVICE_FAILED
     assert "drivers.lidar.model is 'c1'" in err[-1] and "model 0x18 (major 1: a1)" in err[-1]
 
@@ -515,18 +458,6 @@ def test_ldlidar_probe_against_a_fake_ld19(capsys) -> None:
 def test_ldlidar_probe_silent_device(capsys) -> None:
     fake = FakeLdlidar(RectRoom(-2.0, -1.5, 3.0, 1.5))
     fake.mute = True
-    try:
-        rc, _out, err = run(
-            capsys,
-            "lidar",
-            "--config",
-            str(S1_LD19),
-            "--set",
-            f"drivers.lidar.port={fake.port}",
-            "--seconds",
-            "0.5",
-        )
-    finally:
-        fake.close()
+    rc, _out, err = probe_lidar(capsys, fake, S1_LD19, "0.5")
     assert rc == EXIT_DEVICE_FAILED
     assert "no valid packet" in err[-1]
