@@ -31,9 +31,13 @@ import cv2
 import numpy as np
 import pytest
 import yaml
+import zenoh
 
 from agent.control.apc import ApcInput, ApcParams, ApcState, apc_step
 from agent.core.config import robot_config_from_dict
+from agent.core.keys import FleetKeys
+from agent.link.link import LinkConfig, make_zenoh_config
+from agent.link.wire import decode_q
 from drivers.camera.detector import CameraCalibration
 from drivers.camera.driver import resolve_calibration_path
 from drivers.camera.render import GREEN_BGR, render_ball_view
@@ -117,6 +121,26 @@ def wait_until(pred, timeout: float, step: float = 0.05) -> bool:
             return True
         time.sleep(step)
     return pred()
+
+
+class QWatch:
+    """The agent's own q, seen over its link: it publishes one q per tick, so the
+    highest seq seen is a lower bound of the ticks it has run (a dropped copy can
+    only make the bound lower, never make it lie)."""
+
+    def __init__(self, endpoint: str, fleet: str, robot: str) -> None:
+        self.max_seq = 0
+        self.session = zenoh.open(make_zenoh_config(LinkConfig(connect=[endpoint])))
+        self.sub = self.session.declare_subscriber(FleetKeys(fleet).q(robot), self._on_q)
+
+    def _on_q(self, sample: zenoh.Sample) -> None:
+        msg = decode_q(sample.payload.to_bytes())
+        if msg is not None:
+            self.max_seq = max(self.max_seq, msg.seq)
+
+    def close(self) -> None:
+        self.sub.undeclare()
+        self.session.close()
 
 
 class Bench:
@@ -316,14 +340,16 @@ def test_agent_drives_towards_the_ball_and_stops_on_sigterm(bench, tmp_path):
 @pytest.mark.slow
 def test_no_ball_in_view_means_no_translation(bench, tmp_path):
     render_frames(tmp_path / "frames", ball=False)
-    config, _ = bench.write_config(tmp_path / "frames")
+    config, cfg = bench.write_config(tmp_path / "frames")
     bench.start_agent(config)
-
-    def enabled_for_a_while() -> bool:
-        en = [f for f in bench.frames() if f["name"] == "ENABLE"]
-        return bool(en) and time.monotonic() - en[0]["t"] > 4.0
-
-    assert wait_until(enabled_for_a_while, 25.0), bench.why()
+    # The loop has run (not "ENABLE + some seconds": start-up after ENABLE takes
+    # seconds under load): N ticks seen in the agent's own q before the signal.
+    n_ticks = 30
+    watch = QWatch(cfg["link"]["listen"][0], cfg["robot"]["fleet"], cfg["robot"]["id"])
+    try:
+        assert wait_until(lambda: watch.max_seq >= n_ticks, 40.0), bench.why()
+    finally:
+        watch.close()
     rc = bench.stop_agent()
     assert rc == 0, bench.why()
     assert wait_until(lambda: "CLOSE" in [f["name"] for f in bench.frames()[-3:]], 5.0)
@@ -333,9 +359,8 @@ def test_no_ball_in_view_means_no_translation(bench, tmp_path):
     assert set(rvel) == {0}, rvel
     assert [f["name"] for f in frames][-2:] == ["STOP", "CLOSE"]
     stats = json.loads(bench.stats.read_text())
-    # it decided many times (30 Hz for ~4 s; the bound leaves room for a loaded
-    # machine, docs/benchmarks.md "Figures behind the tests' bounds")
-    assert stats["ticks"] > 20
+    # it decided (at least) as many times as the test saw before the signal
+    assert stats["ticks"] >= n_ticks, stats["ticks"]
     assert any("lost predecessor" in e for e in stats["events"])
     assert not any("seen again" in e for e in stats["events"])
 
