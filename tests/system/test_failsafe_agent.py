@@ -63,6 +63,18 @@ def first_vel(bench: Bench, pred, since: float, timeout: float) -> float:
     return found[0]
 
 
+def first_rvel(bench: Bench, pred, since: float, timeout: float) -> float:
+    found: list[float] = []
+
+    def look() -> bool:
+        rows = [f for f in bench.frames() if f["name"] == "RVEL" and f["t"] >= since]
+        found[:] = [f["t"] for f in rows if pred(f["arg"])][:1]
+        return bool(found)
+
+    assert wait_until(look, timeout), bench.why()
+    return found[0]
+
+
 @pytest.fixture
 def bench(tmp_path):
     b = Bench(tmp_path)
@@ -148,14 +160,18 @@ def teleop(config_path, *args: str) -> subprocess.CompletedProcess:
 def test_dead_follower_holds_translation_until_an_operator_removes_it(bench, tmp_path):
     cfg, endpoint = start(bench, tmp_path, follower="amigo3")
     me = cfg["robot"]["id"]
-    enabled = lambda: any(f["name"] == "ENABLE" for f in bench.frames())  # noqa: E731
-    assert wait_until(enabled, 30.0), bench.why()
-    time.sleep(2.5)  # ball in view, scans fresh: only the missing follower holds it
-    vel = motion(bench.frames(), "VEL")
+    # The loop runs (ball in view, scans fresh) once it turns towards the ball
+    # (bearing 0.1): only the missing follower holds translation, up to then and
+    # for a window after.
+    t_turn = first_rvel(bench, lambda r: r > 0, 0.0, 40.0)
+    vel = [f["arg"] for f in bench.frames() if f["name"] == "VEL" and f["t"] <= t_turn]
     assert vel and set(vel) == {0}, vel  # q_in = 0: no translation
+    time.sleep(2.0)  # the window: the hold must last while it keeps turning
+    vel = motion(bench.frames(), "VEL")
+    assert vel and set(vel) == {0}, vel
     rvel = motion(bench.frames(), "RVEL")
     print(f"\n[measured] dead follower: VEL {set(vel)}, RVEL values {sorted(set(rvel))[:6]}")
-    assert any(r > 0 for r in rvel), rvel  # it still turns towards the ball (bearing 0.1)
+    assert any(r > 0 for r in rvel), rvel  # it still turns towards the ball
 
     # the operator removes the dead follower: it drives as the last robot
     t_detach = time.monotonic()
