@@ -108,6 +108,10 @@ blocks for at most this long, so a robot never runs before it knows the latched
 e-stop of the peers it is connected to; an answer comes in ms on a LAN)."""
 __all__ = ["ESTOP_QUERY_TIMEOUT_S", "MAX_OPERATORS", "Link", "LinkConfig", "make_zenoh_config"]
 MAX_FLEET_ROBOTS = 256
+
+Q_RESEND_COPIES = 3
+"""How many times the newest q is re-sent (``Link._schedule_resend``) if no newer
+one follows: ``q_resend_ms``, then twice and four times that apart."""
 """Robots whose liveliness the e-stop re-query tracks (a bound against made-up tokens)."""
 
 
@@ -158,9 +162,10 @@ class LinkConfig:
     """How often the agent publishes its ``<robot>/status`` (injected clock;
     0: never), ``Link.publish_tick_status``."""
     q_resend_ms: int = 50
-    """With DROP (``reliable_q`` off): re-send the newest q once this long after
-    it unless a newer one was published (0: never), so the last q of a burst is
-    never the only copy (``Link._schedule_resend``)."""
+    """With DROP (``reliable_q`` off): re-send the newest q this long after it,
+    then after twice and four times as long again (50/100/200 ms), until a newer
+    one is published (0: never), so the last q of a burst is never the only copy
+    and one dropped re-send is not the last chance (``Link._schedule_resend``)."""
     security: SecurityConfig = field(default_factory=SecurityConfig)
     """TLS and user/password towards a secure fleet's router (agent.link.security)."""
 
@@ -335,7 +340,8 @@ class Link:
         self.boot = secrets.randbits(64)
         """This Link's life (QMsg.boot): drawn at random, so a restart never
         reopens the replay window of an earlier life."""
-        self._resend: tuple[float, int, bytes] | None = None
+        self._resend: tuple[float, int, bytes, int] | None = None
+        """(due, seq, payload, copies already re-sent) of the pending re-send."""
         self._resend_cv = threading.Condition(self._lock)
         self._resender: threading.Thread | None = None
         self.q_resent = 0
@@ -712,12 +718,14 @@ class Link:
         return sent
 
     def _schedule_resend(self, msg: QMsg) -> None:
-        """Re-send ``msg`` once, ``q_resend_ms`` after it, unless a newer q was
-        published by then. Why: q goes with DROP congestion control (a stale q is
-        worse than a lost one), and under load the last message of a burst may be
-        the one dropped; a robot ticking at its rate sends a newer q on the next
-        tick anyway, but a sender that pauses or stops would leave that loss
-        standing. The receiver tallies the copy as a repeat (``_on_q``)."""
+        """Re-send ``msg`` ``Q_RESEND_COPIES`` times, ``q_resend_ms`` after it and
+        then at doubling intervals (50/100/200 ms), until a newer q is published.
+        Why: q goes with DROP congestion control (a stale q is worse than a lost
+        one), and under load the last message of a burst may be the one dropped,
+        and under the same starvation so may a single copy of it; a robot ticking
+        at its rate sends a newer q on the next tick anyway, but a sender that
+        pauses or stops would leave that loss standing. The receiver tallies each
+        copy as a repeat (``_on_q``)."""
         if self.cfg.reliable_q or self.cfg.q_resend_ms <= 0:
             return  # BLOCK does not drop
         payload = msg.encode()
@@ -725,7 +733,7 @@ class Link:
             if self._closed:
                 return
             due = time.monotonic() + self.cfg.q_resend_ms / 1000.0
-            self._resend = (due, msg.seq, payload)
+            self._resend = (due, msg.seq, payload, 0)
             if self._resender is None:
                 self._resender = threading.Thread(
                     target=self._resend_loop, name=f"q-resend-{self.robot_id}", daemon=True
@@ -742,16 +750,20 @@ class Link:
                 if self._resend is None:
                     self._resend_cv.wait()
                     continue
-                due, seq, payload = self._resend
+                due, seq, payload, sent = self._resend
                 wait = due - time.monotonic()
                 if wait > 0:
                     self._resend_cv.wait(wait)
                     continue
                 self._resend = None
-                if seq == self._q_seq:
-                    with contextlib.suppress(Exception):  # close() may race us: a no-op
-                        self._pub_q.put(payload)
-                        self.q_resent += 1
+                if seq != self._q_seq:
+                    continue  # a newer q was published: it has its own schedule
+                with contextlib.suppress(Exception):  # close() may race us: a no-op
+                    self._pub_q.put(payload)
+                    self.q_resent += 1
+                if sent + 1 < Q_RESEND_COPIES:
+                    gap = self.cfg.q_resend_ms / 1000.0 * 2 ** (sent + 1)
+                    self._resend = (time.monotonic() + gap, seq, payload, sent + 1)
 
     def publish_estop(self, engaged: bool, operator: str | None = None) -> EstopMsg | None:
         """Engage or release the fleet e-stop as ``operator`` (default: this robot).

@@ -20,7 +20,7 @@ import pytest
 import zenoh
 
 from agent.core.keys import FleetKeys
-from agent.link.link import Link, LinkConfig, make_zenoh_config
+from agent.link.link import Q_RESEND_COPIES, Link, LinkConfig, make_zenoh_config
 from agent.link.wire import EstopMsg, Flags, PoseMsg, QMsg, TeleopMsg, decode_status
 from tests.support import free_port, wait_until
 
@@ -235,9 +235,8 @@ def test_restarted_follower_counting_from_one_is_accepted(port):
         for q in (0.1, 0.2, 0.3):
             foll.publish_q(q)
         # the property is "a restart counting from 1 is accepted", not "every q of
-        # a burst arrives" (DROP may thin a burst; the newest is re-sent): wait
-        # for the old life's newest q, which the re-send guarantees
-        wait_until(lambda: pred.latest_q() is not None and pred.latest_q().msg.seq == 3)
+        # a burst arrives" (DROP may thin a burst): wait for any q of the old life
+        wait_until(lambda: pred.latest_q() is not None and pred.latest_q().msg.boot == foll.boot)
         foll.close()
         wait_until(lambda: pred.follower_alive() is False)
         foll2 = Link(connect_cfg(port), FLEET, "r2", None)
@@ -457,16 +456,18 @@ def test_out_of_order_halt_is_latched_not_only_its_q(pair):
 
 
 class _DropFirstCopy:
-    """A publisher that loses the first put of one payload (what DROP congestion
-    control may do to the last message of a burst)."""
+    """A publisher that loses the first ``n`` puts of one payload (what DROP
+    congestion control may do to the last message of a burst and its copies)."""
 
-    def __init__(self, pub, victim: bytes) -> None:
-        self.pub, self.victim, self.dropped = pub, victim, 0
+    def __init__(self, pub, victim: bytes, n: int = 1) -> None:
+        self.pub, self.victim, self.n, self.dropped, self.sent = pub, victim, n, 0, 0
 
     def put(self, payload: bytes) -> None:
-        if payload == self.victim and not self.dropped:
-            self.dropped += 1
-            return
+        if payload == self.victim:
+            if self.dropped < self.n:
+                self.dropped += 1
+                return
+            self.sent += 1
         self.pub.put(payload)
 
     def __getattr__(self, name: str):
@@ -476,7 +477,7 @@ class _DropFirstCopy:
 def test_last_q_of_a_burst_is_not_the_only_copy(pair):
     """Issue 16: q goes with DROP; before the fix, when the last q of a burst was
     the one dropped, the predecessor kept an older value for good. Now the
-    newest q is re-sent once q_resend_ms after it unless a newer one followed."""
+    newest q is re-sent q_resend_ms after it (and again) unless a newer one followed."""
     pred, foll, _ = pair
     key = FleetKeys(FLEET).q("r2")
     last = QMsg("r2", 20, 0.0, 0.0, True, foll.boot)
@@ -492,6 +493,31 @@ def test_last_q_of_a_burst_is_not_the_only_copy(pair):
         wait_until(lambda: pred.counters()[key]["accepted"] >= 1)
         time.sleep(3 * foll.cfg.q_resend_ms / 1000)
         assert pred.counters()[key]["out_of_order"] == 0
+    finally:
+        foll._pub_q = real
+
+
+def test_a_dropped_resend_is_not_the_last_chance(pair):
+    """Issue 16: the starvation that drops the newest q may drop its first copy
+    too; the copies follow on a bounded schedule (50/100/200 ms) until a newer q."""
+    pred, foll, _ = pair
+    last = QMsg("r2", 5, 0.0, 0.25, False, foll.boot)
+    real = foll._pub_q
+    foll._pub_q = lossy = _DropFirstCopy(real, last.encode(), n=2)
+    try:
+        for i in range(5):
+            foll.publish_q(0.5 if i < 4 else 0.25, stamp=0.0)
+        wait_until(lambda: pred.latest_q() is not None and pred.latest_q().msg == last)
+        assert lossy.dropped == 2  # the q and its first copy never left
+        # bounded: the schedule ends after Q_RESEND_COPIES copies
+        wait_until(lambda: foll.q_resent == Q_RESEND_COPIES)
+        assert lossy.sent == Q_RESEND_COPIES - 1
+        # a newer q ends the old schedule: no copy of seq 5 follows seq 6
+        foll.publish_q(0.75, stamp=0.0)
+        newer = QMsg("r2", 6, 0.0, 0.75, False, foll.boot)
+        wait_until(lambda: pred.latest_q().msg == newer)
+        wait_until(lambda: foll.q_resent == 2 * Q_RESEND_COPIES)
+        assert lossy.sent == Q_RESEND_COPIES - 1
     finally:
         foll._pub_q = real
 
