@@ -344,7 +344,8 @@ class RplidarSensor(Sensor[Scan]):
                 last_node = now
             for rotation in assembler.push_many(nodes):
                 if proto.largest_gap_deg(rotation) > self.cfg.max_gap_deg:
-                    self.scans_incomplete += 1
+                    with self._lock:
+                        self.scans_incomplete += 1
                     continue
                 # Stamped as the rotation completes; its first node is ~1/rate older.
                 scan = Scan(stamp=self._clock(), points=nodes_to_points(rotation, self.cfg))
@@ -401,6 +402,13 @@ class RplidarSensor(Sensor[Scan]):
     def latest(self) -> Scan | None:
         with self._lock:
             return self._latest
+
+    def latest_counted(self) -> tuple[Scan | None, int, int]:
+        """The newest scan with ``scans_completed`` and ``scans_incomplete`` as of
+        it, read together: the rotations between two such reads are counted
+        exactly, however rarely the caller polls (``drivers.rplidar.probe``)."""
+        with self._lock:
+            return self._latest, self.scans_completed, self.scans_incomplete
 
     def _shutdown(self) -> None:
         self._stop_evt.set()

@@ -11,7 +11,7 @@ import os
 import time
 from collections.abc import Callable
 
-from drivers.base import DriverInitError
+from drivers.base import DriverInitError, Scan
 from drivers.rplidar.driver import (
     RplidarConfig,
     RplidarHealthError,
@@ -57,42 +57,72 @@ def probe_lidar(cfg: RplidarConfig, seconds: float, out: Callable[[str], None] =
             f"{cfg.effective_format} scan, nominal {m.sample_hz} samples/s)"
         )
         out(f"health {health.status_name} (status {health.status}, code 0x{health.error_code:04X})")
-        stamps: list[float] = []
-        counts: list[int] = []
-        last = None
-        start = time.monotonic()
-        end = start + seconds
-        last_new = start
-        while (now := time.monotonic()) < end:
-            scan = sensor.latest()
-            if scan is not None and scan is not last:
-                last, last_new = scan, now
-                stamps.append(scan.stamp)
-                counts.append(len(scan.points))
-            lost = sensor.error or (
-                f"no scan for {now - last_new:.1f} s"
-                if stamps and now - last_new > SCAN_LOST_S
-                else ""
-            )
-            if lost:
-                out(
-                    f"FAIL: lost the RPLIDAR on {cfg.port} after {now - start:.1f} s and "
-                    f"{len(stamps)} scans: {lost}"
-                )
-                return EXIT_LOST
-            time.sleep(0.005)
-        if not stamps:
-            out(f"FAIL: no full scan from {cfg.port} in {seconds:.1f} s (motor spinning? baud?)")
-            return EXIT_NO_SCANS
-        rate = (len(stamps) - 1) / (stamps[-1] - stamps[0]) if len(stamps) > 1 else float("nan")
-        out(
-            f"scans {len(stamps)}  rate {rate:.2f} Hz  points per scan "
-            f"mean {sum(counts) / len(counts):.0f} min {min(counts)} max {max(counts)}  "
-            f"resync bytes {sensor.parser.bytes_skipped}"
-        )
-        return EXIT_OK
+        return _measure(sensor, cfg.port, seconds, out)
     finally:
         sensor.close()
+
+
+class _Window:
+    """What the probe saw: the first and the newest scan with the driver's
+    rotation counters as of each, and the point counts of the scans it sampled."""
+
+    def __init__(self) -> None:
+        self.first: tuple[Scan, int] | None = None
+        self.last: tuple[Scan, int] | None = None
+        self.counts: list[int] = []
+
+    def see(self, scan: Scan, completed: int, incomplete: int) -> bool:
+        """Record ``scan`` if it is new; True if it was."""
+        if self.last is not None and scan is self.last[0]:
+            return False
+        self.last = (scan, completed + incomplete)
+        if self.first is None:
+            self.first = self.last
+        self.counts.append(len(scan.points))
+        return True
+
+    def rate(self) -> float:
+        """Rotations per second between the first and the newest scan, from the
+        driver's counters (a poll that misses back-to-back scans misses none here)."""
+        assert self.first is not None and self.last is not None
+        dt = self.last[0].stamp - self.first[0].stamp
+        return (self.last[1] - self.first[1]) / dt if dt > 0 else float("nan")
+
+
+def _measure(sensor: RplidarSensor, port: str, seconds: float, out: Callable[[str], None]) -> int:
+    """Watch ``sensor`` for ``seconds``: the scan rate, the points per scan, a lost lidar."""
+    w = _Window()
+    _, done0, bad0 = sensor.latest_counted()
+    start = time.monotonic()
+    end = start + seconds
+    last_new = start
+    while (now := time.monotonic()) < end:
+        scan, done, bad = sensor.latest_counted()
+        if scan is not None and w.see(scan, done, bad):
+            last_new = now
+        lost = sensor.error or (
+            f"no scan for {now - last_new:.1f} s"
+            if w.counts and now - last_new > SCAN_LOST_S
+            else ""
+        )
+        if lost:
+            out(
+                f"FAIL: lost the RPLIDAR on {port} after {now - start:.1f} s and "
+                f"{len(w.counts)} scans: {lost}"
+            )
+            return EXIT_LOST
+        time.sleep(0.005)
+    if not w.counts:
+        out(f"FAIL: no full scan from {port} in {seconds:.1f} s (motor spinning? baud?)")
+        return EXIT_NO_SCANS
+    _, done, bad = sensor.latest_counted()
+    c = w.counts
+    out(
+        f"scans {done - done0}  rate {w.rate():.2f} Hz  points per scan "
+        f"mean {sum(c) / len(c):.0f} min {min(c)} max {max(c)}  "
+        f"resync bytes {sensor.parser.bytes_skipped}  incomplete {bad - bad0}"
+    )
+    return EXIT_OK
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -109,6 +109,8 @@ class FakeRplidar:
         self.motor_pwm: int | None = None
         self.corrupt_bytes_inserted = 0
         self.rotations_sent = 0
+        self.rotation_times: list[float] = []
+        """time.monotonic() as each rotation's start node was written (node mode)."""
         self.scanning = streaming_at_start
         self.mute = False  # True: stop streaming silently (simulates a glitch)
         self._node_index = 0
@@ -235,6 +237,7 @@ class FakeRplidar:
             start, angle, dist = self.true_node(self._node_index)
             if start:
                 self.rotations_sent += 1
+                self.rotation_times.append(time.monotonic())
             self._node_index += 1
             quality = 47 if dist > 0 else 0
             node = bytearray(proto.encode_node(start, quality, angle, dist))

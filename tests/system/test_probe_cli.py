@@ -221,7 +221,12 @@ def test_lidar_probe_against_the_fake_rplidar(capsys) -> None:
     m = re.match(r"scans (\d+)  rate ([\d.]+) Hz  points per scan mean (\d+)", out[2])
     assert m, out
     assert int(m.group(1)) >= 5
-    assert float(m.group(2)) == pytest.approx(5.5, rel=0.2)
+    # the rate the fake actually sent at (under load it may lag its nominal 5.5 Hz):
+    # the probe counts the driver's rotations, so it matches that, not the nominal
+    sent = fake.rotation_times
+    assert len(sent) >= int(m.group(1))
+    sent_hz = (len(sent) - 1) / (sent[-1] - sent[0])
+    assert float(m.group(2)) == pytest.approx(sent_hz, rel=0.2), (sent_hz, out[2])
     assert 330 <= int(m.group(3)) <= 361  # 360 nodes a turn, all inside 12 m here
 
 
