@@ -113,6 +113,9 @@ class FakeRplidar:
         """time.monotonic() as each rotation's start node was written (node mode)."""
         self.scanning = streaming_at_start
         self.mute = False  # True: stop streaming silently (simulates a glitch)
+        self.silent = False
+        """True: stop streaming until set False again; unlike ``mute``, a scan
+        request (the driver's stall restart) does not clear it (a dead sensor)."""
         self._node_index = 0
         self._master, self._slave, self.port = open_raw_pty()
         self._stop = threading.Event()
@@ -266,7 +269,7 @@ class FakeRplidar:
             now = time.monotonic()
             credit += (now - last) * self.rotation_hz * self.nodes_per_rotation
             last = now
-            if self.scanning and not self.mute:
+            if self.scanning and not self.mute and not self.silent:
                 n = int(credit)
                 if n:
                     with self._lock:

@@ -32,7 +32,15 @@ import yaml
 
 from agent.core.keys import FleetKeys
 from agent.link.link import Link, LinkConfig
-from tests.system.test_hardware_e2e import REPO, Bench, motion, render_frames, wait_until
+from agent.link.wire import Flags, StatusMsg
+from tests.system.test_hardware_e2e import (
+    REPO,
+    AgentWatch,
+    Bench,
+    motion,
+    render_frames,
+    wait_until,
+)
 
 SLACK = 0.6  # s: a tick, a scan rotation, a driver send slot and a loaded machine
 
@@ -99,19 +107,14 @@ def start(bench: Bench, tmp_path, follower: str | None) -> tuple[dict, str]:
 def test_silent_lidar_then_silent_motor_board_mean_zero_then_resume(bench, tmp_path):
     """(q = 0 on a stale input cannot be seen on this bench: at 8 m the follower's
     own envelope keeps its q_out at 0 during the first seconds anyway.)"""
-    cfg, _ = start(bench, tmp_path, follower=None)
-    s = cfg["safety"]
+    cfg, endpoint = start(bench, tmp_path, follower=None)
     first_vel(bench, lambda v: v > 0, 0.0, 30.0)
-
-    # LiDAR silent: zero within scan_timeout (+ the age of the last rotation)
-    t_mute = time.monotonic()
-    bench.lidar.mute = True
-    t_zero = first_vel(bench, lambda v: v == 0, t_mute, 5.0)
-    print(f"\n[measured] LiDAR silent -> VEL 0 after {t_zero - t_mute:.2f} s", end="")
-    assert t_zero - t_mute <= s["scan_timeout"] + SLACK, t_zero - t_mute
-    time.sleep(0.5)
-    assert {f["arg"] for f in vel_frames(bench, t_zero)} == {0}
-    bench.lidar.mute = False
+    watch = AgentWatch(endpoint, cfg["robot"]["fleet"], cfg["robot"]["id"])
+    try:
+        t_zero = silent_lidar_means_zero(bench, watch, cfg)
+    finally:
+        watch.close()
+    bench.lidar.silent = False
     t_back = first_vel(bench, lambda v: v > 0, time.monotonic(), 10.0)
     print(f"; scans back -> drives again after {t_back - t_zero:.2f} s")
 
@@ -144,6 +147,40 @@ def test_silent_lidar_then_silent_motor_board_mean_zero_then_resume(bench, tmp_p
     print(f"[measured] guard zeroed: {zeroed}")
     # 30 Hz ticks: >= 0.3 s of stale scans, >= 1 s of a disconnected board
     assert zeroed.get("stale:scan", 0) >= 9 and zeroed.get("stale:motor", 0) >= 30, zeroed
+
+
+def silent_lidar_means_zero(bench: Bench, watch: AgentWatch, cfg: dict) -> float:
+    """The LiDAR goes silent (sticky: the driver's stall restart does not revive
+    it): VEL 0 within scan_timeout (+ the age of the last rotation), held from
+    then over [t_stale, t_stale + 0.5], t_stale being when the agent says the
+    scan is stale (its status), and before the driver's stall restart. Returns
+    the time of that zero."""
+    scan_timeout = cfg["safety"]["scan_timeout"]
+    stall = cfg["drivers"]["lidar"].get("stall_timeout_s", 2.0)
+    t_mute = time.monotonic()
+    bench.lidar.silent = True
+    found: list[StatusMsg] = []
+
+    def stale() -> bool:
+        found[:] = [m for m in [watch.first_status(Flags.SCAN_STALE, t_mute)] if m is not None]
+        return bool(found)
+
+    assert wait_until(stale, 10.0), bench.why()
+    t_stale = found[0].stamp
+    t_end = min(t_stale + 0.5, t_mute + stall)
+    assert wait_until(lambda: time.monotonic() > t_end + 0.1, 5.0)
+    # A VEL > 0 of a tick before the stale one may still be in the pty at t_stale:
+    # allow one driver send slot (0.1 s) for it.
+    moving = [f["t"] for f in vel_frames(bench, t_mute) if f["arg"] > 0 and f["t"] < t_stale + 0.1]
+    since = max(moving, default=t_mute)
+    zeros = [f["t"] for f in vel_frames(bench, since) if f["arg"] == 0]
+    assert zeros, bench.why()
+    t_zero = zeros[0]
+    print(f"\n[measured] LiDAR silent -> VEL 0 after {t_zero - t_mute:.2f} s", end="")
+    assert t_zero - t_mute <= scan_timeout + SLACK, t_zero - t_mute
+    held = {f["arg"] for f in vel_frames(bench, t_zero) if f["t"] <= t_end}
+    assert held == {0}, held
+    return t_zero
 
 
 def teleop(config_path, *args: str) -> subprocess.CompletedProcess:

@@ -37,7 +37,7 @@ from agent.control.apc import ApcInput, ApcParams, ApcState, apc_step
 from agent.core.config import robot_config_from_dict
 from agent.core.keys import FleetKeys
 from agent.link.link import LinkConfig, make_zenoh_config
-from agent.link.wire import decode_q
+from agent.link.wire import StatusMsg, decode_q, decode_status
 from drivers.camera.detector import CameraCalibration
 from drivers.camera.driver import resolve_calibration_path
 from drivers.camera.render import GREEN_BGR, render_ball_view
@@ -123,23 +123,39 @@ def wait_until(pred, timeout: float, step: float = 0.05) -> bool:
     return pred()
 
 
-class QWatch:
-    """The agent's own q, seen over its link: it publishes one q per tick, so the
-    highest seq seen is a lower bound of the ticks it has run (a dropped copy can
-    only make the bound lower, never make it lie)."""
+class AgentWatch:
+    """The agent's own q and status, seen over its link. It publishes one q per
+    tick, so the highest q seq seen is a lower bound of the ticks it has run (a
+    dropped copy can only make the bound lower, never make it lie); ``statuses``
+    are its ``<robot>/status`` messages (2 Hz, stamped with its monotonic clock)."""
 
     def __init__(self, endpoint: str, fleet: str, robot: str) -> None:
         self.max_seq = 0
+        self.statuses: list[StatusMsg] = []
+        keys = FleetKeys(fleet)
         self.session = zenoh.open(make_zenoh_config(LinkConfig(connect=[endpoint])))
-        self.sub = self.session.declare_subscriber(FleetKeys(fleet).q(robot), self._on_q)
+        self.subs = [
+            self.session.declare_subscriber(keys.q(robot), self._on_q),
+            self.session.declare_subscriber(keys.status(robot), self._on_status),
+        ]
 
     def _on_q(self, sample: zenoh.Sample) -> None:
         msg = decode_q(sample.payload.to_bytes())
         if msg is not None:
             self.max_seq = max(self.max_seq, msg.seq)
 
+    def _on_status(self, sample: zenoh.Sample) -> None:
+        msg = decode_status(sample.payload.to_bytes())
+        if msg is not None:
+            self.statuses.append(msg)
+
+    def first_status(self, flag: int, since: float) -> StatusMsg | None:
+        """The first status stamped at or after ``since`` with ``flag`` set."""
+        return next((m for m in list(self.statuses) if m.stamp >= since and m.flags & flag), None)
+
     def close(self) -> None:
-        self.sub.undeclare()
+        for sub in self.subs:
+            sub.undeclare()
         self.session.close()
 
 
@@ -345,7 +361,7 @@ def test_no_ball_in_view_means_no_translation(bench, tmp_path):
     # The loop has run (not "ENABLE + some seconds": start-up after ENABLE takes
     # seconds under load): N ticks seen in the agent's own q before the signal.
     n_ticks = 30
-    watch = QWatch(cfg["link"]["listen"][0], cfg["robot"]["fleet"], cfg["robot"]["id"])
+    watch = AgentWatch(cfg["link"]["listen"][0], cfg["robot"]["fleet"], cfg["robot"]["id"])
     try:
         assert wait_until(lambda: watch.max_seq >= n_ticks, 40.0), bench.why()
     finally:
