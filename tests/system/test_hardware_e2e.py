@@ -21,6 +21,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -49,6 +50,7 @@ CONFIG = REPO / "configs" / "amigobot.yaml"
 
 BALL_D = 8.0  # m: beyond the start-up envelope centre (6.2 m with the lab values)
 BALL_BEARING = 0.10  # rad, to the left: the follower must turn left (RVEL > 0)
+EXIT_SLACK = 0.6  # s: a frame, a detection, a tick, a driver send slot, a loaded machine
 ROOM = RectRoom(-3.0, -4.0, 14.0, 4.0)  # walls >= 3 m from the LOS: no obstacle terms
 
 # ------------------------------------------------------------------ helpers
@@ -74,18 +76,6 @@ def render_frames(folder: Path, ball: bool, n: int = 4) -> None:
     for i in range(n):
         img = render_ball_view(calib, balls, 3.0, rng, clutter=4)
         assert cv2.imwrite(str(folder / f"{'ball' if ball else 'none'}_{i:03d}.png"), img)
-
-
-def sequence(folder: Path, spec: list[tuple[bool, int]], sources: Path) -> None:
-    """A replay folder: ``spec`` = [(ball?, frames), ...], as numbered symlinks to the
-    rendered views in ``sources`` (rendering hundreds of 720p frames would be slow)."""
-    folder.mkdir()
-    views = {b: sorted(sources.glob(f"{'ball' if b else 'none'}_*.png")) for b in (True, False)}
-    k = 0
-    for ball, count in spec:
-        for i in range(count):
-            (folder / f"seq_{k:05d}.png").symlink_to(views[ball][i % len(views[ball])])
-            k += 1
 
 
 def expected_first_command(cfg_dict: dict) -> tuple[float, float]:
@@ -381,32 +371,60 @@ def test_no_ball_in_view_means_no_translation(bench, tmp_path):
     assert not any("seen again" in e for e in stats["events"])
 
 
+def switchable_views(tmp: Path, n: int = 3) -> tuple[Path, Path]:
+    """A replay folder whose frames all read through one symlink, ``live``, to
+    the ball's views; :func:`os.replace` of ``live`` swaps every frame to the
+    empty views at once (the driver reads each file as it plays it). Returns
+    (the replay folder, the empty views' folder)."""
+    render_frames(tmp / "ball", ball=True, n=n)
+    render_frames(tmp / "none", ball=False, n=n)
+    for b in (True, False):
+        d = tmp / ("ball" if b else "none")
+        for i, f in enumerate(sorted(d.glob("*.png"))):
+            f.rename(d / f"view_{i}.png")
+    (tmp / "live").symlink_to(tmp / "ball")
+    frames = tmp / "frames"
+    frames.mkdir()
+    for k in range(30):
+        (frames / f"seq_{k:05d}.png").symlink_to(tmp / "live" / f"view_{k % n}.png")
+    return frames, tmp / "none"
+
+
+def swap_views(tmp: Path, to: Path) -> None:
+    nxt = tmp / "live.next"
+    nxt.symlink_to(to)
+    os.replace(nxt, tmp / "live")
+
+
 @pytest.mark.slow
 def test_ball_leaving_the_view_stops_translation(bench, tmp_path):
-    """3 s of the ball, then none: the follower was driving, and must stop translating
-    (and turning) as soon as the detection goes stale, and not resume."""
-    views = tmp_path / "views"
-    render_frames(views, ball=True, n=3)
-    render_frames(views, ball=False, n=3)
-    sequence(tmp_path / "frames", [(True, 90), (False, 900)], views)
-    config, _ = bench.write_config(tmp_path / "frames")
+    """The ball, then none: the follower was driving, and must stop translating
+    (and turning) as soon as the detection goes stale, and not resume. The exit
+    is the test's own event (every frame swapped to no ball at t_exit), not the
+    first zero it sees (a one-tick stale detection also gives a zero)."""
+    frames, empty = switchable_views(tmp_path)
+    config, cfg = bench.write_config(frames)
     bench.start_agent(config)
+    bound = cfg["safety"]["detection_timeout"] + EXIT_SLACK
 
-    def lost() -> bool:
-        vel = motion(bench.frames(), "VEL")
-        first = next((i for i, v in enumerate(vel) if v > 0), None)
-        return first is not None and 0 in vel[first:]
-
-    assert wait_until(lost, 30.0), bench.why()
-    time.sleep(1.0)  # the zero must hold
+    moving = lambda: any(v > 0 for v in motion(bench.frames(), "VEL"))  # noqa: E731
+    assert wait_until(moving, 30.0), bench.why()
+    swap_views(tmp_path, empty)
+    t_exit = time.monotonic()
+    # the zero must come within the bound and hold for a second after it
+    assert wait_until(lambda: time.monotonic() > t_exit + bound + 1.0, 5.0)
     assert bench.stop_agent() == 0, bench.why()
-    frames = bench.frames()
-    vel, rvel = motion(frames, "VEL"), motion(frames, "RVEL")
-    first = next(i for i, v in enumerate(vel) if v > 0)
-    stop_at = vel.index(0, first)
-    assert all(v > 0 for v in vel[first:stop_at]), vel
-    assert set(vel[stop_at:]) == {0}, vel  # once lost, no translation, and no resumption
-    assert set(rvel[stop_at:]) == {0}, rvel
+    frames_rx = [f for f in bench.frames() if f["name"] in ("VEL", "RVEL")]
+    assert any(f["arg"] > 0 for f in frames_rx if f["name"] == "VEL" and f["t"] < t_exit)
+    vel = [f for f in frames_rx if f["name"] == "VEL"]
+    last_move = max(i for i, f in enumerate(vel) if f["arg"] > 0)
+    stop = next((f for f in vel[last_move:] if f["arg"] == 0), None)
+    assert stop is not None, [f["arg"] for f in vel]
+    print(f"\n[measured] ball gone -> VEL 0 after {stop['t'] - t_exit:.2f} s")
+    assert stop["t"] - t_exit <= bound, (stop["t"] - t_exit, [f["arg"] for f in vel])
+    # once lost, no translation and no turning, and no resumption
+    after = [f["arg"] for f in frames_rx if f["t"] >= stop["t"]]
+    assert set(after) == {0}, after
     stats = json.loads(bench.stats.read_text())
     assert "lost predecessor" in stats["events"][-1], stats["events"]
 
