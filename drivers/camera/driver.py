@@ -337,12 +337,26 @@ class BallCamera(Sensor[Detection]):
                 self._stop.wait(backoff)
                 backoff = min(backoff * 2.0, cfg.max_backoff_s)
 
-    def _pace(self, t_next: float) -> float:
-        """Sleep until ``t_next`` (wall time: replays run at the configured fps)."""
-        delay = t_next - time.monotonic()
+    def _pace(
+        self,
+        t_next: float,
+        now: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], object] | None = None,
+    ) -> float:
+        """Sleep until ``t_next`` (wall time: replays run at the configured fps);
+        returns the next frame's time. The schedule is absolute (``t_next`` + one
+        period), so a late wake-up is made up on the next frame instead of moving
+        every later frame; only more than one frame behind does it restart from
+        now (no burst of catch-up frames after a stall). ``now``/``sleep`` are
+        injectable for tests (default: the monotonic clock, the stop event)."""
+        period = 1.0 / self._cfg.fps
+        delay = t_next - now()
         if delay > 0:
-            self._stop.wait(delay)
-        return max(t_next, time.monotonic()) + 1.0 / self._cfg.fps
+            (self._stop.wait if sleep is None else sleep)(delay)
+        woke = now()
+        if woke - t_next > period:
+            return woke + period
+        return t_next + period
 
     def _grab_video(self) -> None:
         cfg = self._cfg

@@ -179,9 +179,53 @@ def test_replay_runs_at_configured_fps(image_dir) -> None:
     items, _, _, _ = _run(cfg)
     elapsed = time.monotonic() - t0
     assert len(items) == len(TRUTH)
-    assert elapsed >= (len(TRUTH) - 1) / 20.0 * 0.9
-    gaps = np.diff([s for s, _, _ in items])
-    assert np.median(gaps) == pytest.approx(0.05, abs=0.02)
+    assert elapsed >= (len(TRUTH) - 1) / 20.0 * 0.9  # never faster than fps
+    stamps = [s for s, _, _ in items]
+    assert stamps[-1] - stamps[0] >= (len(TRUTH) - 1) / 20.0 * 0.9
+    # (how much slower a loaded machine runs it is not the driver's to promise;
+    # its schedule's upper bound is checked on an injected clock below)
+
+
+class _FakeTime:
+    """A clock and a sleep for ``BallCamera._pace``: each sleep overshoots by
+    ``late(i)`` seconds (a loaded machine waking the grabber late)."""
+
+    def __init__(self, late) -> None:
+        self.t, self.late, self.sleeps = 100.0, late, 0
+
+    def now(self) -> float:
+        return self.t
+
+    def sleep(self, s: float) -> None:
+        self.t += s + self.late(self.sleeps)
+        self.sleeps += 1
+
+
+def test_replay_schedule_is_absolute_so_lateness_does_not_accumulate() -> None:
+    """Issue 16: the next frame was due one period after the (late) wake-up, so
+    every late wake-up moved the whole schedule. Frame k is due at t0 + k/fps."""
+    cam = BallCamera(_cfg("/nonexistent/*.png", fps=20.0), calibration=CALIB)
+    ft = _FakeTime(lambda i: 0.02)  # 20 ms late each time: less than a frame
+    t0 = t_next = ft.t
+    for _ in range(100):
+        t_next = cam._pace(t_next, ft.now, ft.sleep)
+    assert t_next == pytest.approx(t0 + 100 / 20.0)
+    assert ft.t <= t0 + 99 / 20.0 + 0.02 + 1e-9  # 100 frames: late by one wake-up only
+
+
+def test_replay_schedule_restarts_when_more_than_a_frame_behind() -> None:
+    """A stall of several frames does not become a burst of catch-up frames."""
+    cam = BallCamera(_cfg("/nonexistent/*.png", fps=20.0), calibration=CALIB)
+    ft = _FakeTime(lambda i: 0.5 if i == 3 else 0.0)
+    t_next = ft.t
+    due = []
+    for _ in range(6):
+        t_next = cam._pace(t_next, ft.now, ft.sleep)
+        due.append(t_next)
+    gaps = np.diff(due)
+    assert gaps[:2] == pytest.approx([0.05, 0.05])
+    assert gaps[3] == pytest.approx(0.55)  # restarted one period after the late wake-up
+    assert gaps[4] == pytest.approx(0.05)
 
 
 def test_only_the_newest_frame_is_processed(tmp_path) -> None:
