@@ -31,6 +31,13 @@ from typing import Any
 
 import pytest
 import zenoh
+from hypothesis import settings
+
+# Hypothesis's default 200 ms deadline per example is a wall-clock rate a loaded
+# CI machine decides, not a property of the code: off (issue 16). An explicit
+# @settings(deadline=...) on a test still wins.
+settings.register_profile("platoon", deadline=None)
+settings.load_profile("platoon")
 
 _CASE_ENV = "PLATOON_TEST_CASE"
 _opened: list[Any] = []
