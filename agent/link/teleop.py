@@ -194,6 +194,18 @@ def _as_operator_session(link: LinkConfig, connect: list[str]) -> None:
     link.listen = []
 
 
+def _send_stop(session, key: str, seq: int) -> None:
+    """The final zero: BLOCK, not the stream's DROP (a dropped last zero left the
+    leader on the previous command until its teleop timeout), put before the
+    publisher is undeclared and the session closed."""
+    import zenoh
+
+    from agent.link.wire import TeleopMsg
+
+    payload = TeleopMsg(seq, time.monotonic(), 0.0, 0.0).encode()
+    session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+
+
 def _drive(args: argparse.Namespace, cfg: RobotConfig, link: LinkConfig) -> int:
     """The keyboard mode: publish (u, w) at ``--rate``, and zero on the way out."""
     import zenoh
@@ -247,9 +259,8 @@ def _drive(args: argparse.Namespace, cfg: RobotConfig, link: LinkConfig) -> int:
     except KeyboardInterrupt:
         u = w = 0.0
     finally:
-        u = w = 0.0
         with contextlib.suppress(Exception):
-            send()
+            _send_stop(session, key, seq + 1)
         if old is not None:
             import termios
 

@@ -17,7 +17,7 @@ import zenoh
 from agent.link.teleop import apply_key
 from agent.link.wire import decode_teleop
 from sim_bridge.paths import CONFIGS
-from tests.support import free_port
+from tests.support import free_port, wait_until
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -72,14 +72,21 @@ def test_teleop_publishes_keys_and_zero_on_quit(tmp_path) -> None:
                     break
             time.sleep(0.05)
         os.write(master, b"www")
-        time.sleep(1.0)
-        with lock:
-            assert any(m is not None and abs(m.u - 0.15) < 1e-9 for m in got)
+
+        def driving() -> bool:
+            with lock:
+                return any(m is not None and abs(m.u - 0.15) < 1e-9 for m in got)
+
+        wait_until(driving, timeout=10.0)
         os.write(master, b"q")
         assert proc.wait(timeout=20) == 0
-        time.sleep(0.3)
+
+        def stopped() -> bool:  # the final zero (BLOCK) arrives, and is the last
+            with lock:
+                return got[-1] is not None and (got[-1].u, got[-1].omega) == (0.0, 0.0)
+
+        wait_until(stopped, timeout=5.0)
         with lock:
-            assert got[-1] is not None and (got[-1].u, got[-1].omega) == (0.0, 0.0)
             seqs = [m.seq for m in got if m is not None]
         assert seqs == sorted(seqs)
         os.close(master)
