@@ -485,8 +485,8 @@ def test_platoon_router_cli_carries_q_between_two_links(fleet):
                 f1.publish_q((i % 10) / 10)  # the robots' DROP congestion control
                 time.sleep(0.01)
             wait_until(lambda: lead.counters()[K.q("f1")]["accepted"] >= n * 0.9, 5)
-            time.sleep(0.1)
-            assert lead.latest_q().msg.seq == n
+            # the newest q arrives (re-sent if DROP took it): waited for, not slept
+            wait_until(lambda: lead.latest_q().msg.seq == n, 5)
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=10)
         assert proc.returncode == 0, err
