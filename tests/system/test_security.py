@@ -140,6 +140,15 @@ def _raw_client(endpoint: str, tls: dict | None, usrpwd: dict | None, mode: str 
     return c
 
 
+def _matched(session: zenoh.Session, key: str, **kw) -> zenoh.Publisher:
+    """A publisher on ``key``, once Zenoh knows a subscriber for it through the
+    router (what a fixed sleep stood in for: a put before that is not routed).
+    The caller undeclares it, or closes the session."""
+    pub = session.declare_publisher(key, **kw)
+    wait_until(lambda: pub.matching_status.matching, 5)
+    return pub
+
+
 def _q(sender: str, seq: int, q: float) -> bytes:
     return QMsg(sender, seq, float(seq), q).encode()
 
@@ -244,8 +253,7 @@ def test_unauthorised_peer_opens_but_nothing_it_sends_arrives(fleet, router):
             for seq in range(1, 21):
                 intruder.put(K.q("f1"), _q("f1", seq, 0.9))
             with fleet.session("f1") as f1:
-                time.sleep(0.3)
-                f1.put(K.q("f1"), _q("f1", 1000, 0.25))
+                _matched(f1, K.q("f1")).put(_q("f1", 1000, 0.25))
                 wait_until(lambda: lead.latest_q() is not None, 5)
             time.sleep(0.1)
             assert lead.latest_q().msg.q == 0.25
@@ -286,20 +294,22 @@ def test_robot_cannot_publish_another_robots_q_or_status(fleet, router):
         sub = op.declare_subscriber(
             K.all_status(), lambda s: statuses.append(decode_status(s.payload.to_bytes()).robot)
         )
-        time.sleep(0.3)
+        block = zenoh.CongestionControl.BLOCK
+        f1_q = _matched(f1, K.q("f1"), congestion_control=block)
         status = StatusMsg("f1", 1, 0.0, "follow", 1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0)
         for seq in range(1, 21):
             f2.put(K.q("f1"), _q("f1", 10_000 + seq, 0.9))  # f2 forges f1's q ...
             f2.put(K.status("f1"), status.encode())  # ... and f1's status
         for seq in range(1, 6):  # BLOCK: every one of the five is counted below
-            f1.put(K.q("f1"), _q("f1", seq, 0.25), congestion_control=zenoh.CongestionControl.BLOCK)
-        f1.put(K.status("f1"), status.encode())
+            f1_q.put(_q("f1", seq, 0.25))
+        # f1's own status, until the operator has one (its subscription's routing
+        # through the router is not visible to f1: no matching status there)
+        wait_until(lambda: statuses or f1.put(K.status("f1"), status.encode()), 5)
         wait_until(lambda: lead.counters()[K.q("f1")]["received"] >= 5, 5)
-        wait_until(lambda: statuses, 5)
         time.sleep(0.2)
         assert lead.counters()[K.q("f1")]["received"] == 5
         assert lead.latest_q().msg.q == 0.25 and lead.latest_q().msg.seq == 5
-        assert statuses == ["f1"]
+        assert set(statuses) == {"f1"}, statuses
         sub.undeclare()
 
 
@@ -310,7 +320,8 @@ def test_only_an_operator_moves_the_estop(fleet, router):
         fleet.session("f1") as f1,
         fleet.session("f1", user="operator") as mixed,  # f1's certificate, operator's password
     ):
-        time.sleep(0.3)
+        # routed: the leader's estop subscriber is known through the router
+        wait_until(lambda: op._pub_estop.matching_status.matching, 5)
         for who, s in (("f1", f1), ("mixed", mixed)):
             s.put(K.estop(), EstopMsg(True, 1, 0.0, f"robot-{who}").encode())
         op.publish_estop(True, operator="operator")
@@ -327,7 +338,7 @@ def test_late_robot_learns_the_latched_estop_through_the_router(fleet, router):
         Link(fleet.link_cfg("leader"), "lab", "leader", "f1") as lead,
         Link(fleet.link_cfg("operator"), "lab", "operator", None) as op,
     ):
-        time.sleep(0.2)
+        wait_until(lambda: op._pub_estop.matching_status.matching, 5)
         op.publish_estop(True, operator="operator")
         wait_until(lead.estop_engaged, 5)
         with Link(fleet.link_cfg("f1"), "lab", "f1", "f2") as f1:
@@ -645,7 +656,7 @@ def test_platoon_teleop_sends_the_estop_through_the_secure_router(fleet, router,
     op_cfg = tmp_path / "operator.yaml"
     op_cfg.write_text(yaml.safe_dump(data))
     with Link(fleet.link_cfg("leader"), "lab", "leader", "f1") as lead:
-        time.sleep(0.2)
+        # (no sleep for routing: the tool waits --wait s for a matching subscriber)
         args = ["--config", str(op_cfg), "--operator", "operator", "--wait", "3"]
         assert teleop_main([*args, "--estop", "engage"]) == 0
         assert wait_until(lead.estop_engaged, 5)
