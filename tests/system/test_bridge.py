@@ -10,7 +10,7 @@ import zenoh
 from sim_bridge.backends.bridge import Bridge, bridge_zenoh_config
 from sim_bridge.paths import SCENARIOS
 from sim_bridge.scenario import load_scenario
-from tests.support import free_port
+from tests.support import free_port, wait_until
 
 
 def peer(port: int) -> zenoh.Session:
@@ -29,12 +29,21 @@ def test_malformed_commands_and_q_are_counted_and_dropped() -> None:
     bridge = None
     try:
         bridge = Bridge(ls, router)
-        time.sleep(0.5)
+        # routed: each key has the bridge's subscriber (not a fixed sleep); BLOCK,
+        # so no junk is dropped on the way and every one must be counted
+        pubs = {}
+        for key in ("sim/sim/leader/cmd_vel", "platoon/sim/f1/q", "sim/sim/nobody/cmd_vel"):
+            pubs[key] = other.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK
+            )
+            wait_until(lambda p=pubs[key]: p.matching_status.matching, 5.0)
         junk = [b"", b"\x00", b"\xff" * 64, b"\x01" + b"\x00" * 3]
         for payload in junk:
-            other.put("sim/sim/leader/cmd_vel", payload)
-            other.put("platoon/sim/f1/q", payload)
-        other.put("sim/sim/nobody/cmd_vel", b"\x01" * 33)
+            pubs["sim/sim/leader/cmd_vel"].put(payload)
+            pubs["platoon/sim/f1/q"].put(payload)
+        pubs["sim/sim/nobody/cmd_vel"].put(b"\x01" * 33)
+        for pub in pubs.values():
+            pub.undeclare()
         deadline = time.monotonic() + 5
         while bridge.malformed < len(junk) + 1 and time.monotonic() < deadline:
             time.sleep(0.05)
