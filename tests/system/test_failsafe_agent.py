@@ -104,16 +104,14 @@ def start(bench: Bench, tmp_path, follower: str | None) -> tuple[dict, str]:
 
 
 @pytest.mark.slow
-def test_silent_lidar_then_silent_motor_board_mean_zero_then_resume(bench, tmp_path):
+def test_silent_lidar_then_silent_motor_board_mean_zero_then_resume(bench, tmp_path, request):
     """(q = 0 on a stale input cannot be seen on this bench: at 8 m the follower's
     own envelope keeps its q_out at 0 during the first seconds anyway.)"""
     cfg, endpoint = start(bench, tmp_path, follower=None)
     first_vel(bench, lambda v: v > 0, 0.0, 30.0)
     watch = AgentWatch(endpoint, cfg["robot"]["fleet"], cfg["robot"]["id"])
-    try:
-        t_zero = silent_lidar_means_zero(bench, watch, cfg)
-    finally:
-        watch.close()
+    request.addfinalizer(watch.close)
+    t_zero, t_stale, t_end = silent_lidar_means_zero(bench, watch, cfg)
     bench.lidar.silent = False
     t_back = first_vel(bench, lambda v: v > 0, time.monotonic(), 10.0)
     print(f"; scans back -> drives again after {t_back - t_zero:.2f} s")
@@ -121,6 +119,7 @@ def test_silent_lidar_then_silent_motor_board_mean_zero_then_resume(bench, tmp_p
     # Motor board silent (the robot process frozen for 3 s, longer than the
     # driver's 2 s silence_timeout): on SIGCONT the driver has given it up, syncs
     # again, sends zero first and drives only on the following fresh commands.
+    t_sigstop = time.monotonic()
     os.kill(bench.robot.pid, signal.SIGSTOP)
     time.sleep(3.0)
     t_cont = time.monotonic()
@@ -145,16 +144,29 @@ def test_silent_lidar_then_silent_motor_board_mean_zero_then_resume(bench, tmp_p
     stats = json.loads(bench.stats.read_text())
     zeroed = stats["guard_zeroed"]
     print(f"[measured] guard zeroed: {zeroed}")
-    # 30 Hz ticks: >= 0.3 s of stale scans, >= 1 s of a disconnected board
-    assert zeroed.get("stale:scan", 0) >= 9 and zeroed.get("stale:motor", 0) >= 30, zeroed
+    # Every tick the agent ran while an input was surely stale was zeroed for it
+    # (counted from its own q stamps, not 30 Hz x seconds: load decides the rate):
+    # scans over [t_stale, t_end]; the board from the agent's first MOTOR_FAULT
+    # status until the new handshake's OPEN reached the board.
+    n_scan = watch.ticks_between(t_stale, t_end)
+    fault = watch.first_status(Flags.MOTOR_FAULT, t_sigstop)
+    assert fault is not None, watch.statuses[-5:]
+    t_open = after[i_open]["t"]
+    n_motor = watch.ticks_between(fault.stamp, t_open)
+    print(f"[measured] ticks while stale: scan {n_scan}, motor {n_motor}")
+    assert n_scan > 0 and n_motor > 0, (n_scan, n_motor)
+    assert zeroed.get("stale:scan", 0) >= n_scan, (zeroed, n_scan)
+    assert zeroed.get("stale:motor", 0) >= n_motor, (zeroed, n_motor)
 
 
-def silent_lidar_means_zero(bench: Bench, watch: AgentWatch, cfg: dict) -> float:
+def silent_lidar_means_zero(
+    bench: Bench, watch: AgentWatch, cfg: dict
+) -> tuple[float, float, float]:
     """The LiDAR goes silent (sticky: the driver's stall restart does not revive
     it): VEL 0 within scan_timeout (+ the age of the last rotation), held from
     then over [t_stale, t_stale + 0.5], t_stale being when the agent says the
     scan is stale (its status), and before the driver's stall restart. Returns
-    the time of that zero."""
+    (the time of that zero, t_stale, the window's end)."""
     scan_timeout = cfg["safety"]["scan_timeout"]
     stall = cfg["drivers"]["lidar"].get("stall_timeout_s", 2.0)
     t_mute = time.monotonic()
@@ -180,7 +192,7 @@ def silent_lidar_means_zero(bench: Bench, watch: AgentWatch, cfg: dict) -> float
     assert t_zero - t_mute <= scan_timeout + SLACK, t_zero - t_mute
     held = {f["arg"] for f in vel_frames(bench, t_zero) if f["t"] <= t_end}
     assert held == {0}, held
-    return t_zero
+    return t_zero, t_stale, t_end
 
 
 def teleop(config_path, *args: str) -> subprocess.CompletedProcess:

@@ -121,6 +121,8 @@ class AgentWatch:
 
     def __init__(self, endpoint: str, fleet: str, robot: str) -> None:
         self.max_seq = 0
+        self.q_stamps: dict[int, float] = {}
+        """seq -> stamp (the tick's time, the agent's monotonic clock) of each q seen."""
         self.statuses: list[StatusMsg] = []
         keys = FleetKeys(fleet)
         self.session = zenoh.open(make_zenoh_config(LinkConfig(connect=[endpoint])))
@@ -133,6 +135,13 @@ class AgentWatch:
         msg = decode_q(sample.payload.to_bytes())
         if msg is not None:
             self.max_seq = max(self.max_seq, msg.seq)
+            self.q_stamps[msg.seq] = msg.stamp
+
+    def ticks_between(self, t0: float, t1: float) -> int:
+        """How many ticks the agent ran with its clock in [t0, t1] (one q each, seq
+        consecutive: a dropped q in between is still counted)."""
+        seqs = [n for n, t in list(self.q_stamps.items()) if t0 <= t <= t1]
+        return max(seqs) - min(seqs) + 1 if seqs else 0
 
     def _on_status(self, sample: zenoh.Sample) -> None:
         msg = decode_status(sample.payload.to_bytes())
