@@ -118,7 +118,8 @@ class SerialScanSensor(Sensor[Scan], Generic[C]):
     def _publish(self, rotation: list[ScanNode]) -> None:
         """A full rotation as the latest scan, or counted incomplete (a gap too wide)."""
         if largest_gap_deg(rotation) > self.cfg.max_gap_deg:
-            self.scans_incomplete += 1
+            with self._lock:  # read with the scan by latest_counted()
+                self.scans_incomplete += 1
             return
         # Stamped as the rotation completes; its first node is ~1/rate older.
         scan = Scan(stamp=self._clock(), points=self._points(rotation))
@@ -139,6 +140,13 @@ class SerialScanSensor(Sensor[Scan], Generic[C]):
     def latest(self) -> Scan | None:
         with self._lock:
             return self._latest
+
+    def latest_counted(self) -> tuple[Scan | None, int, int]:
+        """The newest scan with ``scans_completed`` and ``scans_incomplete`` as of
+        it, read together: the rotations between two such reads are counted
+        exactly, however rarely the caller polls (``drivers.rplidar.probe``)."""
+        with self._lock:
+            return self._latest, self.scans_completed, self.scans_incomplete
 
     def _shutdown(self) -> None:
         self._stop_evt.set()

@@ -31,6 +31,22 @@ from typing import Any
 
 import pytest
 import zenoh
+from hypothesis import HealthCheck, settings
+
+# Hypothesis's default 200 ms deadline per example and its "input generation is
+# slow" health check are wall-clock rates a loaded CI machine decides, not
+# properties of the code: off (issue 16). Examples are drawn from a fixed seed,
+# so a CI failure is the same failure on every run and on a developer's machine
+# (a fresh clone has no example database to replay it from); set
+# HYPOTHESIS_PROFILE=explore to draw new examples. An explicit @settings on a
+# test still wins for what it sets.
+settings.register_profile(
+    "platoon", deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow]
+)
+settings.register_profile(
+    "explore", deadline=None, suppress_health_check=[HealthCheck.too_slow], max_examples=500
+)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "platoon"))
 
 _CASE_ENV = "PLATOON_TEST_CASE"
 _opened: list[Any] = []

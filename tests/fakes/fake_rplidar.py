@@ -109,8 +109,13 @@ class FakeRplidar:
         self.motor_pwm: int | None = None
         self.corrupt_bytes_inserted = 0
         self.rotations_sent = 0
+        self.rotation_times: list[float] = []
+        """time.monotonic() as each rotation's start node was written (node mode)."""
         self.scanning = streaming_at_start
         self.mute = False  # True: stop streaming silently (simulates a glitch)
+        self.silent = False
+        """True: stop streaming until set False again; unlike ``mute``, a scan
+        request (the driver's stall restart) does not clear it (a dead sensor)."""
         self._node_index = 0
         self._master, self._slave, self.port = open_raw_pty()
         self._stop = threading.Event()
@@ -235,6 +240,7 @@ class FakeRplidar:
             start, angle, dist = self.true_node(self._node_index)
             if start:
                 self.rotations_sent += 1
+                self.rotation_times.append(time.monotonic())
             self._node_index += 1
             quality = 47 if dist > 0 else 0
             node = bytearray(proto.encode_node(start, quality, angle, dist))
@@ -263,7 +269,7 @@ class FakeRplidar:
             now = time.monotonic()
             credit += (now - last) * self.rotation_hz * self.nodes_per_rotation
             last = now
-            if self.scanning and not self.mute:
+            if self.scanning and not self.mute and not self.silent:
                 n = int(credit)
                 if n:
                     with self._lock:

@@ -32,7 +32,15 @@ import yaml
 
 from agent.core.keys import FleetKeys
 from agent.link.link import Link, LinkConfig
-from tests.system.test_hardware_e2e import REPO, Bench, motion, render_frames, wait_until
+from agent.link.wire import Flags, StatusMsg
+from tests.system.test_hardware_e2e import (
+    REPO,
+    AgentWatch,
+    Bench,
+    motion,
+    render_frames,
+    wait_until,
+)
 
 SLACK = 0.6  # s: a tick, a scan rotation, a driver send slot and a loaded machine
 
@@ -63,6 +71,18 @@ def first_vel(bench: Bench, pred, since: float, timeout: float) -> float:
     return found[0]
 
 
+def first_rvel(bench: Bench, pred, since: float, timeout: float) -> float:
+    found: list[float] = []
+
+    def look() -> bool:
+        rows = [f for f in bench.frames() if f["name"] == "RVEL" and f["t"] >= since]
+        found[:] = [f["t"] for f in rows if pred(f["arg"])][:1]
+        return bool(found)
+
+    assert wait_until(look, timeout), bench.why()
+    return found[0]
+
+
 @pytest.fixture
 def bench(tmp_path):
     b = Bench(tmp_path)
@@ -84,28 +104,22 @@ def start(bench: Bench, tmp_path, follower: str | None) -> tuple[dict, str]:
 
 
 @pytest.mark.slow
-def test_silent_lidar_then_silent_motor_board_mean_zero_then_resume(bench, tmp_path):
+def test_silent_lidar_then_silent_motor_board_mean_zero_then_resume(bench, tmp_path, request):
     """(q = 0 on a stale input cannot be seen on this bench: at 8 m the follower's
     own envelope keeps its q_out at 0 during the first seconds anyway.)"""
-    cfg, _ = start(bench, tmp_path, follower=None)
-    s = cfg["safety"]
+    cfg, endpoint = start(bench, tmp_path, follower=None)
     first_vel(bench, lambda v: v > 0, 0.0, 30.0)
-
-    # LiDAR silent: zero within scan_timeout (+ the age of the last rotation)
-    t_mute = time.monotonic()
-    bench.lidar.mute = True
-    t_zero = first_vel(bench, lambda v: v == 0, t_mute, 5.0)
-    print(f"\n[measured] LiDAR silent -> VEL 0 after {t_zero - t_mute:.2f} s", end="")
-    assert t_zero - t_mute <= s["scan_timeout"] + SLACK, t_zero - t_mute
-    time.sleep(0.5)
-    assert {f["arg"] for f in vel_frames(bench, t_zero)} == {0}
-    bench.lidar.mute = False
+    watch = AgentWatch(endpoint, cfg["robot"]["fleet"], cfg["robot"]["id"])
+    request.addfinalizer(watch.close)
+    t_zero, t_stale, t_end = silent_lidar_means_zero(bench, watch, cfg)
+    bench.lidar.silent = False
     t_back = first_vel(bench, lambda v: v > 0, time.monotonic(), 10.0)
     print(f"; scans back -> drives again after {t_back - t_zero:.2f} s")
 
     # Motor board silent (the robot process frozen for 3 s, longer than the
     # driver's 2 s silence_timeout): on SIGCONT the driver has given it up, syncs
     # again, sends zero first and drives only on the following fresh commands.
+    t_sigstop = time.monotonic()
     os.kill(bench.robot.pid, signal.SIGSTOP)
     time.sleep(3.0)
     t_cont = time.monotonic()
@@ -130,8 +144,55 @@ def test_silent_lidar_then_silent_motor_board_mean_zero_then_resume(bench, tmp_p
     stats = json.loads(bench.stats.read_text())
     zeroed = stats["guard_zeroed"]
     print(f"[measured] guard zeroed: {zeroed}")
-    # 30 Hz ticks: >= 0.3 s of stale scans, >= 1 s of a disconnected board
-    assert zeroed.get("stale:scan", 0) >= 9 and zeroed.get("stale:motor", 0) >= 30, zeroed
+    # Every tick the agent ran while an input was surely stale was zeroed for it
+    # (counted from its own q stamps, not 30 Hz x seconds: load decides the rate):
+    # scans over [t_stale, t_end]; the board from the agent's first MOTOR_FAULT
+    # status until the new handshake's OPEN reached the board.
+    n_scan = watch.ticks_between(t_stale, t_end)
+    fault = watch.first_status(Flags.MOTOR_FAULT, t_sigstop)
+    assert fault is not None, watch.statuses[-5:]
+    t_open = after[i_open]["t"]
+    n_motor = watch.ticks_between(fault.stamp, t_open)
+    print(f"[measured] ticks while stale: scan {n_scan}, motor {n_motor}")
+    assert n_scan > 0 and n_motor > 0, (n_scan, n_motor)
+    assert zeroed.get("stale:scan", 0) >= n_scan, (zeroed, n_scan)
+    assert zeroed.get("stale:motor", 0) >= n_motor, (zeroed, n_motor)
+
+
+def silent_lidar_means_zero(
+    bench: Bench, watch: AgentWatch, cfg: dict
+) -> tuple[float, float, float]:
+    """The LiDAR goes silent (sticky: the driver's stall restart does not revive
+    it): VEL 0 within scan_timeout (+ the age of the last rotation), held from
+    then over [t_stale, t_stale + 0.5], t_stale being when the agent says the
+    scan is stale (its status), and before the driver's stall restart. Returns
+    (the time of that zero, t_stale, the window's end)."""
+    scan_timeout = cfg["safety"]["scan_timeout"]
+    stall = cfg["drivers"]["lidar"].get("stall_timeout_s", 2.0)
+    t_mute = time.monotonic()
+    bench.lidar.silent = True
+    found: list[StatusMsg] = []
+
+    def stale() -> bool:
+        found[:] = [m for m in [watch.first_status(Flags.SCAN_STALE, t_mute)] if m is not None]
+        return bool(found)
+
+    assert wait_until(stale, 10.0), bench.why()
+    t_stale = found[0].stamp
+    t_end = min(t_stale + 0.5, t_mute + stall)
+    assert wait_until(lambda: time.monotonic() > t_end + 0.1, 5.0)
+    # A VEL > 0 of a tick before the stale one may still be in the pty at t_stale:
+    # allow one driver send slot (0.1 s) for it.
+    moving = [f["t"] for f in vel_frames(bench, t_mute) if f["arg"] > 0 and f["t"] < t_stale + 0.1]
+    since = max(moving, default=t_mute)
+    zeros = [f["t"] for f in vel_frames(bench, since) if f["arg"] == 0]
+    assert zeros, bench.why()
+    t_zero = zeros[0]
+    print(f"\n[measured] LiDAR silent -> VEL 0 after {t_zero - t_mute:.2f} s", end="")
+    assert t_zero - t_mute <= scan_timeout + SLACK, t_zero - t_mute
+    held = {f["arg"] for f in vel_frames(bench, t_zero) if f["t"] <= t_end}
+    assert held == {0}, held
+    return t_zero, t_stale, t_end
 
 
 def teleop(config_path, *args: str) -> subprocess.CompletedProcess:
@@ -148,14 +209,18 @@ def teleop(config_path, *args: str) -> subprocess.CompletedProcess:
 def test_dead_follower_holds_translation_until_an_operator_removes_it(bench, tmp_path):
     cfg, endpoint = start(bench, tmp_path, follower="amigo3")
     me = cfg["robot"]["id"]
-    enabled = lambda: any(f["name"] == "ENABLE" for f in bench.frames())  # noqa: E731
-    assert wait_until(enabled, 30.0), bench.why()
-    time.sleep(2.5)  # ball in view, scans fresh: only the missing follower holds it
-    vel = motion(bench.frames(), "VEL")
+    # The loop runs (ball in view, scans fresh) once it turns towards the ball
+    # (bearing 0.1): only the missing follower holds translation, up to then and
+    # for a window after.
+    t_turn = first_rvel(bench, lambda r: r > 0, 0.0, 40.0)
+    vel = [f["arg"] for f in bench.frames() if f["name"] == "VEL" and f["t"] <= t_turn]
     assert vel and set(vel) == {0}, vel  # q_in = 0: no translation
+    time.sleep(2.0)  # the window: the hold must last while it keeps turning
+    vel = motion(bench.frames(), "VEL")
+    assert vel and set(vel) == {0}, vel
     rvel = motion(bench.frames(), "RVEL")
     print(f"\n[measured] dead follower: VEL {set(vel)}, RVEL values {sorted(set(rvel))[:6]}")
-    assert any(r > 0 for r in rvel), rvel  # it still turns towards the ball (bearing 0.1)
+    assert any(r > 0 for r in rvel), rvel  # it still turns towards the ball
 
     # the operator removes the dead follower: it drives as the last robot
     t_detach = time.monotonic()
