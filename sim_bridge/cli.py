@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from agent.core.cliargs import OneLineParser, add_config_args, positive_float, seed_int
-from agent.core.files import no_space, write_json
+from agent.core.files import no_space, require_free_space, write_json
 from agent.core.schema import ConfigError
 from drivers.extras import MissingExtra, extra_hint, require
 from sim_bridge.backends.runloop import ProgressReport
@@ -163,6 +163,7 @@ def run_inprocess(args: argparse.Namespace, ls: Any, out: Path) -> dict[str, Any
 
         if rrd is not None:
             rrd.unlink(missing_ok=True)  # a recording left in OUT after this run is this run's
+            require_free_space(rrd)  # ENOSPC: "no space left on OUT" in one line
         tel = attach(sim, rrd, viewer_url)
     progress = _progress(args.quiet, ls.scenario.duration)
     try:

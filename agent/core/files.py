@@ -23,6 +23,28 @@ def no_space(exc: BaseException) -> bool:
     return isinstance(exc, OSError) and exc.errno in NO_SPACE
 
 
+MIN_FREE_FOR_RECORDING = 1 << 20
+"""Bytes a recording needs free to start (Rerun's file sink blocks its caller
+for good when the disk is full at open: seen with rerun-sdk 0.46)."""
+
+
+def require_free_space(
+    path: str | os.PathLike[str], min_bytes: int = MIN_FREE_FOR_RECORDING
+) -> None:
+    """Raise ``OSError(ENOSPC)`` naming ``path`` when its file system has less than
+    ``min_bytes`` free, so a recording that could not even start is refused at
+    once (and said in one line) instead of hanging in the writer."""
+    import errno
+    import shutil
+
+    d = Path(path)
+    while not d.exists() and d != d.parent:
+        d = d.parent
+    free = shutil.disk_usage(d).free
+    if free < min_bytes:
+        raise OSError(errno.ENOSPC, f"{free} bytes free, a recording needs {min_bytes}", str(path))
+
+
 def _umask() -> int:
     """This process's umask, without changing it (Linux: /proc; else set and restore)."""
     with contextlib.suppress(OSError, ValueError), open("/proc/self/status") as f:
