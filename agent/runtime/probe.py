@@ -84,18 +84,25 @@ def _run_motor_odrive(dcfg: Any, seconds: float, out: Out, _robot: Any, _calib: 
     return probe_motor(dcfg, seconds, out)
 
 
+def _with_scan_viewer(
+    probe: Callable[..., int], dcfg: Any, seconds: float, out: Out, viewer_port: int | None
+) -> int:
+    """Run a lidar ``probe``; with ``--viewer``, every scan it reads also goes to Rerun."""
+    if viewer_port is None:
+        return probe(dcfg, seconds, out)
+    show = ScanViewer(viewer_port)
+    try:
+        return probe(dcfg, seconds, out, scan_hook=show)
+    finally:
+        show.close()
+
+
 def _run_lidar(
     dcfg: Any, seconds: float, out: Out, _robot: Any, _calib: Any, viewer_port: int | None = None
 ) -> int:
     from drivers.rplidar.probe import probe_lidar
 
-    if viewer_port is None:
-        return probe_lidar(dcfg, seconds, out)
-    show = ScanViewer(viewer_port)
-    try:
-        return probe_lidar(dcfg, seconds, out, scan_hook=show)
-    finally:
-        show.close()
+    return _with_scan_viewer(probe_lidar, dcfg, seconds, out, viewer_port)
 
 
 def _run_lidar_ldlidar(
@@ -103,13 +110,7 @@ def _run_lidar_ldlidar(
 ) -> int:
     from drivers.ldlidar.probe import probe_lidar
 
-    if viewer_port is None:
-        return probe_lidar(dcfg, seconds, out)
-    show = ScanViewer(viewer_port)
-    try:
-        return probe_lidar(dcfg, seconds, out, scan_hook=show)
-    finally:
-        show.close()
+    return _with_scan_viewer(probe_lidar, dcfg, seconds, out, viewer_port)
 
 
 def _run_camera(
