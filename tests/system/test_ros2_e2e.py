@@ -287,7 +287,12 @@ def test_content_matches_what_the_platoon_published(run) -> None:
     f1_status = [s for s in status if s is not None and s.robot == "f1"]
     qs = [dec(p, "std_msgs/msg/Float64").data for p, _, _ in topics["/sim/f1/q"]]
     assert len(qs) >= 5
-    assert abs(len(qs) - len(f1_status)) <= 2  # at the status rate (start/end may differ)
+    # One q per status message, in order: the republished run (its first and last may
+    # straddle the window this test's own subscriber saw) is a contiguous run of the
+    # status messages' q_out. Not a count: when each subscriber matched is load's choice.
+    q_outs = [s.q_out for s in f1_status]
+    inner = qs[1:-1]
+    assert any(q_outs[i : i + len(inner)] == inner for i in range(len(q_outs) - len(inner) + 1))
     assert set(qs) <= {s.q_out for s in f1_status} | set(qs[:1] + qs[-1:])
     tw = [dec(p, "geometry_msgs/msg/Twist") for p, _, _ in topics["/sim/f1/cmd_vel_out"]]
     assert {(t.linear.x, t.angular.z) for t in tw[1:-1]} <= {(s.u, s.omega) for s in f1_status}
