@@ -401,6 +401,9 @@ class _Run:
     def _summary(self, codes: dict[str, int | None]) -> dict[str, Any]:
         summary = self._bridge_summary(codes.get("bridge"))
         for rid, code in codes.items():
+            # An agent_kill the watch loop had no poll left to see (the run ended first).
+            if code == -signal.SIGKILL and rid in self.killable and rid not in self.killed:
+                self.killed.append(rid)
             if (
                 rid != "bridge"
                 and code not in (0, None, -signal.SIGTERM)
