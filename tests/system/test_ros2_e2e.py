@@ -203,6 +203,14 @@ def run(tmp_path_factory) -> dict[str, Any]:
             return decoded
 
         _wait(lambda: len(leader_odom()) > 20, 90, "the leader's odometry on ROS 2")
+        # the bridge-convention process connects on its own: wait for its traffic too,
+        # or a late match leaves its topics empty when the short run ends
+
+        def bridge_heard() -> bool:
+            with lock:
+                return bool(got.get("bridge"))
+
+        _wait(bridge_heard, 90, "the bridge-convention topics")
         before = max(abs(o.twist.twist.linear.x) for o in leader_odom())
         seq = _drive(twist_pub, leader_odom)
         driven = max(o.twist.twist.linear.x for o in leader_odom())
