@@ -495,9 +495,12 @@ def test_platoon_router_cli_carries_q_between_two_links(fleet):
             for i in range(n):
                 f1.publish_q((i % 10) / 10)  # the robots' DROP congestion control
                 time.sleep(0.01)
-            wait_until(lambda: lead.counters()[K.q("f1")]["accepted"] >= n * 0.9, 5)
-            # the newest q arrives (re-sent if DROP took it): waited for, not slept
+            # the newest q arrives (re-sent if DROP took it): waited for, not slept.
+            # How many of the burst DROP let through is load's choice, not the
+            # router's: what the router owes is that what it carries is whole.
             wait_until(lambda: lead.latest_q().msg.seq == n, 5)
+            c = lead.counters()[K.q("f1")]
+            assert c["accepted"] >= 1 and c["malformed"] == 0 and c["errors"] == 0
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=10)
         assert proc.returncode == 0, err
