@@ -277,8 +277,23 @@ class _ScalarOps:
     count = staticmethod(int)
 
 
+class _ScalarNumpyElementaryOps(_ScalarOps):
+    """:data:`SCALAR` with numpy's ``log``, ``cos`` and ``sin`` (numpy's SIMD
+    loops on this CPU, one element at a time): the arithmetic of the batch
+    simulator (:data:`NUMPY`) element for element, so a replay of the
+    in-process backend's ticks reproduces them bit for bit. libm's ``math.log``
+    and numpy's SIMD ``log`` differ by an ulp on ~0.4 % of arguments
+    (docs/replay.md); ``+ - * /``, comparisons and ``%`` are IEEE-exact in both."""
+
+    log = staticmethod(lambda v: float(np.log(v)))
+    cos = staticmethod(lambda v: float(np.cos(v)))
+    sin = staticmethod(lambda v: float(np.sin(v)))
+
+
 NUMPY: Any = _NumpyOps
 SCALAR: Any = _ScalarOps
+SCALAR_NUMPY_ELEMENTARY: Any = _ScalarNumpyElementaryOps
+"""The scalar path with the batch's elementary functions (replaying in-process logs)."""
 
 
 def _clip(x: Array, lo: Any, hi: Any, xp: Any = NUMPY) -> Array:
@@ -570,3 +585,262 @@ def _step(p: ApcParams, st: ApcState, x: ApcInput, dt: float, xp: Any) -> ApcOut
         "exit_b": exit_b,
     }
     return ApcOutput(u=u, w=w, q_out=q_out, state=new, diag=diag)
+
+
+# -- the on-board fast path ------------------------------------------------------
+
+
+def _scalar_consts(p: ApcParams) -> tuple[Any, ...]:
+    """Sub-expressions of :func:`_step` that depend on the parameters alone,
+    computed once per parameter set with the same operations (so the same bits)."""
+    cached = p.__dict__.get("_scalar_consts")
+    if cached is None:
+        cached = (
+            1.0 - p.eta,
+            -(p.d_des - p.d_col),
+            p.d_con - p.d_des,
+            -p.beta_con,
+            2 * p.rho_inf_d,
+            2 * p.rho_inf_b,
+            p.eps * p.eps,
+            1.0 - p.eps * p.eps,
+            1.0 if p.obstacle_sign == "printed" else -1.0,
+            2 * math.pi,
+            p.d_con - p.guard_margin_d,
+            p.beta_con - p.guard_margin_b,
+        )
+        object.__setattr__(p, "_scalar_consts", cached)
+    return cached
+
+
+def _mx(a: Any, b: Any) -> Any:
+    return a if a >= b or a != a else b
+
+
+def _mn(a: Any, b: Any) -> Any:
+    return a if a <= b or a != a else b
+
+
+def apc_step_scalar(
+    p: ApcParams, st: ApcState, x: ApcInput, dt: float, xp: Any = SCALAR
+) -> ApcOutput:
+    """:func:`apc_step` with ``xp = SCALAR`` (or :data:`SCALAR_NUMPY_ELEMENTARY`),
+    written out for one follower: the same operations in the same order on the
+    same Python floats, so the same bits (``tests/unit/test_apc_fast.py``
+    checks it with hypothesis against :func:`apc_step`), without the generic
+    version's ~150 calls through the ops namespace (~17 us -> ~5 us a tick).
+    Equation numbers as in :func:`_step`."""
+    log, cos, sin = xp.log, xp.cos, xp.sin
+    (
+        one_m_eta,
+        lo_min_d,
+        hi_max_d,
+        lo_min_b,
+        two_rinf_d,
+        two_rinf_b,
+        eps2,
+        one_m_eps2,
+        sign,
+        two_pi,
+        g_lim_d,
+        g_lim_b,
+    ) = _scalar_consts(p)
+    valid, d, beta, q_in, o_l, o_r, o_wl, o_wr = _inputs_scalar(p, x, two_pi)
+    # Step 1, eqs. (8, 9)
+    e_d = d - p.d_des
+    e_b = beta
+    started = st.started
+    r_lo_d, r_hi_d, r_lo_b, r_hi_b = st.rho_lo_d, st.rho_hi_d, st.rho_lo_b, st.rho_hi_b
+    if valid & (not started):
+        # centred_start, eqs. (29, 30)
+        r_lo_d, r_hi_d = _centred_scalar(e_d, lo_min_d, hi_max_d, two_rinf_d)
+        r_lo_b, r_hi_b = _centred_scalar(e_b, lo_min_b, p.beta_con, two_rinf_b)
+        started = started | valid
+    # Step 2, transformed errors
+    width = _mx(r_hi_d - r_lo_d, 1e-12)
+    xi_d = (e_d - r_lo_d) / width
+    exit_d = (xi_d <= 0.0) | (xi_d >= 1.0)
+    xc = _mn(_mx(xi_d, p.eta), one_m_eta)
+    eps_d = log(xc / (1.0 - xc))
+    width = _mx(r_hi_b - r_lo_b, 1e-12)
+    xi_b = (e_b - r_lo_b) / width
+    exit_b = (xi_b <= 0.0) | (xi_b >= 1.0)
+    xc = _mn(_mx(xi_b, p.eta), one_m_eta)
+    eps_b = log(xc / (1.0 - xc))
+    # eqs. (20, 21)
+    cos_b = _mx(cos(beta), _COS_MIN)
+    u_d = p.k_d * eps_d / cos_b
+    w_d = _mn(_mx(u_d, -p.u_max), p.u_max) * sin(beta) / _mx(d, _D_MIN)
+    w_d = w_d + p.k_beta * eps_b
+    # Step 3, eqs. (22)-(24)
+    s = abs(u_d) / p.u_max + abs(w_d) / p.w_max
+    sat = s > 1.0
+    scale = 1.0 / _mx(s, 1.0) if sat else 1.0
+    u_s, w_s = u_d * scale, w_d * scale
+    u = q_in * u_s
+    w = w_s
+    # Step 4, eqs. (25)-(29): obstacle terms
+    f_l = _f_side(p, o_l, o_wl)
+    f_r = _f_side(p, o_r, o_wr)
+    f_d = _mn(_mx(1.0 - abs(f_r - f_l) / p.delta, 0.0), 1.0)
+    f_u = abs(u_d - u)
+    f_w = abs(w_d - w)
+    shift_d = sign * f_d * (f_r + f_l)
+    lam = p.lam
+    rates = (
+        -lam * (r_lo_d + p.rho_inf_d) + shift_d,
+        -lam * (r_hi_d - p.rho_inf_d) + shift_d + f_u,
+        -lam * (r_lo_b + p.rho_inf_b) - f_r + f_l - f_w,
+        -lam * (r_hi_b - p.rho_inf_b) - f_r + f_l + f_w,
+    )
+    # Projection, eq. (30), one Euler step, clipped, then the ordering invariant
+    iv = p.interval_ends()
+    rho = (r_lo_d, r_hi_d, r_lo_b, r_hi_b)
+    nxt = [
+        _project_scalar(r, rt, lo, hi, dt, eps2, one_m_eps2)
+        for r, rt, (lo, hi) in zip(rho, rates, iv, strict=True)
+    ]
+    gap = p.min_gap
+    lo_d, hi_d = _order_scalar(nxt[0], nxt[1], gap, iv[0][0], iv[1][1])
+    lo_b, hi_b = _order_scalar(nxt[2], nxt[3], gap, iv[2][0], iv[3][1])
+    # Invalid measurement: hold the envelope, command zero, ask for a stop.
+    if not valid:
+        lo_d, hi_d, lo_b, hi_b = r_lo_d, r_hi_d, r_lo_b, r_hi_b
+    exit_d = exit_d & valid
+    exit_b = exit_b & valid
+    new = ApcState(
+        lo_d, hi_d, lo_b, hi_b, st.exits_d + int(exit_d), st.exits_b + int(exit_b), started
+    )
+    if valid:
+        q_out = _q_signal_scalar(p, new, e_d, beta, two_rinf_d, two_rinf_b, g_lim_d, g_lim_b)
+    else:
+        q_out = 0.0
+        u = 0.0
+        w = 0.0
+    diag = {
+        "valid": valid,
+        "d": d,
+        "beta": beta,
+        "e_d": e_d,
+        "e_beta": e_b,
+        "eps_d": eps_d,
+        "eps_beta": eps_b,
+        "xi_d": xi_d,
+        "xi_beta": xi_b,
+        "rho_lo_d": lo_d,
+        "rho_hi_d": hi_d,
+        "rho_lo_b": lo_b,
+        "rho_hi_b": hi_b,
+        "u_d": u_d,
+        "w_d": w_d,
+        "u_s": u_s,
+        "w_s": w_s,
+        "u": u,
+        "w": w,
+        "q_in": q_in,
+        "q_out": q_out,
+        "f_l": f_l,
+        "f_r": f_r,
+        "f_d": f_d,
+        "f_u": f_u,
+        "f_w": f_w,
+        "saturated": sat,
+        "exit_d": exit_d,
+        "exit_b": exit_b,
+    }
+    return ApcOutput(u=u, w=w, q_out=q_out, state=new, diag=diag)  # type: ignore[arg-type]
+
+
+def _inputs_scalar(p: ApcParams, x: ApcInput, two_pi: float) -> tuple[Any, ...]:
+    """The validity test and the clamps at the top of :func:`_step`."""
+    d = float(x.d)
+    beta_raw = float(x.beta)
+    q_in = float(x.q_in)
+    o_l, o_r, o_wl, o_wr = float(x.d_l), float(x.d_r), float(x.d_wl), float(x.d_wr)
+    isnan = math.isnan
+    valid = math.isfinite(d) & math.isfinite(beta_raw) & (d >= 0) & (d < _D_SANE)
+    valid = valid & (not isnan(o_l)) & (not isnan(o_r)) & (not isnan(o_wl)) & (not isnan(o_wr))
+    if not valid:
+        d = p.d_des
+        beta_raw = 0.0
+    beta = math.pi - (math.pi - beta_raw) % two_pi  # wrap_angle
+    q_in = q_in if math.isfinite(q_in) else 0.0
+    q_in = _mn(_mx(q_in, 0.0), 1.0)
+    if not valid:
+        return valid, d, beta, q_in, _D_SANE, _D_SANE, _D_SANE, _D_SANE
+    o_l = _mn(_mx(o_l, 0.0), _D_SANE)
+    o_r = _mn(_mx(o_r, 0.0), _D_SANE)
+    o_wl = _mn(_mx(o_wl, 0.0), _D_SANE)
+    o_wr = _mn(_mx(o_wr, 0.0), _D_SANE)
+    return valid, d, beta, q_in, o_l, o_r, o_wl, o_wr
+
+
+def _centred_scalar(e: Any, lo_min: Any, hi_max: Any, two_rinf: Any) -> tuple[Any, Any]:
+    """:func:`centred_start` on floats."""
+    a = _mn(e - lo_min, hi_max - e)
+    if a > 0:
+        return _mn(e - a, hi_max - two_rinf), _mx(e + a, lo_min + two_rinf)
+    return lo_min, hi_max
+
+
+def _f_side(p: ApcParams, ds: Any, dw: Any) -> Any:
+    """One side's f of :func:`obstacle_terms` on floats."""
+    m = _mn(ds, dw) - p.radius
+    if math.isnan(m):
+        m = -1.0
+    f = _mn(_mx(1.0 - m / p.delta, 0.0), 1.0) / m if m > 0 else math.inf
+    return _mn(f, p.f_max)
+
+
+def _project_scalar(
+    r: Any, rt: Any, lo: Any, hi: Any, dt: float, eps2: Any, one_m_eps2: Any
+) -> Any:
+    """:func:`projection` (eq. 30), the Euler step and the clip, on floats."""
+    span = _mx(hi - lo, 1e-12)
+    z = (2.0 * r - (hi + lo)) / span
+    wz = (z * z - eps2) / one_m_eps2
+    if (wz > 0) & (rt * z > 0):
+        rt = rt * _mn(_mx(1.0 - wz, 0.0), 1.0)
+    return _mn(_mx(r + dt * rt, lo), hi)
+
+
+def _order_scalar(lo: Any, hi: Any, gap: Any, floor: Any, ceil: Any) -> tuple[Any, Any]:
+    """:func:`_enforce_order` on floats."""
+    if hi - lo < gap:
+        mid = 0.5 * (lo + hi)
+        lo = _mn(_mx(mid - 0.5 * gap, floor), ceil - gap)
+        return lo, lo + gap
+    return lo, hi
+
+
+def _bump_s(x: Any, r: Any) -> Any:
+    return _mn(_mx(1.0 - x / r, 0.0), 1.0)
+
+
+def _q_signal_scalar(
+    p: ApcParams,
+    st: ApcState,
+    e_d: float,
+    beta: float,
+    two_rinf_d: Any,
+    two_rinf_b: Any,
+    g_lim_d: Any,
+    g_lim_b: Any,
+) -> Any:
+    """:func:`q_signal` on floats (eqs. 23, 25), the same operations in the same order."""
+    reading = p.q_reading
+    if reading == "printed":
+        return _bump_s(_mx(0.0, st.rho_hi_d), p.zeta_d) * _bump_s(_mx(0.0, st.rho_hi_b), p.zeta_b)
+    if reading == "excess":
+        return _bump_s(_mx(0.0, st.rho_hi_d - p.rho_inf_d), p.zeta_d - p.rho_inf_d) * _bump_s(
+            _mx(0.0, st.rho_hi_b - p.rho_inf_b), p.zeta_b - p.rho_inf_b
+        )
+    width = _bump_s(_mx(0.0, (st.rho_hi_d - st.rho_lo_d) - two_rinf_d), p.zeta_d) * _bump_s(
+        _mx(0.0, (st.rho_hi_b - st.rho_lo_b) - two_rinf_b), p.zeta_b
+    )
+    if reading == "width":
+        return width
+    d = e_d + p.d_des
+    g_d = _bump_s(_mx(0.0, d - g_lim_d), p.guard_margin_d)
+    g_b = _bump_s(_mx(0.0, abs(beta) - g_lim_b), p.guard_margin_b)
+    return width * g_d * g_b

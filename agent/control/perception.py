@@ -26,6 +26,8 @@ robot passes (K, 2) and gets scalars back.
 
 from __future__ import annotations
 
+import struct
+
 import numpy as np
 
 Array = np.ndarray
@@ -110,3 +112,88 @@ def compensate_motion(points: Array, pose_at_scan: Array, pose_now: Array) -> Ar
     dx, dy = wx - b[:, 0:1], wy - b[:, 1:2]
     out = np.stack([cb * dx + sb * dy, -sb * dx + cb * dy], axis=-1)
     return out[0] if squeeze else out
+
+
+# -- one robot, fast ---------------------------------------------------------------
+#
+# The robot's tick (agent/runtime/tick.py) and a replay run the two functions
+# above for one robot on every tick: ~70 us, mostly numpy's per-call overhead
+# on (1, K) arrays and the (K, 2) stack in between. The two below are the same
+# element-wise operations in the same order (so the same bits:
+# tests/unit/test_perception_fast.py checks it with hypothesis against the
+# two above), on 1-D x and y arrays, with the scan's world-frame points kept
+# from one tick to the next while the scan and the pose it was taken at do not
+# change (a 10 Hz scan in a 100 Hz loop is compensated ten times).
+
+_WORLD: list[tuple[Array, bytes, Array]] = []
+"""The last scan's world-frame points: (points, pose at scan as bytes, (2, K)
+x and y). Only a read-only points array is kept (a frozen reading: its values
+cannot change under the cache); ``points`` is compared by identity, the pose
+by its bits (-0.0 is not 0.0 here)."""
+
+
+def _world_xy(points: Array, a: tuple[float, float, float]) -> Array:
+    """The first half of :func:`compensate_motion`: the points in the frame the
+    pose ``a`` is expressed in, as a (2, K) array of x and y."""
+    key = struct.pack("<3d", *a)
+    if _WORLD:
+        p0, k0, w = _WORLD[0]
+        if p0 is points and k0 == key:
+            return w
+    th = np.asarray([a[2]])
+    ca, sa = np.cos(th), np.sin(th)
+    px, py = points[:, 0], points[:, 1]
+    w = np.empty((2, len(points)))
+    w[0] = a[0] + ca * px - sa * py
+    w[1] = a[1] + sa * px + ca * py
+    if not points.flags.writeable:
+        _WORLD[:] = [(points, key, w)]
+    return w
+
+
+def compensate_motion_xy(
+    points: Array, pose_at_scan: tuple[float, float, float], pose_now: tuple[float, float, float]
+) -> Array:
+    """:func:`compensate_motion` for one robot (poses as (x, y, theta)), as a
+    (2, K) array of x and y: the same products and sums, so the same bits."""
+    w = _world_xy(points, pose_at_scan)
+    th = np.asarray([pose_now[2]])
+    cb, sb = float(np.cos(th)[0]), float(np.sin(th)[0])
+    d = w - np.array([[pose_now[0]], [pose_now[1]]])  # dx, dy
+    k = np.array([[[cb], [-sb]], [[sb], [cb]]])
+    # x = cb dx + sb dy, y = -sb dx + cb dy, as compensate_motion sums them
+    return k[0] * d[0] + k[1] * d[1]
+
+
+def obstacle_distances_xy(
+    o: Array, px: float, py: float, mask_radius: float, rear_mask: float = 0.0
+) -> tuple[float, float, float, float]:
+    """:func:`obstacle_distances` for one robot's points as a (2, K) array of x
+    and y and the predecessor at (px, py): the same element-wise operations,
+    so the same bits, paired into (2, K) calls where the two did x and y apart."""
+    if not o.shape[1]:
+        return (np.inf,) * 4
+    ox, oy = o[0], o[1]
+    fin = np.isfinite(o)
+    ok = fin[0] & fin[1]
+    p = np.array([[px], [py]])
+    r = o - p
+    ok &= np.hypot(r[0], r[1]) > mask_radius
+    if rear_mask > 0:
+        # ~(|bearing| >= pi - rear) where the point is finite (else ok is False already)
+        ok &= np.abs(np.arctan2(oy, ox)) < np.pi - rear_mask
+    c = o * np.array([[py], [px]])
+    cross = c[1] - c[0]  # px * oy - py * ox
+    left = ok & (cross >= 0)
+    right = ok & (cross < 0)
+    pp = np.maximum(px * px + py * py, 1e-12)
+    s = o * p
+    t = np.clip((s[0] + s[1]) / pp, 0.0, 1.0)  # (ox px + oy py) / pp
+    d = o - t * p
+    v = np.empty((2, o.shape[1]))
+    np.hypot(d[0], d[1], out=v[0])  # distance to the LOS segment
+    np.hypot(ox, oy, out=v[1])  # range
+    inf = np.inf
+    sl, wl = np.minimum.reduce(v, axis=1, where=left, initial=inf).tolist()
+    sr, wr = np.minimum.reduce(v, axis=1, where=right, initial=inf).tolist()
+    return sl, sr, wl, wr

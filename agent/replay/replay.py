@@ -17,10 +17,11 @@ import struct
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from agent.control.apc import SCALAR, SCALAR_NUMPY_ELEMENTARY
 from agent.core.cliargs import EXIT_BAD_CONFIG, OneLineParser, add_config_args
 from agent.core.config import (
     ConfigError,
@@ -31,7 +32,7 @@ from agent.core.config import (
     set_path,
 )
 from agent.replay.ticklog import Segment, encode_record, iter_robot_segments, segments_of
-from agent.runtime.tick import Policy, TickState, decide
+from agent.runtime.tick import Policy, TickInputs, TickState, decide
 
 MATERIAL = 1e-9
 """A difference in u, w or q larger than this share of the larger of the two
@@ -230,7 +231,10 @@ def _compare_tick(
     and the plot series."""
     res.ticks += 1
     same = compared is COMPARED and _fast_same(rec, new)
-    diff = None if same else _first_field(rec, new, compared)
+    if same:  # the common case: nothing differs, only the plot's series grows
+        _append_series(res.series, now, rec, new)
+        return
+    diff = _first_field(rec, new, compared)
     if diff is not None and res.first is None:
         res.first = Difference(k, now, *diff, _delta(diff[1], diff[2]))
     du = abs(rec["u"] - new["u"])
@@ -253,6 +257,15 @@ def _compare_tick(
     _append_series(res.series, now, rec, new)
 
 
+def _with_state(x: TickInputs, state: TickState) -> TickInputs:
+    """``dataclasses.replace(x, state=state)`` without its per-field work (a
+    copy of the frozen instance's fields: ~5 us -> ~1 us a tick)."""
+    y = object.__new__(TickInputs)
+    y.__dict__.update(x.__dict__)
+    y.__dict__["state"] = state
+    return y
+
+
 def replay_segments(policy: Policy, robot: str, segments: list[Segment]) -> RobotReplay:
     """Replay one robot's segments (each from its first keyframe) through ``decide``."""
     res = RobotReplay(robot)
@@ -268,11 +281,19 @@ def replay_segments(policy: Policy, robot: str, segments: list[Segment]) -> Robo
                 state = x.state
             if state is None:
                 continue  # no keyframe yet in this segment (cannot happen when written whole)
-            r = decide(policy, replace(x, state=state) if not tick.keyframe else x)
+            r = decide(policy, x if tick.keyframe else _with_state(x, state))
             state = r.state
             _compare_tick(res, tick.k, x.now, tick.record, encode_record(r), compared)
     res.wall_s = time.perf_counter() - t0
     return res
+
+
+def elementary_of(header: dict[str, Any]) -> Any:
+    """The law's elementary functions the recorded ticks were computed with
+    (the header's ``elementary``): numpy's for the in-process backend (its
+    batch runs numpy's SIMD log), libm's (the robot's) otherwise. Replaying
+    through the same ones makes an in-process replay bit for bit too."""
+    return SCALAR_NUMPY_ELEMENTARY if header.get("elementary") == "numpy" else SCALAR
 
 
 def load_config_for(
@@ -297,7 +318,9 @@ def replay_run(
     out = []
     for rid, segs in iter_robot_segments(run, robots):
         cfg = load_config_for(run, rid, segs[0].header, overrides)
-        out.append(replay_segments(Policy.from_config(cfg), rid, segs))
+        out.append(
+            replay_segments(Policy.from_config(cfg, elementary_of(segs[0].header)), rid, segs)
+        )
     return out
 
 

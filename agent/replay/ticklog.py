@@ -56,7 +56,9 @@ from agent.runtime.tick import FollowerQ, Teleop, TickInputs, TickRecord, TickSt
 from drivers.base import Detection, Odometry, Pose2D, Scan
 
 MAGIC = b"PLATOON-TICKS\n"
-VERSION = 1
+VERSION = 2
+"""What this writer writes; the reader reads 1 (JSON ticks) and 2 (binary)."""
+VERSIONS = (1, 2)
 SUFFIX = ".ticks"
 _HEAD = struct.Struct("<II")
 _SESSIONS = itertools.count()
@@ -124,7 +126,7 @@ def encode_record(r: TickRecord) -> dict[str, Any]:
         "halt": bool(r.halt),
         "stale": list(r.stale),
         "zeroed": list(r.zeroed),
-        "diag": {k: _f(v) for k, v in r.diag.items()},
+        "diag": {k: v if type(v) is float else _f(v) for k, v in r.diag.items()},
         "events": [[e.text, e.level, e.repeat] for e in r.events],
         "q_in": _f(r.q_in),
         "q_stale": bool(r.q_stale),
@@ -232,6 +234,316 @@ class Decoder:
         return Tick(doc["k"], doc["wall"], inputs, doc["out"], keyframe)
 
 
+# -- version 2: binary ---------------------------------------------------------------
+#
+# A tick of version 1 was ~330 B of JSON numbers (deflated) plus its scan
+# blob: 327 MB per robot-hour at 100 Hz with a 360-beam float64 scan at 10 Hz.
+# Version 2 keeps the framing and the deflate stream and changes the payload:
+#
+#   payload = u8 kind (1: tick) | u8 flags2 | u16 flags | varint k - last k - 1
+#             | varint n floats | n x 8 B floats, XOR the last tick's, byte-planed
+#             | varint json length | JSON of what is rare (state, events, diag keys)
+#             | scan blob (a new scan only)
+#
+# The floats are every float of the tick in a fixed order the flags decide
+# (stamps, odometry, q, detection, pose, teleop, u, w, q out, q in, the
+# diagnostics in the order of the keys last written); XOR with the last tick's
+# floats (same layout) leaves zero bytes where a value did not change or
+# changed only in its low bits, and storing byte plane after byte plane (all
+# the floats' top bytes, then the next, ...) puts those zeros together for
+# deflate. A new scan is stored the same way: its values (float32 when that is
+# exact, else float64), XOR the last scan's when the shape matches, byte-planed.
+# Lossless: XOR and byte planes are exact permutations of bits.
+
+_F_ODOM, _F_Q, _F_QHALT, _F_ESTOP, _F_MC, _F_QW, _F_QD = 1, 2, 4, 8, 16, 32, 64
+_F_DET, _F_SCAN, _F_SCANNEW, _F_POSE, _F_TELEOP, _F_QOUT, _F_HALT, _F_QSTALE = (
+    1 << 7,
+    1 << 8,
+    1 << 9,
+    1 << 10,
+    1 << 11,
+    1 << 12,
+    1 << 13,
+    1 << 14,
+)
+_F_XOR = 1 << 15
+_FA = {None: 0, False: 1, True: 2}
+_FA_BACK = (None, False, True)
+_HEAD2 = struct.Struct("<BBH")
+
+
+def _varint(n: int) -> bytes:
+    out = bytearray()
+    while True:
+        b = n & 0x7F
+        n >>= 7
+        if n:
+            out.append(b | 0x80)
+        else:
+            out.append(b)
+            return bytes(out)
+
+
+def _read_varint(buf: bytes, pos: int) -> tuple[int, int]:
+    n = shift = 0
+    while True:
+        b = buf[pos]
+        pos += 1
+        n |= (b & 0x7F) << shift
+        if not b & 0x80:
+            return n, pos
+        shift += 7
+
+
+def _zigzag(n: int) -> int:
+    return n * 2 if n >= 0 else -n * 2 - 1
+
+
+def _unzigzag(n: int) -> int:
+    return n >> 1 if not n & 1 else -(n >> 1) - 1
+
+
+def _planes(a: np.ndarray) -> bytes:
+    """The array's bytes, plane by plane (every value's byte 0, then byte 1, ...)."""
+    return a.view(np.uint8).reshape(-1, a.itemsize).T.tobytes()
+
+
+def _unplanes(data: bytes, dtype: str, n: int) -> np.ndarray:
+    size = np.dtype(dtype).itemsize
+    raw = np.frombuffer(data, dtype=np.uint8, count=n * size).reshape(size, n)
+    return np.ascontiguousarray(raw.T).view(dtype).reshape(n)
+
+
+class Encoder2:
+    """Tick -> version 2 payload; keeps the last tick's floats, diag keys and scan."""
+
+    def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        self._scan: Scan | None = None
+        self._scan_vals: np.ndarray | None = None
+        self._new_scan_vals: np.ndarray | None = None
+        self._pending: tuple[Any, ...] = (-1, None, None, None, None, None)
+        self._floats: np.ndarray | None = None
+        self._layout: tuple[int, int] | None = None
+        self._keys: tuple[str, ...] | None = None
+        self._k = -1
+
+    def tick(self, k: int, wall: float, x: TickInputs, r: TickRecord, keyframe: bool) -> bytes:
+        flags = 0
+        vals: list[float] = [wall, x.now]
+        extra: dict[str, Any] = {}
+        if x.motor_connected:
+            flags |= _F_MC
+        if x.estop:
+            flags |= _F_ESTOP
+        if x.q_waived:
+            flags |= _F_QW
+        if x.q_due:
+            flags |= _F_QD
+        o = x.odometry
+        if o is not None:
+            flags |= _F_ODOM
+            vals += (o.stamp, o.x, o.y, o.theta, o.u, o.omega)
+        if x.q is not None:
+            flags |= _F_Q | (_F_QHALT if x.q.halt else 0)
+            vals += (x.q.q, x.q.age)
+        d = x.detection
+        if d is not None:
+            flags |= _F_DET
+            vals += (d.stamp, d.x, d.y, d.confidence)
+        blob = b""
+        self._new_scan_vals = self._scan_vals
+        if x.scan is not None:
+            flags |= _F_SCAN
+            vals.append(x.scan.stamp)
+            if keyframe or self._scan is not x.scan:
+                flags |= _F_SCANNEW
+                blob = self._scan_blob(x.scan.points, extra, keyframe)
+        if x.pose is not None:
+            p = x.pose
+            flags |= _F_POSE
+            vals += (p.stamp, p.x, p.y, p.theta)
+        if x.teleop is not None:
+            t = x.teleop
+            flags |= _F_TELEOP
+            vals += (t.rx_stamp, t.u, t.omega)
+        vals += (r.u, r.w)
+        if r.q_out is not None:
+            flags |= _F_QOUT
+            vals.append(r.q_out)
+        if r.halt:
+            flags |= _F_HALT
+        if r.q_stale:
+            flags |= _F_QSTALE
+        vals.append(r.q_in)
+        keys = tuple(r.diag)
+        if keys != self._keys or keyframe:
+            extra["diag"] = list(keys)
+        vals += r.diag.values()
+        if keyframe:
+            extra["state"] = encode_state(x.state)
+        if r.stale:
+            extra["stale"] = list(r.stale)
+        if r.zeroed:
+            extra["zeroed"] = list(r.zeroed)
+        if r.events:
+            extra["events"] = [[e.text, e.level, e.repeat] for e in r.events]
+        f = np.array(vals, dtype="<f8")
+        layout = (flags & ~(_F_SCANNEW | _F_QHALT | _F_HALT | _F_QSTALE), len(f))
+        cur = f
+        if not keyframe and layout == self._layout and self._floats is not None:
+            flags |= _F_XOR
+            cur = (f.view("<u8") ^ self._floats.view("<u8")).view("<f8")
+        flags2 = _FA[x.follower_alive]
+        dk = k - self._k - 1
+        j = json.dumps(extra, separators=(",", ":")).encode() if extra else b""
+        self._pending = (k, f, layout, keys, x.scan, self._new_scan_vals)
+        return b"".join(
+            (
+                _HEAD2.pack(1, flags2, flags),
+                _varint(_zigzag(dk)),
+                _varint(len(f)),
+                _planes(cur),
+                _varint(len(j)),
+                j,
+                blob,
+            )
+        )
+
+    def commit(self) -> None:
+        """The tick :meth:`tick` last encoded was written: the next one may be
+        a delta of it (not called after a failed write: the next is then a keyframe)."""
+        self._k, self._floats, self._layout, self._keys, self._scan, self._scan_vals = self._pending
+
+    def _scan_blob(self, points: np.ndarray, extra: dict[str, Any], keyframe: bool) -> bytes:
+        a64 = np.ascontiguousarray(points, dtype="<f8")
+        a32 = a64.astype("<f4")
+        exact = bool(np.array_equal(a32.astype("<f8"), a64, equal_nan=True))
+        v = (a32 if exact else a64).reshape(-1)
+        prev = None if keyframe else self._scan_vals
+        xor = prev is not None and prev.dtype == v.dtype and prev.shape == v.shape
+        ut = "<u4" if exact else "<u8"
+        cur = (v.view(ut) ^ prev.view(ut)).view(v.dtype) if xor and prev is not None else v
+        self._new_scan_vals = v
+        extra["scan"] = [list(a64.shape), "f4" if exact else "f8", int(xor)]
+        return _planes(cur)
+
+
+class Decoder2:
+    def __init__(self) -> None:
+        self._scan: Scan | None = None
+        self._scan_vals: np.ndarray | None = None
+        self._floats: np.ndarray | None = None
+        self._keys: list[str] = []
+        self._k = -1
+
+    def tick(self, payload: bytes, placeholder: TickState) -> Tick:
+        kind, flags2, flags = _HEAD2.unpack_from(payload)
+        if kind != 1:
+            raise ValueError(f"not a tick frame (kind {kind})")
+        dk, pos = _read_varint(payload, _HEAD2.size)
+        k = self._k + 1 + _unzigzag(dk)
+        self._k = k
+        n, pos = _read_varint(payload, pos)
+        f = _unplanes(payload[pos : pos + 8 * n], "<f8", n)
+        pos += 8 * n
+        if flags & _F_XOR:
+            if self._floats is None or len(self._floats) != n:
+                raise ValueError("a delta tick without the tick it is a delta of")
+            f = (f.view("<u8") ^ self._floats.view("<u8")).view("<f8")
+        self._floats = f
+        nj, pos = _read_varint(payload, pos)
+        extra = json.loads(payload[pos : pos + nj]) if nj else {}
+        pos += nj
+        v = f.tolist()
+        i = 2
+        odo = det = pose = teleop = q = None
+        if flags & _F_ODOM:
+            odo = Odometry(*v[i : i + 6])
+            i += 6
+        if flags & _F_Q:
+            q = FollowerQ(v[i], bool(flags & _F_QHALT), v[i + 1])
+            i += 2
+        if flags & _F_DET:
+            det = Detection(*v[i : i + 4])
+            i += 4
+        scan = None
+        if flags & _F_SCAN:
+            stamp = v[i]
+            i += 1
+            if flags & _F_SCANNEW:
+                scan = Scan(stamp, self._scan_points(payload[pos:], extra["scan"]))
+                self._scan = scan
+            else:
+                if self._scan is None or self._scan.stamp != stamp:
+                    raise ValueError("a repeated scan without the scan it repeats")
+                scan = self._scan
+        if flags & _F_POSE:
+            pose = Pose2D(*v[i : i + 4])
+            i += 4
+        if flags & _F_TELEOP:
+            teleop = Teleop(*v[i : i + 3])
+            i += 3
+        u, w = v[i], v[i + 1]
+        i += 2
+        q_out = None
+        if flags & _F_QOUT:
+            q_out = v[i]
+            i += 1
+        q_in = v[i]
+        i += 1
+        if "diag" in extra:
+            self._keys = extra["diag"]
+        if len(self._keys) != n - i:
+            raise ValueError("diagnostics without their keys")
+        keyframe = "state" in extra
+        record = {
+            "u": u,
+            "w": w,
+            "q_out": q_out,
+            "halt": bool(flags & _F_HALT),
+            "stale": extra.get("stale", []),
+            "zeroed": extra.get("zeroed", []),
+            "diag": dict(zip(self._keys, v[i:], strict=True)),
+            "events": extra.get("events", []),
+            "q_in": q_in,
+            "q_stale": bool(flags & _F_QSTALE),
+        }
+        inputs = TickInputs(
+            now=v[1],
+            state=decode_state(extra["state"]) if keyframe else placeholder,
+            motor_connected=bool(flags & _F_MC),
+            odometry=odo,
+            estop=bool(flags & _F_ESTOP),
+            q=q,
+            q_waived=bool(flags & _F_QW),
+            q_due=bool(flags & _F_QD),
+            follower_alive=_FA_BACK[flags2 & 3],
+            detection=det,
+            scan=scan,
+            pose=pose,
+            teleop=teleop,
+        )
+        return Tick(k, v[0], inputs, record, keyframe)
+
+    def _scan_points(self, blob: bytes, spec: list[Any]) -> np.ndarray:
+        shape, dtype, xor = spec
+        n = int(np.prod(shape))
+        vals = _unplanes(blob, "<" + dtype, n)
+        if xor:
+            prev = self._scan_vals
+            if prev is None or prev.dtype != vals.dtype or prev.shape != vals.shape:
+                raise ValueError("a delta scan without the scan it is a delta of")
+            ut = "<u4" if dtype == "f4" else "<u8"
+            vals = (vals.view(ut) ^ prev.view(ut)).view(vals.dtype)
+        self._scan_vals = vals
+        pts = vals.astype(float).reshape(shape)
+        pts.flags.writeable = False  # a frozen reading (perception may keep it)
+        return pts
+
+
 # -- files -------------------------------------------------------------------------
 
 
@@ -242,13 +554,24 @@ def _frame(payload: bytes) -> bytes:
 def read_frames(path: str | os.PathLike[str]) -> tuple[list[bytes], bool]:
     """Every whole frame of a log file, and whether the file ended cleanly
     (False: truncated, e.g. a killed process; what is returned is still whole)."""
-    raw = Path(path).read_bytes()
-    head = MAGIC + f"{VERSION}\n".encode()
+    frames, clean, _ = _read_frames(path)
+    return frames, clean
+
+
+def _version_of(raw: bytes, path: str | os.PathLike[str]) -> int:
     if not raw.startswith(MAGIC):
         raise ValueError(f"{path}: not a tick log (no {MAGIC[:-1].decode()} header)")
-    if not raw.startswith(head):
-        version = raw[len(MAGIC) :].split(b"\n", 1)[0].decode(errors="replace")
-        raise ValueError(f"{path}: tick log version {version}, this reader knows {VERSION}")
+    version = raw[len(MAGIC) :].split(b"\n", 1)[0].decode(errors="replace")
+    if version not in {str(v) for v in VERSIONS}:
+        known = ", ".join(str(v) for v in VERSIONS)
+        raise ValueError(f"{path}: tick log version {version}, this reader knows {known}")
+    return int(version)
+
+
+def _read_frames(path: str | os.PathLike[str]) -> tuple[list[bytes], bool, int]:
+    raw = Path(path).read_bytes()
+    version = _version_of(raw, path)
+    head = MAGIC + f"{version}\n".encode()
     d = zlib.decompressobj()
     try:
         data = d.decompress(raw[len(head) :])
@@ -271,7 +594,7 @@ def read_frames(path: str | os.PathLike[str]) -> tuple[list[bytes], bool]:
         pos = end
     if pos != len(data):
         clean = False
-    return frames, clean
+    return frames, clean, version
 
 
 @dataclass
@@ -283,11 +606,11 @@ class Segment:
 
 
 def read_segment(path: str | os.PathLike[str]) -> Segment:
-    frames, clean = read_frames(path)
+    frames, clean, version = _read_frames(path)
     if not frames:
         raise ValueError(f"{path}: no header frame (empty or cut before it)")
     header, _ = _split(frames[0])
-    dec = Decoder()
+    dec: Decoder | Decoder2 = Decoder() if version == 1 else Decoder2()
     placeholder = TickState(apc=scalar_apc(0.0, 0.0, 0.0, 0.0, 0, 0))
     ticks = [dec.tick(f, placeholder) for f in frames[1:]]
     return Segment(Path(path), header, ticks, clean)
@@ -350,7 +673,7 @@ class TickLog:
         self._file: Any = None
         self._z: Any = None
         self._size = 0
-        self._enc = Encoder()
+        self._enc = Encoder2()
         self._k = 0
         self._need_key = True
         self._files: list[Path] = []
@@ -401,8 +724,9 @@ class TickLog:
             if self._file is None or (self.seg_bytes and self._size >= self.seg_bytes):
                 self._rotate(x.now, wall)
             payload = self._enc.tick(k, wall, x, r, self._need_key)
-            self._need_key = False
             self._put(payload)
+            self._enc.commit()
+            self._need_key = False
             self.stats.written += 1
         except Exception as exc:  # never reaches the control loop; counted
             self.stats.errors += 1
@@ -493,11 +817,10 @@ def segments_of(path: str | os.PathLike[str]) -> list[Path]:
 
 def read_header(path: str | os.PathLike[str]) -> dict[str, Any]:
     """The header frame alone (decompresses only the file's beginning)."""
-    head = MAGIC + f"{VERSION}\n".encode()
     with open(path, "rb") as fh:
-        raw = fh.read(len(head) + 65536)
-    if not raw.startswith(head):
-        return read_segment(path).header  # raises the reason
+        raw = fh.read(len(MAGIC) + 65536)
+    version = _version_of(raw, path)
+    head = MAGIC + f"{version}\n".encode()
     d = zlib.decompressobj()
     try:
         data = d.decompress(raw[len(head) :])

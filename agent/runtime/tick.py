@@ -29,10 +29,14 @@ from typing import Any, Literal
 
 import numpy as np
 
-from agent.control.apc import SCALAR, ApcInput, ApcParams, ApcState, apc_step
+from agent.control.apc import SCALAR, ApcInput, ApcParams, ApcState, apc_step_scalar
 from agent.control.guard import Guard
 from agent.control.leader import LeaderState, VfoParams, vfo_params, vfo_step
-from agent.control.perception import compensate_motion, obstacle_distances, range_bearing
+from agent.control.perception import (
+    compensate_motion,
+    compensate_motion_xy,
+    obstacle_distances_xy,
+)
 from agent.core.config import RobotConfig
 from drivers.base import Detection, Odometry, Pose2D, Scan
 
@@ -199,9 +203,13 @@ class Policy:
     pose_source: Literal["sim", "odometry", "external", "teleop"]
     vfo: VfoParams
     waypoints: np.ndarray
+    elementary: Any = SCALAR
+    """The law's log, cos and sin: libm's (:data:`~agent.control.apc.SCALAR`,
+    the robot) or numpy's (:data:`~agent.control.apc.SCALAR_NUMPY_ELEMENTARY`,
+    to replay the in-process backend's ticks bit for bit)."""
 
     @classmethod
-    def from_config(cls, cfg: RobotConfig) -> Policy:
+    def from_config(cls, cfg: RobotConfig, elementary: Any = SCALAR) -> Policy:
         c = cfg.controller
         s = cfg.safety
         waypoints = np.asarray(cfg.leader.waypoints, dtype=float).reshape(-1, 2)
@@ -228,6 +236,7 @@ class Policy:
             pose_source=cfg.leader.pose_source,
             vfo=vfo_params(cfg),
             waypoints=waypoints,
+            elementary=elementary,
         )
 
 
@@ -243,11 +252,13 @@ def _q_in(policy: Policy, x: TickInputs) -> tuple[float, bool, bool]:
     return x.q.q, False, x.q.halt
 
 
-def _pose_at(odom: tuple[tuple[float, float, float, float], ...], t: float) -> np.ndarray | None:
-    """The newest odometry pose taken at or before ``t``."""
+def _pose_at(
+    odom: tuple[tuple[float, float, float, float], ...], t: float
+) -> tuple[float, float, float] | None:
+    """The newest odometry pose (x, y, theta) taken at or before ``t``."""
     for st, px, py, pth in reversed(odom):
         if st <= t + STALE_EPS:
-            return np.array([px, py, pth])
+            return (px, py, pth)
     return None
 
 
@@ -272,7 +283,7 @@ def decide(policy: Policy, x: TickInputs) -> TickRecord:
         elif x.follower_alive and was_alive is False:
             events.append(Event("follower liveliness back", level="INFO"))
         was_alive = x.follower_alive
-    st = replace(st, odom=odom, follower_was_alive=was_alive)
+    st = TickState(st.apc, st.leader, st.lost, was_alive, odom)
     q_out: float | None = None
     halt = False
     if policy.role == "leader":
@@ -320,27 +331,30 @@ def _follower(
         lost = True
         # The controller sees an invalid measurement: zero, q = 0, bounds held.
         d = beta = math.nan
-        rel = np.array([math.nan, math.nan])
     else:
         if st.lost:
             events.append(Event("predecessor seen again"))
         lost = False
-        rel = np.array([det.x, det.y])
-        d, beta = (float(v) for v in range_bearing(rel))
-    pts = np.zeros((0, 2)) if scan is None else scan.points
-    cur = _pose_at(st.odom, now)
-    then = None if scan is None else _pose_at(st.odom, scan.stamp)
-    if len(pts) and cur is not None and then is not None:
-        pts = compensate_motion(pts, then, cur)
+        px, py = float(det.x), float(det.y)
+        # eq. (3), range_bearing's ufuncs on the two floats
+        d, beta = float(np.hypot(px, py)), float(np.arctan2(py, px))
     obstacles: tuple[Any, ...] = (math.inf,) * 4  # no scan points: no obstacle
-    if seen and len(pts):
+    if seen and scan is not None and len(scan.points):
+        pts = np.asarray(scan.points, dtype=float)
+        cur = _pose_at(st.odom, now)
+        then = _pose_at(st.odom, scan.stamp)
+        if cur is not None and then is not None:
+            xy = compensate_motion_xy(pts, then, cur)
+        else:
+            xy = pts.T
         # The follower mask only while its q arrives: a stale q may mean no follower.
         rear = 0.0 if q_stale else policy.rear_mask
-        obstacles = tuple(obstacle_distances(pts, rel, policy.mask_r, rear))
-    # The scalar path of the law: ApcInput holds Python floats (SCALAR ops).
+        obstacles = obstacle_distances_xy(xy, px, py, policy.mask_r, rear)
+    # The scalar path of the law: ApcInput holds Python floats (SCALAR ops,
+    # written out in apc_step_scalar; policy.elementary picks log, cos, sin).
     values: Any = [float(v) for v in (d, beta, *obstacles, q_in)]
     inp = ApcInput(*values)
-    out = apc_step(policy.apc, st.apc, inp, policy.dt, SCALAR)
+    out = apc_step_scalar(policy.apc, st.apc, inp, policy.dt, policy.elementary)
     # A fault here or behind us sends q = 0 with the halt flag: a lost
     # predecessor, a stale input, a stale q from our follower (it froze,
     # died, its link is cut), or a halt our follower forwarded. Everyone
@@ -353,7 +367,7 @@ def _follower(
     diag = {k: float(v) for k, v in out.diag.items()}
     diag["q_out"] = q_out
     diag["halt"] = float(halt)
-    return diag, replace(st, apc=out.state, lost=lost), q_out, halt
+    return diag, TickState(out.state, st.leader, lost, st.follower_was_alive, st.odom), q_out, halt
 
 
 def _leader(

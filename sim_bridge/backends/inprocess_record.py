@@ -62,7 +62,12 @@ class BatchTickRecorder:
                 directory,
                 rid,
                 recorded_config(cfg),
-                header_extra={"source": "inprocess", "compare": list(COMPARE)},
+                # the batch's log/cos/sin are numpy's: the replay uses the same
+                header_extra={
+                    "source": "inprocess",
+                    "compare": list(COMPARE),
+                    "elementary": "numpy",
+                },
             )
             for rid, cfg in zip(self.ids, ls.configs, strict=True)
         ]

@@ -1,0 +1,1 @@
+"""Earlier implementations kept as references for bit-for-bit tests."""
