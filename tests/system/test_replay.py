@@ -132,18 +132,17 @@ def test_multiprocess_run_replays_bit_for_bit_with_faults(mp_run: Path, capsys) 
     assert capsys.readouterr().out.count("identical bit for bit") == 3
 
 
-def test_inprocess_run_replays_through_decide(ip_run: Path) -> None:
-    """The batch's vectorised APC matches the on-board decide() except for
-    numpy's SIMD log against libm's (at most 1 ulp, on a few ticks)."""
+def test_inprocess_run_replays_through_decide_bit_for_bit(ip_run: Path) -> None:
+    """The batch's vectorised APC and the on-board decide() agree exactly once
+    the replay uses the batch's elementary functions (numpy's SIMD log, which
+    differs from libm's by an ulp on some arguments): the log's header says so."""
     steps = round(float(DURATION) / 0.01)
     assert _ticks(ip_run) == {"leader": steps, "f1": steps, "f2": steps}
-    by = {r.robot: r for r in replay_run(ip_run)}
-    assert by["leader"].identical, by["leader"].line()
-    for rid in ("f1", "f2"):
-        r = by[rid]
-        assert r.max_ulps <= 1, r.line()
-        assert r.differing <= steps // 100, r.line()
-        assert r.max_du < 1e-15 and r.max_dw < 1e-15 and r.max_dq < 1e-15
+    assert {s.header["elementary"] for _, segs in iter_robot_segments(ip_run) for s in segs} == {
+        "numpy"
+    }
+    for r in replay_run(ip_run):
+        assert r.identical and r.max_ulps == 0 and r.differing == 0, r.line()
 
 
 def test_a_changed_gain_differs_first_where_the_gain_matters(mp_run: Path, tmp_path) -> None:
