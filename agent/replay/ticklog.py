@@ -314,6 +314,67 @@ def _unplanes(data: bytes, dtype: str, n: int) -> np.ndarray:
     return np.ascontiguousarray(raw.T).view(dtype).reshape(n)
 
 
+def _input_floats(x: TickInputs, vals: list[float]) -> int:
+    """Append the inputs' floats before the scan stamp; their flags."""
+    flags = (
+        (_F_MC if x.motor_connected else 0)
+        | (_F_ESTOP if x.estop else 0)
+        | (_F_QW if x.q_waived else 0)
+        | (_F_QD if x.q_due else 0)
+    )
+    o = x.odometry
+    if o is not None:
+        flags |= _F_ODOM
+        vals += (o.stamp, o.x, o.y, o.theta, o.u, o.omega)
+    if x.q is not None:
+        flags |= _F_Q | (_F_QHALT if x.q.halt else 0)
+        vals += (x.q.q, x.q.age)
+    d = x.detection
+    if d is not None:
+        flags |= _F_DET
+        vals += (d.stamp, d.x, d.y, d.confidence)
+    if x.pose is not None:
+        flags |= _F_POSE
+    if x.teleop is not None:
+        flags |= _F_TELEOP
+    return flags
+
+
+def _extra_inputs(x: TickInputs, vals: list[float]) -> None:
+    """Append the leader's inputs (after the scan stamp)."""
+    if x.pose is not None:
+        p = x.pose
+        vals += (p.stamp, p.x, p.y, p.theta)
+    if x.teleop is not None:
+        t = x.teleop
+        vals += (t.rx_stamp, t.u, t.omega)
+
+
+def _record_floats(r: TickRecord, vals: list[float]) -> int:
+    """Append the record's floats (u, w, q out, q in, diagnostics); their flags."""
+    vals += (r.u, r.w)
+    flags = (_F_HALT if r.halt else 0) | (_F_QSTALE if r.q_stale else 0)
+    if r.q_out is not None:
+        flags |= _F_QOUT
+        vals.append(r.q_out)
+    vals.append(r.q_in)
+    vals += r.diag.values()
+    return flags
+
+
+def _rare(x: TickInputs, r: TickRecord, keyframe: bool, extra: dict[str, Any]) -> None:
+    """What most ticks do not have, as JSON: the state (keyframes), the stale
+    inputs, the guard's reasons, the events."""
+    if keyframe:
+        extra["state"] = encode_state(x.state)
+    if r.stale:
+        extra["stale"] = list(r.stale)
+    if r.zeroed:
+        extra["zeroed"] = list(r.zeroed)
+    if r.events:
+        extra["events"] = [[e.text, e.level, e.repeat] for e in r.events]
+
+
 class Encoder2:
     """Tick -> version 2 payload; keeps the last tick's floats, diag keys and scan."""
 
@@ -331,28 +392,9 @@ class Encoder2:
         self._k = -1
 
     def tick(self, k: int, wall: float, x: TickInputs, r: TickRecord, keyframe: bool) -> bytes:
-        flags = 0
         vals: list[float] = [wall, x.now]
         extra: dict[str, Any] = {}
-        if x.motor_connected:
-            flags |= _F_MC
-        if x.estop:
-            flags |= _F_ESTOP
-        if x.q_waived:
-            flags |= _F_QW
-        if x.q_due:
-            flags |= _F_QD
-        o = x.odometry
-        if o is not None:
-            flags |= _F_ODOM
-            vals += (o.stamp, o.x, o.y, o.theta, o.u, o.omega)
-        if x.q is not None:
-            flags |= _F_Q | (_F_QHALT if x.q.halt else 0)
-            vals += (x.q.q, x.q.age)
-        d = x.detection
-        if d is not None:
-            flags |= _F_DET
-            vals += (d.stamp, d.x, d.y, d.confidence)
+        flags = _input_floats(x, vals)
         blob = b""
         self._new_scan_vals = self._scan_vals
         if x.scan is not None:
@@ -361,49 +403,24 @@ class Encoder2:
             if keyframe or self._scan is not x.scan:
                 flags |= _F_SCANNEW
                 blob = self._scan_blob(x.scan.points, extra, keyframe)
-        if x.pose is not None:
-            p = x.pose
-            flags |= _F_POSE
-            vals += (p.stamp, p.x, p.y, p.theta)
-        if x.teleop is not None:
-            t = x.teleop
-            flags |= _F_TELEOP
-            vals += (t.rx_stamp, t.u, t.omega)
-        vals += (r.u, r.w)
-        if r.q_out is not None:
-            flags |= _F_QOUT
-            vals.append(r.q_out)
-        if r.halt:
-            flags |= _F_HALT
-        if r.q_stale:
-            flags |= _F_QSTALE
-        vals.append(r.q_in)
+        _extra_inputs(x, vals)
+        flags |= _record_floats(r, vals)
         keys = tuple(r.diag)
         if keys != self._keys or keyframe:
             extra["diag"] = list(keys)
-        vals += r.diag.values()
-        if keyframe:
-            extra["state"] = encode_state(x.state)
-        if r.stale:
-            extra["stale"] = list(r.stale)
-        if r.zeroed:
-            extra["zeroed"] = list(r.zeroed)
-        if r.events:
-            extra["events"] = [[e.text, e.level, e.repeat] for e in r.events]
+        _rare(x, r, keyframe, extra)
         f = np.array(vals, dtype="<f8")
         layout = (flags & ~(_F_SCANNEW | _F_QHALT | _F_HALT | _F_QSTALE), len(f))
         cur = f
         if not keyframe and layout == self._layout and self._floats is not None:
             flags |= _F_XOR
             cur = (f.view("<u8") ^ self._floats.view("<u8")).view("<f8")
-        flags2 = _FA[x.follower_alive]
-        dk = k - self._k - 1
         j = json.dumps(extra, separators=(",", ":")).encode() if extra else b""
         self._pending = (k, f, layout, keys, x.scan, self._new_scan_vals)
         return b"".join(
             (
-                _HEAD2.pack(1, flags2, flags),
-                _varint(_zigzag(dk)),
+                _HEAD2.pack(1, _FA[x.follower_alive], flags),
+                _varint(_zigzag(k - self._k - 1)),
                 _varint(len(f)),
                 _planes(cur),
                 _varint(len(j)),
@@ -431,6 +448,44 @@ class Encoder2:
         return _planes(cur)
 
 
+def _inputs_of(
+    v: list[float], flags: int, flags2: int, scan: Scan | None, state: TickState, i: int
+) -> tuple[TickInputs, int]:
+    """The TickInputs of a version 2 tick's floats, and where the record's floats begin."""
+    at = 2
+    odo = q = det = pose = teleop = None
+    if flags & _F_ODOM:
+        odo = Odometry(*v[at : at + 6])
+        at += 6
+    if flags & _F_Q:
+        q = FollowerQ(v[at], bool(flags & _F_QHALT), v[at + 1])
+        at += 2
+    if flags & _F_DET:
+        det = Detection(*v[at : at + 4])
+    if flags & _F_POSE:
+        pose = Pose2D(*v[i : i + 4])
+        i += 4
+    if flags & _F_TELEOP:
+        teleop = Teleop(*v[i : i + 3])
+        i += 3
+    x = TickInputs(
+        now=v[1],
+        state=state,
+        motor_connected=bool(flags & _F_MC),
+        odometry=odo,
+        estop=bool(flags & _F_ESTOP),
+        q=q,
+        q_waived=bool(flags & _F_QW),
+        q_due=bool(flags & _F_QD),
+        follower_alive=_FA_BACK[flags2 & 3],
+        detection=det,
+        scan=scan,
+        pose=pose,
+        teleop=teleop,
+    )
+    return x, i
+
+
 class Decoder2:
     def __init__(self) -> None:
         self._scan: Scan | None = None
@@ -456,36 +511,27 @@ class Decoder2:
         self._floats = f
         nj, pos = _read_varint(payload, pos)
         extra = json.loads(payload[pos : pos + nj]) if nj else {}
-        pos += nj
         v = f.tolist()
-        i = 2
-        odo = det = pose = teleop = q = None
-        if flags & _F_ODOM:
-            odo = Odometry(*v[i : i + 6])
-            i += 6
-        if flags & _F_Q:
-            q = FollowerQ(v[i], bool(flags & _F_QHALT), v[i + 1])
-            i += 2
-        if flags & _F_DET:
-            det = Detection(*v[i : i + 4])
-            i += 4
+        scan_at = 2 + 6 * bool(flags & _F_ODOM) + 2 * bool(flags & _F_Q) + 4 * bool(flags & _F_DET)
         scan = None
         if flags & _F_SCAN:
-            stamp = v[i]
-            i += 1
-            if flags & _F_SCANNEW:
-                scan = Scan(stamp, self._scan_points(payload[pos:], extra["scan"]))
-                self._scan = scan
-            else:
-                if self._scan is None or self._scan.stamp != stamp:
-                    raise ValueError("a repeated scan without the scan it repeats")
-                scan = self._scan
-        if flags & _F_POSE:
-            pose = Pose2D(*v[i : i + 4])
-            i += 4
-        if flags & _F_TELEOP:
-            teleop = Teleop(*v[i : i + 3])
-            i += 3
+            scan = self._scan_of(v[scan_at], flags, payload[pos + nj :], extra)
+        i = scan_at + bool(flags & _F_SCAN)
+        keyframe = "state" in extra
+        state = decode_state(extra["state"]) if keyframe else placeholder
+        inputs, i = _inputs_of(v, flags, flags2, scan, state, i)
+        return Tick(k, v[0], inputs, self._record_of(v, flags, i, extra), keyframe)
+
+    def _scan_of(self, stamp: float, flags: int, blob: bytes, extra: dict[str, Any]) -> Scan:
+        if flags & _F_SCANNEW:
+            self._scan = Scan(stamp, self._scan_points(blob, extra["scan"]))
+        elif self._scan is None or self._scan.stamp != stamp:
+            raise ValueError("a repeated scan without the scan it repeats")
+        return self._scan
+
+    def _record_of(
+        self, v: list[float], flags: int, i: int, extra: dict[str, Any]
+    ) -> dict[str, Any]:
         u, w = v[i], v[i + 1]
         i += 2
         q_out = None
@@ -496,10 +542,9 @@ class Decoder2:
         i += 1
         if "diag" in extra:
             self._keys = extra["diag"]
-        if len(self._keys) != n - i:
+        if len(self._keys) != len(v) - i:
             raise ValueError("diagnostics without their keys")
-        keyframe = "state" in extra
-        record = {
+        return {
             "u": u,
             "w": w,
             "q_out": q_out,
@@ -511,22 +556,6 @@ class Decoder2:
             "q_in": q_in,
             "q_stale": bool(flags & _F_QSTALE),
         }
-        inputs = TickInputs(
-            now=v[1],
-            state=decode_state(extra["state"]) if keyframe else placeholder,
-            motor_connected=bool(flags & _F_MC),
-            odometry=odo,
-            estop=bool(flags & _F_ESTOP),
-            q=q,
-            q_waived=bool(flags & _F_QW),
-            q_due=bool(flags & _F_QD),
-            follower_alive=_FA_BACK[flags2 & 3],
-            detection=det,
-            scan=scan,
-            pose=pose,
-            teleop=teleop,
-        )
-        return Tick(k, v[0], inputs, record, keyframe)
 
     def _scan_points(self, blob: bytes, spec: list[Any]) -> np.ndarray:
         shape, dtype, xor = spec

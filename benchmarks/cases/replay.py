@@ -5,23 +5,35 @@ Inputs: one follower of ``configs/study_a.yaml`` at 100 Hz, a detection and an
 odometry reading every tick, a 360-beam scan at 10 Hz with noisy float64
 ranges (the worst case for size: not float32-exact, hardly compressible),
 q from a follower every tick. Records come from the real ``decide()``.
+
+Every figure has a same-process baseline: the record cost against
+``decide()``'s median, the size against the version 1 format (JSON ticks) of
+the same ticks, the replay speed against the ``decide()`` this one replaced
+(``tests/reference/decide_v1.py``). The replay speed is measured in CPU time of
+the replaying thread (what one idle core gives; on a loaded machine the wall
+clock mostly measures the other processes) and in wall time (in ``extra``).
 """
 
 from __future__ import annotations
 
 import math
+import struct
 import tempfile
 import time
+import zlib
+from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from agent.core.config import load_robot_config
 from agent.replay.replay import replay_segments
-from agent.replay.ticklog import TickLog, read_segment, segments_of
+from agent.replay.ticklog import Encoder, TickLog, read_segment, segments_of
 from agent.runtime.tick import FollowerQ, Policy, TickInputs, TickRecord, TickState, decide
 from benchmarks.cases.common import ROOT, Baseline, Ctx, Result, Target, make_result
 from drivers.base import Detection, Odometry, Scan
+from tests.reference.decide_v1 import decide as decide_v1
 
 RATE_HZ = 100.0
 BEAMS = 360
@@ -59,6 +71,51 @@ def _ticks(n: int, seed: int = 0) -> tuple[Policy, list[tuple[TickInputs, TickRe
     return policy, out
 
 
+def _f32_scans(ticks: list[tuple[TickInputs, TickRecord]]) -> list[tuple[TickInputs, TickRecord]]:
+    """The same ticks with every scan rounded to float32 (the sim's wire packing:
+    what the multi-process backend's agents see); records unchanged (size only)."""
+    done: dict[int, Scan] = {}
+    out = []
+    for x, r in ticks:
+        s = x.scan
+        if s is not None and id(s) not in done:
+            done[id(s)] = Scan(s.stamp, s.points.astype(np.float32).astype(float))
+        out.append((replace(x, scan=None if s is None else done[id(s)]), r))
+    return out
+
+
+def _log_bytes(directory: Path, ticks: list[tuple[TickInputs, TickRecord]]) -> int:
+    log = TickLog(directory, "f1", {}, threaded=False)
+    for x, r in ticks:
+        log.record(x, r)
+    log.close()
+    (path,) = segments_of(directory)
+    return path.stat().st_size
+
+
+def _v1_bytes(ticks: list[tuple[TickInputs, TickRecord]]) -> int:
+    """The same ticks in format version 1 (JSON), deflated and flushed per tick."""
+    enc, z = Encoder(), zlib.compressobj(6)
+    total = 0
+    for k, (x, r) in enumerate(ticks):
+        payload = enc.tick(k, 0.0, x, r, keyframe=k == 0)
+        frame = struct.pack("<II", len(payload), zlib.crc32(payload)) + payload
+        total += len(z.compress(frame)) + len(z.flush(zlib.Z_SYNC_FLUSH))
+    return total
+
+
+def _timed(fn: Any, *args: Any) -> tuple[Any, float, float]:
+    """``fn(*args)``, its CPU time on this thread and its wall time (s)."""
+    c, w = time.thread_time(), time.perf_counter()
+    out = fn(*args)
+    return out, time.thread_time() - c, time.perf_counter() - w
+
+
+def _decide_all(fn: Any, policy: Policy, ticks: list[tuple[TickInputs, TickRecord]]) -> None:
+    for x, _ in ticks:
+        fn(policy, x)
+
+
 def replay(ctx: Ctx) -> list[Result]:
     n = ctx.pick(3000, 1000)  # 30 s / 10 s of ticks at 100 Hz
     policy, ticks = _ticks(n)
@@ -94,24 +151,25 @@ def replay(ctx: Ctx) -> list[Result]:
         (path,) = segments_of(Path(d) / "b")
         size = path.stat().st_size
         mb_per_hour = size / n * RATE_HZ * 3600 / 1e6
-        # interleaved, best of 3: decide() alone, then read + replay, same load
-        decide_s, replay_s, read_s = math.inf, math.inf, math.inf
+        size_f32 = _log_bytes(Path(d) / "c", _f32_scans(ticks))
+        no_scan = _log_bytes(Path(d) / "e", [(replace(x, scan=None), r) for x, r in ticks])
+        v1_size = _v1_bytes(ticks)
+        # interleaved, best of 3: decide() alone (this one and the one it
+        # replaced), then read + replay, in CPU time and wall time
+        decide_s = decide_v1_s = replay_s = read_s = replay_wall = math.inf
         for _ in range(3):
-            t_dec = time.perf_counter()
-            for x, _r in ticks:
-                decide(policy, x)
-            decide_s = min(decide_s, time.perf_counter() - t_dec)
-            t_read = time.perf_counter()
-            seg = read_segment(path)
-            rd = time.perf_counter() - t_read
-            res = replay_segments(policy, "f1", [seg])
+            decide_s = min(decide_s, _timed(_decide_all, decide, policy, ticks)[1])
+            decide_v1_s = min(decide_v1_s, _timed(_decide_all, decide_v1, policy, ticks)[1])
+            seg, rd, rd_wall = _timed(read_segment, path)
+            res, rp, rp_wall = _timed(replay_segments, policy, "f1", [seg])
             assert res.identical and res.ticks == n, res.line()
-            if rd + res.wall_s < replay_s:
-                replay_s, read_s = rd + res.wall_s, rd
+            if rd + rp < replay_s:
+                replay_s, read_s = rd + rp, rd
+            replay_wall = min(replay_wall, rd_wall + rp_wall)
     speed = n / RATE_HZ / replay_s
     dec_med = float(np.median(dec_us))
     base = Baseline("decide", "decide() of the same ticks (the tick's own work)", dec_med, "us")
-    raw_scan_mb = BEAMS * 16 * (RATE_HZ / SCAN_EVERY) * 3600 / 1e6
+    per_h = RATE_HZ * 3600 / 1e6 / n
     return [
         make_result(
             name="ticklog.record",
@@ -133,31 +191,57 @@ def replay(ctx: Ctx) -> list[Result]:
         ),
         make_result(
             name="ticklog.size",
-            title="tick log: size per robot-hour, 100 Hz, 360-beam float64 scan at 10 Hz",
+            title="tick log: size per robot-hour, 100 Hz, 360-beam noisy float64 scan at 10 Hz",
             unit="MB/h",
             samples=[mb_per_hour],
             baseline=Baseline(
-                "raw_scan", "the scan's float64 points alone, raw", raw_scan_mb, "MB/h"
+                "v1", "the same ticks in format version 1 (JSON ticks)", v1_size * per_h, "MB/h"
             ),
-            ratio_meaning="size over the raw float64 scan points",
+            ratio_meaning="size over format version 1's",
             target=Target("<", 50.0, "MB/h", stat="value"),
             value=mb_per_hour,
-            extra={"bytes": size, "ticks": n, "bytes_per_tick": size / n},
+            extra={
+                "bytes": size,
+                "ticks": n,
+                "bytes_per_tick": size / n,
+                "scan_mb_per_hour": (size - no_scan) * per_h,
+                "rest_mb_per_hour": no_scan * per_h,
+                "raw_scan_mb_per_hour": BEAMS * 16 * (RATE_HZ / SCAN_EVERY) * 3600 / 1e6,
+            },
+        ),
+        make_result(
+            name="ticklog.size_f32",
+            title="tick log: the same with float32-exact scans (the sim's wire packing)",
+            unit="MB/h",
+            samples=[size_f32 * per_h],
+            baseline=Baseline("f64", "the same ticks with the float64 scan", mb_per_hour, "MB/h"),
+            ratio_meaning="size over the float64-scan log's",
+            target=Target("<", 50.0, "MB/h", stat="value"),
+            value=size_f32 * per_h,
+            extra={"bytes": size_f32, "ticks": n},
         ),
         make_result(
             name="replay.speed",
-            title="replay: read + decide() + compare, times real time per robot",
+            title="replay: read + decide() + compare, times real time per robot (CPU time)",
             unit="x",
             samples=[speed],
             baseline=Baseline(
-                "decide",
-                "decide() alone over the same ticks (best of 3, interleaved) would allow",
-                n / RATE_HZ / decide_s,
+                "decide_v1",
+                "the decide() this one replaced, alone over the same ticks (best of 3, CPU)",
+                n / RATE_HZ / decide_v1_s,
                 "x",
             ),
-            ratio_meaning="replay speed over the bound decide() alone sets",
+            ratio_meaning="replay speed over what the replaced decide() alone allowed",
             target=Target(">=", 100.0, "x", stat="value"),
             value=speed,
-            extra={"read_s": read_s, "replay_s": replay_s, "decide_s": decide_s, "ticks": n},
+            extra={
+                "read_s": read_s,
+                "replay_s": replay_s,
+                "decide_s": decide_s,
+                "decide_v1_s": decide_v1_s,
+                "decide_alone_x": n / RATE_HZ / decide_s,
+                "wall_x": n / RATE_HZ / replay_wall,
+                "ticks": n,
+            },
         ),
     ]
