@@ -200,3 +200,43 @@ def test_an_unwritable_recorder_dir_leaves_the_robot_driving_and_check_refuses_i
     assert len(err) == 1 and "recorder off" in err[0] and str(blocker) in err[0]
     with pytest.raises(ConfigError, match=r"recorder\.dir"):
         check_run_files(cfg)
+
+
+def _write_v1(path: Path, ticks: list[tuple[TickInputs, TickRecord]]) -> int:
+    """A version 1 log of ``ticks`` (JSON ticks), as the writer before format 2
+    wrote it; returns the bytes its ticks took."""
+    import json
+    import zlib
+
+    from agent.replay.ticklog import Encoder
+
+    z = zlib.compressobj(6)
+
+    def frame(payload: bytes) -> bytes:
+        data = struct.pack("<II", len(payload), zlib.crc32(payload)) + payload
+        return z.compress(data) + z.flush(zlib.Z_SYNC_FLUSH)
+
+    head = json.dumps({"robot": "f1", "session": "s", "segment": 0, "wall_start": 0.0}).encode()
+    enc = Encoder()
+    first = frame(struct.pack("<I", len(head)) + head)  # the stream's order: header first
+    body = [frame(enc.tick(k, 0.0, x, r, k == 0)) for k, (x, r) in enumerate(ticks)]
+    path.write_bytes(MAGIC + b"1\n" + first + b"".join(body) + z.flush())
+    return sum(len(b) for b in body)
+
+
+def test_a_version_1_log_still_replays_and_version_2_is_smaller(tmp_path) -> None:
+    policy, ticks = _ticks(200)
+    v1 = tmp_path / "old" / "f1.s.0000.ticks"
+    v1.parent.mkdir()
+    v1_bytes = _write_v1(v1, ticks)
+    rep = replay_segments(policy, "f1", [read_segment(v1)])
+    assert rep.identical and rep.ticks == 200, rep.line()
+    log = TickLog(tmp_path / "new", "f1", {}, threaded=False)
+    for x, r in ticks:
+        log.record(x, r)
+    log.close()
+    (v2,) = segments_of(tmp_path / "new")
+    assert v2.read_bytes().startswith(MAGIC + b"2\n")
+    seg = read_segment(v2)
+    assert [t.record for t in seg.ticks] == [t.record for t in read_segment(v1).ticks]
+    assert log.stats.bytes < v1_bytes
