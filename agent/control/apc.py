@@ -267,9 +267,9 @@ class _ScalarOps:
     minimum = staticmethod(lambda a, b: a if a <= b or a != a else b)
     isfinite = staticmethod(math.isfinite)
     isnan = staticmethod(math.isnan)
-    log = staticmethod(math.log)
-    cos = staticmethod(math.cos)
-    sin = staticmethod(math.sin)
+    log: Any = staticmethod(math.log)
+    cos: Any = staticmethod(math.cos)
+    sin: Any = staticmethod(math.sin)
     abs = staticmethod(abs)
     mod = staticmethod(lambda a, b: a % b)
     not_ = staticmethod(lambda a: not a)
@@ -748,7 +748,7 @@ def apc_step_scalar(
         "exit_d": exit_d,
         "exit_b": exit_b,
     }
-    return ApcOutput(u=u, w=w, q_out=q_out, state=new, diag=diag)  # type: ignore[arg-type]
+    return ApcOutput(u=u, w=w, q_out=q_out, state=new, diag=diag)
 
 
 def _inputs_scalar(p: ApcParams, x: ApcInput, two_pi: float) -> tuple[Any, ...]:

@@ -343,10 +343,7 @@ def _follower(
         pts = np.asarray(scan.points, dtype=float)
         cur = _pose_at(st.odom, now)
         then = _pose_at(st.odom, scan.stamp)
-        if cur is not None and then is not None:
-            xy = compensate_motion_xy(pts, then, cur)
-        else:
-            xy = pts.T
+        xy = pts.T if cur is None or then is None else compensate_motion_xy(pts, then, cur)
         # The follower mask only while its q arrives: a stale q may mean no follower.
         rear = 0.0 if q_stale else policy.rear_mask
         obstacles = obstacle_distances_xy(xy, px, py, policy.mask_r, rear)
@@ -393,7 +390,7 @@ def _leader(
         pts = scan.points
         cur, then = _pose_at(st.odom, x.now), _pose_at(st.odom, scan.stamp)
         if len(pts) and cur is not None and then is not None:
-            pts = compensate_motion(pts, then, cur)
+            pts = compensate_motion(pts, np.asarray(then), np.asarray(cur))
     pose = np.array([p.x, p.y, p.theta])
     out = vfo_step(policy.vfo, st.leader, pose, policy.waypoints, q_in, pts)
     if out.state.done and not st.leader.done:

@@ -21,7 +21,7 @@ from agent.control.perception import (
 )
 from agent.core.config import load_robot_config
 from agent.runtime.tick import FollowerQ, Policy, TickInputs, TickState, decide
-from drivers.base import Detection, Odometry, Pose2D, Scan
+from drivers.base import Detection, Odometry, Scan
 from sim_bridge.paths import SCENARIOS
 from tests.reference.decide_v1 import decide as decide_v1
 
