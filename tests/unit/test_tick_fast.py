@@ -10,6 +10,7 @@ import struct
 from typing import Any
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -24,6 +25,9 @@ from agent.runtime.tick import FollowerQ, Policy, TickInputs, TickState, decide
 from drivers.base import Detection, Odometry, Scan
 from sim_bridge.paths import SCENARIOS
 from tests.reference.decide_v1 import decide as decide_v1
+
+# inf and NaN points make numpy warn (inf * 0) in both implementations alike
+pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning")
 
 CONFIGS = SCENARIOS.parent
 _POLICIES: dict[str, Policy] = {}
