@@ -121,22 +121,24 @@ def compensate_motion(points: Array, pose_at_scan: Array, pose_now: Array) -> Ar
 # on (1, K) arrays and the (K, 2) stack in between. The two below are the same
 # element-wise operations in the same order (so the same bits:
 # tests/unit/test_perception_fast.py checks it with hypothesis against the
-# two above), on 1-D x and y arrays, with the scan's world-frame points kept
-# from one tick to the next while the scan and the pose it was taken at do not
-# change (a 10 Hz scan in a 100 Hz loop is compensated ten times).
+# two above), on 1-D x and y arrays, and, in a replay, with the scan's
+# world-frame points kept from one tick to the next while the scan and the
+# pose it was taken at do not change (a 10 Hz scan in a 100 Hz loop is
+# compensated ten times).
 
 _WORLD: list[tuple[Array, bytes, Array]] = []
 """The last scan's world-frame points: (points, pose at scan as bytes, (2, K)
-x and y). Only a read-only points array is kept (a frozen reading: its values
-cannot change under the cache); ``points`` is compared by identity, the pose
-by its bits (-0.0 is not 0.0 here)."""
+x and y), kept only when the caller says the points are frozen (a replay's
+decoder made them, read-only, and nobody else holds them); ``points`` is
+compared by identity (the entry holds it, so its id cannot be reused), the
+pose by its bits (-0.0 is not 0.0 here)."""
 
 
-def _world_xy(points: Array, a: tuple[float, float, float]) -> Array:
+def _world_xy(points: Array, a: tuple[float, float, float], reuse: bool) -> Array:
     """The first half of :func:`compensate_motion`: the points in the frame the
     pose ``a`` is expressed in, as a (2, K) array of x and y."""
     key = struct.pack("<3d", *a)
-    if _WORLD:
+    if reuse and _WORLD:
         p0, k0, w = _WORLD[0]
         if p0 is points and k0 == key:
             return w
@@ -146,17 +148,22 @@ def _world_xy(points: Array, a: tuple[float, float, float]) -> Array:
     w = np.empty((2, len(points)))
     w[0] = a[0] + ca * px - sa * py
     w[1] = a[1] + sa * px + ca * py
-    if not points.flags.writeable:
+    if reuse and not points.flags.writeable:
         _WORLD[:] = [(points, key, w)]
     return w
 
 
 def compensate_motion_xy(
-    points: Array, pose_at_scan: tuple[float, float, float], pose_now: tuple[float, float, float]
+    points: Array,
+    pose_at_scan: tuple[float, float, float],
+    pose_now: tuple[float, float, float],
+    reuse: bool = False,
 ) -> Array:
     """:func:`compensate_motion` for one robot (poses as (x, y, theta)), as a
-    (2, K) array of x and y: the same products and sums, so the same bits."""
-    w = _world_xy(points, pose_at_scan)
+    (2, K) array of x and y: the same products and sums, so the same bits.
+    ``reuse``: ``points`` is a frozen, read-only reading (a replay's): its
+    world-frame points may be kept for the next call with the same scan and pose."""
+    w = _world_xy(points, pose_at_scan, reuse)
     th = np.asarray([pose_now[2]])
     cb, sb = float(np.cos(th)[0]), float(np.sin(th)[0])
     d = w - np.array([[pose_now[0]], [pose_now[1]]])  # dx, dy

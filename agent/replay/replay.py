@@ -17,7 +17,7 @@ import struct
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -270,6 +270,7 @@ def replay_segments(policy: Policy, robot: str, segments: list[Segment]) -> Robo
     """Replay one robot's segments (each from its first keyframe) through ``decide``."""
     res = RobotReplay(robot)
     res.series = {k: [] for k in _SERIES}
+    policy = replace(policy, reuse_scans=True)  # the decoder's scans are read-only, ours
     t0 = time.perf_counter()
     for seg in segments:
         res.truncated |= not seg.clean

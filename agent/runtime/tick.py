@@ -207,6 +207,10 @@ class Policy:
     """The law's log, cos and sin: libm's (:data:`~agent.control.apc.SCALAR`,
     the robot) or numpy's (:data:`~agent.control.apc.SCALAR_NUMPY_ELEMENTARY`,
     to replay the in-process backend's ticks bit for bit)."""
+    reuse_scans: bool = False
+    """Scans are frozen readings nobody else writes (a replay's decoder makes
+    them read-only): perception may keep a scan's world-frame points from one
+    tick to the next (the same bits, less work). Off on the robot."""
 
     @classmethod
     def from_config(cls, cfg: RobotConfig, elementary: Any = SCALAR) -> Policy:
@@ -343,7 +347,10 @@ def _follower(
         pts = np.asarray(scan.points, dtype=float)
         cur = _pose_at(st.odom, now)
         then = _pose_at(st.odom, scan.stamp)
-        xy = pts.T if cur is None or then is None else compensate_motion_xy(pts, then, cur)
+        if cur is None or then is None:
+            xy = pts.T
+        else:
+            xy = compensate_motion_xy(pts, then, cur, policy.reuse_scans)
         # The follower mask only while its q arrives: a stale q may mean no follower.
         rear = 0.0 if q_stale else policy.rear_mask
         obstacles = obstacle_distances_xy(xy, px, py, policy.mask_r, rear)

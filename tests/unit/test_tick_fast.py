@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 import struct
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -90,6 +91,7 @@ def sequences(draw: Any) -> tuple[str, list[dict[str, Any]]]:
                 "scan_age": draw(st.sampled_from([0.0, 0.05, 0.3])),
                 "estop": draw(st.booleans()) and draw(st.booleans()),
                 "k": k,
+                "reuse": draw(st.booleans()),
             }
         )
     return kind, steps
@@ -116,6 +118,8 @@ def _inputs(s: dict[str, Any], state: TickState) -> TickInputs:
 def test_the_fast_decide_is_the_one_it_replaced_bit_for_bit(seq) -> None:
     kind, steps = seq
     policy = _policy(kind)
+    if steps[0]["reuse"]:  # as a replay runs it
+        policy = replace(policy, reuse_scans=True)
     fast = ref = TickState.initial(policy)
     for s in steps:
         a = decide(policy, _inputs(s, fast))
@@ -140,7 +144,7 @@ def test_the_one_robot_perception_is_the_vectorised_one_bit_for_bit(
     p.flags.writeable = not frozen
     for _ in range(2):  # the second call may come from the world-frame cache
         ref_pts = compensate_motion(p, np.array(then), np.array(cur))
-        xy = compensate_motion_xy(p, then, cur)
+        xy = compensate_motion_xy(p, then, cur, reuse=frozen)
         assert xy.T.tobytes() == np.ascontiguousarray(ref_pts).tobytes()
         ref = obstacle_distances(ref_pts, np.array(pred), 0.3, rear) if len(p) else (math.inf,) * 4
         got = obstacle_distances_xy(xy, pred[0], pred[1], 0.3, rear)
