@@ -7,16 +7,19 @@ the log itself has to survive a killed process up to its last whole tick with
 nothing but ``write()`` per tick, and to stay small, which a framed, deflated
 stream does with the standard library alone.
 
-File (``*.ticks``), version 1::
+File (``*.ticks``)::
 
-    b"PLATOON-TICKS\\n" b"1\\n"            magic, format version (text line)
+    b"PLATOON-TICKS\\n" b"2\\n"            magic, format version (text line)
     zlib stream, sync-flushed after every frame:
         frame = u32 length | u32 crc32(payload) | payload
         payload = u32 json length | JSON (UTF-8) | binary blobs
 
 The first frame is the header (robot id, the config as run, wall-clock and
 robot-clock stamps at the start, segment number). Every other frame is one
-tick: ``{"k", "wall", "in", "out"}``. Floats are JSON numbers written with
+tick. This writer writes version 2 (binary ticks: :class:`Encoder2`, see the
+comment above it); the reader reads 1 and 2. Version 1 (:class:`Encoder`,
+:class:`Decoder`), kept for the logs written before it: a tick is
+``{"k", "wall", "in", "out"}``. Floats are JSON numbers written with
 ``repr`` (round-trips float64 exactly; NaN/Infinity as Python's json writes
 them); arrays (the scan's points) are raw little-endian blobs, float32 when
 that is exact (the sim's wire packing), float64 otherwise. The controller's
