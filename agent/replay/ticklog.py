@@ -12,7 +12,8 @@ File (``*.ticks``)::
     b"PLATOON-TICKS\\n" b"2\\n"            magic, format version (text line)
     zlib stream, sync-flushed after every frame:
         frame = u32 length | u32 crc32(payload) | payload
-        payload = u32 json length | JSON (UTF-8) | binary blobs
+        header payload = u32 json length | JSON (UTF-8)
+        tick payload: version 1 the same and binary blobs; version 2 binary
 
 The first frame is the header (robot id, the config as run, wall-clock and
 robot-clock stamps at the start, segment number). Every other frame is one
