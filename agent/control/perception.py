@@ -176,31 +176,34 @@ def obstacle_distances_xy(
     o: Array, px: float, py: float, mask_radius: float, rear_mask: float = 0.0
 ) -> tuple[float, float, float, float]:
     """:func:`obstacle_distances` for one robot's points as a (2, K) array of x
-    and y and the predecessor at (px, py): the same element-wise operations,
-    so the same bits, paired into (2, K) calls where the two did x and y apart."""
+    and y and the predecessor at (px, py): the same element-wise operations on
+    the two rows, so the same bits."""
     if not o.shape[1]:
         return (np.inf,) * 4
     ox, oy = o[0], o[1]
-    fin = np.isfinite(o)
-    ok = fin[0] & fin[1]
-    p = np.array([[px], [py]])
-    r = o - p
-    ok &= np.hypot(r[0], r[1]) > mask_radius
+    ok = np.isfinite(ox) & np.isfinite(oy)
+    ok &= np.hypot(ox - px, oy - py) > mask_radius
     if rear_mask > 0:
         # ~(|bearing| >= pi - rear) where the point is finite (else ok is False already)
         ok &= np.abs(np.arctan2(oy, ox)) < np.pi - rear_mask
-    c = o * np.array([[py], [px]])
-    cross = c[1] - c[0]  # px * oy - py * ox
+    cross = px * oy - py * ox
     left = ok & (cross >= 0)
     right = ok & (cross < 0)
-    pp = np.maximum(px * px + py * py, 1e-12)
-    s = o * p
-    t = np.clip((s[0] + s[1]) / pp, 0.0, 1.0)  # (ox px + oy py) / pp
-    d = o - t * p
-    v = np.empty((2, o.shape[1]))
-    np.hypot(d[0], d[1], out=v[0])  # distance to the LOS segment
-    np.hypot(ox, oy, out=v[1])  # range
+    s = px * px + py * py
+    pp = s if s >= 1e-12 or s != s else 1e-12  # np.maximum(s, 1e-12)
+    t = (ox * px + oy * py) / pp
+    # np.clip(t, 0, 1) in place; where t is -0.0 this keeps -0.0 (clip: 0.0),
+    # which changes no bit of seg (t px, t py are then zeros, and hypot
+    # ignores the sign of a zero)
+    np.maximum(t, 0.0, out=t)
+    np.minimum(t, 1.0, out=t)
+    seg = np.hypot(ox - t * px, oy - t * py)  # distance to the LOS segment
+    rng = np.hypot(ox, oy)
+    least = np.minimum.reduce
     inf = np.inf
-    sl, wl = np.minimum.reduce(v, axis=1, where=left, initial=inf).tolist()
-    sr, wr = np.minimum.reduce(v, axis=1, where=right, initial=inf).tolist()
-    return sl, sr, wl, wr
+    return (
+        float(least(seg, where=left, initial=inf)),
+        float(least(seg, where=right, initial=inf)),
+        float(least(rng, where=left, initial=inf)),
+        float(least(rng, where=right, initial=inf)),
+    )
