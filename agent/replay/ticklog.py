@@ -472,7 +472,10 @@ def _inputs_of(
     if flags & _F_TELEOP:
         teleop = Teleop(*v[i : i + 3])
         i += 3
-    x = TickInputs(
+    # TickInputs(**fields) without the frozen dataclass's 13 object.__setattr__
+    # calls (~1.6 us a tick; it has no __post_init__ and no slots)
+    x = object.__new__(TickInputs)
+    x.__dict__.update(
         now=v[1],
         state=state,
         motor_connected=bool(flags & _F_MC),

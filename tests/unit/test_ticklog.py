@@ -240,3 +240,20 @@ def test_a_version_1_log_still_replays_and_version_2_is_smaller(tmp_path) -> Non
     seg = read_segment(v2)
     assert [t.record for t in seg.ticks] == [t.record for t in read_segment(v1).ticks]
     assert log.stats.bytes < v1_bytes
+
+
+def test_decoded_inputs_are_whole_tick_inputs(tmp_path) -> None:
+    """The decoder builds TickInputs without its __init__: every field is there
+    and equal, so they compare and replace like any other."""
+    from dataclasses import fields, replace
+
+    _, ticks = _ticks(12)
+    log = TickLog(tmp_path, "f1", {}, threaded=False)
+    for x, r in ticks:
+        log.record(x, r)
+    log.close()
+    (seg,) = [read_segment(p) for p in segments_of(tmp_path)]
+    for t, (x, _) in zip(seg.ticks, ticks, strict=True):
+        got = t.inputs
+        assert set(vars(got)) == {f.name for f in fields(TickInputs)}
+        assert replace(got, state=x.state, scan=x.scan) == replace(x, scan=x.scan)
