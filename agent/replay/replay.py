@@ -232,7 +232,8 @@ def _compare_tick(
     res.ticks += 1
     same = compared is COMPARED and _fast_same(rec, new)
     if same:  # the common case: nothing differs, only the plot's series grows
-        _append_series(res.series, now, rec, new)
+        if res.series:
+            _append_series(res.series, now, rec, new)
         return
     diff = _first_field(rec, new, compared)
     if diff is not None and res.first is None:
@@ -254,7 +255,8 @@ def _compare_tick(
         res.first_material = Difference(k, now, name, rec[name], new[name], d)
     res.max_du, res.max_dw = max(res.max_du, du), max(res.max_dw, dw)
     res.max_dq = max(res.max_dq, dq if math.isfinite(dq) else 0.0)
-    _append_series(res.series, now, rec, new)
+    if res.series:
+        _append_series(res.series, now, rec, new)
 
 
 def _with_state(x: TickInputs, state: TickState) -> TickInputs:
@@ -266,10 +268,13 @@ def _with_state(x: TickInputs, state: TickState) -> TickInputs:
     return y
 
 
-def replay_segments(policy: Policy, robot: str, segments: list[Segment]) -> RobotReplay:
-    """Replay one robot's segments (each from its first keyframe) through ``decide``."""
+def replay_segments(
+    policy: Policy, robot: str, segments: list[Segment], series: bool = True
+) -> RobotReplay:
+    """Replay one robot's segments (each from its first keyframe) through
+    ``decide``; ``series``: keep the plot's per-tick values (~4 us a tick)."""
     res = RobotReplay(robot)
-    res.series = {k: [] for k in _SERIES}
+    res.series = {k: [] for k in _SERIES} if series else {}
     policy = replace(policy, reuse_scans=True)  # the decoder's scans are read-only, ours
     t0 = time.perf_counter()
     for seg in segments:
@@ -313,15 +318,19 @@ def load_config_for(
 
 
 def replay_run(
-    run: str | Path, robots: Sequence[str] = (), overrides: Sequence[str] = ()
+    run: str | Path,
+    robots: Sequence[str] = (),
+    overrides: Sequence[str] = (),
+    series: bool = True,
 ) -> list[RobotReplay]:
+    """Replay every robot (of ``robots``) recorded under ``run``; ``series``:
+    keep the per-tick values the plot draws (``platoon-replay`` only with --plot)."""
     run = Path(run)
     out = []
     for rid, segs in iter_robot_segments(run, robots):
         cfg = load_config_for(run, rid, segs[0].header, overrides)
-        out.append(
-            replay_segments(Policy.from_config(cfg, elementary_of(segs[0].header)), rid, segs)
-        )
+        policy = Policy.from_config(cfg, elementary_of(segs[0].header))
+        out.append(replay_segments(policy, rid, segs, series))
     return out
 
 
@@ -426,7 +435,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"platoon-replay: {bad}", file=sys.stderr)
         return EXIT_BAD_CONFIG
     try:
-        results = replay_run(run, args.robot, args.overrides)
+        results = replay_run(run, args.robot, args.overrides, series=bool(args.plot))
     except ConfigError as exc:
         print(f"platoon-replay: {exc}", file=sys.stderr)
         return EXIT_BAD_CONFIG

@@ -161,7 +161,8 @@ def replay(ctx: Ctx) -> list[Result]:
             decide_s = min(decide_s, _timed(_decide_all, decide, policy, ticks)[1])
             decide_v1_s = min(decide_v1_s, _timed(_decide_all, decide_v1, policy, ticks)[1])
             seg, rd, rd_wall = _timed(read_segment, path)
-            res, rp, rp_wall = _timed(replay_segments, policy, "f1", [seg])
+            # as platoon-replay RUN runs it (no --plot: no plot series)
+            res, rp, rp_wall = _timed(replay_segments, policy, "f1", [seg], False)
             assert res.identical and res.ticks == n, res.line()
             if rd + rp < replay_s:
                 replay_s, read_s = rd + rp, rd

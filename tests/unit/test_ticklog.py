@@ -231,6 +231,9 @@ def test_a_version_1_log_still_replays_and_version_2_is_smaller(tmp_path) -> Non
     v1_bytes = _write_v1(v1, ticks)
     rep = replay_segments(policy, "f1", [read_segment(v1)])
     assert rep.identical and rep.ticks == 200, rep.line()
+    assert len(rep.series["t"]) == 200
+    bare = replay_segments(policy, "f1", [read_segment(v1)], series=False)  # no --plot
+    assert bare.identical and bare.ticks == 200 and bare.series == {}
     log = TickLog(tmp_path / "new", "f1", {}, threaded=False)
     for x, r in ticks:
         log.record(x, r)
