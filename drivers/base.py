@@ -113,15 +113,33 @@ class MotorStatus:
 
 
 @dataclass(frozen=True)
+class Rays:
+    """A sweep as the device measured it, for observers (ROS 2 ``LaserScan``): every
+    node of the rotation in device order, nothing resampled or dropped.
+
+    ``angles``: radians, counter-clockwise in the sensor's own frame (a clockwise
+    device's angles are negated, nothing else); ``ranges``: metres, ``inf`` where
+    the node had no echo or the driver filtered it (REP 117); both float32, same
+    length. ``mount``: the sensor's (x, y, yaw) in the body frame.
+    """
+
+    angles: np.ndarray
+    ranges: np.ndarray
+    mount: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
 class Scan:
     """One full sweep of a range sensor: obstacle points in the body frame.
 
     ``points`` has shape (N, 2), metres, float64; returns with no echo are
-    omitted, so N may be 0.
+    omitted, so N may be 0. ``rays``: the raw sweep when the driver has one (the
+    serial LiDARs, ``ros2_scan``; None in simulation, whose scan is points).
     """
 
     stamp: float
     points: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    rays: Rays | None = None
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from drivers.base import DriverConfigError
+from drivers.base import DriverConfigError, Rays
 
 
 def check_port(cfg: Any) -> None:
@@ -54,6 +54,28 @@ def body_points(nodes: Sequence[Any], cfg: Any, min_quality: int, clockwise: boo
     pts[:, 0] = cfg.mount_x + r * np.cos(phi)
     pts[:, 1] = cfg.mount_y + r * np.sin(phi)
     return pts
+
+
+def sensor_rays(nodes: Sequence[Any], cfg: Any, min_quality: int, clockwise: bool) -> Rays:
+    """One rotation as :class:`~drivers.base.Rays`: every node in device order,
+    counter-clockwise sensor-frame angles, ``inf`` for the nodes :func:`body_points`
+    drops (no echo, outside the range, below ``min_quality``)."""
+    mount = (float(cfg.mount_x), float(cfg.mount_y), float(cfg.mount_yaw))
+    if not nodes:
+        empty = np.zeros(0, dtype=np.float32)
+        return Rays(empty, empty.copy(), mount)
+    arr = np.array([(n.angle_deg, n.distance_mm, n.quality) for n in nodes], dtype=np.float64)
+    rng = arr[:, 1] / 1000.0
+    keep = (
+        (arr[:, 1] > 0.0)
+        & (rng >= cfg.min_range)
+        & (rng <= cfg.max_range)
+        & (arr[:, 2] >= min_quality)
+    )
+    sign = -1.0 if clockwise else 1.0
+    angles = (sign * np.radians(arr[:, 0])).astype(np.float32)
+    ranges = np.where(keep, rng, np.inf).astype(np.float32)
+    return Rays(angles, ranges, mount)
 
 
 def check_max_gap(cfg: Any) -> None:

@@ -18,7 +18,7 @@ from typing import ClassVar, Generic, Protocol, TypeVar
 import numpy as np
 import serial
 
-from drivers.base import Clock, Scan, Sensor
+from drivers.base import Clock, Rays, Scan, Sensor
 from drivers.rplidar.protocol import ScanNode, largest_gap_deg
 
 
@@ -67,6 +67,10 @@ class SerialScanSensor(Sensor[Scan], Generic[C]):
 
     def _points(self, rotation: list[ScanNode]) -> np.ndarray:
         raise NotImplementedError
+
+    def _rays(self, rotation: list[ScanNode]) -> Rays | None:
+        """The raw sweep for observers (default: none)."""
+        return None
 
     def _run(self) -> None:
         raise NotImplementedError
@@ -122,7 +126,7 @@ class SerialScanSensor(Sensor[Scan], Generic[C]):
                 self.scans_incomplete += 1
             return
         # Stamped as the rotation completes; its first node is ~1/rate older.
-        scan = Scan(stamp=self._clock(), points=self._points(rotation))
+        scan = Scan(self._clock(), self._points(rotation), self._rays(rotation))
         with self._lock:
             self._latest = scan
             self.scans_completed += 1

@@ -14,6 +14,10 @@ Layout (prefix ``platoon`` by default, one fleet per prefix):
 - ``platoon/<fleet>/<robot>/pose_ext``  external localisation pose for <robot>;
 - ``platoon/<fleet>/<robot>/detach``    an operator drops <robot>'s dead follower
   (<robot> then runs as the last robot until that follower is alive again);
+- ``platoon/<fleet>/<robot>/odom``      <robot>'s odometry, for observers
+  (``platoon-ros2``; ``link.odom_hz``, agent/link/robot_data.py);
+- ``platoon/<fleet>/<robot>/scan``      <robot>'s newest range scan, raw rays
+  when its driver has them (``link.scan_hz``);
 - ``platoon/<fleet>/estop``             the fleet-wide emergency stop (published
   by operators; every robot also answers queries on it with its latched state).
 
@@ -78,6 +82,14 @@ class FleetKeys:
     def detach(self, robot: str) -> str:
         """Where an operator tells ``robot`` that its follower has left the fleet."""
         return self._robot(robot, "detach")
+
+    def odom(self, robot: str) -> str:
+        """Where ``robot`` shares its odometry with observers (never read by the law)."""
+        return self._robot(robot, "odom")
+
+    def scan(self, robot: str) -> str:
+        """Where ``robot`` shares its newest range scan with observers."""
+        return self._robot(robot, "scan")
 
     def estop(self) -> str:
         return f"{self.root}/estop"

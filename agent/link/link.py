@@ -161,6 +161,11 @@ class LinkConfig:
     status_hz: float = 2.0
     """How often the agent publishes its ``<robot>/status`` (injected clock;
     0: never), ``Link.publish_tick_status``."""
+    odom_hz: float = 10.0
+    """How often the agent shares its odometry on ``<robot>/odom`` for observers such
+    as ``platoon-ros2`` (agent clock; 0: never), agent/link/robot_data.py."""
+    scan_hz: float = 10.0
+    """At most this many new range scans a second on ``<robot>/scan`` (0: never)."""
     q_resend_ms: int = 50
     """With DROP (``reliable_q`` off): re-send the newest q this long after it,
     then after twice and four times as long again (50/100/200 ms), until a newer
@@ -201,6 +206,10 @@ class LinkConfig:
             raise ValueError("seq_reset_s: must be a positive number")
         if not math.isfinite(self.status_hz) or not 0 <= self.status_hz <= 100:
             raise ValueError("status_hz: must be in [0, 100]")
+        for name in ("odom_hz", "scan_hz"):
+            v = getattr(self, name)
+            if not isinstance(v, int | float) or not math.isfinite(v) or not 0 <= v <= 100:
+                raise ValueError(f"{name}: must be in [0, 100]")
         if not isinstance(self.q_resend_ms, int) or not 0 <= self.q_resend_ms <= 10_000:
             raise ValueError("q_resend_ms: must be an integer in [0, 10000]")
 

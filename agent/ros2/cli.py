@@ -79,10 +79,11 @@ def build_parser() -> OneLineParser:
     ap.add_argument("--no-teleop", action="store_true", help="never forward ROS 2 cmd_vel")
     ap.add_argument(
         "--sense",
-        choices=("sim", "none"),
+        choices=("agent", "sim", "none"),
         default=None,
-        help="where odom/tf/scan come from: the sim bridge's sense keys, or none "
-        "(default: sim when the config's drivers are sim drivers)",
+        help="where odom/tf/scan come from: the agent's own odom/scan keys "
+        "(link.odom_hz, link.scan_hz), the sim bridge's sense keys (every step), or none "
+        "(default: sim when the config's drivers are sim drivers, else agent)",
     )
     ap.add_argument(
         "--operator",
@@ -144,13 +145,14 @@ def _options(
     sense = args.sense
     if sense is None:
         kinds = {d.get("type") for d in cfg.drivers.values()}
-        sense = "sim" if "sim" in kinds else "none"
+        sense = "sim" if "sim" in kinds else "agent"
     return Ros2Options(
         fleet=cfg.robot.fleet,
         robots=robots,
         convention=args.convention,
         domain=args.domain,
         sim_prefix="sim" if sense == "sim" else None,
+        agent_data=sense == "agent",
         teleop_robot=teleop,
         operator=operator,
         operator_release=args.operator_release,

@@ -5,10 +5,11 @@ What it reads (and why): the agent publishes its status on ``platoon/<fleet>/<id
 (``Link.publish_tick_status``: mode, q_in, q_out, the measured d and beta, the guarded u
 and omega, stale-input flags); that gives ``cmd_vel_out``, ``q``, ``detection`` and
 ``diagnostics`` on robots and in simulation alike. Odometry and scans are not on any
-platoon key today; in simulation the sim bridge's sense key (``sim/<fleet>/<id>/sense``,
-the robot's own device protocol) carries both, so ``odom``, ``/tf`` and ``scan`` come
-from it. That keeps the agent's runtime untouched (an optional publication of them by
-the agent is the way for hardware; not done).
+platoon key the law reads; the agent shares them, rate-limited, on ``<robot>/odom`` and
+``<robot>/scan`` (agent/link/robot_data.py: the raw rays of a LiDAR driver, republished
+as a LaserScan without resampling) and, in simulation, the sim bridge's sense key
+(``sim/<fleet>/<id>/sense``) carries both at every step; ``agent_data`` /
+``sim_prefix`` choose the source.
 
 What it writes into the platoon: a ROS 2 ``geometry_msgs/Twist`` on the leader's
 ``/<fleet>/<leader>/cmd_vel`` becomes a ``TeleopMsg`` on the leader's teleop key, i.e.
@@ -37,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from agent.core.keys import FleetKeys
+from agent.link.robot_data import KIND_RAYS, decode_odom, decode_scan
 from agent.link.wire import (
     MAX_TELEOP_OMEGA,
     MAX_TELEOP_U,
@@ -94,6 +96,9 @@ class Ros2Options:
     prefix: str = "platoon"
     sim_prefix: str | None = "sim"
     """Read odometry and scans from the sim bridge's sense keys (None: not in simulation)."""
+    agent_data: bool = False
+    """Read odometry and scans from the agent's own ``<robot>/odom`` and ``<robot>/scan``
+    keys (agent/link/robot_data.py): a real robot's, or an agent on ``ros2_*`` drivers."""
     teleop_robot: str | None = None
     """The leader whose cmd_vel is taken from ROS 2 (None: no ROS 2 tele-operation)."""
     operator: str = "ros2"
@@ -201,6 +206,9 @@ class Ros2Node:
             if o.sim_prefix is not None:
                 sim = SimKeys(o.fleet, o.sim_prefix)
                 self._subscribe(sim.sense(rid), functools.partial(self._on_sense, rid))
+            if o.agent_data:
+                self._subscribe(keys.odom(rid), functools.partial(self._on_agent_odom, rid))
+                self._subscribe(keys.scan(rid), functools.partial(self._on_agent_scan, rid))
         self.estop_pub = self.session.declare_publisher(keys.estop())
         self._closers.append(self.estop_pub.undeclare)
         self._ros_subscription(f"/{o.fleet}/estop", BOOL, self._on_estop)
@@ -287,17 +295,51 @@ class Ros2Node:
             return
         stamp = cdr.Stamp.from_epoch(self.clock())
         if msg.odom is not None:
-            x, y, th, u, w = msg.odom
-            odom, base = self._frame(rid, "odom"), self._frame(rid, "base_link")
-            self._put(
-                self.topics[(rid, "odom")],
-                cdr.encode_odometry(stamp, odom, base, x, y, th, u, w),
-            )
-            self._put(self.tf, cdr.encode_tf([cdr.Transform(stamp, odom, base, x, y, th)]))
+            self._odom(rid, stamp, *msg.odom)
         if msg.scan is not None:
             self._put(self.topics[(rid, "scan")], self.scan_payload(rid, stamp, msg))
 
+    def _on_agent_odom(self, rid: str, sample: Any) -> None:
+        msg = decode_odom(sample.payload.to_bytes())
+        if msg is None or msg.robot != rid:
+            self._refuse("bad odom")
+            return
+        self._odom(
+            rid, cdr.Stamp.from_epoch(self.clock()), msg.x, msg.y, msg.theta, msg.u, msg.omega
+        )
+
+    def _on_agent_scan(self, rid: str, sample: Any) -> None:
+        msg = decode_scan(sample.payload.to_bytes())
+        if msg is None or msg.robot != rid:
+            self._refuse("bad scan")
+            return
+        stamp = cdr.Stamp.from_epoch(self.clock())
+        if msg.kind == KIND_RAYS:
+            laser = self._frame(rid, "laser")
+            x, y, yaw = msg.mount
+            tf = cdr.Transform(stamp, self._frame(rid, "base_link"), laser, x, y, yaw)
+            self._put(self.tf, cdr.encode_tf([tf]))
+            o = self.opts
+            scan = laser_scan_from_rays(stamp, laser, msg.data, o.range_min, o.range_max)
+            self._put(self.topics[(rid, "scan")], scan)
+        else:
+            self._put(self.topics[(rid, "scan")], self.points_payload(rid, stamp, msg.data))
+
+    def _odom(
+        self, rid: str, stamp: cdr.Stamp, x: float, y: float, th: float, u: float, w: float
+    ) -> None:
+        odom, base = self._frame(rid, "odom"), self._frame(rid, "base_link")
+        self._put(
+            self.topics[(rid, "odom")], cdr.encode_odometry(stamp, odom, base, x, y, th, u, w)
+        )
+        self._put(self.tf, cdr.encode_tf([cdr.Transform(stamp, odom, base, x, y, th)]))
+
     def scan_payload(self, rid: str, stamp: cdr.Stamp, msg: SenseMsg) -> bytes:
+        """The sim sense message's scan (body-frame points) as a binned LaserScan."""
+        pts = np.asarray(msg.scan, dtype=np.float64).reshape(-1, 2)
+        return self.points_payload(rid, stamp, pts)
+
+    def points_payload(self, rid: str, stamp: cdr.Stamp, points: np.ndarray) -> bytes:
         """The sim scan's body-frame points as a LaserScan on a uniform angle grid.
 
         The sim bridge sends returns as points, not rays; each lands in the bin of its
@@ -308,7 +350,7 @@ class Ros2Node:
         n = max(1, round(2 * math.pi / o.scan_resolution))
         inc = 2 * math.pi / n
         ranges = np.full(n, np.inf, dtype=np.float32)
-        pts = np.asarray(msg.scan, dtype=np.float64).reshape(-1, 2)
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
         if len(pts):
             r = np.hypot(pts[:, 0], pts[:, 1])
             idx = np.rint((np.arctan2(pts[:, 1], pts[:, 0]) + math.pi) / inc).astype(int) % n
@@ -388,3 +430,19 @@ def diagnostic_status(fleet: str, msg: StatusMsg) -> cdr.DiagStatus:
             ("flags", str(int(msg.flags))),
         ),
     )
+
+
+def laser_scan_from_rays(
+    stamp: cdr.Stamp, frame: str, rays: np.ndarray, range_min: float, range_max: float
+) -> bytes:
+    """A raw sweep ((N, 2) angle, range) as a LaserScan, nothing resampled: every range
+    in device order on the grid from the first node's angle to the last one's (what
+    rplidar_ros does); a clockwise sweep is reversed so the increment is positive."""
+    a, r = rays[:, 0], rays[:, 1]
+    if len(a) >= 2 and a[-1] < a[0]:
+        a, r = a[::-1], r[::-1]
+    n = len(a)
+    lo = float(a[0]) if n else 0.0
+    hi = float(a[-1]) if n else 0.0
+    inc = (hi - lo) / (n - 1) if n >= 2 else 0.0
+    return cdr.encode_laser_scan(stamp, frame, lo, hi, inc, 0.0, 0.0, range_min, range_max, r)

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 from agent.runtime.tick import Event, TickInputs, TickRecord
-from drivers.base import MotorBoard
+from drivers.base import MotorBoard, Odometry, Scan
 
 MAX_EVENTS = 200
 """Events kept for the stats file; beyond it the oldest half is dropped."""
@@ -31,6 +31,12 @@ class QPublisher(Protocol):
         stale: Sequence[str] = (),
         q_stale: bool = False,
     ) -> object: ...
+
+
+class RobotDataSink(Protocol):
+    """Shares the tick's odometry and scan with observers (agent/link/robot_data.py)."""
+
+    def publish(self, now: float, odometry: Odometry | None, scan: Scan | None) -> None: ...
 
 
 class TelemetrySink(Protocol):
@@ -88,8 +94,11 @@ class Actuator:
         telemetry: TelemetrySink,
         counters: TickCounters,
         mode: str = "follow",
+        robot_data: RobotDataSink | None = None,
     ) -> None:
         self.robot_id = robot_id
+        self.robot_data = robot_data
+        """Odometry and scans for observers (``platoon-ros2``); None: not shared."""
         self.mode = mode
         """``lead`` or ``follow``, as published in ``<robot>/status``."""
         self.motor = motor
@@ -114,6 +123,8 @@ class Actuator:
         c.telemetry_rows += bool(self.telemetry.log_follower(self.robot_id, x.now, r.diag))
         # <robot>/status, rate-limited by the link; never raises into the loop.
         self.link.publish_tick_status(x.now, self.mode, r.q_in, dict(r.diag), r.stale, r.q_stale)
+        if self.robot_data is not None:  # rate-limited; never raises
+            self.robot_data.publish(x.now, x.odometry, x.scan)
 
     def event(self, t: float, ev: Event) -> None:
         events = self.counters.events

@@ -158,6 +158,12 @@ class AgentRuntime:
         )
         stack.callback(_quietly("link", link.close))
         self.link = link
+        from agent.link.robot_data import RobotDataPublisher
+
+        self.robot_data = RobotDataPublisher(
+            session, link.keys, rid, link_cfg.odom_hz, link_cfg.scan_hz
+        )
+        stack.callback(_quietly("robot data", self.robot_data.close))
 
         q: QReader = LastRobot()
         if cfg.robot.follower is not None:
@@ -171,7 +177,9 @@ class AgentRuntime:
         self.q = q
         self.sensors = Sensors(self.clock, motor, q, link.estop_engaged, self._role(devices))
         mode = "lead" if self.policy.role == "leader" else "follow"
-        self.actuator = Actuator(rid, motor, link, self.telemetry, self.counters, mode)
+        self.actuator = Actuator(
+            rid, motor, link, self.telemetry, self.counters, mode, self.robot_data
+        )
         self.scheduler: Scheduler = (
             LockstepScheduler(conn, cfg.loop.lockstep_timeout, motor.stop)
             if conn is not None and cfg.loop.lockstep
@@ -285,6 +293,7 @@ class AgentRuntime:
             "lockstep_misses": self.scheduler.misses,
             "guard_zeroed": dict(c.guard_zeroed),
             "link_counters": self.link.counters(),
+            "robot_data": self.robot_data.counters(),
             # rows handed to the recording (the soak benchmark reads the .rrd back
             # and checks that every one of them is there)
             "telemetry": (

@@ -36,6 +36,7 @@ from drivers.base import (
     DriverConfigError,
     DriverInitError,
     DriverTimeoutError,
+    Rays,
     monotonic_clock,
 )
 from drivers.ldlidar import protocol as proto
@@ -46,6 +47,7 @@ from drivers.scan_config import (
     check_max_gap,
     check_mount_and_range,
     check_port,
+    sensor_rays,
 )
 from drivers.serial_scan import SerialScanSensor
 
@@ -137,6 +139,9 @@ class LdlidarSensor(SerialScanSensor[LdlidarConfig]):
 
     def _points(self, rotation: list[ScanNode]) -> np.ndarray:
         return nodes_to_points(rotation, self.cfg)
+
+    def _rays(self, rotation: list[ScanNode]) -> Rays:
+        return sensor_rays(rotation, self.cfg, self.cfg.min_intensity, clockwise=self.cfg.clockwise)
 
     # ---------------------------------------------------------------- start-up
     def _open_port(self) -> serial.Serial:

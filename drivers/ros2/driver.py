@@ -33,6 +33,7 @@ from drivers.base import (
     MotorBoard,
     MotorStatus,
     Odometry,
+    Rays,
     Scan,
     Sensor,
     monotonic_clock,
@@ -277,7 +278,7 @@ class Ros2ScanSensor(Sensor[Scan]):
 
     def _latch(self, ts: Any, payload: bytes) -> None:
         m = ts.deserialize_cdr(payload, LASER)
-        self._scan = Scan(self.clock(), scan_points(m, self.cfg))
+        self._scan = Scan(self.clock(), scan_points(m, self.cfg), scan_rays(m, self.cfg))
 
     def latest(self) -> Scan | None:
         return self._scan
@@ -296,3 +297,11 @@ def scan_points(m: Any, cfg: Ros2ScanConfig) -> np.ndarray:
     ok = np.isfinite(r) & (r >= lo) & (r <= hi)
     r, a = r[ok], a[ok]
     return np.column_stack([cfg.mount_x + r * np.cos(a), cfg.mount_y + r * np.sin(a)])
+
+
+def scan_rays(m: Any, cfg: Ros2ScanConfig) -> Rays:
+    """The LaserScan's own rays (its angle grid and every range, unfiltered), so
+    an observer sees exactly what the base published."""
+    r = np.asarray(m.ranges, dtype=np.float32)
+    a = (m.angle_min + m.angle_increment * np.arange(len(r))).astype(np.float32)
+    return Rays(a, r, (cfg.mount_x, cfg.mount_y, cfg.mount_yaw))

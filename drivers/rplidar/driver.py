@@ -44,6 +44,7 @@ from drivers.base import (
     DriverError,
     DriverInitError,
     DriverTimeoutError,
+    Rays,
     monotonic_clock,
 )
 from drivers.rplidar import protocol as proto
@@ -53,6 +54,7 @@ from drivers.scan_config import (
     check_max_gap,
     check_mount_and_range,
     check_port,
+    sensor_rays,
 )
 from drivers.serial_scan import SerialScanSensor
 
@@ -173,6 +175,9 @@ class RplidarSensor(SerialScanSensor[RplidarConfig]):
 
     def _points(self, rotation: list[proto.ScanNode]) -> np.ndarray:
         return nodes_to_points(rotation, self.cfg)
+
+    def _rays(self, rotation: list[proto.ScanNode]) -> Rays:
+        return sensor_rays(rotation, self.cfg, self.cfg.min_quality, clockwise=True)
 
     # ---------------------------------------------------------------- start-up
     def _open(self) -> None:
