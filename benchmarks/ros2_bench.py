@@ -1,13 +1,26 @@
-"""Benchmark of platoon-ros2: CPU per robot at 100 Hz and the added latency.
+"""Benchmark of platoon-ros2: added latency against a plain relay, CPU per robot at
+100 Hz, and what the agent's odom/scan publication costs a tick.
 
-    python -m benchmarks.ros2_bench [--seconds 5] [--robots 1]
+    python -m benchmarks.ros2_bench [--seconds 5] [--robots 1] [--json out.json]
 
-Starts ``platoon-ros2`` (rmw_zenoh) as a subprocess on loopback and plays, from this
-process, what a robot in simulation sends: a sense message per robot at 100 Hz (odometry
-every step, a 360-point scan every 10th), a status at 10 Hz. It prints the subprocess'
-CPU time over the measured window (start-up excluded) as a percentage of one core per
-robot, and the latency from a status put on the platoon key to its ``q`` on the
-rmw_zenoh key (receive stamp in this process, so both hops are included).
+Starts, side by side on loopback, ``platoon-ros2`` (rmw_zenoh) and a *plain relay*
+(a zenoh-python process that subscribes to the same status keys and puts each payload,
+unchanged, on another key: the floor of two Zenoh hops and a Python callback). This
+process plays what robots in simulation send: a sense message per robot at 100 Hz
+(odometry every step, a 360-point scan every 10th) and a status at 10 Hz, and receives
+both the ROS 2 ``q`` (rmw_zenoh key, attachment) and the relayed status. Both see the
+same messages at the same moments on the same loaded machine, so
+
+- latency: status put -> received here, p50 for each; **added** = p50(platoon-ros2) -
+  p50(relay), and the ratio of the two p50s;
+- CPU: each subprocess' CPU time over the measured window (start-up excluded), as % of
+  one core per robot.
+
+Then, in this process (no subprocess), the tick cost of
+:class:`agent.link.robot_data.RobotDataPublisher` (odom at 10 Hz, a 360-ray scan at
+10 Hz, on a 100 Hz loop, a subscriber matched) against a follower tick's computation
+(``benchmarks.cases.runtime._tick_closure``), both timed right after a 10 ms sleep as
+an agent's tick is (``after_sleep_ns``).
 """
 
 from __future__ import annotations
@@ -18,6 +31,7 @@ import math
 import os
 import signal
 import statistics
+import struct
 import subprocess
 import sys
 import tempfile
@@ -29,11 +43,26 @@ from typing import Any
 import numpy as np
 import yaml
 
+FLEET = "bench"
+Q_TAG = 1e-6
+"""A status' q_out is its number times this (q stays in [0, 1] for 10^6 messages)."""
+
 
 def _cpu_s(pid: int) -> float:
     with open(f"/proc/{pid}/stat") as f:
         fields = f.read().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _open(listen: list[str], connect: list[str]) -> Any:
+    import zenoh
+
+    zc = zenoh.Config()
+    zc.insert_json5("mode", '"peer"')
+    zc.insert_json5("listen/endpoints", json.dumps(listen))
+    zc.insert_json5("connect/endpoints", json.dumps(connect))
+    zc.insert_json5("scouting/multicast/enabled", "false")
+    return zenoh.open(zc)
 
 
 def _start_ros2(robots: list[str], ep: str) -> subprocess.Popen[bytes]:
@@ -43,7 +72,7 @@ def _start_ros2(robots: list[str], ep: str) -> subprocess.Popen[bytes]:
 
     tmp = Path(tempfile.mkdtemp(prefix="ros2bench-"))
     cfg = yaml.safe_load((CONFIGS / "study_a.yaml").read_text())
-    cfg["robot"].update(fleet="bench", id=robots[0])
+    cfg["robot"].update(fleet=FLEET, id=robots[0])
     cfg["link"] = {"mode": "peer", "listen": [ep]}
     (tmp / "r.yaml").write_text(yaml.safe_dump(cfg))
     cmd = [sys.executable, "-m", "agent.ros2.cli", "--config", str(tmp / "r.yaml")]
@@ -51,6 +80,32 @@ def _start_ros2(robots: list[str], ep: str) -> subprocess.Popen[bytes]:
     for r in robots:
         cmd += ["--robot", r]
     return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, start_new_session=True)
+
+
+def _start_relay(robots: list[str], ep: str) -> subprocess.Popen[bytes]:
+    cmd = [sys.executable, "-m", "benchmarks.ros2_bench", "--relay-child", ep, *robots]
+    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, start_new_session=True)
+
+
+def relay_child(ep: str, robots: list[str]) -> int:
+    """The plain relay: ``platoon/<fleet>/<r>/status`` -> ``relay/<fleet>/<r>/status``,
+    payload unchanged, until SIGTERM."""
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    session = _open([], [ep])
+    keep = []
+    for r in robots:
+        pub = session.declare_publisher(f"relay/{FLEET}/{r}/status")
+
+        def cb(sample: Any, pub: Any = pub) -> None:
+            pub.put(sample.payload.to_bytes())
+
+        keep += [pub, session.declare_subscriber(f"platoon/{FLEET}/{r}/status", cb)]
+    stop.wait()
+    for e in reversed(keep):
+        e.undeclare()
+    session.close()
+    return 0
 
 
 def _play(
@@ -65,12 +120,12 @@ def _play(
 ) -> int:
     """Send what robots in simulation send, for ``seconds``: sense at 100 Hz (a scan
     every 10th step), status at 10 Hz (the first robot's put time kept in ``sent``
-    by sequence number), paced from ``t0``. Returns the number of steps."""
+    by its status number, 1, 2, ...), paced from ``t0``. Returns the number of steps."""
     from agent.link.wire import StatusMsg
     from drivers.sim.wire import SenseMsg
 
     step = 0
-    q_seq = 0
+    n_status = 0
     while time.monotonic() - t0 < seconds:
         step += 1
         for r in robots:
@@ -82,94 +137,231 @@ def _play(
             )
             sense[r].put(msg.encode())
         if step % 10 == 0:
-            q_seq += 1
+            n_status += 1
             for r in robots:
-                st = StatusMsg(r, step, step * 0.01, "follow", 1.0, 0.9, 1.0, 0.1, 0.2, 0.0)
+                # q_out carries the status number, so its ROS 2 q is matched to this put
+                q_out = n_status * Q_TAG
+                st = StatusMsg(r, n_status, step * 0.01, "follow", 1.0, q_out, 1.0, 0.1, 0.2, 0.0)
                 if r == robots[0]:
                     with lock:
-                        sent[q_seq] = time.perf_counter()
+                        sent[n_status] = time.perf_counter()
                 status[r].put(st.encode())
         time.sleep(max(0.0, t0 + step * 0.01 - time.monotonic()))
     return step
 
 
 def _measure(
-    session: Any, proc: subprocess.Popen[bytes], robots: list[str], seconds: float
-) -> tuple[int, float, float, list[float]]:
-    """Wait until platoon-ros2 listens, then play and measure: (steps, wall s,
-    its CPU s over the window, status -> q latencies in s)."""
+    session: Any, procs: dict[str, subprocess.Popen[bytes]], robots: list[str], seconds: float
+) -> dict[str, Any]:
+    """Wait until both subprocesses listen, then play and measure."""
+    from agent.link.wire import StatusMsg, decode_status
     from drivers.ros2.rmw import data_key
     from drivers.sim.wire import SimKeys
 
-    lat: list[float] = []
+    lat: dict[str, list[float]] = {"ros2": [], "relay": []}
     sent: dict[int, float] = {}
     lock = threading.Lock()
-    sim = SimKeys("bench")
+    sim = SimKeys(FLEET)
     sense = {r: session.declare_publisher(sim.sense(r)) for r in robots}
-    status = {r: session.declare_publisher(f"platoon/bench/{r}/status") for r in robots}
-    q_key = data_key("rmw_zenoh", f"/bench/{robots[0]}/q", "std_msgs/msg/Float64")
+    status = {r: session.declare_publisher(f"platoon/{FLEET}/{r}/status") for r in robots}
+    q_key = data_key("rmw_zenoh", f"/{FLEET}/{robots[0]}/q", "std_msgs/msg/Float64")
+    seen: dict[str, int] = {"ros2": 0, "relay": 0}
 
-    def on_q(sample) -> None:
+    def record(kind: str, n: int) -> None:
         t = time.perf_counter()
-        seq = int.from_bytes(sample.attachment.to_bytes()[:8], "little")
         with lock:
-            if seq in sent:
-                lat.append(t - sent.pop(seq))
+            seen[kind] += 1
+            if n in sent:
+                lat[kind].append(t - sent[n])
 
-    sub = session.declare_subscriber(q_key, on_q)
-    deadline = time.monotonic() + 20
-    while not sub_matched(status[robots[0]]) and time.monotonic() < deadline:
-        time.sleep(0.05)
+    def on_q(sample: Any) -> None:
+        (q,) = struct.unpack_from("<d", sample.payload.to_bytes(), 4)  # CDR header, f64
+        record("ros2", round(q / Q_TAG))
+
+    def on_relay(sample: Any) -> None:
+        msg = decode_status(sample.payload.to_bytes())
+        if msg is not None:
+            record("relay", msg.seq)
+
+    subs = [
+        session.declare_subscriber(q_key, on_q),
+        session.declare_subscriber(f"relay/{FLEET}/{robots[0]}/status", on_relay),
+    ]
+    deadline = time.monotonic() + 30
+    warm = StatusMsg(robots[0], 1, 0.0, "follow", 1.0, 1.0, 1.0, 0.0, 0.0, 0.0).encode()
+    while time.monotonic() < deadline and not (seen["ros2"] and seen["relay"]):
+        status[robots[0]].put(warm)  # until both have subscribed and answer
+        time.sleep(0.2)
     time.sleep(1.0)
+    with lock:
+        sent.clear()
+        for v in lat.values():
+            v.clear()
     pts = np.random.default_rng(0).uniform(-5, 5, (360, 2))
-    cpu0, t0 = _cpu_s(proc.pid), time.monotonic()
+    cpu0 = {k: _cpu_s(p.pid) for k, p in procs.items()}
+    t0 = time.monotonic()
     step = _play(sense, status, robots, pts, t0, seconds, sent, lock)
     wall = time.monotonic() - t0
-    cpu = _cpu_s(proc.pid) - cpu0
-    sub.undeclare()
+    time.sleep(0.2)  # the last answers
+    cpu = {k: _cpu_s(p.pid) - cpu0[k] for k, p in procs.items()}
+    for s in subs:
+        s.undeclare()
     for p in [*sense.values(), *status.values()]:
         p.undeclare()
-    return step, wall, cpu, lat
+    with lock:
+        return {"steps": step, "wall_s": wall, "cpu_s": cpu, "lat_s": dict(lat)}
+
+
+def _pcts(v: list[float]) -> dict[str, float]:
+    if not v:
+        return {"n": 0, "p50_ms": math.nan, "p90_ms": math.nan}
+    p90 = statistics.quantiles(v, n=10)[-1] if len(v) > 10 else math.nan
+    return {"n": len(v), "p50_ms": statistics.median(v) * 1e3, "p90_ms": p90 * 1e3}
+
+
+def tick_cost(block: int = 300, blocks: int = 4) -> dict[str, float]:
+    """What the agent's odom/scan publication costs a 100 Hz loop (odom and a 360-ray
+    scan at 10 Hz each, subscribers matched): ``publish()`` itself per tick, and the
+    follower tick's computation with the publisher on against off (its sender thread
+    runs between ticks; does it slow the next tick?), in alternating blocks, each
+    call right after a 10 ms sleep as an agent's tick is."""
+    from agent.core.keys import FleetKeys
+    from agent.link.robot_data import RobotDataPublisher
+    from benchmarks.cases.runtime import _tick_closure
+    from drivers.base import Odometry, Rays, Scan
+    from sim_bridge.backends.multiproc import free_port
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    a, b = _open([ep], []), _open([], [ep])
+    keys = FleetKeys(FLEET)
+    subs = [b.declare_subscriber(keys.odom("r0"), lambda s: None)]
+    subs.append(b.declare_subscriber(keys.scan("r0"), lambda s: None))
+    pubs = {
+        "on": RobotDataPublisher(a, keys, "r0", 10.0, 10.0),
+        "off": RobotDataPublisher(a, keys, "r1", 0.0, 0.0),
+    }
+    tick, _ = _tick_closure()
+    ang = np.linspace(0, -2 * math.pi, 360, endpoint=False, dtype=np.float32)
+    rays = Rays(ang, np.full(360, 3.0, dtype=np.float32), (0.0, 0.0, 0.0))
+    ns = time.perf_counter_ns
+    t_pub: dict[str, list[int]] = {"on": [], "off": []}
+    t_tick: dict[str, list[int]] = {"on": [], "off": []}
+    due: list[bool] = []
+    try:
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and not all(
+            bool(p.matching_status.matching) for p in pubs["on"]._pubs
+        ):
+            time.sleep(0.05)
+        i = 0
+        for k in range(blocks):
+            mode = "off" if k % 2 == 0 else "on"
+            pub = pubs[mode]
+            for _ in range(block):
+                i += 1
+                now = i * 0.01
+                scan = Scan(0.1 * (i // 10), np.zeros((0, 2)), rays)
+                odo = Odometry(now, now, 0.0, 0.0, 0.2, 0.0)
+                time.sleep(0.01)
+                t = ns()
+                tick()
+                t_tick[mode].append(ns() - t)
+                t = ns()
+                pub.publish(now, odo, scan)
+                t_pub[mode].append(ns() - t)
+                if mode == "on":
+                    due.append(i % 10 == 0)
+        sent = pubs["on"].counters()
+    finally:
+        for p in pubs.values():
+            p.close()
+        for s in subs:
+            s.undeclare()
+        b.close()
+        a.close()
+    arr, d = np.array(t_pub["on"]) / 1e3, np.array(due)
+    tick_off = float(np.median(t_tick["off"])) / 1e3
+    tick_on = float(np.median(t_tick["on"])) / 1e3
+    return {
+        "tick_median_us_publisher_off": tick_off,
+        "tick_median_us_publisher_on": tick_on,
+        "tick_on_over_off": tick_on / tick_off,
+        "publish_median_us": float(np.median(arr)),
+        "publish_mean_us": float(arr.mean()),
+        "publish_median_us_when_due": float(np.median(arr[d])) if d.any() else math.nan,
+        "publish_mean_over_tick": float(arr.mean()) / tick_off,
+        "sent_odom": sent["odom"],
+        "sent_scan": sent["scan"],
+        "superseded": sent["superseded"],
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m benchmarks.ros2_bench")
-    ap.add_argument("--seconds", type=float, default=5.0)
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.ros2_bench", description=__doc__)
+    ap.add_argument("--seconds", type=float, default=5.0, help="measured window (s)")
     ap.add_argument("--robots", type=int, default=1)
+    ap.add_argument("--json", default=None, help="write the figures here (atomically)")
+    ap.add_argument("--relay-child", nargs="+", metavar="ARG", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
-    import zenoh
-
+    if args.relay_child:
+        return relay_child(args.relay_child[0], args.relay_child[1:])
     from sim_bridge.backends.multiproc import free_port
 
     robots = [f"r{i}" for i in range(args.robots)]
     ep = f"tcp/127.0.0.1:{free_port()}"
-    zc = zenoh.Config()
-    zc.insert_json5("mode", '"peer"')
-    zc.insert_json5("listen/endpoints", json.dumps([ep]))
-    zc.insert_json5("scouting/multicast/enabled", "false")
-    session = zenoh.open(zc)
-    proc = _start_ros2(robots, ep)
+    session = _open([ep], [])
+    procs = {"ros2": _start_ros2(robots, ep), "relay": _start_relay(robots, ep)}
+    print(f"[ros2_bench] measuring {args.seconds:.0f} s with {len(robots)} robot(s) ...")
     try:
-        step, wall, cpu, lat = _measure(session, proc, robots, args.seconds)
+        m = _measure(session, procs, robots, args.seconds)
     finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGTERM)
-            proc.wait(10)
+        for p in procs.values():
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGTERM)
+                p.wait(10)
         session.close()
-    rate = step / wall
-    per_robot = 100.0 * cpu / wall / len(robots)
-    p50 = statistics.median(lat) * 1e3 if lat else math.nan
-    p90 = statistics.quantiles(lat, n=10)[-1] * 1e3 if len(lat) > 10 else math.nan
+    rate = m["steps"] / m["wall_s"]
+    ros2, relay = _pcts(m["lat_s"]["ros2"]), _pcts(m["lat_s"]["relay"])
+    cpu = {k: 100.0 * v / m["wall_s"] / len(robots) for k, v in m["cpu_s"].items()}
+    added = ros2["p50_ms"] - relay["p50_ms"]
+    ratio = ros2["p50_ms"] / relay["p50_ms"] if relay["p50_ms"] else math.nan
+    load = os.getloadavg()[0]
     print(
-        f"platoon-ros2, {len(robots)} robot(s), sense at {rate:.0f} Hz for {wall:.1f} s: "
-        f"CPU {per_robot:.1f} % of a core per robot; status -> q latency "
-        f"p50 {p50:.3f} ms, p90 {p90:.3f} ms ({len(lat)} samples)"
+        f"platoon-ros2, {len(robots)} robot(s), sense at {rate:.0f} Hz for "
+        f"{m['wall_s']:.1f} s, load {load:.1f}:\n"
+        f"  status -> ROS 2 q  p50 {ros2['p50_ms']:.3f} ms  p90 {ros2['p90_ms']:.3f} ms"
+        f"  (n={ros2['n']})\n"
+        f"  plain relay        p50 {relay['p50_ms']:.3f} ms  p90 {relay['p90_ms']:.3f} ms"
+        f"  (n={relay['n']})\n"
+        f"  added p50 {added:.3f} ms, ratio {ratio:.2f}\n"
+        f"  CPU per robot: platoon-ros2 {cpu['ros2']:.1f} %, relay {cpu['relay']:.1f} % "
+        "of a core"
     )
+    print("[ros2_bench] tick cost of the agent's odom/scan publication ...")
+    tc = tick_cost()
+    print(
+        f"  RobotDataPublisher.publish: median {tc['publish_median_us']:.1f} us/tick, "
+        f"{tc['publish_median_us_when_due']:.1f} us when due (hand-off), mean "
+        f"{tc['publish_mean_us']:.1f} us = {100 * tc['publish_mean_over_tick']:.1f} % of a "
+        f"follower tick's computation; that tick with the publisher on / off: "
+        f"{tc['tick_median_us_publisher_on']:.0f} / {tc['tick_median_us_publisher_off']:.0f} us "
+        f"({tc['tick_on_over_off']:.2f}); sent {tc['sent_odom']} odom, {tc['sent_scan']} scans"
+    )
+    if args.json:
+        from agent.core.files import write_json
+
+        write_json(
+            args.json,
+            {
+                "robots": len(robots),
+                "load": load,
+                "rate_hz": rate,
+                "latency": {"ros2": ros2, "relay": relay, "added_p50_ms": added, "ratio": ratio},
+                "cpu_pct_per_robot": cpu,
+                "tick_cost": tc,
+            },
+        )
     return 0
-
-
-def sub_matched(pub) -> bool:
-    return bool(pub.matching_status.matching)
 
 
 if __name__ == "__main__":

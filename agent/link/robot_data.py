@@ -28,7 +28,10 @@ the simulator's), mount zero.
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
+import struct
+import threading
 from dataclasses import dataclass
 from typing import Any
 
@@ -36,7 +39,7 @@ import numpy as np
 
 from agent.core.keys import FleetKeys, validate_id
 from drivers.base import Odometry, Rays, Scan
-from drivers.codec import DecodeError, Reader, Writer
+from drivers.codec import DecodeError, Reader, Writer, varint
 
 VERSION = 1
 MAX_ID_BYTES = 64
@@ -44,6 +47,17 @@ MAX_SCAN_NODES = 8192
 """An RPLIDAR A3 at 10 Hz has 1600 nodes a rotation; the cap only bounds decoding."""
 KIND_POINTS = 0
 KIND_RAYS = 1
+
+
+_ODOM = struct.Struct("<Q6d")
+_SCAN = struct.Struct("<QdB3d")
+
+
+@functools.lru_cache(maxsize=64)
+def _head(robot: str) -> bytes:
+    """Version byte and robot id (a Zenoh-serialised str), the same for every message
+    of a robot: encoded once (``Writer`` per field costs ~15 us a message)."""
+    return bytes(Writer().u8(VERSION).string(robot))
 
 
 @dataclass(frozen=True)
@@ -58,10 +72,9 @@ class OdomMsg:
     omega: float
 
     def encode(self) -> bytes:
-        w = Writer().u8(VERSION).string(self.robot).u64(self.seq)
-        for v in (self.stamp, self.x, self.y, self.theta, self.u, self.omega):
-            w.f64(v)
-        return bytes(w)
+        return _head(self.robot) + _ODOM.pack(
+            self.seq, self.stamp, self.x, self.y, self.theta, self.u, self.omega
+        )
 
 
 @dataclass(frozen=True)
@@ -75,10 +88,15 @@ class ScanMsg:
     """(N, 2) float32: (angle, range) for ``rays``, (x, y) for ``points``."""
 
     def encode(self) -> bytes:
-        w = Writer().u8(VERSION).string(self.robot).u64(self.seq).f64(self.stamp).u8(self.kind)
-        for v in self.mount:
-            w.f64(v)
-        return bytes(w.raw(np.ascontiguousarray(self.data, dtype="<f4").tobytes()))
+        raw = np.ascontiguousarray(self.data, dtype="<f4").tobytes()
+        return b"".join(
+            (
+                _head(self.robot),
+                _SCAN.pack(self.seq, self.stamp, self.kind, *self.mount),
+                varint(len(raw)),
+                raw,
+            )
+        )
 
 
 def scan_msg(robot: str, seq: int, scan: Scan) -> ScanMsg:
@@ -151,9 +169,14 @@ def _next(due: float, now: float, period: float) -> float:
 class RobotDataPublisher:
     """Publishes a robot's odometry and new scans at their rates, on its session.
 
-    :meth:`publish` is called once a tick with what the tick sensed; it costs a
-    comparison on the ticks it skips. A scan is sent only when it is new (its
-    stamp changed). Errors are counted, never raised.
+    :meth:`publish` is called once a tick with what the tick sensed. On the ticks
+    where nothing is due it is one comparison; when something is due it only hands
+    the (immutable) odometry and scan to a sender thread, which encodes and puts them
+    while the loop waits for its next tick: a put of a 3 KB scan costs ~0.1 ms on a
+    loaded machine right after a sleep, which the tick must not pay
+    (``python -m benchmarks.ros2_bench``). A scan is sent only when it is new (its
+    stamp changed); a hand-off not yet sent is replaced by the newer one (counted in
+    ``superseded``). Errors are counted, never raised.
     """
 
     def __init__(
@@ -176,6 +199,11 @@ class RobotDataPublisher:
         self._seq_scan = 0
         self.sent = {"odom": 0, "scan": 0}
         self.errors = 0
+        self.superseded = 0
+        self._cv = threading.Condition()
+        self._odom_due: Odometry | None = None
+        self._scan_due: Scan | None = None
+        self._closed = False
         self._pubs: list[Any] = []
         opts: dict[str, Any] = {
             "priority": zenoh.Priority.DATA_LOW,
@@ -189,39 +217,85 @@ class RobotDataPublisher:
         if scan_hz > 0:
             self._pub_scan = session.declare_publisher(keys.scan(robot_id), **opts)
             self._pubs.append(self._pub_scan)
+        self._thread: threading.Thread | None = None
+        if self._pubs:
+            self._thread = threading.Thread(
+                target=self._send_loop, name=f"robot-data-{robot_id}", daemon=True
+            )
+            self._thread.start()
 
     def publish(self, now: float, odometry: Odometry | None, scan: Scan | None) -> None:
+        """Hand what is due to the sender (never blocks on I/O, never raises)."""
         due = now + _SLACK_S
         if due < self._odom_next and due < self._scan_next:
             return  # the common tick: nothing due
-        try:
-            if odometry is not None and self._pub_odom is not None and due >= self._odom_next:
-                self._odom_next = _next(self._odom_next, now, self.odom_period)
+        odo = None
+        if odometry is not None and self._pub_odom is not None and due >= self._odom_next:
+            self._odom_next = _next(self._odom_next, now, self.odom_period)
+            odo = odometry
+        new_scan = None
+        if (
+            scan is not None
+            and self._pub_scan is not None
+            and due >= self._scan_next
+            and scan.stamp != self._scan_stamp
+        ):
+            self._scan_next = _next(self._scan_next, now, self.scan_period)
+            self._scan_stamp = scan.stamp
+            new_scan = scan
+        if odo is None and new_scan is None:
+            return
+        with self._cv:
+            if odo is not None:
+                self.superseded += self._odom_due is not None
+                self._odom_due = odo
+            if new_scan is not None:
+                self.superseded += self._scan_due is not None
+                self._scan_due = new_scan
+            self._cv.notify()
+
+    def _send_loop(self) -> None:
+        while True:
+            with self._cv:
+                while self._odom_due is None and self._scan_due is None and not self._closed:
+                    self._cv.wait()
+                if self._closed:
+                    return
+                odo, scan = self._odom_due, self._scan_due
+                self._odom_due = self._scan_due = None
+            self._send(odo, scan)
+
+    def _send(self, o: Odometry | None, scan: Scan | None) -> None:
+        try:  # a closed session, a NaN pose: telemetry never stops the loop
+            if o is not None and self._pub_odom is not None:
                 self._seq_odom += 1
-                o = odometry
                 msg = OdomMsg(
                     self.robot_id, self._seq_odom, o.stamp, o.x, o.y, o.theta, o.u, o.omega
                 )
                 self._pub_odom.put(msg.encode())
                 self.sent["odom"] += 1
-            if (
-                scan is not None
-                and self._pub_scan is not None
-                and due >= self._scan_next
-                and scan.stamp != self._scan_stamp
-            ):
-                self._scan_next = _next(self._scan_next, now, self.scan_period)
-                self._scan_stamp = scan.stamp
+            if scan is not None and self._pub_scan is not None:
                 self._seq_scan += 1
                 self._pub_scan.put(scan_msg(self.robot_id, self._seq_scan, scan).encode())
                 self.sent["scan"] += 1
-        except Exception:  # a closed session, a NaN pose: telemetry never stops the loop
+        except Exception:
             self.errors += 1
 
+    def idle(self) -> bool:
+        """Nothing handed over is waiting to be sent (tests, benchmarks)."""
+        with self._cv:
+            return self._odom_due is None and self._scan_due is None
+
     def counters(self) -> dict[str, int]:
-        return {**self.sent, "errors": self.errors}
+        return {**self.sent, "errors": self.errors, "superseded": self.superseded}
 
     def close(self) -> None:
+        """Stop the sender (what it has not sent is dropped), undeclare. Idempotent."""
+        with self._cv:
+            self._closed = True
+            self._cv.notify()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
         pubs, self._pubs = self._pubs, []
         self._pub_odom = self._pub_scan = None
         for p in pubs:

@@ -29,6 +29,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import math
+import struct
 import threading
 import time
 from collections.abc import Callable
@@ -70,6 +71,8 @@ OUT_TOPICS: dict[str, str] = {
     "diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
 }
 TF_TYPE = "tf2_msgs/msg/TFMessage"
+_SEQ_STAMP = struct.Struct("<qq")
+"""The attachment's i64 sequence number and i64 source time (rmw.encode_attachment)."""
 TWIST = "geometry_msgs/msg/Twist"
 BOOL = "std_msgs/msg/Bool"
 
@@ -144,6 +147,8 @@ class _Topic:
             lv = node.name.endpoint_token(node.next_entity_id(), "MP", topic, ros_type)
             self.gid = gid_of(lv)
             self.token = node.session.liveliness().declare_token(lv)
+        self.tail = encode_attachment(0, 0, self.gid)[16:]
+        """The attachment's GID as a Zenoh sequence (length 16, the bytes)."""
 
     def put(self, payload: bytes) -> None:
         if not self.rmw:
@@ -151,8 +156,8 @@ class _Topic:
             return
         with self.lock:  # several robots' callbacks share /tf: seq order is wire order
             self.seq += 1
-            att = encode_attachment(self.seq, time.time_ns(), self.gid)
-            self.pub.put(payload, attachment=att)
+            # encode_attachment's bytes, with the constant GID tail joined once
+            self.pub.put(payload, attachment=_SEQ_STAMP.pack(self.seq, time.time_ns()) + self.tail)
 
     def close(self) -> None:
         if self.token is not None:
@@ -274,9 +279,11 @@ class Ros2Node:
         if msg is None or msg.robot != rid:
             self._refuse("bad status")
             return
-        stamp = cdr.Stamp.from_epoch(self.clock())
-        self._put(self.topics[(rid, "cmd_vel_out")], cdr.encode_twist(msg.u, msg.omega))
+        # q first: it is the one a ROS 2 side may act on, and the only one whose latency
+        # the benchmark holds to a target; the diagnostics (~50 us to encode) go last
         self._put(self.topics[(rid, "q")], cdr.encode_float64(msg.q_out))
+        self._put(self.topics[(rid, "cmd_vel_out")], cdr.encode_twist(msg.u, msg.omega))
+        stamp = cdr.Stamp.from_epoch(self.clock())
         if not msg.flags & Flags.DETECTION_STALE and msg.mode == "follow":
             x, y = msg.d * math.cos(msg.beta), msg.d * math.sin(msg.beta)
             self._put(

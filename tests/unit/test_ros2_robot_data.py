@@ -12,6 +12,7 @@ import threading
 import numpy as np
 import pytest
 import zenoh
+from zenoh.ext import UInt8, UInt64, z_serialize
 
 from agent.core.keys import FleetKeys
 from agent.link.link import LinkConfig
@@ -20,6 +21,7 @@ from agent.link.robot_data import (
     KIND_RAYS,
     OdomMsg,
     RobotDataPublisher,
+    ScanMsg,
     decode_odom,
     decode_scan,
     scan_msg,
@@ -67,9 +69,16 @@ def test_rays_keep_every_node_and_agree_with_the_points() -> None:
     np.testing.assert_allclose(rays.angles[10], -math.radians(10.25), rtol=1e-6)
 
 
-def test_layouts_round_trip_and_refuse_malformed() -> None:
+def test_layouts_are_zenoh_serialisation_round_trip_and_refuse_malformed() -> None:
     o = OdomMsg("amigo2", 3, 12.5, 1.0, -2.0, 0.5, 0.2, -0.1)
     assert decode_odom(o.encode()) == o
+    # the documented tuples, byte for byte as zenoh-ext writes them (a Rust/C peer's view)
+    tup = (UInt8(1), "amigo2", UInt64(3), 12.5, 1.0, -2.0, 0.5, 0.2, -0.1)
+    assert o.encode() == z_serialize(tup).to_bytes()
+    data = np.array([[0.5, 2.0], [-0.5, np.inf]], dtype="<f4")
+    sm = ScanMsg("amigo2", 9, 1.5, KIND_RAYS, (0.1, 0.0, -0.3), data)
+    tup2 = (UInt8(1), "amigo2", UInt64(9), 1.5, UInt8(1), 0.1, 0.0, -0.3, data.tobytes())
+    assert sm.encode() == z_serialize(tup2).to_bytes()
     cfg = _cfg()
     rays = sensor_rays(_rotation(), cfg, cfg.min_quality, clockwise=True)
     m = scan_msg("amigo2", 7, Scan(4.0, np.zeros((0, 2)), rays))
@@ -147,7 +156,9 @@ def test_publisher_rates_new_scans_only_and_off() -> None:
             odo = Odometry(t, t, 0.0, 0.0, 0.1, 0.0)
             pub.publish(t, odo, scan)
             off.publish(t, odo, scan)
+            wait_until(pub.idle, 5)  # a loop's tick period: the sender keeps up
         assert pub.sent == {"odom": 10, "scan": 5} and pub.errors == 0
+        assert pub.superseded == 0
         assert off.sent == {"odom": 0, "scan": 0}
         wait_until(lambda: len(got["odom"]) >= 10 and len(got["scan"]) >= 5, 10)
         with lock:
@@ -173,3 +184,15 @@ def test_link_config_checks_the_rates() -> None:
     for bad in ({"odom_hz": -1.0}, {"scan_hz": math.inf}, {"odom_hz": 101.0}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             LinkConfig(listen=["tcp/127.0.0.1:7447"], **bad).validate()  # type: ignore[arg-type]
+
+
+def test_node_attachment_is_rmw_zenohs() -> None:
+    """platoon-ros2 joins the attachment from a packed (seq, stamp) and a constant GID
+    tail; that must stay byte-identical to rmw.encode_attachment (golden-tested)."""
+    from agent.ros2.node import _SEQ_STAMP
+    from drivers.ros2.rmw import encode_attachment
+
+    gid = bytes(range(16))
+    tail = encode_attachment(0, 0, gid)[16:]
+    for seq, ns in ((1, 0), (42, 1_765_000_000_123_456_789), (2**62, 7)):
+        assert _SEQ_STAMP.pack(seq, ns) + tail == encode_attachment(seq, ns, gid)
