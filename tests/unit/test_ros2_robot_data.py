@@ -4,10 +4,12 @@ are the driver's nodes (nothing resampled, nothing dropped), and the rates hold.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import json
 import math
 import threading
+from typing import Any
 
 import numpy as np
 import pytest
@@ -126,6 +128,10 @@ def _pair() -> tuple[zenoh.Session, zenoh.Session]:
     return out[0], out[1]
 
 
+def _matched(pub: Any) -> bool:
+    return bool(pub.matching_status.matching)
+
+
 def test_publisher_rates_new_scans_only_and_off() -> None:
     a, b = _pair()
     keys = FleetKeys("lab")
@@ -146,8 +152,8 @@ def test_publisher_rates_new_scans_only_and_off() -> None:
     pub = RobotDataPublisher(a, keys, "r1", odom_hz=10.0, scan_hz=5.0)
     off = RobotDataPublisher(a, FleetKeys("lab"), "r2", odom_hz=0.0, scan_hz=0.0)
     try:
-        for p in (pub._pub_odom, pub._pub_scan):
-            wait_until(lambda p=p: bool(p.matching_status.matching), 10)  # type: ignore[union-attr]
+        for p in pub._pubs:
+            wait_until(functools.partial(_matched, p), 10)
         scan = Scan(0.0, np.array([[1.0, 0.0]]))
         for k in range(100):  # 1 s of a 100 Hz loop; the scan changes every 10th tick
             t = k * 0.01
