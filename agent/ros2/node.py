@@ -184,6 +184,7 @@ class Ros2Node:
         self._closed = False
         self.name = NodeName(opts.domain, str(session.info.zid()), 0, opts.node_name)
         self._closers: list[Callable[[], None]] = []
+        self._templates: dict[str, tuple[cdr.OdometryTemplate, cdr.TfTemplate]] = {}
         try:
             self._open()
         except Exception:
@@ -335,11 +336,15 @@ class Ros2Node:
     def _odom(
         self, rid: str, stamp: cdr.Stamp, x: float, y: float, th: float, u: float, w: float
     ) -> None:
-        odom, base = self._frame(rid, "odom"), self._frame(rid, "base_link")
-        self._put(
-            self.topics[(rid, "odom")], cdr.encode_odometry(stamp, odom, base, x, y, th, u, w)
-        )
-        self._put(self.tf, cdr.encode_tf([cdr.Transform(stamp, odom, base, x, y, th)]))
+        tpl = self._templates.get(rid)
+        if tpl is None:  # the frames are fixed per robot: their layout is built once
+            odom, base = self._frame(rid, "odom"), self._frame(rid, "base_link")
+            tpl = self._templates[rid] = (
+                cdr.OdometryTemplate(odom, base),
+                cdr.TfTemplate(odom, base),
+            )
+        self._put(self.topics[(rid, "odom")], tpl[0].encode(stamp, x, y, th, u, w))
+        self._put(self.tf, tpl[1].encode(stamp, x, y, th))
 
     def scan_payload(self, rid: str, stamp: cdr.Stamp, msg: SenseMsg) -> bytes:
         """The sim sense message's scan (body-frame points) as a binned LaserScan."""
@@ -361,7 +366,7 @@ class Ros2Node:
         if len(pts):
             r = np.hypot(pts[:, 0], pts[:, 1])
             idx = np.rint((np.arctan2(pts[:, 1], pts[:, 0]) + math.pi) / inc).astype(int) % n
-            np.minimum.at(ranges, idx, r.astype(np.float32))
+            ranges = bin_nearest(idx, r.astype(np.float32), ranges)
         return cdr.encode_laser_scan(
             stamp,
             self._frame(rid, "laser"),
@@ -453,3 +458,15 @@ def laser_scan_from_rays(
     hi = float(a[-1]) if n else 0.0
     inc = (hi - lo) / (n - 1) if n >= 2 else 0.0
     return cdr.encode_laser_scan(stamp, frame, lo, hi, inc, 0.0, 0.0, range_min, range_max, r)
+
+
+def bin_nearest(idx: np.ndarray, r: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """``out`` with ``out[i]`` = the smallest ``r`` whose ``idx`` is ``i`` (bins without
+    one keep their value): sorted by (bin, range), the first of each bin is written,
+    so every index is assigned once (np.minimum.at does the same at ~3x the cost)."""
+    order = np.lexsort((r, idx))
+    i, v = idx[order], r[order]
+    first = np.ones(len(i), dtype=bool)
+    first[1:] = i[1:] != i[:-1]
+    out[i[first]] = v[first]
+    return out

@@ -200,6 +200,59 @@ def encode_tf(transforms: Sequence[Transform]) -> bytes:
     return w.bytes_()
 
 
+_STAMP = struct.Struct("<iI")
+_POSE = struct.Struct("<7d")
+_TWIST6 = struct.Struct("<6d")
+_ZERO36 = bytes(36 * 8)
+
+
+class OdometryTemplate:
+    """:func:`encode_odometry` for fixed frame ids, by struct packs into a layout
+    built once (a robot's odometry goes out every step: 4x fewer Python calls than
+    the field-by-field writer; byte-identical, tests/unit/test_ros2_cdr.py)."""
+
+    def __init__(self, frame_id: str, child_frame_id: str) -> None:
+        full = encode_odometry(Stamp(0, 0), frame_id, child_frame_id, 0.0, 0.0, 0.0, 0.0, 0.0)
+        body = len(full) - (7 + 36 + 6 + 36) * 8
+        self._mid = full[4 + _STAMP.size : body]
+
+    def encode(
+        self, stamp: Stamp, x: float, y: float, theta: float, u: float, omega: float
+    ) -> bytes:
+        s, c = math.sin(theta / 2.0), math.cos(theta / 2.0)
+        return b"".join(
+            (
+                CDR_LE_HEADER,
+                _STAMP.pack(stamp.sec, stamp.nanosec),
+                self._mid,
+                _POSE.pack(x, y, 0.0, 0.0, 0.0, s, c),
+                _ZERO36,
+                _TWIST6.pack(u, 0.0, 0.0, 0.0, 0.0, omega),
+                _ZERO36,
+            )
+        )
+
+
+class TfTemplate:
+    """:func:`encode_tf` of one transform between fixed frames, packed the same way."""
+
+    def __init__(self, frame_id: str, child_frame_id: str) -> None:
+        full = encode_tf([Transform(Stamp(0, 0), frame_id, child_frame_id, 0.0, 0.0, 0.0)])
+        self._head = full[:8]  # encapsulation header, u32 count 1
+        self._mid = full[8 + _STAMP.size : len(full) - 7 * 8]
+
+    def encode(self, stamp: Stamp, x: float, y: float, theta: float) -> bytes:
+        s, c = math.sin(theta / 2.0), math.cos(theta / 2.0)
+        return b"".join(
+            (
+                self._head,
+                _STAMP.pack(stamp.sec, stamp.nanosec),
+                self._mid,
+                _POSE.pack(x, y, 0.0, 0.0, 0.0, s, c),
+            )
+        )
+
+
 @dataclass(frozen=True)
 class DiagStatus:
     """One diagnostic_msgs/msg/DiagnosticStatus (level 0 OK, 1 WARN, 2 ERROR, 3 STALE)."""

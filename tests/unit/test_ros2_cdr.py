@@ -152,3 +152,23 @@ def test_diagnostic_array_matches_rosbags() -> None:
         ],
     )
     assert ours == _ser(ros, "diagnostic_msgs/msg/DiagnosticArray")
+
+
+def test_odometry_and_tf_templates_are_the_generic_encoders_bytes() -> None:
+    """platoon-ros2 packs odometry and /tf into a layout built once per robot; the bytes
+    must stay those of encode_odometry / encode_tf (golden-tested against rosbags)."""
+    odo = cdr.OdometryTemplate("lab/amigo2/odom", "lab/amigo2/base_link")
+    tf = cdr.TfTemplate("lab/amigo2/odom", "lab/amigo2/base_link")
+    for frame in ("o", "odom_", "a/b/c/odom"):  # string lengths move the padding
+        assert cdr.OdometryTemplate(frame, "b").encode(cdr.Stamp(1, 2), 1, 2, 3, 4, 5) == (
+            cdr.encode_odometry(cdr.Stamp(1, 2), frame, "b", 1, 2, 3, 4, 5)
+        )
+    for st, x, y, th, u, w in (
+        (cdr.Stamp(0, 0), 0.0, 0.0, 0.0, 0.0, 0.0),
+        (cdr.Stamp(1_765_000_000, 999_999_999), 1.5, -2.25, 3.0, 0.3, -0.5),
+        (cdr.Stamp(7, 5), -1e3, 1e-9, -3.14159, -0.2, 0.56),
+    ):
+        want = cdr.encode_odometry(st, "lab/amigo2/odom", "lab/amigo2/base_link", x, y, th, u, w)
+        assert odo.encode(st, x, y, th, u, w) == want
+        t = cdr.Transform(st, "lab/amigo2/odom", "lab/amigo2/base_link", x, y, th)
+        assert tf.encode(st, x, y, th) == cdr.encode_tf([t])

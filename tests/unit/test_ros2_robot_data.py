@@ -202,3 +202,15 @@ def test_node_attachment_is_rmw_zenohs() -> None:
     tail = encode_attachment(0, 0, gid)[16:]
     for seq, ns in ((1, 0), (42, 1_765_000_000_123_456_789), (2**62, 7)):
         assert _SEQ_STAMP.pack(seq, ns) + tail == encode_attachment(seq, ns, gid)
+
+
+def test_scan_binning_keeps_the_nearest_return_per_bin() -> None:
+    from agent.ros2.node import bin_nearest
+
+    rng = np.random.default_rng(4)
+    idx = rng.integers(0, 50, 400)
+    r = rng.uniform(0.2, 8.0, 400).astype(np.float32)
+    got = bin_nearest(idx, r, np.full(50, np.inf, dtype=np.float32))
+    want = np.full(50, np.inf, dtype=np.float32)
+    np.minimum.at(want, idx, r)
+    np.testing.assert_array_equal(got, want)
