@@ -288,6 +288,7 @@ def tick_cost(block: int = 300, blocks: int = 4) -> dict[str, float]:
         "tick_on_over_off": tick_on / tick_off,
         "publish_median_us": float(np.median(arr)),
         "publish_mean_us": float(arr.mean()),
+        "publish_p99_us": float(np.percentile(arr, 99)),
         "publish_median_us_when_due": float(np.median(arr[d])) if d.any() else math.nan,
         "publish_mean_over_tick": float(arr.mean()) / tick_off,
         "sent_odom": sent["odom"],
@@ -341,7 +342,8 @@ def main(argv: list[str] | None = None) -> int:
     tc = tick_cost()
     print(
         f"  RobotDataPublisher.publish: median {tc['publish_median_us']:.1f} us/tick, "
-        f"{tc['publish_median_us_when_due']:.1f} us when due (hand-off), mean "
+        f"{tc['publish_median_us_when_due']:.1f} us when due (hand-off), p99 "
+        f"{tc['publish_p99_us']:.1f} us, mean "
         f"{tc['publish_mean_us']:.1f} us = {100 * tc['publish_mean_over_tick']:.1f} % of a "
         f"follower tick's computation; that tick with the publisher on / off: "
         f"{tc['tick_median_us_publisher_on']:.0f} / {tc['tick_median_us_publisher_off']:.0f} us "
