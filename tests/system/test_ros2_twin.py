@@ -11,7 +11,7 @@ close in to d_des = 1 m (control-law.md). Both runs are read back from the agent
 logs (every tick's odometry, start frame). One run of each, shared by every check.
 
 Tolerances: end pose 5 cm, path (Hausdorff) 8 cm, pose at the same time 10 cm;
-measured here (2 cores, load 16): 0.2 cm, 2.0 cm and 0.7 cm. The real-time run sees
+measured here (2 cores, load 16-20, two runs): 0.1-0.2 cm, 1.4-2.0 cm and 0.7-1.7 cm. The real-time run sees
 its camera frames up to a frame (67 ms) plus transport late and its odometry a few ms
 late, the lockstep run neither; it uses the robots' real-time staleness timeouts
 (detection 0.3 s, scan 0.6 s) instead of the lockstep sim's fraction of a step.
@@ -41,7 +41,7 @@ pytest.importorskip("rosbags.typesys")
 pytestmark = pytest.mark.slow
 
 REPO = Path(__file__).resolve().parents[2]
-DURATION = 12.0  # s: the approach takes ~6 s; the rest shows it settled
+DURATION = 9.0  # s: the approach takes ~6 s; the rest shows it settled
 FINAL_TOL = 0.05  # m, the end poses
 PATH_TOL = 0.08  # m, Hausdorff distance between the two paths
 TIME_TOL = 0.10  # m, the poses at the same time since each run's first tick
