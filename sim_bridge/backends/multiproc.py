@@ -91,6 +91,10 @@ def agent_configs(
             "connect": [bridge_ep],
             "reliable_q": True,
             "multicast_scouting": False,
+            # nobody reads an agent's odom/scan keys in a simulation: platoon-ros2
+            # takes both from the bridge's sense key, every step (docs/ros2.md)
+            "odom_hz": 0.0,
+            "scan_hz": 0.0,
         }
         tel: dict[str, Any] = {"recording_id": recording_id}
         if viewer_url:
