@@ -1,7 +1,7 @@
 """Benchmark of platoon-ros2: added latency against a plain relay, CPU per robot at
 100 Hz, and what the agent's odom/scan publication costs a tick.
 
-    python -m benchmarks.ros2_bench [--seconds 5] [--robots 1] [--json out.json]
+    python -m benchmarks.ros2_bench --seconds 20 --repeat 3 [--robots 1] [--json out.json]
 
 Starts, side by side on loopback, ``platoon-ros2`` (rmw_zenoh) and a *plain relay*
 (a zenoh-python process that subscribes to the same status keys and puts each payload,
@@ -14,13 +14,16 @@ same messages at the same moments on the same loaded machine, so
 - latency: status put -> received here, p50 for each; **added** = p50(platoon-ros2) -
   p50(relay), and the ratio of the two p50s;
 - CPU: each subprocess' CPU time over the measured window (start-up excluded), as % of
-  one core per robot.
+  one core per robot;
+
+each run printed, then the median over ``--repeat`` runs (the spread between runs on a
+loaded machine is larger than what platoon-ros2 adds).
 
 Then, in this process (no subprocess), the tick cost of
 :class:`agent.link.robot_data.RobotDataPublisher` (odom at 10 Hz, a 360-ray scan at
 10 Hz, on a 100 Hz loop, a subscriber matched) against a follower tick's computation
 (``benchmarks.cases.runtime._tick_closure``), both timed right after a 10 ms sleep as
-an agent's tick is (``after_sleep_ns``).
+an agent's tick is, the publisher on and off in alternating blocks.
 """
 
 from __future__ import annotations
@@ -297,71 +300,107 @@ def tick_cost(block: int = 300, blocks: int = 4) -> dict[str, float]:
     }
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m benchmarks.ros2_bench", description=__doc__)
-    ap.add_argument("--seconds", type=float, default=5.0, help="measured window (s)")
-    ap.add_argument("--robots", type=int, default=1)
-    ap.add_argument("--json", default=None, help="write the figures here (atomically)")
-    ap.add_argument("--relay-child", nargs="+", metavar="ARG", help=argparse.SUPPRESS)
-    args = ap.parse_args(argv)
-    if args.relay_child:
-        return relay_child(args.relay_child[0], args.relay_child[1:])
+def one_run(robots: list[str], seconds: float) -> dict[str, Any]:
+    """One measured window: platoon-ros2 and the relay started, measured, stopped."""
     from sim_bridge.backends.multiproc import free_port
 
-    robots = [f"r{i}" for i in range(args.robots)]
     ep = f"tcp/127.0.0.1:{free_port()}"
     session = _open([ep], [])
     procs = {"ros2": _start_ros2(robots, ep), "relay": _start_relay(robots, ep)}
-    print(f"[ros2_bench] measuring {args.seconds:.0f} s with {len(robots)} robot(s) ...")
     try:
-        m = _measure(session, procs, robots, args.seconds)
+        m = _measure(session, procs, robots, seconds)
     finally:
         for p in procs.values():
             if p.poll() is None:
                 os.killpg(p.pid, signal.SIGTERM)
                 p.wait(10)
         session.close()
-    rate = m["steps"] / m["wall_s"]
     ros2, relay = _pcts(m["lat_s"]["ros2"]), _pcts(m["lat_s"]["relay"])
-    cpu = {k: 100.0 * v / m["wall_s"] / len(robots) for k, v in m["cpu_s"].items()}
-    added = ros2["p50_ms"] - relay["p50_ms"]
-    ratio = ros2["p50_ms"] / relay["p50_ms"] if relay["p50_ms"] else math.nan
-    load = os.getloadavg()[0]
+    return {
+        "load": os.getloadavg()[0],
+        "rate_hz": m["steps"] / m["wall_s"],
+        "wall_s": m["wall_s"],
+        "ros2": ros2,
+        "relay": relay,
+        "added_p50_ms": ros2["p50_ms"] - relay["p50_ms"],
+        "ratio": ros2["p50_ms"] / relay["p50_ms"] if relay["p50_ms"] else math.nan,
+        "cpu_pct_per_robot": {
+            k: 100.0 * v / m["wall_s"] / len(robots) for k, v in m["cpu_s"].items()
+        },
+    }
+
+
+def _print_run(k: int, r: dict[str, Any], n_robots: int) -> None:
+    ros2, relay, cpu = r["ros2"], r["relay"], r["cpu_pct_per_robot"]
     print(
-        f"platoon-ros2, {len(robots)} robot(s), sense at {rate:.0f} Hz for "
-        f"{m['wall_s']:.1f} s, load {load:.1f}:\n"
+        f"run {k}: {n_robots} robot(s), sense at {r['rate_hz']:.0f} Hz for "
+        f"{r['wall_s']:.1f} s, load {r['load']:.1f}:\n"
         f"  status -> ROS 2 q  p50 {ros2['p50_ms']:.3f} ms  p90 {ros2['p90_ms']:.3f} ms"
         f"  (n={ros2['n']})\n"
         f"  plain relay        p50 {relay['p50_ms']:.3f} ms  p90 {relay['p90_ms']:.3f} ms"
         f"  (n={relay['n']})\n"
-        f"  added p50 {added:.3f} ms, ratio {ratio:.2f}\n"
+        f"  added p50 {r['added_p50_ms']:.3f} ms, ratio {r['ratio']:.2f}\n"
         f"  CPU per robot: platoon-ros2 {cpu['ros2']:.1f} %, relay {cpu['relay']:.1f} % "
-        "of a core"
+        "of a core",
+        flush=True,
     )
-    print("[ros2_bench] tick cost of the agent's odom/scan publication ...")
-    tc = tick_cost()
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m benchmarks.ros2_bench",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ap.add_argument("--seconds", type=float, default=5.0, help="measured window per run (s)")
+    ap.add_argument("--robots", type=int, default=1)
+    ap.add_argument(
+        "--repeat", type=int, default=1, help="runs; the summary is the median over them"
+    )
+    ap.add_argument("--no-tick-cost", action="store_true", help="skip the in-process tick part")
+    ap.add_argument("--json", default=None, help="write the figures here (atomically)")
+    ap.add_argument("--relay-child", nargs="+", metavar="ARG", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.relay_child:
+        return relay_child(args.relay_child[0], args.relay_child[1:])
+    if args.seconds <= 0 or args.robots < 1 or args.repeat < 1:
+        print("ros2_bench: --seconds, --robots and --repeat must be positive", file=sys.stderr)
+        return 2
+    robots = [f"r{i}" for i in range(args.robots)]
+    runs = []
+    for k in range(1, args.repeat + 1):
+        print(f"[ros2_bench] run {k}/{args.repeat}: {args.seconds:.0f} s, {len(robots)} robot(s)")
+        runs.append(one_run(robots, args.seconds))
+        _print_run(k, runs[-1], len(robots))
+    med = {
+        "added_p50_ms": statistics.median(r["added_p50_ms"] for r in runs),
+        "ratio": statistics.median(r["ratio"] for r in runs),
+        "cpu_pct_per_robot": statistics.median(r["cpu_pct_per_robot"]["ros2"] for r in runs),
+    }
     print(
-        f"  RobotDataPublisher.publish: median {tc['publish_median_us']:.1f} us/tick, "
-        f"{tc['publish_median_us_when_due']:.1f} us when due (hand-off), p99 "
-        f"{tc['publish_p99_us']:.1f} us, mean "
-        f"{tc['publish_mean_us']:.1f} us = {100 * tc['publish_mean_over_tick']:.1f} % of a "
-        f"follower tick's computation; that tick with the publisher on / off: "
-        f"{tc['tick_median_us_publisher_on']:.0f} / {tc['tick_median_us_publisher_off']:.0f} us "
-        f"({tc['tick_on_over_off']:.2f}); sent {tc['sent_odom']} odom, {tc['sent_scan']} scans"
+        f"median over {len(runs)} run(s): added p50 {med['added_p50_ms']:.3f} ms "
+        f"(target < 1 ms), ratio to the relay {med['ratio']:.2f}, CPU "
+        f"{med['cpu_pct_per_robot']:.1f} % of a core per robot"
     )
+    tc = None
+    if not args.no_tick_cost:
+        print("[ros2_bench] tick cost of the agent's odom/scan publication ...")
+        tc = tick_cost()
+        print(
+            f"  RobotDataPublisher.publish: median {tc['publish_median_us']:.1f} us/tick, "
+            f"{tc['publish_median_us_when_due']:.1f} us when due (hand-off), p99 "
+            f"{tc['publish_p99_us']:.1f} us, mean {tc['publish_mean_us']:.1f} us = "
+            f"{100 * tc['publish_mean_over_tick']:.1f} % of a follower tick's computation; "
+            f"that tick with the publisher on / off: {tc['tick_median_us_publisher_on']:.0f}"
+            f" / {tc['tick_median_us_publisher_off']:.0f} us ({tc['tick_on_over_off']:.2f}); "
+            f"sent {tc['sent_odom']} odom, {tc['sent_scan']} scans"
+        )
     if args.json:
         from agent.core.files import write_json
 
         write_json(
             args.json,
-            {
-                "robots": len(robots),
-                "load": load,
-                "rate_hz": rate,
-                "latency": {"ros2": ros2, "relay": relay, "added_p50_ms": added, "ratio": ratio},
-                "cpu_pct_per_robot": cpu,
-                "tick_cost": tc,
-            },
+            {"robots": len(robots), "runs": runs, "median": med, "tick_cost": tc},
         )
     return 0
 
