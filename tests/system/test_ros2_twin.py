@@ -11,10 +11,11 @@ close in to d_des = 1 m (control-law.md). Both runs are read back from the agent
 logs (every tick's odometry, start frame). One run of each, shared by every check.
 
 Tolerances: end pose 5 cm, path (Hausdorff) 8 cm, pose at the same time 10 cm;
-measured here (2 cores, load 16-20, two runs): 0.1-0.2 cm, 1.4-2.0 cm and 0.7-1.7 cm. The real-time run sees
-its camera frames up to a frame (67 ms) plus transport late and its odometry a few ms
-late, the lockstep run neither; it uses the robots' real-time staleness timeouts
-(detection 0.3 s, scan 0.6 s) instead of the lockstep sim's fraction of a step.
+measured here (2 cores, load 16-20, three runs): 0.1-0.2 cm, 1.3-2.0 cm and 0.7-1.7 cm.
+The real-time run sees its camera frames up to a frame (67 ms) plus transport late and
+its odometry a few ms late, the lockstep run neither; it uses the robots' real-time
+staleness timeouts (detection 0.3 s, scan 0.6 s) instead of the lockstep sim's fraction
+of a step.
 """
 
 from __future__ import annotations
