@@ -29,16 +29,20 @@ from typing import TYPE_CHECKING, NoReturn
 import numpy as np
 
 from drivers.camera.detector import CameraCalibration
-from drivers.camera.driver import list_images, open_v4l2
-from drivers.extras import require
+from drivers.extras import MissingExtra, lazy, require
 
 if TYPE_CHECKING:
     import cv2
 else:
-    cv2 = require("cv2", "platoon-calibrate")  # the `opencv` extra
+    # the `opencv` extra; lazy so that the module (and `--help`) loads without it and
+    # main() can say which extra is missing in one line instead of an import traceback
+    cv2 = lazy("cv2")
 
 MIN_VIEWS = 5
-_SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-4)
+
+
+def _subpix_criteria() -> tuple[int, int, float]:
+    return (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-4)
 
 
 @dataclass(frozen=True)
@@ -62,7 +66,7 @@ def find_corners(gray: np.ndarray, rows: int, cols: int) -> np.ndarray | None:
     found, corners = cv2.findChessboardCorners(gray, (cols, rows), flags=flags)
     if not found:
         return None
-    corners = cv2.cornerSubPix(gray, corners, (5, 5), (-1, -1), _SUBPIX_CRITERIA)
+    corners = cv2.cornerSubPix(gray, corners, (5, 5), (-1, -1), _subpix_criteria())
     return np.asarray(corners, np.float32).reshape(-1, 1, 2)  # OpenCV 4 and 5 shapes differ
 
 
@@ -106,6 +110,8 @@ def calibrate_images(
 
 def _camera_views(args: argparse.Namespace, out=print) -> list[np.ndarray]:
     """Grab views from a live camera: one every ``--interval`` s in which the board shows."""
+    from drivers.camera.driver import open_v4l2  # needs OpenCV, as main() has checked
+
     cap = open_v4l2(args.camera, args.width, args.height, args.fps, args.fourcc)
     if not cap.isOpened():
         raise ValueError(f"camera: cannot open {args.camera}")
@@ -191,6 +197,13 @@ def main(argv: list[str] | None = None) -> int:
     if bad:
         print(f"platoon-calibrate: {bad}", file=sys.stderr)
         return 2
+    try:
+        require("cv2", "platoon-calibrate")
+    except MissingExtra as exc:  # one line naming the `opencv` extra, not a traceback
+        print(exc, file=sys.stderr)  # "platoon-calibrate needs cv2, ...: pip install ..."
+        return 2
+    from drivers.camera.driver import list_images  # needs OpenCV: imported once it is there
+
     try:
         if args.images:
             paths = list_images(args.images)
