@@ -136,7 +136,8 @@ class AgentRuntime:
             if kind == "sim":
                 dev = cls(conn)
             else:
-                dev = cls(load_driver_config(section, drivers[section], f"drivers.{section}"))
+                dcfg = load_driver_config(section, drivers[section], f"drivers.{section}")
+                dev = cls(dcfg, **self._camera_picture(section, kind))
             # Registered before start(): a driver that fails half-way through
             # its start (a port opened, the motor board synced) is closed too.
             stack.callback(_quietly(f"drivers.{section}", dev.close))
@@ -179,6 +180,15 @@ class AgentRuntime:
         )
         stack.callback(_quietly("stats", self._write_stats_if_built))
         stack.callback(_quietly("motor stop", motor.stop))  # first of all on close
+
+    def _camera_picture(self, section: str, kind: str) -> dict[str, Any]:
+        """The ball camera's processed frames into the telemetry, at its
+        ``image_rate_hz`` (agent.telemetry.camera); nothing for other drivers."""
+        hook_for = getattr(self.telemetry, "camera_frame_hook", None)  # NullTelemetry: none
+        if section != "camera" or kind != "ball" or hook_for is None:
+            return {}
+        hook = hook_for(self.cfg.robot.id)
+        return {} if hook is None else {"frame_hook": hook}
 
     def _needed_drivers(self) -> list[str]:
         cfg = self.cfg

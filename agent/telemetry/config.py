@@ -37,6 +37,9 @@ class TelemetryConfig:
     the SDK buffer some 300 MB and then block; see :class:`_Writer`).
     ``memory_limit`` is also the viewer's limit when
     :func:`sim_bridge.viewer.spawn_viewer` starts one.
+    ``image_rate_hz``: the ball camera's picture (JPEG, at most ``image_max_width``
+    pixels wide, quality ``image_quality``) with the detection drawn on it, under
+    ``camera/<id>/image``; 0 turns it off (:mod:`agent.telemetry.camera`).
     ``clock``: "sim" stamps ``sim_time`` (seconds, duration); "wall" expects
     ``time.monotonic()`` seconds and stamps ``wall_time`` (timestamp).
     """
@@ -52,6 +55,9 @@ class TelemetryConfig:
     memory_limit: str = "64MB"
     clock: Literal["sim", "wall"] = "sim"
     max_scan_points: int = 360
+    image_rate_hz: float = 2.0
+    image_max_width: int = 640
+    image_quality: int = 75
 
     def validate(self) -> None:
         """Raise ``ValueError("<field>: <reason>")`` on the first bad field."""
@@ -76,6 +82,16 @@ class TelemetryConfig:
             raise ValueError("memory_limit: must look like 64MB, 2GiB or 50%")
         if self.max_scan_points < 1:
             raise ValueError("max_scan_points: must be >= 1")
+        self._validate_images()
+
+    def _validate_images(self) -> None:
+        rate = self.image_rate_hz
+        if not (isinstance(rate, int | float) and math.isfinite(rate) and rate >= 0):
+            raise ValueError(f"image_rate_hz: must be a finite number >= 0 (0: off), got {rate!r}")
+        if not (isinstance(self.image_max_width, int) and 16 <= self.image_max_width <= 8192):
+            raise ValueError("image_max_width: must be an integer in [16, 8192] pixels")
+        if not (isinstance(self.image_quality, int) and 1 <= self.image_quality <= 100):
+            raise ValueError("image_quality: must be an integer in [1, 100] (JPEG quality)")
 
 
 def new_recording_id() -> str:

@@ -56,6 +56,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from agent.core.files import require_free_space
 from agent.telemetry.config import (
     SIM_TIMELINE,
     WALL_TIMELINE,
@@ -78,6 +79,15 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 FILE_FLUSH_TICK_S = 5.0
+MIN_FREE_TO_OPEN = 64 << 10
+"""Bytes free a file sink needs to open (else telemetry stays off, said once).
+
+Rerun's file sink can block ``set_sinks`` for good on a disk that is already full
+(seen by platoon-sim with rerun-sdk 0.46, which refuses below
+``agent.core.files.MIN_FREE_FOR_RECORDING``). An agent's own file is small and a
+robot short of space should still record what fits, so the floor here is lower:
+it only keeps the agent out of that hang (a 400 KiB disk still records, see
+tests/unit/test_files.py)."""
 LIVE_SERIES_BATCH_S = 0.5  # grpc/serve: plots trail live by at most this much
 
 
@@ -162,6 +172,8 @@ class Telemetry:
         self._error_lock = threading.Lock()
         self._rec: _Writer | None = None
         self._gate = _RateGate(self.config.rate_hz)
+        rate = self.config.image_rate_hz
+        self._image_gate = _RateGate(rate) if rate > 0 else None
         self._styled: dict[str, object] = {}
         self._series: dict[str, dict[str, tuple[list[float], list[float]]]] = {}
         self._series_ticks: dict[str, int] = {}
@@ -210,6 +222,9 @@ class Telemetry:
             )
         if cfg.path and cfg.sink in ("file", "grpc", "serve"):
             Path(cfg.path).parent.mkdir(parents=True, exist_ok=True)
+            # ENOSPC now, caught by __init__ (telemetry off, one warning), rather than
+            # a file sink that can block set_sinks for good on a disk already full
+            require_free_space(cfg.path, MIN_FREE_TO_OPEN)
             sinks.append(rr.FileSink(cfg.path))
         rec.set_sinks(*sinks, default_blueprint=blueprint)
         _log_map_frame(rec)
@@ -345,6 +360,42 @@ class Telemetry:
             functools.partial(_send_columns, path=path, index=index, columns=columns),
             rows=len(values),
         )
+
+    @guarded
+    def log_camera_image(self, robot_id: str, t: float, frame: Any, obs: Any = None) -> bool:
+        """The camera's picture with the detector's verdict drawn on it, at most
+        ``image_rate_hz`` (0: never). ``frame`` is the BGR image the detector saw,
+        ``obs`` its BallObservation (None: no blob). JPEG-encoded on the writer
+        thread; rows beyond the rate are skipped without counting as rate-limited."""
+        gate = self._image_gate
+        t = float(t)
+        if gate is None or not math.isfinite(t) or not gate.admit((robot_id, "image"), t):
+            return False
+        from agent.telemetry.camera import ball_overlay, encode_jpeg, image_path
+
+        frame = np.array(frame, copy=True)  # the camera may reuse its buffer
+        path = image_path(self._robot_path(robot_id))
+        cfg, stamp = self.config, self._stamp
+
+        def job(rec: rr.RecordingStream) -> None:
+            jpeg, scale = encode_jpeg(frame, cfg.image_max_width, cfg.image_quality)
+            stamp(rec, t)
+            rec.log(path, rr.EncodedImage(contents=jpeg, media_type="image/jpeg"))
+            rec.log(f"{path}/ball", ball_overlay(rr, obs, scale))
+
+        return self._submit(job, rows=2)
+
+    def camera_frame_hook(self, robot_id: str) -> Callable[[float, Any, Any], None] | None:
+        """A ``BallCamera`` ``frame_hook`` that logs its frames (None when pictures are
+        off or this telemetry writes nowhere): ``(stamp, frame, obs)`` on the
+        camera's detect thread, stamped with the camera's clock."""
+        if self._image_gate is None or self._rec is None:
+            return None
+
+        def hook(stamp: float, frame: Any, obs: Any) -> None:
+            self.log_camera_image(robot_id, stamp, frame, obs)
+
+        return hook
 
     @guarded
     def log_event(self, robot_id: str, t: float, text: str, level: str = "WARN") -> bool:

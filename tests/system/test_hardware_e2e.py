@@ -350,6 +350,10 @@ def test_agent_drives_towards_the_ball_and_stops_on_sigterm(bench, tmp_path):
     assert not seen or "seen again" in seen[-1], seen  # in view at the end
     rrd = tmp_path / cfg["telemetry"]["path"]
     assert rrd.is_file() and rrd.stat().st_size > 0
+    # the camera's picture and the detection drawn on it, at telemetry.image_rate_hz
+    from agent.telemetry.read import read_entity_paths
+
+    assert {"camera/amigo2/image", "camera/amigo2/image/ball"} <= read_entity_paths(rrd)
 
 
 @pytest.mark.slow
