@@ -32,8 +32,8 @@ class OneLineParser(argparse.ArgumentParser):
 
     Every platoon command gets ``--version`` and ``--log-level`` here: parsing
     sets up :mod:`logging` (level, logger name and level in each line, on stderr)
-    and starts Zenoh's own log at the matching level (``RUST_LOG`` wins). Zenoh
-    1.x offers no hook into Python's logging: its Rust logger writes to stdout."""
+    and starts Zenoh's own log: at ``debug`` routed through :mod:`logging`
+    (:mod:`agent.core.zenoh_log`), else its warnings only (``RUST_LOG`` wins)."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
@@ -43,9 +43,9 @@ class OneLineParser(argparse.ArgumentParser):
             choices=LOG_LEVELS,
             default="warning",
             help="messages at this level and above on stderr, as 'LEVEL logger: text' "
-            "(default warning; info adds e.g. 'ARCOS connected', 'ODrive axes armed'); also "
-            "starts Zenoh's own log at that level (warn for info), which Zenoh writes to "
-            "stdout in its own format",
+            "(default warning; info adds e.g. 'ARCOS connected', 'ODrive axes armed'); "
+            "debug also shows Zenoh's own log the same way ('DEBUG zenoh.net.runtime: ...'); "
+            "at the other levels Zenoh prints only its warnings, on stdout, in its own format",
         )
 
     def error(self, message: str) -> NoReturn:
@@ -82,7 +82,10 @@ class _StderrHandler(logging.StreamHandler):
 
 def setup_logging(level: str) -> None:
     """Root logger at ``level`` on stderr ("INFO agent.runtime: ..."), and Zenoh's
-    Rust log at the same level (info maps to warn: Zenoh's info is per-link chatter)."""
+    Rust log: at ``debug`` at debug, routed through :mod:`logging`; else at warn
+    (info maps to warn: Zenoh's info is per-link chatter), written by Zenoh itself
+    (silent in a healthy run; platoon-router's refused handshakes show there).
+    ``RUST_LOG``, when set, chooses Zenoh's level instead."""
 
     root = logging.getLogger()
     ours = [h for h in root.handlers if isinstance(h, _StderrHandler)]
@@ -99,6 +102,10 @@ def setup_logging(level: str) -> None:
     zenoh_level = {"info": "warn", "warning": "warn"}.get(level, level)
     init = getattr(zenoh, "init_log_from_env_or", None)
     if init is not None:
+        if level == "debug":
+            from agent.core import zenoh_log
+
+            zenoh_log.route()
         try:
             init(zenoh_level)
         except Exception as exc:  # already initialised in this process: keep the first

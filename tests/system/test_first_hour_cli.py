@@ -44,3 +44,37 @@ def test_calibrate_without_opencv_names_the_extra(tmp_path: Path) -> None:
     assert not (tmp_path / "c.yaml").exists()
     h = _run("drivers.camera.calibrate", "--help", cwd=tmp_path, env=env)
     assert h.returncode == 0 and "--square-m" in h.stdout  # the help needs no OpenCV
+
+
+def _agent_opening_zenoh(tmp_path: Path, *args: str) -> subprocess.CompletedProcess:
+    """``platoon-agent`` on the bare study_a config: it opens its Zenoh session (a lone
+    peer on a free loopback port, multicast off), then stops at the missing drivers."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    link = f"link.listen=[tcp/127.0.0.1:{port}]"
+    return _run(
+        "agent.runtime.cli", "--config", "study_a", "--set", link, *args, cwd=tmp_path, env=ENV
+    )
+
+
+def test_log_level_debug_shows_zenohs_log_through_python_logging(tmp_path: Path) -> None:
+    r = _agent_opening_zenoh(tmp_path, "--log-level", "debug")
+    assert r.returncode == 1 and "drivers.motor: missing" in r.stderr, r.stderr
+    zenoh = [ln for ln in r.stderr.splitlines() if " zenoh." in ln]
+    # Zenoh's lines in our format ("LEVEL logger: text"), its listener among them
+    assert zenoh and all(ln.split()[0] in ("DEBUG", "INFO", "WARNING") for ln in zenoh), zenoh
+    assert any(ln.startswith("DEBUG zenoh.net.runtime") for ln in zenoh), zenoh
+    assert any("Listener added: tcp/127.0.0.1:" in ln for ln in zenoh), zenoh
+    assert "\x1b[" not in r.stderr and "zenoh" not in r.stdout  # no raw Rust log left
+
+
+def test_the_default_log_level_keeps_zenoh_quiet(tmp_path: Path) -> None:
+    r = _agent_opening_zenoh(tmp_path)
+    assert r.returncode == 1, r.stderr
+    assert "zenoh" not in r.stdout
+    assert r.stderr.strip().splitlines() == [
+        "platoon-agent: r0: cannot start: drivers.motor: missing (needed by a follower)"
+    ]

@@ -453,7 +453,8 @@ def test_log_level_debug_starts_zenohs_log(tmp_path: Path) -> None:
     )
     assert r.returncode == 0, r.stderr
     assert "INFO agent.test: armed" in r.stderr  # our logger: level and name on each line
-    assert "zenoh" in r.stdout and "DEBUG" in r.stdout  # Zenoh's own log, started
+    # Zenoh's own log, started and routed through Python's logging (agent.core.zenoh_log)
+    assert "DEBUG zenoh." in r.stderr and "zenoh" not in r.stdout
 
 
 def test_camera_probe_without_opencv_names_the_extra(tmp_path: Path) -> None:
