@@ -37,6 +37,9 @@ _LINE = re.compile(
     r"^\S+\s+(?P<level>TRACE|DEBUG|INFO|WARN|ERROR)\s+(?:ThreadId\(\d+\)\s+)?"
     r"(?P<target>[A-Za-z_][\w:]*)(?:\{[^}]*\})?:\s?(?P<message>.*)$"
 )
+_ZENOH_START = re.compile(rb"^(?:\x1b\[|\d{4}-)")
+"""How a Zenoh log line begins (a colour code or its timestamp): only such a partial
+line is held until its newline."""
 LEVELS = {
     "TRACE": logging.DEBUG,
     "DEBUG": logging.DEBUG,
@@ -91,16 +94,22 @@ class _Router:
             *lines, pending = pending.split(b"\n")
             for raw in lines:
                 self._line(raw + b"\n")
+            if pending and not _ZENOH_START.match(pending):
+                self._passthrough(pending)  # a prompt or a "\r" bar: not held back
+                pending = b""
 
     def _line(self, raw: bytes) -> None:
         text = raw.decode("utf-8", "replace")
         parsed = parse(text)
         if parsed is None:
-            with contextlib.suppress(OSError):
-                os.write(self.original, raw)  # not Zenoh's: where it was going anyway
+            self._passthrough(raw)  # not Zenoh's: where it was going anyway
             return
         level, name, message = parsed
         logging.getLogger(name).log(level, "%s", message)
+
+    def _passthrough(self, raw: bytes) -> None:
+        with contextlib.suppress(OSError):
+            os.write(self.original, raw)
 
     def close(self) -> None:
         """Restore fd 1 and read what is left in the pipe (at most about a second)."""

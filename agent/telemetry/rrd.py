@@ -1,7 +1,8 @@
 """Rerun telemetry of one process: the writer, and the agent's two calls.
 
-An agent logs two things: its follower time series (:meth:`Telemetry.log_follower`)
-and discrete events (:meth:`Telemetry.log_event`). The world, the robots'
+An agent logs three things: its follower time series (:meth:`Telemetry.log_follower`),
+discrete events (:meth:`Telemetry.log_event`) and, with a ball camera, the camera's
+picture at a low rate (:meth:`Telemetry.log_camera_image`, :mod:`agent.telemetry.camera`). The world, the robots'
 poses, camera sectors and scans, the batch backend's columns and the viewer
 layout are the sim bridge's (:mod:`sim_bridge.telemetry`, a subclass of
 :class:`Telemetry`), and reading ``.rrd`` files back is :mod:`agent.telemetry.read`,
