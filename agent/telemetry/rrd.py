@@ -2,8 +2,8 @@
 
 An agent logs three things: its follower time series (:meth:`Telemetry.log_follower`),
 discrete events (:meth:`Telemetry.log_event`) and, with a ball camera, the camera's
-picture at a low rate (:meth:`Telemetry.log_camera_image`, :mod:`agent.telemetry.camera`). The world, the robots'
-poses, camera sectors and scans, the batch backend's columns and the viewer
+picture at a low rate (:meth:`Telemetry.log_camera_image`, :mod:`agent.telemetry.camera`).
+The world, the robots' poses, camera sectors and scans, the batch backend's columns and the viewer
 layout are the sim bridge's (:mod:`sim_bridge.telemetry`, a subclass of
 :class:`Telemetry`), and reading ``.rrd`` files back is :mod:`agent.telemetry.read`,
 so an agent imports neither.
