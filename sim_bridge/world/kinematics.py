@@ -19,21 +19,28 @@ from __future__ import annotations
 
 import numpy as np
 
+from sim_bridge.world import fastpath
+
 _SERIES_BELOW = 1e-4
 
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray:
     """Wrap angles to (-pi, pi]; angles already in range are returned bit-for-bit."""
     a = np.asarray(a, dtype=float)
+    in_range = (a > -np.pi) & (a <= np.pi)
+    if fastpath.enabled() and in_range.all():
+        return a.copy()  # the common case: nothing to wrap, the same values as below
     out = np.pi - np.mod(np.pi - a, 2.0 * np.pi)
     # np.mod can round a tiny negative up to exactly 2 pi, which would give -pi.
     out = np.where(out <= -np.pi, out + 2.0 * np.pi, out)
-    return np.where((a > -np.pi) & (a <= np.pi), a, out)
+    return np.where(in_range, a, out)
 
 
 def _sinc(h: np.ndarray) -> np.ndarray:
     """sin(h)/h, with the Taylor series near 0."""
     small = np.abs(h) < _SERIES_BELOW
+    if fastpath.enabled() and not small.any():
+        return np.sin(h) / h  # no element near 0: the quotient below, for every element
     h2 = h * h
     series = 1.0 - h2 / 6.0 + h2 * h2 / 120.0
     safe = np.where(small, 1.0, h)

@@ -18,11 +18,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from sim_bridge.world import fastpath
 from sim_bridge.world.world import World
+
+if TYPE_CHECKING:
+    from sim_bridge.world.monitor_fast import _Running
 
 
 def robot_contacts(p: np.ndarray, radii: np.ndarray) -> np.ndarray:
@@ -97,6 +101,10 @@ class Monitor:
     leader_min_clearance: float = math.inf
     """The leader's least clearance (distance to the nearest obstacle minus its radius)."""
     _q_sum: np.ndarray = field(init=False)
+    _acc: _Running | None = field(init=False, default=None)
+    """The fast path's running per-follower statistics (copied into
+    ``followers`` by :meth:`sync_followers`); None while only the reference
+    path has run."""
 
     def __post_init__(self) -> None:
         self.followers = [FollowerStats(i) for i in self.ids[1:]]
@@ -106,7 +114,7 @@ class Monitor:
         if len(self.events) < 1000:
             self.events.append({"t": round(t, 3), "robot": robot, "kind": kind, "text": text})
 
-    def update(  # noqa: C901 - left whole while monitor.py is edited on another branch
+    def update(
         self,
         t: float,
         poses: np.ndarray,
@@ -115,7 +123,29 @@ class Monitor:
         los: np.ndarray | None = None,
     ) -> None:
         """Check one step. ``poses`` (M,3) true; ``diag`` the controller's (M-1,)
-        at these poses; ``los`` the LOS clearances if the caller has them."""
+        at these poses; ``los`` the LOS clearances if the caller has them.
+
+        The fast path (default, :mod:`sim_bridge.world.monitor_fast`) keeps the
+        per-follower running minima and maxima as arrays; the reference path
+        (:func:`sim_bridge.world.fastpath.reference`) is the loop over followers
+        it replaces. Both give the same summary bit for bit. One monitor should
+        stay on one path for a whole run."""
+        if fastpath.enabled():
+            from sim_bridge.world.monitor_fast import update_fast
+
+            update_fast(self, t, poses, diag, leader_done, los)
+        else:
+            self._update_reference(t, poses, diag, leader_done, los)
+
+    def _update_reference(  # noqa: C901 - left whole while monitor.py is edited on another branch
+        self,
+        t: float,
+        poses: np.ndarray,
+        diag: dict[str, np.ndarray] | None,
+        leader_done: bool,
+        los: np.ndarray | None = None,
+    ) -> None:
+        """Monitor.update as first written: one Python pass per follower."""
         self.t = t
         self.steps += 1
         p = poses[:, :2]
@@ -175,6 +205,10 @@ class Monitor:
                 fs.q_out_min = min(fs.q_out_min, q)
                 self._q_sum[j] += q
         self.leader_min_clearance = min(self.leader_min_clearance, float(clear[0]))
+        self.progress(t, p, leader_done)
+
+    def progress(self, t: float, p: np.ndarray, leader_done: bool) -> None:
+        """The goal and the stall of one step (both paths share it)."""
         # Progress of the whole platoon: each robot's anchor moves when the robot
         # has moved stall_distance from it; a stall is every anchor older than
         # stall_seconds with the leader short of its goal.
@@ -213,7 +247,13 @@ class Monitor:
             and all(f.violations == 0 for f in self.followers)
         )
 
+    def sync_followers(self) -> None:
+        """Copy the fast path's running statistics into ``followers``."""
+        if self._acc is not None:
+            self._acc.copy_into(self.followers)
+
     def summary(self, wall_time: float, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+        self.sync_followers()
         fl = []
         for j, f in enumerate(self.followers):
             row = {k: v for k, v in f.__dict__.items()}

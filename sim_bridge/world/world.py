@@ -32,6 +32,9 @@ from typing import NamedTuple
 
 import numpy as np
 
+from sim_bridge.world import fastpath
+from sim_bridge.world.fastgeom import FastGeometry
+
 _CHUNK_ELEMS = 1 << 20
 """Upper bound on elements of one (robots x beams x shapes) temporary; ~8 MB of float64."""
 
@@ -216,6 +219,8 @@ class World:
         # Start point and edge vector, the form every kernel uses.
         self._sa = self.segments[:, 0, :].copy()
         self._se = self.segments[:, 1, :] - self.segments[:, 0, :]
+        self._fast = FastGeometry(self)
+        """The same queries with per-world constants precomputed (fastgeom.py)."""
 
     @classmethod
     def from_config(cls, cfg: WorldConfig) -> World:
@@ -269,8 +274,11 @@ class World:
         out = np.empty(len(pts))
         nshape = max(1, len(self.segments) + len(self.discs))
         step = max(1, _CHUNK_ELEMS // nshape)
+        chunk = self._fast.clearance if fastpath.enabled() else self._clearance_chunk
+        if len(pts) <= step:
+            return chunk(pts)
         for i in range(0, len(pts), step):
-            out[i : i + step] = self._clearance_chunk(pts[i : i + step])
+            out[i : i + step] = chunk(pts[i : i + step])
         return out
 
     def _clearance_chunk(self, pts: np.ndarray) -> np.ndarray:
@@ -307,8 +315,13 @@ class World:
         out = np.empty(len(a))
         nshape = max(1, len(self.segments) + len(self.discs))
         step = max(1, _CHUNK_ELEMS // (4 * nshape))
+        chunk = (
+            self._fast.segment_clearance if fastpath.enabled() else self._segment_clearance_chunk
+        )
+        if len(a) <= step:
+            return chunk(a, b)
         for i in range(0, len(a), step):
-            out[i : i + step] = self._segment_clearance_chunk(a[i : i + step], b[i : i + step])
+            out[i : i + step] = chunk(a[i : i + step], b[i : i + step])
         return out
 
     def _segment_clearance_chunk(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:

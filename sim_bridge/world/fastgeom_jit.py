@@ -1,0 +1,214 @@
+"""numba kernels for the world's per-step queries (the ``fast`` extra).
+
+Why compiled loops: for a platoon of 5 the numpy kernels of ``fastgeom.py`` are
+still about 40 array calls of a microsecond each for a handful of elements; a
+loop over (query, shape) pairs does the same arithmetic with no temporaries in
+a few microseconds.
+
+Identity with the numpy kernels (and so with the reference ones in
+``world.py``): each element is the same IEEE expression in the same order
+(numba compiles without fast-math, so no reassociation and no fused
+multiply-add), ``math.hypot`` and ``math.sqrt`` are the same libm calls numpy
+makes, and minima propagate NaN as ``np.minimum``/``ndarray.min`` do.
+``tests/unit/test_fast_world.py`` checks all three on random worlds.
+
+Without numba (``pip install 'platoon[fast]'``) :data:`AVAILABLE` is False and
+the numpy kernels run instead, with identical results.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+try:
+    import numba
+except ImportError:  # the pure-numpy kernels in fastgeom.py take over
+    numba = None
+
+AVAILABLE = numba is not None
+
+
+def _jit(fn: Callable[..., Any]) -> Callable[..., Any]:
+    if numba is None:
+        return fn
+    return numba.njit(cache=True, nogil=True)(fn)  # type: ignore[no-any-return]
+
+
+@_jit
+def _nmin(a: float, b: float) -> float:
+    """np.minimum for two floats: NaN if either is."""
+    if a != a:
+        return a
+    if b != b:
+        return b
+    return a if a < b else b
+
+
+@_jit
+def _nmax(a: float, b: float) -> float:
+    if a != a:
+        return a
+    if b != b:
+        return b
+    return a if a > b else b
+
+
+@_jit
+def _unit(s: float) -> float:
+    """np.clip(s, 0, 1), NaN kept."""
+    if s < 0.0:
+        return 0.0
+    if s > 1.0:
+        return 1.0
+    return s
+
+
+@_jit
+def _pss(px: float, py: float, ax: float, ay: float, ex: float, ey: float, ee: float) -> float:
+    """world.point_segment_sq for one point and one segment; ``ee`` the guarded |e|^2."""
+    wx = px - ax
+    wy = py - ay
+    s = _unit((wx * ex + wy * ey) / ee)
+    dx = wx - s * ex
+    dy = wy - s * ey
+    return dx * dx + dy * dy
+
+
+@_jit
+def inside_solid(
+    px: np.ndarray,
+    py: np.ndarray,
+    has_bounds: bool,
+    bounds: np.ndarray,
+    pax: np.ndarray,
+    pay: np.ndarray,
+    pby: np.ndarray,
+    pdx: np.ndarray,
+    pdy: np.ndarray,
+    starts: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """World._inside_solid into ``out``: outside the bounds, or an odd crossing count."""
+    n_out = len(starts)
+    n_edges = len(pax)
+    for i in range(len(px)):
+        x = px[i]
+        y = py[i]
+        ins = False
+        if has_bounds:
+            ins = (x < bounds[0]) or (x > bounds[2]) or (y < bounds[1]) or (y > bounds[3])
+        o = 0
+        while not ins and o < n_out:
+            lo = starts[o]
+            hi = starts[o + 1] if o + 1 < n_out else n_edges
+            count = 0
+            for e in range(lo, hi):
+                straddle = (pay[e] > y) != (pby[e] > y)  # short-circuits the division
+                if straddle and x < pax[e] + (y - pay[e]) * pdx[e] / pdy[e]:
+                    count += 1
+            ins = (count & 1) == 1
+            o += 1
+        out[i] = ins
+
+
+@_jit
+def clearance(
+    px: np.ndarray,
+    py: np.ndarray,
+    sx: np.ndarray,
+    sy: np.ndarray,
+    ex: np.ndarray,
+    ey: np.ndarray,
+    ee: np.ndarray,
+    cx: np.ndarray,
+    cy: np.ndarray,
+    cr: np.ndarray,
+    inside: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """World._clearance_chunk into ``out``; ``inside`` holds the solid test, and
+    becomes solid-or-in-a-disc."""
+    n, nd = len(sx), len(cx)
+    for i in range(len(px)):
+        x = px[i]
+        y = py[i]
+        dist = math.inf
+        if n:
+            best = math.inf
+            for s in range(n):
+                best = _nmin(best, _pss(x, y, sx[s], sy[s], ex[s], ey[s], ee[s]))
+            dist = math.sqrt(best)
+        if nd:
+            best = math.inf
+            for c in range(nd):
+                signed = math.hypot(x - cx[c], y - cy[c]) - cr[c]
+                best = _nmin(best, abs(signed))
+                if signed < 0:
+                    inside[i] = True
+            dist = _nmin(dist, best)
+        out[i] = -dist if inside[i] else dist
+
+
+@_jit
+def segment_clearance(
+    a: np.ndarray,
+    b: np.ndarray,
+    sx: np.ndarray,
+    sy: np.ndarray,
+    ex: np.ndarray,
+    ey: np.ndarray,
+    ee: np.ndarray,
+    qx: np.ndarray,
+    qy: np.ndarray,
+    cx: np.ndarray,
+    cy: np.ndarray,
+    cr: np.ndarray,
+    ends_inside: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """World._segment_clearance_chunk into ``out``; ``ends_inside`` the solid test of
+    either end."""
+    n, nd = len(sx), len(cx)
+    for i in range(len(a)):
+        ax = a[i, 0]
+        ay = a[i, 1]
+        ux = b[i, 0] - ax
+        uy = b[i, 1] - ay
+        bx = ax + ux  # the far end as the reference forms it (not b itself)
+        by = ay + uy
+        uu = ux * ux + uy * uy
+        if not uu > 0:
+            uu = 1.0
+        dist = math.inf
+        if n:
+            best = math.inf
+            for s in range(n):
+                o1 = ux * (sy[s] - ay) - uy * (sx[s] - ax)
+                o2 = ux * (qy[s] - ay) - uy * (qx[s] - ax)
+                o3 = ex[s] * (ay - sy[s]) - ey[s] * (ax - sx[s])
+                o4 = ex[s] * (by - sy[s]) - ey[s] * (bx - sx[s])
+                if (o1 * o2 < 0) and (o3 * o4 < 0):
+                    d2 = 0.0
+                else:
+                    d2 = _nmin(
+                        _nmin(
+                            _pss(ax, ay, sx[s], sy[s], ex[s], ey[s], ee[s]),
+                            _pss(bx, by, sx[s], sy[s], ex[s], ey[s], ee[s]),
+                        ),
+                        _nmin(
+                            _pss(sx[s], sy[s], ax, ay, ux, uy, uu),
+                            _pss(qx[s], qy[s], ax, ay, ux, uy, uu),
+                        ),
+                    )
+                best = _nmin(best, d2)
+            dist = math.sqrt(best)
+        if nd:
+            best = math.inf
+            for c in range(nd):
+                best = _nmin(best, math.sqrt(_pss(cx[c], cy[c], ax, ay, ux, uy, uu)) - cr[c])
+            dist = _nmin(dist, best)
+        out[i] = 0.0 if ends_inside[i] else _nmax(dist, 0.0)

@@ -1,0 +1,52 @@
+"""One switch between the simulator's fast per-step kernels and the reference ones.
+
+Why keep the reference kernels at all: they are the readable statement of each
+query (``world.py``, ``Monitor`` as first written), the fast ones must agree with
+them bit for bit (``tests/unit/test_fast_world.py``), and ``benchmarks/cases/sim.py``
+times both in one process to report the speed-up as a ratio on a loaded machine.
+The fast path is the default; nothing but tests and benchmarks should switch it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+_FAST = [True]
+
+
+def enabled() -> bool:
+    """True unless inside :func:`reference`."""
+    return _FAST[0]
+
+
+@contextmanager
+def reference() -> Iterator[None]:
+    """Run the block on the reference kernels (world queries, monitor, kinematics)."""
+    prev = _FAST[0]
+    _FAST[0] = False
+    try:
+        yield
+    finally:
+        _FAST[0] = prev
+
+
+_JIT = [True]
+
+
+def jit_enabled() -> bool:
+    """True when the numba kernels (the ``fast`` extra) are installed and not switched off."""
+    from sim_bridge.world.fastgeom_jit import AVAILABLE
+
+    return AVAILABLE and _JIT[0]
+
+
+@contextmanager
+def numpy_kernels() -> Iterator[None]:
+    """Run the block on the fast path's pure-numpy kernels even with numba installed."""
+    prev = _JIT[0]
+    _JIT[0] = False
+    try:
+        yield
+    finally:
+        _JIT[0] = prev
