@@ -54,6 +54,12 @@ TRACE_KEYS = (
 )
 
 
+def _then(a: np.ndarray, last: float | bool) -> np.ndarray:
+    """``np.append(a, last)`` for a 1-D array, without its generic-path overhead
+    (about 3 us a call, four calls a step): the same values and dtype."""
+    return np.concatenate((a, np.array((last,), dtype=a.dtype)))
+
+
 def stack_params(configs: list[Any]) -> ApcParams:
     """One ApcParams whose fields are (M,) arrays, from per-follower configs."""
     ps = [ApcParams.from_config(c.controller, c.geometry.radius) for c in configs]
@@ -181,20 +187,20 @@ class BatchSim:
         d, beta = range_bearing(sen.rel)
         q_rx, q_stale, halt_rx = self._received_q(sen.step, t)
         # The follower mask only while the follower's q arrives (it is there).
-        rear = np.where(np.append(q_stale, False), 0.0, self.rear_mask)
+        rear = np.where(_then(q_stale, False), 0.0, self.rear_mask)
         d_l, d_r, d_wl, d_wr = obstacle_distances(pts, sen.rel, self.mask_r, rear[1:])
         # Lost predecessor: stop translating, send q = 0 (docs/safety.md).
         faults = self.ls.scenario.faults
         blind = active(faults, "camera_blind", self.ls.ids, t)[1:] if faults else None
         visible = sen.visible & ~blind if blind is not None else sen.visible
         d = np.where(visible, d, np.nan)
-        q_in = np.append(q_rx[1:], 1.0)
+        q_in = _then(q_rx[1:], 1.0)
         out = apc_step(
             self.params, self.state, ApcInput(d, beta, d_l, d_r, d_wl, d_wr, q_in), self.dt
         )
         # as on board (agent.runtime.tick.decide): a lost predecessor, a stale q
         # from the follower or a halt it forwarded sends q = 0 with the halt flag
-        halt = ~visible | np.append(q_stale[1:], False) | np.append(halt_rx[1:], False)
+        halt = ~visible | _then(q_stale[1:], False) | _then(halt_rx[1:], False)
         if halt.any():
             q_out = np.where(halt, 0.0, out.q_out)
             out = replace(out, q_out=q_out, diag={**out.diag, "q_out": q_out})

@@ -212,3 +212,64 @@ def segment_clearance(
                 best = _nmin(best, math.sqrt(_pss(cx[c], cy[c], ax, ay, ux, uy, uu)) - cr[c])
             dist = _nmin(dist, best)
         out[i] = 0.0 if ends_inside[i] else _nmax(dist, 0.0)
+
+
+@_jit
+def monitor_accumulate(
+    d: np.ndarray,
+    beta: np.ndarray,
+    d_col: np.ndarray,
+    d_con: np.ndarray,
+    beta_con: np.ndarray,
+    clear: np.ndarray,
+    los: np.ndarray,
+    hit_obst: np.ndarray,
+    hit_robot: np.ndarray,
+    min_d: np.ndarray,
+    max_d: np.ndarray,
+    max_beta_ratio: np.ndarray,
+    min_obst: np.ndarray,
+    min_los: np.ndarray,
+    bad: np.ndarray,
+) -> int:
+    """The per-follower part of one Monitor step (monitor_fast.update_fast): running
+    minima/maxima in place (``np.fmin``/``np.fmax`` semantics: a NaN newcomer is
+    ignored), ``bad[j]`` set where a hard constraint broke; returns the number of
+    visibility breaks. ``d_col``, ``d_con``, ``beta_con`` are (M-1,) arrays."""
+    breaks = 0
+    for j in range(len(d)):
+        dj = d[j]
+        bj = beta[j]
+        far = dj >= d_con[j]
+        fov = bj >= beta_con[j]
+        blocked = los[j] <= 0.0
+        if far or fov or blocked:
+            breaks += 1
+        bad[j] = (dj <= d_col[j]) or far or fov or blocked or hit_obst[j + 1] or hit_robot[j + 1]
+        if dj < min_d[j] or min_d[j] != min_d[j]:
+            min_d[j] = dj
+        if dj > max_d[j] or max_d[j] != max_d[j]:
+            max_d[j] = dj
+        ratio = bj / beta_con[j]
+        if ratio > max_beta_ratio[j] or max_beta_ratio[j] != max_beta_ratio[j]:
+            max_beta_ratio[j] = ratio
+        c = clear[j + 1]
+        if c < min_obst[j] or min_obst[j] != min_obst[j]:
+            min_obst[j] = c
+        v = los[j]
+        if v < min_los[j] or min_los[j] != min_los[j]:
+            min_los[j] = v
+    return breaks
+
+
+@_jit
+def robot_contacts_pairs(x: np.ndarray, y: np.ndarray, r: np.ndarray, hit: np.ndarray) -> None:
+    """monitor.robot_contacts over all pairs, for small platoons: the same test
+    ``hypot(dx, dy) < r_i + r_j`` (hypot is even in each argument, the sum exact
+    to commute), and the sweep's skipped pairs cannot touch (see there)."""
+    m = len(x)
+    for i in range(m):
+        for j in range(i + 1, m):
+            if math.hypot(x[j] - x[i], y[j] - y[i]) < r[j] + r[i]:
+                hit[i] = True
+                hit[j] = True

@@ -12,6 +12,8 @@ from __future__ import annotations
 from collections.abc import Iterator
 from contextlib import contextmanager
 
+import numpy as np
+
 _FAST = [True]
 
 
@@ -50,3 +52,10 @@ def numpy_kernels() -> Iterator[None]:
         yield
     finally:
         _JIT[0] = prev
+
+
+def rows(value: object, n: int) -> np.ndarray:
+    """``value`` as (n,) floats, read-only: the array itself when it already is one
+    (``np.broadcast_to`` costs a few microseconds a call, a step makes several)."""
+    a = np.asarray(value, dtype=float)
+    return a if a.shape == (n,) else np.broadcast_to(a, (n,))

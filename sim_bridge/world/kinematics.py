@@ -59,8 +59,8 @@ def integrate_unicycle(
     if poses.ndim != 2 or poses.shape[1] != 3:
         raise ValueError(f"poses: expected shape (M, 3), got {poses.shape}")
     x, y, th = poses[:, 0], poses[:, 1], poses[:, 2]
-    u = np.broadcast_to(np.asarray(u, dtype=float), x.shape)
-    w = np.broadcast_to(np.asarray(w, dtype=float), x.shape)
+    u = fastpath.rows(u, len(x))
+    w = fastpath.rows(w, len(x))
     half = 0.5 * w * dt
     step = u * dt * _sinc(half)  # chord length of the arc
     mid = th + half  # the chord points along the mean heading

@@ -20,18 +20,27 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from sim_bridge.world import fastgeom_jit, fastpath
 from sim_bridge.world.monitor import FollowerStats, robot_contacts
 
 if TYPE_CHECKING:
     from sim_bridge.world.monitor import Monitor
 
 _KINDS = ("d<=d_col", "d>=d_con", "|beta|>=beta_con", "los_blocked")
+_PAIRS_UP_TO = 64
+"""Platoons up to this size test all robot pairs in one compiled loop (M^2/2
+hypot calls cost less than the sweep's array calls below this)."""
 
 
 class _Running:
     """Per-follower running minima, maxima and counts, as (M-1,) arrays."""
 
-    def __init__(self, n: int) -> None:
+    def __init__(self, mon: Monitor) -> None:
+        n = len(mon.followers)
+        # The limits as contiguous (M-1,) float arrays, for the compiled kernel.
+        self.d_col = np.ascontiguousarray(np.broadcast_to(np.asarray(mon.d_col, float), (n,)))
+        self.d_con = np.ascontiguousarray(np.broadcast_to(np.asarray(mon.d_con, float), (n,)))
+        self.beta_con = np.ascontiguousarray(np.broadcast_to(np.asarray(mon.beta_con, float), (n,)))
         self.min_d = np.full(n, np.inf)
         self.max_d = np.zeros(n)
         self.max_beta_ratio = np.zeros(n)
@@ -40,6 +49,7 @@ class _Running:
         self.envelope_exits_d = np.zeros(n, dtype=np.int64)
         self.envelope_exits_beta = np.zeros(n, dtype=np.int64)
         self.q_out_min = np.ones(n)
+        self.bad = np.zeros(n, dtype=bool)
 
     def copy_into(self, followers: list[FollowerStats]) -> None:
         for j, fs in enumerate(followers):
@@ -64,7 +74,7 @@ def update_fast(
     """One step of :meth:`Monitor.update`, same checks, arrays instead of a loop."""
     acc = mon._acc
     if acc is None:
-        acc = mon._acc = _Running(len(mon.followers))
+        acc = mon._acc = _Running(mon)
     mon.t = t
     mon.steps += 1
     p = poses[:, :2]
@@ -74,8 +84,13 @@ def update_fast(
     beta = np.arctan2(rel[:, 1], rel[:, 0]) - poses[1:, 2]
     beta = np.abs(np.arctan2(np.sin(beta), np.cos(beta)))
     los = mon.world.segment_clearance(p[1:], p[:-1]) if los is None else np.asarray(los)
+    jit = fastpath.jit_enabled()
     # Robot-robot collisions (all pairs: eq. 16 is only for neighbours).
-    hit_robot = robot_contacts(p, mon.radii)
+    if jit and len(p) <= _PAIRS_UP_TO:
+        hit_robot = np.zeros(len(p), dtype=bool)
+        fastgeom_jit.robot_contacts_pairs(poses[:, 0], poses[:, 1], mon.radii, hit_robot)
+    else:
+        hit_robot = robot_contacts(p, mon.radii)
     hit_obst = clear < 0
     if hit_obst.any():
         mon.collisions_obstacle += int(np.sum(hit_obst))
@@ -83,16 +98,18 @@ def update_fast(
             mon.event(t, mon.ids[i], "collision", "obstacle collision")
     if hit_robot.any():
         mon.collisions_robot += int(np.sum(hit_robot)) // 2 or 1
-    checks = (d <= mon.d_col, d >= mon.d_con, beta >= mon.beta_con, los <= 0.0)
-    vis_break = checks[1] | checks[2] | checks[3]
-    mon.visibility_breaks += int(np.count_nonzero(vis_break))
-    np.fmin(acc.min_d, d, out=acc.min_d)
-    np.fmax(acc.max_d, d, out=acc.max_d)
-    np.fmax(acc.max_beta_ratio, beta / mon.beta_con, out=acc.max_beta_ratio)
-    np.fmin(acc.min_obstacle_clearance, clear[1:], out=acc.min_obstacle_clearance)
-    np.fmin(acc.min_los_clearance, los, out=acc.min_los_clearance)
-    bad = checks[0] | vis_break | hit_obst[1:] | hit_robot[1:]
+    if jit:
+        acc.bad[:] = False
+        mon.visibility_breaks += fastgeom_jit.monitor_accumulate(
+            d, beta, acc.d_col, acc.d_con, acc.beta_con, clear, los, hit_obst, hit_robot,
+            acc.min_d, acc.max_d, acc.max_beta_ratio, acc.min_obstacle_clearance,
+            acc.min_los_clearance, acc.bad,
+        )  # fmt: skip
+        bad = acc.bad
+    else:
+        bad = _accumulate(mon, acc, d, beta, clear, los, hit_obst, hit_robot)
     if bad.any():
+        checks = (d <= mon.d_col, d >= mon.d_con, beta >= mon.beta_con, los <= 0.0)
         _violations(mon, t, np.flatnonzero(bad), checks, hit_obst[1:], hit_robot[1:])
     if diag is not None:
         acc.envelope_exits_d += np.asarray(diag["exit_d"]).astype(bool)
@@ -102,6 +119,28 @@ def update_fast(
         mon._q_sum += q
     mon.leader_min_clearance = min(mon.leader_min_clearance, float(clear[0]))
     mon.progress(t, p, leader_done)
+
+
+def _accumulate(
+    mon: Monitor,
+    acc: _Running,
+    d: np.ndarray,
+    beta: np.ndarray,
+    clear: np.ndarray,
+    los: np.ndarray,
+    hit_obst: np.ndarray,
+    hit_robot: np.ndarray,
+) -> np.ndarray:
+    """The running statistics in numpy (no numba); the followers with a broken
+    hard constraint."""
+    vis_break = (d >= mon.d_con) | (beta >= mon.beta_con) | (los <= 0.0)
+    mon.visibility_breaks += int(np.count_nonzero(vis_break))
+    np.fmin(acc.min_d, d, out=acc.min_d)
+    np.fmax(acc.max_d, d, out=acc.max_d)
+    np.fmax(acc.max_beta_ratio, beta / mon.beta_con, out=acc.max_beta_ratio)
+    np.fmin(acc.min_obstacle_clearance, clear[1:], out=acc.min_obstacle_clearance)
+    np.fmin(acc.min_los_clearance, los, out=acc.min_los_clearance)
+    return np.asarray((d <= mon.d_col) | vis_break | hit_obst[1:] | hit_robot[1:])
 
 
 def _violations(

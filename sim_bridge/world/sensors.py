@@ -24,6 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sim_bridge.world import fastpath
+from sim_bridge.world.fastpath import rows
 from sim_bridge.world.world import World, point_segment_sq
 
 
@@ -112,7 +114,7 @@ def simulate_scan(
     """
     poses = _as_poses(poses, "poses")
     m = len(poses)
-    radii = np.broadcast_to(np.asarray(radii, dtype=float), (m,))
+    radii = rows(radii, m)
     body = beam_angles(cfg)
     world_angles = poses[:, 2:3] + body[None, :]  # (M, K)
     discs = np.column_stack([poses[:, 0], poses[:, 1], radii])
@@ -124,6 +126,12 @@ def simulate_scan(
         ranges = np.where(ghost, rng.uniform(0.0, cfg.max_range, ranges.shape), ranges)
     valid = ranges <= cfg.max_range  # inf (no echo) fails too
     cos, sin = np.cos(body), np.sin(body)
+    if fastpath.enabled():
+        # Every beam's point at once, then one mask per robot (the same products as
+        # masking first; missing echoes are zeroed so inf * 0 never warns).
+        r = np.where(valid, ranges, 0.0)
+        xy = np.stack([r * cos, r * sin], axis=-1)  # (M, K, 2)
+        return [xy[i][valid[i]] for i in range(m)]
     return [
         np.column_stack([ranges[i, valid[i]] * cos[valid[i]], ranges[i, valid[i]] * sin[valid[i]]])
         for i in range(m)
@@ -158,9 +166,9 @@ def simulate_detection(
     if fol.shape != pre.shape:
         raise ValueError(f"predecessor_poses: shape {pre.shape} != follower_poses {fol.shape}")
     m = len(fol)
-    beta = np.broadcast_to(np.asarray(beta_con, dtype=float), (m,))
-    dcon = np.broadcast_to(np.asarray(d_con, dtype=float), (m,))
-    if np.any(~(beta > 0)) or np.any(~(dcon > 0)):
+    beta = rows(beta_con, m)
+    dcon = rows(d_con, m)
+    if not ((beta > 0).all() and (dcon > 0).all()):
         raise ValueError("beta_con, d_con: must be > 0")
 
     dx = pre[:, 0] - fol[:, 0]
