@@ -19,6 +19,7 @@ measured on the code as it is; the remainder is the glue in ``step`` itself.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import importlib
 import math
@@ -43,6 +44,7 @@ from benchmarks.cases.common import (
 )
 from sim_bridge.backends.inprocess import BatchSim
 from sim_bridge.scenario import load_scenario
+from sim_bridge.world import fastpath
 
 STUDY_A = ROOT / "configs" / "scenarios" / "study_a.yaml"
 ROBOT_CONFIG = ROOT / "configs" / "study_a.yaml"
@@ -357,7 +359,80 @@ def sim_study_a(ctx: Ctx) -> list[Result]:
             "leader_waypoint_reached": int(sim.leader.waypoint),
         },
     )
-    return [res, *_breakdown_results("sim.study_a", sim, ctx.pick(500, 50))]
+    return [
+        res,
+        *_breakdown_results("sim.study_a", sim, ctx.pick(500, 50)),
+        *_speedup_results(ctx),
+    ]
+
+
+_PATHS: list[tuple[str, Callable[[], Any]]] = [
+    ("fast", contextlib.nullcontext),
+    ("numpy", fastpath.numpy_kernels),
+    ("reference", fastpath.reference),
+]
+"""The simulator's kernel paths (sim_bridge/world/fastpath.py): the default (numba
+when the ``fast`` extra is installed), its pure-numpy fallback, and the reference
+kernels the fast ones must equal bit for bit."""
+
+
+def _speedup_results(ctx: Ctx) -> list[Result]:
+    """Before/after in one process: three BatchSims of Study A from the same start,
+    one per kernel path, stepped in turn one LiDAR cycle each; per cycle the
+    thread's CPU time (a preemption by another process does not count, so the
+    ratio holds on a loaded machine). Ratio: median over cycles of reference /
+    fast; they stay in step (the paths give the same trajectory bit for bit)."""
+    sims = {name: BatchSim(load_scenario(STUDY_A)) for name, _ in _PATHS}
+    _, every = _cadence(sims["fast"])
+    cycles = ctx.pick(150, 5)
+    ns = time.thread_time_ns
+    cpu = {name: np.empty(cycles) for name, _ in _PATHS}
+    for c in range(-1, cycles):  # cycle -1 warms up (numba compiles, caches fill)
+        for name, ctx_path in _PATHS:
+            sim = sims[name]
+            with ctx_path():
+                t0 = ns()
+                for _ in range(every):
+                    sim.step()
+                t1 = ns()
+            if c >= 0:
+                cpu[name][c] = (t1 - t0) / every
+    same = bool(
+        np.array_equal(sims["fast"].poses, sims["reference"].poses)
+        and np.array_equal(sims["numpy"].poses, sims["reference"].poses)
+    )
+    ref = cpu["reference"]
+    base = Baseline(
+        "reference_kernels",
+        "the same steps on the reference kernels (fastpath.reference()), same process",
+        float(np.median(ref)) / 1e3,
+        "us",
+    )
+    out = []
+    for name in ("fast", "numpy"):
+        dt = sims[name].dt
+        ratio = float(np.median(ref / cpu[name]))
+        out.append(
+            make_result(
+                name=f"sim.study_a.cpu_{name}",
+                title=f"BatchSim study_a CPU per step, {name} kernels vs reference (interleaved)",
+                unit="us",
+                samples=cpu[name] / 1e3,
+                baseline=base,
+                ratio_meaning="speed-up: reference CPU time over this path's, median over cycles",
+                ratio=ratio,
+                extra={
+                    "cycles": cycles,
+                    "numba": fastpath.jit_enabled() if name == "fast" else False,
+                    "same_trajectory": same,
+                    "realtime_factor_cpu": dt / (float(np.median(cpu[name])) / 1e9),
+                    "realtime_factor_cpu_reference": dt / (float(np.median(ref)) / 1e9),
+                    "headline": f"x{ratio:.2f} vs reference"
+                    + ("" if same else " (TRAJECTORIES DIFFER)"),
+                },
+            )
+        )
+    return out
 
 
 def _fit_exponent(ns_: list[int], times: list[float]) -> float:

@@ -273,3 +273,20 @@ def robot_contacts_pairs(x: np.ndarray, y: np.ndarray, r: np.ndarray, hit: np.nd
             if math.hypot(x[j] - x[i], y[j] - y[i]) < r[j] + r[i]:
                 hit[i] = True
                 hit[j] = True
+
+
+@_jit
+def move_anchors(
+    p: np.ndarray, anchor: np.ndarray, anchor_t: np.ndarray, t: float, distance: float
+) -> float:
+    """Monitor.progress's anchors in place: a robot farther than ``distance`` from
+    its anchor moves it to where it is now, at ``t``; returns the latest anchor
+    time (``anchor_t.max()``, NaN-propagating as numpy's)."""
+    latest = -math.inf
+    for i in range(len(p)):
+        if math.hypot(p[i, 0] - anchor[i, 0], p[i, 1] - anchor[i, 1]) > distance:
+            anchor[i, 0] = p[i, 0]
+            anchor[i, 1] = p[i, 1]
+            anchor_t[i] = t
+        latest = _nmax(latest, anchor_t[i])
+    return latest

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from sim_bridge.world import fastpath
+from sim_bridge.world import fastgeom_jit, fastpath
 from sim_bridge.world.world import World
 
 if TYPE_CHECKING:
@@ -219,11 +219,17 @@ class Monitor:
         if self._anchor is None or self._anchor_t is None:
             self._anchor = p.copy()
             self._anchor_t = np.full(len(p), t)
+            last_move = t
+        elif fastpath.jit_enabled() and fastpath.enabled():
+            last_move = fastgeom_jit.move_anchors(
+                p, self._anchor, self._anchor_t, t, float(self.stall_distance)
+            )
         else:
             moved = np.hypot(*(p - self._anchor).T) > self.stall_distance
             self._anchor[moved] = p[moved]
             self._anchor_t[moved] = t
-        idle = t - float(self._anchor_t.max())
+            last_move = float(self._anchor_t.max())
+        idle = t - last_move
         if not self.goal_reached and idle > self.stall_seconds and not self.stalled:
             self.stalled = True
             self.stall_time = round(t, 3)
