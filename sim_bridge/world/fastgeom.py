@@ -173,3 +173,20 @@ class FastGeometry:
         )
         ends_inside = inside[:m] | inside[m:]
         return np.where(ends_inside, 0.0, _max(dist, 0.0))
+
+    def raycast(
+        self, org: np.ndarray, ang: np.ndarray, max_range: float, discs: np.ndarray, own: np.ndarray
+    ) -> np.ndarray:
+        """World.raycast for every robot at once, compiled (numba only: the numpy
+        version is the reference's own chunked search)."""
+        cos = np.cos(ang)  # the trigonometry stays numpy's, as in the reference
+        sin = np.sin(ang)
+        inside = self._inside_jit(np.ascontiguousarray(org[:, 0]), np.ascontiguousarray(org[:, 1]))
+        out = np.empty(ang.shape)
+        d = np.ascontiguousarray(discs, dtype=float).reshape(-1, 3)
+        fastgeom_jit.raycast(
+            np.ascontiguousarray(org[:, 0]), np.ascontiguousarray(org[:, 1]), cos, sin,
+            max_range, self.sx, self.sy, self.ex, self.ey, self.ee_safe, inside,
+            d[:, 0].copy(), d[:, 1].copy(), d[:, 2].copy(), own, out,
+        )  # fmt: skip
+        return out

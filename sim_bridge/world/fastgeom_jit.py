@@ -290,3 +290,186 @@ def move_anchors(
             anchor_t[i] = t
         latest = _nmax(latest, anchor_t[i])
     return latest
+
+
+@_jit
+def _seg_candidates(
+    x0: float,
+    y0: float,
+    inside: bool,
+    mr2: float,
+    sx: np.ndarray,
+    sy: np.ndarray,
+    ex: np.ndarray,
+    ey: np.ndarray,
+    ee: np.ndarray,
+    sax: np.ndarray,
+    say: np.ndarray,
+    sbx: np.ndarray,
+    sby: np.ndarray,
+    q32: np.ndarray,
+) -> int:
+    """The segments within reach and facing the origin, in index order (as
+    world._compact packs them): their ends seen from the origin, ordered so that
+    a x b > 0, and 1 / (a x b) in float32 (0 when seen edge-on)."""
+    ns = 0
+    for s in range(len(sx)):
+        near = _pss(x0, y0, sx[s], sy[s], ex[s], ey[s], ee[s]) <= mr2
+        facing = ex[s] * (y0 - sy[s]) - ey[s] * (x0 - sx[s]) <= 0 or inside
+        if near and facing:
+            ax = sx[s] - x0
+            ay = sy[s] - y0
+            bx = ax + ex[s]
+            by = ay + ey[s]
+            axb = ax * by - ay * bx
+            if axb < 0:
+                ax, bx = bx, ax
+                ay, by = by, ay
+            axb = abs(axb)
+            sax[ns] = ax
+            say[ns] = ay
+            sbx[ns] = bx
+            sby[ns] = by
+            q32[ns] = np.float32(1.0 / axb) if axb > 0 else np.float32(0.0)
+            ns += 1
+    return ns
+
+
+@_jit
+def _disc_candidates(
+    x0: float,
+    y0: float,
+    max_range: float,
+    own: int,
+    dcx: np.ndarray,
+    dcy: np.ndarray,
+    dr: np.ndarray,
+    wx: np.ndarray,
+    wy: np.ndarray,
+    cc: np.ndarray,
+) -> int:
+    """The discs within reach but the robot's own: centre from the origin and
+    |w|^2 - r^2 (negative: the origin is inside)."""
+    nd = 0
+    for c in range(len(dcx)):
+        reach = math.hypot(dcx[c] - x0, dcy[c] - y0) - dr[c] <= max_range
+        if reach and c != own:
+            wx[nd] = dcx[c] - x0
+            wy[nd] = dcy[c] - y0
+            cc[nd] = wx[nd] * wx[nd] + wy[nd] * wy[nd] - dr[c] * dr[c]
+            nd += 1
+    return nd
+
+
+@_jit
+def _beam_segments(
+    cb: float,
+    sb: float,
+    ns: int,
+    sax: np.ndarray,
+    say: np.ndarray,
+    sbx: np.ndarray,
+    sby: np.ndarray,
+    q32: np.ndarray,
+) -> float:
+    """World._ray_segments for one beam: float32 cone test and largest 1/t (the
+    first of equal values, as argmax; a NaN is argmax's pick and misses), then
+    the winner's range in float64."""
+    zero = np.float32(0.0)
+    dx = np.float32(cb)
+    dy = np.float32(sb)
+    top = zero
+    j = -1
+    for s in range(ns):
+        c1 = np.float32(sax[s]) * dy - np.float32(say[s]) * dx
+        c2 = dx * np.float32(sby[s]) - dy * np.float32(sbx[s])
+        inv = (c1 + c2) * q32[s]
+        if c1 == c1 and c2 == c2 and (c1 < zero or c2 < zero):
+            inv = zero
+        if inv != inv:
+            return math.inf
+        if inv > top:
+            top = inv
+            j = s
+    if j < 0:
+        return math.inf
+    den = cb * (sby[j] - say[j]) - sb * (sbx[j] - sax[j])
+    if not den > 0:
+        return math.inf
+    return (sax[j] * sby[j] - say[j] * sbx[j]) / den
+
+
+@_jit
+def _beam_discs(
+    cb: float, sb: float, nd: int, wx: np.ndarray, wy: np.ndarray, cc: np.ndarray
+) -> float:
+    """world._ray_discs for one beam: float32 search for the nearest root (argmin's
+    tie and NaN rule), then the winner's range in float64."""
+    zero = np.float32(0.0)
+    dx = np.float32(cb)
+    dy = np.float32(sb)
+    low = np.float32(np.inf)
+    j = -1
+    for c in range(nd):
+        p = np.float32(wx[c]) * dx + np.float32(wy[c]) * dy
+        disc = p * p - np.float32(cc[c])
+        inside = cc[c] < 0
+        h = np.sqrt(disc if (disc > zero or disc != disc) else zero)
+        t = p + h if inside else p - h
+        if not (disc >= zero and (p > zero or inside)):
+            t = np.float32(np.inf)
+        if t != t:
+            return math.inf
+        if t < low:
+            low = t
+            j = c
+    if j < 0:
+        return math.inf
+    pp = wx[j] * cb + wy[j] * sb
+    dd = pp * pp - cc[j]
+    hh = math.sqrt(dd if (dd > 0 or dd != dd) else 0.0)
+    return _nmax(pp + hh if cc[j] < 0 else pp - hh, 0.0)
+
+
+@_jit
+def raycast(
+    ox: np.ndarray,
+    oy: np.ndarray,
+    cos: np.ndarray,
+    sin: np.ndarray,
+    max_range: float,
+    sx: np.ndarray,
+    sy: np.ndarray,
+    ex: np.ndarray,
+    ey: np.ndarray,
+    ee: np.ndarray,
+    origin_inside: np.ndarray,
+    dcx: np.ndarray,
+    dcy: np.ndarray,
+    dr: np.ndarray,
+    own: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """World._raycast_chunk for every robot: (m, k) ranges into ``out``.
+
+    The same two stages as the reference: per robot, the candidate segments and
+    discs; per beam, the float32 search, then the float64 range of the winner
+    (float32 arithmetic stays float32 here, as in numpy).
+    """
+    m, k = cos.shape
+    n_seg, n_disc = len(sx), len(dcx)
+    sax, say = np.empty(n_seg), np.empty(n_seg)
+    sbx, sby = np.empty(n_seg), np.empty(n_seg)
+    q32 = np.empty(n_seg, dtype=np.float32)
+    wx, wy, cc = np.empty(n_disc), np.empty(n_disc), np.empty(n_disc)
+    for i in range(m):
+        ns = _seg_candidates(
+            ox[i], oy[i], origin_inside[i], max_range * max_range,
+            sx, sy, ex, ey, ee, sax, say, sbx, sby, q32,
+        )  # fmt: skip
+        nd = _disc_candidates(ox[i], oy[i], max_range, own[i], dcx, dcy, dr, wx, wy, cc)
+        for b in range(k):
+            best = _beam_segments(cos[i, b], sin[i, b], ns, sax, say, sbx, sby, q32)
+            if nd:
+                best = _nmin(best, _beam_discs(cos[i, b], sin[i, b], nd, wx, wy, cc))
+            out[i, b] = math.inf if best > max_range else best

@@ -397,6 +397,8 @@ class World:
                 if ex.shape != (m_count,):
                     raise ValueError(f"exclude: expected shape ({m_count},), got {ex.shape}")
                 own = np.where(ex >= 0, ex + len(self.discs), -1)
+        if fastpath.jit_enabled():
+            return self._fast.raycast(org, ang, float(max_range), discs, own)
         out = np.full((m_count, k_count), np.inf)
         # Budget by the static shapes plus a typical neighbourhood; a crowd denser than that is
         # split further in _raycast_chunk once the real candidate counts are known.
