@@ -24,18 +24,21 @@ from typing import Any
 
 import numpy as np
 
+_numba: Any
 try:
-    import numba
+    import numba as _numba
 except ImportError:  # the pure-numpy kernels in fastgeom.py take over
-    numba = None
+    _numba = None
 
-AVAILABLE = numba is not None
+AVAILABLE = _numba is not None
 
 
 def _jit(fn: Callable[..., Any]) -> Callable[..., Any]:
-    if numba is None:
+    """Compiled (cached on disk, so a later process loads it) when numba is
+    installed; the plain function otherwise (never called then: fastpath.jit_enabled())."""
+    if _numba is None:
         return fn
-    return numba.njit(cache=True, nogil=True)(fn)  # type: ignore[no-any-return]
+    return _numba.njit(cache=True, nogil=True)(fn)
 
 
 @_jit

@@ -108,7 +108,7 @@ def test_lidar_scans_are_the_reference_bit_for_bit(seed: int, m: int) -> None:
     cfg = LidarConfig(beams=90, max_range=6.0)
 
     def scan() -> list[np.ndarray]:
-        return simulate_scan(world, poses, 0.2, cfg, np.random.default_rng(seed))
+        return simulate_scan(world, poses, np.full(m, 0.2), cfg, np.random.default_rng(seed))
 
     ref, fast = _on_every_path(scan)
     for name, got in fast.items():
