@@ -435,6 +435,60 @@ def _speedup_results(ctx: Ctx) -> list[Result]:
     return out
 
 
+def _scaling_speedup(ctx: Ctx) -> Result:
+    """Before/after for the growth case, in one process: per N, a fast-path and a
+    reference-path BatchSim of the column stepped in turn one LiDAR cycle each,
+    thread CPU time (robust to other processes' load); ratio reference / fast."""
+    sizes = [50] if ctx.quick else [5, 50, 200, 1000]
+    ratios: dict[str, float] = {}
+    per_robot: dict[str, dict[str, float]] = {}
+    ns = time.thread_time_ns
+    paths = [p for p in _PATHS if p[0] != "numpy"]
+    with tempfile.TemporaryDirectory(prefix="platoon-bench-") as tmp:
+        for n in sizes:
+            sims = {
+                name: BatchSim(load_scenario(column_scenario(n, Path(tmp)))) for name, _ in paths
+            }
+            _, every = _cadence(sims["fast"])
+            cycles = 1 if ctx.quick else (10 if n <= 200 else 2)
+            cpu: dict[str, list[float]] = {name: [] for name, _ in paths}
+            for c in range(-1, cycles):
+                for name, path_ctx in paths:
+                    with path_ctx():
+                        t0 = ns()
+                        for _ in range(every):
+                            sims[name].step()
+                        t1 = ns()
+                    if c >= 0:
+                        cpu[name].append((t1 - t0) / every / n)
+            f, r = np.asarray(cpu["fast"]), np.asarray(cpu["reference"])
+            ratios[str(n)] = float(np.median(r / f))
+            per_robot[str(n)] = {
+                "fast_us": float(np.median(f)) / 1e3,
+                "reference_us": float(np.median(r)) / 1e3,
+            }
+    top = str(sizes[-1])
+    return make_result(
+        name="sim.scaling.cpu_fast",
+        title=f"BatchSim column, CPU per robot-step, fast vs reference kernels, N = {sizes}",
+        unit="us",
+        samples=[per_robot[top]["fast_us"]],
+        baseline=Baseline(
+            "reference_kernels",
+            f"the same column of {top} on the reference kernels, same process",
+            per_robot[top]["reference_us"],
+            "us",
+        ),
+        ratio_meaning=f"speed-up at N = {top}: reference CPU over fast (per N in extra)",
+        ratio=ratios[top],
+        extra={
+            "speedup_by_n": ratios,
+            "per_robot_step": per_robot,
+            "headline": " ".join(f"N={k}: x{v:.2f}" for k, v in ratios.items()),
+        },
+    )
+
+
 def _fit_exponent(ns_: list[int], times: list[float]) -> float:
     if len(ns_) < 2:
         return math.nan
@@ -529,6 +583,7 @@ def sim_scaling(ctx: Ctx) -> list[Result]:
             },
         )
     )
+    results.append(_scaling_speedup(ctx))
     if last_sim is not None:
         # Outside the temporary directory: the loaded scenario no longer needs its file.
         results += _breakdown_results(f"sim.scaling.n{last_sim.m}", last_sim, ctx.pick(20, 10))
