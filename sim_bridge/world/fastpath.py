@@ -37,10 +37,11 @@ _JIT = [True]
 
 
 def jit_enabled() -> bool:
-    """True when the numba kernels (the ``fast`` extra) are installed and not switched off."""
+    """True when the numba kernels (the ``fast`` extra) are installed and neither
+    :func:`numpy_kernels` nor :func:`reference` is in force."""
     from sim_bridge.world.fastgeom_jit import AVAILABLE
 
-    return AVAILABLE and _JIT[0]
+    return AVAILABLE and _JIT[0] and _FAST[0]
 
 
 @contextmanager

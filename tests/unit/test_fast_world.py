@@ -175,5 +175,5 @@ def test_numba_is_used_when_installed() -> None:
     with fastpath.numpy_kernels():
         assert not fastpath.jit_enabled()
     with fastpath.reference():
-        assert not fastpath.enabled()
+        assert not fastpath.enabled() and not fastpath.jit_enabled()
     assert fastpath.jit_enabled()
