@@ -19,6 +19,7 @@ measured on the code as it is; the remainder is the glue in ``step`` itself.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import importlib
 import math
@@ -43,6 +44,7 @@ from benchmarks.cases.common import (
 )
 from sim_bridge.backends.inprocess import BatchSim
 from sim_bridge.scenario import load_scenario
+from sim_bridge.world import fastpath
 
 STUDY_A = ROOT / "configs" / "scenarios" / "study_a.yaml"
 ROBOT_CONFIG = ROOT / "configs" / "study_a.yaml"
@@ -357,7 +359,134 @@ def sim_study_a(ctx: Ctx) -> list[Result]:
             "leader_waypoint_reached": int(sim.leader.waypoint),
         },
     )
-    return [res, *_breakdown_results("sim.study_a", sim, ctx.pick(500, 50))]
+    return [
+        res,
+        *_breakdown_results("sim.study_a", sim, ctx.pick(500, 50)),
+        *_speedup_results(ctx),
+    ]
+
+
+_PATHS: list[tuple[str, Callable[[], Any]]] = [
+    ("fast", contextlib.nullcontext),
+    ("numpy", fastpath.numpy_kernels),
+    ("reference", fastpath.reference),
+]
+"""The simulator's kernel paths (sim_bridge/world/fastpath.py): the default (numba
+when the ``fast`` extra is installed), its pure-numpy fallback, and the reference
+kernels the fast ones must equal bit for bit."""
+
+
+def _speedup_results(ctx: Ctx) -> list[Result]:
+    """Before/after in one process: three BatchSims of Study A from the same start,
+    one per kernel path, stepped in turn one LiDAR cycle each; per cycle the
+    thread's CPU time (a preemption by another process does not count, so the
+    ratio holds on a loaded machine). Ratio: median over cycles of reference /
+    fast; they stay in step (the paths give the same trajectory bit for bit)."""
+    sims = {name: BatchSim(load_scenario(STUDY_A)) for name, _ in _PATHS}
+    _, every = _cadence(sims["fast"])
+    cycles = ctx.pick(150, 5)
+    ns = time.thread_time_ns
+    cpu = {name: np.empty(cycles) for name, _ in _PATHS}
+    for c in range(-1, cycles):  # cycle -1 warms up (numba compiles, caches fill)
+        for name, ctx_path in _PATHS:
+            sim = sims[name]
+            with ctx_path():
+                t0 = ns()
+                for _ in range(every):
+                    sim.step()
+                t1 = ns()
+            if c >= 0:
+                cpu[name][c] = (t1 - t0) / every
+    same = bool(
+        np.array_equal(sims["fast"].poses, sims["reference"].poses)
+        and np.array_equal(sims["numpy"].poses, sims["reference"].poses)
+    )
+    ref = cpu["reference"]
+    base = Baseline(
+        "reference_kernels",
+        "the same steps on the reference kernels (fastpath.reference()), same process",
+        float(np.median(ref)) / 1e3,
+        "us",
+    )
+    out = []
+    for name in ("fast", "numpy"):
+        dt = sims[name].dt
+        ratio = float(np.median(ref / cpu[name]))
+        out.append(
+            make_result(
+                name=f"sim.study_a.cpu_{name}",
+                title=f"BatchSim study_a CPU per step, {name} kernels vs reference (interleaved)",
+                unit="us",
+                samples=cpu[name] / 1e3,
+                baseline=base,
+                ratio_meaning="speed-up: reference CPU time over this path's, median over cycles",
+                ratio=ratio,
+                extra={
+                    "cycles": cycles,
+                    "numba": fastpath.jit_enabled() if name == "fast" else False,
+                    "same_trajectory": same,
+                    "realtime_factor_cpu": dt / (float(np.median(cpu[name])) / 1e9),
+                    "realtime_factor_cpu_reference": dt / (float(np.median(ref)) / 1e9),
+                    "headline": f"x{ratio:.2f} vs reference"
+                    + ("" if same else " (TRAJECTORIES DIFFER)"),
+                },
+            )
+        )
+    return out
+
+
+def _scaling_speedup(ctx: Ctx) -> Result:
+    """Before/after for the growth case, in one process: per N, a fast-path and a
+    reference-path BatchSim of the column stepped in turn one LiDAR cycle each,
+    thread CPU time (robust to other processes' load); ratio reference / fast."""
+    sizes = [50] if ctx.quick else [5, 50, 200, 1000]
+    ratios: dict[str, float] = {}
+    per_robot: dict[str, dict[str, float]] = {}
+    ns = time.thread_time_ns
+    paths = [p for p in _PATHS if p[0] != "numpy"]
+    with tempfile.TemporaryDirectory(prefix="platoon-bench-") as tmp:
+        for n in sizes:
+            sims = {
+                name: BatchSim(load_scenario(column_scenario(n, Path(tmp)))) for name, _ in paths
+            }
+            _, every = _cadence(sims["fast"])
+            cycles = 1 if ctx.quick else (10 if n <= 200 else 2)
+            cpu: dict[str, list[float]] = {name: [] for name, _ in paths}
+            for c in range(-1, cycles):
+                for name, path_ctx in paths:
+                    with path_ctx():
+                        t0 = ns()
+                        for _ in range(every):
+                            sims[name].step()
+                        t1 = ns()
+                    if c >= 0:
+                        cpu[name].append((t1 - t0) / every / n)
+            f, r = np.asarray(cpu["fast"]), np.asarray(cpu["reference"])
+            ratios[str(n)] = float(np.median(r / f))
+            per_robot[str(n)] = {
+                "fast_us": float(np.median(f)) / 1e3,
+                "reference_us": float(np.median(r)) / 1e3,
+            }
+    top = str(sizes[-1])
+    return make_result(
+        name="sim.scaling.cpu_fast",
+        title=f"BatchSim column, CPU per robot-step, fast vs reference kernels, N = {sizes}",
+        unit="us",
+        samples=[per_robot[top]["fast_us"]],
+        baseline=Baseline(
+            "reference_kernels",
+            f"the same column of {top} on the reference kernels, same process",
+            per_robot[top]["reference_us"],
+            "us",
+        ),
+        ratio_meaning=f"speed-up at N = {top}: reference CPU over fast (per N in extra)",
+        ratio=ratios[top],
+        extra={
+            "speedup_by_n": ratios,
+            "per_robot_step": per_robot,
+            "headline": " ".join(f"N={k}: x{v:.2f}" for k, v in ratios.items()),
+        },
+    )
 
 
 def _fit_exponent(ns_: list[int], times: list[float]) -> float:
@@ -454,6 +583,7 @@ def sim_scaling(ctx: Ctx) -> list[Result]:
             },
         )
     )
+    results.append(_scaling_speedup(ctx))
     if last_sim is not None:
         # Outside the temporary directory: the loaded scenario no longer needs its file.
         results += _breakdown_results(f"sim.scaling.n{last_sim.m}", last_sim, ctx.pick(20, 10))

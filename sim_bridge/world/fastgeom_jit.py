@@ -1,0 +1,478 @@
+"""numba kernels for the world's per-step queries (the ``fast`` extra).
+
+Why compiled loops: for a platoon of 5 the numpy kernels of ``fastgeom.py`` are
+still about 40 array calls of a microsecond each for a handful of elements; a
+loop over (query, shape) pairs does the same arithmetic with no temporaries in
+a few microseconds.
+
+Identity with the numpy kernels (and so with the reference ones in
+``world.py``): each element is the same IEEE expression in the same order
+(numba compiles without fast-math, so no reassociation and no fused
+multiply-add), ``math.hypot`` and ``math.sqrt`` are the same libm calls numpy
+makes, and minima propagate NaN as ``np.minimum``/``ndarray.min`` do.
+``tests/unit/test_fast_world.py`` checks all three on random worlds.
+
+Without numba (``pip install 'platoon[fast]'``) :data:`AVAILABLE` is False and
+the numpy kernels run instead, with identical results.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+_numba: Any
+try:
+    import numba as _numba
+except ImportError:  # the pure-numpy kernels in fastgeom.py take over
+    _numba = None
+
+AVAILABLE = _numba is not None
+
+
+def _jit(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """Compiled (cached on disk, so a later process loads it) when numba is
+    installed; the plain function otherwise (never called then: fastpath.jit_enabled())."""
+    if _numba is None:
+        return fn
+    return _numba.njit(cache=True, nogil=True)(fn)
+
+
+@_jit
+def _nmin(a: float, b: float) -> float:
+    """np.minimum for two floats: NaN if either is."""
+    if a != a:
+        return a
+    if b != b:
+        return b
+    return a if a < b else b
+
+
+@_jit
+def _nmax(a: float, b: float) -> float:
+    if a != a:
+        return a
+    if b != b:
+        return b
+    return a if a > b else b
+
+
+@_jit
+def _unit(s: float) -> float:
+    """np.clip(s, 0, 1), NaN kept."""
+    if s < 0.0:
+        return 0.0
+    if s > 1.0:
+        return 1.0
+    return s
+
+
+@_jit
+def _pss(px: float, py: float, ax: float, ay: float, ex: float, ey: float, ee: float) -> float:
+    """world.point_segment_sq for one point and one segment; ``ee`` the guarded |e|^2."""
+    wx = px - ax
+    wy = py - ay
+    s = _unit((wx * ex + wy * ey) / ee)
+    dx = wx - s * ex
+    dy = wy - s * ey
+    return dx * dx + dy * dy
+
+
+@_jit
+def inside_solid(
+    px: np.ndarray,
+    py: np.ndarray,
+    has_bounds: bool,
+    bounds: np.ndarray,
+    pax: np.ndarray,
+    pay: np.ndarray,
+    pby: np.ndarray,
+    pdx: np.ndarray,
+    pdy: np.ndarray,
+    starts: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """World._inside_solid into ``out``: outside the bounds, or an odd crossing count."""
+    n_out = len(starts)
+    n_edges = len(pax)
+    for i in range(len(px)):
+        x = px[i]
+        y = py[i]
+        ins = False
+        if has_bounds:
+            ins = (x < bounds[0]) or (x > bounds[2]) or (y < bounds[1]) or (y > bounds[3])
+        o = 0
+        while not ins and o < n_out:
+            lo = starts[o]
+            hi = starts[o + 1] if o + 1 < n_out else n_edges
+            count = 0
+            for e in range(lo, hi):
+                straddle = (pay[e] > y) != (pby[e] > y)  # short-circuits the division
+                if straddle and x < pax[e] + (y - pay[e]) * pdx[e] / pdy[e]:
+                    count += 1
+            ins = (count & 1) == 1
+            o += 1
+        out[i] = ins
+
+
+@_jit
+def clearance(
+    px: np.ndarray,
+    py: np.ndarray,
+    sx: np.ndarray,
+    sy: np.ndarray,
+    ex: np.ndarray,
+    ey: np.ndarray,
+    ee: np.ndarray,
+    cx: np.ndarray,
+    cy: np.ndarray,
+    cr: np.ndarray,
+    inside: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """World._clearance_chunk into ``out``; ``inside`` holds the solid test, and
+    becomes solid-or-in-a-disc."""
+    n, nd = len(sx), len(cx)
+    for i in range(len(px)):
+        x = px[i]
+        y = py[i]
+        dist = math.inf
+        if n:
+            best = math.inf
+            for s in range(n):
+                best = _nmin(best, _pss(x, y, sx[s], sy[s], ex[s], ey[s], ee[s]))
+            dist = math.sqrt(best)
+        if nd:
+            best = math.inf
+            for c in range(nd):
+                signed = math.hypot(x - cx[c], y - cy[c]) - cr[c]
+                best = _nmin(best, abs(signed))
+                if signed < 0:
+                    inside[i] = True
+            dist = _nmin(dist, best)
+        out[i] = -dist if inside[i] else dist
+
+
+@_jit
+def segment_clearance(
+    a: np.ndarray,
+    b: np.ndarray,
+    sx: np.ndarray,
+    sy: np.ndarray,
+    ex: np.ndarray,
+    ey: np.ndarray,
+    ee: np.ndarray,
+    qx: np.ndarray,
+    qy: np.ndarray,
+    cx: np.ndarray,
+    cy: np.ndarray,
+    cr: np.ndarray,
+    ends_inside: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """World._segment_clearance_chunk into ``out``; ``ends_inside`` the solid test of
+    either end."""
+    n, nd = len(sx), len(cx)
+    for i in range(len(a)):
+        ax = a[i, 0]
+        ay = a[i, 1]
+        ux = b[i, 0] - ax
+        uy = b[i, 1] - ay
+        bx = ax + ux  # the far end as the reference forms it (not b itself)
+        by = ay + uy
+        uu = ux * ux + uy * uy
+        if not uu > 0:
+            uu = 1.0
+        dist = math.inf
+        if n:
+            best = math.inf
+            for s in range(n):
+                o1 = ux * (sy[s] - ay) - uy * (sx[s] - ax)
+                o2 = ux * (qy[s] - ay) - uy * (qx[s] - ax)
+                o3 = ex[s] * (ay - sy[s]) - ey[s] * (ax - sx[s])
+                o4 = ex[s] * (by - sy[s]) - ey[s] * (bx - sx[s])
+                if (o1 * o2 < 0) and (o3 * o4 < 0):
+                    d2 = 0.0
+                else:
+                    d2 = _nmin(
+                        _nmin(
+                            _pss(ax, ay, sx[s], sy[s], ex[s], ey[s], ee[s]),
+                            _pss(bx, by, sx[s], sy[s], ex[s], ey[s], ee[s]),
+                        ),
+                        _nmin(
+                            _pss(sx[s], sy[s], ax, ay, ux, uy, uu),
+                            _pss(qx[s], qy[s], ax, ay, ux, uy, uu),
+                        ),
+                    )
+                best = _nmin(best, d2)
+            dist = math.sqrt(best)
+        if nd:
+            best = math.inf
+            for c in range(nd):
+                best = _nmin(best, math.sqrt(_pss(cx[c], cy[c], ax, ay, ux, uy, uu)) - cr[c])
+            dist = _nmin(dist, best)
+        out[i] = 0.0 if ends_inside[i] else _nmax(dist, 0.0)
+
+
+@_jit
+def monitor_accumulate(
+    d: np.ndarray,
+    beta: np.ndarray,
+    d_col: np.ndarray,
+    d_con: np.ndarray,
+    beta_con: np.ndarray,
+    clear: np.ndarray,
+    los: np.ndarray,
+    hit_obst: np.ndarray,
+    hit_robot: np.ndarray,
+    min_d: np.ndarray,
+    max_d: np.ndarray,
+    max_beta_ratio: np.ndarray,
+    min_obst: np.ndarray,
+    min_los: np.ndarray,
+    bad: np.ndarray,
+) -> int:
+    """The per-follower part of one Monitor step (monitor_fast.update_fast): running
+    minima/maxima in place (``np.fmin``/``np.fmax`` semantics: a NaN newcomer is
+    ignored), ``bad[j]`` set where a hard constraint broke; returns the number of
+    visibility breaks. ``d_col``, ``d_con``, ``beta_con`` are (M-1,) arrays."""
+    breaks = 0
+    for j in range(len(d)):
+        dj = d[j]
+        bj = beta[j]
+        far = dj >= d_con[j]
+        fov = bj >= beta_con[j]
+        blocked = los[j] <= 0.0
+        if far or fov or blocked:
+            breaks += 1
+        bad[j] = (dj <= d_col[j]) or far or fov or blocked or hit_obst[j + 1] or hit_robot[j + 1]
+        if dj < min_d[j] or min_d[j] != min_d[j]:
+            min_d[j] = dj
+        if dj > max_d[j] or max_d[j] != max_d[j]:
+            max_d[j] = dj
+        ratio = bj / beta_con[j]
+        if ratio > max_beta_ratio[j] or max_beta_ratio[j] != max_beta_ratio[j]:
+            max_beta_ratio[j] = ratio
+        c = clear[j + 1]
+        if c < min_obst[j] or min_obst[j] != min_obst[j]:
+            min_obst[j] = c
+        v = los[j]
+        if v < min_los[j] or min_los[j] != min_los[j]:
+            min_los[j] = v
+    return breaks
+
+
+@_jit
+def robot_contacts_pairs(x: np.ndarray, y: np.ndarray, r: np.ndarray, hit: np.ndarray) -> None:
+    """monitor.robot_contacts over all pairs, for small platoons: the same test
+    ``hypot(dx, dy) < r_i + r_j`` (hypot is even in each argument, the sum exact
+    to commute), and the sweep's skipped pairs cannot touch (see there)."""
+    m = len(x)
+    for i in range(m):
+        for j in range(i + 1, m):
+            if math.hypot(x[j] - x[i], y[j] - y[i]) < r[j] + r[i]:
+                hit[i] = True
+                hit[j] = True
+
+
+@_jit
+def move_anchors(
+    p: np.ndarray, anchor: np.ndarray, anchor_t: np.ndarray, t: float, distance: float
+) -> float:
+    """Monitor.progress's anchors in place: a robot farther than ``distance`` from
+    its anchor moves it to where it is now, at ``t``; returns the latest anchor
+    time (``anchor_t.max()``, NaN-propagating as numpy's)."""
+    latest = -math.inf
+    for i in range(len(p)):
+        if math.hypot(p[i, 0] - anchor[i, 0], p[i, 1] - anchor[i, 1]) > distance:
+            anchor[i, 0] = p[i, 0]
+            anchor[i, 1] = p[i, 1]
+            anchor_t[i] = t
+        latest = _nmax(latest, anchor_t[i])
+    return latest
+
+
+@_jit
+def _seg_candidates(
+    x0: float,
+    y0: float,
+    inside: bool,
+    mr2: float,
+    sx: np.ndarray,
+    sy: np.ndarray,
+    ex: np.ndarray,
+    ey: np.ndarray,
+    ee: np.ndarray,
+    sax: np.ndarray,
+    say: np.ndarray,
+    sbx: np.ndarray,
+    sby: np.ndarray,
+    q32: np.ndarray,
+) -> int:
+    """The segments within reach and facing the origin, in index order (as
+    world._compact packs them): their ends seen from the origin, ordered so that
+    a x b > 0, and 1 / (a x b) in float32 (0 when seen edge-on)."""
+    ns = 0
+    for s in range(len(sx)):
+        near = _pss(x0, y0, sx[s], sy[s], ex[s], ey[s], ee[s]) <= mr2
+        facing = ex[s] * (y0 - sy[s]) - ey[s] * (x0 - sx[s]) <= 0 or inside
+        if near and facing:
+            ax = sx[s] - x0
+            ay = sy[s] - y0
+            bx = ax + ex[s]
+            by = ay + ey[s]
+            axb = ax * by - ay * bx
+            if axb < 0:
+                ax, bx = bx, ax
+                ay, by = by, ay
+            axb = abs(axb)
+            sax[ns] = ax
+            say[ns] = ay
+            sbx[ns] = bx
+            sby[ns] = by
+            q32[ns] = np.float32(1.0 / axb) if axb > 0 else np.float32(0.0)
+            ns += 1
+    return ns
+
+
+@_jit
+def _disc_candidates(
+    x0: float,
+    y0: float,
+    max_range: float,
+    own: int,
+    dcx: np.ndarray,
+    dcy: np.ndarray,
+    dr: np.ndarray,
+    wx: np.ndarray,
+    wy: np.ndarray,
+    cc: np.ndarray,
+) -> int:
+    """The discs within reach but the robot's own: centre from the origin and
+    |w|^2 - r^2 (negative: the origin is inside)."""
+    nd = 0
+    for c in range(len(dcx)):
+        reach = math.hypot(dcx[c] - x0, dcy[c] - y0) - dr[c] <= max_range
+        if reach and c != own:
+            wx[nd] = dcx[c] - x0
+            wy[nd] = dcy[c] - y0
+            cc[nd] = wx[nd] * wx[nd] + wy[nd] * wy[nd] - dr[c] * dr[c]
+            nd += 1
+    return nd
+
+
+@_jit
+def _beam_segments(
+    cb: float,
+    sb: float,
+    ns: int,
+    sax: np.ndarray,
+    say: np.ndarray,
+    sbx: np.ndarray,
+    sby: np.ndarray,
+    q32: np.ndarray,
+) -> float:
+    """World._ray_segments for one beam: float32 cone test and largest 1/t (the
+    first of equal values, as argmax; a NaN is argmax's pick and misses), then
+    the winner's range in float64."""
+    zero = np.float32(0.0)
+    dx = np.float32(cb)
+    dy = np.float32(sb)
+    top = zero
+    j = -1
+    for s in range(ns):
+        c1 = np.float32(sax[s]) * dy - np.float32(say[s]) * dx
+        c2 = dx * np.float32(sby[s]) - dy * np.float32(sbx[s])
+        inv = (c1 + c2) * q32[s]
+        if c1 == c1 and c2 == c2 and (c1 < zero or c2 < zero):
+            inv = zero
+        if inv != inv:
+            return math.inf
+        if inv > top:
+            top = inv
+            j = s
+    if j < 0:
+        return math.inf
+    den = cb * (sby[j] - say[j]) - sb * (sbx[j] - sax[j])
+    if not den > 0:
+        return math.inf
+    return (sax[j] * sby[j] - say[j] * sbx[j]) / den
+
+
+@_jit
+def _beam_discs(
+    cb: float, sb: float, nd: int, wx: np.ndarray, wy: np.ndarray, cc: np.ndarray
+) -> float:
+    """world._ray_discs for one beam: float32 search for the nearest root (argmin's
+    tie and NaN rule), then the winner's range in float64."""
+    zero = np.float32(0.0)
+    dx = np.float32(cb)
+    dy = np.float32(sb)
+    low = np.float32(np.inf)
+    j = -1
+    for c in range(nd):
+        p = np.float32(wx[c]) * dx + np.float32(wy[c]) * dy
+        disc = p * p - np.float32(cc[c])
+        inside = cc[c] < 0
+        h = np.sqrt(disc if (disc > zero or disc != disc) else zero)
+        t = p + h if inside else p - h
+        if not (disc >= zero and (p > zero or inside)):
+            t = np.float32(np.inf)
+        if t != t:
+            return math.inf
+        if t < low:
+            low = t
+            j = c
+    if j < 0:
+        return math.inf
+    pp = wx[j] * cb + wy[j] * sb
+    dd = pp * pp - cc[j]
+    hh = math.sqrt(dd if (dd > 0 or dd != dd) else 0.0)
+    return _nmax(pp + hh if cc[j] < 0 else pp - hh, 0.0)
+
+
+@_jit
+def raycast(
+    ox: np.ndarray,
+    oy: np.ndarray,
+    cos: np.ndarray,
+    sin: np.ndarray,
+    max_range: float,
+    sx: np.ndarray,
+    sy: np.ndarray,
+    ex: np.ndarray,
+    ey: np.ndarray,
+    ee: np.ndarray,
+    origin_inside: np.ndarray,
+    dcx: np.ndarray,
+    dcy: np.ndarray,
+    dr: np.ndarray,
+    own: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """World._raycast_chunk for every robot: (m, k) ranges into ``out``.
+
+    The same two stages as the reference: per robot, the candidate segments and
+    discs; per beam, the float32 search, then the float64 range of the winner
+    (float32 arithmetic stays float32 here, as in numpy).
+    """
+    m, k = cos.shape
+    n_seg, n_disc = len(sx), len(dcx)
+    sax, say = np.empty(n_seg), np.empty(n_seg)
+    sbx, sby = np.empty(n_seg), np.empty(n_seg)
+    q32 = np.empty(n_seg, dtype=np.float32)
+    wx, wy, cc = np.empty(n_disc), np.empty(n_disc), np.empty(n_disc)
+    for i in range(m):
+        ns = _seg_candidates(
+            ox[i], oy[i], origin_inside[i], max_range * max_range,
+            sx, sy, ex, ey, ee, sax, say, sbx, sby, q32,
+        )  # fmt: skip
+        nd = _disc_candidates(ox[i], oy[i], max_range, own[i], dcx, dcy, dr, wx, wy, cc)
+        for b in range(k):
+            best = _beam_segments(cos[i, b], sin[i, b], ns, sax, say, sbx, sby, q32)
+            if nd:
+                best = _nmin(best, _beam_discs(cos[i, b], sin[i, b], nd, wx, wy, cc))
+            out[i, b] = math.inf if best > max_range else best
