@@ -31,8 +31,14 @@ from agent.core.config import (
     robot_config_from_dict,
     set_path,
 )
-from agent.replay.ticklog import Segment, encode_record, iter_robot_segments, segments_of
-from agent.runtime.tick import Policy, TickInputs, TickState, decide
+from agent.replay.ticklog import (
+    RecordBits,
+    Segment,
+    encode_record,
+    iter_robot_segments,
+    segments_of,
+)
+from agent.runtime.tick import Policy, TickInputs, TickRecord, TickState, decide
 
 MATERIAL = 1e-9
 """A difference in u, w or q larger than this share of the larger of the two
@@ -259,6 +265,25 @@ def _compare_tick(
         _append_series(res.series, now, rec, new)
 
 
+def _same_as_bits(bits: RecordBits, r: TickRecord) -> bool:
+    """The replayed record ``r`` is the recorded one bit for bit, judged on the
+    bulk decoder's :class:`RecordBits` (one ``struct.pack`` and a bytes compare
+    instead of building and comparing two dicts); False also when the record
+    has anything rare (stale inputs, guard reasons, events): then the full
+    compare decides."""
+    if bits.rare or r.stale or r.zeroed or r.events:
+        return False
+    if (r.q_out is not None) != bits.has_q_out or r.halt != bits.halt:
+        return False
+    if r.q_stale != bits.q_stale or tuple(r.diag) != bits.keys:
+        return False
+    head = (r.u, r.w, r.q_out, r.q_in) if bits.has_q_out else (r.u, r.w, r.q_in)
+    try:
+        return struct.pack(f"<{len(head) + len(r.diag)}d", *head, *r.diag.values()) == bits.floats
+    except struct.error:  # a diagnostic that is not a float: the full compare
+        return False
+
+
 def _with_state(x: TickInputs, state: TickState) -> TickInputs:
     """``dataclasses.replace(x, state=state)`` without its per-field work (a
     copy of the frozen instance's fields: ~5 us -> ~1 us a tick)."""
@@ -289,6 +314,12 @@ def replay_segments(
                 continue  # no keyframe yet in this segment (cannot happen when written whole)
             r = decide(policy, x if tick.keyframe else _with_state(x, state))
             state = r.state
+            bits = tick.bits
+            if bits is not None and _same_as_bits(bits, r):  # every field: any `compared`
+                res.ticks += 1  # identical: nothing to fold in but the plot's series
+                if res.series:
+                    _append_series(res.series, x.now, tick.record, encode_record(r))
+                continue
             _compare_tick(res, tick.k, x.now, tick.record, encode_record(r), compared)
     res.wall_s = time.perf_counter() - t0
     return res

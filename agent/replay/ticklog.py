@@ -50,11 +50,12 @@ import zlib
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from agent.control.apc import ApcState
+from agent.replay import scanq
 from agent.control.leader import LeaderState
 from agent.runtime.tick import FollowerQ, Teleop, TickInputs, TickRecord, TickState
 from drivers.base import Detection, Odometry, Pose2D, Scan
@@ -179,19 +180,56 @@ class Encoder:
         return _U32.pack(len(j)) + j + b"".join(blobs)
 
 
-@dataclass(frozen=True)
 class Tick:
-    """One recorded tick, decoded."""
+    """One recorded tick, decoded.
 
-    k: int
-    wall: float
-    """``time.time()`` when it was recorded (the shared epoch of an export)."""
-    inputs: TickInputs
-    """``inputs.state`` is the recorded state on a keyframe, else None-like
-    (:attr:`keyframe` False: carry the replay's own state on)."""
-    record: dict[str, Any]
-    """The recorded TickRecord's fields (state excluded), as JSON values."""
-    keyframe: bool
+    ``record`` is built on first use (a replay whose tick is identical never
+    needs it: it compares :attr:`bits`, the recorded floats' bytes, instead)."""
+
+    __slots__ = ("k", "wall", "inputs", "keyframe", "bits", "_record", "_lazy")
+
+    def __init__(
+        self,
+        k: int,
+        wall: float,
+        inputs: TickInputs,
+        record: dict[str, Any] | None,
+        keyframe: bool,
+        lazy: Any = None,
+        bits: RecordBits | None = None,
+    ) -> None:
+        self.k = k
+        self.wall = wall
+        """``time.time()`` when it was recorded (the shared epoch of an export)."""
+        self.inputs = inputs
+        """``inputs.state`` is the recorded state on a keyframe, else None-like
+        (:attr:`keyframe` False: carry the replay's own state on)."""
+        self.keyframe = keyframe
+        self.bits = bits
+        self._record = record
+        self._lazy = lazy
+
+    @property
+    def record(self) -> dict[str, Any]:
+        """The recorded TickRecord's fields (state excluded), as JSON values."""
+        if self._record is None:
+            self._record = self._lazy()
+            self._lazy = None
+        return self._record
+
+
+class RecordBits(NamedTuple):
+    """A version 2 tick's record as the bulk decoder leaves it, for a fast
+    compare: the bytes of u, w, (q out), q in and the diagnostics (float64 LE),
+    the diagnostics' keys, the halt and q-stale flags, and whether the record
+    has stale inputs, guard reasons or events (then the full compare runs)."""
+
+    floats: bytes
+    keys: tuple[str, ...]
+    halt: bool
+    q_stale: bool
+    has_q_out: bool
+    rare: bool
 
 
 def _split(payload: bytes) -> tuple[dict[str, Any], bytes]:
@@ -380,9 +418,14 @@ def _rare(x: TickInputs, r: TickRecord, keyframe: bool, extra: dict[str, Any]) -
 
 
 class Encoder2:
-    """Tick -> version 2 payload; keeps the last tick's floats, diag keys and scan."""
+    """Tick -> version 2 payload; keeps the last tick's floats, diag keys and scan.
 
-    def __init__(self) -> None:
+    ``formulas``: the LiDAR formulas a new scan is tried under (:mod:`.scanq`:
+    the driver's integer codes when they give the points back bit for bit);
+    None or empty: the floats alone (what format 2 wrote before 2026-12-17 10:00)."""
+
+    def __init__(self, formulas: list[scanq.Formula] | None = None) -> None:
+        self.formulas = list(formulas or [])
         self.reset()
 
     def reset(self) -> None:
@@ -440,6 +483,11 @@ class Encoder2:
 
     def _scan_blob(self, points: np.ndarray, extra: dict[str, Any], keyframe: bool) -> bytes:
         a64 = np.ascontiguousarray(points, dtype="<f8")
+        q = scanq.quantise(a64, self.formulas) if self.formulas else None
+        if q is not None:
+            self._new_scan_vals = None  # the next float scan is stored whole
+            extra["scan"] = [list(a64.shape), "q", 0, q[0]]
+            return q[1]
         a32 = a64.astype("<f4")
         exact = bool(np.array_equal(a32.astype("<f8"), a64, equal_nan=True))
         v = (a32 if exact else a64).reshape(-1)
@@ -452,20 +500,41 @@ class Encoder2:
         return _planes(cur)
 
 
+_ODOM_FIELDS = tuple(f.name for f in dataclasses.fields(Odometry))
+_DET_FIELDS = tuple(f.name for f in dataclasses.fields(Detection))
+
+
+def _frozen(cls: Any, names: tuple[str, ...], values: Sequence[Any]) -> Any:
+    """``cls(*values)`` for a frozen dataclass without slots or __post_init__,
+    without its per-field ``object.__setattr__`` (~1 us each of the ~3 a tick)."""
+    o = object.__new__(cls)
+    o.__dict__.update(zip(names, values, strict=True))
+    return o
+
+
 def _inputs_of(
-    v: list[float], flags: int, flags2: int, scan: Scan | None, state: TickState, i: int
+    v: list[float],
+    flags: int,
+    flags2: int,
+    scan: Scan | None,
+    state: TickState,
+    i: int,
+    fast: bool = False,
 ) -> tuple[TickInputs, int]:
-    """The TickInputs of a version 2 tick's floats, and where the record's floats begin."""
+    """The TickInputs of a version 2 tick's floats, and where the record's floats
+    begin; ``fast``: the odometry and detection built by :func:`_frozen`."""
     at = 2
     odo = q = det = pose = teleop = None
     if flags & _F_ODOM:
-        odo = Odometry(*v[at : at + 6])
+        o = v[at : at + 6]
+        odo = _frozen(Odometry, _ODOM_FIELDS, o) if fast else Odometry(*o)
         at += 6
     if flags & _F_Q:
         q = FollowerQ(v[at], bool(flags & _F_QHALT), v[at + 1])
         at += 2
     if flags & _F_DET:
-        det = Detection(*v[at : at + 4])
+        d = v[at : at + 4]
+        det = _frozen(Detection, _DET_FIELDS, d) if fast else Detection(*d)
     if flags & _F_POSE:
         pose = Pose2D(*v[i : i + 4])
         i += 4
@@ -565,8 +634,13 @@ class Decoder2:
         }
 
     def _scan_points(self, blob: bytes, spec: list[Any]) -> np.ndarray:
-        shape, dtype, xor = spec
+        shape, dtype, xor = spec[:3]
         n = int(np.prod(shape))
+        if dtype == "q":  # the driver's integer codes (scanq)
+            self._scan_vals = None
+            pts = scanq.dequantise(spec[3], shape[0], blob).reshape(shape)
+            pts.flags.writeable = False
+            return pts
         vals = _unplanes(blob, "<" + dtype, n)
         if xor:
             prev = self._scan_vals
@@ -578,6 +652,137 @@ class Decoder2:
         pts = vals.astype(float).reshape(shape)
         pts.flags.writeable = False  # a frozen reading (perception may keep it)
         return pts
+
+
+class BulkDecoder2(Decoder2):
+    """Version 2 ticks decoded together: every tick's float vector un-planed
+    and un-XORed in one numpy pass per run of equal layout (instead of ~6
+    small numpy calls a tick), one ``tolist()`` for the run, and each tick's
+    record left as :class:`RecordBits` (its dict built only when asked)."""
+
+    def ticks(self, frames: Sequence[bytes], placeholder: TickState) -> list[Tick]:
+        heads = []
+        for payload in frames:
+            kind, flags2, flags = _HEAD2.unpack_from(payload)
+            if kind != 1:
+                raise ValueError(f"not a tick frame (kind {kind})")
+            dk, pos = _read_varint(payload, _HEAD2.size)
+            n, pos = _read_varint(payload, pos)
+            heads.append((payload, flags2, flags, dk, n, pos))
+        rows = self._floats_of(heads)
+        out = []
+        for (payload, flags2, flags, dk, n, pos), (f, v) in zip(heads, rows, strict=True):
+            k = self._k + 1 + _unzigzag(dk)
+            self._k = k
+            pos += 8 * n
+            nj, pos = _read_varint(payload, pos)
+            extra = json.loads(payload[pos : pos + nj]) if nj else {}
+            at = 2 + 6 * bool(flags & _F_ODOM) + 2 * bool(flags & _F_Q) + 4 * bool(flags & _F_DET)
+            scan = None
+            if flags & _F_SCAN:
+                scan = self._scan_of(v[at], flags, payload[pos + nj :], extra)
+            i = at + bool(flags & _F_SCAN)
+            keyframe = "state" in extra
+            state = decode_state(extra["state"]) if keyframe else placeholder
+            inputs, i = _inputs_of(v, flags, flags2, scan, state, i, fast=True)
+            if "diag" in extra:
+                self._keys = extra["diag"]
+                self._keys_t = tuple(self._keys)
+            nrec = 3 + bool(flags & _F_QOUT)
+            if len(self._keys) != n - i - nrec:
+                raise ValueError("diagnostics without their keys")
+            bits = RecordBits(
+                f[i:].tobytes(),
+                self._keys_t,
+                bool(flags & _F_HALT),
+                bool(flags & _F_QSTALE),
+                bool(flags & _F_QOUT),
+                bool(extra.keys() & {"stale", "zeroed", "events"}),
+            )
+            lazy = _LazyRecord(self._keys, f, flags, i, extra)
+            out.append(Tick(k, v[0], inputs, None, keyframe, lazy, bits))
+        return out
+
+    _keys_t: tuple[str, ...] = ()
+
+    def _floats_of(self, heads: list[Any]) -> list[tuple[np.ndarray, list[float]]]:
+        """Every tick's float vector (and as a list), runs of equal length at once."""
+        out: list[tuple[np.ndarray, list[float]]] = []
+        start = 0
+        while start < len(heads):
+            n = heads[start][4]
+            end = start
+            while end < len(heads) and heads[end][4] == n:
+                end += 1
+            run = heads[start:end]
+            raw = b"".join(p[pos : pos + 8 * n] for p, _, _, _, _, pos in run)
+            planes = np.frombuffer(raw, dtype=np.uint8).reshape(len(run), 8, n)
+            u = np.ascontiguousarray(planes.transpose(0, 2, 1)).view("<u8").reshape(len(run), n)
+            xor = np.fromiter((h[2] & _F_XOR != 0 for h in run), dtype=bool, count=len(run))
+            if xor[0]:
+                if self._floats is None or len(self._floats) != n:
+                    raise ValueError("a delta tick without the tick it is a delta of")
+                u[0] ^= self._floats.view("<u8")
+            chain = np.flatnonzero(~xor).tolist() + [len(run)]
+            if chain[0] != 0:
+                chain.insert(0, 0)
+            for a, b in itertools.pairwise(chain):
+                np.bitwise_xor.accumulate(u[a:b], axis=0, out=u[a:b])
+            f = u.view("<f8")
+            self._floats = f[-1].copy()
+            # Python floats for the inputs only (decide() takes them); the
+            # record's stay in the array until a difference needs them
+            m = max(_n_inputs(h[2]) for h in run)
+            out += zip(f, f[:, :m].tolist(), strict=True)
+            start = end
+        return out
+
+
+def _n_inputs(flags: int) -> int:
+    """How many of a version 2 tick's floats are inputs (wall first)."""
+    return (
+        2
+        + 6 * bool(flags & _F_ODOM)
+        + 2 * bool(flags & _F_Q)
+        + 4 * bool(flags & _F_DET)
+        + bool(flags & _F_SCAN)
+        + 4 * bool(flags & _F_POSE)
+        + 3 * bool(flags & _F_TELEOP)
+    )
+
+
+class _LazyRecord:
+    """The record dict of a bulk-decoded tick, built when first asked for."""
+
+    __slots__ = ("keys", "f", "flags", "i", "extra")
+
+    def __init__(
+        self, keys: list[str], f: np.ndarray, flags: int, i: int, extra: dict[str, Any]
+    ) -> None:
+        self.keys, self.f, self.flags, self.i, self.extra = keys, f, flags, i, extra
+
+    def __call__(self) -> dict[str, Any]:
+        flags, i = self.flags, 0
+        v = self.f[self.i :].tolist()
+        u, w = v[i], v[i + 1]
+        i += 2
+        q_out = None
+        if flags & _F_QOUT:
+            q_out = v[i]
+            i += 1
+        extra = self.extra
+        return {
+            "u": u,
+            "w": w,
+            "q_out": q_out,
+            "halt": bool(flags & _F_HALT),
+            "stale": extra.get("stale", []),
+            "zeroed": extra.get("zeroed", []),
+            "diag": dict(zip(self.keys, v[i + 1 :], strict=True)),
+            "events": extra.get("events", []),
+            "q_in": v[i],
+            "q_stale": bool(flags & _F_QSTALE),
+        }
 
 
 # -- files -------------------------------------------------------------------------
@@ -597,7 +802,7 @@ def read_frames(path: str | os.PathLike[str]) -> tuple[list[bytes], bool]:
 def _version_of(raw: bytes, path: str | os.PathLike[str]) -> int:
     if not raw.startswith(MAGIC):
         raise ValueError(f"{path}: not a tick log (no {MAGIC[:-1].decode()} header)")
-    version = raw[len(MAGIC) :].split(b"\n", 1)[0].decode(errors="replace")
+    version = raw[len(MAGIC) : len(MAGIC) + 16].split(b"\n", 1)[0].decode(errors="replace")
     if version not in {str(v) for v in VERSIONS}:
         known = ", ".join(str(v) for v in VERSIONS)
         raise ValueError(f"{path}: tick log version {version}, this reader knows {known}")
@@ -641,14 +846,20 @@ class Segment:
     clean: bool
 
 
-def read_segment(path: str | os.PathLike[str]) -> Segment:
+def read_segment(path: str | os.PathLike[str], bulk: bool = True) -> Segment:
+    """A segment file's header and ticks. ``bulk`` False: version 2 decoded a
+    tick at a time with every record a dict (the decoder before 2026-12-17
+    10:00, kept as the benchmark's baseline)."""
     frames, clean, version = _read_frames(path)
     if not frames:
         raise ValueError(f"{path}: no header frame (empty or cut before it)")
     header, _ = _split(frames[0])
-    dec: Decoder | Decoder2 = Decoder() if version == 1 else Decoder2()
     placeholder = TickState(apc=scalar_apc(0.0, 0.0, 0.0, 0.0, 0, 0))
-    ticks = [dec.tick(f, placeholder) for f in frames[1:]]
+    if version == 2 and bulk:
+        ticks = BulkDecoder2().ticks(frames[1:], placeholder)
+    else:
+        dec: Decoder | Decoder2 = Decoder() if version == 1 else Decoder2()
+        ticks = [dec.tick(f, placeholder) for f in frames[1:]]
     return Segment(Path(path), header, ticks, clean)
 
 
@@ -709,7 +920,7 @@ class TickLog:
         self._file: Any = None
         self._z: Any = None
         self._size = 0
-        self._enc = Encoder2()
+        self._enc = Encoder2(scanq.formulas_of(config))
         self._k = 0
         self._need_key = True
         self._files: list[Path] = []
