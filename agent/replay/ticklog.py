@@ -41,6 +41,7 @@ import dataclasses
 import glob
 import itertools
 import json
+import math
 import os
 import queue
 import struct
@@ -55,8 +56,8 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from agent.control.apc import ApcState
-from agent.replay import scanq
 from agent.control.leader import LeaderState
+from agent.replay import scanq
 from agent.runtime.tick import FollowerQ, Teleop, TickInputs, TickRecord, TickState
 from drivers.base import Detection, Odometry, Pose2D, Scan
 
@@ -186,7 +187,7 @@ class Tick:
     ``record`` is built on first use (a replay whose tick is identical never
     needs it: it compares :attr:`bits`, the recorded floats' bytes, instead)."""
 
-    __slots__ = ("k", "wall", "inputs", "keyframe", "bits", "_record", "_lazy")
+    __slots__ = ("_lazy", "_record", "bits", "inputs", "k", "keyframe", "wall")
 
     def __init__(
         self,
@@ -488,8 +489,10 @@ class Encoder2:
             self._new_scan_vals = None  # the next float scan is stored whole
             extra["scan"] = [list(a64.shape), "q", 0, q[0]]
             return q[1]
-        a32 = a64.astype("<f4")
-        exact = bool(np.array_equal(a32.astype("<f8"), a64, equal_nan=True))
+        with np.errstate(over="ignore", invalid="ignore"):  # inf, NaN: not exact anyway
+            a32 = a64.astype("<f4")
+        # the bytes, not array_equal: a NaN's payload and -0.0 must come back too
+        exact = a32.astype("<f8").tobytes() == a64.tobytes()
         v = (a32 if exact else a64).reshape(-1)
         prev = None if keyframe else self._scan_vals
         xor = prev is not None and prev.dtype == v.dtype and prev.shape == v.shape
@@ -635,7 +638,7 @@ class Decoder2:
 
     def _scan_points(self, blob: bytes, spec: list[Any]) -> np.ndarray:
         shape, dtype, xor = spec[:3]
-        n = int(np.prod(shape))
+        n = math.prod(shape)
         if dtype == "q":  # the driver's integer codes (scanq)
             self._scan_vals = None
             pts = scanq.dequantise(spec[3], shape[0], blob).reshape(shape)
@@ -723,7 +726,7 @@ class BulkDecoder2(Decoder2):
                 if self._floats is None or len(self._floats) != n:
                     raise ValueError("a delta tick without the tick it is a delta of")
                 u[0] ^= self._floats.view("<u8")
-            chain = np.flatnonzero(~xor).tolist() + [len(run)]
+            chain = [*np.flatnonzero(~xor).tolist(), len(run)]
             if chain[0] != 0:
                 chain.insert(0, 0)
             for a, b in itertools.pairwise(chain):
@@ -754,7 +757,7 @@ def _n_inputs(flags: int) -> int:
 class _LazyRecord:
     """The record dict of a bulk-decoded tick, built when first asked for."""
 
-    __slots__ = ("keys", "f", "flags", "i", "extra")
+    __slots__ = ("extra", "f", "flags", "i", "keys")
 
     def __init__(
         self, keys: list[str], f: np.ndarray, flags: int, i: int, extra: dict[str, Any]

@@ -2,16 +2,21 @@
 robot-hour and the speed of a replay.
 
 Inputs: one follower of ``configs/study_a.yaml`` at 100 Hz, a detection and an
-odometry reading every tick, a 360-beam scan at 10 Hz with noisy float64
-ranges (the worst case for size: not float32-exact, hardly compressible),
-q from a follower every tick. Records come from the real ``decide()``.
+odometry reading every tick, a 360-beam scan at 10 Hz, q from a follower every
+tick. Records come from the real ``decide()``. The scan comes two ways: noisy
+float64 ranges (the sim's kind of scan; the worst case for size: not
+float32-exact, hardly compressible), and the same ranges and angles as an
+RPLIDAR delivers them: encoded by ``protocol.encode_node`` into the device's
+bytes, parsed by the driver's ``ScanNodeParser`` and turned into points by its
+``nodes_to_points`` (q6 angles, q2 distances: what the log stores as integers).
 
 Every figure has a same-process baseline: the record cost against
 ``decide()``'s median, the size against the version 1 format (JSON ticks) of
-the same ticks, the replay speed against the ``decide()`` this one replaced
-(``tests/reference/decide_v1.py``). The replay speed is measured in CPU time of
-the replaying thread (what one idle core gives; on a loaded machine the wall
-clock mostly measures the other processes) and in wall time (in ``extra``).
+the same ticks, the replay speed against the decoder and compare it replaced
+(``read_segment(bulk=False)``: a tick at a time, records as dicts), interleaved,
+median of 5. The replay speed is measured in CPU time of the replaying thread
+(what one idle core gives; on a loaded machine the wall clock mostly measures
+the other processes) and in wall time (in ``extra``).
 """
 
 from __future__ import annotations
@@ -33,6 +38,8 @@ from agent.replay.ticklog import Encoder, TickLog, read_segment, segments_of
 from agent.runtime.tick import FollowerQ, Policy, TickInputs, TickRecord, TickState, decide
 from benchmarks.cases.common import ROOT, Baseline, Ctx, Result, Target, make_result
 from drivers.base import Detection, Odometry, Scan
+from drivers.rplidar import protocol as proto
+from drivers.rplidar.driver import RplidarConfig, nodes_to_points
 from tests.reference.decide_v1 import decide as decide_v1
 
 RATE_HZ = 100.0
@@ -40,7 +47,29 @@ BEAMS = 360
 SCAN_EVERY = 10  # 10 Hz
 
 
-def _ticks(n: int, seed: int = 0) -> tuple[Policy, list[tuple[TickInputs, TickRecord]]]:
+def rplidar_scan(stamp: float, ranges_m: np.ndarray, angles_rad: np.ndarray) -> Scan:
+    """The scan an RPLIDAR at the body origin delivers for these ranges and
+    (body-frame) angles: the device's node bytes (``encode_node``: q6 angle,
+    q2 distance) through the driver's parser and ``nodes_to_points``."""
+    cw_deg = np.degrees(-angles_rad) % 360.0  # the device's angles grow clockwise
+    data = b"".join(
+        proto.encode_node(i == 0, 47, float(a), float(r) * 1000.0)
+        for i, (a, r) in enumerate(zip(cw_deg, ranges_m, strict=True))
+    )
+    nodes = proto.ScanNodeParser().feed(data)
+    return Scan(stamp, nodes_to_points(nodes, RplidarConfig()))
+
+
+RPLIDAR_LOG_CONFIG = {"drivers": {"lidar": {"type": "rplidar", "mount_x": 0.0, "mount_y": 0.0}}}
+"""The header config a robot with that RPLIDAR records (where the log's
+encoder finds the driver's formula and mount)."""
+
+
+def _ticks(
+    n: int, seed: int = 0, lidar: str = "float64"
+) -> tuple[Policy, list[tuple[TickInputs, TickRecord]]]:
+    """``lidar``: "float64" (noisy float ranges) or "rplidar" (the same ranges as
+    the RPLIDAR driver delivers them, :func:`rplidar_scan`)."""
     cfg = load_robot_config(ROOT / "configs" / "study_a.yaml", ["loop.rate_hz=100"])
     policy = Policy.from_config(cfg)
     rng = np.random.default_rng(seed)
@@ -53,7 +82,10 @@ def _ticks(n: int, seed: int = 0) -> tuple[Policy, list[tuple[TickInputs, TickRe
         t = k * dt
         if k % SCAN_EVERY == 0:
             r = 2.0 + 0.5 * np.sin(3 * ang + 0.01 * k) + rng.normal(0, 0.01, BEAMS)
-            scan = Scan(t, np.column_stack([r * np.cos(ang), r * np.sin(ang)]))
+            if lidar == "rplidar":
+                scan = rplidar_scan(t, r, ang)
+            else:
+                scan = Scan(t, np.column_stack([r * np.cos(ang), r * np.sin(ang)]))
         x = TickInputs(
             now=t,
             state=state,
@@ -84,8 +116,12 @@ def _f32_scans(ticks: list[tuple[TickInputs, TickRecord]]) -> list[tuple[TickInp
     return out
 
 
-def _log_bytes(directory: Path, ticks: list[tuple[TickInputs, TickRecord]]) -> int:
-    log = TickLog(directory, "f1", {}, threaded=False)
+def _log_bytes(
+    directory: Path,
+    ticks: list[tuple[TickInputs, TickRecord]],
+    config: dict[str, Any] | None = None,
+) -> int:
+    log = TickLog(directory, "f1", config or {}, threaded=False)
     for x, r in ticks:
         log.record(x, r)
     log.close()
@@ -154,19 +190,45 @@ def replay(ctx: Ctx) -> list[Result]:
         size_f32 = _log_bytes(Path(d) / "c", _f32_scans(ticks))
         no_scan = _log_bytes(Path(d) / "e", [(replace(x, scan=None), r) for x, r in ticks])
         v1_size = _v1_bytes(ticks)
-        # interleaved, best of 3: decide() alone (this one and the one it
-        # replaced), then read + replay, in CPU time and wall time
-        decide_s = decide_v1_s = replay_s = read_s = replay_wall = math.inf
-        for _ in range(3):
-            decide_s = min(decide_s, _timed(_decide_all, decide, policy, ticks)[1])
-            decide_v1_s = min(decide_v1_s, _timed(_decide_all, decide_v1, policy, ticks)[1])
-            seg, rd, rd_wall = _timed(read_segment, path)
-            # as platoon-replay RUN runs it (no --plot: no plot series)
-            res, rp, rp_wall = _timed(replay_segments, policy, "f1", [seg], False)
-            assert res.identical and res.ticks == n, res.line()
-            if rd + rp < replay_s:
-                replay_s, read_s = rd + rp, rd
-            replay_wall = min(replay_wall, rd_wall + rp_wall)
+        no_diag = _log_bytes(
+            Path(d) / "g", [(replace(x, scan=None), replace(r, diag={})) for x, r in ticks]
+        )
+        _, q_ticks = _ticks(n, lidar="rplidar")
+        q_size = _log_bytes(Path(d) / "q", q_ticks, RPLIDAR_LOG_CONFIG)
+        q_no_scan = _log_bytes(Path(d) / "q0", [(replace(x, scan=None), r) for x, r in q_ticks])
+        (q_path,) = segments_of(Path(d) / "q")
+        # interleaved, median of 5: decide() alone (this one and the one it
+        # replaced), then read + replay with the bulk decoder and with the
+        # decoder it replaced, in CPU time and wall time
+        runs: dict[str, list[tuple[float, float]]] = {}
+
+        def run(name: str, fn: Any, *args: Any) -> Any:
+            out, cpu, wall = _timed(fn, *args)
+            runs.setdefault(name, []).append((cpu, wall))
+            return out
+
+        def read_replay(p: Path, bulk: bool) -> Any:
+            seg = read_segment(p, bulk)
+            return replay_segments(policy, "f1", [seg], False)  # as the CLI, no --plot
+
+        for _ in range(5):
+            run("decide", _decide_all, decide, policy, ticks)
+            run("decide_v1", _decide_all, decide_v1, policy, ticks)
+            run("read", read_segment, path)
+            run("read_old", read_segment, path, False)
+            for name, p, bulk in (
+                ("replay", path, True),
+                ("replay_old", path, False),
+                ("replay_rplidar", q_path, True),
+            ):
+                res = run(name, read_replay, p, bulk)
+                assert res.identical and res.ticks == n, res.line()
+
+        def med(name: str, i: int = 0) -> float:
+            return float(np.median([r[i] for r in runs[name]]))
+
+        replay_s, replay_wall = med("replay"), med("replay", 1)
+        decide_s, decide_v1_s, read_s = med("decide"), med("decide_v1"), med("read")
     speed = n / RATE_HZ / replay_s
     dec_med = float(np.median(dec_us))
     base = Baseline("decide", "decide() of the same ticks (the tick's own work)", dec_med, "us")
@@ -207,6 +269,7 @@ def replay(ctx: Ctx) -> list[Result]:
                 "bytes_per_tick": size / n,
                 "scan_mb_per_hour": (size - no_scan) * per_h,
                 "rest_mb_per_hour": no_scan * per_h,
+                "rest_without_diagnostics_mb_per_hour": no_diag * per_h,
                 "raw_scan_mb_per_hour": BEAMS * 16 * (RATE_HZ / SCAN_EVERY) * 3600 / 1e6,
             },
         ),
@@ -222,26 +285,48 @@ def replay(ctx: Ctx) -> list[Result]:
             extra={"bytes": size_f32, "ticks": n},
         ),
         make_result(
+            name="ticklog.size_rplidar",
+            title="tick log: the same with the scan as the RPLIDAR driver delivers it (q6/q2)",
+            unit="MB/h",
+            samples=[q_size * per_h],
+            baseline=Baseline("f64", "the same ticks with the float64 scan", mb_per_hour, "MB/h"),
+            ratio_meaning="size over the float64-scan log's",
+            target=Target("<", 50.0, "MB/h", stat="value"),
+            value=q_size * per_h,
+            extra={
+                "bytes": q_size,
+                "ticks": n,
+                "scan_mb_per_hour": (q_size - q_no_scan) * per_h,
+                "rest_mb_per_hour": q_no_scan * per_h,
+                "bytes_per_scan": (q_size - q_no_scan) / (n / SCAN_EVERY),
+            },
+        ),
+        make_result(
             name="replay.speed",
-            title="replay: read + decide() + compare, times real time per robot (CPU time)",
+            title="replay: read + decide() + compare, times real time per robot (CPU, median of 5)",
             unit="x",
-            samples=[speed],
+            samples=[n / RATE_HZ / c for c, _ in runs["replay"]],
             baseline=Baseline(
-                "decide_v1",
-                "the decide() this one replaced, alone over the same ticks (best of 3, CPU)",
-                n / RATE_HZ / decide_v1_s,
+                "old_decoder",
+                "the same replay with the decoder and compare it replaced (median of 5, CPU)",
+                n / RATE_HZ / med("replay_old"),
                 "x",
             ),
-            ratio_meaning="replay speed over what the replaced decide() alone allowed",
+            ratio_meaning="replay speed over the replaced decoder's",
             target=Target(">=", 100.0, "x", stat="value"),
             value=speed,
             extra={
-                "read_s": read_s,
+                "read_us_per_tick": read_s / n * 1e6,
+                "read_old_us_per_tick": med("read_old") / n * 1e6,
                 "replay_s": replay_s,
                 "decide_s": decide_s,
                 "decide_v1_s": decide_v1_s,
                 "decide_alone_x": n / RATE_HZ / decide_s,
+                "decide_v1_alone_x": n / RATE_HZ / decide_v1_s,
                 "wall_x": n / RATE_HZ / replay_wall,
+                "old_decoder_wall_x": n / RATE_HZ / med("replay_old", 1),
+                "rplidar_log_x": n / RATE_HZ / med("replay_rplidar"),
+                "rplidar_log_wall_x": n / RATE_HZ / med("replay_rplidar", 1),
                 "ticks": n,
             },
         ),
