@@ -25,6 +25,14 @@ class RecorderConfig:
     """Ticks the writer thread may lag behind; a full queue drops and counts
     (the loop never waits), the next tick written then carries its state."""
 
+    diag_every: int = 1
+    """1: the controller's diagnostics on every tick. N > 1: on keyframes,
+    every Nth tick and when their keys change; the other ticks keep a CRC-32
+    of them (the replay still checks them bit for bit, but a difference is
+    reported as "the diagnostics' digest", not which one, and a what-if plot
+    has no recorded e_d, e_beta there). The command and q out stay on every
+    tick. 100 cuts ~190 B a tick (docs/replay.md)."""
+
     def validate(self) -> None:
         if self.max_mb < 0:
             raise ValueError("max_mb must be >= 0")
@@ -32,3 +40,5 @@ class RecorderConfig:
             raise ValueError("segments must be >= 1")
         if self.queue < 1:
             raise ValueError("queue must be >= 1")
+        if self.diag_every < 1:
+            raise ValueError("diag_every must be >= 1")

@@ -49,6 +49,7 @@ class LogRecorder:
             max_bytes=rc.max_mb * 1e6,
             segments=rc.segments,
             queue_size=rc.queue,
+            diag_every=rc.diag_every,
         )
 
     def record(self, x: TickInputs, r: TickRecord) -> None:

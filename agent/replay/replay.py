@@ -34,6 +34,7 @@ from agent.core.config import (
 from agent.replay.ticklog import (
     RecordBits,
     Segment,
+    diag_digest,
     encode_record,
     iter_robot_segments,
     segments_of,
@@ -160,7 +161,11 @@ def _first_field(
 ) -> tuple[str, Any, Any] | None:
     for name in compared:
         a, b = rec.get(name), new.get(name)
-        if name == "diag" and isinstance(a, dict) and isinstance(b, dict):
+        if name == "diag" and a is None and "diag_digest" in rec and isinstance(b, dict):
+            d = diag_digest(b)  # the log kept the diagnostics' digest only
+            if d != rec["diag_digest"]:
+                return "diag (digest: which one is not recorded)", rec["diag_digest"], d
+        elif name == "diag" and isinstance(a, dict) and isinstance(b, dict):
             for k in sorted(a.keys() | b.keys()):
                 if not same_bits(a.get(k), b.get(k)):
                     return f"diag.{k}", a.get(k), b.get(k)
@@ -172,6 +177,11 @@ def _first_field(
 def _fast_same(rec: dict[str, Any], new: dict[str, Any]) -> bool:
     """Equal values (C-level dict compare; NaN makes it False) and the same bits
     for every float (0.0 == -0.0 would pass the compare): the common case fast."""
+    if "diag_digest" in rec:
+        rest = {k: v for k, v in rec.items() if k != "diag_digest"}
+        if rest != {**new, "diag": None} or diag_digest(new["diag"]) != rec["diag_digest"]:
+            return False
+        return all(same_bits(rec[k], new[k]) for k in ("u", "w", "q_out", "q_in"))
     if rec != new:
         return False
     rd, nd = rec["diag"], new["diag"]
@@ -210,8 +220,11 @@ def _max_ulps(res: RobotReplay, rec: dict[str, Any], new: dict[str, Any]) -> Non
 def _append_series(
     s: dict[str, list[float]], now: float, rec: dict[str, Any], new: dict[str, Any]
 ) -> None:
-    """One tick's recorded and replayed values for the plot."""
+    """One tick's recorded and replayed values for the plot (a tick that kept
+    the diagnostics' digest only: the replayed ones when the digest matches)."""
     rd, nd = rec["diag"], new["diag"]
+    if rd is None:
+        rd = nd if diag_digest(nd) == rec.get("diag_digest") else {}
     s["t"].append(now)
     for name, a, b in (
         ("u", rec["u"], new["u"]),
@@ -278,6 +291,10 @@ def _same_as_bits(bits: RecordBits, r: TickRecord) -> bool:
     if r.q_stale != bits.q_stale or tuple(r.diag) != bits.keys:
         return False
     head = (r.u, r.w, r.q_out, r.q_in) if bits.has_q_out else (r.u, r.w, r.q_in)
+    if bits.digest is not None:
+        return struct.pack(f"<{len(head)}d", *head) == bits.floats and (
+            diag_digest(r.diag) == bits.digest
+        )
     try:
         return struct.pack(f"<{len(head) + len(r.diag)}d", *head, *r.diag.values()) == bits.floats
     except struct.error:  # a diagnostic that is not a float: the full compare

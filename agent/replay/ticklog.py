@@ -219,6 +219,40 @@ class Tick:
         return self._record
 
 
+def _digest_of(v: float) -> int:
+    """The digest a float slot carries (its bits)."""
+    return int(_Q.unpack(_D.pack(v))[0])
+
+
+def _record_dict(
+    u: float,
+    w: float,
+    q_out: float | None,
+    q_in: float,
+    flags: int,
+    extra: dict[str, Any],
+    diag: dict[str, float] | None,
+    digest: int | None,
+) -> dict[str, Any]:
+    """A record as the log holds it; ``diag`` None and ``diag_digest`` on a
+    tick that has the diagnostics' digest only."""
+    rec = {
+        "u": u,
+        "w": w,
+        "q_out": q_out,
+        "halt": bool(flags & _F_HALT),
+        "stale": extra.get("stale", []),
+        "zeroed": extra.get("zeroed", []),
+        "diag": diag,
+        "events": extra.get("events", []),
+        "q_in": q_in,
+        "q_stale": bool(flags & _F_QSTALE),
+    }
+    if digest is not None:
+        rec["diag_digest"] = digest
+    return rec
+
+
 class RecordBits(NamedTuple):
     """A version 2 tick's record as the bulk decoder leaves it, for a fast
     compare: the bytes of u, w, (q out), q in and the diagnostics (float64 LE),
@@ -231,6 +265,8 @@ class RecordBits(NamedTuple):
     q_stale: bool
     has_q_out: bool
     rare: bool
+    digest: int | None = None
+    """The diagnostics' CRC-32 when the tick has only that (``floats`` then ends at q in)."""
 
 
 def _split(payload: bytes) -> tuple[dict[str, Any], bytes]:
@@ -311,6 +347,8 @@ _F_DET, _F_SCAN, _F_SCANNEW, _F_POSE, _F_TELEOP, _F_QOUT, _F_HALT, _F_QSTALE = (
 )
 _F_XOR = 1 << 15
 _FA = {None: 0, False: 1, True: 2}
+_F2_DIGEST = 4
+"""flags2: the diagnostics are a digest (:func:`diag_digest`), the vector's last slot."""
 _FA_BACK = (None, False, True)
 _HEAD2 = struct.Struct("<BBH")
 
@@ -393,15 +431,31 @@ def _extra_inputs(x: TickInputs, vals: list[float]) -> None:
         vals += (t.rx_stamp, t.u, t.omega)
 
 
-def _record_floats(r: TickRecord, vals: list[float]) -> int:
-    """Append the record's floats (u, w, q out, q in, diagnostics); their flags."""
+def diag_digest(diag: dict[str, Any]) -> int | None:
+    """CRC-32 of the diagnostics' float64 bytes in key order (None: one is not a float)."""
+    try:
+        return zlib.crc32(struct.pack(f"<{len(diag)}d", *diag.values()))
+    except struct.error:
+        return None
+
+
+_D = struct.Struct("<d")
+_Q = struct.Struct("<Q")
+
+
+def _record_floats(r: TickRecord, vals: list[float], digest: int | None = None) -> int:
+    """Append the record's floats (u, w, q out, q in, and the diagnostics or,
+    given ``digest``, that digest as a float slot's bits); their flags."""
     vals += (r.u, r.w)
     flags = (_F_HALT if r.halt else 0) | (_F_QSTALE if r.q_stale else 0)
     if r.q_out is not None:
         flags |= _F_QOUT
         vals.append(r.q_out)
     vals.append(r.q_in)
-    vals += r.diag.values()
+    if digest is None:
+        vals += r.diag.values()
+    else:
+        vals.append(_D.unpack(_Q.pack(digest))[0])
     return flags
 
 
@@ -425,8 +479,11 @@ class Encoder2:
     the driver's integer codes when they give the points back bit for bit);
     None or empty: the floats alone (what format 2 wrote before 2026-12-17 10:00)."""
 
-    def __init__(self, formulas: list[scanq.Formula] | None = None) -> None:
+    def __init__(self, formulas: list[scanq.Formula] | None = None, diag_every: int = 1) -> None:
         self.formulas = list(formulas or [])
+        self.diag_every = diag_every
+        """1: the diagnostics on every tick; N: on keyframes, every Nth tick and
+        when their keys change, else a CRC-32 of them (flags2 ``_F2_DIGEST``)."""
         self.reset()
 
     def reset(self) -> None:
@@ -434,8 +491,9 @@ class Encoder2:
         self._scan_vals: np.ndarray | None = None
         self._new_scan_vals: np.ndarray | None = None
         self._pending: tuple[Any, ...] = (-1, None, None, None, None, None)
-        self._floats: np.ndarray | None = None
-        self._layout: tuple[int, int] | None = None
+        self._bases: dict[int, tuple[tuple[int, int], np.ndarray]] = {}
+        """The last tick written of each vector length: its layout and floats (a
+        tick is XORed with the last one of its length, when the layout is the same)."""
         self._keys: tuple[str, ...] | None = None
         self._k = -1
 
@@ -452,22 +510,27 @@ class Encoder2:
                 flags |= _F_SCANNEW
                 blob = self._scan_blob(x.scan.points, extra, keyframe)
         _extra_inputs(x, vals)
-        flags |= _record_floats(r, vals)
         keys = tuple(r.diag)
+        digest = None
+        if self.diag_every > 1 and not keyframe and keys == self._keys and k % self.diag_every:
+            digest = diag_digest(r.diag)
+        flags |= _record_floats(r, vals, digest)
         if keys != self._keys or keyframe:
             extra["diag"] = list(keys)
         _rare(x, r, keyframe, extra)
         f = np.array(vals, dtype="<f8")
         layout = (flags & ~(_F_SCANNEW | _F_QHALT | _F_HALT | _F_QSTALE), len(f))
         cur = f
-        if not keyframe and layout == self._layout and self._floats is not None:
+        base = self._bases.get(len(f))
+        if not keyframe and base is not None and base[0] == layout:
             flags |= _F_XOR
-            cur = (f.view("<u8") ^ self._floats.view("<u8")).view("<f8")
+            cur = (f.view("<u8") ^ base[1].view("<u8")).view("<f8")
         j = json.dumps(extra, separators=(",", ":")).encode() if extra else b""
         self._pending = (k, f, layout, keys, x.scan, self._new_scan_vals)
+        flags2 = _FA[x.follower_alive] | (_F2_DIGEST if digest is not None else 0)
         return b"".join(
             (
-                _HEAD2.pack(1, _FA[x.follower_alive], flags),
+                _HEAD2.pack(1, flags2, flags),
                 _varint(_zigzag(k - self._k - 1)),
                 _varint(len(f)),
                 _planes(cur),
@@ -480,7 +543,9 @@ class Encoder2:
     def commit(self) -> None:
         """The tick :meth:`tick` last encoded was written: the next one may be
         a delta of it (not called after a failed write: the next is then a keyframe)."""
-        self._k, self._floats, self._layout, self._keys, self._scan, self._scan_vals = self._pending
+        self._k, f, layout, self._keys, self._scan, self._scan_vals = self._pending
+        if f is not None:
+            self._bases[len(f)] = (layout, f)
 
     def _scan_blob(self, points: np.ndarray, extra: dict[str, Any], keyframe: bool) -> bytes:
         a64 = np.ascontiguousarray(points, dtype="<f8")
@@ -566,10 +631,13 @@ def _inputs_of(
 
 
 class Decoder2:
+    """Version 2, a tick at a time (every record a dict)."""
+
     def __init__(self) -> None:
         self._scan: Scan | None = None
         self._scan_vals: np.ndarray | None = None
-        self._floats: np.ndarray | None = None
+        self._bases: dict[int, np.ndarray] = {}
+        """The last tick's floats of each vector length (what a delta is XORed with)."""
         self._keys: list[str] = []
         self._k = -1
 
@@ -584,10 +652,11 @@ class Decoder2:
         f = _unplanes(payload[pos : pos + 8 * n], "<f8", n)
         pos += 8 * n
         if flags & _F_XOR:
-            if self._floats is None or len(self._floats) != n:
+            base = self._bases.get(n)
+            if base is None:
                 raise ValueError("a delta tick without the tick it is a delta of")
-            f = (f.view("<u8") ^ self._floats.view("<u8")).view("<f8")
-        self._floats = f
+            f = (f.view("<u8") ^ base.view("<u8")).view("<f8")
+        self._bases[n] = f
         nj, pos = _read_varint(payload, pos)
         extra = json.loads(payload[pos : pos + nj]) if nj else {}
         v = f.tolist()
@@ -599,7 +668,8 @@ class Decoder2:
         keyframe = "state" in extra
         state = decode_state(extra["state"]) if keyframe else placeholder
         inputs, i = _inputs_of(v, flags, flags2, scan, state, i)
-        return Tick(k, v[0], inputs, self._record_of(v, flags, i, extra), keyframe)
+        rec = self._record_of(v, flags, i, extra, bool(flags2 & _F2_DIGEST))
+        return Tick(k, v[0], inputs, rec, keyframe)
 
     def _scan_of(self, stamp: float, flags: int, blob: bytes, extra: dict[str, Any]) -> Scan:
         if flags & _F_SCANNEW:
@@ -609,7 +679,7 @@ class Decoder2:
         return self._scan
 
     def _record_of(
-        self, v: list[float], flags: int, i: int, extra: dict[str, Any]
+        self, v: list[float], flags: int, i: int, extra: dict[str, Any], digest: bool = False
     ) -> dict[str, Any]:
         u, w = v[i], v[i + 1]
         i += 2
@@ -621,6 +691,10 @@ class Decoder2:
         i += 1
         if "diag" in extra:
             self._keys = extra["diag"]
+        if digest:
+            if len(v) - i != 1:
+                raise ValueError("a diagnostics digest that is not one slot")
+            return _record_dict(u, w, q_out, q_in, flags, extra, None, _digest_of(v[i]))
         if len(self._keys) != len(v) - i:
             raise ValueError("diagnostics without their keys")
         return {
@@ -692,17 +766,23 @@ class BulkDecoder2(Decoder2):
                 self._keys = extra["diag"]
                 self._keys_t = tuple(self._keys)
             nrec = 3 + bool(flags & _F_QOUT)
-            if len(self._keys) != n - i - nrec:
+            digest = None
+            if flags2 & _F2_DIGEST:
+                if n - i - nrec != 1:
+                    raise ValueError("a diagnostics digest that is not one slot")
+                digest = int(f[n - 1 :].view("<u8")[0])
+            elif len(self._keys) != n - i - nrec:
                 raise ValueError("diagnostics without their keys")
             bits = RecordBits(
-                f[i:].tobytes(),
+                f[i : n - (digest is not None)].tobytes(),
                 self._keys_t,
                 bool(flags & _F_HALT),
                 bool(flags & _F_QSTALE),
                 bool(flags & _F_QOUT),
                 bool(extra.keys() & {"stale", "zeroed", "events"}),
+                digest,
             )
-            lazy = _LazyRecord(self._keys, f, flags, i, extra)
+            lazy = _LazyRecord(self._keys, f, flags, i, extra, digest)
             out.append(Tick(k, v[0], inputs, None, keyframe, lazy, bits))
         return out
 
@@ -723,16 +803,17 @@ class BulkDecoder2(Decoder2):
             u = np.ascontiguousarray(planes.transpose(0, 2, 1)).view("<u8").reshape(len(run), n)
             xor = np.fromiter((h[2] & _F_XOR != 0 for h in run), dtype=bool, count=len(run))
             if xor[0]:
-                if self._floats is None or len(self._floats) != n:
+                base = self._bases.get(n)
+                if base is None:
                     raise ValueError("a delta tick without the tick it is a delta of")
-                u[0] ^= self._floats.view("<u8")
+                u[0] ^= base.view("<u8")
             chain = [*np.flatnonzero(~xor).tolist(), len(run)]
             if chain[0] != 0:
                 chain.insert(0, 0)
             for a, b in itertools.pairwise(chain):
                 np.bitwise_xor.accumulate(u[a:b], axis=0, out=u[a:b])
             f = u.view("<f8")
-            self._floats = f[-1].copy()
+            self._bases[n] = f[-1].copy()
             # Python floats for the inputs only (decide() takes them); the
             # record's stay in the array until a difference needs them
             m = max(_n_inputs(h[2]) for h in run)
@@ -757,12 +838,19 @@ def _n_inputs(flags: int) -> int:
 class _LazyRecord:
     """The record dict of a bulk-decoded tick, built when first asked for."""
 
-    __slots__ = ("extra", "f", "flags", "i", "keys")
+    __slots__ = ("digest", "extra", "f", "flags", "i", "keys")
 
     def __init__(
-        self, keys: list[str], f: np.ndarray, flags: int, i: int, extra: dict[str, Any]
+        self,
+        keys: list[str],
+        f: np.ndarray,
+        flags: int,
+        i: int,
+        extra: dict[str, Any],
+        digest: int | None = None,
     ) -> None:
         self.keys, self.f, self.flags, self.i, self.extra = keys, f, flags, i, extra
+        self.digest = digest
 
     def __call__(self) -> dict[str, Any]:
         flags, i = self.flags, 0
@@ -774,6 +862,8 @@ class _LazyRecord:
             q_out = v[i]
             i += 1
         extra = self.extra
+        if self.digest is not None:
+            return _record_dict(u, w, q_out, v[i], flags, extra, None, self.digest)
         return {
             "u": u,
             "w": w,
@@ -906,6 +996,7 @@ class TickLog:
         clock_start: float | None = None,
         threaded: bool = True,
         header_extra: dict[str, Any] | None = None,
+        diag_every: int = 1,
     ) -> None:
         self.dir = Path(directory)
         self.dir.mkdir(parents=True, exist_ok=True)
@@ -923,7 +1014,7 @@ class TickLog:
         self._file: Any = None
         self._z: Any = None
         self._size = 0
-        self._enc = Encoder2(scanq.formulas_of(config))
+        self._enc = Encoder2(scanq.formulas_of(config), diag_every)
         self._k = 0
         self._need_key = True
         self._files: list[Path] = []
@@ -1012,6 +1103,7 @@ class TickLog:
             "clock_start": self._clock_start if self._clock_start is not None else now,
             "segment_clock": now,
             "config": self.config,
+            "diag_every": self._enc.diag_every,
             **self._extra,
         }
         j = json.dumps(header).encode()

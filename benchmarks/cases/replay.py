@@ -120,8 +120,9 @@ def _log_bytes(
     directory: Path,
     ticks: list[tuple[TickInputs, TickRecord]],
     config: dict[str, Any] | None = None,
+    diag_every: int = 1,
 ) -> int:
-    log = TickLog(directory, "f1", config or {}, threaded=False)
+    log = TickLog(directory, "f1", config or {}, threaded=False, diag_every=diag_every)
     for x, r in ticks:
         log.record(x, r)
     log.close()
@@ -196,6 +197,8 @@ def replay(ctx: Ctx) -> list[Result]:
         _, q_ticks = _ticks(n, lidar="rplidar")
         q_size = _log_bytes(Path(d) / "q", q_ticks, RPLIDAR_LOG_CONFIG)
         q_no_scan = _log_bytes(Path(d) / "q0", [(replace(x, scan=None), r) for x, r in q_ticks])
+        q_digest = _log_bytes(Path(d) / "qd", q_ticks, RPLIDAR_LOG_CONFIG, diag_every=100)
+        (qd_path,) = segments_of(Path(d) / "qd")
         (q_path,) = segments_of(Path(d) / "q")
         # interleaved, median of 5: decide() alone (this one and the one it
         # replaced), then read + replay with the bulk decoder and with the
@@ -220,6 +223,7 @@ def replay(ctx: Ctx) -> list[Result]:
                 ("replay", path, True),
                 ("replay_old", path, False),
                 ("replay_rplidar", q_path, True),
+                ("replay_rplidar_digest", qd_path, True),
             ):
                 res = run(name, read_replay, p, bulk)
                 assert res.identical and res.ticks == n, res.line()
@@ -302,6 +306,19 @@ def replay(ctx: Ctx) -> list[Result]:
             },
         ),
         make_result(
+            name="ticklog.size_rplidar_digest",
+            title="tick log: RPLIDAR scan, diagnostics in full every 100th tick (diag_every: 100)",
+            unit="MB/h",
+            samples=[q_digest * per_h],
+            baseline=Baseline(
+                "rplidar", "the same ticks, diagnostics on every tick", q_size * per_h, "MB/h"
+            ),
+            ratio_meaning="size over the log with every tick's diagnostics",
+            target=Target("<", 50.0, "MB/h", stat="value"),
+            value=q_digest * per_h,
+            extra={"bytes": q_digest, "ticks": n},
+        ),
+        make_result(
             name="replay.speed",
             title="replay: read + decide() + compare, times real time per robot (CPU, median of 5)",
             unit="x",
@@ -327,6 +344,7 @@ def replay(ctx: Ctx) -> list[Result]:
                 "old_decoder_wall_x": n / RATE_HZ / med("replay_old", 1),
                 "rplidar_log_x": n / RATE_HZ / med("replay_rplidar"),
                 "rplidar_log_wall_x": n / RATE_HZ / med("replay_rplidar", 1),
+                "rplidar_digest_log_x": n / RATE_HZ / med("replay_rplidar_digest"),
                 "ticks": n,
             },
         ),

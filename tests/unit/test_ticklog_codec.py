@@ -213,3 +213,41 @@ def test_a_driver_scan_log_replays_bit_for_bit_and_an_old_version_2_log_still_re
         for seg in (bulk, one):
             rep = replay_segments(policy, "f1", [seg])
             assert rep.identical and rep.ticks == 117, rep.line()
+
+
+def test_diagnostics_kept_as_a_digest_still_replay_bit_for_bit_and_a_change_shows(
+    tmp_path,
+) -> None:
+    from dataclasses import replace
+
+    policy, ticks = _rplidar_ticks(60)
+    changed = dict(ticks[23][1].diag)
+    changed["e_d"] = float(np.nextafter(changed["e_d"], np.inf))  # an ulp, on a digest tick
+    sizes = {}
+    for name, every, tk in (
+        ("all", 1, ticks),
+        ("digest", 10, ticks),
+        (
+            "changed",
+            10,
+            [*ticks[:23], (ticks[23][0], replace(ticks[23][1], diag=changed)), *ticks[24:]],
+        ),
+    ):
+        log = TickLog(tmp_path / name, "f1", RPLIDAR_HEADER, threaded=False, diag_every=every)
+        for x, r in tk:
+            log.record(x, r)
+        log.close()
+        sizes[name] = log.stats.bytes
+        (path,) = segments_of(tmp_path / name)
+        for bulk in (True, False):
+            seg = read_segment(path, bulk)
+            rep = replay_segments(policy, "f1", [seg])
+            if name == "changed":
+                assert rep.first is not None and rep.first.tick == 23, rep.line()
+                assert rep.first.field.startswith("diag (digest")
+                assert rep.first_command is None  # the command and q: still identical
+            else:
+                assert rep.identical and rep.ticks == 60, rep.line()
+                assert rep.series["e_d"] == [r.diag["e_d"] for _, r in ticks]  # the plot's
+    assert [t.record["diag"] is None for t in seg.ticks] == [k % 10 != 0 for k in range(60)]
+    assert sizes["digest"] < 0.75 * sizes["all"]
