@@ -48,7 +48,7 @@ import struct
 import threading
 import time
 import zlib
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -431,7 +431,7 @@ def _extra_inputs(x: TickInputs, vals: list[float]) -> None:
         vals += (t.rx_stamp, t.u, t.omega)
 
 
-def diag_digest(diag: dict[str, Any]) -> int | None:
+def diag_digest(diag: Mapping[str, Any]) -> int | None:
     """CRC-32 of the diagnostics' float64 bytes in key order (None: one is not a float)."""
     try:
         return zlib.crc32(struct.pack(f"<{len(diag)}d", *diag.values()))
