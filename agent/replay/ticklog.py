@@ -568,41 +568,20 @@ class Encoder2:
         return _planes(cur)
 
 
-_ODOM_FIELDS = tuple(f.name for f in dataclasses.fields(Odometry))
-_DET_FIELDS = tuple(f.name for f in dataclasses.fields(Detection))
-
-
-def _frozen(cls: Any, names: tuple[str, ...], values: Sequence[Any]) -> Any:
-    """``cls(*values)`` for a frozen dataclass without slots or __post_init__,
-    without its per-field ``object.__setattr__`` (~1 us each of the ~3 a tick)."""
-    o = object.__new__(cls)
-    o.__dict__.update(zip(names, values, strict=True))
-    return o
-
-
 def _inputs_of(
-    v: list[float],
-    flags: int,
-    flags2: int,
-    scan: Scan | None,
-    state: TickState,
-    i: int,
-    fast: bool = False,
+    v: list[float], flags: int, flags2: int, scan: Scan | None, state: TickState, i: int
 ) -> tuple[TickInputs, int]:
-    """The TickInputs of a version 2 tick's floats, and where the record's floats
-    begin; ``fast``: the odometry and detection built by :func:`_frozen`."""
+    """The TickInputs of a version 2 tick's floats, and where the record's floats begin."""
     at = 2
     odo = q = det = pose = teleop = None
     if flags & _F_ODOM:
-        o = v[at : at + 6]
-        odo = _frozen(Odometry, _ODOM_FIELDS, o) if fast else Odometry(*o)
+        odo = Odometry(*v[at : at + 6])
         at += 6
     if flags & _F_Q:
         q = FollowerQ(v[at], bool(flags & _F_QHALT), v[at + 1])
         at += 2
     if flags & _F_DET:
-        d = v[at : at + 4]
-        det = _frozen(Detection, _DET_FIELDS, d) if fast else Detection(*d)
+        det = Detection(*v[at : at + 4])
     if flags & _F_POSE:
         pose = Pose2D(*v[i : i + 4])
         i += 4
@@ -761,7 +740,7 @@ class BulkDecoder2(Decoder2):
             i = at + bool(flags & _F_SCAN)
             keyframe = "state" in extra
             state = decode_state(extra["state"]) if keyframe else placeholder
-            inputs, i = _inputs_of(v, flags, flags2, scan, state, i, fast=True)
+            inputs, i = _inputs_of(v, flags, flags2, scan, state, i)
             if "diag" in extra:
                 self._keys = extra["diag"]
                 self._keys_t = tuple(self._keys)
