@@ -333,6 +333,15 @@ class Decoder:
 # deflate. A new scan is stored the same way: its values (float32 when that is
 # exact, else float64), XOR the last scan's when the shape matches, byte-planed.
 # Lossless: XOR and byte planes are exact permutations of bits.
+#
+# Added within version 2 (2026-12-17 10:00; the reader reads both): a new scan
+# may be the LiDAR driver's integer codes (scan spec ``[shape, "q", 0, codes
+# spec]``, :mod:`agent.replay.scanq`: only when they give every float back bit
+# for bit); flags2 bit 2 marks a tick whose diagnostics are a CRC-32 in the
+# vector's last slot (``recorder.diag_every``); a delta tick is XORed with the
+# last tick of its vector length (before: the tick just before, which always
+# had that length), so full-diagnostics ticks between digest ticks keep both
+# chains.
 
 _F_ODOM, _F_Q, _F_QHALT, _F_ESTOP, _F_MC, _F_QW, _F_QD = 1, 2, 4, 8, 16, 32, 64
 _F_DET, _F_SCAN, _F_SCANNEW, _F_POSE, _F_TELEOP, _F_QOUT, _F_HALT, _F_QSTALE = (
