@@ -31,8 +31,15 @@ from agent.core.config import (
     robot_config_from_dict,
     set_path,
 )
-from agent.replay.ticklog import Segment, encode_record, iter_robot_segments, segments_of
-from agent.runtime.tick import Policy, TickInputs, TickState, decide
+from agent.replay.ticklog import (
+    RecordBits,
+    Segment,
+    diag_digest,
+    encode_record,
+    iter_robot_segments,
+    segments_of,
+)
+from agent.runtime.tick import Policy, TickInputs, TickRecord, TickState, decide
 
 MATERIAL = 1e-9
 """A difference in u, w or q larger than this share of the larger of the two
@@ -154,7 +161,11 @@ def _first_field(
 ) -> tuple[str, Any, Any] | None:
     for name in compared:
         a, b = rec.get(name), new.get(name)
-        if name == "diag" and isinstance(a, dict) and isinstance(b, dict):
+        if name == "diag" and a is None and "diag_digest" in rec and isinstance(b, dict):
+            d = diag_digest(b)  # the log kept the diagnostics' digest only
+            if d != rec["diag_digest"]:
+                return "diag (digest: which one is not recorded)", rec["diag_digest"], d
+        elif name == "diag" and isinstance(a, dict) and isinstance(b, dict):
             for k in sorted(a.keys() | b.keys()):
                 if not same_bits(a.get(k), b.get(k)):
                     return f"diag.{k}", a.get(k), b.get(k)
@@ -166,6 +177,11 @@ def _first_field(
 def _fast_same(rec: dict[str, Any], new: dict[str, Any]) -> bool:
     """Equal values (C-level dict compare; NaN makes it False) and the same bits
     for every float (0.0 == -0.0 would pass the compare): the common case fast."""
+    if "diag_digest" in rec:
+        rest = {k: v for k, v in rec.items() if k != "diag_digest"}
+        if rest != {**new, "diag": None} or diag_digest(new["diag"]) != rec["diag_digest"]:
+            return False
+        return all(same_bits(rec[k], new[k]) for k in ("u", "w", "q_out", "q_in"))
     if rec != new:
         return False
     rd, nd = rec["diag"], new["diag"]
@@ -204,8 +220,11 @@ def _max_ulps(res: RobotReplay, rec: dict[str, Any], new: dict[str, Any]) -> Non
 def _append_series(
     s: dict[str, list[float]], now: float, rec: dict[str, Any], new: dict[str, Any]
 ) -> None:
-    """One tick's recorded and replayed values for the plot."""
+    """One tick's recorded and replayed values for the plot (a tick that kept
+    the diagnostics' digest only: the replayed ones when the digest matches)."""
     rd, nd = rec["diag"], new["diag"]
+    if rd is None:
+        rd = nd if diag_digest(nd) == rec.get("diag_digest") else {}
     s["t"].append(now)
     for name, a, b in (
         ("u", rec["u"], new["u"]),
@@ -259,6 +278,29 @@ def _compare_tick(
         _append_series(res.series, now, rec, new)
 
 
+def _same_as_bits(bits: RecordBits, r: TickRecord) -> bool:
+    """The replayed record ``r`` is the recorded one bit for bit, judged on the
+    bulk decoder's :class:`RecordBits` (one ``struct.pack`` and a bytes compare
+    instead of building and comparing two dicts); False also when the record
+    has anything rare (stale inputs, guard reasons, events): then the full
+    compare decides."""
+    if bits.rare or r.stale or r.zeroed or r.events:
+        return False
+    if (r.q_out is not None) != bits.has_q_out or r.halt != bits.halt:
+        return False
+    if r.q_stale != bits.q_stale or tuple(r.diag) != bits.keys:
+        return False
+    head = (r.u, r.w, r.q_out, r.q_in) if bits.has_q_out else (r.u, r.w, r.q_in)
+    if bits.digest is not None:
+        return struct.pack(f"<{len(head)}d", *head) == bits.floats and (
+            diag_digest(r.diag) == bits.digest
+        )
+    try:
+        return struct.pack(f"<{len(head) + len(r.diag)}d", *head, *r.diag.values()) == bits.floats
+    except struct.error:  # a diagnostic that is not a float: the full compare
+        return False
+
+
 def _with_state(x: TickInputs, state: TickState) -> TickInputs:
     """``dataclasses.replace(x, state=state)`` without its per-field work (a
     copy of the frozen instance's fields: ~5 us -> ~1 us a tick)."""
@@ -289,6 +331,12 @@ def replay_segments(
                 continue  # no keyframe yet in this segment (cannot happen when written whole)
             r = decide(policy, x if tick.keyframe else _with_state(x, state))
             state = r.state
+            bits = tick.bits
+            if bits is not None and _same_as_bits(bits, r):  # every field: any `compared`
+                res.ticks += 1  # identical: nothing to fold in but the plot's series
+                if res.series:
+                    _append_series(res.series, x.now, tick.record, encode_record(r))
+                continue
             _compare_tick(res, tick.k, x.now, tick.record, encode_record(r), compared)
     res.wall_s = time.perf_counter() - t0
     return res

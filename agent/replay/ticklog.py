@@ -41,21 +41,23 @@ import dataclasses
 import glob
 import itertools
 import json
+import math
 import os
 import queue
 import struct
 import threading
 import time
 import zlib
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from agent.control.apc import ApcState
 from agent.control.leader import LeaderState
+from agent.replay import scanq
 from agent.runtime.tick import FollowerQ, Teleop, TickInputs, TickRecord, TickState
 from drivers.base import Detection, Odometry, Pose2D, Scan
 
@@ -179,19 +181,92 @@ class Encoder:
         return _U32.pack(len(j)) + j + b"".join(blobs)
 
 
-@dataclass(frozen=True)
 class Tick:
-    """One recorded tick, decoded."""
+    """One recorded tick, decoded.
 
-    k: int
-    wall: float
-    """``time.time()`` when it was recorded (the shared epoch of an export)."""
-    inputs: TickInputs
-    """``inputs.state`` is the recorded state on a keyframe, else None-like
-    (:attr:`keyframe` False: carry the replay's own state on)."""
-    record: dict[str, Any]
-    """The recorded TickRecord's fields (state excluded), as JSON values."""
-    keyframe: bool
+    ``record`` is built on first use (a replay whose tick is identical never
+    needs it: it compares :attr:`bits`, the recorded floats' bytes, instead)."""
+
+    __slots__ = ("_lazy", "_record", "bits", "inputs", "k", "keyframe", "wall")
+
+    def __init__(
+        self,
+        k: int,
+        wall: float,
+        inputs: TickInputs,
+        record: dict[str, Any] | None,
+        keyframe: bool,
+        lazy: Any = None,
+        bits: RecordBits | None = None,
+    ) -> None:
+        self.k = k
+        self.wall = wall
+        """``time.time()`` when it was recorded (the shared epoch of an export)."""
+        self.inputs = inputs
+        """``inputs.state`` is the recorded state on a keyframe, else None-like
+        (:attr:`keyframe` False: carry the replay's own state on)."""
+        self.keyframe = keyframe
+        self.bits = bits
+        self._record = record
+        self._lazy = lazy
+
+    @property
+    def record(self) -> dict[str, Any]:
+        """The recorded TickRecord's fields (state excluded), as JSON values."""
+        if self._record is None:
+            self._record = self._lazy()
+            self._lazy = None
+        return self._record
+
+
+def _digest_of(v: float) -> int:
+    """The digest a float slot carries (its bits)."""
+    return int(_Q.unpack(_D.pack(v))[0])
+
+
+def _record_dict(
+    u: float,
+    w: float,
+    q_out: float | None,
+    q_in: float,
+    flags: int,
+    extra: dict[str, Any],
+    diag: dict[str, float] | None,
+    digest: int | None,
+) -> dict[str, Any]:
+    """A record as the log holds it; ``diag`` None and ``diag_digest`` on a
+    tick that has the diagnostics' digest only."""
+    rec = {
+        "u": u,
+        "w": w,
+        "q_out": q_out,
+        "halt": bool(flags & _F_HALT),
+        "stale": extra.get("stale", []),
+        "zeroed": extra.get("zeroed", []),
+        "diag": diag,
+        "events": extra.get("events", []),
+        "q_in": q_in,
+        "q_stale": bool(flags & _F_QSTALE),
+    }
+    if digest is not None:
+        rec["diag_digest"] = digest
+    return rec
+
+
+class RecordBits(NamedTuple):
+    """A version 2 tick's record as the bulk decoder leaves it, for a fast
+    compare: the bytes of u, w, (q out), q in and the diagnostics (float64 LE),
+    the diagnostics' keys, the halt and q-stale flags, and whether the record
+    has stale inputs, guard reasons or events (then the full compare runs)."""
+
+    floats: bytes
+    keys: tuple[str, ...]
+    halt: bool
+    q_stale: bool
+    has_q_out: bool
+    rare: bool
+    digest: int | None = None
+    """The diagnostics' CRC-32 when the tick has only that (``floats`` then ends at q in)."""
 
 
 def _split(payload: bytes) -> tuple[dict[str, Any], bytes]:
@@ -258,6 +333,15 @@ class Decoder:
 # deflate. A new scan is stored the same way: its values (float32 when that is
 # exact, else float64), XOR the last scan's when the shape matches, byte-planed.
 # Lossless: XOR and byte planes are exact permutations of bits.
+#
+# Added within version 2 (2026-12-17 10:00; the reader reads both): a new scan
+# may be the LiDAR driver's integer codes (scan spec ``[shape, "q", 0, codes
+# spec]``, :mod:`agent.replay.scanq`: only when they give every float back bit
+# for bit); flags2 bit 2 marks a tick whose diagnostics are a CRC-32 in the
+# vector's last slot (``recorder.diag_every``); a delta tick is XORed with the
+# last tick of its vector length (before: the tick just before, which always
+# had that length), so full-diagnostics ticks between digest ticks keep both
+# chains.
 
 _F_ODOM, _F_Q, _F_QHALT, _F_ESTOP, _F_MC, _F_QW, _F_QD = 1, 2, 4, 8, 16, 32, 64
 _F_DET, _F_SCAN, _F_SCANNEW, _F_POSE, _F_TELEOP, _F_QOUT, _F_HALT, _F_QSTALE = (
@@ -272,6 +356,8 @@ _F_DET, _F_SCAN, _F_SCANNEW, _F_POSE, _F_TELEOP, _F_QOUT, _F_HALT, _F_QSTALE = (
 )
 _F_XOR = 1 << 15
 _FA = {None: 0, False: 1, True: 2}
+_F2_DIGEST = 4
+"""flags2: the diagnostics are a digest (:func:`diag_digest`), the vector's last slot."""
 _FA_BACK = (None, False, True)
 _HEAD2 = struct.Struct("<BBH")
 
@@ -354,15 +440,31 @@ def _extra_inputs(x: TickInputs, vals: list[float]) -> None:
         vals += (t.rx_stamp, t.u, t.omega)
 
 
-def _record_floats(r: TickRecord, vals: list[float]) -> int:
-    """Append the record's floats (u, w, q out, q in, diagnostics); their flags."""
+def diag_digest(diag: Mapping[str, Any]) -> int | None:
+    """CRC-32 of the diagnostics' float64 bytes in key order (None: one is not a float)."""
+    try:
+        return zlib.crc32(struct.pack(f"<{len(diag)}d", *diag.values()))
+    except struct.error:
+        return None
+
+
+_D = struct.Struct("<d")
+_Q = struct.Struct("<Q")
+
+
+def _record_floats(r: TickRecord, vals: list[float], digest: int | None = None) -> int:
+    """Append the record's floats (u, w, q out, q in, and the diagnostics or,
+    given ``digest``, that digest as a float slot's bits); their flags."""
     vals += (r.u, r.w)
     flags = (_F_HALT if r.halt else 0) | (_F_QSTALE if r.q_stale else 0)
     if r.q_out is not None:
         flags |= _F_QOUT
         vals.append(r.q_out)
     vals.append(r.q_in)
-    vals += r.diag.values()
+    if digest is None:
+        vals += r.diag.values()
+    else:
+        vals.append(_D.unpack(_Q.pack(digest))[0])
     return flags
 
 
@@ -380,9 +482,17 @@ def _rare(x: TickInputs, r: TickRecord, keyframe: bool, extra: dict[str, Any]) -
 
 
 class Encoder2:
-    """Tick -> version 2 payload; keeps the last tick's floats, diag keys and scan."""
+    """Tick -> version 2 payload; keeps the last tick's floats, diag keys and scan.
 
-    def __init__(self) -> None:
+    ``formulas``: the LiDAR formulas a new scan is tried under (:mod:`.scanq`:
+    the driver's integer codes when they give the points back bit for bit);
+    None or empty: the floats alone (what format 2 wrote before 2026-12-17 10:00)."""
+
+    def __init__(self, formulas: list[scanq.Formula] | None = None, diag_every: int = 1) -> None:
+        self.formulas = list(formulas or [])
+        self.diag_every = diag_every
+        """1: the diagnostics on every tick; N: on keyframes, every Nth tick and
+        when their keys change, else a CRC-32 of them (flags2 ``_F2_DIGEST``)."""
         self.reset()
 
     def reset(self) -> None:
@@ -390,8 +500,9 @@ class Encoder2:
         self._scan_vals: np.ndarray | None = None
         self._new_scan_vals: np.ndarray | None = None
         self._pending: tuple[Any, ...] = (-1, None, None, None, None, None)
-        self._floats: np.ndarray | None = None
-        self._layout: tuple[int, int] | None = None
+        self._bases: dict[int, tuple[tuple[int, int], np.ndarray]] = {}
+        """The last tick written of each vector length: its layout and floats (a
+        tick is XORed with the last one of its length, when the layout is the same)."""
         self._keys: tuple[str, ...] | None = None
         self._k = -1
 
@@ -408,22 +519,27 @@ class Encoder2:
                 flags |= _F_SCANNEW
                 blob = self._scan_blob(x.scan.points, extra, keyframe)
         _extra_inputs(x, vals)
-        flags |= _record_floats(r, vals)
         keys = tuple(r.diag)
+        digest = None
+        if self.diag_every > 1 and not keyframe and keys == self._keys and k % self.diag_every:
+            digest = diag_digest(r.diag)
+        flags |= _record_floats(r, vals, digest)
         if keys != self._keys or keyframe:
             extra["diag"] = list(keys)
         _rare(x, r, keyframe, extra)
         f = np.array(vals, dtype="<f8")
         layout = (flags & ~(_F_SCANNEW | _F_QHALT | _F_HALT | _F_QSTALE), len(f))
         cur = f
-        if not keyframe and layout == self._layout and self._floats is not None:
+        base = self._bases.get(len(f))
+        if not keyframe and base is not None and base[0] == layout:
             flags |= _F_XOR
-            cur = (f.view("<u8") ^ self._floats.view("<u8")).view("<f8")
+            cur = (f.view("<u8") ^ base[1].view("<u8")).view("<f8")
         j = json.dumps(extra, separators=(",", ":")).encode() if extra else b""
         self._pending = (k, f, layout, keys, x.scan, self._new_scan_vals)
+        flags2 = _FA[x.follower_alive] | (_F2_DIGEST if digest is not None else 0)
         return b"".join(
             (
-                _HEAD2.pack(1, _FA[x.follower_alive], flags),
+                _HEAD2.pack(1, flags2, flags),
                 _varint(_zigzag(k - self._k - 1)),
                 _varint(len(f)),
                 _planes(cur),
@@ -436,12 +552,21 @@ class Encoder2:
     def commit(self) -> None:
         """The tick :meth:`tick` last encoded was written: the next one may be
         a delta of it (not called after a failed write: the next is then a keyframe)."""
-        self._k, self._floats, self._layout, self._keys, self._scan, self._scan_vals = self._pending
+        self._k, f, layout, self._keys, self._scan, self._scan_vals = self._pending
+        if f is not None:
+            self._bases[len(f)] = (layout, f)
 
     def _scan_blob(self, points: np.ndarray, extra: dict[str, Any], keyframe: bool) -> bytes:
         a64 = np.ascontiguousarray(points, dtype="<f8")
-        a32 = a64.astype("<f4")
-        exact = bool(np.array_equal(a32.astype("<f8"), a64, equal_nan=True))
+        q = scanq.quantise(a64, self.formulas) if self.formulas else None
+        if q is not None:
+            self._new_scan_vals = None  # the next float scan is stored whole
+            extra["scan"] = [list(a64.shape), "q", 0, q[0]]
+            return q[1]
+        with np.errstate(over="ignore", invalid="ignore"):  # inf, NaN: not exact anyway
+            a32 = a64.astype("<f4")
+        # the bytes, not array_equal: a NaN's payload and -0.0 must come back too
+        exact = a32.astype("<f8").tobytes() == a64.tobytes()
         v = (a32 if exact else a64).reshape(-1)
         prev = None if keyframe else self._scan_vals
         xor = prev is not None and prev.dtype == v.dtype and prev.shape == v.shape
@@ -494,10 +619,13 @@ def _inputs_of(
 
 
 class Decoder2:
+    """Version 2, a tick at a time (every record a dict)."""
+
     def __init__(self) -> None:
         self._scan: Scan | None = None
         self._scan_vals: np.ndarray | None = None
-        self._floats: np.ndarray | None = None
+        self._bases: dict[int, np.ndarray] = {}
+        """The last tick's floats of each vector length (what a delta is XORed with)."""
         self._keys: list[str] = []
         self._k = -1
 
@@ -512,10 +640,11 @@ class Decoder2:
         f = _unplanes(payload[pos : pos + 8 * n], "<f8", n)
         pos += 8 * n
         if flags & _F_XOR:
-            if self._floats is None or len(self._floats) != n:
+            base = self._bases.get(n)
+            if base is None:
                 raise ValueError("a delta tick without the tick it is a delta of")
-            f = (f.view("<u8") ^ self._floats.view("<u8")).view("<f8")
-        self._floats = f
+            f = (f.view("<u8") ^ base.view("<u8")).view("<f8")
+        self._bases[n] = f
         nj, pos = _read_varint(payload, pos)
         extra = json.loads(payload[pos : pos + nj]) if nj else {}
         v = f.tolist()
@@ -527,7 +656,8 @@ class Decoder2:
         keyframe = "state" in extra
         state = decode_state(extra["state"]) if keyframe else placeholder
         inputs, i = _inputs_of(v, flags, flags2, scan, state, i)
-        return Tick(k, v[0], inputs, self._record_of(v, flags, i, extra), keyframe)
+        rec = self._record_of(v, flags, i, extra, bool(flags2 & _F2_DIGEST))
+        return Tick(k, v[0], inputs, rec, keyframe)
 
     def _scan_of(self, stamp: float, flags: int, blob: bytes, extra: dict[str, Any]) -> Scan:
         if flags & _F_SCANNEW:
@@ -537,7 +667,7 @@ class Decoder2:
         return self._scan
 
     def _record_of(
-        self, v: list[float], flags: int, i: int, extra: dict[str, Any]
+        self, v: list[float], flags: int, i: int, extra: dict[str, Any], digest: bool = False
     ) -> dict[str, Any]:
         u, w = v[i], v[i + 1]
         i += 2
@@ -549,6 +679,10 @@ class Decoder2:
         i += 1
         if "diag" in extra:
             self._keys = extra["diag"]
+        if digest:
+            if len(v) - i != 1:
+                raise ValueError("a diagnostics digest that is not one slot")
+            return _record_dict(u, w, q_out, q_in, flags, extra, None, _digest_of(v[i]))
         if len(self._keys) != len(v) - i:
             raise ValueError("diagnostics without their keys")
         return {
@@ -565,8 +699,13 @@ class Decoder2:
         }
 
     def _scan_points(self, blob: bytes, spec: list[Any]) -> np.ndarray:
-        shape, dtype, xor = spec
-        n = int(np.prod(shape))
+        shape, dtype, xor = spec[:3]
+        n = math.prod(shape)
+        if dtype == "q":  # the driver's integer codes (scanq)
+            self._scan_vals = None
+            pts = scanq.dequantise(spec[3], shape[0], blob).reshape(shape)
+            pts.flags.writeable = False
+            return pts
         vals = _unplanes(blob, "<" + dtype, n)
         if xor:
             prev = self._scan_vals
@@ -578,6 +717,153 @@ class Decoder2:
         pts = vals.astype(float).reshape(shape)
         pts.flags.writeable = False  # a frozen reading (perception may keep it)
         return pts
+
+
+class BulkDecoder2(Decoder2):
+    """Version 2 ticks decoded together: every tick's float vector un-planed
+    and un-XORed in one numpy pass per run of equal layout (instead of ~6
+    small numpy calls a tick), one ``tolist()`` for the run, and each tick's
+    record left as :class:`RecordBits` (its dict built only when asked)."""
+
+    def ticks(self, frames: Sequence[bytes], placeholder: TickState) -> list[Tick]:
+        heads = []
+        for payload in frames:
+            kind, flags2, flags = _HEAD2.unpack_from(payload)
+            if kind != 1:
+                raise ValueError(f"not a tick frame (kind {kind})")
+            dk, pos = _read_varint(payload, _HEAD2.size)
+            n, pos = _read_varint(payload, pos)
+            heads.append((payload, flags2, flags, dk, n, pos))
+        rows = self._floats_of(heads)
+        out = []
+        for (payload, flags2, flags, dk, n, pos), (f, v) in zip(heads, rows, strict=True):
+            k = self._k + 1 + _unzigzag(dk)
+            self._k = k
+            pos += 8 * n
+            nj, pos = _read_varint(payload, pos)
+            extra = json.loads(payload[pos : pos + nj]) if nj else {}
+            at = 2 + 6 * bool(flags & _F_ODOM) + 2 * bool(flags & _F_Q) + 4 * bool(flags & _F_DET)
+            scan = None
+            if flags & _F_SCAN:
+                scan = self._scan_of(v[at], flags, payload[pos + nj :], extra)
+            i = at + bool(flags & _F_SCAN)
+            keyframe = "state" in extra
+            state = decode_state(extra["state"]) if keyframe else placeholder
+            inputs, i = _inputs_of(v, flags, flags2, scan, state, i)
+            if "diag" in extra:
+                self._keys = extra["diag"]
+                self._keys_t = tuple(self._keys)
+            nrec = 3 + bool(flags & _F_QOUT)
+            digest = None
+            if flags2 & _F2_DIGEST:
+                if n - i - nrec != 1:
+                    raise ValueError("a diagnostics digest that is not one slot")
+                digest = int(f[n - 1 :].view("<u8")[0])
+            elif len(self._keys) != n - i - nrec:
+                raise ValueError("diagnostics without their keys")
+            bits = RecordBits(
+                f[i : n - (digest is not None)].tobytes(),
+                self._keys_t,
+                bool(flags & _F_HALT),
+                bool(flags & _F_QSTALE),
+                bool(flags & _F_QOUT),
+                bool(extra.keys() & {"stale", "zeroed", "events"}),
+                digest,
+            )
+            lazy = _LazyRecord(self._keys, f, flags, i, extra, digest)
+            out.append(Tick(k, v[0], inputs, None, keyframe, lazy, bits))
+        return out
+
+    _keys_t: tuple[str, ...] = ()
+
+    def _floats_of(self, heads: list[Any]) -> list[tuple[np.ndarray, list[float]]]:
+        """Every tick's float vector (and as a list), runs of equal length at once."""
+        out: list[tuple[np.ndarray, list[float]]] = []
+        start = 0
+        while start < len(heads):
+            n = heads[start][4]
+            end = start
+            while end < len(heads) and heads[end][4] == n:
+                end += 1
+            run = heads[start:end]
+            raw = b"".join(p[pos : pos + 8 * n] for p, _, _, _, _, pos in run)
+            planes = np.frombuffer(raw, dtype=np.uint8).reshape(len(run), 8, n)
+            u = np.ascontiguousarray(planes.transpose(0, 2, 1)).view("<u8").reshape(len(run), n)
+            xor = np.fromiter((h[2] & _F_XOR != 0 for h in run), dtype=bool, count=len(run))
+            if xor[0]:
+                base = self._bases.get(n)
+                if base is None:
+                    raise ValueError("a delta tick without the tick it is a delta of")
+                u[0] ^= base.view("<u8")
+            chain = [*np.flatnonzero(~xor).tolist(), len(run)]
+            if chain[0] != 0:
+                chain.insert(0, 0)
+            for a, b in itertools.pairwise(chain):
+                np.bitwise_xor.accumulate(u[a:b], axis=0, out=u[a:b])
+            f = u.view("<f8")
+            self._bases[n] = f[-1].copy()
+            # Python floats for the inputs only (decide() takes them); the
+            # record's stay in the array until a difference needs them
+            m = max(_n_inputs(h[2]) for h in run)
+            out += zip(f, f[:, :m].tolist(), strict=True)
+            start = end
+        return out
+
+
+def _n_inputs(flags: int) -> int:
+    """How many of a version 2 tick's floats are inputs (wall first)."""
+    return (
+        2
+        + 6 * bool(flags & _F_ODOM)
+        + 2 * bool(flags & _F_Q)
+        + 4 * bool(flags & _F_DET)
+        + bool(flags & _F_SCAN)
+        + 4 * bool(flags & _F_POSE)
+        + 3 * bool(flags & _F_TELEOP)
+    )
+
+
+class _LazyRecord:
+    """The record dict of a bulk-decoded tick, built when first asked for."""
+
+    __slots__ = ("digest", "extra", "f", "flags", "i", "keys")
+
+    def __init__(
+        self,
+        keys: list[str],
+        f: np.ndarray,
+        flags: int,
+        i: int,
+        extra: dict[str, Any],
+        digest: int | None = None,
+    ) -> None:
+        self.keys, self.f, self.flags, self.i, self.extra = keys, f, flags, i, extra
+        self.digest = digest
+
+    def __call__(self) -> dict[str, Any]:
+        flags, i = self.flags, 0
+        v = self.f[self.i :].tolist()
+        u, w = v[i], v[i + 1]
+        i += 2
+        q_out = None
+        if flags & _F_QOUT:
+            q_out = v[i]
+            i += 1
+        extra = self.extra
+        if self.digest is not None:
+            return _record_dict(u, w, q_out, v[i], flags, extra, None, self.digest)
+        return {
+            "u": u,
+            "w": w,
+            "q_out": q_out,
+            "halt": bool(flags & _F_HALT),
+            "stale": extra.get("stale", []),
+            "zeroed": extra.get("zeroed", []),
+            "diag": dict(zip(self.keys, v[i + 1 :], strict=True)),
+            "events": extra.get("events", []),
+            "q_in": v[i],
+            "q_stale": bool(flags & _F_QSTALE),
+        }
 
 
 # -- files -------------------------------------------------------------------------
@@ -597,7 +883,7 @@ def read_frames(path: str | os.PathLike[str]) -> tuple[list[bytes], bool]:
 def _version_of(raw: bytes, path: str | os.PathLike[str]) -> int:
     if not raw.startswith(MAGIC):
         raise ValueError(f"{path}: not a tick log (no {MAGIC[:-1].decode()} header)")
-    version = raw[len(MAGIC) :].split(b"\n", 1)[0].decode(errors="replace")
+    version = raw[len(MAGIC) : len(MAGIC) + 16].split(b"\n", 1)[0].decode(errors="replace")
     if version not in {str(v) for v in VERSIONS}:
         known = ", ".join(str(v) for v in VERSIONS)
         raise ValueError(f"{path}: tick log version {version}, this reader knows {known}")
@@ -641,14 +927,20 @@ class Segment:
     clean: bool
 
 
-def read_segment(path: str | os.PathLike[str]) -> Segment:
+def read_segment(path: str | os.PathLike[str], bulk: bool = True) -> Segment:
+    """A segment file's header and ticks. ``bulk`` False: version 2 decoded a
+    tick at a time with every record a dict (the decoder before 2026-12-17
+    10:00, kept as the benchmark's baseline)."""
     frames, clean, version = _read_frames(path)
     if not frames:
         raise ValueError(f"{path}: no header frame (empty or cut before it)")
     header, _ = _split(frames[0])
-    dec: Decoder | Decoder2 = Decoder() if version == 1 else Decoder2()
     placeholder = TickState(apc=scalar_apc(0.0, 0.0, 0.0, 0.0, 0, 0))
-    ticks = [dec.tick(f, placeholder) for f in frames[1:]]
+    if version == 2 and bulk:
+        ticks = BulkDecoder2().ticks(frames[1:], placeholder)
+    else:
+        dec: Decoder | Decoder2 = Decoder() if version == 1 else Decoder2()
+        ticks = [dec.tick(f, placeholder) for f in frames[1:]]
     return Segment(Path(path), header, ticks, clean)
 
 
@@ -692,6 +984,7 @@ class TickLog:
         clock_start: float | None = None,
         threaded: bool = True,
         header_extra: dict[str, Any] | None = None,
+        diag_every: int = 1,
     ) -> None:
         self.dir = Path(directory)
         self.dir.mkdir(parents=True, exist_ok=True)
@@ -709,7 +1002,7 @@ class TickLog:
         self._file: Any = None
         self._z: Any = None
         self._size = 0
-        self._enc = Encoder2()
+        self._enc = Encoder2(scanq.formulas_of(config), diag_every)
         self._k = 0
         self._need_key = True
         self._files: list[Path] = []
@@ -798,6 +1091,7 @@ class TickLog:
             "clock_start": self._clock_start if self._clock_start is not None else now,
             "segment_clock": now,
             "config": self.config,
+            "diag_every": self._enc.diag_every,
             **self._extra,
         }
         j = json.dumps(header).encode()
