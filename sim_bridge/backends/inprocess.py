@@ -25,7 +25,7 @@ from agent.control.leader import LeaderState, vfo_params, vfo_step
 from agent.control.perception import compensate_motion, obstacle_distances, pad_scans, range_bearing
 from agent.core.files import atomic_output
 from sim_bridge.backends.runloop import Progress, run_steps, summarise
-from sim_bridge.backends.stepper import WorldStepper
+from sim_bridge.backends.stepper import Senses, WorldStepper
 from sim_bridge.faults.report import FaultObserver
 from sim_bridge.faults.spec import active, q_filters
 from sim_bridge.scenario import LoadedScenario
@@ -71,6 +71,14 @@ def stack_params(configs: list[Any]) -> ApcParams:
             arr = np.asarray(vals, dtype=float)
             kw[name] = float(arr[0]) if np.all(arr == arr[0]) else arr
     return ApcParams(**kw)
+
+
+def halt_mask(visible: np.ndarray, q_stale: np.ndarray, halt_rx: np.ndarray) -> np.ndarray:
+    """(M-1,) followers that send q = 0 with the halt flag, as on board
+    (agent.runtime.tick.decide): a lost predecessor, a stale q from the
+    follower, or a halt it forwarded (``q_stale``, ``halt_rx``: (M-1,) per
+    receiver robot 0..M-2; the last follower has no follower)."""
+    return ~visible | np.append(q_stale[1:], False) | np.append(halt_rx[1:], False)
 
 
 @dataclass
@@ -184,50 +192,83 @@ class BatchSim:
         rear = np.where(np.append(q_stale, False), 0.0, self.rear_mask)
         d_l, d_r, d_wl, d_wr = obstacle_distances(pts, sen.rel, self.mask_r, rear[1:])
         # Lost predecessor: stop translating, send q = 0 (docs/safety.md).
-        faults = self.ls.scenario.faults
-        blind = active(faults, "camera_blind", self.ls.ids, t)[1:] if faults else None
-        visible = sen.visible & ~blind if blind is not None else sen.visible
+        visible = self.visibility(sen)
         d = np.where(visible, d, np.nan)
         q_in = np.append(q_rx[1:], 1.0)
         out = apc_step(
             self.params, self.state, ApcInput(d, beta, d_l, d_r, d_wl, d_wr, q_in), self.dt
         )
-        # as on board (agent.runtime.tick.decide): a lost predecessor, a stale q
-        # from the follower or a halt it forwarded sends q = 0 with the halt flag
-        halt = ~visible | np.append(q_stale[1:], False) | np.append(halt_rx[1:], False)
+        halt = halt_mask(visible, q_stale, halt_rx)
         if halt.any():
             q_out = np.where(halt, 0.0, out.q_out)
             out = replace(out, q_out=q_out, diag={**out.diag, "q_out": q_out})
-        self.halt_prev = halt
-        for j in np.flatnonzero(~visible & ~self.lost):
-            self.monitor.event(t, self.ls.ids[j + 1], "lost_predecessor", "predecessor not seen")
-        self.lost = ~visible
+        self.note_lost(t, visible, halt)
         self.state = out.state
-        lead_pts = None
-        if self.ls.configs[0].leader.clearance_check:
-            lead_pts = compensate_motion(sen.scans[0], sen.scan_poses[0], P[0])
-        lead = vfo_step(self.vfo, self.leader, P[0], self.waypoints, float(q_rx[0]), lead_pts)
-        self.leader = lead.state
+        lead = self.leader_step(sen, q_rx)
         u = np.concatenate([[lead.u], out.u])
         w = np.concatenate([[lead.w], out.w])
         u, w = clamp_command(u, w, self.u_max, self.w_max)
         if self.recorder is not None:
             self.recorder.record(self, sen, visible, q_rx, q_stale, halt_rx, out, lead, u, w, halt)
         self.q_prev = out.q_out
-        self.monitor.update(t, P, out.diag, self.leader.done, los=sen.los_clearance)
-        if faults:
-            stuck = active(faults, "motor_stuck", self.ls.ids, t)
-            u, w = np.where(stuck, 0.0, u), np.where(stuck, 0.0, w)
-        if faults:
-            self.observer.update(t, u)
+        u, w = self.account(t, P, sen, out.diag, u, w)
         if self.on_step is not None:  # the applied commands, as the agents log theirs
             lead_log = {"u": float(u[0]), "w": float(w[0]), "q_in": float(q_rx[0])}
             self.on_step(t, P, sen, out.diag, lead_log)
         self.world.advance(u, w)
+        self.trace_step(t, P, out.diag, u, q_rx)
+        return out.diag
+
+    def trace_step(
+        self, t: float, P: np.ndarray, diag: dict[str, np.ndarray], u: np.ndarray, q_rx: np.ndarray
+    ) -> None:
+        """After the world moved: every ``trace.every`` steps, one sample."""
         if self.world.k % self.trace.every == 0:
             # the leader's own q_in (from f1); q_in[0] is f1's, from f2
-            self.trace.add(t, P, out.diag, float(u[0]), float(q_rx[0]))
-        return out.diag
+            self.trace.add(t, P, diag, float(u[0]), float(q_rx[0]))
+
+    def visibility(self, sen: Senses) -> np.ndarray:
+        """(M-1,) predecessor detections the controllers get: the camera's,
+        less any ``camera_blind`` fault."""
+        faults = self.ls.scenario.faults
+        blind = active(faults, "camera_blind", self.ls.ids, sen.t)[1:] if faults else None
+        return sen.visible & ~blind if blind is not None else sen.visible
+
+    def note_lost(self, t: float, visible: np.ndarray, halt: np.ndarray) -> None:
+        """Remember the halt flags sent and log each newly lost predecessor."""
+        self.halt_prev = halt
+        for j in np.flatnonzero(~visible & ~self.lost):
+            self.monitor.event(t, self.ls.ids[j + 1], "lost_predecessor", "predecessor not seen")
+        self.lost = ~visible
+
+    def leader_step(self, sen: Senses, q_rx: np.ndarray) -> Any:
+        """The leader's VFO tick (its own q_in is ``q_rx[0]``, from f1)."""
+        P = self.world.poses
+        lead_pts = None
+        if self.ls.configs[0].leader.clearance_check:
+            lead_pts = compensate_motion(sen.scans[0], sen.scan_poses[0], P[0])
+        lead = vfo_step(self.vfo, self.leader, P[0], self.waypoints, float(q_rx[0]), lead_pts)
+        self.leader = lead.state
+        return lead
+
+    def account(
+        self,
+        t: float,
+        P: np.ndarray,
+        sen: Senses,
+        diag: dict[str, np.ndarray],
+        u: np.ndarray,
+        w: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The monitor's check of this step, then the command faults
+        (``motor_stuck``) and what the fault observer sees: the (u, w) to apply."""
+        self.monitor.update(t, P, diag, self.leader.done, los=sen.los_clearance)
+        faults = self.ls.scenario.faults
+        if faults:
+            stuck = active(faults, "motor_stuck", self.ls.ids, t)
+            u, w = np.where(stuck, 0.0, u), np.where(stuck, 0.0, w)
+            self.observer.update(t, u)
+        return u, w
 
     def _received_q(self, k: int, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(M-1,) q robot j receives from its follower at step k: the follower's
@@ -263,6 +304,10 @@ class BatchSim:
             }
 
         wall, _ = run_steps(self.ls, self.monitor, step, info, progress, progress_every)
+        return self.summary(wall)
+
+    def summary(self, wall: float) -> dict[str, Any]:
+        """``summary.json`` of the run so far (``wall``: the seconds it cost)."""
         extra: dict[str, Any] = {}
         if self.ls.scenario.faults:
             extra["faults"] = self.observer.report(self.monitor.t)

@@ -84,10 +84,18 @@ def run_steps(
             progress(
                 monitor.t, {**info(), "violations": sum(f.violations for f in monitor.followers)}
             )
-        goal = monitor.goal_time if monitor.goal_reached else None
-        if monitor.stalled or (goal is not None and monitor.t - goal >= sc.monitor.settle_seconds):
+        if settled(ls, monitor):
             break
     return time.perf_counter() - t0, True
+
+
+def settled(ls: LoadedScenario, monitor: Monitor) -> bool:
+    """The run is over before its duration: stalled, or the leader at its goal
+    for ``settle_seconds``."""
+    goal = monitor.goal_time if monitor.goal_reached else None
+    return monitor.stalled or (
+        goal is not None and monitor.t - goal >= ls.scenario.monitor.settle_seconds
+    )
 
 
 def summarise(

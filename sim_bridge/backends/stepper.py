@@ -88,7 +88,9 @@ class WorldStepper:
     def t(self) -> float:
         return self.k * self.dt
 
-    def sense(self) -> Senses:
+    def sense(self, los: np.ndarray | None = None) -> Senses:
+        """``los``: each follower's LOS clearance at these poses, if the caller
+        has it already (the ensemble asks one world for several runs at once)."""
         sc = self.ls.scenario
         P = self.poses
         new_scan = self.k % self.lidar_every == 0 or self.scans is None
@@ -97,7 +99,8 @@ class WorldStepper:
             self.scan_poses = P.copy()
             if self.lidar_faults:
                 self._lidar_faults(self.scans)
-        los = self.world.segment_clearance(P[1:, :2], P[:-1, :2])
+        if los is None:
+            los = self.world.segment_clearance(P[1:, :2], P[:-1, :2])
         rel, visible = simulate_detection(
             self.world,
             P[1:],
@@ -178,7 +181,12 @@ class WorldStepper:
         return np.column_stack([c * dx + sn * dy, -sn * dx + c * dy, th, self.last_u, self.last_w])
 
     def advance(self, u: np.ndarray, w: np.ndarray) -> np.ndarray:
-        self.poses = integrate_unicycle(self.poses, u, w, self.dt)
+        return self.moved(integrate_unicycle(self.poses, u, w, self.dt), u, w)
+
+    def moved(self, poses: np.ndarray, u: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """End the step at ``poses``, integrated from (u, w) over dt by the
+        caller (the ensemble integrates every run's robots in one call)."""
+        self.poses = poses
         self.last_u, self.last_w = np.asarray(u, float), np.asarray(w, float)
         self.k += 1
         return self.poses

@@ -1,0 +1,363 @@
+"""Ensembles: B independent in-process runs stepped in one set of arrays.
+
+A study asks how the law behaves across courses, seeds, gains and platoon
+lengths: many runs, each small. One :class:`~sim_bridge.backends.inprocess.BatchSim`
+step of a 3-robot platoon is mostly per-call overhead (a few hundred numpy
+calls on length-2 arrays), so B runs stepped one after another cost B times
+that. :class:`EnsembleSim` steps them together instead:
+
+* every run's followers go through **one** :func:`agent.control.apc.apc_step`
+  call (eqs. 8-30), their parameters stacked per follower, and one
+  perception call (:func:`agent.control.perception.obstacle_distances`,
+  :func:`~agent.control.perception.compensate_motion`), one
+  :func:`~agent.control.guard.clamp_command` and one
+  :func:`~sim_bridge.world.kinematics.integrate_unicycle`;
+* runs on the same course share one line-of-sight query
+  (:meth:`sim_bridge.world.world.World.segment_clearance`) per step;
+* what is per run stays per run and is the very code a single run uses:
+  each run is a ``BatchSim`` (its own ``WorldStepper`` with its random
+  generators, LiDAR scans, camera detections and world faults; its own
+  leader, q link with its faults, monitor, fault observer and trace), whose
+  per-run pieces (``visibility``, ``note_lost``, ``leader_step``, ``account``,
+  ``trace_step``, ``summary``) ``BatchSim.step`` calls too.
+
+Every array operation above is elementwise or reduces within one robot, so
+each run's numbers are those of the run alone (``tests/unit/test_ensemble.py``
+holds the traces equal to 1e-12; they are in fact bit-identical).
+
+A run that ends (goal and ``settle_seconds``, stall, or its duration) is
+summarised at once and dropped from the arrays, so it stops costing.
+
+What one ensemble cannot mix: the law's string choices (``q_reading``,
+``obstacle_sign``, ``start_envelope``) and ``dt``: :class:`EnsembleSim`
+refuses such a mix with one line naming the field; :func:`run_ensemble`
+groups the runs by them and steps each group as its own ensemble. Faults:
+every in-process fault is per run already (world faults in the run's
+``WorldStepper``, q faults in its link filters, ``camera_blind`` and
+``motor_stuck`` by mask); process faults are refused by name, as the
+in-process backend refuses them. Not supported: tick recording
+(``ticks_dir``) and the per-step hook (``on_step``, the viewer).
+
+``wall_time`` and ``realtime_factor`` in a run's summary are its share of
+the ensemble's wall time (each step's time split evenly among the runs it
+stepped); every other field is what the run alone gives.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from agent.control.apc import ApcInput, ApcParams, ApcState, apc_step
+from agent.control.guard import clamp_command
+from agent.control.perception import compensate_motion, obstacle_distances, range_bearing
+from sim_bridge.backends.inprocess import BatchSim, halt_mask
+from sim_bridge.backends.runloop import settled
+from sim_bridge.backends.stepper import Senses
+from sim_bridge.faults.spec import PROCESS_KINDS
+from sim_bridge.scenario import LoadedScenario
+from sim_bridge.world.kinematics import integrate_unicycle
+from sim_bridge.world.world import World
+
+EnsembleProgress = Callable[[int, int, float], None]
+"""``(runs finished, runs in all, sim time of the ensemble stepping now)``:
+called when a run finishes and every ``progress_every`` s of sim time."""
+
+CHOICES = ("q_reading", "obstacle_sign", "start_envelope")
+"""The controller's string choices: one code path per value, so one per ensemble."""
+
+
+def mix_key(ls: LoadedScenario) -> tuple[Any, ...]:
+    """What every run of one ensemble must share: ``dt`` and the law's choices."""
+    ctrl = ls.configs[-1].controller
+    return (ls.scenario.dt, *(getattr(ctrl, c, "centred") for c in CHOICES))
+
+
+def check_mix(scenarios: Sequence[LoadedScenario]) -> None:
+    """Raise ValueError (one line, naming the field) if the runs cannot share
+    one ensemble, or one of them is not a run an ensemble steps."""
+    if not scenarios:
+        raise ValueError("scenarios: an ensemble needs at least one run")
+    first = mix_key(scenarios[0])
+    names = ("dt", *(f"controller.{c}" for c in CHOICES))
+    for i, ls in enumerate(scenarios):
+        if len(ls.configs) < 2:
+            raise ValueError(f"run {i} ({ls.scenario.name}): robots: an ensemble needs followers")
+        for name, a, b in zip(names, first, mix_key(ls), strict=True):
+            if a != b:
+                raise ValueError(
+                    f"{name}: run 0 has {a!r}, run {i} ({ls.scenario.name}) {b!r}; one "
+                    "ensemble steps one choice (run_ensemble groups runs by it)"
+                )
+        bad = sorted({f.kind for f in ls.scenario.faults if f.kind in PROCESS_KINDS})
+        if bad:
+            raise ValueError(
+                f"faults: run {i} ({ls.scenario.name}) has {', '.join(bad)}, "
+                "a multi-process fault; the ensemble is in-process"
+            )
+
+
+def stack_runs_params(params: Sequence[ApcParams], sizes: Sequence[int]) -> ApcParams:
+    """One ApcParams over the followers of several runs (``sizes[r]`` followers
+    of run r, whose own params broadcast to them); a field equal everywhere
+    stays a scalar, as :func:`sim_bridge.backends.inprocess.stack_params` does."""
+    first = params[0]
+    kw: dict[str, Any] = {}
+    for name in first.__dataclass_fields__:
+        vals = [getattr(p, name) for p in params]
+        if isinstance(vals[0], str):
+            kw[name] = vals[0]  # check_mix: the same in every run
+            continue
+        arr = np.concatenate(
+            [np.broadcast_to(np.asarray(v, dtype=float), (n,)) for v, n in zip(vals, sizes)]
+        )
+        kw[name] = float(arr[0]) if np.all(arr == arr[0]) else arr
+    return ApcParams(**kw)
+
+
+def stack_states(states: Sequence[ApcState], sizes: Sequence[int]) -> ApcState:
+    """The followers of several runs' states, end to end."""
+    fields = ApcState.__dataclass_fields__
+
+    def cat(name: str) -> np.ndarray:
+        return np.concatenate(
+            [np.broadcast_to(np.asarray(getattr(s, name)), (n,)) for s, n in zip(states, sizes)]
+        )
+
+    return ApcState(*(cat(f) for f in fields))
+
+
+def world_key(world: World) -> tuple[Any, ...]:
+    """Runs whose worlds have the same geometry can share its queries."""
+    return (
+        world.segments.tobytes(),
+        world.discs.tobytes(),
+        tuple(p.tobytes() for p in world.polygons),
+        world.bounds,
+    )
+
+
+class EnsembleSim:
+    """Step the runs of ``scenarios`` together; ``summaries[i]`` is run i's
+    summary once it has ended, ``sims[i]`` its ``BatchSim`` (trace, monitor)."""
+
+    def __init__(self, scenarios: Sequence[LoadedScenario], trace_every: int = 10) -> None:
+        check_mix(scenarios)
+        self.sims = [BatchSim(ls, trace_every) for ls in scenarios]
+        self.dt = self.sims[0].dt
+        self.summaries: list[dict[str, Any] | None] = [None] * len(self.sims)
+        self.steps = [0] * len(self.sims)
+        self.n_steps = [round(ls.scenario.duration / ls.scenario.dt) for ls in scenarios]
+        self.walls = [0.0] * len(self.sims)
+        self.active = list(range(len(self.sims)))
+        keys: dict[tuple[Any, ...], int] = {}
+        self.world_of = [keys.setdefault(world_key(ls.world), len(keys)) for ls in scenarios]
+        self._arrange(self.active, None)
+
+    # ------------------------------------------------------------- layout
+
+    def _arrange(self, active: list[int], keep: np.ndarray | None) -> None:
+        """Lay out the arrays of the ``active`` runs (``keep``: which followers
+        of the previous layout carry on, None at the start)."""
+        sims = [self.sims[i] for i in active]
+        nf = [s.m - 1 for s in sims]
+        self.active = active
+        self.f_at = np.concatenate([[0], np.cumsum(nf)]).astype(int)
+        """Run k's followers are rows f_at[k]:f_at[k + 1] of the follower arrays."""
+        m = [s.m for s in sims]
+        self.r_at = np.concatenate([[0], np.cumsum(m)]).astype(int)
+        """... and its robots rows r_at[k]:r_at[k + 1] of the robot arrays."""
+        self.lead_rows = self.r_at[:-1]
+        self.fol_rows = np.setdiff1d(np.arange(self.r_at[-1]), self.lead_rows)
+        self.params = stack_runs_params([s.params for s in sims], nf)
+        if keep is None:
+            self.state = stack_states([s.state for s in sims], nf)
+        else:
+            self.state = self.state.take(keep)
+        self.mask_r = np.concatenate([s.mask_r for s in sims])
+        self.u_max = np.concatenate([s.u_max for s in sims])
+        self.w_max = np.concatenate([s.w_max for s in sims])
+        groups: dict[int, list[int]] = {}
+        for k, i in enumerate(active):
+            groups.setdefault(self.world_of[i], []).append(k)
+        self.groups = [(self.sims[active[ks[0]]].ls.world, ks) for ks in groups.values()]
+        self._scans: np.ndarray | None = None  # padded follower scans, rebuilt on a new scan
+        self._scan_poses: np.ndarray | None = None
+
+    def _los(self, poses: list[np.ndarray]) -> list[np.ndarray]:
+        """Each active run's (M-1,) LOS clearances, one query per course."""
+        out: list[np.ndarray] = [np.empty(0)] * len(poses)
+        for world, ks in self.groups:
+            a = np.concatenate([poses[k][1:, :2] for k in ks])
+            b = np.concatenate([poses[k][:-1, :2] for k in ks])
+            los = world.segment_clearance(a, b)
+            at = 0
+            for k in ks:
+                n = len(poses[k]) - 1
+                out[k] = los[at : at + n]
+                at += n
+        return out
+
+    def _follower_scans(self, sens: list[Senses]) -> tuple[np.ndarray, np.ndarray]:
+        """Every follower's newest scan, NaN-padded to one length (padding is
+        masked out by obstacle_distances, as pad_scans' is), and its pose."""
+        if self._scans is None or any(s.new_scan for s in sens):
+            scans = [sc for s in sens for sc in s.scans[1:]]
+            k = max(max((len(sc) for sc in scans), default=0), 1)
+            pts = np.full((len(scans), k, 2), np.nan)
+            for i, sc in enumerate(scans):
+                pts[i, : len(sc)] = sc
+            self._scans = pts
+            self._scan_poses = np.concatenate([s.scan_poses[1:] for s in sens])
+        assert self._scan_poses is not None
+        return self._scans, self._scan_poses
+
+    # --------------------------------------------------------------- step
+
+    def step(self) -> list[int]:
+        """One step of every active run; returns the runs that ended with it."""
+        sims = [self.sims[i] for i in self.active]
+        fa, ra = self.f_at, self.r_at
+        poses = [s.world.poses for s in sims]
+        sens = [s.world.sense(los=los) for s, los in zip(sims, self._los(poses))]
+        t = sens[0].t
+        vis = [s.visibility(se) for s, se in zip(sims, sens)]
+        rx = [s._received_q(se.step, se.t) for s, se in zip(sims, sens)]
+        P = np.concatenate(poses)
+        Pf = P[self.fol_rows]
+        scans, scan_poses = self._follower_scans(sens)
+        pts = compensate_motion(scans, scan_poses, Pf)
+        rel = np.concatenate([se.rel for se in sens])
+        d, beta = range_bearing(rel)
+        # The follower mask only while the follower's q arrives (it is there).
+        rear = np.concatenate(
+            [np.where(np.append(q[1], False), 0.0, s.rear_mask)[1:] for s, q in zip(sims, rx)]
+        )
+        d_l, d_r, d_wl, d_wr = obstacle_distances(pts, rel, self.mask_r, rear)
+        visible = np.concatenate(vis)
+        d = np.where(visible, d, np.nan)
+        q_in = np.concatenate([np.append(q[0][1:], 1.0) for q in rx])
+        out = apc_step(
+            self.params, self.state, ApcInput(d, beta, d_l, d_r, d_wl, d_wr, q_in), self.dt
+        )
+        halt = np.concatenate([halt_mask(v, q[1], q[2]) for v, q in zip(vis, rx)])
+        if halt.any():
+            q_out = np.where(halt, 0.0, out.q_out)
+            out = replace(out, q_out=q_out, diag={**out.diag, "q_out": q_out})
+        self.state = out.state
+        u = np.empty(len(P))
+        w = np.empty(len(P))
+        u[self.fol_rows], w[self.fol_rows] = out.u, out.w
+        for k, s in enumerate(sims):
+            fk = slice(fa[k], fa[k + 1])
+            s.note_lost(t, vis[k], halt[fk])
+            lead = s.leader_step(sens[k], rx[k][0])
+            u[ra[k]], w[ra[k]] = lead.u, lead.w
+        u, w = clamp_command(u, w, self.u_max, self.w_max)
+        diags = []
+        for k, s in enumerate(sims):
+            fk, rk = slice(fa[k], fa[k + 1]), slice(ra[k], ra[k + 1])
+            s.q_prev = out.q_out[fk]
+            diag = {key: v[fk] for key, v in out.diag.items()}
+            u[rk], w[rk] = s.account(t, poses[k], sens[k], diag, u[rk], w[rk])
+            diags.append(diag)
+        moved = integrate_unicycle(P, u, w, self.dt)
+        ended = []
+        for k, s in enumerate(sims):
+            rk = slice(ra[k], ra[k + 1])
+            s.world.moved(moved[rk], u[rk], w[rk])
+            s.trace_step(t, poses[k], diags[k], u[rk], rx[k][0])
+            i = self.active[k]
+            self.steps[i] += 1
+            if self.steps[i] >= self.n_steps[i] or settled(s.ls, s.monitor):
+                ended.append(i)
+        return ended
+
+    def _finish(self, ended: list[int]) -> None:
+        """Summarise the runs that ended and take them out of the arrays."""
+        for i in ended:
+            self.summaries[i] = self.sims[i].summary(self.walls[i])
+        gone = set(ended)
+        keep = [
+            np.arange(self.f_at[k], self.f_at[k + 1])
+            for k, i in enumerate(self.active)
+            if i not in gone
+        ]
+        active = [i for i in self.active if i not in gone]
+        if active:
+            self._arrange(active, np.concatenate(keep))
+        else:
+            self.active = []
+
+    def run(
+        self, progress: EnsembleProgress | None = None, progress_every: float = 5.0
+    ) -> list[dict[str, Any]]:
+        """Step until every run has ended; the summaries in input order."""
+        import time
+
+        total = len(self.sims)
+        next_report = progress_every
+        while self.active:
+            t0 = time.perf_counter()
+            active = self.active
+            ended = self.step()
+            share = (time.perf_counter() - t0) / len(active)
+            for i in active:
+                self.walls[i] += share
+            t = self.steps[active[0]] * self.dt
+            if ended:
+                self._finish(ended)
+            if progress is not None and (ended or t >= next_report):
+                if t >= next_report:
+                    next_report += progress_every
+                progress(total - len(self.active), total, t)
+        out = [s for s in self.summaries if s is not None]
+        assert len(out) == total
+        return out
+
+
+def run_ensemble(
+    scenarios: Sequence[LoadedScenario],
+    progress: EnsembleProgress | None = None,
+    max_batch: int | None = None,
+    trace_every: int = 10,
+) -> list[dict[str, Any]]:
+    """Run every scenario (loaded, overrides applied) in-process; return their
+    ``summary.json`` dicts in input order, each as ``BatchSim(ls).run()`` gives
+    it (but for the wall-time fields, the run's share).
+
+    Runs that differ in ``dt`` or the law's string choices go into separate
+    ensembles (see :func:`mix_key`), stepped one after another; ``max_batch``
+    caps the runs per ensemble (None: no cap). ``progress(done, total, t)``
+    counts finished runs over all ensembles.
+    """
+    if not scenarios:
+        return []
+    if max_batch is not None and max_batch < 1:
+        raise ValueError(f"max_batch: must be >= 1, got {max_batch!r}")
+    by_key: dict[tuple[Any, ...], list[int]] = {}
+    for i, ls in enumerate(scenarios):
+        by_key.setdefault(mix_key(ls), []).append(i)
+    batches: list[list[int]] = []
+    cap = max_batch or len(scenarios)
+    for idx in by_key.values():
+        batches += [idx[j : j + cap] for j in range(0, len(idx), cap)]
+    total = len(scenarios)
+    out: list[dict[str, Any] | None] = [None] * total
+    done = 0
+    for idx in batches:
+        report = None
+        if progress is not None:
+            base = done
+
+            def report(n: int, _total: int, t: float, base: int = base) -> None:
+                progress(base + n, total, t)
+
+        sums = EnsembleSim([scenarios[i] for i in idx], trace_every).run(report)
+        for i, s in zip(idx, sums, strict=True):
+            out[i] = s
+        done += len(idx)
+    return [s for s in out if s is not None]
