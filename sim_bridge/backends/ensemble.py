@@ -47,7 +47,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import replace
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -112,7 +112,10 @@ def stack_runs_params(params: Sequence[ApcParams], sizes: Sequence[int]) -> ApcP
             kw[name] = vals[0]  # check_mix: the same in every run
             continue
         arr = np.concatenate(
-            [np.broadcast_to(np.asarray(v, dtype=float), (n,)) for v, n in zip(vals, sizes)]
+            [
+                np.broadcast_to(np.asarray(v, dtype=float), (n,))
+                for v, n in zip(vals, sizes, strict=True)
+            ]
         )
         kw[name] = float(arr[0]) if np.all(arr == arr[0]) else arr
     return ApcParams(**kw)
@@ -124,10 +127,36 @@ def stack_states(states: Sequence[ApcState], sizes: Sequence[int]) -> ApcState:
 
     def cat(name: str) -> np.ndarray:
         return np.concatenate(
-            [np.broadcast_to(np.asarray(getattr(s, name)), (n,)) for s, n in zip(states, sizes)]
+            [
+                np.broadcast_to(np.asarray(getattr(s, name)), (n,))
+                for s, n in zip(states, sizes, strict=True)
+            ]
         )
 
     return ApcState(*(cat(f) for f in fields))
+
+
+class ClearanceCache:
+    """The world as a run's monitor sees it: ``clearance`` of the points the
+    ensemble asked its course about this step (for all runs on it at once)
+    comes from that answer; any other query goes to the world itself."""
+
+    def __init__(self, world: World) -> None:
+        self.world = world
+        self._pts: np.ndarray | None = None
+        self._clear: np.ndarray | None = None
+
+    def hold(self, pts: np.ndarray, clear: np.ndarray) -> None:
+        self._pts, self._clear = pts, clear
+
+    def clearance(self, points: np.ndarray) -> np.ndarray:
+        pts, clear = self._pts, self._clear
+        if pts is not None and clear is not None and np.array_equal(points, pts):
+            return clear
+        return self.world.clearance(points)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.world, name)
 
 
 def world_key(world: World) -> tuple[Any, ...]:
@@ -155,6 +184,9 @@ class EnsembleSim:
         self.active = list(range(len(self.sims)))
         keys: dict[tuple[Any, ...], int] = {}
         self.world_of = [keys.setdefault(world_key(ls.world), len(keys)) for ls in scenarios]
+        self._cached = [ClearanceCache(s.monitor.world) for s in self.sims]
+        for s, c in zip(self.sims, self._cached, strict=True):
+            s.monitor.world = cast(World, c)
         self._arrange(self.active, None)
 
     # ------------------------------------------------------------- layout
@@ -186,6 +218,12 @@ class EnsembleSim:
         self.groups = [(self.sims[active[ks[0]]].ls.world, ks) for ks in groups.values()]
         self._scans: np.ndarray | None = None  # padded follower scans, rebuilt on a new scan
         self._scan_poses: np.ndarray | None = None
+        self.clearance_leaders = [
+            k for k, s in enumerate(sims) if s.ls.configs[0].leader.clearance_check
+        ]
+        self._lead_scans: np.ndarray | None = None  # ... and the leaders' (those that use it)
+        self._lead_scan_poses: np.ndarray | None = None
+        self.cache = [self._cached[i] for i in active]
 
     def _los(self, poses: list[np.ndarray]) -> list[np.ndarray]:
         """Each active run's (M-1,) LOS clearances, one query per course."""
@@ -215,6 +253,38 @@ class EnsembleSim:
         assert self._scan_poses is not None
         return self._scans, self._scan_poses
 
+    def _leader_points(self, sens: list[Senses], P: np.ndarray) -> list[np.ndarray | None]:
+        """Each leader's scan in its frame now (BatchSim.leader_points), in one
+        compensate_motion call over the NaN-padded scans; None where unused."""
+        out: list[np.ndarray | None] = [None] * len(sens)
+        rows = self.clearance_leaders
+        if not rows:
+            return out
+        if self._lead_scans is None or any(sens[k].new_scan for k in rows):
+            scans = [sens[k].scans[0] for k in rows]
+            n = max(max(len(sc) for sc in scans), 1)
+            pts = np.full((len(rows), n, 2), np.nan)
+            for j, sc in enumerate(scans):
+                pts[j, : len(sc)] = sc
+            self._lead_scans = pts
+            self._lead_scan_poses = np.stack([sens[k].scan_poses[0] for k in rows])
+        assert self._lead_scan_poses is not None
+        now = compensate_motion(self._lead_scans, self._lead_scan_poses, P[self.r_at[rows]])
+        for j, k in enumerate(rows):
+            out[k] = now[j, : len(sens[k].scans[0])]
+        return out
+
+    def _clearances(self, poses: list[np.ndarray]) -> None:
+        """Every robot's obstacle clearance for the monitors, one query per course."""
+        for world, ks in self.groups:
+            pts = np.concatenate([poses[k][:, :2] for k in ks])
+            clear = world.clearance(pts)
+            at = 0
+            for k in ks:
+                n = len(poses[k])
+                self.cache[k].hold(pts[at : at + n], clear[at : at + n])
+                at += n
+
     # --------------------------------------------------------------- step
 
     def step(self) -> list[int]:
@@ -222,10 +292,10 @@ class EnsembleSim:
         sims = [self.sims[i] for i in self.active]
         fa, ra = self.f_at, self.r_at
         poses = [s.world.poses for s in sims]
-        sens = [s.world.sense(los=los) for s, los in zip(sims, self._los(poses))]
+        sens = [s.world.sense(los=los) for s, los in zip(sims, self._los(poses), strict=True)]
         t = sens[0].t
-        vis = [s.visibility(se) for s, se in zip(sims, sens)]
-        rx = [s._received_q(se.step, se.t) for s, se in zip(sims, sens)]
+        vis = [s.visibility(se) for s, se in zip(sims, sens, strict=True)]
+        rx = [s._received_q(se.step, se.t) for s, se in zip(sims, sens, strict=True)]
         P = np.concatenate(poses)
         Pf = P[self.fol_rows]
         scans, scan_poses = self._follower_scans(sens)
@@ -234,7 +304,10 @@ class EnsembleSim:
         d, beta = range_bearing(rel)
         # The follower mask only while the follower's q arrives (it is there).
         rear = np.concatenate(
-            [np.where(np.append(q[1], False), 0.0, s.rear_mask)[1:] for s, q in zip(sims, rx)]
+            [
+                np.where(np.append(q[1], False), 0.0, s.rear_mask)[1:]
+                for s, q in zip(sims, rx, strict=True)
+            ]
         )
         d_l, d_r, d_wl, d_wr = obstacle_distances(pts, rel, self.mask_r, rear)
         visible = np.concatenate(vis)
@@ -243,18 +316,20 @@ class EnsembleSim:
         out = apc_step(
             self.params, self.state, ApcInput(d, beta, d_l, d_r, d_wl, d_wr, q_in), self.dt
         )
-        halt = np.concatenate([halt_mask(v, q[1], q[2]) for v, q in zip(vis, rx)])
+        halt = np.concatenate([halt_mask(v, q[1], q[2]) for v, q in zip(vis, rx, strict=True)])
         if halt.any():
             q_out = np.where(halt, 0.0, out.q_out)
             out = replace(out, q_out=q_out, diag={**out.diag, "q_out": q_out})
         self.state = out.state
+        lead_pts = self._leader_points(sens, P)
+        self._clearances(poses)
         u = np.empty(len(P))
         w = np.empty(len(P))
         u[self.fol_rows], w[self.fol_rows] = out.u, out.w
         for k, s in enumerate(sims):
             fk = slice(fa[k], fa[k + 1])
             s.note_lost(t, vis[k], halt[fk])
-            lead = s.leader_step(sens[k], rx[k][0])
+            lead = s.leader_step(rx[k][0], lead_pts[k])
             u[ra[k]], w[ra[k]] = lead.u, lead.w
         u, w = clamp_command(u, w, self.u_max, self.w_max)
         diags = []

@@ -204,7 +204,7 @@ class BatchSim:
             out = replace(out, q_out=q_out, diag={**out.diag, "q_out": q_out})
         self.note_lost(t, visible, halt)
         self.state = out.state
-        lead = self.leader_step(sen, q_rx)
+        lead = self.leader_step(q_rx, self.leader_points(sen))
         u = np.concatenate([[lead.u], out.u])
         w = np.concatenate([[lead.w], out.w])
         u, w = clamp_command(u, w, self.u_max, self.w_max)
@@ -241,12 +241,15 @@ class BatchSim:
             self.monitor.event(t, self.ls.ids[j + 1], "lost_predecessor", "predecessor not seen")
         self.lost = ~visible
 
-    def leader_step(self, sen: Senses, q_rx: np.ndarray) -> Any:
+    def leader_points(self, sen: Senses) -> np.ndarray | None:
+        """The leader's scan in its frame now, if its clearance rules use it."""
+        if not self.ls.configs[0].leader.clearance_check:
+            return None
+        return compensate_motion(sen.scans[0], sen.scan_poses[0], self.world.poses[0])
+
+    def leader_step(self, q_rx: np.ndarray, lead_pts: np.ndarray | None) -> Any:
         """The leader's VFO tick (its own q_in is ``q_rx[0]``, from f1)."""
         P = self.world.poses
-        lead_pts = None
-        if self.ls.configs[0].leader.clearance_check:
-            lead_pts = compensate_motion(sen.scans[0], sen.scan_poses[0], P[0])
         lead = vfo_step(self.vfo, self.leader, P[0], self.waypoints, float(q_rx[0]), lead_pts)
         self.leader = lead.state
         return lead
