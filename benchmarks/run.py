@@ -53,6 +53,10 @@ CASES: dict[str, tuple[str, str]] = {
     "perception": ("benchmarks.cases.control:perception", "obstacle_distances, 720 beams"),
     "sim_study_a": ("benchmarks.cases.sim:sim_study_a", "BatchSim on study_a, 100 Hz"),
     "sim_scaling": ("benchmarks.cases.sim:sim_scaling", "BatchSim, column of 5..1000 robots"),
+    "sim_ensemble": (
+        "benchmarks.cases.ensemble:ensemble",
+        "EnsembleSim vs the same runs alone: 200 short runs (3 robots)",
+    ),
     "ball": ("benchmarks.cases.vision:ball", "detect_ball at 640x480 and 1280x720"),
     "sip": ("benchmarks.cases.parsers:sip", "ARCOS SIP receive + parse"),
     "rplidar": ("benchmarks.cases.parsers:rplidar", "RPLIDAR scan-node parser"),

@@ -54,7 +54,7 @@ import numpy as np
 from agent.control.apc import ApcInput, ApcParams, ApcState, apc_step
 from agent.control.guard import clamp_command
 from agent.control.perception import compensate_motion, obstacle_distances, range_bearing
-from sim_bridge.backends.inprocess import BatchSim, halt_mask
+from sim_bridge.backends.inprocess import BatchSim
 from sim_bridge.backends.runloop import settled
 from sim_bridge.backends.stepper import Senses
 from sim_bridge.faults.spec import PROCESS_KINDS
@@ -210,6 +210,7 @@ class EnsembleSim:
         else:
             self.state = self.state.take(keep)
         self.mask_r = np.concatenate([s.mask_r for s in sims])
+        self.rear_mask = np.concatenate([s.rear_mask[1:] for s in sims])
         self.u_max = np.concatenate([s.u_max for s in sims])
         self.w_max = np.concatenate([s.w_max for s in sims])
         groups: dict[int, list[int]] = {}
@@ -224,6 +225,17 @@ class EnsembleSim:
         self._lead_scans: np.ndarray | None = None  # ... and the leaders' (those that use it)
         self._lead_scan_poses: np.ndarray | None = None
         self.cache = [self._cached[i] for i in active]
+
+    def _from_follower(self, per_run: list[np.ndarray], last: Any) -> np.ndarray:
+        """(F,) per follower: what it gets from its own follower, from (M-1,)
+        arrays per run indexed by the receiving robot 0..M-2 (``q_rx``, stale,
+        halt); ``last`` for each run's last follower, which has none (the
+        ``np.append(x[1:], last)`` of BatchSim.step, over every run at once)."""
+        cat = np.concatenate(per_run)
+        out = np.empty_like(cat)
+        out[:-1] = cat[1:]
+        out[self.f_at[1:] - 1] = last
+        return out
 
     def _los(self, poses: list[np.ndarray]) -> list[np.ndarray]:
         """Each active run's (M-1,) LOS clearances, one query per course."""
@@ -302,24 +314,23 @@ class EnsembleSim:
         pts = compensate_motion(scans, scan_poses, Pf)
         rel = np.concatenate([se.rel for se in sens])
         d, beta = range_bearing(rel)
+        q_rx = self._from_follower([q[0] for q in rx], 1.0)
+        stale = self._from_follower([q[1] for q in rx], False)
         # The follower mask only while the follower's q arrives (it is there).
-        rear = np.concatenate(
-            [
-                np.where(np.append(q[1], False), 0.0, s.rear_mask)[1:]
-                for s, q in zip(sims, rx, strict=True)
-            ]
-        )
+        rear = np.where(stale, 0.0, self.rear_mask)
         d_l, d_r, d_wl, d_wr = obstacle_distances(pts, rel, self.mask_r, rear)
         visible = np.concatenate(vis)
         d = np.where(visible, d, np.nan)
-        q_in = np.concatenate([np.append(q[0][1:], 1.0) for q in rx])
         out = apc_step(
-            self.params, self.state, ApcInput(d, beta, d_l, d_r, d_wl, d_wr, q_in), self.dt
+            self.params, self.state, ApcInput(d, beta, d_l, d_r, d_wl, d_wr, q_rx), self.dt
         )
-        halt = np.concatenate([halt_mask(v, q[1], q[2]) for v, q in zip(vis, rx, strict=True)])
+        # halt_mask, over every run at once
+        halt = ~visible | stale | self._from_follower([q[2] for q in rx], False)
         if halt.any():
             q_out = np.where(halt, 0.0, out.q_out)
             out = replace(out, q_out=q_out, diag={**out.diag, "q_out": q_out})
+        newly_lost = ~visible & ~np.concatenate([s.lost for s in sims])
+        lost_in = set(np.searchsorted(fa, np.flatnonzero(newly_lost), side="right") - 1)
         self.state = out.state
         lead_pts = self._leader_points(sens, P)
         self._clearances(poses)
@@ -328,7 +339,10 @@ class EnsembleSim:
         u[self.fol_rows], w[self.fol_rows] = out.u, out.w
         for k, s in enumerate(sims):
             fk = slice(fa[k], fa[k + 1])
-            s.note_lost(t, vis[k], halt[fk])
+            if k in lost_in:
+                s.note_lost(t, vis[k], halt[fk])  # with its events
+            else:
+                s.halt_prev, s.lost = halt[fk], ~vis[k]
             lead = s.leader_step(rx[k][0], lead_pts[k])
             u[ra[k]], w[ra[k]] = lead.u, lead.w
         u, w = clamp_command(u, w, self.u_max, self.w_max)
