@@ -156,6 +156,8 @@ class ClearanceCache:
         return self.world.clearance(points)
 
     def __getattr__(self, name: str) -> Any:
+        if name == "world":  # not set yet (a copy being built): no recursion
+            raise AttributeError(name)
         return getattr(self.world, name)
 
 
