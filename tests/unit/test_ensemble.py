@@ -26,8 +26,14 @@ SC = Path(__file__).resolve().parents[2] / "configs" / "scenarios"
 
 RUNS: list[tuple[str, list[str], list[str], float, int]] = [
     # (scenario, --set overrides, --fault specs, duration, seed)
-    ("short.yaml", [], [], 3.0, 1),
-    ("short.yaml", ["controller.k_d=2.0", "controller.rho_inf_d=0.15"], [], 3.0, 2),
+    ("short.yaml", [], ["kind=lidar_noise,robot=f1,start=0.5,sigma=0.05"], 3.0, 1),
+    (
+        "short.yaml",
+        ["controller.k_d=2.0", "controller.rho_inf_d=0.15"],
+        ["kind=camera_blind,robot=f2,start=1.0,end=1.4"],
+        3.0,
+        2,
+    ),
     (
         "corner.yaml",
         ["controller.k_beta=1.5"],
