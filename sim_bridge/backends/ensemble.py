@@ -9,11 +9,14 @@ that. :class:`EnsembleSim` steps them together instead:
 * every run's followers go through **one** :func:`agent.control.apc.apc_step`
   call (eqs. 8-30), their parameters stacked per follower, and one
   perception call (:func:`agent.control.perception.obstacle_distances`,
-  :func:`~agent.control.perception.compensate_motion`), one
-  :func:`~agent.control.guard.clamp_command` and one
-  :func:`~sim_bridge.world.kinematics.integrate_unicycle`;
+  :func:`~agent.control.perception.compensate_motion`, for the leaders'
+  scans too), one :func:`~agent.control.guard.clamp_command` and one
+  :func:`~sim_bridge.world.kinematics.integrate_unicycle`; the q, stale and
+  halt flags each follower gets from its own follower are shifted over all
+  runs at once;
 * runs on the same course share one line-of-sight query
-  (:meth:`sim_bridge.world.world.World.segment_clearance`) per step;
+  (:meth:`sim_bridge.world.world.World.segment_clearance`) and one obstacle
+  clearance query for the monitors (:class:`ClearanceCache`) per step;
 * what is per run stays per run and is the very code a single run uses:
   each run is a ``BatchSim`` (its own ``WorldStepper`` with its random
   generators, LiDAR scans, camera detections and world faults; its own
@@ -23,7 +26,8 @@ that. :class:`EnsembleSim` steps them together instead:
 
 Every array operation above is elementwise or reduces within one robot, so
 each run's numbers are those of the run alone (``tests/unit/test_ensemble.py``
-holds the traces equal to 1e-12; they are in fact bit-identical).
+holds the traces equal to 1e-12; in every comparison made they were
+bit-identical). Throughput: docs/benchmarks.md, "Ensembles".
 
 A run that ends (goal and ``settle_seconds``, stall, or its duration) is
 summarised at once and dropped from the arrays, so it stops costing.
