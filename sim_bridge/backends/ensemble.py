@@ -49,7 +49,7 @@ stepped); every other field is what the run alone gives.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import replace
 from typing import Any, cast
 
@@ -138,6 +138,26 @@ def stack_states(states: Sequence[ApcState], sizes: Sequence[int]) -> ApcState:
         )
 
     return ApcState(*(cat(f) for f in fields))
+
+
+class RunDiag(Mapping[str, np.ndarray]):
+    """One run's rows of the ensemble's controller diagnostics, sliced when
+    read: a step reads a few of its ~30 keys (the monitor 3, the trace 16
+    every ``trace_every`` steps), so slicing them all would be wasted."""
+
+    __slots__ = ("_diag", "_rows")
+
+    def __init__(self, diag: dict[str, np.ndarray], rows: slice) -> None:
+        self._diag, self._rows = diag, rows
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        return self._diag[key][self._rows]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._diag)
+
+    def __len__(self) -> int:
+        return len(self._diag)
 
 
 class ClearanceCache:
@@ -356,7 +376,7 @@ class EnsembleSim:
         for k, s in enumerate(sims):
             fk, rk = slice(fa[k], fa[k + 1]), slice(ra[k], ra[k + 1])
             s.q_prev = out.q_out[fk]
-            diag = {key: v[fk] for key, v in out.diag.items()}
+            diag = cast(dict[str, np.ndarray], RunDiag(out.diag, fk))
             u[rk], w[rk] = s.account(t, poses[k], sens[k], diag, u[rk], w[rk])
             diags.append(diag)
         moved = integrate_unicycle(P, u, w, self.dt)
