@@ -70,6 +70,9 @@ EnsembleProgress = Callable[[int, int, float], None]
 """``(runs finished, runs in all, sim time of the ensemble stepping now)``:
 called when a run finishes and every ``progress_every`` s of sim time."""
 
+NO_TRACE = 2**62
+"""A ``trace_every`` no run reaches: no trace samples kept."""
+
 CHOICES = ("q_reading", "obstacle_sign", "start_envelope")
 """The controller's string choices: one code path per value, so one per ensemble."""
 
@@ -438,7 +441,7 @@ def run_ensemble(
     scenarios: Sequence[LoadedScenario],
     progress: EnsembleProgress | None = None,
     max_batch: int | None = None,
-    trace_every: int = 10,
+    trace_every: int | None = None,
 ) -> list[dict[str, Any]]:
     """Run every scenario (loaded, overrides applied) in-process; return their
     ``summary.json`` dicts in input order, each as ``BatchSim(ls).run()`` gives
@@ -447,8 +450,11 @@ def run_ensemble(
     Runs that differ in ``dt`` or the law's string choices go into separate
     ensembles (see :func:`mix_key`), stepped one after another; ``max_batch``
     caps the runs per ensemble (None: no cap). ``progress(done, total, t)``
-    counts finished runs over all ensembles.
+    counts finished runs over all ensembles. ``trace_every``: None keeps no
+    trace (a sweep reads only the summaries; a Study A run's trace at every
+    10 steps is about 1 MB, so 1000 runs would hold a gigabyte).
     """
+    every = NO_TRACE if trace_every is None else trace_every
     if not scenarios:
         return []
     if max_batch is not None and max_batch < 1:
@@ -471,7 +477,7 @@ def run_ensemble(
             def report(n: int, _total: int, t: float, base: int = base) -> None:
                 progress(base + n, total, t)
 
-        sums = EnsembleSim([scenarios[i] for i in idx], trace_every).run(report)
+        sums = EnsembleSim([scenarios[i] for i in idx], every).run(report)
         for i, s in zip(idx, sums, strict=True):
             out[i] = s
         done += len(idx)
