@@ -1,0 +1,1 @@
+"""platoon-sweep: many in-process runs over a grid of parameters, seeds and courses."""

@@ -1,0 +1,104 @@
+"""Plots of a sweep's outcome against each swept parameter (needs the ``plots`` extra).
+
+For every parameter that takes more than one value (a ``--grid``/``--random`` path,
+a course parameter such as ``course.density``, or ``robots``): the success rate
+(share of runs that passed, with its binomial standard error) and the median goal
+time of the runs that reached the goal, one line per value of the ``variant``
+column when the sweep has one. Written atomically to ``D/plots/<parameter>.png``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from pathlib import Path
+
+from agent.core.files import atomic_output
+from sim_bridge.sweep.results import OUTCOMES, Row
+from sim_bridge.sweep.spec import VARIANT
+
+
+def _num(text: str) -> float | None:
+    try:
+        v = float(text)
+    except ValueError:
+        return None
+    return v if math.isfinite(v) else None
+
+
+def parameters(rows: list[Row], swept: list[str]) -> list[str]:
+    """The columns to plot against: swept values, course parameters and robots that vary."""
+    if not rows:
+        return []
+    cands = [c for c in rows[0] if c.startswith("course.")] + ["robots"]
+    cands += [s for s in swept if s != VARIANT]
+    out = []
+    for c in cands:
+        if c not in out and len({r.get(c, "") for r in rows}) > 1:
+            out.append(c)
+    return out
+
+
+def outcome_by(rows: list[Row], param: str) -> dict[str, list[tuple[str, int, int, float | None]]]:
+    """variant -> [(value, runs, passed, median goal time of runs that reached it)]."""
+    groups: dict[str, dict[str, list[Row]]] = defaultdict(lambda: defaultdict(list))
+    for r in rows:
+        groups[r.get(VARIANT, "") or "all"][r.get(param, "")].append(r)
+    out: dict[str, list[tuple[str, int, int, float | None]]] = {}
+    for var, by_value in groups.items():
+        series = []
+        for value, rs in by_value.items():
+            times = sorted(t for t in (_num(r["goal_time"]) for r in rs) if t is not None)
+            med = times[len(times) // 2] if len(times) % 2 else None
+            if times and med is None:
+                med = 0.5 * (times[len(times) // 2 - 1] + times[len(times) // 2])
+            series.append((value, len(rs), sum(r["passed"] == "true" for r in rs), med))
+        nums = [_num(v) for v, *_ in series]
+        if all(n is not None for n in nums):
+            series.sort(key=lambda s: float(s[0]))
+        else:
+            series.sort(key=lambda s: s[0])
+        out[var] = series
+    return out
+
+
+def plot_sweep(rows: list[Row], swept: list[str], out: Path) -> list[Path]:
+    """One PNG per varying parameter in ``out/plots/``; the paths written."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    assert "passed" in OUTCOMES
+    written = []
+    (out / "plots").mkdir(parents=True, exist_ok=True)
+    for param in parameters(rows, swept):
+        fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 3.8))
+        numeric = all(_num(r.get(param, "")) is not None for r in rows)
+        for var, series in sorted(outcome_by(rows, param).items()):
+            xs: list[float | str] = [float(v) if numeric else v for v, *_ in series]
+            rate = [p / n for _, n, p, _ in series]
+            err = [
+                math.sqrt(max(r * (1 - r), 0.0) / n)
+                for r, (_, n, _, _) in zip(rate, series, strict=True)
+            ]
+            ax1.errorbar(xs, rate, yerr=err, marker="o", capsize=3, label=f"{var}")
+            gx = [x for x, s in zip(xs, series, strict=True) if s[3] is not None]
+            gy = [s[3] for s in series if s[3] is not None]
+            ax2.plot(gx, gy, marker="o", label=f"{var}")
+        ax1.set_ylim(-0.05, 1.05)
+        ax1.set_xlabel(param)
+        ax1.set_ylabel("success rate (passed / runs)")
+        ax2.set_xlabel(param)
+        ax2.set_ylabel("median goal time [s] (runs that reached it)")
+        for ax in (ax1, ax2):
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=8)
+        fig.suptitle(f"platoon-sweep: outcome against {param} ({len(rows)} runs)")
+        fig.tight_layout()
+        path = out / "plots" / f"{param.replace('/', '_')}.png"
+        with atomic_output(path) as f:
+            fig.savefig(f, format="png", dpi=90)
+        plt.close(fig)
+        written.append(path)
+    return written
