@@ -16,6 +16,7 @@ import json
 import os
 import signal
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -127,13 +128,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="local: multiprocessing on this machine (default); dask: the cluster at --address",
     )
     ap.add_argument(
-        "--address", default=None, help="--engine dask: the scheduler, e.g. tcp://127.0.0.1:8786"
+        "--address",
+        default=None,
+        help="--engine dask: the scheduler, e.g. tcp://10.0.0.5:8786; 'local' starts a "
+        "LocalCluster of --workers processes on 127.0.0.1 for this sweep",
     )
     ap.add_argument(
         "--workers",
         type=int,
         default=None,
-        help="--engine local: processes (default: the CPU count; 1 = this process)",
+        help="--engine local (or dask --address local): processes (default: the CPU "
+        "count; 1 = this process)",
     )
     ap.add_argument(
         "--batch", type=int, default=None, help="runs per task (default: from the run count, <= 8)"
@@ -202,10 +207,10 @@ def check_specs(specs: list[Any]) -> None:
             try:
                 load_spec(s, Path(tmp))
             except ConfigError as exc:
-                where = s.scenario.label
-                raise ConfigError(
-                    exc.field, exc.value, f"{exc.reason} (run {where}, {dict(s.values)})"
-                ) from None
+                # a generated course's file is a temporary: name the course instead
+                file = "" if s.scenario.course else exc.file
+                why = f"{exc.reason} (run {s.scenario.label}, {dict(s.values)})"
+                raise ConfigError(exc.path, exc.value, why, file) from None
 
 
 def _options(args: argparse.Namespace) -> str | None:
@@ -253,6 +258,10 @@ class Progress:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # Ctrl-C stops the sweep with its table kept, even when started with SIGINT
+    # ignored (a background job of a shell, some test runners)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     args = build_parser().parse_args(argv)
     problem = _options(args)
     if problem:
@@ -363,7 +372,9 @@ def _execute(
         write_results(out, table(), swept)
         progress.add(new)
 
-    prev = {s: signal.signal(s, _exit_on_signal) for s in (signal.SIGTERM, signal.SIGHUP)}
+    main_thread = threading.current_thread() is threading.main_thread()
+    sigs = (signal.SIGTERM, signal.SIGHUP) if main_thread else ()
+    prev = {s: signal.signal(s, _exit_on_signal) for s in sigs}
     try:
         run_all(work, args.engine, workers, args.address, on_rows)
         if rows:

@@ -116,7 +116,8 @@ def disc_route(p: dict[str, Any], rng: np.random.Generator) -> np.ndarray:
     ys = rng.uniform(-half, half, size=n_wp) * 0.5
     ys[-1] = 0.0
     tail = -(p["robots"] - 1) * SPACING
-    return np.vstack([[[tail, 0.0], [0.0, 0.0]], np.column_stack([xs, ys])])
+    # rounded as the scenario YAML writes it: the route checked is the route driven
+    return np.round(np.vstack([[[tail, 0.0], [0.0, 0.0]], np.column_stack([xs, ys])]), 4)
 
 
 def disc_field(p: dict[str, Any], index: int) -> tuple[list[list[float]], np.ndarray]:
@@ -150,7 +151,7 @@ def corridor_route(p: dict[str, Any], rng: np.random.Generator) -> np.ndarray:
         side = -side
         length = float(rng.uniform(1.0, 1.5)) * p["segment"]
         pts.append(pts[-1] + heading * length)
-    return np.array(pts)
+    return np.round(np.array(pts), 4)
 
 
 def _offset(line: np.ndarray, d: float) -> np.ndarray:

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import multiprocessing
 import signal
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from typing import Any
 
 from sim_bridge.sweep.results import Row
@@ -28,8 +28,8 @@ def batches(specs: list[RunSpec], size: int) -> list[list[RunSpec]]:
 
 
 def default_batch(n_runs: int, workers: int) -> int:
-    """Small enough that every worker has several batches (checkpoints, balance), at most 8."""
-    return max(1, min(8, n_runs // max(4 * workers, 1)))
+    """Small enough that every worker has several batches (checkpoints, balance), at most 4."""
+    return max(1, min(4, n_runs // max(8 * workers, 1)))
 
 
 def _ignore_sigint() -> None:
@@ -82,20 +82,42 @@ def dask_available() -> bool:
     return True
 
 
-def run_dask(work: list[list[RunSpec]], address: str, on_rows: OnRows) -> None:
-    """Each batch as one task on the cluster at ``address``; rows as tasks finish."""
+def local_cluster(workers: int) -> Any:
+    """``--address local``: a dask LocalCluster of ``workers`` processes on loopback (one
+    thread each: a run is CPU-bound numpy), no dashboard; to try the dask engine, or
+    to test it, on one machine."""
+    from dask.distributed import LocalCluster
+
+    return LocalCluster(
+        n_workers=workers,
+        threads_per_worker=1,
+        processes=True,
+        host="127.0.0.1",
+        dashboard_address=None,
+        silence_logs=40,  # logging.ERROR: the sweep's own progress lines only
+    )
+
+
+def run_dask(work: list[list[RunSpec]], address: str, on_rows: OnRows, workers: int = 2) -> None:
+    """Each batch as one task on the cluster at ``address`` (``local``: a LocalCluster of
+    ``workers`` processes started here); rows as tasks finish."""
     from dask.distributed import as_completed
 
-    client = dask_client(address)
-    futures: list[Any] = []
+    cluster = local_cluster(workers) if address == "local" else None
     try:
-        futures = [client.submit(run_batch, b, pure=False) for b in work]
-        for fut in as_completed(futures):
-            on_rows(fut.result())
+        client = dask_client(cluster.scheduler_address if cluster is not None else address)
+        futures: list[Any] = []
+        try:
+            futures = [client.submit(run_batch, b, pure=False) for b in work]
+            for fut in as_completed(futures):
+                on_rows(fut.result())
+        finally:
+            if futures:
+                client.cancel(futures)
+            client.close()
     finally:
-        if futures:
-            client.cancel(futures)
-        client.close()
+        if cluster is not None:
+            cluster.close()
 
 
 def run_all(
@@ -103,12 +125,6 @@ def run_all(
 ) -> None:
     if engine == "dask":
         assert address is not None
-        run_dask(work, address, on_rows)
+        run_dask(work, address, on_rows, workers)
     else:
         run_local(work, workers, on_rows)
-
-
-def iter_rows(work: list[list[RunSpec]]) -> Iterator[list[Row]]:
-    """Each batch's rows, in this process (for tests and the ensemble's comparison)."""
-    for b in work:
-        yield run_batch(b)

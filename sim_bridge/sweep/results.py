@@ -76,7 +76,7 @@ def row_from_summary(spec: RunSpec, ls: LoadedScenario, summary: dict[str, Any])
         "seed": ls.scenario.seed,
     }
     for k, v in spec.scenario.course:
-        if k != "index":
+        if k in spec.scenario.shown:
             row[f"course.{k}"] = v
     for k, v in spec.values:
         row[k] = v

@@ -52,6 +52,8 @@ class ScenarioRef:
     path: str = ""
     course: tuple[tuple[str, Any], ...] = ()
     ident: str = ""
+    shown: tuple[str, ...] = ()
+    """The course parameters its rows show (kind and those the --course spec set)."""
 
     @property
     def course_params(self) -> dict[str, Any]:
@@ -320,13 +322,21 @@ def course_refs(text: str, flag: str = "--course") -> list[ScenarioRef]:
                 v,
                 "must be an integer >= 1" if name == "count" else "must be an integer >= 0",
             )
+    given = dict(params)
     params = check_course(kind, params, flag)
     refs = []
     for i in range(first, first + count):
         full = {"kind": kind, **params, "index": i}
         course = tuple(sorted(full.items()))
-        label = kind + "(" + ",".join(f"{k}={v}" for k, v in sorted(params.items())) + f")#{i}"
-        refs.append(ScenarioRef(label=label, course=course, ident="course:" + json.dumps(course)))
+        label = kind + "(" + ",".join(f"{k}={v}" for k, v in given.items()) + f")#{i}"
+        refs.append(
+            ScenarioRef(
+                label=label,
+                course=course,
+                ident="course:" + json.dumps(course),
+                shown=("kind", *sorted(given)),
+            )
+        )
     return refs
 
 

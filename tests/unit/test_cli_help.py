@@ -16,6 +16,7 @@ MODULES = {
     "platoon-probe": "agent.runtime.probe",
     "platoon-teleop": "agent.link.teleop",
     "platoon-calibrate": "drivers.camera.calibrate",
+    "platoon-sweep": "sim_bridge.sweep.cli",
 }
 
 
