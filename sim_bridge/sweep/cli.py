@@ -218,7 +218,10 @@ def _options(args: argparse.Namespace) -> str | None:
         from sim_bridge.sweep.engine import dask_available
 
         if not dask_available():
-            return "--engine dask needs dask.distributed, which is not installed: pip install 'platoon[dask]'"
+            return (
+                "--engine dask needs dask.distributed, which is not installed: "
+                "pip install 'platoon[dask]'"
+            )
         if not args.address:
             return "--engine dask needs --address (the scheduler, e.g. tcp://127.0.0.1:8786)"
     elif args.address:
@@ -226,12 +229,13 @@ def _options(args: argparse.Namespace) -> str | None:
     for name in ("workers", "batch", "limit", "draws"):
         v = getattr(args, name)
         if v is not None and v < (0 if name in ("limit", "draws") else 1):
-            return f"--{name.replace('_', '-')} = {v}: must be >= {0 if name in ('limit', 'draws') else 1}"
+            least = 0 if name in ("limit", "draws") else 1
+            return f"--{name} = {v}: must be >= {least}"
     return None
 
 
 def _fmt_secs(s: float) -> str:
-    s = max(0, int(round(s)))
+    s = max(0, round(s))
     return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
 
 
@@ -251,7 +255,8 @@ class Progress:
         eta = el / self.done * (self.total - self.done) if self.done else float("nan")
         pct = 100.0 * self.done / max(self.total, 1)
         print(
-            f"[platoon-sweep] {self.done}/{self.total} runs ({pct:.0f}%), {self.failed} not passed, "
+            f"[platoon-sweep] {self.done}/{self.total} runs ({pct:.0f}%), "
+            f"{self.failed} not passed, "
             f"elapsed {_fmt_secs(el)}, ETA {_fmt_secs(eta) if self.done else '?'}",
             flush=True,
         )
@@ -284,7 +289,8 @@ def main(argv: list[str] | None = None) -> int:
         for s in specs:
             mark = "done" if s.run_id in done_ids else "todo"
             print(
-                f"{s.run_id}  {mark}  {s.scenario.label}  {json.dumps(dict(s.values))}  seed={s.seed}"
+                f"{s.run_id}  {mark}  {s.scenario.label}  "
+                f"{json.dumps(dict(s.values))}  seed={s.seed}"
             )
         print(f"{len(specs)} runs, {len(specs) - len(todo)} already in {out / 'results.csv'}")
         return 0
@@ -354,7 +360,8 @@ def _execute(
     if not args.quiet:
         print(
             f"[platoon-sweep] {len(specs)} runs, {already} already in "
-            f"{out / 'results.csv'}; running {len(todo)} in {len(work)} batches on {args.engine} ({where})",
+            f"{out / 'results.csv'}; running {len(todo)} in {len(work)} batches "
+            f"on {args.engine} ({where})",
             flush=True,
         )
     progress = Progress(len(todo), args.quiet)

@@ -18,6 +18,7 @@ which see only their predecessor and the lidar, get through is what a sweep meas
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import Any
 
@@ -53,39 +54,40 @@ SPACING = 1.0
 WALL = 0.1
 
 
+def _need(ok: bool, flag: str, key: str, value: Any, why: str) -> None:
+    if not ok:
+        raise ConfigError(f"{flag} {key}", value, why)
+
+
+def _check_discs(f: dict[str, Any], flag: str) -> None:
+    _need(0 <= f["density"] < 0.6, flag, "density", f["density"], "must be in [0, 0.6)")
+    _need(0 < f["r_min"] <= f["r_max"], flag, "r_min", f["r_min"], "needs 0 < r_min <= r_max")
+    ok = f["free"] > 0.2 and 2 * f["free"] <= f["width"] - 0.4
+    _need(ok, flag, "free", f["free"], "must be > 0.2 and <= (width - 0.4) / 2")
+    for k in ("length", "spacing", "duration"):
+        _need(f[k] > 0, flag, k, f[k], "must be > 0")
+
+
+def _check_corridor(f: dict[str, Any], flag: str) -> None:
+    _need(0.8 <= f["width"] <= 20, flag, "width", f["width"], "must be in [0.8, 20] m")
+    ok = isinstance(f["turns"], int) and 0 <= f["turns"] <= 20
+    _need(ok, flag, "turns", f["turns"], "must be an integer in [0, 20]")
+    _need(f["segment"] >= 2 * f["width"], flag, "segment", f["segment"], "must be >= 2 * width")
+    _need(f["duration"] > 0, flag, "duration", f["duration"], "must be > 0")
+
+
 def check_course(kind: str, params: dict[str, Any], flag: str = "--course") -> dict[str, Any]:
     """The course's parameters with the defaults filled in; ConfigError naming a bad one."""
     defaults = COURSE_KINDS[kind]
     for k in params:
-        if k not in defaults:
-            raise ConfigError(
-                f"{flag} {k}", params[k], f"unknown for {kind} (one of {sorted(defaults)})"
-            )
+        _need(k in defaults, flag, k, params[k], f"unknown for {kind} (one of {sorted(defaults)})")
     full = {**defaults, **params}
     for k, v in full.items():
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-            raise ConfigError(f"{flag} {k}", v, "must be a number")
-    if not isinstance(full["robots"], int) or not 2 <= full["robots"] <= 1000:
-        raise ConfigError(f"{flag} robots", full["robots"], "must be an integer in [2, 1000]")
-    if kind == "discs":
-        if not 0 <= full["density"] < 0.6:
-            raise ConfigError(f"{flag} density", full["density"], "must be in [0, 0.6)")
-        if not 0 < full["r_min"] <= full["r_max"]:
-            raise ConfigError(f"{flag} r_min", full["r_min"], "needs 0 < r_min <= r_max")
-        if not full["free"] > 0.2 or 2 * full["free"] > full["width"] - 0.4:
-            raise ConfigError(f"{flag} free", full["free"], "must be > 0.2 and < (width - 0.4) / 2")
-        for k in ("length", "spacing", "duration"):
-            if not full[k] > 0:
-                raise ConfigError(f"{flag} {k}", full[k], "must be > 0")
-    else:
-        if not 0.8 <= full["width"] <= 20:
-            raise ConfigError(f"{flag} width", full["width"], "must be in [0.8, 20] m")
-        if not isinstance(full["turns"], int) or not 0 <= full["turns"] <= 20:
-            raise ConfigError(f"{flag} turns", full["turns"], "must be an integer in [0, 20]")
-        if not full["segment"] >= 2 * full["width"]:
-            raise ConfigError(f"{flag} segment", full["segment"], "must be >= 2 * width")
-        if not full["duration"] > 0:
-            raise ConfigError(f"{flag} duration", full["duration"], "must be > 0")
+        ok = not isinstance(v, bool) and isinstance(v, int | float) and math.isfinite(v)
+        _need(ok, flag, k, v, "must be a number")
+    ok = isinstance(full["robots"], int) and 2 <= full["robots"] <= 1000
+    _need(ok, flag, "robots", full["robots"], "must be an integer in [2, 1000]")
+    (_check_discs if kind == "discs" else _check_corridor)(full, flag)
     return full
 
 
@@ -184,18 +186,11 @@ def course_scenario(params: dict[str, Any]) -> dict[str, Any]:
         desc = f"disc field, density {p['density']}, {len(discs)} discs, free route +-{p['free']} m"
     else:
         route = corridor_route(p, _rng("corridor", index, p))
-        walls = []
+        walls: list[dict[str, Any]] = []
         for side in (1.0, -1.0):
-            off = _offset(route, side * (p["width"] / 2 + WALL / 2))
-            for a, b in zip(off[:-1], off[1:], strict=True):
-                walls.append(
-                    {
-                        "start": [round(float(v), 4) for v in a],
-                        "end": [round(float(v), 4) for v in b],
-                    }
-                )
-        for w in walls:
-            w["thickness"] = WALL
+            off = np.round(_offset(route, side * (p["width"] / 2 + WALL / 2)), 4)
+            for a, b in itertools.pairwise(off.tolist()):
+                walls.append({"start": a, "end": b, "thickness": WALL})
         lo, hi = route.min(axis=0) - p["width"] - 1, route.max(axis=0) + p["width"] + 1
         world = {"bounds": [float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])], "walls": walls}
         desc = f"corridor {p['width']} m wide, {p['turns']} turns"

@@ -14,7 +14,7 @@ from collections import defaultdict
 from pathlib import Path
 
 from agent.core.files import atomic_output
-from sim_bridge.sweep.results import OUTCOMES, Row
+from sim_bridge.sweep.results import Row
 from sim_bridge.sweep.spec import VARIANT
 
 
@@ -69,7 +69,6 @@ def plot_sweep(rows: list[Row], swept: list[str], out: Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    assert "passed" in OUTCOMES
     written = []
     (out / "plots").mkdir(parents=True, exist_ok=True)
     for param in parameters(rows, swept):

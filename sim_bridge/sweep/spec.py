@@ -354,49 +354,53 @@ SWEEP_KEYS = {
 }
 
 
+def _file_list(data: dict[str, Any], key: str, path: str | Path) -> list[str]:
+    v = data.get(key, [])
+    if isinstance(v, str):
+        v = [v]
+    if not isinstance(v, list):
+        raise ConfigError(key, v, f"must be {SWEEP_KEYS[key]}", str(path))
+    return [str(x) for x in v]
+
+
+def _file_mapping(data: dict[str, Any], key: str, path: str | Path) -> dict[str, Any]:
+    m = data.get(key, {}) or {}
+    if not isinstance(m, dict):
+        raise ConfigError(key, m, f"must be {SWEEP_KEYS[key]}", str(path))
+    return m
+
+
+def _file_variants(data: dict[str, Any], path: str | Path) -> list[str]:
+    variants = _file_mapping(data, "variants", path)
+    for n, v in variants.items():
+        if not isinstance(v, dict | type(None)):
+            raise ConfigError(f"variants.{n}", v, "must be a mapping PATH: VALUE", str(path))
+    return [
+        f"{n}:" + ";".join(f"{k}={json.dumps(x)}" for k, x in (v or {}).items())
+        for n, v in variants.items()
+    ]
+
+
 def sweep_from_file(path: str | Path) -> dict[str, Any]:
     """A YAML sweep file as the same items the flags give (keys: :data:`SWEEP_KEYS`)."""
     from agent.core.config import _read_yaml
 
     data = _read_yaml(Path(path))
-    if data is None:
-        data = {}
+    data = {} if data is None else data
     if not isinstance(data, dict):
         raise ConfigError("", data, "a sweep file's top level must be a mapping", str(path))
-    items: dict[str, Any] = {}
     for k, v in data.items():
         if k not in SWEEP_KEYS:
             raise ConfigError(str(k), v, f"unknown key (one of {sorted(SWEEP_KEYS)})", str(path))
-
-    def as_list(key: str) -> list[str]:
-        v = data.get(key, [])
-        if isinstance(v, str):
-            v = [v]
-        if not isinstance(v, list):
-            raise ConfigError(key, v, f"must be {SWEEP_KEYS[key]}", str(path))
-        return [str(x) for x in v]
-
-    for key in ("scenarios", "courses", "set", "faults"):
-        items[key] = as_list(key)
-    grid = data.get("grid", {}) or {}
-    rand = data.get("random", {}) or {}
-    for key, m in (("grid", grid), ("random", rand)):
-        if not isinstance(m, dict):
-            raise ConfigError(key, m, f"must be {SWEEP_KEYS[key]}", str(path))
+    items: dict[str, Any] = {
+        k: _file_list(data, k, path) for k in ("scenarios", "courses", "set", "faults")
+    }
     items["grid"] = [
         f"{k}={','.join(json.dumps(x) for x in v) if isinstance(v, list) else v}"
-        for k, v in grid.items()
+        for k, v in _file_mapping(data, "grid", path).items()
     ]
-    items["random"] = [f"{k}={v}" for k, v in rand.items()]
-    variants = data.get("variants", {}) or {}
-    if not isinstance(variants, dict) or not all(
-        isinstance(v, dict | type(None)) for v in variants.values()
-    ):
-        raise ConfigError("variants", variants, f"must be {SWEEP_KEYS['variants']}", str(path))
-    items["variants"] = [
-        f"{n}:" + ";".join(f"{k}={json.dumps(x)}" for k, x in (v or {}).items())
-        for n, v in variants.items()
-    ]
+    items["random"] = [f"{k}={v}" for k, v in _file_mapping(data, "random", path).items()]
+    items["variants"] = _file_variants(data, path)
     for key in ("draws", "draw_seed"):
         v = data.get(key)
         if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v < 0):
@@ -407,6 +411,50 @@ def sweep_from_file(path: str | Path) -> dict[str, Any]:
         seeds = ",".join(str(s) for s in seeds)
     items["seeds"] = None if seeds is None else str(seeds)
     return items
+
+
+def _add_scenarios(sw: Sweep, scenarios: list[str], courses: list[str]) -> None:
+    for s in scenarios:
+        sw.scenarios.append(scenario_ref(s))
+    for c in courses:
+        sw.scenarios.extend(course_refs(c))
+    labels = [s.ident for s in sw.scenarios]
+    if len(set(labels)) != len(labels):
+        raise ConfigError(
+            "--scenario", [s.label for s in sw.scenarios], "a scenario is listed twice"
+        )
+    if not sw.scenarios:
+        sw.scenarios.append(scenario_ref("short"))
+
+
+def _add_axes(
+    sw: Sweep, grid: list[str], random: list[str], variants: list[str], fixed: list[str]
+) -> None:
+    for v in variants:
+        name, sets = parse_variant(v)
+        if name in sw.variants:
+            raise ConfigError("--variant", name, "listed twice")
+        sw.variants[name] = sets
+    sw.grid.extend(parse_grid(g) for g in grid)
+    sw.random.extend(parse_random(r) for r in random)
+    paths = sw.swept_paths()
+    dup = [p for p in paths if paths.count(p) > 1]
+    if dup:
+        raise ConfigError("--grid/--random", dup[0], "swept twice")
+    for item in fixed:
+        parse_override(item)
+        if item.partition("=")[0].strip() in paths:
+            raise ConfigError("--set", item, "is also swept (--grid/--random)")
+    sw.fixed = list(fixed)
+
+
+def _add_draws(sw: Sweep, draws: int | None, draw_seed: int | None) -> None:
+    if sw.random and not draws:
+        raise ConfigError("--draws", draws, "--random needs --draws N (N >= 1)")
+    if draws and not sw.random:
+        raise ConfigError("--draws", draws, "has no --random axis to draw")
+    sw.draws = draws or 0
+    sw.draw_seed = draw_seed or 0
 
 
 def build_sweep(
@@ -422,49 +470,16 @@ def build_sweep(
     variants: list[str] | None = None,
 ) -> Sweep:
     """A :class:`Sweep` from the flags' (or a sweep file's) texts; ConfigError on the first
-    problem."""
+    problem (scenarios, then axes, draws, seeds, faults)."""
     from sim_bridge.faults.spec import parse_fault_spec
 
     sw = Sweep()
-    for s in scenarios:
-        sw.scenarios.append(scenario_ref(s))
-    for c in courses:
-        sw.scenarios.extend(course_refs(c))
-    labels = [s.ident for s in sw.scenarios]
-    if len(set(labels)) != len(labels):
-        raise ConfigError(
-            "--scenario", [s.label for s in sw.scenarios], "a scenario is listed twice"
-        )
-    for v in variants or []:
-        name, sets = parse_variant(v)
-        if name in sw.variants:
-            raise ConfigError("--variant", name, "listed twice")
-        sw.variants[name] = sets
-    for g in grid:
-        sw.grid.append(parse_grid(g))
-    for r in random:
-        sw.random.append(parse_random(r))
-    paths = sw.swept_paths()
-    dup = [p for p in paths if paths.count(p) > 1]
-    if dup:
-        raise ConfigError("--grid/--random", dup[0], "swept twice")
-    for item in fixed:
-        parse_override(item)
-        if item.partition("=")[0].strip() in paths:
-            raise ConfigError("--set", item, "is also swept (--grid/--random)")
-    sw.fixed = list(fixed)
-    if sw.random:
-        if not draws:
-            raise ConfigError("--draws", draws, "--random needs --draws N (N >= 1)")
-        sw.draws = draws
-    elif draws:
-        raise ConfigError("--draws", draws, "has no --random axis to draw")
-    sw.draw_seed = draw_seed or 0
+    _add_scenarios(sw, scenarios, courses)
+    _add_axes(sw, grid, random, variants or [], fixed)
+    _add_draws(sw, draws, draw_seed)
     if seeds is not None:
         sw.seeds = list(parse_seeds(seeds))
     for f in faults:
         parse_fault_spec(f)
     sw.faults = list(faults)
-    if not sw.scenarios:
-        sw.scenarios.append(scenario_ref("short"))
     return sw

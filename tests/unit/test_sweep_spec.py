@@ -7,6 +7,7 @@ from __future__ import annotations
 import errno
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -48,7 +49,17 @@ def test_seeds_ranges_and_lists() -> None:
 
 
 def test_runs_are_the_product_in_a_fixed_order_with_stable_distinct_ids() -> None:
-    args = (["short"], [], ["controller.k_d=0.5,1"], [], None, None, "0-2", ["duration=5"], [])
+    args: tuple[Any, ...] = (
+        ["short"],
+        [],
+        ["controller.k_d=0.5,1"],
+        [],
+        None,
+        None,
+        "0-2",
+        ["duration=5"],
+        [],
+    )
     a, b = build_sweep(*args).runs(), build_sweep(*args).runs()
     assert len(a) == 6
     assert [r.run_id for r in a] == [r.run_id for r in b]  # stable (not Python's salted hash)
@@ -180,7 +191,7 @@ def test_a_disc_field_keeps_the_leaders_route_free(
         "width": width,
         "index": index,
     }
-    route, p = route_of(params)
+    route, _ = route_of(params)
     sc = course_scenario(params)
     w = _world(sc)
     clear = w.segment_clearance(route[:-1], route[1:])
@@ -222,9 +233,8 @@ def test_a_corridors_centre_line_is_free_by_half_its_width(
 
 
 def test_generated_courses_load_as_scenarios() -> None:
-    from sim_bridge.sweep.spec import course_refs
     from sim_bridge.sweep.runs import load_spec
-    from sim_bridge.sweep.spec import RunSpec
+    from sim_bridge.sweep.spec import RunSpec, course_refs
 
     for ref in course_refs("discs,density=0.2,robots=6,count=2") + course_refs(
         "corridor,width=1.2,turns=3"
@@ -250,7 +260,7 @@ def test_results_csv_is_replaced_atomically(
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
     monkeypatch.setattr(files, "_write_all", half_then_enospc)
-    more = rows + [{**rows[0], "run_id": "b", "passed": "false"}]
+    more = [*rows, {**rows[0], "run_id": "b", "passed": "false"}]
     with pytest.raises(OSError):
         write_results(tmp_path, more, [])
     assert (tmp_path / "results.csv").read_bytes() == before
