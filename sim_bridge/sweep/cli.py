@@ -141,7 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
         "count; 1 = this process)",
     )
     ap.add_argument(
-        "--batch", type=int, default=None, help="runs per task (default: from the run count, <= 8)"
+        "--batch", type=int, default=None, help="runs per task (default: from the run count, <= 16)"
     )
     ap.add_argument(
         "--limit",
@@ -155,6 +155,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="list the runs (id, scenario, values, seed, done?) and exit",
     )
     ap.add_argument("--no-plots", action="store_true", help="do not write D/plots/")
+    ap.add_argument(
+        "--simulate",
+        choices=("ensemble", "each"),
+        default="ensemble",
+        help="ensemble: each batch stepped in one set of arrays (default, faster); each: "
+        "every run through its own BatchSim (the same rows)",
+    )
     ap.add_argument("--quiet", action="store_true", help="no progress lines")
     return ap
 
@@ -383,7 +390,7 @@ def _execute(
     sigs = (signal.SIGTERM, signal.SIGHUP) if main_thread else ()
     prev = {s: signal.signal(s, _exit_on_signal) for s in sigs}
     try:
-        run_all(work, args.engine, workers, args.address, on_rows)
+        run_all(work, args.engine, workers, args.address, on_rows, args.simulate)
         if rows:
             write_results(out, table(), swept)
     except KeyboardInterrupt:

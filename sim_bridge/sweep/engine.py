@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import multiprocessing
 import signal
+from functools import partial
 from collections.abc import Callable
 from typing import Any
 
@@ -28,8 +29,9 @@ def batches(specs: list[RunSpec], size: int) -> list[list[RunSpec]]:
 
 
 def default_batch(n_runs: int, workers: int) -> int:
-    """Small enough that every worker has several batches (checkpoints, balance), at most 4."""
-    return max(1, min(4, n_runs // max(8 * workers, 1)))
+    """Big enough for an ensemble to pay (its cost per run falls with the batch), small
+    enough that every worker has a few batches (checkpoints, balance): at most 16."""
+    return max(1, min(16, n_runs // max(3 * workers, 1)))
 
 
 def _ignore_sigint() -> None:
@@ -38,18 +40,18 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def run_local(work: list[list[RunSpec]], workers: int, on_rows: OnRows) -> None:
+def run_local(work: list[list[RunSpec]], workers: int, on_rows: OnRows, simulate: str) -> None:
     """Each batch through run_batch in a pool of ``workers`` processes (1: in this one)."""
     if workers <= 1 or len(work) <= 1:
         for b in work:
-            on_rows(run_batch(b))
+            on_rows(run_batch(b, simulate))
         return
     # spawn, not fork: a forked child of a process with threads (a test runner,
     # Zenoh) can inherit a held lock; spawn costs one import per worker
     ctx = multiprocessing.get_context("spawn")
     pool = ctx.Pool(min(workers, len(work)), initializer=_ignore_sigint)
     try:
-        for rows in pool.imap_unordered(run_batch, work):
+        for rows in pool.imap_unordered(partial(run_batch, simulate=simulate), work):
             on_rows(rows)
         pool.close()
     finally:
@@ -98,7 +100,9 @@ def local_cluster(workers: int) -> Any:
     )
 
 
-def run_dask(work: list[list[RunSpec]], address: str, on_rows: OnRows, workers: int = 2) -> None:
+def run_dask(
+    work: list[list[RunSpec]], address: str, on_rows: OnRows, workers: int, simulate: str
+) -> None:
     """Each batch as one task on the cluster at ``address`` (``local``: a LocalCluster of
     ``workers`` processes started here); rows as tasks finish."""
     from dask.distributed import as_completed
@@ -108,7 +112,7 @@ def run_dask(work: list[list[RunSpec]], address: str, on_rows: OnRows, workers: 
         client = dask_client(cluster.scheduler_address if cluster is not None else address)
         futures: list[Any] = []
         try:
-            futures = [client.submit(run_batch, b, pure=False) for b in work]
+            futures = [client.submit(run_batch, b, simulate, pure=False) for b in work]
             for fut in as_completed(futures):
                 on_rows(fut.result())
         finally:
@@ -121,10 +125,15 @@ def run_dask(work: list[list[RunSpec]], address: str, on_rows: OnRows, workers: 
 
 
 def run_all(
-    work: list[list[RunSpec]], engine: str, workers: int, address: str | None, on_rows: OnRows
+    work: list[list[RunSpec]],
+    engine: str,
+    workers: int,
+    address: str | None,
+    on_rows: OnRows,
+    simulate: str = "ensemble",
 ) -> None:
     if engine == "dask":
         assert address is not None
-        run_dask(work, address, on_rows, workers)
+        run_dask(work, address, on_rows, workers, simulate)
     else:
-        run_local(work, workers, on_rows)
+        run_local(work, workers, on_rows, simulate)

@@ -2,11 +2,13 @@
 and turn each summary into a result row.
 
 ``run_batch(specs) -> rows`` is what every engine's worker calls (a multiprocessing
-worker, a dask worker). The simulation itself is one call, :data:`SIMULATE`
-(``list[LoadedScenario] -> list[summary]``): today each scenario through
-:class:`sim_bridge.backends.inprocess.BatchSim` in turn; an ensemble stepper that
-runs many scenarios in one set of arrays drops in by assigning it there (or passing
-``simulate=``), nothing else changes.
+worker, a dask worker). The simulation itself is one call
+(``list[LoadedScenario] -> list[summary]``), chosen by ``--simulate``: ``ensemble``
+(the default: sim_bridge.backends.ensemble.run_ensemble steps the whole batch in one
+set of arrays) or ``each`` (each scenario through its own
+:class:`sim_bridge.backends.inprocess.BatchSim` in turn). Both give the same rows
+(tests/system/test_sweep_engines.py); another stepper is one more entry in
+:data:`SIMULATORS`.
 """
 
 from __future__ import annotations
@@ -31,8 +33,17 @@ def simulate_each(scenarios: list[LoadedScenario]) -> list[dict[str, Any]]:
     return [BatchSim(ls).run() for ls in scenarios]
 
 
-SIMULATE: Simulate = simulate_each
-"""The batch simulator the sweep uses (e.g. ``sim_bridge.backends.ensemble.run_ensemble``)."""
+def simulate_ensemble(scenarios: list[LoadedScenario]) -> list[dict[str, Any]]:
+    """The batch stepped as one ensemble (sim_bridge/backends/ensemble.py: one set of
+    arrays, grouped by the law's string choices; each run's summary as it alone gives)."""
+    from sim_bridge.backends.ensemble import run_ensemble
+
+    return run_ensemble(scenarios)
+
+
+SIMULATORS: dict[str, Simulate] = {"ensemble": simulate_ensemble, "each": simulate_each}
+SIMULATE = "ensemble"
+"""The default of ``--simulate``: which of :data:`SIMULATORS` steps a batch."""
 
 
 def course_yaml(params: dict[str, Any]) -> str:
@@ -58,11 +69,13 @@ def load_spec(spec: RunSpec, tmp: Path | None = None) -> LoadedScenario:
     return load_run(path, spec.overrides(), list(spec.faults), "inprocess", seed=spec.seed)
 
 
-def run_batch(specs: list[RunSpec], simulate: Simulate | None = None) -> list[Row]:
-    """Rows of ``specs`` (in their order): every worker of every engine calls this."""
+def run_batch(specs: list[RunSpec], simulate: str | Simulate | None = None) -> list[Row]:
+    """Rows of ``specs`` (in their order): every worker of every engine calls this.
+    ``simulate``: a name of :data:`SIMULATORS` (picklable, for workers) or a function."""
+    sim = SIMULATORS[simulate or SIMULATE] if not callable(simulate) else simulate
     with tempfile.TemporaryDirectory(prefix="platoon-sweep-") as tmp:
         scenarios = [load_spec(s, Path(tmp)) for s in specs]
-        summaries = (simulate or SIMULATE)(scenarios)
+        summaries = sim(scenarios)
     return [
         row_from_summary(spec, ls, summary)
         for spec, ls, summary in zip(specs, scenarios, summaries, strict=True)

@@ -122,3 +122,11 @@ def test_the_dask_engine_on_a_local_cluster_gives_the_local_engines_rows(
     assert r.returncode == 0, r.stderr
     assert "on dask (local)" in r.stdout
     assert (out / "results.csv").read_text() == reference
+
+
+def test_each_run_alone_gives_the_ensembles_rows(reference: str, tmp_path: Path) -> None:
+    """--simulate each (every run its own BatchSim) and the default ensemble: one table."""
+    out = tmp_path / "D"
+    argv = [*SWEEP, "--simulate", "each", "--workers", "1", "--quiet", "--out", str(out)]
+    assert cli.main(argv) == 0
+    assert (out / "results.csv").read_text() == reference
