@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import multiprocessing
 import signal
-from functools import partial
 from collections.abc import Callable
+from functools import partial
 from typing import Any
 
 from sim_bridge.sweep.results import Row
