@@ -48,7 +48,8 @@ controller.start_envelope=printed' --out D
   (the same command again resumes; --dry-run lists the runs)
 
 Writes D/results.csv (one row per run, atomically after every batch; also
-D/results.parquet with pyarrow), D/plots/*.png (the 'plots' extra), D/sweep.json,
+D/results.parquet with pyarrow), D/summary.md (success rate and median goal time
+against each swept parameter), D/plots/*.png (the 'plots' extra), D/sweep.json,
 D/courses/*.yaml (each generated course, for platoon-sim --scenario).
 Exit status: 0 every run has its row, 130 interrupted (resume: run it again),
 2 bad flag or sweep file."""
@@ -413,8 +414,11 @@ def _execute(
 def _finish(
     args: argparse.Namespace, sweep: Any, table: list[dict[str, str]], specs: list[Any]
 ) -> None:
+    from sim_bridge.sweep.plots import summary_markdown
+
     out: Path = args.out
     mine = [r for r in table if r["run_id"] in {s.run_id for s in specs}]
+    write_atomic(out / "summary.md", summary_markdown(mine, sweep.swept_paths()))
     if not args.no_plots and mine:
         try:
             import matplotlib  # noqa: F401

@@ -101,3 +101,24 @@ def plot_sweep(rows: list[Row], swept: list[str], out: Path) -> list[Path]:
         plt.close(fig)
         written.append(path)
     return written
+
+
+def summary_markdown(rows: list[Row], swept: list[str]) -> str:
+    """Per varying parameter, a Markdown table: value, variant, runs, passed, success
+    rate, median goal time (``D/summary.md``; no plotting library needed)."""
+    lines = [f"# platoon-sweep summary ({len(rows)} runs)", ""]
+    params = parameters(rows, swept) or ["scenario"]
+    for param in params:
+        lines += [
+            f"## against {param}",
+            "",
+            f"| {param} | variant | runs | passed | rate | median goal time [s] |",
+            "|---|---|---|---|---|---|",
+        ]
+        by = outcome_by(rows, param)
+        for var in sorted(by):
+            for value, n, p, med in by[var]:
+                g = "-" if med is None else f"{med:.2f}"
+                lines.append(f"| {value} | {var} | {n} | {p} | {p / n:.2f} | {g} |")
+        lines.append("")
+    return "\n".join(lines)
