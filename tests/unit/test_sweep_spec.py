@@ -268,3 +268,50 @@ def test_results_csv_is_replaced_atomically(
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
         ["results.csv", *(["results.parquet"] if (tmp_path / "results.parquet").exists() else [])]
     )
+
+
+def test_the_dask_engine_without_dask_is_one_line_naming_the_extra(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import sys
+
+    monkeypatch.setitem(sys.modules, "dask", None)  # import dask: ImportError, as uninstalled
+    monkeypatch.setitem(sys.modules, "dask.distributed", None)
+    argv = ["--engine", "dask", "--address", "tcp://127.0.0.1:1", "--out", str(tmp_path)]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "pip install 'platoon[dask]'" in err
+
+
+def test_without_matplotlib_one_line_says_so_and_the_table_is_kept(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A finished sweep run again (nothing left to run) rewrites its summary and plots;
+    without the plots extra it says so in one line and keeps results.csv."""
+    import sys
+
+    sw = build_sweep(["short"], [], ["controller.k_d=0.5,1"], [], None, None, None, [], [])
+    rows = [
+        {
+            "run_id": r.run_id,
+            "scenario": "short",
+            "robots": "3",
+            "seed": "7",
+            "controller.k_d": str(dict(r.values)["controller.k_d"]),
+            "passed": "true",
+            "goal_time": "17.5",
+        }
+        for r in sw.runs()
+    ]
+    write_results(tmp_path, rows, sw.swept_paths())
+    before = (tmp_path / "results.csv").read_text()
+    monkeypatch.setitem(sys.modules, "matplotlib", None)
+    argv = ["--scenario", "short", "--grid", "controller.k_d=0.5,1", "--out", str(tmp_path)]
+    assert cli.main(argv) == 0
+    out = capsys.readouterr().out
+    assert "2 already in" in out and "running 0" in out
+    assert [ln for ln in out.splitlines() if ln.startswith("plots:")] == [
+        "plots: not written: they need matplotlib: pip install 'platoon[plots]'"
+    ]
+    assert (tmp_path / "results.csv").read_text() == before
+    assert "| 0.5 | all | 1 | 1 | 1.00 | 17.50 |" in (tmp_path / "summary.md").read_text()
