@@ -32,10 +32,13 @@ def parameters(rows: list[Row], swept: list[str]) -> list[str]:
         return []
     cands = [c for c in rows[0] if c.startswith("course.")] + ["robots"]
     cands += [s for s in swept if s != VARIANT]
-    out = []
+    out: list[str] = []
+    seen: set[tuple[str, ...]] = set()
     for c in cands:
-        if c not in out and len({r.get(c, "") for r in rows}) > 1:
+        col = tuple(r.get(c, "") for r in rows)
+        if c not in out and len(set(col)) > 1 and col not in seen:  # robots = course.robots
             out.append(c)
+            seen.add(col)
     return out
 
 
@@ -103,22 +106,33 @@ def plot_sweep(rows: list[Row], swept: list[str], out: Path) -> list[Path]:
     return written
 
 
+def _count(rs: list[Row], col: str) -> int:
+    return sum(r.get(col, "") not in ("", "0", "false") for r in rs)
+
+
 def summary_markdown(rows: list[Row], swept: list[str]) -> str:
     """Per varying parameter, a Markdown table: value, variant, runs, passed, success
-    rate, median goal time (``D/summary.md``; no plotting library needed)."""
+    rate, median goal time, and how many runs broke a hard constraint or stalled
+    (``D/summary.md``; no plotting library needed)."""
     lines = [f"# platoon-sweep summary ({len(rows)} runs)", ""]
     params = parameters(rows, swept) or ["scenario"]
     for param in params:
         lines += [
             f"## against {param}",
             "",
-            f"| {param} | variant | runs | passed | rate | median goal time [s] |",
-            "|---|---|---|---|---|---|",
+            f"| {param} | variant | runs | passed | rate | median goal time [s] "
+            "| runs with violations | runs stalled |",
+            "|---|---|---|---|---|---|---|---|",
         ]
         by = outcome_by(rows, param)
         for var in sorted(by):
             for value, n, p, med in by[var]:
+                rs = [r for r in rows if (r.get(VARIANT, "") or "all") == var]
+                rs = [r for r in rs if r.get(param, "") == value]
                 g = "-" if med is None else f"{med:.2f}"
-                lines.append(f"| {value} | {var} | {n} | {p} | {p / n:.2f} | {g} |")
+                lines.append(
+                    f"| {value} | {var} | {n} | {p} | {p / n:.2f} | {g} "
+                    f"| {_count(rs, 'violations')} | {_count(rs, 'stall')} |"
+                )
         lines.append("")
     return "\n".join(lines)

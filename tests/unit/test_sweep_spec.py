@@ -314,4 +314,4 @@ def test_without_matplotlib_one_line_says_so_and_the_table_is_kept(
         "plots: not written: they need matplotlib: pip install 'platoon[plots]'"
     ]
     assert (tmp_path / "results.csv").read_text() == before
-    assert "| 0.5 | all | 1 | 1 | 1.00 | 17.50 |" in (tmp_path / "summary.md").read_text()
+    assert "| 0.5 | all | 1 | 1 | 1.00 | 17.50 | 0 | 0 |" in (tmp_path / "summary.md").read_text()
