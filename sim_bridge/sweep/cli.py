@@ -294,14 +294,7 @@ def main(argv: list[str] | None = None) -> int:
     done_ids = {r.get("run_id") for r in old}
     todo = [s for s in specs if s.run_id not in done_ids]
     if args.dry_run:
-        for s in specs:
-            mark = "done" if s.run_id in done_ids else "todo"
-            print(
-                f"{s.run_id}  {mark}  {s.scenario.label}  "
-                f"{json.dumps(dict(s.values))}  seed={s.seed}"
-            )
-        print(f"{len(specs)} runs, {len(specs) - len(todo)} already in {out / 'results.csv'}")
-        return 0
+        return _dry_run(specs, done_ids, len(specs) - len(todo), out)
     try:
         check_specs(todo)
     except ConfigError as exc:
@@ -312,6 +305,22 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as exc:
         return _fail(f"--out = '{out}': cannot write: {exc.strerror}")
     return _execute(args, sweep, specs, old, todo)
+
+
+def _dry_run(specs: list[Any], done_ids: set[Any], already: int, out: Path) -> int:
+    """``--dry-run``: one line per run; a closed pipe (``| head``) ends it quietly."""
+    try:
+        for s in specs:
+            mark = "done" if s.run_id in done_ids else "todo"
+            print(
+                f"{s.run_id}  {mark}  {s.scenario.label}  "
+                f"{json.dumps(dict(s.values))}  seed={s.seed}"
+            )
+        print(f"{len(specs)} runs, {already} already in {out / 'results.csv'}")
+        sys.stdout.flush()
+    except BrokenPipeError:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    return 0
 
 
 def _write_inputs(out: Path, sweep: Any, specs: list[Any], argv: list[str] | None) -> None:
