@@ -59,9 +59,17 @@ class ScenarioLeader:
     within it)."""
     waypoint_tolerance: float | None = None
     """m; None: the robot config's ``leader.waypoint_tolerance``."""
+    trace: str | None = None
+    """A recorded joystick trace (CSV ``t,u,w``, relative to the scenario file) the
+    leader replays instead of driving to waypoints (agent/control/trace_leader.py)."""
 
     def validate(self) -> None:
-        require(len(self.waypoints) >= 1, "waypoints", self.waypoints, "need at least one")
+        require(
+            len(self.waypoints) >= 1 or self.trace is not None,
+            "waypoints",
+            self.waypoints,
+            "need at least one (or a trace)",
+        )
         require(1 <= self.laps <= 10_000, "laps", self.laps, "must be in [1, 10000]")
         for i, wp in enumerate(self.waypoints):
             require(len(wp) == 2, f"waypoints[{i}]", wp, "a waypoint is [x, y]")
@@ -168,7 +176,7 @@ def robot_dict_for(base: dict[str, Any], sc: Scenario, i: int) -> dict[str, Any]
     )
     lead = data.setdefault("leader", {})
     lead["waypoints"] = [list(w) for w in sc.leader.waypoints] * sc.leader.laps
-    for key in ("cruise_speed", "goal_tolerance", "waypoint_tolerance"):
+    for key in ("cruise_speed", "goal_tolerance", "waypoint_tolerance", "trace"):
         value = getattr(sc.leader, key)
         if value is not None:  # else the robot config's (its validation checks the range)
             lead[key] = value
@@ -288,6 +296,8 @@ def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ())
         raise ConfigError("", data, "the top level must be a mapping", str(p))
     _apply_overrides(data, overrides, p)
     sc, world = _scenario_and_world(data, p)
+    if sc.leader.trace is not None:  # relative to the scenario; the agents run elsewhere
+        sc.leader.trace = str((p.parent / sc.leader.trace).resolve())
     base = _base_robot_config(sc, p)
     configs = []
     for i in range(len(sc.robots)):

@@ -82,6 +82,8 @@ class LeaderState:
     waypoint: int = 0
     done: bool = False
     prev_u: float = 0.0
+    clock: float = 0.0
+    """Trace replay (agent/control/trace_leader.py): the trace time reached."""
 
 
 @dataclass(frozen=True)

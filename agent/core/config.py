@@ -273,8 +273,19 @@ class LeaderConfig:
     waypoints: list[list[float]] = field(default_factory=list)
     pose_source: Literal["sim", "odometry", "external", "teleop"] = "sim"
     teleop_timeout: float = 0.5
+    trace: str | None = None
+    """A recorded joystick trace (CSV ``t,u,w``, agent/core/joystick_trace.py) the
+    leader replays instead of following waypoints (agent/control/trace_leader.py);
+    None: waypoints (or live tele-operation with ``pose_source: teleop``)."""
 
     def validate(self) -> None:
+        if self.trace is not None:
+            from agent.core.joystick_trace import read_trace
+
+            try:
+                read_trace(self.trace)
+            except ValueError as exc:
+                raise ConfigError("trace", self.trace, str(exc)) from None
         for name in (
             "cruise_speed",
             "k_p",

@@ -88,7 +88,12 @@ def encode_state(s: TickState) -> dict[str, Any]:
         # every field of ApcState by name, so a field added to the law's state
         # is recorded (and compared on replay) without a change here
         "apc": {f.name: _f(getattr(a, f.name)) for f in dataclasses.fields(a)},
-        "leader": [int(s.leader.waypoint), bool(s.leader.done), _f(s.leader.prev_u)],
+        "leader": [
+            int(s.leader.waypoint),
+            bool(s.leader.done),
+            _f(s.leader.prev_u),
+            _f(s.leader.clock),
+        ],
         "lost": bool(s.lost),
         "fwa": s.follower_was_alive,
         "odom": [[_f(v) for v in o] for o in s.odom],
@@ -96,10 +101,10 @@ def encode_state(s: TickState) -> dict[str, Any]:
 
 
 def decode_state(d: dict[str, Any]) -> TickState:
-    wp, done, prev_u = d["leader"]
+    wp, done, prev_u, *rest = d["leader"]  # logs before the trace leader have no clock
     return TickState(
         apc=scalar_apc(**d["apc"]),
-        leader=LeaderState(waypoint=wp, done=done, prev_u=prev_u),
+        leader=LeaderState(waypoint=wp, done=done, prev_u=prev_u, clock=rest[0] if rest else 0.0),
         lost=d["lost"],
         follower_was_alive=d["fwa"],
         odom=tuple((o[0], o[1], o[2], o[3]) for o in d["odom"]),

@@ -32,6 +32,8 @@ import numpy as np
 from agent.control.apc import SCALAR, ApcInput, ApcParams, ApcState, apc_step
 from agent.control.guard import Guard
 from agent.control.leader import LeaderState, VfoParams, vfo_params, vfo_step
+from agent.control.trace_leader import trace_step
+from agent.core.joystick_trace import read_trace
 from agent.control.perception import compensate_motion, obstacle_distances, range_bearing
 from agent.core.config import RobotConfig
 from drivers.base import Detection, Odometry, Pose2D, Scan
@@ -199,6 +201,8 @@ class Policy:
     pose_source: Literal["sim", "odometry", "external", "teleop"]
     vfo: VfoParams
     waypoints: np.ndarray
+    trace: np.ndarray | None = None
+    """Leader: the joystick trace it replays (``leader.trace``), rows (t, u, w)."""
 
     @classmethod
     def from_config(cls, cfg: RobotConfig) -> Policy:
@@ -206,6 +210,10 @@ class Policy:
         s = cfg.safety
         waypoints = np.asarray(cfg.leader.waypoints, dtype=float).reshape(-1, 2)
         waypoints.flags.writeable = False
+        trace = None
+        if cfg.robot.role == "leader" and cfg.leader.trace is not None:
+            trace = read_trace(cfg.leader.trace)  # checked when the config was loaded
+            trace.flags.writeable = False
         return cls(
             role="leader" if cfg.robot.role == "leader" else "follower",
             has_follower=cfg.robot.follower is not None,
@@ -228,6 +236,7 @@ class Policy:
             pose_source=cfg.leader.pose_source,
             vfo=vfo_params(cfg),
             waypoints=waypoints,
+            trace=trace,
         )
 
 
@@ -369,6 +378,8 @@ def _leader(
         if t is None or is_stale(t.rx_stamp, policy.teleop_timeout, x.now):
             return {"u": 0.0, "w": 0.0, "q_in": q_in}, st
         return {"u": q_in * t.u, "w": t.omega, "q_in": q_in}, st
+    if policy.trace is not None:
+        return _trace_leader(policy, x, st, q_in, stale, events)
     p = x.pose
     if p is None or is_stale(p.stamp, policy.pose_timeout, x.now):
         stale.append("pose")
@@ -385,4 +396,37 @@ def _leader(
     if out.state.done and not st.leader.done:
         events.append(Event("goal reached", level="INFO"))
     diag = {"u": out.u, "w": out.w, "q_in": q_in, "waypoint": float(out.state.waypoint)}
+    return diag, replace(st, leader=out.state)
+
+
+def _leader_scan(policy: Policy, x: TickInputs, st: TickState) -> np.ndarray | None:
+    """The leader's fresh LiDAR points, motion-compensated (None: no clearance rules)."""
+    scan = x.scan if policy.clearance_check else None
+    if scan is None or is_stale(scan.stamp, policy.scan_timeout, x.now):
+        return None
+    pts = scan.points
+    cur, then = _pose_at(st.odom, x.now), _pose_at(st.odom, scan.stamp)
+    if len(pts) and cur is not None and then is not None:
+        pts = compensate_motion(pts, then, cur)
+    return pts
+
+
+def _trace_leader(
+    policy: Policy,
+    x: TickInputs,
+    st: TickState,
+    q_in: float,
+    stale: list[str],
+    events: list[Event],
+) -> tuple[dict[str, float], TickState]:
+    """The recorded joystick trace (agent/control/trace_leader.py). Its clock stands
+    still while the guard zeroes the wheels anyway (e-stop, a stale motor), so the
+    replay resumes where the robot stopped instead of skipping a piece of the path."""
+    assert policy.trace is not None
+    if x.estop or stale:
+        return {"u": 0.0, "w": 0.0, "q_in": q_in, "trace_clock": st.leader.clock}, st
+    out = trace_step(policy.vfo, st.leader, policy.trace, q_in, policy.dt, _leader_scan(policy, x, st))
+    if out.state.done and not st.leader.done:
+        events.append(Event("trace replayed to its end", level="INFO"))
+    diag = {"u": out.u, "w": out.w, "q_in": q_in, "trace_clock": out.state.clock}
     return diag, replace(st, leader=out.state)

@@ -43,6 +43,8 @@ import numpy as np
 import zenoh
 
 from agent.control.leader import vfo_params, waypoint_progress
+from agent.control.trace_leader import mirror_clock
+from agent.core.joystick_trace import read_trace
 from agent.core.keys import FleetKeys
 from agent.link.wire import decode_q
 from drivers.sim.wire import CmdVelMsg, SenseMsg, SimKeys, decode_cmd_vel
@@ -105,6 +107,10 @@ class Bridge:
         self.waypoints = np.asarray(ls.configs[0].leader.waypoints, dtype=float).reshape(-1, 2)
         self.wp = 0
         self.leader_done = False
+        self.trace = None  # leader.trace: done when the replay's clock (mirrored) ends
+        self.trace_clock = 0.0
+        if ls.configs[0].leader.trace is not None:
+            self.trace = read_trace(ls.configs[0].leader.trace)
         m = len(self.ids)
         self._cond = threading.Condition()
         self._cmd: dict[int, CmdVelMsg] = {}
@@ -279,7 +285,14 @@ class Bridge:
                 self.misses[i] += 1
                 if len(self.miss_log) < 50:
                     self.miss_log.append((self.ids[i], k))
-        self.wp, done = waypoint_progress(self.vfo, self.wp, P[0, 0], P[0, 1], self.waypoints)
+        if self.trace is not None:
+            # the leader's own clock, reconstructed from its command (trace_leader.py)
+            self.trace_clock = mirror_clock(
+                self.trace, self.trace_clock, u[0], w[0], self.ls.scenario.dt, self.vfo
+            )
+            done = self.trace_clock >= self.trace[-1, 0]
+        else:
+            self.wp, done = waypoint_progress(self.vfo, self.wp, P[0, 0], P[0, 1], self.waypoints)
         self.leader_done = self.leader_done or done
         diag = {
             "exit_d": np.zeros(len(self.ids) - 1, bool),

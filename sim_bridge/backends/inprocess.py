@@ -22,8 +22,10 @@ import numpy as np
 from agent.control.apc import ApcInput, ApcParams, ApcState, apc_step
 from agent.control.guard import clamp_command
 from agent.control.leader import LeaderState, vfo_params, vfo_step
+from agent.control.trace_leader import trace_step
 from agent.control.perception import compensate_motion, obstacle_distances, pad_scans, range_bearing
 from agent.core.files import atomic_output
+from agent.core.joystick_trace import read_trace
 from sim_bridge.backends.runloop import Progress, run_steps, summarise
 from sim_bridge.backends.stepper import WorldStepper
 from sim_bridge.faults.report import FaultObserver
@@ -137,6 +139,9 @@ class BatchSim:
         self.vfo = vfo_params(ls.configs[0])
         self.waypoints = np.asarray(ls.configs[0].leader.waypoints, dtype=float)
         self.leader = LeaderState()
+        self.joystick = None  # leader.trace: the recorded joystick trace it replays
+        if ls.configs[0].leader.trace is not None:
+            self.joystick = read_trace(ls.configs[0].leader.trace)
         self.u_max = np.array([c.controller.u_max for c in ls.configs])
         self.w_max = np.array([c.controller.w_max for c in ls.configs])
         self.q_prev = np.zeros(self.m - 1)  # q sent by follower j to its predecessor, last step
@@ -206,7 +211,10 @@ class BatchSim:
         lead_pts = None
         if self.ls.configs[0].leader.clearance_check:
             lead_pts = compensate_motion(sen.scans[0], sen.scan_poses[0], P[0])
-        lead = vfo_step(self.vfo, self.leader, P[0], self.waypoints, float(q_rx[0]), lead_pts)
+        if self.joystick is not None:
+            lead = trace_step(self.vfo, self.leader, self.joystick, float(q_rx[0]), self.dt, lead_pts)
+        else:
+            lead = vfo_step(self.vfo, self.leader, P[0], self.waypoints, float(q_rx[0]), lead_pts)
         self.leader = lead.state
         u = np.concatenate([[lead.u], out.u])
         w = np.concatenate([[lead.w], out.w])
