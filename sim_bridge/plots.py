@@ -226,6 +226,21 @@ def trace_from_recordings(rrd_paths: list[Path], ls: Any, out_path: Path) -> Pat
     return out_path
 
 
+def trace_path(trace: np.ndarray, start: np.ndarray, substeps: int = 10) -> np.ndarray:
+    """(N, 3) poses of a unicycle driving a joystick trace (rows t, u, w, each held
+    to the next row) exactly from ``start`` (x, y, theta): the path a trace-replay
+    leader drives whatever q does (agent/control/trace_leader.py)."""
+    x, y, th = (float(v) for v in start)
+    out = [(x, y, th)]
+    for (t0, u, w), t1 in zip(trace[:-1], trace[1:, 0], strict=True):
+        h = (t1 - t0) / substeps
+        for _ in range(substeps):
+            x, y = x + u * np.cos(th) * h, y + u * np.sin(th) * h
+            th += w * h
+        out.append((x, y, th))
+    return np.asarray(out)
+
+
 def plot_course(ls: Any, path: Path) -> Path:
     """A picture of a scenario as its file describes it (docs/scenarios.md): walls as
     their rectangles, discs, polygons, the bounds, each robot's start pose with its
@@ -254,6 +269,12 @@ def plot_course(ls: Any, path: Path) -> Path:
         ax.add_patch(Circle((x, y), r, fill=False, color=colour, lw=1))
         ax.arrow(x, y, 1.5 * r * np.cos(th), 1.5 * r * np.sin(th), color=colour, width=0.01)
     wp = np.asarray(ls.configs[0].leader.waypoints[: len(sc.leader.waypoints)], dtype=float)
+    if ls.configs[0].leader.trace is not None:  # the recorded path the replay drives
+        from agent.core.joystick_trace import read_trace
+
+        path_xy = trace_path(read_trace(ls.configs[0].leader.trace), ls.start_poses()[0])
+        ax.plot(path_xy[:, 0], path_xy[:, 1], "r--", lw=0.8)
+        ax.plot(*path_xy[-1, :2], "rx")
     if len(wp):
         start = ls.start_poses()[0, :2]
         route = np.vstack([start, wp])
@@ -270,7 +291,8 @@ def plot_course(ls: Any, path: Path) -> Path:
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.set_title(f"{sc.name}: {len(ls.ids)} robots (leader red), waypoints in order")
+    what = "its recorded path" if ls.configs[0].leader.trace else "waypoints in order"
+    ax.set_title(f"{sc.name}: {len(ls.ids)} robots (leader red), {what}")
     fig.tight_layout()
     with atomic_output(path) as f:
         fig.savefig(f, format="png", dpi=80)

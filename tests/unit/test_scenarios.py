@@ -15,6 +15,10 @@ from sim_bridge.paths import SCENARIOS
 from sim_bridge.scenario import load_scenario
 
 SHIPPED = sorted(SCENARIOS.glob("*.yaml"))
+RUN_SHORTENED = {"study_b", "experiment"}
+"""A full run of these (rendered camera, about a minute of CPU each) is too much for
+CI: tests/unit/test_studies.py runs them shortened, docs/results.md in full."""
+FULL_RUNS = [p for p in SHIPPED if p.stem not in RUN_SHORTENED]
 
 
 def test_the_shipped_set_is_complete() -> None:
@@ -25,7 +29,7 @@ def test_the_shipped_set_is_complete() -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("path", SHIPPED, ids=[p.stem for p in SHIPPED])
+@pytest.mark.parametrize("path", FULL_RUNS, ids=[p.stem for p in FULL_RUNS])
 def test_shipped_scenario_passes_with_zero_violations(path: Path) -> None:
     ls = load_scenario(path)
     s = BatchSim(ls).run()
