@@ -14,7 +14,6 @@ the figures can be redrawn without running again (``--replot``)."""
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Any

@@ -48,6 +48,40 @@ def pad_scans(scans: list[Array], k: int | None = None) -> Array:
     return out
 
 
+GRAZING_SLOPE = 3.0
+"""drop_isolated: a neighbour counts within ``max(radius, 3 r dphi)`` (r the range,
+dphi the angle to the neighbour): a surface seen at incidence above asin(1/3) = 19
+degrees returns on adjacent beams closer than that, so only far, grazing stretches
+of a wall drop out, never its point nearest the robot or the line of sight."""
+
+
+def drop_isolated(points: Array, radius: float | Array) -> Array:
+    """``controller.scan_filter: isolated``: NaN in place of every return with no
+    neighbour (the previous or next point, in beam order) within ``max(radius,
+    GRAZING_SLOPE r dphi)``. A real surface returns on adjacent beams a few
+    centimetres apart; a ghost echo (a random range on one beam) has no such
+    neighbour. Without the filter one ghost on the line of sight, at a clearance
+    ``m`` near 0, makes ``f = S(m; delta) / m`` (eqs. 26-29) huge for a scan: the
+    bearing bounds jump and the follower turns sharply away from its predecessor
+    (the paper's first loss of sight, Sec. 5.3). Works on (K, 2) or (M, K, 2)
+    padded with NaN rows (missing returns), like the functions below."""
+    pts = np.asarray(points, dtype=float)
+    if pts.shape[-2] < 2:
+        return np.full_like(pts, np.nan)
+    r0 = np.asarray(radius, dtype=float)
+    if pts.ndim == 3:
+        r0 = r0.reshape(-1, 1)
+    rng = np.hypot(pts[..., 0], pts[..., 1])
+    phi = np.arctan2(pts[..., 1], pts[..., 0])
+    keep = np.zeros(pts.shape[:-1], dtype=bool)
+    for shift in (1, -1):
+        nb = np.roll(pts, shift, axis=-2)
+        gap = np.hypot(pts[..., 0] - nb[..., 0], pts[..., 1] - nb[..., 1])
+        dphi = np.abs(np.angle(np.exp(1j * (phi - np.roll(phi, shift, axis=-1)))))
+        keep |= gap < np.maximum(r0, GRAZING_SLOPE * rng * dphi)  # NaN: no neighbour
+    return np.where(keep[..., None], pts, np.nan)
+
+
 def obstacle_distances(
     points: Array, pred: Array, mask_radius: float | Array, rear_mask: float | Array = 0.0
 ) -> tuple[Array, Array, Array, Array]:

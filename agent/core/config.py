@@ -32,6 +32,7 @@ QReading = Literal["printed", "excess", "width", "guarded"]
 ObstacleSign = Literal["printed", "closing"]
 StartEnvelope = Literal["printed", "centred"]
 FollowerMask = Literal["none", "sector"]
+ScanFilter = Literal["none", "isolated"]
 
 
 @dataclass
@@ -149,6 +150,14 @@ class ControllerConfig:
     paper defines them from the static obstacles); ``none``: every return counts."""
     follower_mask_angle: float = 1.0
     """Half-angle (rad) about straight behind of the follower mask."""
+    scan_filter: ScanFilter = "none"
+    """``isolated``: a scan return with no neighbouring beam's return within
+    ``scan_filter_radius`` is a ghost (dust, a reflection, a glint: the "sudden and
+    extreme measurements" of the paper's experiment, Sec. 5.3) and feeds no obstacle
+    term; ``none``: every return counts (agent/control/perception.py, docs/results.md)."""
+    scan_filter_radius: float = 0.15
+    """m; a real surface returns on neighbouring beams closer than this (360 beams:
+    1 degree, 0.14 m apart at 8 m)."""
 
     def __post_init__(self) -> None:
         if self.zeta_beta is None:
@@ -181,6 +190,8 @@ class ControllerConfig:
         for name in positive:
             require(getattr(self, name) > 0, name, getattr(self, name), "must be > 0")
         require(self.mask_margin >= 0, "mask_margin", self.mask_margin, "must be >= 0")
+        r = self.scan_filter_radius
+        require(r > 0, "scan_filter_radius", r, "must be > 0")
         require(
             0 <= self.follower_mask_angle < math.pi,
             "follower_mask_angle",

@@ -30,31 +30,36 @@ def read_trace(path: str | Path) -> np.ndarray:
         raise ValueError(f"cannot read the trace: {exc.strerror or exc}") from None
     rows: list[tuple[float, float, float]] = []
     header_seen = False
-    for n, line in enumerate(text.splitlines(), 1):
-        line = line.strip()
+    for n, raw in enumerate(text.splitlines(), 1):
+        line = raw.strip()
         if not line or line.startswith("#"):
             continue
-        cells = [c.strip() for c in line.split(",")]
         if not header_seen:
-            if cells != ["t", "u", "w"]:
+            if [c.strip() for c in line.split(",")] != ["t", "u", "w"]:
                 raise ValueError(f"line {n}: the header must be 't,u,w', not {line!r}")
             header_seen = True
             continue
-        if len(cells) != 3:
-            raise ValueError(f"line {n}: a row is 't,u,w' (3 numbers), got {line!r}")
-        try:
-            t, u, w = (float(c) for c in cells)
-        except ValueError:
-            raise ValueError(f"line {n}: not three numbers: {line!r}") from None
-        if not all(math.isfinite(v) for v in (t, u, w)):
-            raise ValueError(f"line {n}: every value must be finite, got {line!r}")
-        if rows and t <= rows[-1][0]:
-            raise ValueError(f"line {n}: t = {t:g} is not after the previous row's")
-        if not rows and t < 0:
-            raise ValueError(f"line {n}: the first t must be >= 0, got {t:g}")
-        rows.append((t, u, w))
+        rows.append(_row(n, line, rows[-1][0] if rows else None))
         if len(rows) > MAX_ROWS:
             raise ValueError(f"more than {MAX_ROWS} rows")
     if len(rows) < 2:
         raise ValueError("a trace needs the header and at least 2 rows (the last one ends it)")
     return np.asarray(rows, dtype=float)
+
+
+def _row(n: int, line: str, t_prev: float | None) -> tuple[float, float, float]:
+    """One data row, checked: three finite numbers, t after the previous row's."""
+    cells = line.split(",")
+    if len(cells) != 3:
+        raise ValueError(f"line {n}: a row is 't,u,w' (3 numbers), got {line!r}")
+    try:
+        t, u, w = (float(c) for c in cells)
+    except ValueError:
+        raise ValueError(f"line {n}: not three numbers: {line!r}") from None
+    if not all(math.isfinite(v) for v in (t, u, w)):
+        raise ValueError(f"line {n}: every value must be finite, got {line!r}")
+    if t_prev is not None and t <= t_prev:
+        raise ValueError(f"line {n}: t = {t:g} is not after the previous row's")
+    if t_prev is None and t < 0:
+        raise ValueError(f"line {n}: the first t must be >= 0, got {t:g}")
+    return t, u, w

@@ -32,10 +32,15 @@ import numpy as np
 from agent.control.apc import SCALAR, ApcInput, ApcParams, ApcState, apc_step
 from agent.control.guard import Guard
 from agent.control.leader import LeaderState, VfoParams, vfo_params, vfo_step
+from agent.control.perception import (
+    compensate_motion,
+    drop_isolated,
+    obstacle_distances,
+    range_bearing,
+)
 from agent.control.trace_leader import trace_step
-from agent.core.joystick_trace import read_trace
-from agent.control.perception import compensate_motion, obstacle_distances, range_bearing
 from agent.core.config import RobotConfig
+from agent.core.joystick_trace import read_trace
 from drivers.base import Detection, Odometry, Pose2D, Scan
 
 ODOM_HISTORY = 64
@@ -203,6 +208,9 @@ class Policy:
     waypoints: np.ndarray
     trace: np.ndarray | None = None
     """Leader: the joystick trace it replays (``leader.trace``), rows (t, u, w)."""
+    scan_filter_radius: float = 0.0
+    """``controller.scan_filter: isolated``: drop scan returns with no neighbour
+    within this radius (perception.drop_isolated); 0: off."""
 
     @classmethod
     def from_config(cls, cfg: RobotConfig) -> Policy:
@@ -237,6 +245,7 @@ class Policy:
             vfo=vfo_params(cfg),
             waypoints=waypoints,
             trace=trace,
+            scan_filter_radius=c.scan_filter_radius if c.scan_filter == "isolated" else 0.0,
         )
 
 
@@ -341,6 +350,8 @@ def _follower(
     then = None if scan is None else _pose_at(st.odom, scan.stamp)
     if len(pts) and cur is not None and then is not None:
         pts = compensate_motion(pts, then, cur)
+    if policy.scan_filter_radius > 0 and len(pts):
+        pts = drop_isolated(pts, policy.scan_filter_radius)
     obstacles: tuple[Any, ...] = (math.inf,) * 4  # no scan points: no obstacle
     if seen and len(pts):
         # The follower mask only while its q arrives: a stale q may mean no follower.
@@ -384,13 +395,7 @@ def _leader(
     if p is None or is_stale(p.stamp, policy.pose_timeout, x.now):
         stale.append("pose")
         return {"u": 0.0, "w": 0.0, "q_in": q_in}, st
-    pts = None  # the leader's LiDAR, for its clearance rules (agent/control/leader.py)
-    scan = x.scan if policy.clearance_check else None
-    if scan is not None and not is_stale(scan.stamp, policy.scan_timeout, x.now):
-        pts = scan.points
-        cur, then = _pose_at(st.odom, x.now), _pose_at(st.odom, scan.stamp)
-        if len(pts) and cur is not None and then is not None:
-            pts = compensate_motion(pts, then, cur)
+    pts = _leader_scan(policy, x, st)  # its LiDAR, for its clearance rules (leader.py)
     pose = np.array([p.x, p.y, p.theta])
     out = vfo_step(policy.vfo, st.leader, pose, policy.waypoints, q_in, pts)
     if out.state.done and not st.leader.done:
@@ -408,6 +413,8 @@ def _leader_scan(policy: Policy, x: TickInputs, st: TickState) -> np.ndarray | N
     cur, then = _pose_at(st.odom, x.now), _pose_at(st.odom, scan.stamp)
     if len(pts) and cur is not None and then is not None:
         pts = compensate_motion(pts, then, cur)
+    if policy.scan_filter_radius > 0 and len(pts):
+        pts = drop_isolated(pts, policy.scan_filter_radius)
     return pts
 
 
@@ -425,7 +432,8 @@ def _trace_leader(
     assert policy.trace is not None
     if x.estop or stale:
         return {"u": 0.0, "w": 0.0, "q_in": q_in, "trace_clock": st.leader.clock}, st
-    out = trace_step(policy.vfo, st.leader, policy.trace, q_in, policy.dt, _leader_scan(policy, x, st))
+    pts = _leader_scan(policy, x, st)
+    out = trace_step(policy.vfo, st.leader, policy.trace, q_in, policy.dt, pts)
     if out.state.done and not st.leader.done:
         events.append(Event("trace replayed to its end", level="INFO"))
     diag = {"u": out.u, "w": out.w, "q_in": q_in, "trace_clock": out.state.clock}

@@ -285,15 +285,7 @@ class Bridge:
                 self.misses[i] += 1
                 if len(self.miss_log) < 50:
                     self.miss_log.append((self.ids[i], k))
-        if self.trace is not None:
-            # the leader's own clock, reconstructed from its command (trace_leader.py)
-            self.trace_clock = mirror_clock(
-                self.trace, self.trace_clock, u[0], w[0], self.ls.scenario.dt, self.vfo
-            )
-            done = self.trace_clock >= self.trace[-1, 0]
-        else:
-            self.wp, done = waypoint_progress(self.vfo, self.wp, P[0, 0], P[0, 1], self.waypoints)
-        self.leader_done = self.leader_done or done
+        self.leader_done = self.leader_done or self._leader_done(P, u[0], w[0])
         diag = {
             "exit_d": np.zeros(len(self.ids) - 1, bool),
             "exit_b": np.zeros(len(self.ids) - 1, bool),
@@ -305,6 +297,16 @@ class Bridge:
         if self.telemetry is not None:
             self._log(P)
         return True
+
+    def _leader_done(self, P: np.ndarray, u: float, w: float) -> bool:
+        """The leader's goal, judged from ground truth (waypoints) or, for a trace
+        replay, from its clock reconstructed from its command (trace_leader.py)."""
+        if self.trace is not None:
+            dt = self.ls.scenario.dt
+            self.trace_clock = mirror_clock(self.trace, self.trace_clock, u, w, dt, self.vfo)
+            return bool(self.trace_clock >= self.trace[-1, 0])
+        self.wp, done = waypoint_progress(self.vfo, self.wp, P[0, 0], P[0, 1], self.waypoints)
+        return done
 
     # -- process faults ------------------------------------------------------------
 

@@ -21,9 +21,15 @@ import numpy as np
 
 from agent.control.apc import ApcInput, ApcParams, ApcState, apc_step
 from agent.control.guard import clamp_command
-from agent.control.leader import LeaderState, vfo_params, vfo_step
+from agent.control.leader import LeaderOutput, LeaderState, vfo_params, vfo_step
+from agent.control.perception import (
+    compensate_motion,
+    drop_isolated,
+    obstacle_distances,
+    pad_scans,
+    range_bearing,
+)
 from agent.control.trace_leader import trace_step
-from agent.control.perception import compensate_motion, obstacle_distances, pad_scans, range_bearing
 from agent.core.files import atomic_output
 from agent.core.joystick_trace import read_trace
 from sim_bridge.backends.runloop import Progress, run_steps, summarise
@@ -136,6 +142,13 @@ class BatchSim:
                 for i, c in enumerate(ls.configs)
             ]
         )
+        # controller.scan_filter: isolated (perception.drop_isolated); 0: off
+        self.scan_filter = np.array(
+            [
+                c.controller.scan_filter_radius if c.controller.scan_filter == "isolated" else 0.0
+                for c in ls.configs
+            ]
+        )
         self.vfo = vfo_params(ls.configs[0])
         self.waypoints = np.asarray(ls.configs[0].leader.waypoints, dtype=float)
         self.leader = LeaderState()
@@ -183,6 +196,9 @@ class BatchSim:
         sen = self.world.sense()
         t = sen.t
         pts = compensate_motion(pad_scans(sen.scans[1:]), sen.scan_poses[1:], P[1:])
+        if self.scan_filter[1:].any():
+            on = (self.scan_filter[1:] > 0)[:, None, None]
+            pts = np.where(on, drop_isolated(pts, self.scan_filter[1:]), pts)
         d, beta = range_bearing(sen.rel)
         q_rx, q_stale, halt_rx = self._received_q(sen.step, t)
         # The follower mask only while the follower's q arrives (it is there).
@@ -208,13 +224,7 @@ class BatchSim:
             self.monitor.event(t, self.ls.ids[j + 1], "lost_predecessor", "predecessor not seen")
         self.lost = ~visible
         self.state = out.state
-        lead_pts = None
-        if self.ls.configs[0].leader.clearance_check:
-            lead_pts = compensate_motion(sen.scans[0], sen.scan_poses[0], P[0])
-        if self.joystick is not None:
-            lead = trace_step(self.vfo, self.leader, self.joystick, float(q_rx[0]), self.dt, lead_pts)
-        else:
-            lead = vfo_step(self.vfo, self.leader, P[0], self.waypoints, float(q_rx[0]), lead_pts)
+        lead = self._lead(sen, P, float(q_rx[0]))
         self.leader = lead.state
         u = np.concatenate([[lead.u], out.u])
         w = np.concatenate([[lead.w], out.w])
@@ -236,6 +246,17 @@ class BatchSim:
             # the leader's own q_in (from f1); q_in[0] is f1's, from f2
             self.trace.add(t, P, out.diag, float(u[0]), float(q_rx[0]))
         return out.diag
+
+    def _lead(self, sen: Any, P: np.ndarray, q_in: float) -> LeaderOutput:
+        """The leader's tick: VFO to its waypoints, or the joystick trace it replays."""
+        pts = None
+        if self.ls.configs[0].leader.clearance_check:
+            pts = compensate_motion(sen.scans[0], sen.scan_poses[0], P[0])
+            if self.scan_filter[0] > 0 and len(pts):
+                pts = drop_isolated(pts, self.scan_filter[0])
+        if self.joystick is not None:
+            return trace_step(self.vfo, self.leader, self.joystick, q_in, self.dt, pts)
+        return vfo_step(self.vfo, self.leader, P[0], self.waypoints, q_in, pts)
 
     def _received_q(self, k: int, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(M-1,) q robot j receives from its follower at step k: the follower's

@@ -91,3 +91,32 @@ def test_follower_mask_never_hides_a_point_the_robot_drives_towards(b, r, half) 
     masked = obstacle_distances(pt, pred, 0.0, half) != seen
     if masked:
         assert math.cos(b) < 0
+
+
+def test_isolated_returns_are_ghosts_and_real_surfaces_stay() -> None:
+    """controller.scan_filter: isolated (perception.drop_isolated): one ghost echo
+    on the line of sight no longer feeds the obstacle terms; a wall and a post, which
+    return on neighbouring beams, still do: the filtered distances are those of the
+    scan without the ghost, alone or in a padded batch."""
+    from agent.control.perception import drop_isolated
+
+    a = np.linspace(-np.pi, np.pi, 360, endpoint=False)
+    rng = np.where(a > 0.2, 0.4 / np.maximum(np.sin(a), 1e-9), np.inf)  # wall at y = 0.4
+    rng[np.abs(a + 0.6) < 0.06] = 2.0  # a post on the right
+    ghost = int(np.argmin(np.abs(a - 0.02)))  # 0.5 m out, on the LOS
+    clean = rng.copy()
+    rng[ghost] = 0.5
+
+    def points(r: np.ndarray) -> np.ndarray:
+        ok = np.isfinite(r) & (r < 8)
+        return np.c_[r[ok] * np.cos(a[ok]), r[ok] * np.sin(a[ok])]
+
+    pts, pred = points(rng), np.array([1.0, 0.0])
+    raw = obstacle_distances(pts, pred, 0.3)
+    assert min(raw[0], raw[1]) < 0.02  # the ghost, on the LOS segment
+    truth = obstacle_distances(points(clean), pred, 0.3)
+    filt = obstacle_distances(drop_isolated(pts, 0.15), pred, 0.3)
+    assert filt == pytest.approx(truth, abs=1e-12)
+    assert truth[0] == pytest.approx(0.4, abs=0.01) and math.isfinite(truth[1])
+    batch = drop_isolated(pad_scans([pts, pts[:40]]), np.array([0.15, 0.15]))
+    assert np.array_equal(np.isnan(batch[0, : len(pts)]), np.isnan(drop_isolated(pts, 0.15)))

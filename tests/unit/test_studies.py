@@ -67,7 +67,7 @@ def test_a_shortened_run_holds_every_hard_constraint(short_run) -> None:
 
 
 def test_the_detector_sees_the_predecessor_and_the_platoon_moves(short_run) -> None:
-    ls, _, sim = short_run
+    _, _, sim = short_run
     tr = sim.trace.arrays()
     assert tr["valid"][-20:].all()  # seen on every recent tick (the rendered detector)
     moved = np.hypot(*(tr["poses"][-1, :, :2] - tr["poses"][0, :, :2]).T)
@@ -91,7 +91,7 @@ def test_the_experiment_leader_drives_its_recorded_path(short_run) -> None:
 def test_the_experiment_over_zenoh_agrees_with_the_inprocess_run(short_run, tmp_path) -> None:
     """The trace leader on board (agent.runtime.tick) and the bridge's mirrored
     clock: the same run as in-process, to a centimetre (float32 scan packing)."""
-    ls, s_in, sim = short_run
+    ls, _, sim = short_run
     if ls.scenario.name != "experiment":
         pytest.skip("one multi-process run: the experiment's (the trace leader)")
     out = tmp_path / "mp"
