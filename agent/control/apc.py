@@ -75,6 +75,9 @@ class ApcParams:
     eta: float = 1e-3
     min_gap: Any = 0.1
     f_max: Any = 50.0
+    beta_share: Any = 1.0
+    """``controller.beta_envelope_share``: the bearing bounds' projection sets (eq. 30)
+    are those of ``beta_share * beta_con``; 1: the printed ones."""
     q_reading: str = "guarded"
     obstacle_sign: str = "closing"
     start_envelope: str = "centred"
@@ -112,6 +115,7 @@ class ApcParams:
             eta=ctrl.envelope_margin,
             min_gap=ctrl.min_gap,
             f_max=ctrl.f_max,
+            beta_share=getattr(ctrl, "beta_envelope_share", 1.0),
             q_reading=ctrl.q_reading,
             obstacle_sign=ctrl.obstacle_sign,
             start_envelope=getattr(ctrl, "start_envelope", "centred"),
@@ -132,10 +136,19 @@ class ApcParams:
         return cached
 
     def intervals(self) -> dict[str, tuple[Any, Any]]:
-        """The projection sets of eq. (30) (floats, or arrays for per-robot parameters)."""
+        """The projection sets of eq. (30) (floats, or arrays for per-robot parameters).
+
+        The bearing sets are those of ``beta_share * beta_con`` (``controller.
+        beta_envelope_share``, ours; 1 is the printed law). Below 1 the obstacle terms
+        (26-29) can move the bearing envelope, and so the bearing the law tracks, only
+        to ``beta_share * beta_con``: the rest of the field of view is kept for what
+        the robot does between the law's intent and the camera's next frame (camera
+        latency, motor lag), so visibility has priority over avoidance when the two
+        compete (the paper's second loss of sight, Sec. 5.3). The hard constraint
+        checked stays ``|beta| < beta_con``."""
         lo_d = -(self.d_des - self.d_col)
         hi_d = self.d_con - self.d_des
-        bc = self.beta_con
+        bc = self.beta_con * self.beta_share
         return {
             "lo_d": (lo_d, hi_d - 2 * self.rho_inf_d),
             "hi_d": (lo_d + 2 * self.rho_inf_d, hi_d),

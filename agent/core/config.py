@@ -150,6 +150,11 @@ class ControllerConfig:
     paper defines them from the static obstacles); ``none``: every return counts."""
     follower_mask_angle: float = 1.0
     """Half-angle (rad) about straight behind of the follower mask."""
+    beta_envelope_share: float = 1.0
+    """Bearing priority (ours): the bearing envelope's projection sets (eq. 30) are
+    those of ``beta_envelope_share * beta_con``, so avoidance can push the tracked
+    bearing only that far and the rest of the field of view absorbs camera latency and
+    motor lag; 1: the printed law (agent/control/apc.py ``ApcParams.intervals``)."""
     scan_filter: ScanFilter = "none"
     """``isolated``: a scan return with no neighbouring beam's return within
     ``scan_filter_radius`` is a ghost (dust, a reflection, a glint: the "sudden and
@@ -192,6 +197,15 @@ class ControllerConfig:
         require(self.mask_margin >= 0, "mask_margin", self.mask_margin, "must be >= 0")
         r = self.scan_filter_radius
         require(r > 0, "scan_filter_radius", r, "must be > 0")
+        b = self.beta_envelope_share
+        require(0 < b <= 1, "beta_envelope_share", b, "must be in (0, 1]")
+        require(
+            b * self.beta_con > self.rho_inf_beta,
+            "beta_envelope_share",
+            b,
+            f"leaves no bearing envelope: share x beta_con must exceed rho_inf_beta = "
+            f"{self.rho_inf_beta}",
+        )
         require(
             0 <= self.follower_mask_angle < math.pi,
             "follower_mask_angle",

@@ -338,3 +338,25 @@ def test_invalid_first_tick_does_not_start_the_envelope() -> None:
     s0 = ApcState.initial(P, 1)
     out = apc_step(P, s0, inp(d=math.nan), 0.01)
     assert not out.state.started[0] and out.q_out[0] == 0.0
+
+
+def test_bearing_priority_keeps_avoidance_inside_a_share_of_the_fov() -> None:
+    """controller.beta_envelope_share (ours): a one-sided obstacle pressing on the
+    LOS pushes the bearing envelope, and the bearing the law tracks, to the edge of
+    the field of view with the printed sets (share 1); with share 0.6 the envelope
+    stops at 0.6 beta_con, and share 1 is the printed law bit for bit."""
+
+    def run(p: ApcParams) -> tuple[float, float]:
+        s = ApcState.initial(p, 1)
+        hi_max = lo_min = 0.0
+        for _ in range(2000):  # 20 s, an obstacle 0.1 m right of the LOS all along
+            s = apc_step(p, s, inp(d=1.0, beta=0.0, dr=0.1, dwr=0.35), 0.01).state
+            hi_max, lo_min = max(hi_max, float(s.rho_hi_b[0])), min(lo_min, float(s.rho_lo_b[0]))
+        return hi_max, lo_min
+
+    bc = P.beta_con
+    full = run(P)
+    assert max(abs(full[0]), abs(full[1])) > 0.95 * bc  # pushed to the edge
+    hi, lo = run(P.with_(beta_share=0.6))
+    assert max(abs(hi), abs(lo)) <= 0.6 * bc + 1e-12
+    assert run(P.with_(beta_share=1.0)) == full
