@@ -84,6 +84,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--seed", type=seed_int, default=None, help="override the scenario seed")
     ap.add_argument(
+        "--realism",
+        choices=("ideal", "realistic"),
+        default=None,
+        help="the scenario's realism profile: ideal (every imperfection off) or realistic "
+        "(motor lag, slip, camera timing, LiDAR rotation timing, clock offsets, link "
+        "delay, with the robot config's defaults: docs/realism.md); fields are set "
+        "with --set realism.motor.tau=0.2",
+    )
+    ap.add_argument(
         "--viewer",
         nargs="?",
         const=9876,
@@ -260,6 +269,8 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _exit_on_signal)
     signal.signal(signal.SIGHUP, _exit_on_signal)  # a closed terminal
     args = build_parser().parse_args(argv)
+    if args.realism is not None:  # first, so --set realism.* refines the profile
+        args.overrides = [f"realism.profile={args.realism}", *args.overrides]
     early = _before_the_run(args)
     if early is not None:
         return early

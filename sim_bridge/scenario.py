@@ -21,6 +21,7 @@ from agent.core.config import RobotConfig, _read_yaml, robot_config_from_dict, s
 from agent.core.keys import id_problem
 from agent.core.schema import ConfigError, load_dataclass, require, to_dict
 from sim_bridge.faults.spec import FaultSpec, check_robot
+from sim_bridge.world.realism import IDEAL, Realism, RealismConfig, normalise, resolve
 from sim_bridge.world.rendered_camera import RenderedCameraConfig
 from sim_bridge.world.sensors import CameraConfig, LidarConfig
 from sim_bridge.world.world import World, WorldConfig
@@ -109,6 +110,9 @@ class Scenario:
     expect: Literal["pass", "stall"] = "pass"
     """``stall``: a shipped known-limitation course (documented in docs)."""
     faults: list[FaultSpec] = field(default_factory=list)
+    realism: RealismConfig = field(default_factory=RealismConfig)
+    """The imperfections of real robots (docs/realism.md): ``realism: realistic``
+    for the robot config's defaults, or a mapping that sets fields; all off by default."""
 
     def validate(self) -> None:
         require(self.duration > 0, "duration", self.duration, "must be > 0")
@@ -143,6 +147,8 @@ class LoadedScenario:
     path: Path
     world: World
     configs: list[RobotConfig]
+    realism: Realism = IDEAL
+    """The ``realism:`` section resolved for the scenario's robot config."""
 
     @property
     def ids(self) -> list[str]:
@@ -269,6 +275,7 @@ SCENARIO_ONLY = frozenset(
         *("name", "description", "robot_config", "fleet", "duration", "dt", "seed"),
         *("world", "robots", "lidar", "camera", "rendered_camera", "monitor", "expect"),
         "faults",
+        "realism",
     }
 )
 """Top-level scenario keys no robot config has: ``--set dt=0.001`` or
@@ -286,13 +293,15 @@ def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ())
     data = _read_yaml(p)
     if not isinstance(data, dict):
         raise ConfigError("", data, "the top level must be a mapping", str(p))
+    normalise(data)  # realism: NAME is {profile: NAME}, before and after --set
     _apply_overrides(data, overrides, p)
+    normalise(data)
     sc, world = _scenario_and_world(data, p)
     base = _base_robot_config(sc, p)
     configs = []
     for i in range(len(sc.robots)):
         configs.append(robot_config_from_dict(robot_dict_for(base, sc, i), f"{p} (robot {i})"))
-    ls = LoadedScenario(sc, p, world, configs)
+    ls = LoadedScenario(sc, p, world, configs, resolve(sc.realism, configs[0]))
     try:
         check_start(ls)
         check_waypoints(ls)
@@ -317,6 +326,7 @@ def _apply_overrides(data: dict[str, Any], overrides: Sequence[str], p: Path) ->
                 set_path(data, k, v)
             except ConfigError as exc:
                 raise exc.in_file(str(p)) from None
+            normalise(data)  # --set realism=realistic then --set realism.motor.tau=0.3
             continue
         if k.split(".")[0] == "robot":
             raise ConfigError(

@@ -53,7 +53,10 @@ class QFault:
     p: float = 1.0
     """``q_drop``: probability that one message is lost."""
     delay: float = 0.0
-    """``q_delay``: seconds late (> 0)."""
+    """``q_delay``: seconds late (> 0, or >= 0 with a jitter)."""
+    jitter: float = 0.0
+    """``q_delay``: plus a uniform [0, jitter) s per message, fixed by (seed,
+    sender, stamp) (the scenario's ``realism.link.jitter``)."""
 
     def validate(self) -> None:
         if not self.start >= 0:
@@ -62,10 +65,12 @@ class QFault:
             raise DriverConfigError("end", "must be after start")
         if not 0.0 <= self.p <= 1.0:
             raise DriverConfigError("p", "must be in [0, 1]")
-        if self.kind == "q_delay" and not self.delay > 0:
+        if not (math.isfinite(self.jitter) and self.jitter >= 0):
+            raise DriverConfigError("jitter", "must be >= 0")
+        if self.kind == "q_delay" and not (self.delay > 0 or (self.delay == 0 and self.jitter > 0)):
             raise DriverConfigError("delay", "q_delay needs delay > 0")
-        if self.kind != "q_delay" and self.delay != 0:
-            raise DriverConfigError("delay", "only q_delay uses it")
+        if self.kind != "q_delay" and (self.delay != 0 or self.jitter != 0):
+            raise DriverConfigError("delay", "only q_delay uses delay and jitter")
 
     def active(self, t: float) -> bool:
         return self.start - _EPS <= t < (math.inf if self.end is None else self.end) - _EPS
@@ -85,8 +90,13 @@ class SimFaultsConfig:
     """Seconds after a cut begins that the receiver sees the follower's
     liveliness as gone (a real cut is noticed when the Zenoh lease expires)."""
     q: list[QFault] = field(default_factory=list)
+    clock_skew: float = 0.0
+    """The receiver's clock minus the sender's (s; ``realism.clock``): a message
+    sent at the sender's stamp s arrives at the receiver's s + delay + skew."""
 
     def validate(self) -> None:
+        if not math.isfinite(self.clock_skew):
+            raise DriverConfigError("clock_skew", "must be finite")
         if not (math.isfinite(self.latency) and self.latency >= 0):
             raise DriverConfigError("latency", "must be >= 0")
         if not (math.isfinite(self.lease) and self.lease >= 0):
@@ -130,7 +140,9 @@ class QFaultFilter:
                 return None
             if f.kind == "q_delay":
                 delay += f.delay
-        return stamp + delay
+                if f.jitter > 0:
+                    delay += f.jitter * _unit(self.cfg.seed, self._salt + 104729 * (i + 1), stamp)
+        return stamp + delay + self.cfg.clock_skew
 
     def receive(self, msg: tuple[float, Any] | None, now: float) -> tuple[float, Any] | None:
         """``msg``: (sender stamp, value) of the newest q the link holds (None:

@@ -52,6 +52,7 @@ from sim_bridge.faults.report import FaultObserver
 from sim_bridge.faults.spec import PROCESS_KINDS, FaultSpec
 from sim_bridge.scenario import LoadedScenario
 from sim_bridge.world.monitor import Monitor
+from sim_bridge.world.realism import summary_of
 
 SILENT_GRACE_S = 0.02
 """Wall seconds the bridge waits each step for a robot that missed the last
@@ -179,14 +180,19 @@ class Bridge:
         odo = st.odometry()
         P = st.poses
         payloads = []
+        # realism (sim_bridge/world/realism.py): a timed camera sends each frame's
+        # detection once, when it is delivered (the agent ages it between frames);
+        # each robot's clock runs ahead by its own offset
+        cam = st.cam_timing
+        off = st.clock_offset
         for i in range(len(self._pubs)):
             det = None
-            if i > 0 and sen.visible[i - 1]:
+            if i > 0 and sen.visible[i - 1] and (cam is None or cam.fresh[i - 1]):
                 det = (float(sen.rel[i - 1, 0]), float(sen.rel[i - 1, 1]), 1.0)
             x, y, th, u, w = (float(v) for v in odo[i])
             msg = SenseMsg(
                 step=sen.step,
-                sim_time=sen.t,
+                sim_time=sen.t + float(off[i]),
                 odom=(x, y, th, u, w),
                 leader_pose=(float(P[0, 0]), float(P[0, 1]), float(P[0, 2])) if i == 0 else None,
                 detection=det,
@@ -429,6 +435,7 @@ class Bridge:
                 r: int(n) for r, n in zip(self.ids[1:], self.stepper.spurious, strict=True)
             },
             final_poses=self.stepper.poses.tolist(),
+            **summary_of(self.ls, self.stepper),
         )
 
     def close(self) -> None:

@@ -30,6 +30,7 @@ from sim_bridge.faults.report import FaultObserver
 from sim_bridge.faults.spec import active, q_filters
 from sim_bridge.scenario import LoadedScenario
 from sim_bridge.world.monitor import Monitor
+from sim_bridge.world.realism import summary_of
 
 StepHook = Callable[[float, np.ndarray, Any, dict[str, np.ndarray], dict[str, float]], None]
 """(t, poses, senses, the followers' diag (M-1,) arrays, the leader's u, w, q_in)"""
@@ -177,7 +178,8 @@ class BatchSim:
         P = self.world.poses
         sen = self.world.sense()
         t = sen.t
-        pts = compensate_motion(pad_scans(sen.scans[1:]), sen.scan_poses[1:], P[1:])
+        Po = P if sen.odom_poses is None else sen.odom_poses  # what the robots' odometry says
+        pts = compensate_motion(pad_scans(sen.scans[1:]), sen.scan_poses[1:], Po[1:])
         d, beta = range_bearing(sen.rel)
         q_rx, q_stale, halt_rx = self._received_q(sen.step, t)
         # The follower mask only while the follower's q arrives (it is there).
@@ -205,7 +207,7 @@ class BatchSim:
         self.state = out.state
         lead_pts = None
         if self.ls.configs[0].leader.clearance_check:
-            lead_pts = compensate_motion(sen.scans[0], sen.scan_poses[0], P[0])
+            lead_pts = compensate_motion(sen.scans[0], sen.scan_poses[0], Po[0])
         lead = vfo_step(self.vfo, self.leader, P[0], self.waypoints, float(q_rx[0]), lead_pts)
         self.leader = lead.state
         u = np.concatenate([[lead.u], out.u])
@@ -239,11 +241,14 @@ class BatchSim:
             return self.q_prev, stale, self.halt_prev
         q = self.q_prev.copy()
         halt = self.halt_prev.copy()
-        sent = None if k == 0 else (k - 1) * self.dt  # the stamp an agent would put on it
+        off = self.world.clock_offset  # realism.clock: each robot stamps with its own clock
         for j, filt in self.q_filters.items():
+            # the stamp the follower (robot j + 1) put on it, and the receiver's clock
+            sent = None if k == 0 else (k - 1) * self.dt + off[j + 1]
+            now = t + off[j]
             value = (float(self.q_prev[j]), bool(self.halt_prev[j]))
-            held = filt.receive(None if sent is None else (sent, value), t)
-            if held is None or t - held[0] > self.q_timeout[j] + 1e-9:
+            held = filt.receive(None if sent is None else (sent, value), now)
+            if held is None or now - held[0] > self.q_timeout[j] + 1e-9:
                 q[j], stale[j] = 0.0, k > 0  # step 0: no earlier step could have sent one
                 halt[j] = False
             else:
@@ -275,4 +280,5 @@ class BatchSim:
             extra["q_faults"] = {
                 self.ls.ids[j + 1]: f.counters() for j, f in self.q_filters.items()
             }
+        extra.update(summary_of(self.ls, self.world))
         return summarise(self.ls, self.monitor, wall, "inprocess", **extra)

@@ -17,12 +17,14 @@ draw of the same run without it, and both backends see the same faults.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from sim_bridge.faults.spec import BurstDropout, dropout_p
 from sim_bridge.scenario import LoadedScenario
 from sim_bridge.world.kinematics import integrate_unicycle
+from sim_bridge.world.realism import Realism
 from sim_bridge.world.sensors import CameraConfig, simulate_detection, simulate_scan
 
 _EXACT = CameraConfig()
@@ -42,6 +44,9 @@ class Senses:
     visible: np.ndarray
     los_clearance: np.ndarray
     """(M-1,) true clearance of each follower's line of sight (for the monitor too)."""
+    odom_poses: np.ndarray | None = None
+    """(M, 3) world-frame poses dead-reckoned from the wheels (``realism`` with
+    actuation); None: odometry is exact, the true poses."""
 
 
 class WorldStepper:
@@ -76,6 +81,7 @@ class WorldStepper:
         self.scan_poses = self.poses.copy()
         self.last_u = np.zeros(len(self.poses))
         self.last_w = np.zeros(len(self.poses))
+        self._true_w: np.ndarray | None = None
         self.render = None
         if sc.rendered_camera.enabled:
             from sim_bridge.world.rendered_camera import RenderedCamera
@@ -83,6 +89,36 @@ class WorldStepper:
             self.render = RenderedCamera(
                 sc.rendered_camera, ls.path.parent, len(self.poses) - 1, self.dt
             )
+        self.actuation: Any = None
+        self.cam_timing: Any = None
+        self.lidar_timing: Any = None
+        self.clock_offset = np.zeros(len(self.poses))
+        """Each robot's clock minus the simulation's, s (``realism.clock``)."""
+        if ls.realism.any:
+            self._realism(ls.realism)
+
+    def _realism(self, r: Realism) -> None:
+        """The models of ``realism:`` (sim_bridge/world/realism.py), each with its
+        own generator so switching one on leaves every other draw of the run as is."""
+        sc, m = self.ls.scenario, len(self.poses)
+        if r.actuation_on:
+            from sim_bridge.world.actuation import Actuation
+
+            hw = np.array([c.geometry.half_wheelbase for c in self.ls.configs])
+            rng = np.random.default_rng([sc.seed, 0xAC])
+            self.actuation = Actuation(r, hw, self.dt, rng, self.poses)
+        if r.camera_on:
+            from sim_bridge.world.camera_timing import CameraTiming
+
+            self.cam_timing = CameraTiming(r, m - 1, self.dt)
+        if r.rotation_timing:
+            from sim_bridge.world.lidar_timing import LidarTiming
+
+            self.lidar_timing = LidarTiming(sc.lidar, self.lidar_every, self.dt, self.poses)
+        if r.clock_offset_max > 0:
+            from sim_bridge.world.realism import clock_offsets
+
+            self.clock_offset = clock_offsets(self.ls)
 
     @property
     def t(self) -> float:
@@ -93,8 +129,12 @@ class WorldStepper:
         P = self.poses
         new_scan = self.k % self.lidar_every == 0 or self.scans is None
         if new_scan:
-            self.scans = simulate_scan(self.world, P, self.radii, sc.lidar, self.rng)
-            self.scan_poses = P.copy()
+            if self.lidar_timing is None:
+                self.scans = simulate_scan(self.world, P, self.radii, sc.lidar, self.rng)
+            else:
+                self.scans = self.lidar_timing.scan(self.world, P, self.radii, self.rng)
+            act = self.actuation
+            self.scan_poses = P.copy() if act is None else act.odom_poses.copy()
             if self.lidar_faults:
                 self._lidar_faults(self.scans)
         los = self.world.segment_clearance(P[1:, :2], P[:-1, :2])
@@ -120,10 +160,15 @@ class WorldStepper:
                 los_clearance=los,
             )
             rel, visible = self.render.detect(self.k, exact, np.isfinite(exact[:, 0]), self.rng)
+        if self.cam_timing is not None:
+            rel, visible = self.cam_timing.apply(self.k, rel, visible, self.true_w[1:])
         if self.dropouts:
             rel, visible = self._drop(rel, visible)
         assert self.scans is not None
-        return Senses(self.k, self.t, new_scan, self.scans, self.scan_poses, rel, visible, los)
+        odom = None if self.actuation is None else self.actuation.odom_poses.copy()
+        return Senses(
+            self.k, self.t, new_scan, self.scans, self.scan_poses, rel, visible, los, odom
+        )
 
     def _drop(self, rel: np.ndarray, visible: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         p = dropout_p(self.dropouts, self.ls.ids, self.t)[1:]
@@ -170,15 +215,36 @@ class WorldStepper:
             scans[i] = np.column_stack([r * np.cos(ang), r * np.sin(ang)])
 
     def odometry(self) -> np.ndarray:
-        """(M, 5) x, y, theta, u, omega in each robot's start frame (exact)."""
+        """(M, 5) x, y, theta, u, omega in each robot's start frame (exact, or
+        dead-reckoned from the wheels with ``realism`` actuation)."""
         s = self.start
-        dx, dy = self.poses[:, 0] - s[:, 0], self.poses[:, 1] - s[:, 1]
+        act = self.actuation
+        P = self.poses if act is None else act.odom_poses
+        dx, dy = P[:, 0] - s[:, 0], P[:, 1] - s[:, 1]
         c, sn = np.cos(s[:, 2]), np.sin(s[:, 2])
-        th = np.arctan2(np.sin(self.poses[:, 2] - s[:, 2]), np.cos(self.poses[:, 2] - s[:, 2]))
+        th = np.arctan2(np.sin(P[:, 2] - s[:, 2]), np.cos(P[:, 2] - s[:, 2]))
         return np.column_stack([c * dx + sn * dy, -sn * dx + c * dy, th, self.last_u, self.last_w])
 
     def advance(self, u: np.ndarray, w: np.ndarray) -> np.ndarray:
-        self.poses = integrate_unicycle(self.poses, u, w, self.dt)
-        self.last_u, self.last_w = np.asarray(u, float), np.asarray(w, float)
+        u, w = np.asarray(u, float), np.asarray(w, float)
+        if self.actuation is None:
+            self.poses = integrate_unicycle(self.poses, u, w, self.dt)
+            self.last_u, self.last_w = u, w
+        else:  # the motor board, slip: the ground moves by (ug, wg), odometry by its own
+            ug, wg = self.actuation.step(u, w)
+            self.poses = integrate_unicycle(self.poses, ug, wg, self.dt)
+            self.last_u, self.last_w = self.actuation.odom_u, self.actuation.odom_w
+            self.true_w = wg
+        if self.lidar_timing is not None:
+            self.lidar_timing.record(self.poses)
         self.k += 1
         return self.poses
+
+    @property
+    def true_w(self) -> np.ndarray:
+        """(M,) the yaw rates the robots had over the last step (camera blur)."""
+        return self._true_w if self._true_w is not None else self.last_w
+
+    @true_w.setter
+    def true_w(self, value: np.ndarray) -> None:
+        self._true_w = value

@@ -157,24 +157,38 @@ def sim_faults_section(ls: LoadedScenario, receiver: int) -> dict[str, Any] | No
     if receiver + 1 >= len(ids):
         return None
     faults = q_faults_of(ls.scenario.faults, ids[receiver + 1])
-    if not faults:
+    r = ls.realism
+    realism = r.link_on
+    if not faults and not realism:
         return None
     link = ls.configs[receiver].link
-    return {
+    q = [
+        {
+            "kind": f.kind,
+            "start": float(f.start),
+            "end": None if math.isinf(f.end) else float(f.end),
+            "p": float(f.p),
+            "delay": float(f.delay),
+        }
+        for f in faults
+    ]
+    section: dict[str, Any] = {
         "seed": int(ls.scenario.seed),
         "latency": float(ls.scenario.dt),
         "lease": float(link.get("lease_ms", 1000)) / 1000.0,
-        "q": [
-            {
-                "kind": f.kind,
-                "start": float(f.start),
-                "end": None if math.isinf(f.end) else float(f.end),
-                "p": float(f.p),
-                "delay": float(f.delay),
-            }
-            for f in faults
-        ],
+        "q": q,
     }
+    if realism:  # realism.link / realism.clock (sim_bridge/world/realism.py): the whole run
+        if r.link_delay > 0 or r.link_jitter > 0:
+            q.append(
+                {"kind": "q_delay", "start": 0.0, "delay": r.link_delay, "jitter": r.link_jitter}
+            )
+        if r.clock_offset_max > 0:
+            from sim_bridge.world.realism import clock_offsets
+
+            off = clock_offsets(ls)
+            section["clock_skew"] = float(off[receiver] - off[receiver + 1])
+    return section
 
 
 def q_filters(ls: LoadedScenario) -> dict[int, QFaultFilter]:
