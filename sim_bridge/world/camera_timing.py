@@ -11,7 +11,9 @@ detection (the paper's follower lost its predecessor in sharp turns).
 
 Times are quantised to the sim step: frames are exposed at steps
 ``k = 0, n, 2n, ...`` with ``n = round(1 / (fps dt))`` and delivered
-``round(latency / dt)`` steps later. No random draw, so the model leaves every
+``round(latency / dt)`` steps later. The camera runs before the start with the
+robots at rest, so at step 0 the controller already holds a detection of the
+start (not a lost predecessor while the first frame is in flight). No random draw, so the model leaves every
 other noise draw of the run unchanged.
 """
 
@@ -55,6 +57,11 @@ class CameraTiming:
             self.pending.append((k + self.delay, frame, ok))
             self.frames += 1
         self.fresh = np.zeros_like(self.visible)
+        if k == 0:
+            # the camera ran before the start, with every robot at rest where it
+            # starts: the frames in flight show what this first one shows
+            self.rel, self.visible = self.pending[-1][1], self.pending[-1][2]
+            self.fresh = np.ones_like(self.visible)
         while self.pending and self.pending[0][0] <= k:
             _, self.rel, self.visible = self.pending.popleft()
             self.fresh = np.ones_like(self.visible)

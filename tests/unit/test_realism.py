@@ -95,8 +95,9 @@ def test_camera_detections_arrive_at_the_set_frame_rate_and_latency(tmp_path: Pa
     for k in range(60):
         history.append(_exact_rel(st.poses))
         sen = st.sense()
-        if k < delay:  # nothing exposed has arrived yet
-            assert not sen.visible.any()
+        if k < delay:  # the frames exposed before the start (all at rest) are held
+            assert sen.visible.all()
+            assert sen.rel == pytest.approx(history[0], abs=1e-12)
         else:
             exposed = (k - delay) // every * every  # the newest frame delivered by step k
             assert sen.visible.all()
@@ -225,3 +226,33 @@ def test_platoon_sim_with_a_wrong_realism_field_exits_2_with_one_line() -> None:
     assert res.returncode == 2
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and "realism.camera.latency" in lines[0], res.stderr
+
+
+def test_q_arrives_after_the_link_delay_and_jitter_in_the_receivers_clock() -> None:
+    from agent.core.schema import load_dataclass
+    from drivers.sim.faults import QFaultFilter, SimFaultsConfig
+    from sim_bridge.faults.spec import sim_faults_section
+
+    delay, jitter = 0.1, 0.05
+    ls = load_scenario(
+        SHORT,
+        [
+            f"realism.link.delay={delay}",
+            f"realism.link.jitter={jitter}",
+            "realism.clock.offset_max=0.3",
+        ],
+    )
+    off = WorldStepper(ls).clock_offset
+    assert np.all((off >= 0) & (off <= 0.3)) and len(set(off.tolist())) == 3
+    sec = sim_faults_section(ls, 0)
+    assert sec is not None and sec["clock_skew"] == pytest.approx(off[0] - off[1])
+    filt = QFaultFilter(load_dataclass(SimFaultsConfig, sec, "sim_faults"), ls.ids[1])
+    lags = []
+    for k in range(1, 400):  # the follower stamps with its clock, the leader reads with its own
+        sent = (k - 1) * DT + off[1]
+        held = filt.receive((sent, k), k * DT + off[0])
+        if held is not None:
+            lags.append(k - held[1])  # steps between sending and the newest q held
+    # one step of the simulator's link plus delay .. delay + jitter, whatever the clocks
+    assert min(lags) >= 1 + round(delay / DT) and max(lags) <= 1 + math.ceil((delay + jitter) / DT)
+    assert max(lags) - min(lags) >= round(0.5 * jitter / DT)  # the jitter is there
