@@ -13,8 +13,8 @@ Times are quantised to the sim step: frames are exposed at steps
 ``k = 0, n, 2n, ...`` with ``n = round(1 / (fps dt))`` and delivered
 ``round(latency / dt)`` steps later. The camera runs before the start with the
 robots at rest, so at step 0 the controller already holds a detection of the
-start (not a lost predecessor while the first frame is in flight). No random draw, so the model leaves every
-other noise draw of the run unchanged.
+start (not a lost predecessor while the first frame is in flight). No random
+draw, so the model leaves every other noise draw of the run unchanged.
 """
 
 from __future__ import annotations
