@@ -9,7 +9,9 @@ config's controller, ``q_reading`` and all, unchanged) first
   break (out of the field of view, or the line of sight blocked);
 * **breaks** a hard constraint: a collision, or a distance / bearing bound of
   eq. (5) violated;
-* **stalls**: the monitor's stall, or the leader short of its goal at the end.
+* **stalls**: the monitor's stall (no robot moved for ``monitor.stall_seconds``);
+* or is too **slow**: no stall, but the leader short of its goal when the
+  scenario's duration ends (the platoon crawls: q small, stop-and-go).
 
 The level before the first failure is what the hardware must do at least as well
 as. Each run is the in-process batch simulator (the same models as the
@@ -96,7 +98,8 @@ CHECK_EVERY = 20
 
 
 def judge(sim: Any) -> str | None:
-    """The first failure of the run so far: ``lost``, ``broken``, ``stall``, or None."""
+    """The first failure of the run so far: ``lost``, ``broken``, ``stall``, or None
+    (``slow`` is decided at the end of the run)."""
     mon = sim.monitor
     if not mon.hard_ok:
         return "broken"
@@ -132,7 +135,7 @@ def run_once(scenario: Path, sets: list[str], seed: int | None) -> dict[str, Any
         failure = judge(sim)
     failure = failure or judge(sim)
     if failure is None and not sim.monitor.goal_reached:
-        failure = "stall"
+        failure = "slow"  # no stall, but the goal not reached in the scenario's duration
     return {
         "failure": failure,
         "sim_time": round(sim.monitor.t, 2),
@@ -217,7 +220,27 @@ def sweep(
     return out
 
 
-WHAT = {"lost": "loses the predecessor", "broken": "breaks a constraint", "stall": "stalls"}
+WHAT = {
+    "lost": "loses the predecessor",
+    "broken": "breaks a constraint",
+    "stall": "stalls",
+    "slow": "goal not reached in the duration",
+}
+
+
+def reclassify(results: dict[str, Any], duration: float) -> None:
+    """Results of a run before ``slow`` existed: a ``stall`` that lasted the whole
+    duration was the goal not reached in time (the monitor ends a real stall early)."""
+    for course, res in results.items():
+        if course.startswith("_"):
+            continue
+        for r in [res["ideal"], *(x for row in res["rows"] for x in row["runs"])]:
+            if r["failure"] == "stall" and r["sim_time"] >= duration - 0.05:
+                r["failure"] = "slow"
+        for row in res["rows"]:
+            first = [x for x in row["runs"] if x["level"] == row["first_failure"]]
+            if first:
+                row["failure"] = first[0]["failure"]
 
 
 def table(results: dict[str, Any], load: str, seed: int | None) -> str:
@@ -314,6 +337,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="the markdown file whose sensitivity section is replaced (default docs/realism.md)",
     )
     ap.add_argument("--no-doc", action="store_true", help="do not write --doc")
+    ap.add_argument(
+        "--table-from",
+        type=Path,
+        default=None,
+        metavar="JSON",
+        help="run nothing: write the table of an earlier run's --json into --doc",
+    )
     ap.add_argument("--quiet", action="store_true", help="no progress lines")
     ap.add_argument(
         "--jobs", type=int, default=2, help="worker processes (default 2: the machine's cores)"
@@ -327,6 +357,24 @@ def main(argv: list[str] | None = None) -> int:
     from agent.core.files import write_json
     from agent.core.schema import ConfigError
 
+    if args.table_from is not None:
+        import json
+
+        try:
+            results = json.loads(args.table_from.read_text())
+        except (OSError, ValueError) as exc:
+            print(f"sensitivity: --table-from: {exc}", file=sys.stderr)
+            return 2
+        for course in [c for c in results if not c.startswith("_")]:
+            from sim_bridge.scenario import load_scenario
+
+            sc = load_scenario(configs.resolve(course, "scenario")).scenario
+            reclassify({course: results[course]}, sc.duration)
+        section = table(results, results.get("_load", "?"), args.seed)
+        if not args.no_doc:
+            write_doc(args.doc, section)
+        print(section)
+        return 0
     knobs = list(KNOBS)
     if args.only:
         wanted = [w.strip() for w in args.only.split(",") if w.strip()]
