@@ -192,9 +192,16 @@ def _ideal(path: Path, seed: int | None, quiet: bool) -> dict[str, Any]:
 
 
 def sweep(
-    scenarios: list[Path], knobs: list[Knob], seed: int | None, quiet: bool, jobs: int
+    scenarios: list[Path],
+    knobs: list[Knob],
+    seed: int | None,
+    quiet: bool,
+    jobs: int,
+    partial: Path | None = None,
 ) -> dict[str, Any]:
-    """Every course: an ideal run, and each knob's search; ``jobs`` worker processes."""
+    """Every course: an ideal run, and each knob's search; ``jobs`` worker processes.
+    ``partial``: the results so far are written there after each search (a run cut
+    short still leaves a table: ``--table-from``)."""
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     t_start = time.perf_counter()
@@ -211,6 +218,11 @@ def sweep(
                 out[res["course"]]["ideal"] = res
             else:
                 out[res["course"]]["rows"].append(res)
+            if partial is not None:
+                from agent.core.files import write_json
+
+                out["_wall_s"] = round(time.perf_counter() - t_start, 1)
+                write_json(partial, {**out, "_partial": True})
             if not quiet:
                 el = (time.perf_counter() - t_start) / 60
                 print(f"[sensitivity] {n}/{len(futs)} searches done, {el:.1f} min", flush=True)
@@ -234,7 +246,8 @@ def reclassify(results: dict[str, Any], duration: float) -> None:
     for course, res in results.items():
         if course.startswith("_"):
             continue
-        for r in [res["ideal"], *(x for row in res["rows"] for x in row["runs"])]:
+        ideal = [res["ideal"]] if res["ideal"] is not None else []
+        for r in [*ideal, *(x for row in res["rows"] for x in row["runs"])]:
             if r["failure"] == "stall" and r["sim_time"] >= duration - 0.05:
                 r["failure"] = "slow"
         for row in res["rows"]:
@@ -260,10 +273,17 @@ def table(results: dict[str, Any], load: str, seed: int | None) -> str:
         if course.startswith("_"):
             continue
         ideal = res["ideal"]
+        cut = results.get("_partial")
+        done = f"{len(res['rows'])} of the imperfections (the run was cut short). " if cut else ""
+        verdict = (
+            "not run"
+            if ideal is None
+            else f"{WHAT.get(ideal['failure'], 'passes')} (sim {ideal['sim_time']:g} s)"
+        )
         lines += [
             f"### {course}",
             "",
-            f"Ideal run: {WHAT.get(ideal['failure'], 'passes')} (sim {ideal['sim_time']:g} s).",
+            f"{done}Ideal run: {verdict}.",
             "",
             "| imperfection | levels | last level passed | first failing level | fails how |",
             "|---|---|---|---|---|",
@@ -389,7 +409,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.scenario
             else default_scenarios()
         )
-        results = sweep(scenarios, knobs, args.seed, args.quiet, args.jobs)
+        results = sweep(scenarios, knobs, args.seed, args.quiet, args.jobs, args.json)
     except ConfigError as exc:
         print(f"sensitivity: {exc.one_line()}", file=sys.stderr)
         return 2
