@@ -38,6 +38,7 @@ from sim_bridge.faults.report import FaultObserver
 from sim_bridge.faults.spec import active, q_filters
 from sim_bridge.scenario import LoadedScenario
 from sim_bridge.world.monitor import Monitor
+from sim_bridge.world.realism import summary_of
 
 StepHook = Callable[[float, np.ndarray, Any, dict[str, np.ndarray], dict[str, float]], None]
 """(t, poses, senses, the followers' diag (M-1,) arrays, the leader's u, w, q_in)"""
@@ -195,7 +196,8 @@ class BatchSim:
         P = self.world.poses
         sen = self.world.sense()
         t = sen.t
-        pts = compensate_motion(pad_scans(sen.scans[1:]), sen.scan_poses[1:], P[1:])
+        Po = P if sen.odom_poses is None else sen.odom_poses  # what the robots' odometry says
+        pts = compensate_motion(pad_scans(sen.scans[1:]), sen.scan_poses[1:], Po[1:])
         if self.scan_filter[1:].any():
             on = (self.scan_filter[1:] > 0)[:, None, None]
             pts = np.where(on, drop_isolated(pts, self.scan_filter[1:]), pts)
@@ -224,7 +226,7 @@ class BatchSim:
             self.monitor.event(t, self.ls.ids[j + 1], "lost_predecessor", "predecessor not seen")
         self.lost = ~visible
         self.state = out.state
-        lead = self._lead(sen, P, float(q_rx[0]))
+        lead = self._lead(sen, P, Po, float(q_rx[0]))
         self.leader = lead.state
         u = np.concatenate([[lead.u], out.u])
         w = np.concatenate([[lead.w], out.w])
@@ -247,11 +249,12 @@ class BatchSim:
             self.trace.add(t, P, out.diag, float(u[0]), float(q_rx[0]))
         return out.diag
 
-    def _lead(self, sen: Any, P: np.ndarray, q_in: float) -> LeaderOutput:
-        """The leader's tick: VFO to its waypoints, or the joystick trace it replays."""
+    def _lead(self, sen: Any, P: np.ndarray, Po: np.ndarray, q_in: float) -> LeaderOutput:
+        """The leader's tick: VFO to its waypoints (from its true pose ``P``), or the
+        joystick trace it replays; its scan compensated with odometry ``Po``."""
         pts = None
         if self.ls.configs[0].leader.clearance_check:
-            pts = compensate_motion(sen.scans[0], sen.scan_poses[0], P[0])
+            pts = compensate_motion(sen.scans[0], sen.scan_poses[0], Po[0])
             if self.scan_filter[0] > 0 and len(pts):
                 pts = drop_isolated(pts, self.scan_filter[0])
         if self.joystick is not None:
@@ -268,11 +271,14 @@ class BatchSim:
             return self.q_prev, stale, self.halt_prev
         q = self.q_prev.copy()
         halt = self.halt_prev.copy()
-        sent = None if k == 0 else (k - 1) * self.dt  # the stamp an agent would put on it
+        off = self.world.clock_offset  # realism.clock: each robot stamps with its own clock
         for j, filt in self.q_filters.items():
+            # the stamp the follower (robot j + 1) put on it, and the receiver's clock
+            sent = None if k == 0 else (k - 1) * self.dt + off[j + 1]
+            now = t + off[j]
             value = (float(self.q_prev[j]), bool(self.halt_prev[j]))
-            held = filt.receive(None if sent is None else (sent, value), t)
-            if held is None or t - held[0] > self.q_timeout[j] + 1e-9:
+            held = filt.receive(None if sent is None else (sent, value), now)
+            if held is None or now - held[0] > self.q_timeout[j] + 1e-9:
                 q[j], stale[j] = 0.0, k > 0  # step 0: no earlier step could have sent one
                 halt[j] = False
             else:
@@ -304,4 +310,5 @@ class BatchSim:
             extra["q_faults"] = {
                 self.ls.ids[j + 1]: f.counters() for j, f in self.q_filters.items()
             }
+        extra.update(summary_of(self.ls, self.world))
         return summarise(self.ls, self.monitor, wall, "inprocess", **extra)
