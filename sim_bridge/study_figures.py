@@ -60,9 +60,9 @@ def plot(ls: Any, out: Path, label: str = "") -> list[Path]:
     )
 
 
-def side_by_side(runs: dict[str, Path], ids: list[str], out: Path, title: str) -> Path:
-    """Errors (e_d, e_beta, with their bounds) and applied u, w of the first
-    follower, one column per labelled run (``runs``: label -> trace.npz)."""
+def side_by_side(runs: dict[str, Path], ids: list[str], out: Path, title: str, j: int = 0) -> Path:
+    """Errors (e_d, e_beta, with their bounds) and applied u, w of follower ``j``
+    (0: the first), one column per labelled run (``runs``: label -> trace.npz)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -74,7 +74,6 @@ def side_by_side(runs: dict[str, Path], ids: list[str], out: Path, title: str) -
     for col, label in enumerate(labels):
         tr = np.load(runs[label])
         t = tr["t"]
-        j = 0
         for row, (e, lo, hi, unit) in enumerate(
             (("e_d", "rho_lo_d", "rho_hi_d", "m"), ("e_beta", "rho_lo_b", "rho_hi_b", "rad"))
         ):
