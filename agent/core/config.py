@@ -32,6 +32,7 @@ QReading = Literal["printed", "excess", "width", "guarded"]
 ObstacleSign = Literal["printed", "closing"]
 StartEnvelope = Literal["printed", "centred"]
 FollowerMask = Literal["none", "sector"]
+ScanFilter = Literal["none", "isolated"]
 
 
 @dataclass
@@ -149,6 +150,19 @@ class ControllerConfig:
     paper defines them from the static obstacles); ``none``: every return counts."""
     follower_mask_angle: float = 1.0
     """Half-angle (rad) about straight behind of the follower mask."""
+    beta_envelope_share: float = 1.0
+    """Bearing priority (ours): the bearing envelope's projection sets (eq. 30) are
+    those of ``beta_envelope_share * beta_con``, so avoidance can push the tracked
+    bearing only that far and the rest of the field of view absorbs camera latency and
+    motor lag; 1: the printed law (agent/control/apc.py ``ApcParams.intervals``)."""
+    scan_filter: ScanFilter = "none"
+    """``isolated``: a scan return with no neighbouring beam's return within
+    ``scan_filter_radius`` is a ghost (dust, a reflection, a glint: the "sudden and
+    extreme measurements" of the paper's experiment, Sec. 5.3) and feeds no obstacle
+    term; ``none``: every return counts (agent/control/perception.py, docs/results.md)."""
+    scan_filter_radius: float = 0.15
+    """m; a real surface returns on neighbouring beams closer than this (360 beams:
+    1 degree, 0.14 m apart at 8 m)."""
 
     def __post_init__(self) -> None:
         if self.zeta_beta is None:
@@ -181,6 +195,17 @@ class ControllerConfig:
         for name in positive:
             require(getattr(self, name) > 0, name, getattr(self, name), "must be > 0")
         require(self.mask_margin >= 0, "mask_margin", self.mask_margin, "must be >= 0")
+        r = self.scan_filter_radius
+        require(r > 0, "scan_filter_radius", r, "must be > 0")
+        b = self.beta_envelope_share
+        require(0 < b <= 1, "beta_envelope_share", b, "must be in (0, 1]")
+        require(
+            b * self.beta_con > self.rho_inf_beta,
+            "beta_envelope_share",
+            b,
+            f"leaves no bearing envelope: share x beta_con must exceed rho_inf_beta = "
+            f"{self.rho_inf_beta}",
+        )
         require(
             0 <= self.follower_mask_angle < math.pi,
             "follower_mask_angle",
@@ -273,8 +298,19 @@ class LeaderConfig:
     waypoints: list[list[float]] = field(default_factory=list)
     pose_source: Literal["sim", "odometry", "external", "teleop"] = "sim"
     teleop_timeout: float = 0.5
+    trace: str | None = None
+    """A recorded joystick trace (CSV ``t,u,w``, agent/core/joystick_trace.py) the
+    leader replays instead of following waypoints (agent/control/trace_leader.py);
+    None: waypoints (or live tele-operation with ``pose_source: teleop``)."""
 
     def validate(self) -> None:
+        if self.trace is not None:
+            from agent.core.joystick_trace import read_trace
+
+            try:
+                read_trace(self.trace)
+            except ValueError as exc:
+                raise ConfigError("trace", self.trace, str(exc)) from None
         for name in (
             "cruise_speed",
             "k_p",

@@ -35,9 +35,12 @@ from agent.control.leader import LeaderState, VfoParams, vfo_params, vfo_step
 from agent.control.perception import (
     compensate_motion,
     compensate_motion_xy,
+    drop_isolated,
     obstacle_distances_xy,
 )
+from agent.control.trace_leader import trace_step
 from agent.core.config import RobotConfig
+from agent.core.joystick_trace import read_trace
 from drivers.base import Detection, Odometry, Pose2D, Scan
 
 ODOM_HISTORY = 64
@@ -211,6 +214,11 @@ class Policy:
     """Scans are frozen readings nobody else writes (a replay's decoder makes
     them read-only): perception may keep a scan's world-frame points from one
     tick to the next (the same bits, less work). Off on the robot."""
+    trace: np.ndarray | None = None
+    """Leader: the joystick trace it replays (``leader.trace``), rows (t, u, w)."""
+    scan_filter_radius: float = 0.0
+    """``controller.scan_filter: isolated``: drop scan returns with no neighbour
+    within this radius (perception.drop_isolated); 0: off."""
 
     @classmethod
     def from_config(cls, cfg: RobotConfig, elementary: Any = SCALAR) -> Policy:
@@ -218,6 +226,10 @@ class Policy:
         s = cfg.safety
         waypoints = np.asarray(cfg.leader.waypoints, dtype=float).reshape(-1, 2)
         waypoints.flags.writeable = False
+        trace = None
+        if cfg.robot.role == "leader" and cfg.leader.trace is not None:
+            trace = read_trace(cfg.leader.trace)  # checked when the config was loaded
+            trace.flags.writeable = False
         return cls(
             role="leader" if cfg.robot.role == "leader" else "follower",
             has_follower=cfg.robot.follower is not None,
@@ -241,6 +253,8 @@ class Policy:
             vfo=vfo_params(cfg),
             waypoints=waypoints,
             elementary=elementary,
+            trace=trace,
+            scan_filter_radius=c.scan_filter_radius if c.scan_filter == "isolated" else 0.0,
         )
 
 
@@ -351,6 +365,8 @@ def _follower(
             xy = pts.T
         else:
             xy = compensate_motion_xy(pts, then, cur, policy.reuse_scans)
+        if policy.scan_filter_radius > 0:  # ghost echoes (perception.drop_isolated)
+            xy = drop_isolated(xy.T, policy.scan_filter_radius).T
         # The follower mask only while its q arrives: a stale q may mean no follower.
         rear = 0.0 if q_stale else policy.rear_mask
         obstacles = obstacle_distances_xy(xy, px, py, policy.mask_r, rear)
@@ -387,20 +403,52 @@ def _leader(
         if t is None or is_stale(t.rx_stamp, policy.teleop_timeout, x.now):
             return {"u": 0.0, "w": 0.0, "q_in": q_in}, st
         return {"u": q_in * t.u, "w": t.omega, "q_in": q_in}, st
+    if policy.trace is not None:
+        return _trace_leader(policy, x, st, q_in, stale, events)
     p = x.pose
     if p is None or is_stale(p.stamp, policy.pose_timeout, x.now):
         stale.append("pose")
         return {"u": 0.0, "w": 0.0, "q_in": q_in}, st
-    pts = None  # the leader's LiDAR, for its clearance rules (agent/control/leader.py)
-    scan = x.scan if policy.clearance_check else None
-    if scan is not None and not is_stale(scan.stamp, policy.scan_timeout, x.now):
-        pts = scan.points
-        cur, then = _pose_at(st.odom, x.now), _pose_at(st.odom, scan.stamp)
-        if len(pts) and cur is not None and then is not None:
-            pts = compensate_motion(pts, np.asarray(then), np.asarray(cur))
+    pts = _leader_scan(policy, x, st)  # its LiDAR, for its clearance rules (leader.py)
     pose = np.array([p.x, p.y, p.theta])
     out = vfo_step(policy.vfo, st.leader, pose, policy.waypoints, q_in, pts)
     if out.state.done and not st.leader.done:
         events.append(Event("goal reached", level="INFO"))
     diag = {"u": out.u, "w": out.w, "q_in": q_in, "waypoint": float(out.state.waypoint)}
+    return diag, replace(st, leader=out.state)
+
+
+def _leader_scan(policy: Policy, x: TickInputs, st: TickState) -> np.ndarray | None:
+    """The leader's fresh LiDAR points, motion-compensated (None: no clearance rules)."""
+    scan = x.scan if policy.clearance_check else None
+    if scan is None or is_stale(scan.stamp, policy.scan_timeout, x.now):
+        return None
+    pts = scan.points
+    cur, then = _pose_at(st.odom, x.now), _pose_at(st.odom, scan.stamp)
+    if len(pts) and cur is not None and then is not None:
+        pts = compensate_motion(pts, np.asarray(then), np.asarray(cur))
+    if policy.scan_filter_radius > 0 and len(pts):
+        pts = drop_isolated(pts, policy.scan_filter_radius)
+    return pts
+
+
+def _trace_leader(
+    policy: Policy,
+    x: TickInputs,
+    st: TickState,
+    q_in: float,
+    stale: list[str],
+    events: list[Event],
+) -> tuple[dict[str, float], TickState]:
+    """The recorded joystick trace (agent/control/trace_leader.py). Its clock stands
+    still while the guard zeroes the wheels anyway (e-stop, a stale motor), so the
+    replay resumes where the robot stopped instead of skipping a piece of the path."""
+    assert policy.trace is not None
+    if x.estop or stale:
+        return {"u": 0.0, "w": 0.0, "q_in": q_in, "trace_clock": st.leader.clock}, st
+    pts = _leader_scan(policy, x, st)
+    out = trace_step(policy.vfo, st.leader, policy.trace, q_in, policy.dt, pts)
+    if out.state.done and not st.leader.done:
+        events.append(Event("trace replayed to its end", level="INFO"))
+    diag = {"u": out.u, "w": out.w, "q_in": q_in, "trace_clock": out.state.clock}
     return diag, replace(st, leader=out.state)

@@ -43,6 +43,8 @@ import numpy as np
 import zenoh
 
 from agent.control.leader import vfo_params, waypoint_progress
+from agent.control.trace_leader import mirror_clock
+from agent.core.joystick_trace import read_trace
 from agent.core.keys import FleetKeys
 from agent.link.wire import decode_q
 from drivers.sim.wire import CmdVelMsg, SenseMsg, SimKeys, decode_cmd_vel
@@ -52,6 +54,7 @@ from sim_bridge.faults.report import FaultObserver
 from sim_bridge.faults.spec import PROCESS_KINDS, FaultSpec
 from sim_bridge.scenario import LoadedScenario
 from sim_bridge.world.monitor import Monitor
+from sim_bridge.world.realism import summary_of
 
 SILENT_GRACE_S = 0.02
 """Wall seconds the bridge waits each step for a robot that missed the last
@@ -105,6 +108,10 @@ class Bridge:
         self.waypoints = np.asarray(ls.configs[0].leader.waypoints, dtype=float).reshape(-1, 2)
         self.wp = 0
         self.leader_done = False
+        self.trace = None  # leader.trace: done when the replay's clock (mirrored) ends
+        self.trace_clock = 0.0
+        if ls.configs[0].leader.trace is not None:
+            self.trace = read_trace(ls.configs[0].leader.trace)
         m = len(self.ids)
         self._cond = threading.Condition()
         self._cmd: dict[int, CmdVelMsg] = {}
@@ -179,14 +186,19 @@ class Bridge:
         odo = st.odometry()
         P = st.poses
         payloads = []
+        # realism (sim_bridge/world/realism.py): a timed camera sends each frame's
+        # detection once, when it is delivered (the agent ages it between frames);
+        # each robot's clock runs ahead by its own offset
+        cam = st.cam_timing
+        off = st.clock_offset
         for i in range(len(self._pubs)):
             det = None
-            if i > 0 and sen.visible[i - 1]:
+            if i > 0 and sen.visible[i - 1] and (cam is None or cam.fresh[i - 1]):
                 det = (float(sen.rel[i - 1, 0]), float(sen.rel[i - 1, 1]), 1.0)
             x, y, th, u, w = (float(v) for v in odo[i])
             msg = SenseMsg(
                 step=sen.step,
-                sim_time=sen.t,
+                sim_time=sen.t + float(off[i]),
                 odom=(x, y, th, u, w),
                 leader_pose=(float(P[0, 0]), float(P[0, 1]), float(P[0, 2])) if i == 0 else None,
                 detection=det,
@@ -279,8 +291,7 @@ class Bridge:
                 self.misses[i] += 1
                 if len(self.miss_log) < 50:
                     self.miss_log.append((self.ids[i], k))
-        self.wp, done = waypoint_progress(self.vfo, self.wp, P[0, 0], P[0, 1], self.waypoints)
-        self.leader_done = self.leader_done or done
+        self.leader_done = self.leader_done or self._leader_done(P, u[0], w[0])
         diag = {
             "exit_d": np.zeros(len(self.ids) - 1, bool),
             "exit_b": np.zeros(len(self.ids) - 1, bool),
@@ -292,6 +303,16 @@ class Bridge:
         if self.telemetry is not None:
             self._log(P)
         return True
+
+    def _leader_done(self, P: np.ndarray, u: float, w: float) -> bool:
+        """The leader's goal, judged from ground truth (waypoints) or, for a trace
+        replay, from its clock reconstructed from its command (trace_leader.py)."""
+        if self.trace is not None:
+            dt = self.ls.scenario.dt
+            self.trace_clock = mirror_clock(self.trace, self.trace_clock, u, w, dt, self.vfo)
+            return bool(self.trace_clock >= self.trace[-1, 0])
+        self.wp, done = waypoint_progress(self.vfo, self.wp, P[0, 0], P[0, 1], self.waypoints)
+        return done
 
     # -- process faults ------------------------------------------------------------
 
@@ -429,6 +450,7 @@ class Bridge:
                 r: int(n) for r, n in zip(self.ids[1:], self.stepper.spurious, strict=True)
             },
             final_poses=self.stepper.poses.tolist(),
+            **summary_of(self.ls, self.stepper),
         )
 
     def close(self) -> None:

@@ -83,6 +83,21 @@ def mix_key(ls: LoadedScenario) -> tuple[Any, ...]:
     return (ls.scenario.dt, *(getattr(ctrl, c, "centred") for c in CHOICES))
 
 
+def unsupported_feature(ls: LoadedScenario) -> str | None:
+    """The first scenario or config field this run sets that the ensemble's
+    shared arrays do not model (the lone BatchSim does): the ``realism``
+    imperfections (its actuation and odometry), ``controller.scan_filter`` and a
+    joystick-trace leader (``leader.trace``). None: the ensemble steps it."""
+    if ls.realism.any:
+        return "realism"
+    for c in ls.configs:
+        if c.controller.scan_filter != "none":
+            return "controller.scan_filter"
+    if ls.configs[0].leader.trace:
+        return "leader.trace"
+    return None
+
+
 def check_mix(scenarios: Sequence[LoadedScenario]) -> None:
     """Raise ValueError (one line, naming the field) if the runs cannot share
     one ensemble, or one of them is not a run an ensemble steps."""
@@ -99,6 +114,12 @@ def check_mix(scenarios: Sequence[LoadedScenario]) -> None:
                     f"{name}: run 0 has {a!r}, run {i} ({ls.scenario.name}) {b!r}; one "
                     "ensemble steps one choice (run_ensemble groups runs by it)"
                 )
+        unsupported = unsupported_feature(ls)
+        if unsupported:
+            raise ValueError(
+                f"{unsupported}: run {i} ({ls.scenario.name}) uses it, which the ensemble "
+                "does not step yet (run it alone: platoon-sweep --simulate each)"
+            )
         bad = sorted({f.kind for f in ls.scenario.faults if f.kind in PROCESS_KINDS})
         if bad:
             raise ValueError(

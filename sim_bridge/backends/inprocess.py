@@ -21,15 +21,24 @@ import numpy as np
 
 from agent.control.apc import ApcInput, ApcParams, ApcState, apc_step
 from agent.control.guard import clamp_command
-from agent.control.leader import LeaderState, vfo_params, vfo_step
-from agent.control.perception import compensate_motion, obstacle_distances, pad_scans, range_bearing
+from agent.control.leader import LeaderOutput, LeaderState, vfo_params, vfo_step
+from agent.control.perception import (
+    compensate_motion,
+    drop_isolated,
+    obstacle_distances,
+    pad_scans,
+    range_bearing,
+)
+from agent.control.trace_leader import trace_step
 from agent.core.files import atomic_output
+from agent.core.joystick_trace import read_trace
 from sim_bridge.backends.runloop import Progress, run_steps, summarise
 from sim_bridge.backends.stepper import Senses, WorldStepper
 from sim_bridge.faults.report import FaultObserver
 from sim_bridge.faults.spec import active, q_filters
 from sim_bridge.scenario import LoadedScenario
 from sim_bridge.world.monitor import Monitor
+from sim_bridge.world.realism import summary_of
 
 StepHook = Callable[[float, np.ndarray, Any, dict[str, np.ndarray], dict[str, float]], None]
 """(t, poses, senses, the followers' diag (M-1,) arrays, the leader's u, w, q_in)"""
@@ -148,9 +157,19 @@ class BatchSim:
                 for i, c in enumerate(ls.configs)
             ]
         )
+        # controller.scan_filter: isolated (perception.drop_isolated); 0: off
+        self.scan_filter = np.array(
+            [
+                c.controller.scan_filter_radius if c.controller.scan_filter == "isolated" else 0.0
+                for c in ls.configs
+            ]
+        )
         self.vfo = vfo_params(ls.configs[0])
         self.waypoints = np.asarray(ls.configs[0].leader.waypoints, dtype=float)
         self.leader = LeaderState()
+        self.joystick = None  # leader.trace: the recorded joystick trace it replays
+        if ls.configs[0].leader.trace is not None:
+            self.joystick = read_trace(ls.configs[0].leader.trace)
         self.u_max = np.array([c.controller.u_max for c in ls.configs])
         self.w_max = np.array([c.controller.w_max for c in ls.configs])
         self.q_prev = np.zeros(self.m - 1)  # q sent by follower j to its predecessor, last step
@@ -191,7 +210,11 @@ class BatchSim:
         P = self.world.poses
         sen = self.world.sense()
         t = sen.t
-        pts = compensate_motion(pad_scans(sen.scans[1:]), sen.scan_poses[1:], P[1:])
+        Po = P if sen.odom_poses is None else sen.odom_poses  # what the robots' odometry says
+        pts = compensate_motion(pad_scans(sen.scans[1:]), sen.scan_poses[1:], Po[1:])
+        if self.scan_filter[1:].any():
+            on = (self.scan_filter[1:] > 0)[:, None, None]
+            pts = np.where(on, drop_isolated(pts, self.scan_filter[1:]), pts)
         d, beta = range_bearing(sen.rel)
         q_rx, q_stale, halt_rx = self._received_q(sen.step, t)
         # The follower mask only while the follower's q arrives (it is there).
@@ -248,15 +271,26 @@ class BatchSim:
         self.lost = ~visible
 
     def leader_points(self, sen: Senses) -> np.ndarray | None:
-        """The leader's scan in its frame now, if its clearance rules use it."""
+        """The leader's scan in its frame now, if its clearance rules use it:
+        compensated with what its odometry says (``realism`` may make that differ
+        from the truth), less isolated returns under ``controller.scan_filter``."""
         if not self.ls.configs[0].leader.clearance_check:
             return None
-        return compensate_motion(sen.scans[0], sen.scan_poses[0], self.world.poses[0])
+        Po = self.world.poses if sen.odom_poses is None else sen.odom_poses
+        pts = compensate_motion(sen.scans[0], sen.scan_poses[0], Po[0])
+        if self.scan_filter[0] > 0 and len(pts):
+            pts = drop_isolated(pts, self.scan_filter[0])
+        return pts
 
-    def leader_step(self, q_rx: np.ndarray, lead_pts: np.ndarray | None) -> Any:
-        """The leader's VFO tick (its own q_in is ``q_rx[0]``, from f1)."""
-        P = self.world.poses
-        lead = vfo_step(self.vfo, self.leader, P[0], self.waypoints, float(q_rx[0]), lead_pts)
+    def leader_step(self, q_rx: np.ndarray, lead_pts: np.ndarray | None) -> LeaderOutput:
+        """The leader's tick (its own q_in is ``q_rx[0]``, from f1): VFO to its
+        waypoints from its true pose, or the joystick trace it replays."""
+        q_in = float(q_rx[0])
+        if self.joystick is not None:
+            lead = trace_step(self.vfo, self.leader, self.joystick, q_in, self.dt, lead_pts)
+        else:
+            P = self.world.poses
+            lead = vfo_step(self.vfo, self.leader, P[0], self.waypoints, q_in, lead_pts)
         self.leader = lead.state
         return lead
 
@@ -289,11 +323,14 @@ class BatchSim:
             return self.q_prev, stale, self.halt_prev
         q = self.q_prev.copy()
         halt = self.halt_prev.copy()
-        sent = None if k == 0 else (k - 1) * self.dt  # the stamp an agent would put on it
+        off = self.world.clock_offset  # realism.clock: each robot stamps with its own clock
         for j, filt in self.q_filters.items():
+            # the stamp the follower (robot j + 1) put on it, and the receiver's clock
+            sent = None if k == 0 else (k - 1) * self.dt + off[j + 1]
+            now = t + off[j]
             value = (float(self.q_prev[j]), bool(self.halt_prev[j]))
-            held = filt.receive(None if sent is None else (sent, value), t)
-            if held is None or t - held[0] > self.q_timeout[j] + 1e-9:
+            held = filt.receive(None if sent is None else (sent, value), now)
+            if held is None or now - held[0] > self.q_timeout[j] + 1e-9:
                 q[j], stale[j] = 0.0, k > 0  # step 0: no earlier step could have sent one
                 halt[j] = False
             else:
@@ -329,4 +366,5 @@ class BatchSim:
             extra["q_faults"] = {
                 self.ls.ids[j + 1]: f.counters() for j, f in self.q_filters.items()
             }
+        extra.update(summary_of(self.ls, self.world))
         return summarise(self.ls, self.monitor, wall, "inprocess", **extra)
