@@ -1,0 +1,201 @@
+"""The batch (array) path of the control law, fast: what the in-process
+simulator calls once a step for all its followers.
+
+Why a second implementation: :func:`agent.control.apc.apc_step` on arrays and
+the vectorised perception are ~250 numpy calls a step, each about a
+microsecond on arrays of a few rows, so for a platoon of 5 the calls, not the
+arithmetic, are the cost. Here the per-run constants are computed once
+(:func:`prepared_params`), the arithmetic runs in numba loops
+(:mod:`agent.control.batch_jit`, the ``fast`` extra) and only the
+transcendentals stay numpy calls, one per function for all rows.
+
+The result is bit for bit the one of the numpy code (tests/unit/
+test_control_fast*.py compare with verbatim copies, tests/reference/*_v1.py);
+without numba, or inside :func:`numpy_kernels`, that numpy code itself runs.
+The robot's scalar step (:func:`agent.control.apc.apc_step_scalar`) is
+untouched: the robot never comes here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+import numpy as np
+
+from agent.control import batch_jit as kj
+from agent.control.apc import Q_READINGS, ApcInput, ApcOutput, ApcParams, ApcState, apc_step
+
+_JIT = [True]
+
+
+def jit_enabled() -> bool:
+    """True when numba is installed and :func:`numpy_kernels` is not in force."""
+    return kj.AVAILABLE and _JIT[0]
+
+
+@contextmanager
+def numpy_kernels() -> Iterator[None]:
+    """Run the block on the numpy code (the reference) even with numba installed."""
+    prev = _JIT[0]
+    _JIT[0] = False
+    try:
+        yield
+    finally:
+        _JIT[0] = prev
+
+
+def prepared_params(p: ApcParams, m: int) -> np.ndarray:
+    """The (N_PARAMS, m) array of per-row constants the kernels read, computed
+    once per parameter set with the expressions of ``_step`` (so the same bits)
+    and kept on ``p``."""
+    cache = p.__dict__.setdefault("_batch_rows", {})
+    rows = cache.get(m)
+    if rows is not None:
+        return rows  # type: ignore[no-any-return]
+    lo_min_d = -(p.d_des - np.asarray(p.d_col, dtype=float))
+    hi_max_d = np.asarray(p.d_con, dtype=float) - p.d_des
+    bc = np.asarray(p.beta_con, dtype=float)
+    iv = p.interval_ends()
+    vals: dict[int, Any] = {
+        kj.P_D_DES: p.d_des,
+        kj.P_LO_MIN_D: lo_min_d,
+        kj.P_HI_MAX_D: hi_max_d,
+        kj.P_BC: bc,
+        kj.P_LO_MIN_B: -bc,
+        kj.P_RINF_D: p.rho_inf_d,
+        kj.P_RINF_B: p.rho_inf_b,
+        kj.P_HM2_D: hi_max_d - 2 * np.asarray(p.rho_inf_d, dtype=float),
+        kj.P_LM2_D: lo_min_d + 2 * np.asarray(p.rho_inf_d, dtype=float),
+        kj.P_HM2_B: bc - 2 * np.asarray(p.rho_inf_b, dtype=float),
+        kj.P_LM2_B: -bc + 2 * np.asarray(p.rho_inf_b, dtype=float),
+        kj.P_ETA: p.eta,
+        kj.P_ONE_M_ETA: 1.0 - p.eta,
+        kj.P_K_D: p.k_d,
+        kj.P_K_B: p.k_beta,
+        kj.P_U_MAX: p.u_max,
+        kj.P_W_MAX: p.w_max,
+        kj.P_RADIUS: p.radius,
+        kj.P_DELTA: p.delta,
+        kj.P_F_MAX: p.f_max,
+        kj.P_LAM: -np.asarray(p.lam, dtype=float),
+        kj.P_EPS2: np.asarray(p.eps, dtype=float) * p.eps,
+        kj.P_ONE_M_EPS2: 1.0 - np.asarray(p.eps, dtype=float) * p.eps,
+        kj.P_GAP: p.min_gap,
+        kj.P_GAP_HALF: 0.5 * np.asarray(p.min_gap, dtype=float),
+        kj.P_CEIL_GAP_D: iv[1][1] - np.asarray(p.min_gap, dtype=float),
+        kj.P_CEIL_GAP_B: iv[3][1] - np.asarray(p.min_gap, dtype=float),
+        kj.P_ZETA_D: p.zeta_d,
+        kj.P_ZETA_B: p.zeta_b,
+        kj.P_GLIM_D: np.asarray(p.d_con, dtype=float) - p.guard_margin_d,
+        kj.P_GM_D: p.guard_margin_d,
+        kj.P_GLIM_B: bc - p.guard_margin_b,
+        kj.P_GM_B: p.guard_margin_b,
+        kj.P_ZX_D: np.asarray(p.zeta_d, dtype=float) - p.rho_inf_d,
+        kj.P_ZX_B: np.asarray(p.zeta_b, dtype=float) - p.rho_inf_b,
+        kj.P_TWO_RINF_D: 2 * np.asarray(p.rho_inf_d, dtype=float),
+        kj.P_TWO_RINF_B: 2 * np.asarray(p.rho_inf_b, dtype=float),
+    }
+    for j, (lo, hi) in enumerate(iv):
+        vals[kj.P_IV + 2 * j] = lo
+        vals[kj.P_IV + 2 * j + 1] = hi
+    rows = np.empty((kj.N_PARAMS, m))
+    for k in range(kj.N_PARAMS):
+        rows[k] = np.broadcast_to(np.asarray(vals[k], dtype=float), (m,))
+    rows.flags.writeable = False
+    cache[m] = rows
+    return rows
+
+
+def _fits(st: ApcState, x: ApcInput, m: int) -> bool:
+    """The kernels take (m,) arrays of the dtypes BatchSim keeps; anything else
+    (a hand-built state with scalar fields, say) goes to the numpy code."""
+    for v in (st.rho_lo_d, st.rho_hi_d, st.rho_lo_b, st.rho_hi_b):
+        if not (isinstance(v, np.ndarray) and v.shape == (m,) and v.dtype == np.float64):
+            return False
+    for v in (st.exits_d, st.exits_b):
+        if not (isinstance(v, np.ndarray) and v.shape == (m,) and v.dtype == np.int64):
+            return False
+    s = st.started
+    if not (isinstance(s, np.ndarray) and s.shape == (m,) and s.dtype == np.bool_):
+        return False
+    for v in (x.d, x.beta, x.d_l, x.d_r, x.d_wl, x.d_wr, x.q_in):
+        if not (isinstance(v, np.ndarray) and v.shape == (m,)):
+            return False
+    return True
+
+
+_TWO_PI = 2 * np.pi
+
+
+def apc_step_batch(p: ApcParams, st: ApcState, x: ApcInput, dt: float) -> ApcOutput:
+    """:func:`agent.control.apc.apc_step` on (M,) arrays, the same bits
+    (eqs. 8-30): numba loops for the arithmetic, numpy for log, cos, sin and
+    mod. The diag values and the new state are rows of two arrays made fresh
+    each call."""
+    m = int(np.shape(x.d)[0]) if np.ndim(x.d) == 1 else -1
+    if not jit_enabled() or m < 1 or not _fits(st, x, m):
+        return apc_step(p, st, x, dt)
+    prm = prepared_params(p, m)
+    xin = np.array((x.d, x.beta, x.d_l, x.d_r, x.d_wl, x.d_wr, x.q_in), dtype=float)
+    packed = st.__dict__.get("_packed")
+    if packed is not None and packed[0] is st.rho_lo_d:
+        rho_in, ex_in = packed[1], packed[2]
+    else:
+        rho_in = np.array((st.rho_lo_d, st.rho_hi_d, st.rho_lo_b, st.rho_hi_b))
+        ex_in = np.array((st.exits_d, st.exits_b))
+    f = np.empty((kj.N_FLOAT, m))
+    b = np.empty((kj.N_BOOL, m), dtype=bool)
+    obst = np.empty((4, m))
+    rho = np.empty((4, m))
+    kj.apc_inputs(xin, prm, rho_in, st.started, f, b, obst, rho)
+    tmp = f[kj.F_TMP]
+    np.mod(tmp, _TWO_PI, out=tmp)
+    kj.apc_errors(prm, f, b, rho)
+    np.log(f[kj.F_RATIO_D : kj.F_RATIO_B + 1], out=f[kj.F_EPS_D : kj.F_EPS_B + 1])
+    beta = f[kj.F_BETA]
+    cs = np.empty((2, m))
+    np.cos(beta, out=cs[0])
+    np.sin(beta, out=cs[1])
+    exits = np.empty((2, m), dtype=np.int64)
+    sign = 1.0 if p.obstacle_sign == "printed" else -1.0
+    kj.apc_rest(prm, f, b, obst, rho, cs, dt, sign, Q_READINGS.index(p.q_reading), exits, ex_in)
+    valid = b[kj.B_VALID]
+    started = st.started | valid if b[kj.B_INIT].any() else st.started
+    lo_d = f[kj.F_LO_D]
+    new = ApcState(lo_d, f[kj.F_HI_D], f[kj.F_LO_B], f[kj.F_HI_B], exits[0], exits[1], started)
+    # the next call reads the envelope and the counters from these blocks, unstacked
+    object.__setattr__(new, "_packed", (lo_d, f[kj.F_LO_D : kj.F_HI_B + 1], exits))
+    diag = {
+        "valid": valid,
+        "d": f[kj.F_D],
+        "beta": beta,
+        "e_d": f[kj.F_E_D],
+        "e_beta": beta,
+        "eps_d": f[kj.F_EPS_D],
+        "eps_beta": f[kj.F_EPS_B],
+        "xi_d": f[kj.F_XI_D],
+        "xi_beta": f[kj.F_XI_B],
+        "rho_lo_d": f[kj.F_LO_D],
+        "rho_hi_d": f[kj.F_HI_D],
+        "rho_lo_b": f[kj.F_LO_B],
+        "rho_hi_b": f[kj.F_HI_B],
+        "u_d": f[kj.F_U_D],
+        "w_d": f[kj.F_W_D],
+        "u_s": f[kj.F_U_S],
+        "w_s": f[kj.F_W_S],
+        "u": f[kj.F_U],
+        "w": f[kj.F_W],
+        "q_in": f[kj.F_Q_IN],
+        "q_out": f[kj.F_Q_OUT],
+        "f_l": f[kj.F_F_L],
+        "f_r": f[kj.F_F_R],
+        "f_d": f[kj.F_F_D],
+        "f_u": f[kj.F_F_U],
+        "f_w": f[kj.F_F_W],
+        "saturated": b[kj.B_SAT],
+        "exit_d": b[kj.B_EXIT_D],
+        "exit_b": b[kj.B_EXIT_B],
+    }
+    return ApcOutput(u=f[kj.F_U], w=f[kj.F_W], q_out=f[kj.F_Q_OUT], state=new, diag=diag)

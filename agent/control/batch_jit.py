@@ -1,0 +1,351 @@
+"""numba kernels for the batch (array) path of the control law (the ``fast`` extra).
+
+Why compiled loops: the batch simulator steps a handful of followers, and the
+generic law (:func:`agent.control.apc.apc_step` on arrays) is ~150 numpy calls
+of about a microsecond each on arrays of 4 rows. A loop over the rows does the
+same arithmetic without the calls or the temporaries.
+
+Identity with the numpy code, bit for bit: each element is the same IEEE
+expression in the same order (numba compiles without fast-math: no
+reassociation, no fused multiply-add); ``np.maximum``/``np.minimum`` are
+mirrored with their NaN propagation and their tie rule (equal operands, as
+``0.0`` and ``-0.0``, give the second); and every transcendental (``log``,
+``cos``, ``sin``, ``hypot``, ``atan2``, ``mod``) stays in numpy, between the
+kernels, so the batch keeps numpy's SIMD elementary functions that the
+in-process replay log header records (agent/replay). ``tests/unit/
+test_control_fast*.py`` check it with hypothesis against verbatim copies of the
+numpy code (tests/reference/*_v1.py).
+
+Without numba :data:`AVAILABLE` is False and :mod:`agent.control.batch` runs
+the numpy code instead.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+_numba: Any
+try:
+    import numba as _numba
+except ImportError:  # agent.control.batch falls back to the numpy law
+    _numba = None
+
+AVAILABLE = _numba is not None
+
+
+def _jit(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """Compiled (cached on disk) when numba is installed; the plain function otherwise."""
+    if _numba is None:
+        return fn
+    return _numba.njit(cache=True, nogil=True)(fn)
+
+
+@_jit
+def _mx(a: float, b: float) -> float:
+    """np.maximum on two floats: NaN if either is (the first), else the larger, b on a tie."""
+    if a != a:
+        return a
+    if b != b:
+        return b
+    return a if a > b else b
+
+
+@_jit
+def _mn(a: float, b: float) -> float:
+    """np.minimum on two floats: NaN if either is, else the smaller, b on a tie."""
+    if a != a:
+        return a
+    if b != b:
+        return b
+    return a if a < b else b
+
+
+@_jit
+def _clip(x: float, lo: float, hi: float) -> float:
+    """agent.control.apc._clip: np.minimum(np.maximum(x, lo), hi)."""
+    return _mn(_mx(x, lo), hi)
+
+
+@_jit
+def _isfinite(x: float) -> bool:
+    return x == x and x != np.inf and x != -np.inf
+
+
+# Rows of the prepared parameter array (agent.control.batch.prepared_params).
+P_D_DES = 0
+P_LO_MIN_D = 1  # -(d_des - d_col)
+P_HI_MAX_D = 2  # d_con - d_des
+P_BC = 3  # beta_con
+P_LO_MIN_B = 4  # -beta_con
+P_RINF_D = 5
+P_RINF_B = 6
+P_HM2_D = 7  # hi_max_d - 2 rho_inf_d
+P_LM2_D = 8  # lo_min_d + 2 rho_inf_d
+P_HM2_B = 9  # beta_con - 2 rho_inf_b
+P_LM2_B = 10  # -beta_con + 2 rho_inf_b
+P_ETA = 11
+P_ONE_M_ETA = 12
+P_K_D = 13
+P_K_B = 14
+P_U_MAX = 15
+P_W_MAX = 16
+P_RADIUS = 17
+P_DELTA = 18
+P_F_MAX = 19
+P_LAM = 20  # -lam
+P_EPS2 = 21
+P_ONE_M_EPS2 = 22
+P_IV = 23  # 8 rows: (lo, hi) of the intervals lo_d, hi_d, lo_b, hi_b of eq. (30)
+P_GAP = 31
+P_GAP_HALF = 32  # 0.5 * min_gap
+P_CEIL_GAP_D = 33  # iv hi_d's hi - min_gap
+P_CEIL_GAP_B = 34
+P_ZETA_D = 35
+P_ZETA_B = 36
+P_GLIM_D = 37  # d_con - guard_margin_d
+P_GM_D = 38
+P_GLIM_B = 39  # beta_con - guard_margin_b
+P_GM_B = 40
+P_ZX_D = 41  # zeta_d - rho_inf_d (the "excess" reading)
+P_ZX_B = 42
+P_TWO_RINF_D = 43  # 2 * rho_inf_d as q_signal computes it
+P_TWO_RINF_B = 44
+N_PARAMS = 45
+
+# Rows of the float output array (the diag values).
+F_D, F_BETA, F_E_D, F_EPS_D, F_EPS_B, F_XI_D, F_XI_B = 0, 1, 2, 3, 4, 5, 6
+F_LO_D, F_HI_D, F_LO_B, F_HI_B = 7, 8, 9, 10
+F_U_D, F_W_D, F_U_S, F_W_S, F_U, F_W, F_Q_IN, F_Q_OUT = 11, 12, 13, 14, 15, 16, 17, 18
+F_F_L, F_F_R, F_F_D, F_F_U, F_F_W = 19, 20, 21, 22, 23
+F_RATIO_D, F_RATIO_B = 24, 25  # xc/(1 - xc), the arguments of the two logs
+F_TMP = 26  # pi - beta before the mod of wrap_angle, then after it
+N_FLOAT = 27
+# Rows of the bool output array.
+B_VALID, B_SAT, B_EXIT_D, B_EXIT_B, B_INIT = 0, 1, 2, 3, 4
+N_BOOL = 5
+
+
+@_jit
+def apc_inputs(
+    x: np.ndarray,
+    p: np.ndarray,
+    st: np.ndarray,
+    started: np.ndarray,
+    f: np.ndarray,
+    b: np.ndarray,
+    obst: np.ndarray,
+    rho: np.ndarray,
+) -> None:
+    """Top of ``_step``: validity, the substitutions, the clamps, and the
+    argument of wrap_angle's mod. ``x``: (7, M) rows d, beta, d_l, d_r, d_wl,
+    d_wr, q_in; ``st``: (4, M) rho_lo_d, rho_hi_d, rho_lo_b, rho_hi_b. Writes
+    ``obst`` (4, M) the clamped obstacle distances and ``rho`` (4, M) the
+    envelope after a centred start (still without e_b: see apc_errors)."""
+    m = x.shape[1]
+    for i in range(m):
+        d = x[0, i]
+        br = x[1, i]
+        valid = _isfinite(d) and _isfinite(br) and d >= 0 and d < 1e3
+        for k in range(4):
+            if x[2 + k, i] != x[2 + k, i]:
+                valid = False
+        d = d if valid else p[P_D_DES, i]
+        br = br if valid else 0.0
+        f[F_D, i] = d
+        f[F_TMP, i] = np.pi - br
+        q = x[6, i]
+        q = q if _isfinite(q) else 0.0
+        f[F_Q_IN, i] = _clip(q, 0.0, 1.0)
+        for k in range(4):
+            obst[k, i] = _clip(x[2 + k, i], 0.0, 1e3) if valid else 1e3
+        b[B_VALID, i] = valid
+        b[B_INIT, i] = valid and not started[i]
+        for k in range(4):
+            rho[k, i] = st[k, i]
+
+
+@_jit
+def apc_errors(p: np.ndarray, f: np.ndarray, b: np.ndarray, rho: np.ndarray) -> None:
+    """After numpy's mod: beta (wrap_angle), e_d, the centred start (where it
+    applies), the normalised errors of Step 2 and the arguments of the logs."""
+    m = f.shape[1]
+    for i in range(m):
+        beta = np.pi - f[F_TMP, i]
+        f[F_BETA, i] = beta
+        e_d = f[F_D, i] - p[P_D_DES, i]
+        f[F_E_D, i] = e_d
+        if b[B_INIT, i]:
+            # centred_start, for distance and bearing
+            lo_min, hi_max = p[P_LO_MIN_D, i], p[P_HI_MAX_D, i]
+            a = _mn(e_d - lo_min, hi_max - e_d)
+            if a > 0:
+                rho[0, i] = _mn(e_d - a, p[P_HM2_D, i])
+                rho[1, i] = _mx(e_d + a, p[P_LM2_D, i])
+            else:
+                rho[0, i] = lo_min
+                rho[1, i] = hi_max
+            lo_min, hi_max = p[P_LO_MIN_B, i], p[P_BC, i]
+            a = _mn(beta - lo_min, hi_max - beta)
+            if a > 0:
+                rho[2, i] = _mn(beta - a, p[P_HM2_B, i])
+                rho[3, i] = _mx(beta + a, p[P_LM2_B, i])
+            else:
+                rho[2, i] = lo_min
+                rho[3, i] = hi_max
+        eta, one_m_eta = p[P_ETA, i], p[P_ONE_M_ETA, i]
+        # transformed_error, distance then bearing
+        width = _mx(rho[1, i] - rho[0, i], 1e-12)
+        xi = (e_d - rho[0, i]) / width
+        f[F_XI_D, i] = xi
+        b[B_EXIT_D, i] = (xi <= 0.0) or (xi >= 1.0)
+        xc = _clip(xi, eta, one_m_eta)
+        f[F_RATIO_D, i] = xc / (1.0 - xc)
+        width = _mx(rho[3, i] - rho[2, i], 1e-12)
+        xi = (beta - rho[2, i]) / width
+        f[F_XI_B, i] = xi
+        b[B_EXIT_B, i] = (xi <= 0.0) or (xi >= 1.0)
+        xc = _clip(xi, eta, one_m_eta)
+        f[F_RATIO_B, i] = xc / (1.0 - xc)
+
+
+@_jit
+def _f_side(p: np.ndarray, i: int, ds: float, dw: float) -> float:
+    """One side's f of obstacle_terms."""
+    m = _mn(ds, dw) - p[P_RADIUS, i]
+    if m != m:
+        m = -1.0
+    if m > 0:
+        f = _clip(1.0 - m / p[P_DELTA, i], 0.0, 1.0) / m
+    else:
+        f = np.inf
+    return _mn(f, p[P_F_MAX, i])
+
+
+@_jit
+def _project(
+    r: float, rt: float, lo: float, hi: float, dt: float, eps2: float, one_m_eps2: float
+) -> float:
+    """projection (eq. 30), the Euler step and the clip to [lo, hi]."""
+    span = _mx(hi - lo, 1e-12)
+    z = (2.0 * r - (hi + lo)) / span
+    w = (z * z - eps2) / one_m_eps2
+    if (w > 0) and (rt * z > 0):
+        rt = rt * _clip(1.0 - w, 0.0, 1.0)
+    return _clip(r + dt * rt, lo, hi)
+
+
+@_jit
+def _bump(x: float, r: float) -> float:
+    return _clip(1.0 - x / r, 0.0, 1.0)
+
+
+@_jit
+def apc_rest(
+    p: np.ndarray,
+    f: np.ndarray,
+    b: np.ndarray,
+    obst: np.ndarray,
+    rho: np.ndarray,
+    cs: np.ndarray,
+    dt: float,
+    sign: float,
+    reading: int,
+    exits: np.ndarray,
+    exits_in: np.ndarray,
+) -> None:
+    """From eps (numpy's logs in F_EPS_*) and cos/sin(beta) (``cs``, (2, M)) to
+    the command, the new envelope, q and the exit counters: Steps 2-4 of ``_step``
+    (eqs. 20-30) and q_signal (eqs. 23, 25; ``reading``: index in Q_READINGS)."""
+    m = f.shape[1]
+    for i in range(m):
+        valid = b[B_VALID, i]
+        d = f[F_D, i]
+        beta = f[F_BETA, i]
+        eps_d = f[F_EPS_D, i]
+        eps_b = f[F_EPS_B, i]
+        u_max = p[P_U_MAX, i]
+        # eqs. (20, 21)
+        cos_b = _mx(cs[0, i], 0.05)
+        u_d = p[P_K_D, i] * eps_d / cos_b
+        w_d = _clip(u_d, -u_max, u_max) * cs[1, i] / _mx(d, 1e-3)
+        w_d = w_d + p[P_K_B, i] * eps_b
+        # eq. (22)
+        s = abs(u_d) / u_max + abs(w_d) / p[P_W_MAX, i]
+        sat = s > 1.0
+        scale = 1.0 / _mx(s, 1.0) if sat else 1.0
+        u_s = u_d * scale
+        w_s = w_d * scale
+        u = f[F_Q_IN, i] * u_s
+        w = w_s
+        # obstacle terms below eq. (29)
+        f_l = _f_side(p, i, obst[0, i], obst[2, i])
+        f_r = _f_side(p, i, obst[1, i], obst[3, i])
+        f_d = _bump(abs(f_r - f_l), p[P_DELTA, i])
+        f_u = abs(u_d - u)
+        f_w = abs(w_d - w)
+        shift_d = sign * f_d * (f_r + f_l)
+        lam = p[P_LAM, i]  # already negated, as -lam in _step
+        r0, r1, r2, r3 = rho[0, i], rho[1, i], rho[2, i], rho[3, i]
+        rt0 = lam * (r0 + p[P_RINF_D, i]) + shift_d
+        rt1 = lam * (r1 - p[P_RINF_D, i]) + shift_d + f_u
+        rt2 = lam * (r2 + p[P_RINF_B, i]) - f_r + f_l - f_w
+        rt3 = lam * (r3 - p[P_RINF_B, i]) - f_r + f_l + f_w
+        eps2, one_m_eps2 = p[P_EPS2, i], p[P_ONE_M_EPS2, i]
+        n0 = _project(r0, rt0, p[P_IV, i], p[P_IV + 1, i], dt, eps2, one_m_eps2)
+        n1 = _project(r1, rt1, p[P_IV + 2, i], p[P_IV + 3, i], dt, eps2, one_m_eps2)
+        n2 = _project(r2, rt2, p[P_IV + 4, i], p[P_IV + 5, i], dt, eps2, one_m_eps2)
+        n3 = _project(r3, rt3, p[P_IV + 6, i], p[P_IV + 7, i], dt, eps2, one_m_eps2)
+        # _enforce_order
+        gap = p[P_GAP, i]
+        if n1 - n0 < gap:
+            mid = 0.5 * (n0 + n1)
+            n0 = _clip(mid - p[P_GAP_HALF, i], p[P_IV, i], p[P_CEIL_GAP_D, i])
+            n1 = n0 + gap
+        if n3 - n2 < gap:
+            mid = 0.5 * (n2 + n3)
+            n2 = _clip(mid - p[P_GAP_HALF, i], p[P_IV + 4, i], p[P_CEIL_GAP_B, i])
+            n3 = n2 + gap
+        if not valid:
+            n0, n1, n2, n3 = r0, r1, r2, r3
+        ed = b[B_EXIT_D, i] and valid
+        eb = b[B_EXIT_B, i] and valid
+        b[B_EXIT_D, i] = ed
+        b[B_EXIT_B, i] = eb
+        exits[0, i] = exits_in[0, i] + (1 if ed else 0)
+        exits[1, i] = exits_in[1, i] + (1 if eb else 0)
+        # q_signal, eqs. (23, 25)
+        if reading == 0:  # printed
+            q = _bump(_mx(0.0, n1), p[P_ZETA_D, i]) * _bump(_mx(0.0, n3), p[P_ZETA_B, i])
+        elif reading == 1:  # excess
+            q = _bump(_mx(0.0, n1 - p[P_RINF_D, i]), p[P_ZX_D, i]) * _bump(
+                _mx(0.0, n3 - p[P_RINF_B, i]), p[P_ZX_B, i]
+            )
+        else:
+            q = _bump(_mx(0.0, (n1 - n0) - p[P_TWO_RINF_D, i]), p[P_ZETA_D, i]) * _bump(
+                _mx(0.0, (n3 - n2) - p[P_TWO_RINF_B, i]), p[P_ZETA_B, i]
+            )
+            if reading == 3:  # guarded
+                dd = f[F_E_D, i] + p[P_D_DES, i]
+                g_d = _bump(_mx(0.0, dd - p[P_GLIM_D, i]), p[P_GM_D, i])
+                g_b = _bump(_mx(0.0, abs(beta) - p[P_GLIM_B, i]), p[P_GM_B, i])
+                q = q * g_d * g_b
+        f[F_LO_D, i] = n0
+        f[F_HI_D, i] = n1
+        f[F_LO_B, i] = n2
+        f[F_HI_B, i] = n3
+        f[F_U_D, i] = u_d
+        f[F_W_D, i] = w_d
+        f[F_U_S, i] = u_s
+        f[F_W_S, i] = w_s
+        f[F_U, i] = u if valid else 0.0
+        f[F_W, i] = w if valid else 0.0
+        f[F_Q_OUT, i] = q if valid else 0.0
+        f[F_F_L, i] = f_l
+        f[F_F_R, i] = f_r
+        f[F_F_D, i] = f_d
+        f[F_F_U, i] = f_u
+        f[F_F_W, i] = f_w
+        b[B_SAT, i] = sat

@@ -1,0 +1,206 @@
+# Verbatim copy of agent/control/leader.py at commit 21413ff (before the batch fast
+# path, agent/control/batch.py): the reference tests/unit/test_control_fast*.py
+# and benchmarks/cases/sim.py compare the fast path against, bit for bit. Only
+# this comment and the imports differ from the original.
+"""The leader: waypoint following with Vector Field Orientation (VFO).
+
+Michalek & Kozlowski, "Vector-Field-Orientation Feedback Control Method for a
+Differentially Driven Vehicle", IEEE TCST 18(1), 2010 (the paper's [39]).
+
+For a static goal the convergence field is ``h = k_p (p_goal - p)``; the
+auxiliary orientation ``theta_a = atan2(h_y, h_x)`` is what the heading must
+track, with the feed-forward ``theta_a' = (h_x h_y' - h_y h_x') / |h|^2``:
+
+* ``omega = k_a (theta_a - theta) + theta_a'`` (orienting sub-process),
+* ``u = h . [cos theta, sin theta]`` (pushing sub-process), which drives only
+  as far as the heading agrees with the field and never backwards here.
+
+The command then goes through the same diamond (eq. 22) as the followers and
+its linear part is multiplied by the q its follower sends (eq. 23): the leader
+halts when its follower asks. Pure: the pose comes in, a command goes out.
+
+The leader's own clearance (the paper assumes a feasible path; a waypoint list
+is only a sketch of one). With the leader's LiDAR points (body frame) two
+rules keep it ``radius + clearance_margin`` off every obstacle:
+
+* **Waypoint switch with a line check.** Within ``waypoint_tolerance`` of a
+  waypoint the leader moves on only if the straight line to the next one is
+  clear by ``radius + clearance_margin`` in the scan; otherwise it goes on to
+  the waypoint itself (``goal_tolerance``) before it turns, instead of cutting
+  the corner.
+* **A clearance barrier on u.** The sensor sits at the centre, so turning
+  never changes a point's range; driving changes it at ``-u cos b`` (b its
+  bearing). Capping ``u cos b <= k_clear (m - clearance_margin)`` for every
+  point ahead (``cos b > 0``, ``m`` = range - radius) gives
+  ``m' >= -k_clear (m - margin)``: a clearance above the margin never drops
+  below it (comparison lemma; in discrete time up to ``u dt``), and the leader
+  can always turn away. Points behind need no cap, which is why the follower
+  behind never slows the leader.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from tests.reference.apc_v1 import saturate_diamond, wrap_angle
+
+
+@dataclass(frozen=True)
+class VfoParams:
+    cruise_speed: float = 0.4
+    k_p: float = 1.0
+    k_a: float = 2.0
+    u_max: float = 0.5
+    w_max: float = 0.56
+    goal_tolerance: float = 0.3
+    waypoint_tolerance: float = 0.5
+    radius: float = 0.2
+    clearance_margin: float = 0.1
+    """Least clearance (beyond the radius) the leader keeps from scan points."""
+    k_clear: float = 2.0
+    """Rate (1/s) of the clearance barrier on u."""
+
+
+def vfo_params(cfg: Any) -> VfoParams:
+    """From a :class:`agent.core.config.RobotConfig` (leader section + input set)."""
+    ld, c = cfg.leader, cfg.controller
+    return VfoParams(
+        cruise_speed=ld.cruise_speed,
+        k_p=ld.k_p,
+        k_a=ld.k_a,
+        u_max=c.u_max,
+        w_max=c.w_max,
+        goal_tolerance=ld.goal_tolerance,
+        waypoint_tolerance=ld.waypoint_tolerance,
+        radius=cfg.geometry.radius,
+        clearance_margin=getattr(ld, "clearance_margin", 0.1),
+        k_clear=getattr(ld, "k_clear", 2.0),
+    )
+
+
+@dataclass(frozen=True)
+class LeaderState:
+    waypoint: int = 0
+    done: bool = False
+    prev_u: float = 0.0
+
+
+@dataclass(frozen=True)
+class LeaderOutput:
+    u: float
+    w: float
+    state: LeaderState
+    target: tuple[float, float] | None
+
+
+def waypoint_progress(
+    p: VfoParams, i: int, x: float, y: float, wps: np.ndarray
+) -> tuple[int, bool]:
+    """Skip waypoints already reached (the last one needs ``goal_tolerance``);
+    returns (current waypoint index, goal reached). Shared with the sim bridge,
+    which judges the leader's goal from ground truth with the same rule."""
+    while True:
+        last = i >= len(wps) - 1
+        tol = p.goal_tolerance if last else p.waypoint_tolerance
+        if np.hypot(wps[i, 0] - x, wps[i, 1] - y) > tol:
+            return i, False
+        if last:
+            return i, True
+        i += 1
+
+
+def line_clear(points: np.ndarray, goal: np.ndarray, clearance: float) -> bool:
+    """True if every point (body frame) is farther than ``clearance`` from the
+    segment from the robot (the origin) to ``goal`` (body frame)."""
+    if len(points) == 0:
+        return True
+    gg = max(float(goal @ goal), 1e-12)
+    t = np.clip(points @ goal / gg, 0.0, 1.0)
+    seg = np.hypot(points[:, 0] - t * goal[0], points[:, 1] - t * goal[1])
+    return bool(np.min(seg) > clearance)
+
+
+def clearance_cap(points: np.ndarray, p: VfoParams) -> float:
+    """Largest u the clearance barrier allows: ``min k (m - margin)/cos b`` over
+    the points ahead (``inf`` without any), never below 0."""
+    if len(points) == 0:
+        return np.inf
+    rng = np.hypot(points[:, 0], points[:, 1])
+    cos_b = points[:, 0] / np.maximum(rng, 1e-9)
+    ahead = cos_b > 1e-6
+    if not ahead.any():
+        return np.inf
+    m = rng[ahead] - p.radius
+    return float(max(0.0, np.min(p.k_clear * (m - p.clearance_margin) / cos_b[ahead])))
+
+
+def _switch_checked(
+    p: VfoParams, i: int, x: float, y: float, th: float, wps: np.ndarray, pts: np.ndarray
+) -> tuple[int, bool]:
+    """:func:`waypoint_progress`, except that an intermediate waypoint is left
+    at ``waypoint_tolerance`` only if the line to the next one is clear by
+    ``radius + clearance_margin``; otherwise at ``goal_tolerance``."""
+    c, s = np.cos(th), np.sin(th)
+    while True:
+        last = i >= len(wps) - 1
+        dist = float(np.hypot(wps[i, 0] - x, wps[i, 1] - y))
+        if last:
+            return (i, True) if dist <= p.goal_tolerance else (i, False)
+        if dist > p.waypoint_tolerance:
+            return i, False
+        if dist > p.goal_tolerance:
+            dx, dy = wps[i + 1, 0] - x, wps[i + 1, 1] - y
+            goal = np.array([c * dx + s * dy, -s * dx + c * dy])
+            if not line_clear(pts, goal, p.radius + p.clearance_margin):
+                return i, False
+        i += 1
+
+
+def vfo_step(
+    p: VfoParams,
+    st: LeaderState,
+    pose: np.ndarray,
+    waypoints: np.ndarray,
+    q_in: float,
+    scan: np.ndarray | None = None,
+) -> LeaderOutput:
+    """One tick of the waypoint follower; ``pose`` is (x, y, theta) in the world,
+    ``scan`` the leader's obstacle points in its body frame (None: no LiDAR, the
+    clearance rules are off)."""
+    wps = np.asarray(waypoints, dtype=float).reshape(-1, 2)
+    q = float(np.clip(q_in, 0.0, 1.0)) if np.isfinite(q_in) else 0.0
+    if st.done or len(wps) == 0 or not np.all(np.isfinite(pose)):
+        return LeaderOutput(0.0, 0.0, LeaderState(st.waypoint, st.done or len(wps) == 0), None)
+    x, y, th = (float(v) for v in pose)
+    pts = None
+    if scan is not None:
+        pts = np.asarray(scan, dtype=float).reshape(-1, 2)
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+    if pts is None:
+        i, done = waypoint_progress(p, st.waypoint, x, y, wps)
+    else:
+        i, done = _switch_checked(p, st.waypoint, x, y, th, wps, pts)
+    if done:
+        return LeaderOutput(0.0, 0.0, LeaderState(i, True), None)
+    gx, gy = wps[i]
+    ex, ey = gx - x, gy - y
+    dist = float(np.hypot(ex, ey))
+    # Field magnitude: cruise speed far away, shrinking near the goal only.
+    gain = p.k_p if dist * p.k_p < p.cruise_speed else p.cruise_speed / dist
+    hx, hy = gain * ex, gain * ey
+    theta_a = np.arctan2(hy, hx)
+    # d/dt of h for a static goal: h' = -gain * p' (gain treated as locally constant).
+    hdx = -gain * st.prev_u * np.cos(th)
+    hdy = -gain * st.prev_u * np.sin(th)
+    hn2 = max(hx * hx + hy * hy, 1e-9)
+    theta_a_dot = (hx * hdy - hy * hdx) / hn2
+    w = p.k_a * float(wrap_angle(theta_a - th)) + theta_a_dot
+    u = max(0.0, hx * np.cos(th) + hy * np.sin(th))
+    if pts is not None:
+        u = min(u, clearance_cap(pts, p))
+    us, ws, _ = saturate_diamond(np.array([u]), np.array([w]), p.u_max, p.w_max)
+    u_cmd = q * float(us[0])
+    return LeaderOutput(u_cmd, float(ws[0]), LeaderState(i, False, u_cmd), (float(gx), float(gy)))
