@@ -199,3 +199,70 @@ def apc_step_batch(p: ApcParams, st: ApcState, x: ApcInput, dt: float) -> ApcOut
         "exit_b": b[kj.B_EXIT_B],
     }
     return ApcOutput(u=f[kj.F_U], w=f[kj.F_W], q_out=f[kj.F_Q_OUT], state=new, diag=diag)
+
+
+def _rows(v: Any, m: int) -> np.ndarray:
+    a = np.asarray(v, dtype=float)
+    return a if a.shape == (m,) else np.ascontiguousarray(np.broadcast_to(a.reshape(-1), (m,)))
+
+
+def obstacle_distances_batch(
+    scans: list[np.ndarray],
+    scan_poses: np.ndarray,
+    poses: np.ndarray,
+    pred: np.ndarray,
+    mask_radius: Any,
+    rear_mask: Any = 0.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``obstacle_distances(compensate_motion(pad_scans(scans), scan_poses,
+    poses), pred, mask_radius, rear_mask)`` (agent.control.perception) for M
+    robots' scans of any lengths, the same bits: one pass over the points in
+    numba, numpy's cos/sin for the headings and its hypot/atan2 only where they
+    can change the outcome (see agent.control.batch_jit)."""
+    m = len(scans)
+    sp = np.asarray(scan_poses, dtype=float)
+    bp = np.asarray(poses, dtype=float)
+    rel = np.asarray(pred, dtype=float)
+    ok = (
+        jit_enabled()
+        and m > 0
+        and sp.shape == (m, 3)
+        and bp.shape == (m, 3)
+        and rel.shape == (m, 2)
+        and all(isinstance(s, np.ndarray) and s.ndim == 2 and s.shape[1] == 2 for s in scans)
+    )
+    if not ok:
+        from agent.control.perception import compensate_motion, obstacle_distances, pad_scans
+
+        pts = compensate_motion(pad_scans(scans), scan_poses, poses)
+        return obstacle_distances(pts, pred, mask_radius, rear_mask)
+    mr = _rows(mask_radius, m)
+    rm = _rows(rear_mask, m)
+    offs = np.zeros(m + 1, dtype=np.int64)
+    np.cumsum([len(s) for s in scans], out=offs[1:])
+    pts = np.concatenate(scans).astype(float, copy=False) if offs[-1] else np.empty((0, 2))
+    n = int(offs[-1])
+    th = np.empty((2, m))
+    th[0] = sp[:, 2]
+    th[1] = bp[:, 2]
+    trig = np.empty((4, m))
+    np.cos(th, out=trig[0::2])
+    np.sin(th, out=trig[1::2])
+    o = np.empty((2, n))
+    code = np.empty(n, dtype=np.int8)
+    amb = np.empty((2, n))
+    idx = np.empty(n, dtype=np.int64)
+    n_amb = kj.perceive_points(pts, offs, trig, sp, bp, rel, mr, rm, o, code, amb, idx)
+    h = np.hypot(amb[0, :n_amb], amb[1, :n_amb]) if n_amb else amb[0, :0]
+    g = np.empty((2, n))
+    g_i = np.empty(n, dtype=np.int64)
+    n_g = kj.perceive_rear(offs, o, code, h, idx, n_amb, mr, rm, g, g_i)
+    at = np.arctan2(g[1, :n_g], g[0, :n_g]) if n_g else g[0, :0]
+    c = np.empty((2, 2 * n))
+    slot = np.empty(2 * n, dtype=np.int64)
+    smin = np.empty((m, 4))
+    n_c = kj.perceive_sides(offs, o, code, at, g_i, n_g, rel, rm, c, slot, smin)
+    hc = np.hypot(c[0, :n_c], c[1, :n_c]) if n_c else c[0, :0]
+    out = np.empty((4, m))
+    kj.perceive_least(hc, slot, n_c, out)
+    return out[0], out[1], out[2], out[3]

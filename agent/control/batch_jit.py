@@ -349,3 +349,221 @@ def apc_rest(
         f[F_F_U, i] = f_u
         f[F_F_W, i] = f_w
         b[B_SAT, i] = sat
+
+
+# -- perception: compensate_motion + obstacle_distances for all followers -------
+#
+# The numpy code takes three hypot over every point (the predecessor mask, the
+# distance to the LOS segment, the range) and an atan2 (the rear mask). They
+# stay numpy calls, but only on the points whose outcome they can change:
+# hypot(x, y) is within an ulp of sqrt(x^2 + y^2), so where x^2 + y^2 is
+# farther than a relative 1e-9 from the mask radius squared the comparison
+# is decided, and only points within 1e-9 of a side's least x^2 + y^2 can be
+# that side's least hypot. Anything non-finite, tiny or huge (where the squares
+# could underflow or overflow) always goes to numpy. The rear mask needs atan2
+# only for points with x <= 0 while its half-angle is below pi/2 (for x > 0,
+# |atan2| < pi/2 < pi - half-angle).
+
+_REL = 1e-9
+_TINY = 1e-280
+_HUGE = 1e280
+
+
+@_jit
+def _decided(s: float) -> bool:
+    """x^2 + y^2 is a normal, finite number far from under- and overflow."""
+    return s >= _TINY and s <= _HUGE
+
+
+@_jit
+def perceive_points(
+    pts: np.ndarray,
+    offs: np.ndarray,
+    trig: np.ndarray,
+    a: np.ndarray,
+    bp: np.ndarray,
+    rel: np.ndarray,
+    mr: np.ndarray,
+    rm: np.ndarray,
+    o: np.ndarray,
+    code: np.ndarray,
+    amb: np.ndarray,
+    amb_i: np.ndarray,
+) -> int:
+    """compensate_motion of every point (``pts`` (N, 2), row i's points at
+    offs[i]:offs[i + 1]; ``trig`` (4, M) cos/sin of the scan's and the current
+    heading) into ``o`` (2, N); then the predecessor mask: ``code`` 0 out, 1
+    in, 2 undecided (its hypot arguments go to ``amb`` (2, N), its index to
+    ``amb_i``). Returns the number of undecided points."""
+    m = offs.shape[0] - 1
+    n_amb = 0
+    for i in range(m):
+        ca, sa, cb, sb = trig[0, i], trig[1, i], trig[2, i], trig[3, i]
+        px, py = rel[i, 0], rel[i, 1]
+        r = mr[i]
+        r2 = r * r
+        r_ok = r > 0 and _decided(r2)
+        for j in range(offs[i], offs[i + 1]):
+            qx, qy = pts[j, 0], pts[j, 1]
+            wx = a[i, 0] + ca * qx - sa * qy
+            wy = a[i, 1] + sa * qx + ca * qy
+            dx, dy = wx - bp[i, 0], wy - bp[i, 1]
+            ox = cb * dx + sb * dy
+            oy = -sb * dx + cb * dy
+            o[0, j] = ox
+            o[1, j] = oy
+            if not (_isfinite(ox) and _isfinite(oy)):
+                code[j] = 0
+                continue
+            ex, ey = ox - px, oy - py
+            s = ex * ex + ey * ey
+            if r_ok and _decided(s) and s > r2 * (1.0 + _REL):
+                code[j] = 1
+            elif r_ok and _decided(s) and s < r2 * (1.0 - _REL):
+                code[j] = 0
+            else:
+                code[j] = 2
+                amb[0, n_amb] = ex
+                amb[1, n_amb] = ey
+                amb_i[n_amb] = j
+                n_amb += 1
+    return n_amb
+
+
+@_jit
+def perceive_rear(
+    offs: np.ndarray,
+    o: np.ndarray,
+    code: np.ndarray,
+    amb_h: np.ndarray,
+    amb_i: np.ndarray,
+    n_amb: int,
+    mr: np.ndarray,
+    rm: np.ndarray,
+    g: np.ndarray,
+    g_i: np.ndarray,
+) -> int:
+    """Settle the undecided mask points with numpy's hypot (``amb_h``); then
+    list in ``g`` (2, N) / ``g_i`` the points the rear mask needs atan2 for.
+    Returns their number."""
+    m = offs.shape[0] - 1
+    for k in range(n_amb):
+        j = amb_i[k]
+        row = 0
+        while offs[row + 1] <= j:
+            row += 1
+        code[j] = 1 if amb_h[k] > mr[row] else 0
+    n_g = 0
+    for i in range(m):
+        r = rm[i]
+        if not r > 0:
+            continue
+        need_all = not r < 1.5
+        for j in range(offs[i], offs[i + 1]):
+            if code[j] == 1 and (need_all or not o[0, j] > 0):
+                g[0, n_g] = o[0, j]
+                g[1, n_g] = o[1, j]
+                g_i[n_g] = j
+                n_g += 1
+    return n_g
+
+
+@_jit
+def _np_clip(x: float, lo: float, hi: float) -> float:
+    """np.clip on a float: NaN stays, the argument itself on a tie."""
+    if x < lo:
+        x = lo
+    if x > hi:
+        x = hi
+    return x
+
+
+@_jit
+def perceive_sides(
+    offs: np.ndarray,
+    o: np.ndarray,
+    code: np.ndarray,
+    g_at: np.ndarray,
+    g_i: np.ndarray,
+    n_g: int,
+    rel: np.ndarray,
+    rm: np.ndarray,
+    c: np.ndarray,
+    c_slot: np.ndarray,
+    smin: np.ndarray,
+) -> int:
+    """The rear mask (numpy's atan2 in ``g_at``), the side of the LOS, and the
+    candidates for each (row, side) least distance: their hypot arguments in
+    ``c`` (2, 2N), their slot (4 row + 0 d_l, 1 d_r, 2 d_wl, 3 d_wr) in ``c_slot``.
+    ``smin`` (M, 4) is scratch. Returns the number of candidates."""
+    m = offs.shape[0] - 1
+    for k in range(n_g):
+        j = g_i[k]
+        row = 0
+        while offs[row + 1] <= j:
+            row += 1
+        if abs(g_at[k]) >= np.pi - rm[row]:
+            code[j] = 0
+    n_c = 0
+    for i in range(m):
+        px, py = rel[i, 0], rel[i, 1]
+        pp = _mx(px * px + py * py, 1e-12)
+        for k in range(4):
+            smin[i, k] = np.inf
+        # pass 1: least x^2 + y^2 per side over the decided ones
+        for j in range(offs[i], offs[i + 1]):
+            if code[j] != 1:
+                continue
+            ox, oy = o[0, j], o[1, j]
+            cross = px * oy - py * ox
+            if cross >= 0:
+                side = 0
+            elif cross < 0:
+                side = 1
+            else:
+                code[j] = 0  # NaN: on neither side
+                continue
+            code[j] = 3 + side
+            t = _np_clip((ox * px + oy * py) / pp, 0.0, 1.0)
+            sx, sy = ox - t * px, oy - t * py
+            s = sx * sx + sy * sy
+            if _decided(s) and s < smin[i, side]:
+                smin[i, side] = s
+            s = ox * ox + oy * oy
+            if _decided(s) and s < smin[i, 2 + side]:
+                smin[i, 2 + side] = s
+        # pass 2: the candidates
+        for j in range(offs[i], offs[i + 1]):
+            if code[j] < 3:
+                continue
+            side = code[j] - 3
+            ox, oy = o[0, j], o[1, j]
+            t = _np_clip((ox * px + oy * py) / pp, 0.0, 1.0)
+            sx, sy = ox - t * px, oy - t * py
+            s = sx * sx + sy * sy
+            if not _decided(s) or s <= smin[i, side] * (1.0 + _REL):
+                c[0, n_c] = sx
+                c[1, n_c] = sy
+                c_slot[n_c] = 4 * i + side
+                n_c += 1
+            s = ox * ox + oy * oy
+            if not _decided(s) or s <= smin[i, 2 + side] * (1.0 + _REL):
+                c[0, n_c] = ox
+                c[1, n_c] = oy
+                c_slot[n_c] = 4 * i + 2 + side
+                n_c += 1
+    return n_c
+
+
+@_jit
+def perceive_least(h: np.ndarray, c_slot: np.ndarray, n_c: int, out: np.ndarray) -> None:
+    """Each slot's least hypot (NaN if any is, as ndarray.min), ``inf`` if none;
+    ``out`` (4, M)."""
+    m = out.shape[1]
+    for i in range(m):
+        for k in range(4):
+            out[k, i] = np.inf
+    for n in range(n_c):
+        s = c_slot[n]
+        i, k = s // 4, s % 4
+        out[k, i] = _mn(out[k, i], h[n])
