@@ -466,8 +466,25 @@ def apc_step(p: ApcParams, st: ApcState, x: ApcInput, dt: float, xp: Any = None)
 
     ``xp``: :data:`NUMPY` (arrays of shape (M,), the default) or :data:`SCALAR`
     (Python floats, one follower on board); the equations are the same code.
+    With numpy, :func:`agent.control.batch.apc_step_batch` gives the same bits
+    faster (numba loops) and falls back to :func:`_step` here.
     """
-    return _step(p, st, x, dt, NUMPY if xp is None else xp)
+    if xp is None or xp is NUMPY:
+        return _batch().apc_step_batch(p, st, x, dt)
+    return _step(p, st, x, dt, xp)
+
+
+def _batch() -> Any:
+    """agent.control.batch, imported on first use (it imports this module)."""
+    mod = _BATCH[0]
+    if mod is None:
+        from agent.control import batch as mod
+
+        _BATCH[0] = mod
+    return mod
+
+
+_BATCH: list[Any] = [None]
 
 
 def _step(p: ApcParams, st: ApcState, x: ApcInput, dt: float, xp: Any) -> ApcOutput:

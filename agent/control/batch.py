@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from agent.control import batch_jit as kj
-from agent.control.apc import Q_READINGS, ApcInput, ApcOutput, ApcParams, ApcState, apc_step
+from agent.control.apc import NUMPY, Q_READINGS, ApcInput, ApcOutput, ApcParams, ApcState, _step
 
 _JIT = [True]
 
@@ -136,7 +136,7 @@ def apc_step_batch(p: ApcParams, st: ApcState, x: ApcInput, dt: float) -> ApcOut
     each call."""
     m = int(np.shape(x.d)[0]) if np.ndim(x.d) == 1 else -1
     if not jit_enabled() or m < 1 or not _fits(st, x, m):
-        return apc_step(p, st, x, dt)
+        return _step(p, st, x, dt, NUMPY)
     prm = prepared_params(p, m)
     xin = np.array((x.d, x.beta, x.d_l, x.d_r, x.d_wl, x.d_wr, x.q_in), dtype=float)
     packed = st.__dict__.get("_packed")
@@ -206,53 +206,67 @@ def _rows(v: Any, m: int) -> np.ndarray:
     return a if a.shape == (m,) else np.ascontiguousarray(np.broadcast_to(a.reshape(-1), (m,)))
 
 
-def obstacle_distances_batch(
-    scans: list[np.ndarray],
-    scan_poses: np.ndarray,
-    poses: np.ndarray,
-    pred: np.ndarray,
-    mask_radius: Any,
-    rear_mask: Any = 0.0,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """``obstacle_distances(compensate_motion(pad_scans(scans), scan_poses,
-    poses), pred, mask_radius, rear_mask)`` (agent.control.perception) for M
-    robots' scans of any lengths, the same bits: one pass over the points in
-    numba, numpy's cos/sin for the headings and its hypot/atan2 only where they
-    can change the outcome (see agent.control.batch_jit)."""
-    m = len(scans)
-    sp = np.asarray(scan_poses, dtype=float)
-    bp = np.asarray(poses, dtype=float)
-    rel = np.asarray(pred, dtype=float)
-    ok = (
-        jit_enabled()
-        and m > 0
-        and sp.shape == (m, 3)
-        and bp.shape == (m, 3)
-        and rel.shape == (m, 2)
-        and all(isinstance(s, np.ndarray) and s.ndim == 2 and s.shape[1] == 2 for s in scans)
-    )
-    if not ok:
-        from agent.control.perception import compensate_motion, obstacle_distances, pad_scans
-
-        pts = compensate_motion(pad_scans(scans), scan_poses, poses)
-        return obstacle_distances(pts, pred, mask_radius, rear_mask)
-    mr = _rows(mask_radius, m)
-    rm = _rows(rear_mask, m)
-    offs = np.zeros(m + 1, dtype=np.int64)
-    np.cumsum([len(s) for s in scans], out=offs[1:])
-    pts = np.concatenate(scans).astype(float, copy=False) if offs[-1] else np.empty((0, 2))
-    n = int(offs[-1])
+def compensate_motion_batch(points: np.ndarray, pose_at_scan: Any, pose_now: Any) -> np.ndarray:
+    """:func:`agent.control.perception.compensate_motion` on (M, K, 2) points,
+    the same bits: numpy's cos/sin of the 2 M headings in two calls, the
+    products and sums in one numba loop."""
+    pts = np.ascontiguousarray(points, dtype=float)
+    m, k = pts.shape[0], pts.shape[1]
+    a = np.asarray(pose_at_scan, dtype=float)
+    b = np.asarray(pose_now, dtype=float)
     th = np.empty((2, m))
-    th[0] = sp[:, 2]
-    th[1] = bp[:, 2]
+    th[0] = a[:, 2]
+    th[1] = b[:, 2]
     trig = np.empty((4, m))
     np.cos(th, out=trig[0::2])
     np.sin(th, out=trig[1::2])
-    o = np.empty((2, n))
+    out = np.empty((m, k, 2))
+    kj.compensate_points(pts.reshape(m * k, 2), k, trig, a, b, out.reshape(m * k, 2))
+    return out
+
+
+def compensate_fits(points: Any, pose_at_scan: Any, pose_now: Any) -> bool:
+    """Whether :func:`compensate_motion_batch` takes these (else: the numpy code)."""
+    if not (jit_enabled() and isinstance(points, np.ndarray) and points.ndim == 3):
+        return False
+    m = points.shape[0]
+    return (
+        points.shape[2] == 2
+        and np.shape(pose_at_scan) == (m, 3)
+        and np.shape(pose_now) == (m, 3)
+        and points.dtype == np.float64
+    )
+
+
+def obstacle_fits(points: Any, pred: Any) -> bool:
+    """Whether :func:`obstacle_distances_batch` takes these (else: the numpy code)."""
+    if not (jit_enabled() and isinstance(points, np.ndarray) and points.ndim == 3):
+        return False
+    return (
+        points.shape[2] == 2
+        and points.shape[1] > 0
+        and np.shape(pred) == (points.shape[0], 2)
+        and points.dtype == np.float64
+    )
+
+
+def obstacle_distances_batch(
+    points: np.ndarray, pred: Any, mask_radius: Any, rear_mask: Any = 0.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`agent.control.perception.obstacle_distances` on (M, K, 2) points,
+    the same bits: numba passes over the points, numpy's hypot and atan2 only
+    where they can change the outcome (see agent.control.batch_jit)."""
+    m, k = points.shape[0], points.shape[1]
+    n = m * k
+    o = np.ascontiguousarray(points).reshape(n, 2)
+    rel = np.ascontiguousarray(pred, dtype=float)
+    mr = _rows(mask_radius, m)
+    rm = _rows(rear_mask, m)
+    offs = np.arange(0, n + 1, k, dtype=np.int64)
     code = np.empty(n, dtype=np.int8)
     amb = np.empty((2, n))
     idx = np.empty(n, dtype=np.int64)
-    n_amb = kj.perceive_points(pts, offs, trig, sp, bp, rel, mr, rm, o, code, amb, idx)
+    n_amb = kj.perceive_points(o, offs, rel, mr, code, amb, idx)
     h = np.hypot(amb[0, :n_amb], amb[1, :n_amb]) if n_amb else amb[0, :0]
     g = np.empty((2, n))
     g_i = np.empty(n, dtype=np.int64)

@@ -376,42 +376,48 @@ def _decided(s: float) -> bool:
 
 
 @_jit
+def compensate_points(
+    pts: np.ndarray, k: int, trig: np.ndarray, a: np.ndarray, bp: np.ndarray, o: np.ndarray
+) -> None:
+    """compensate_motion of (N, 2) points, row i's at [i k, (i + 1) k), into
+    ``o`` (N, 2); ``trig`` (4, M): cos/sin of the scan's heading, then of the
+    current one (numpy's)."""
+    m = a.shape[0]
+    for i in range(m):
+        ca, sa, cb, sb = trig[0, i], trig[1, i], trig[2, i], trig[3, i]
+        ax, ay, bx, by = a[i, 0], a[i, 1], bp[i, 0], bp[i, 1]
+        for j in range(i * k, (i + 1) * k):
+            qx, qy = pts[j, 0], pts[j, 1]
+            wx = ax + ca * qx - sa * qy
+            wy = ay + sa * qx + ca * qy
+            dx, dy = wx - bx, wy - by
+            o[j, 0] = cb * dx + sb * dy
+            o[j, 1] = -sb * dx + cb * dy
+
+
+@_jit
 def perceive_points(
-    pts: np.ndarray,
+    o: np.ndarray,
     offs: np.ndarray,
-    trig: np.ndarray,
-    a: np.ndarray,
-    bp: np.ndarray,
     rel: np.ndarray,
     mr: np.ndarray,
-    rm: np.ndarray,
-    o: np.ndarray,
     code: np.ndarray,
     amb: np.ndarray,
     amb_i: np.ndarray,
 ) -> int:
-    """compensate_motion of every point (``pts`` (N, 2), row i's points at
-    offs[i]:offs[i + 1]; ``trig`` (4, M) cos/sin of the scan's and the current
-    heading) into ``o`` (2, N); then the predecessor mask: ``code`` 0 out, 1
-    in, 2 undecided (its hypot arguments go to ``amb`` (2, N), its index to
-    ``amb_i``). Returns the number of undecided points."""
+    """The predecessor mask of obstacle_distances for (N, 2) points ``o``, row
+    i's at offs[i]:offs[i + 1]: ``code`` 0 out, 1 in, 2 undecided (its hypot
+    arguments go to ``amb`` (2, N), its index to ``amb_i``). Returns the number
+    of undecided points."""
     m = offs.shape[0] - 1
     n_amb = 0
     for i in range(m):
-        ca, sa, cb, sb = trig[0, i], trig[1, i], trig[2, i], trig[3, i]
         px, py = rel[i, 0], rel[i, 1]
         r = mr[i]
         r2 = r * r
         r_ok = r > 0 and _decided(r2)
         for j in range(offs[i], offs[i + 1]):
-            qx, qy = pts[j, 0], pts[j, 1]
-            wx = a[i, 0] + ca * qx - sa * qy
-            wy = a[i, 1] + sa * qx + ca * qy
-            dx, dy = wx - bp[i, 0], wy - bp[i, 1]
-            ox = cb * dx + sb * dy
-            oy = -sb * dx + cb * dy
-            o[0, j] = ox
-            o[1, j] = oy
+            ox, oy = o[j, 0], o[j, 1]
             if not (_isfinite(ox) and _isfinite(oy)):
                 code[j] = 0
                 continue
@@ -460,9 +466,9 @@ def perceive_rear(
             continue
         need_all = not r < 1.5
         for j in range(offs[i], offs[i + 1]):
-            if code[j] == 1 and (need_all or not o[0, j] > 0):
-                g[0, n_g] = o[0, j]
-                g[1, n_g] = o[1, j]
+            if code[j] == 1 and (need_all or not o[j, 0] > 0):
+                g[0, n_g] = o[j, 0]
+                g[1, n_g] = o[j, 1]
                 g_i[n_g] = j
                 n_g += 1
     return n_g
@@ -514,7 +520,7 @@ def perceive_sides(
         for j in range(offs[i], offs[i + 1]):
             if code[j] != 1:
                 continue
-            ox, oy = o[0, j], o[1, j]
+            ox, oy = o[j, 0], o[j, 1]
             cross = px * oy - py * ox
             if cross >= 0:
                 side = 0
@@ -537,7 +543,7 @@ def perceive_sides(
             if code[j] < 3:
                 continue
             side = code[j] - 3
-            ox, oy = o[0, j], o[1, j]
+            ox, oy = o[j, 0], o[j, 1]
             t = _np_clip((ox * px + oy * py) / pp, 0.0, 1.0)
             sx, sy = ox - t * px, oy - t * py
             s = sx * sx + sy * sy

@@ -30,6 +30,8 @@ import struct
 
 import numpy as np
 
+from agent.control import batch
+
 Array = np.ndarray
 
 
@@ -54,7 +56,11 @@ def obstacle_distances(
     points: Array, pred: Array, mask_radius: float | Array, rear_mask: float | Array = 0.0
 ) -> tuple[Array, Array, Array, Array]:
     """``(d_l, d_r, d_wl, d_wr)``; ``inf`` where a side has no obstacle point.
-    ``rear_mask``: half-angle of the follower's sector behind (0: none)."""
+    ``rear_mask``: half-angle of the follower's sector behind (0: none).
+    (M, K, 2) points go to :func:`agent.control.batch.obstacle_distances_batch`
+    (the same bits, faster) when it takes them."""
+    if batch.obstacle_fits(points, pred):
+        return batch.obstacle_distances_batch(points, pred, mask_radius, rear_mask)
     pts = np.asarray(points, dtype=float)
     single = pts.ndim == 2
     if single:
@@ -96,7 +102,11 @@ def compensate_motion(points: Array, pose_at_scan: Array, pose_now: Array) -> Ar
     """Re-express scan points taken at ``pose_at_scan`` in the frame of
     ``pose_now`` (both from odometry, (x, y, theta)). A LiDAR runs at 5-10 Hz
     while the loop runs at 50-100 Hz: without this a 0.1 s old scan is off by
-    5 cm at 0.5 m/s. Works on (K, 2) or (M, K, 2) with poses (3,) or (M, 3)."""
+    5 cm at 0.5 m/s. Works on (K, 2) or (M, K, 2) with poses (3,) or (M, 3);
+    (M, K, 2) goes to :func:`agent.control.batch.compensate_motion_batch` (the
+    same bits, faster) when it takes them."""
+    if batch.compensate_fits(points, pose_at_scan, pose_now):
+        return batch.compensate_motion_batch(points, pose_at_scan, pose_now)
     pts = np.asarray(points, dtype=float)
     a = np.asarray(pose_at_scan, dtype=float)
     b = np.asarray(pose_now, dtype=float)
