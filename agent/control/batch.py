@@ -201,7 +201,8 @@ def apc_step_batch(p: ApcParams, st: ApcState, x: ApcInput, dt: float) -> ApcOut
     return ApcOutput(u=f[kj.F_U], w=f[kj.F_W], q_out=f[kj.F_Q_OUT], state=new, diag=diag)
 
 
-def _rows(v: Any, m: int) -> np.ndarray:
+def rows(v: Any, m: int) -> np.ndarray:
+    """``v`` (a scalar or an (m,) array) as a contiguous (m,) float array."""
     a = np.asarray(v, dtype=float)
     return a if a.shape == (m,) else np.ascontiguousarray(np.broadcast_to(a.reshape(-1), (m,)))
 
@@ -238,6 +239,21 @@ def compensate_fits(points: Any, pose_at_scan: Any, pose_now: Any) -> bool:
     )
 
 
+def compensate_fits_one(points: Any, pose_at_scan: Any, pose_now: Any) -> bool:
+    """:func:`compensate_fits` for one robot's (K, 2) points and (3,) poses."""
+    return (
+        jit_enabled()
+        and isinstance(points, np.ndarray)
+        and points.ndim == 2
+        and points.shape[1] == 2
+        and points.dtype == np.float64
+        and isinstance(pose_at_scan, np.ndarray)
+        and isinstance(pose_now, np.ndarray)
+        and pose_at_scan.shape == (3,)
+        and pose_now.shape == (3,)
+    )
+
+
 def obstacle_fits(points: Any, pred: Any) -> bool:
     """Whether :func:`obstacle_distances_batch` takes these (else: the numpy code)."""
     if not (jit_enabled() and isinstance(points, np.ndarray) and points.ndim == 3):
@@ -260,8 +276,8 @@ def obstacle_distances_batch(
     n = m * k
     o = np.ascontiguousarray(points).reshape(n, 2)
     rel = np.ascontiguousarray(pred, dtype=float)
-    mr = _rows(mask_radius, m)
-    rm = _rows(rear_mask, m)
+    mr = rows(mask_radius, m)
+    rm = rows(rear_mask, m)
     offs = np.arange(0, n + 1, k, dtype=np.int64)
     code = np.empty(n, dtype=np.int8)
     amb = np.empty((2, n))

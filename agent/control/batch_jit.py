@@ -573,3 +573,33 @@ def perceive_least(h: np.ndarray, c_slot: np.ndarray, n_c: int, out: np.ndarray)
         s = c_slot[n]
         i, k = s // 4, s % 4
         out[k, i] = _mn(out[k, i], h[n])
+
+
+@_jit
+def clearance_min(
+    points: np.ndarray, rng: np.ndarray, radius: float, k_clear: float, margin: float
+) -> float:
+    """The least ``k_clear (m - margin) / cos b`` of agent.control.leader.clearance_cap
+    over the points ahead (``rng``: numpy's hypot of each point); ``inf`` if none."""
+    best = np.inf
+    for j in range(points.shape[0]):
+        cos_b = points[j, 0] / _mx(rng[j], 1e-9)
+        if cos_b > 1e-6:
+            m = rng[j] - radius
+            best = _mn(best, k_clear * (m - margin) / cos_b)
+    return best
+
+
+@_jit
+def clamp_rows(
+    u: np.ndarray, w: np.ndarray, u_max: np.ndarray, w_max: np.ndarray, out: np.ndarray
+) -> None:
+    """agent.control.guard.clamp_command on (M,) rows into ``out`` (2, M)."""
+    for i in range(u.shape[0]):
+        a, b = u[i], w[i]
+        if not (_isfinite(a) and _isfinite(b)):
+            a, b = 0.0, 0.0
+        s = abs(a) / u_max[i] + abs(b) / w_max[i]
+        scale = 1.0 / _mx(s, 1.0) if s > 1.0 else 1.0
+        out[0, i] = a * scale
+        out[1, i] = b * scale

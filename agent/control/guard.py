@@ -13,6 +13,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from agent.control import batch
+from agent.control.batch_jit import clamp_rows
+
 
 def clamp_command(
     u: np.ndarray | float,
@@ -20,7 +23,22 @@ def clamp_command(
     u_max: np.ndarray | float,
     w_max: np.ndarray | float,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Vectorised: NaN/inf -> 0, then scale into |u|/u_max + |w|/w_max <= 1."""
+    """Vectorised: NaN/inf -> 0, then scale into |u|/u_max + |w|/w_max <= 1.
+    (M,) arrays go through one numba loop when the ``fast`` extra is there
+    (agent.control.batch_jit.clamp_rows, the same bits)."""
+    if (
+        isinstance(u, np.ndarray)
+        and isinstance(w, np.ndarray)
+        and u.ndim == 1
+        and u.shape == w.shape
+        and u.dtype == np.float64
+        and w.dtype == np.float64
+        and batch.jit_enabled()
+    ):
+        m = u.shape[0]
+        out = np.empty((2, m))
+        clamp_rows(u, w, batch.rows(u_max, m), batch.rows(w_max, m), out)
+        return out[0], out[1]
     u = np.asarray(u, dtype=float)
     w = np.asarray(w, dtype=float)
     bad = ~(np.isfinite(u) & np.isfinite(w))

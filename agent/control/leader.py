@@ -36,12 +36,15 @@ rules keep it ``radius + clearance_margin`` off every obstacle:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from agent.control.apc import saturate_diamond, wrap_angle
+from agent.control import batch
+from agent.control.apc import wrap_angle
+from agent.control.batch_jit import clearance_min
 
 
 @dataclass(frozen=True)
@@ -125,6 +128,9 @@ def clearance_cap(points: np.ndarray, p: VfoParams) -> float:
     if len(points) == 0:
         return np.inf
     rng = np.hypot(points[:, 0], points[:, 1])
+    if batch.jit_enabled():  # the lines below in one loop, the same bits
+        cap = clearance_min(points, rng, p.radius, p.k_clear, p.clearance_margin)
+        return cap if cap == np.inf else float(max(0.0, cap))
     cos_b = points[:, 0] / np.maximum(rng, 1e-9)
     ahead = cos_b > 1e-6
     if not ahead.any():
@@ -166,15 +172,22 @@ def vfo_step(
     """One tick of the waypoint follower; ``pose`` is (x, y, theta) in the world,
     ``scan`` the leader's obstacle points in its body frame (None: no LiDAR, the
     clearance rules are off)."""
+    # Python floats where numpy scalars cost a microsecond a call, with the
+    # same IEEE results (np.clip keeps -0.0, so does this; tests/unit/
+    # test_control_fast_leader.py checks it against the copy in tests/reference)
     wps = np.asarray(waypoints, dtype=float).reshape(-1, 2)
-    q = float(np.clip(q_in, 0.0, 1.0)) if np.isfinite(q_in) else 0.0
-    if st.done or len(wps) == 0 or not np.all(np.isfinite(pose)):
+    qf = float(q_in)
+    q = (0.0 if qf < 0.0 else 1.0 if qf > 1.0 else qf) if math.isfinite(qf) else 0.0
+    pv = [float(v) for v in pose]
+    if st.done or len(wps) == 0 or not all(math.isfinite(v) for v in pv):
         return LeaderOutput(0.0, 0.0, LeaderState(st.waypoint, st.done or len(wps) == 0), None)
-    x, y, th = (float(v) for v in pose)
+    x, y, th = pv
     pts = None
     if scan is not None:
         pts = np.asarray(scan, dtype=float).reshape(-1, 2)
-        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        keep = np.isfinite(pts).all(axis=1)
+        if not keep.all():
+            pts = pts[keep]
     if pts is None:
         i, done = waypoint_progress(p, st.waypoint, x, y, wps)
     else:
@@ -189,14 +202,19 @@ def vfo_step(
     hx, hy = gain * ex, gain * ey
     theta_a = np.arctan2(hy, hx)
     # d/dt of h for a static goal: h' = -gain * p' (gain treated as locally constant).
-    hdx = -gain * st.prev_u * np.cos(th)
-    hdy = -gain * st.prev_u * np.sin(th)
+    cos_th, sin_th = np.cos(th), np.sin(th)
+    hdx = -gain * st.prev_u * cos_th
+    hdy = -gain * st.prev_u * sin_th
     hn2 = max(hx * hx + hy * hy, 1e-9)
     theta_a_dot = (hx * hdy - hy * hdx) / hn2
     w = p.k_a * float(wrap_angle(theta_a - th)) + theta_a_dot
-    u = max(0.0, hx * np.cos(th) + hy * np.sin(th))
+    u = max(0.0, hx * cos_th + hy * sin_th)
     if pts is not None:
         u = min(u, clearance_cap(pts, p))
-    us, ws, _ = saturate_diamond(np.array([u]), np.array([w]), p.u_max, p.w_max)
-    u_cmd = q * float(us[0])
-    return LeaderOutput(u_cmd, float(ws[0]), LeaderState(i, False, u_cmd), (float(gx), float(gy)))
+    # saturate_diamond (eq. 22) on the two floats, its operations in its order
+    s = abs(u) / p.u_max + abs(w) / p.w_max
+    scale = 1.0 / s if s > 1.0 else 1.0
+    u_cmd = q * float(u * scale)
+    return LeaderOutput(
+        u_cmd, float(w * scale), LeaderState(i, False, u_cmd), (float(gx), float(gy))
+    )

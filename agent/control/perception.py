@@ -107,6 +107,8 @@ def compensate_motion(points: Array, pose_at_scan: Array, pose_now: Array) -> Ar
     same bits, faster) when it takes them."""
     if batch.compensate_fits(points, pose_at_scan, pose_now):
         return batch.compensate_motion_batch(points, pose_at_scan, pose_now)
+    if batch.compensate_fits_one(points, pose_at_scan, pose_now):
+        return batch.compensate_motion_batch(points[None], pose_at_scan[None], pose_now[None])[0]
     pts = np.asarray(points, dtype=float)
     a = np.asarray(pose_at_scan, dtype=float)
     b = np.asarray(pose_now, dtype=float)
