@@ -363,7 +363,95 @@ def sim_study_a(ctx: Ctx) -> list[Result]:
         res,
         *_breakdown_results("sim.study_a", sim, ctx.pick(500, 50)),
         *_speedup_results(ctx),
+        *_control_results(ctx),
     ]
+
+
+_CONTROL_REFERENCE = [
+    ("apc_step", "tests.reference.apc_v1"),
+    ("pad_scans", "tests.reference.perception_v1"),
+    ("compensate_motion", "tests.reference.perception_v1"),
+    ("obstacle_distances", "tests.reference.perception_v1"),
+    ("range_bearing", "tests.reference.perception_v1"),
+    ("vfo_step", "tests.reference.leader_v1"),
+    ("clamp_command", "tests.reference.guard_v1"),
+]
+"""The agent/control functions ``BatchSim.step`` calls, and the verbatim copies of
+them from before the batch fast path (agent/control/batch.py) that
+:func:`reference_control` puts in their place."""
+
+
+@contextlib.contextmanager
+def reference_control() -> Any:
+    """Run the block with ``BatchSim.step`` calling the reference copies of the
+    control law, perception, leader and guard (tests/reference/*_v1.py) instead
+    of agent/control's: the code before the fast path, in this process. Names the
+    step no longer calls are left alone."""
+    ip = importlib.import_module("sim_bridge.backends.inprocess")
+    saved = []
+    for name, mod in _CONTROL_REFERENCE:
+        if hasattr(ip, name):
+            saved.append((name, getattr(ip, name)))
+            setattr(ip, name, getattr(importlib.import_module(mod), name))
+    try:
+        yield
+    finally:
+        for name, fn in saved:
+            setattr(ip, name, fn)
+
+
+def _control_results(ctx: Ctx) -> list[Result]:
+    """agent/control's batch fast path against the reference copies, in one
+    process: two BatchSims of Study A from the same start stepped in turn one
+    LiDAR cycle each, thread CPU time per cycle (as :func:`_speedup_results`);
+    then the stage breakdown of the reference run, for the before/after table."""
+    sims = {"fast": BatchSim(load_scenario(STUDY_A)), "ref": BatchSim(load_scenario(STUDY_A))}
+    _, every = _cadence(sims["fast"])
+    cycles = ctx.pick(150, 5)
+    ns = time.thread_time_ns
+    cpu = {k: np.empty(cycles) for k in sims}
+    for c in range(-1, cycles):  # cycle -1 warms up
+        for name, sim in sims.items():
+            with reference_control() if name == "ref" else contextlib.nullcontext():
+                t0 = ns()
+                for _ in range(every):
+                    sim.step()
+                t1 = ns()
+            if c >= 0:
+                cpu[name][c] = (t1 - t0) / every
+    same = bool(np.array_equal(sims["fast"].poses, sims["ref"].poses))
+    ref = cpu["ref"]
+    ratio = float(np.median(ref / cpu["fast"]))
+    base = Baseline(
+        "reference_control",
+        "the same steps with agent/control's reference copies (tests/reference), same process",
+        float(np.median(ref)) / 1e3,
+        "us",
+    )
+    dt = sims["fast"].dt
+    out = [
+        make_result(
+            name="sim.study_a.cpu_control_fast",
+            title="BatchSim study_a CPU per step, agent/control fast path vs its reference copy",
+            unit="us",
+            samples=cpu["fast"] / 1e3,
+            baseline=base,
+            ratio_meaning="speed-up of the whole step: reference-control CPU over fast, median",
+            ratio=ratio,
+            extra={
+                "cycles": cycles,
+                "same_trajectory": same,
+                "saved_us_per_step": float(np.median(ref - cpu["fast"])) / 1e3,
+                "realtime_factor_cpu": dt / (float(np.median(cpu["fast"])) / 1e9),
+                "realtime_factor_cpu_reference": dt / (float(np.median(ref)) / 1e9),
+                "headline": f"x{ratio:.2f} vs reference control"
+                + ("" if same else " (TRAJECTORIES DIFFER)"),
+            },
+        )
+    ]
+    with reference_control():
+        out += _breakdown_results("sim.study_a.reference_control", sims["ref"], ctx.pick(500, 50))
+    return out
 
 
 _PATHS: list[tuple[str, Callable[[], Any]]] = [
