@@ -43,6 +43,8 @@ def range_bearing(rel: Array) -> tuple[Array, Array]:
 
 def pad_scans(scans: list[Array], k: int | None = None) -> Array:
     """Stack variable-length (K_i, 2) scans into (M, K, 2) padded with NaN."""
+    if k is None and scans and _same_shape_floats(scans):
+        return np.stack(scans)  # nothing to pad: the same array, a third of the time
     k = max((len(s) for s in scans), default=0) if k is None else k
     out = np.full((len(scans), max(k, 1), 2), np.nan)
     for i, s in enumerate(scans):
@@ -50,6 +52,17 @@ def pad_scans(scans: list[Array], k: int | None = None) -> Array:
         if n:
             out[i, :n] = s[:n]
     return out
+
+
+def _same_shape_floats(scans: list[Array]) -> bool:
+    """All scans (K, 2) float64 arrays of one length K > 0."""
+    first = scans[0]
+    if not isinstance(first, np.ndarray) or first.ndim != 2 or not len(first):
+        return False
+    shape = first.shape
+    return shape[1] == 2 and all(
+        isinstance(s, np.ndarray) and s.shape == shape and s.dtype == np.float64 for s in scans
+    )
 
 
 def obstacle_distances(

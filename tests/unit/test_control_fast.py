@@ -134,8 +134,9 @@ def scenes(draw: Any) -> tuple[Any, ...]:
         mr[rng.integers(0, m)] = draw(st.sampled_from([0.0, -0.1, math.nan]))
     rear = np.where(rng.random(m) < 0.5, rng.uniform(0.0, 2.5, m), 0.0)
     scans = []
+    k_all = draw(st.sampled_from([None, 360]))  # one length for all: nothing to pad
     for i in range(m):
-        k = draw(st.sampled_from([0, 1, 7, 360]))
+        k = draw(st.sampled_from([0, 1, 7, 360])) if k_all is None else k_all
         s = rng.uniform(-4.0, 4.0, (k, 2))
         if k > 3:
             s[rng.integers(0, k, 2)] = np.nan
@@ -162,6 +163,7 @@ def test_perception_is_the_numpy_code_bit_for_bit(path: Callable[[], Any]) -> No
             pts = compensate_motion(pad_scans(scans), sp, now)
             new = obstacle_distances(pts, pred, mr, rear)
         assert same(pts, ref_pts)
+        assert same(pad_scans(scans), perception_v1.pad_scans(scans))
         for a, b in zip(new, ref, strict=True):
             assert same(a, b)
 
