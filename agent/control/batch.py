@@ -53,7 +53,7 @@ def prepared_params(p: ApcParams, m: int) -> np.ndarray:
     cache = p.__dict__.setdefault("_batch_rows", {})
     rows = cache.get(m)
     if rows is not None:
-        return rows  # type: ignore[no-any-return]
+        return rows
     lo_min_d = -(p.d_des - np.asarray(p.d_col, dtype=float))
     hi_max_d = np.asarray(p.d_con, dtype=float) - p.d_des
     bc = np.asarray(p.beta_con, dtype=float)

@@ -217,10 +217,7 @@ def _f_side(p: np.ndarray, i: int, ds: float, dw: float) -> float:
     m = _mn(ds, dw) - p[P_RADIUS, i]
     if m != m:
         m = -1.0
-    if m > 0:
-        f = _clip(1.0 - m / p[P_DELTA, i], 0.0, 1.0) / m
-    else:
-        f = np.inf
+    f = _clip(1.0 - m / p[P_DELTA, i], 0.0, 1.0) / m if m > 0 else np.inf
     return _mn(f, p[P_F_MAX, i])
 
 
@@ -514,50 +511,86 @@ def perceive_sides(
     for i in range(m):
         px, py = rel[i, 0], rel[i, 1]
         pp = _mx(px * px + py * py, 1e-12)
-        for k in range(4):
-            smin[i, k] = np.inf
-        # pass 1: least x^2 + y^2 per side over the decided ones
-        for j in range(offs[i], offs[i + 1]):
-            if code[j] != 1:
-                continue
-            ox, oy = o[j, 0], o[j, 1]
-            cross = px * oy - py * ox
-            if cross >= 0:
-                side = 0
-            elif cross < 0:
-                side = 1
-            else:
-                code[j] = 0  # NaN: on neither side
-                continue
-            code[j] = 3 + side
-            t = _np_clip((ox * px + oy * py) / pp, 0.0, 1.0)
-            sx, sy = ox - t * px, oy - t * py
-            s = sx * sx + sy * sy
-            if _decided(s) and s < smin[i, side]:
-                smin[i, side] = s
-            s = ox * ox + oy * oy
-            if _decided(s) and s < smin[i, 2 + side]:
-                smin[i, 2 + side] = s
-        # pass 2: the candidates
-        for j in range(offs[i], offs[i + 1]):
-            if code[j] < 3:
-                continue
-            side = code[j] - 3
-            ox, oy = o[j, 0], o[j, 1]
-            t = _np_clip((ox * px + oy * py) / pp, 0.0, 1.0)
-            sx, sy = ox - t * px, oy - t * py
-            s = sx * sx + sy * sy
-            if not _decided(s) or s <= smin[i, side] * (1.0 + _REL):
-                c[0, n_c] = sx
-                c[1, n_c] = sy
-                c_slot[n_c] = 4 * i + side
-                n_c += 1
-            s = ox * ox + oy * oy
-            if not _decided(s) or s <= smin[i, 2 + side] * (1.0 + _REL):
-                c[0, n_c] = ox
-                c[1, n_c] = oy
-                c_slot[n_c] = 4 * i + 2 + side
-                n_c += 1
+        _least_squares(offs[i], offs[i + 1], o, code, px, py, pp, smin[i])
+        n_c = _candidates(offs[i], offs[i + 1], 4 * i, o, code, px, py, pp, smin[i], c, c_slot, n_c)
+    return n_c
+
+
+@_jit
+def _least_squares(
+    j0: int,
+    j1: int,
+    o: np.ndarray,
+    code: np.ndarray,
+    px: float,
+    py: float,
+    pp: float,
+    smin: np.ndarray,
+) -> None:
+    """Pass 1 over one row's points kept so far: the side of the LOS (``code``
+    3 left, 4 right, 0 neither: a NaN cross product) and, per slot, the least
+    decided x^2 + y^2 into ``smin`` (4,)."""
+    for k in range(4):
+        smin[k] = np.inf
+    for j in range(j0, j1):
+        if code[j] != 1:
+            continue
+        ox, oy = o[j, 0], o[j, 1]
+        cross = px * oy - py * ox
+        if cross >= 0:
+            side = 0
+        elif cross < 0:
+            side = 1
+        else:
+            code[j] = 0
+            continue
+        code[j] = 3 + side
+        t = _np_clip((ox * px + oy * py) / pp, 0.0, 1.0)
+        sx, sy = ox - t * px, oy - t * py
+        s = sx * sx + sy * sy
+        if _decided(s) and s < smin[side]:
+            smin[side] = s
+        s = ox * ox + oy * oy
+        if _decided(s) and s < smin[2 + side]:
+            smin[2 + side] = s
+
+
+@_jit
+def _candidates(
+    j0: int,
+    j1: int,
+    slot0: int,
+    o: np.ndarray,
+    code: np.ndarray,
+    px: float,
+    py: float,
+    pp: float,
+    smin: np.ndarray,
+    c: np.ndarray,
+    c_slot: np.ndarray,
+    n_c: int,
+) -> int:
+    """Pass 2 over one row: the points that may hold a slot's least hypot
+    (within 1e-9 of its least square, or undecided), appended to ``c``/``c_slot``."""
+    for j in range(j0, j1):
+        if code[j] < 3:
+            continue
+        side = code[j] - 3
+        ox, oy = o[j, 0], o[j, 1]
+        t = _np_clip((ox * px + oy * py) / pp, 0.0, 1.0)
+        sx, sy = ox - t * px, oy - t * py
+        s = sx * sx + sy * sy
+        if not _decided(s) or s <= smin[side] * (1.0 + _REL):
+            c[0, n_c] = sx
+            c[1, n_c] = sy
+            c_slot[n_c] = slot0 + side
+            n_c += 1
+        s = ox * ox + oy * oy
+        if not _decided(s) or s <= smin[2 + side] * (1.0 + _REL):
+            c[0, n_c] = ox
+            c[1, n_c] = oy
+            c_slot[n_c] = slot0 + 2 + side
+            n_c += 1
     return n_c
 
 

@@ -41,13 +41,14 @@ def same(a: Any, b: Any) -> bool:
         return bool(np.array_equal(a, b))
     num = ~np.isnan(a)
     return bool(
-        np.array_equal(a, b, equal_nan=True) and np.array_equal(np.signbit(a[num]), np.signbit(b[num]))
+        np.array_equal(a, b, equal_nan=True)
+        and np.array_equal(np.signbit(a[num]), np.signbit(b[num]))
     )
 
 
 SPECIAL = [math.nan, math.inf, -math.inf, 0.0, -0.0, 1e-300, 1e4, 0.5, 1.0]
 measured = st.one_of(st.floats(-2.0, 6.0), st.sampled_from(SPECIAL))
-beta_in = st.one_of(st.floats(-7.0, 7.0), st.sampled_from(SPECIAL + [math.pi, -math.pi]))
+beta_in = st.one_of(st.floats(-7.0, 7.0), st.sampled_from([*SPECIAL, math.pi, -math.pi]))
 obstacle = st.one_of(st.floats(-0.5, 3.0), st.sampled_from([math.inf, math.nan, 0.2, 0.0, -0.0]))
 q_in = st.one_of(st.floats(-0.5, 1.5), st.sampled_from([math.nan, math.inf, -0.0, 0.0, 1.0]))
 bound = st.floats(-3.0, 3.0, allow_nan=False)
@@ -103,10 +104,11 @@ def test_apc_step_is_the_numpy_law_bit_for_bit(path: Callable[[], Any]) -> None:
     @settings(max_examples=150, deadline=None)
     @given(cases(), st.sampled_from([0.01, 0.05]))
     def check(case: tuple[ApcParams, ApcState, list[ApcInput]], dt: float) -> None:
-        p, s_ref, steps = case
-        s_new = s_ref
+        p, s_new, steps = case
+        s_ref: Any = s_new
+        ref_step: Any = apc_v1._step  # the copy's own classes, duck-typed
         for x in steps:  # a few steps: the state the fast path hands itself back
-            ref = apc_v1._step(p, s_ref, x, dt, apc_v1.NUMPY)
+            ref = ref_step(p, s_ref, x, dt, apc_v1.NUMPY)
             with path():
                 new = apc_step(p, s_new, x, dt)
             assert list(new.diag) == list(ref.diag)
@@ -175,4 +177,3 @@ def test_the_switch_restores_the_fast_path() -> None:
     with batch.numpy_kernels():
         assert not batch.jit_enabled()
     assert batch.jit_enabled() == before
-

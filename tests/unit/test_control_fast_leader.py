@@ -79,7 +79,7 @@ def test_vfo_step_is_the_code_before_bit_for_bit(path: Callable[[], Any]) -> Non
     @given(leader_cases())
     def check(case: tuple[Any, ...]) -> None:
         p, state, pose, wps, q_in, scan = case
-        ref = leader_v1.vfo_step(p, state, pose, wps, q_in, scan)  # type: ignore[arg-type]
+        ref = leader_v1.vfo_step(p, state, pose, wps, q_in, scan)
         with path():
             new = vfo_step(p, state, pose, wps, q_in, scan)
         assert _bits(new.u) == _bits(ref.u)
