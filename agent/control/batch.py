@@ -282,11 +282,12 @@ def obstacle_distances_batch(
     code = np.empty(n, dtype=np.int8)
     amb = np.empty((2, n))
     idx = np.empty(n, dtype=np.int64)
-    n_amb = kj.perceive_points(o, offs, rel, mr, code, amb, idx)
-    h = np.hypot(amb[0, :n_amb], amb[1, :n_amb]) if n_amb else amb[0, :0]
     g = np.empty((2, n))
     g_i = np.empty(n, dtype=np.int64)
-    n_g = kj.perceive_rear(offs, o, code, h, idx, n_amb, mr, rm, g, g_i)
+    n_amb, n_g = kj.perceive_points(o, offs, rel, mr, code, amb, idx, rm, g, g_i)
+    if n_amb:
+        h = np.hypot(amb[0, :n_amb], amb[1, :n_amb])
+        n_g = kj.perceive_rear(offs, o, code, h, idx, n_amb, mr, rm, g, g_i)
     at = np.arctan2(g[1, :n_g], g[0, :n_g]) if n_g else g[0, :0]
     c = np.empty((2, 2 * n))
     slot = np.empty(2 * n, dtype=np.int64)

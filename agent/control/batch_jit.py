@@ -401,11 +401,15 @@ def perceive_points(
     code: np.ndarray,
     amb: np.ndarray,
     amb_i: np.ndarray,
-) -> int:
+    rm: np.ndarray,
+    g: np.ndarray,
+    g_i: np.ndarray,
+) -> tuple[int, int]:
     """The predecessor mask of obstacle_distances for (N, 2) points ``o``, row
     i's at offs[i]:offs[i + 1]: ``code`` 0 out, 1 in, 2 undecided (its hypot
     arguments go to ``amb`` (2, N), its index to ``amb_i``). Returns the number
-    of undecided points."""
+    of undecided points and, when there are none (the usual case: one call
+    less), the rear mask's atan2 list of :func:`perceive_rear` (else -1)."""
     m = offs.shape[0] - 1
     n_amb = 0
     for i in range(m):
@@ -430,7 +434,36 @@ def perceive_points(
                 amb[1, n_amb] = ey
                 amb_i[n_amb] = j
                 n_amb += 1
-    return n_amb
+    if n_amb:
+        return n_amb, -1
+    return 0, _rear_list(offs, o, code, rm, g, g_i)
+
+
+@_jit
+def _rear_list(
+    offs: np.ndarray,
+    o: np.ndarray,
+    code: np.ndarray,
+    rm: np.ndarray,
+    g: np.ndarray,
+    g_i: np.ndarray,
+) -> int:
+    """List in ``g`` (2, N) / ``g_i`` the kept points the rear mask needs atan2
+    for; returns their number."""
+    m = offs.shape[0] - 1
+    n_g = 0
+    for i in range(m):
+        r = rm[i]
+        if not r > 0:
+            continue
+        need_all = not r < 1.5
+        for j in range(offs[i], offs[i + 1]):
+            if code[j] == 1 and (need_all or not o[j, 0] > 0):
+                g[0, n_g] = o[j, 0]
+                g[1, n_g] = o[j, 1]
+                g_i[n_g] = j
+                n_g += 1
+    return n_g
 
 
 @_jit
@@ -447,28 +480,14 @@ def perceive_rear(
     g_i: np.ndarray,
 ) -> int:
     """Settle the undecided mask points with numpy's hypot (``amb_h``); then
-    list in ``g`` (2, N) / ``g_i`` the points the rear mask needs atan2 for.
-    Returns their number."""
-    m = offs.shape[0] - 1
+    :func:`_rear_list`."""
     for k in range(n_amb):
         j = amb_i[k]
         row = 0
         while offs[row + 1] <= j:
             row += 1
         code[j] = 1 if amb_h[k] > mr[row] else 0
-    n_g = 0
-    for i in range(m):
-        r = rm[i]
-        if not r > 0:
-            continue
-        need_all = not r < 1.5
-        for j in range(offs[i], offs[i + 1]):
-            if code[j] == 1 and (need_all or not o[j, 0] > 0):
-                g[0, n_g] = o[j, 0]
-                g[1, n_g] = o[j, 1]
-                g_i[n_g] = j
-                n_g += 1
-    return n_g
+    return _rear_list(offs, o, code, rm, g, g_i)
 
 
 @_jit
@@ -636,3 +655,12 @@ def clamp_rows(
         scale = 1.0 / _mx(s, 1.0) if s > 1.0 else 1.0
         out[0, i] = a * scale
         out[1, i] = b * scale
+
+
+@_jit
+def rows_finite(pts: np.ndarray) -> bool:
+    """``np.isfinite(pts).all()`` for (K, 2) points, in one pass."""
+    ok = True
+    for j in range(pts.shape[0]):
+        ok = ok and _isfinite(pts[j, 0]) and _isfinite(pts[j, 1])
+    return ok

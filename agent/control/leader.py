@@ -44,7 +44,7 @@ import numpy as np
 
 from agent.control import batch
 from agent.control.apc import wrap_angle
-from agent.control.batch_jit import clearance_min
+from agent.control.batch_jit import clearance_min, rows_finite
 
 
 @dataclass(frozen=True)
@@ -185,9 +185,8 @@ def vfo_step(
     pts = None
     if scan is not None:
         pts = np.asarray(scan, dtype=float).reshape(-1, 2)
-        keep = np.isfinite(pts).all(axis=1)
-        if not keep.all():
-            pts = pts[keep]
+        if not (rows_finite(pts) if batch.jit_enabled() else np.isfinite(pts).all()):
+            pts = pts[np.all(np.isfinite(pts), axis=1)]
     if pts is None:
         i, done = waypoint_progress(p, st.waypoint, x, y, wps)
     else:
