@@ -31,8 +31,20 @@ _JIT = [True]
 
 
 def jit_enabled() -> bool:
-    """True when numba is installed and :func:`numpy_kernels` is not in force."""
-    return kj.AVAILABLE and _JIT[0]
+    """True when numba is installed and :func:`numpy_kernels` is not in force;
+    compiles the kernels on the first call that says so (``batch_jit.load``)."""
+    if not (kj.AVAILABLE and _JIT[0]):
+        return False
+    kj.load()
+    return True
+
+
+def jit_loaded() -> bool:
+    """:func:`jit_enabled` without loading numba: for one robot's paths
+    (``compensate_motion`` on (K, 2), the leader), which the robot's own process
+    runs and which must not import numba there. In the batch simulator the
+    followers' batch calls have loaded it by the time the leader's run."""
+    return kj.loaded() and _JIT[0]
 
 
 @contextmanager
@@ -228,7 +240,7 @@ def compensate_motion_batch(points: np.ndarray, pose_at_scan: Any, pose_now: Any
 
 def compensate_fits(points: Any, pose_at_scan: Any, pose_now: Any) -> bool:
     """Whether :func:`compensate_motion_batch` takes these (else: the numpy code)."""
-    if not (jit_enabled() and isinstance(points, np.ndarray) and points.ndim == 3):
+    if not (isinstance(points, np.ndarray) and points.ndim == 3 and jit_enabled()):
         return False
     m = points.shape[0]
     return (
@@ -240,9 +252,10 @@ def compensate_fits(points: Any, pose_at_scan: Any, pose_now: Any) -> bool:
 
 
 def compensate_fits_one(points: Any, pose_at_scan: Any, pose_now: Any) -> bool:
-    """:func:`compensate_fits` for one robot's (K, 2) points and (3,) poses."""
+    """:func:`compensate_fits` for one robot's (K, 2) points and (3,) poses
+    (only where the batch path has loaded numba already: :func:`jit_loaded`)."""
     return (
-        jit_enabled()
+        jit_loaded()
         and isinstance(points, np.ndarray)
         and points.ndim == 2
         and points.shape[1] == 2
@@ -256,7 +269,7 @@ def compensate_fits_one(points: Any, pose_at_scan: Any, pose_now: Any) -> bool:
 
 def obstacle_fits(points: Any, pred: Any) -> bool:
     """Whether :func:`obstacle_distances_batch` takes these (else: the numpy code)."""
-    if not (jit_enabled() and isinstance(points, np.ndarray) and points.ndim == 3):
+    if not (isinstance(points, np.ndarray) and points.ndim == 3 and jit_enabled()):
         return False
     return (
         points.shape[2] == 2

@@ -17,30 +17,50 @@ test_control_fast*.py`` check it with hypothesis against verbatim copies of the
 numpy code (tests/reference/*_v1.py).
 
 Without numba :data:`AVAILABLE` is False and :mod:`agent.control.batch` runs
-the numpy code instead.
+the numpy code instead. numba is imported on first use (:func:`load`), not
+with this module.
 """
 
 from __future__ import annotations
 
+import importlib.util
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
-_numba: Any
-try:
-    import numba as _numba
-except ImportError:  # agent.control.batch falls back to the numpy law
-    _numba = None
+AVAILABLE = importlib.util.find_spec("numba") is not None
+"""numba is installed (the ``fast`` extra); it is imported only by :func:`load`."""
 
-AVAILABLE = _numba is not None
+_KERNELS: list[str] = []
+_LOADED = [False]
 
 
 def _jit(fn: Callable[..., Any]) -> Callable[..., Any]:
-    """Compiled (cached on disk) when numba is installed; the plain function otherwise."""
-    if _numba is None:
-        return fn
-    return _numba.njit(cache=True, nogil=True)(fn)
+    """Register ``fn`` to be compiled by :func:`load`; until then it is the
+    plain Python function (never called as such: agent.control.batch checks)."""
+    _KERNELS.append(fn.__name__)
+    return fn
+
+
+def load() -> None:
+    """Import numba and compile (or load from its on-disk cache) every kernel,
+    once per process. Not at import: the robot's own process (platoon-agent)
+    imports this module through agent.control.perception and must not pay
+    numba's import time and memory for paths it never runs."""
+    if _LOADED[0]:
+        return
+    import numba
+
+    g = globals()
+    for name in _KERNELS:  # every global a kernel calls is a dispatcher before any compiles
+        g[name] = numba.njit(cache=True, nogil=True)(g[name])
+    _LOADED[0] = True
+
+
+def loaded() -> bool:
+    """True once :func:`load` has run in this process."""
+    return _LOADED[0]
 
 
 @_jit

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agent.control import batch
-from agent.control.batch_jit import clamp_rows
+from agent.control import batch_jit as kj
 
 
 def clamp_command(
@@ -24,7 +24,7 @@ def clamp_command(
     w_max: np.ndarray | float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Vectorised: NaN/inf -> 0, then scale into |u|/u_max + |w|/w_max <= 1.
-    (M,) arrays go through one numba loop when the ``fast`` extra is there
+    (M,) arrays go through one numba loop once the batch path has loaded it
     (agent.control.batch_jit.clamp_rows, the same bits)."""
     if (
         isinstance(u, np.ndarray)
@@ -33,11 +33,11 @@ def clamp_command(
         and u.shape == w.shape
         and u.dtype == np.float64
         and w.dtype == np.float64
-        and batch.jit_enabled()
+        and batch.jit_loaded()
     ):
         m = u.shape[0]
         out = np.empty((2, m))
-        clamp_rows(u, w, batch.rows(u_max, m), batch.rows(w_max, m), out)
+        kj.clamp_rows(u, w, batch.rows(u_max, m), batch.rows(w_max, m), out)
         return out[0], out[1]
     u = np.asarray(u, dtype=float)
     w = np.asarray(w, dtype=float)

@@ -43,8 +43,8 @@ from typing import Any
 import numpy as np
 
 from agent.control import batch
+from agent.control import batch_jit as kj
 from agent.control.apc import wrap_angle
-from agent.control.batch_jit import clearance_min, rows_finite
 
 
 @dataclass(frozen=True)
@@ -128,8 +128,8 @@ def clearance_cap(points: np.ndarray, p: VfoParams) -> float:
     if len(points) == 0:
         return np.inf
     rng = np.hypot(points[:, 0], points[:, 1])
-    if batch.jit_enabled():  # the lines below in one loop, the same bits
-        cap = clearance_min(points, rng, p.radius, p.k_clear, p.clearance_margin)
+    if batch.jit_loaded():  # the lines below in one loop, the same bits
+        cap = kj.clearance_min(points, rng, p.radius, p.k_clear, p.clearance_margin)
         return cap if cap == np.inf else float(max(0.0, cap))
     cos_b = points[:, 0] / np.maximum(rng, 1e-9)
     ahead = cos_b > 1e-6
@@ -185,7 +185,7 @@ def vfo_step(
     pts = None
     if scan is not None:
         pts = np.asarray(scan, dtype=float).reshape(-1, 2)
-        if not (rows_finite(pts) if batch.jit_enabled() else np.isfinite(pts).all()):
+        if not (kj.rows_finite(pts) if batch.jit_loaded() else np.isfinite(pts).all()):
             pts = pts[np.all(np.isfinite(pts), axis=1)]
     if pts is None:
         i, done = waypoint_progress(p, st.waypoint, x, y, wps)

@@ -107,3 +107,28 @@ def test_clamp_command_is_the_code_before_bit_for_bit(uw: list[tuple[float, floa
         clamp_command(u, w, u_max, w_max), guard_v1.clamp_command(u, w, u_max, w_max), strict=True
     ):
         assert a.tobytes() == b.tobytes()
+
+
+def test_the_robots_process_does_not_import_numba() -> None:
+    """platoon-agent imports agent/control (perception, leader, guard) and runs
+    one robot's paths: numba's import time and memory belong to the batch
+    simulator only (agent.control.batch_jit.load)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, numpy as np\n"
+        "import agent.runtime.tick\n"
+        "from agent.control.leader import LeaderState, VfoParams, vfo_step\n"
+        "from agent.control.perception import compensate_motion, obstacle_distances\n"
+        "from agent.control.guard import clamp_command\n"
+        "pts = compensate_motion(np.ones((5, 2)), np.zeros(3), np.ones(3))\n"
+        "obstacle_distances(pts, np.array([1.0, 0.0]), 0.3, 0.5)\n"
+        "vfo_step(VfoParams(), LeaderState(), np.zeros(3), np.ones((2, 2)), 1.0, pts)\n"
+        "clamp_command(np.ones(3), np.ones(3), 0.5, 0.5)\n"
+        "print('numba' in sys.modules)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
+    )
+    assert out.stdout.strip() == "False"
