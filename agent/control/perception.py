@@ -30,6 +30,8 @@ import struct
 
 import numpy as np
 
+from agent.control import batch
+
 Array = np.ndarray
 
 
@@ -41,6 +43,8 @@ def range_bearing(rel: Array) -> tuple[Array, Array]:
 
 def pad_scans(scans: list[Array], k: int | None = None) -> Array:
     """Stack variable-length (K_i, 2) scans into (M, K, 2) padded with NaN."""
+    if k is None and scans and _same_shape_floats(scans):
+        return np.stack(scans)  # nothing to pad: the same array, a third of the time
     k = max((len(s) for s in scans), default=0) if k is None else k
     out = np.full((len(scans), max(k, 1), 2), np.nan)
     for i, s in enumerate(scans):
@@ -84,11 +88,26 @@ def drop_isolated(points: Array, radius: float | Array) -> Array:
     return np.where(keep[..., None], pts, np.nan)
 
 
+def _same_shape_floats(scans: list[Array]) -> bool:
+    """All scans (K, 2) float64 arrays of one length K > 0."""
+    first = scans[0]
+    if not isinstance(first, np.ndarray) or first.ndim != 2 or not len(first):
+        return False
+    shape = first.shape
+    return shape[1] == 2 and all(
+        isinstance(s, np.ndarray) and s.shape == shape and s.dtype == np.float64 for s in scans
+    )
+
+
 def obstacle_distances(
     points: Array, pred: Array, mask_radius: float | Array, rear_mask: float | Array = 0.0
 ) -> tuple[Array, Array, Array, Array]:
     """``(d_l, d_r, d_wl, d_wr)``; ``inf`` where a side has no obstacle point.
-    ``rear_mask``: half-angle of the follower's sector behind (0: none)."""
+    ``rear_mask``: half-angle of the follower's sector behind (0: none).
+    (M, K, 2) points go to :func:`agent.control.batch.obstacle_distances_batch`
+    (the same bits, faster) when it takes them."""
+    if batch.obstacle_fits(points, pred):
+        return batch.obstacle_distances_batch(points, pred, mask_radius, rear_mask)
     pts = np.asarray(points, dtype=float)
     single = pts.ndim == 2
     if single:
@@ -130,7 +149,13 @@ def compensate_motion(points: Array, pose_at_scan: Array, pose_now: Array) -> Ar
     """Re-express scan points taken at ``pose_at_scan`` in the frame of
     ``pose_now`` (both from odometry, (x, y, theta)). A LiDAR runs at 5-10 Hz
     while the loop runs at 50-100 Hz: without this a 0.1 s old scan is off by
-    5 cm at 0.5 m/s. Works on (K, 2) or (M, K, 2) with poses (3,) or (M, 3)."""
+    5 cm at 0.5 m/s. Works on (K, 2) or (M, K, 2) with poses (3,) or (M, 3);
+    (M, K, 2) goes to :func:`agent.control.batch.compensate_motion_batch` (the
+    same bits, faster) when it takes them."""
+    if batch.compensate_fits(points, pose_at_scan, pose_now):
+        return batch.compensate_motion_batch(points, pose_at_scan, pose_now)
+    if batch.compensate_fits_one(points, pose_at_scan, pose_now):
+        return batch.compensate_motion_batch(points[None], pose_at_scan[None], pose_now[None])[0]
     pts = np.asarray(points, dtype=float)
     a = np.asarray(pose_at_scan, dtype=float)
     b = np.asarray(pose_now, dtype=float)
