@@ -226,7 +226,7 @@ def sweep(
             if not quiet:
                 el = (time.perf_counter() - t_start) / 60
                 print(f"[sensitivity] {n}/{len(futs)} searches done, {el:.1f} min", flush=True)
-    for course in out.values():
+    for course in [v for k, v in out.items() if not k.startswith("_")]:
         course["rows"].sort(key=lambda r: order[(r["course"], r["knob"])])
     out["_wall_s"] = round(time.perf_counter() - t_start, 1)
     return out
@@ -273,8 +273,13 @@ def table(results: dict[str, Any], load: str, seed: int | None) -> str:
         if course.startswith("_"):
             continue
         ideal = res["ideal"]
-        cut = results.get("_partial")
-        done = f"{len(res['rows'])} of the imperfections (the run was cut short). " if cut else ""
+        cut = results.get("_partial") and len(res["rows"]) < len(KNOBS)
+        done = (
+            f"Only {len(res['rows'])} of the {len(KNOBS)} imperfections: the run was cut "
+            "short at the deadline. "
+            if cut
+            else ""
+        )
         verdict = (
             "not run"
             if ideal is None
