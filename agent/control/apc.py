@@ -33,6 +33,8 @@ from typing import Any
 
 import numpy as np
 
+from agent.control.gains import delay_bounded_gain
+
 Array = np.ndarray
 Value = np.ndarray | float
 """A state value: an array of shape (M,) with :data:`NUMPY`, a float with :data:`SCALAR`."""
@@ -101,8 +103,12 @@ class ApcParams:
             lam=ctrl.lam,
             rho_inf_d=ctrl.rho_inf_d,
             rho_inf_b=ctrl.rho_inf_beta,
-            k_d=ctrl.k_d,
-            k_beta=ctrl.k_beta,
+            # controller.loop_delay: each gain capped at Remark 4's delay bound
+            # (agent/control/gains.py); 0 (the default) keeps the gains as set.
+            k_d=delay_bounded_gain(ctrl.k_d, ctrl.rho_inf_d, getattr(ctrl, "loop_delay", 0.0)),
+            k_beta=delay_bounded_gain(
+                ctrl.k_beta, ctrl.rho_inf_beta, getattr(ctrl, "loop_delay", 0.0)
+            ),
             delta=ctrl.delta,
             eps=ctrl.eps,
             u_max=ctrl.u_max,

@@ -163,6 +163,11 @@ class ControllerConfig:
     scan_filter_radius: float = 0.15
     """m; a real surface returns on neighbouring beams closer than this (360 beams:
     1 degree, 0.14 m apart at 8 m)."""
+    loop_delay: float = 0.0
+    """s; the loop's dead time (camera latency + half a frame period + the motor's lag
+    tau). When > 0, k_d and k_beta are each capped at ``pi rho_inf / (8 loop_delay)``,
+    half the edge past which the law rings and the envelope widens (the paper's Remark 4 made
+    a rule: agent/control/gains.py, docs/results.md); 0: the gains as set."""
 
     def __post_init__(self) -> None:
         if self.zeta_beta is None:
@@ -195,6 +200,13 @@ class ControllerConfig:
         for name in positive:
             require(getattr(self, name) > 0, name, getattr(self, name), "must be > 0")
         require(self.mask_margin >= 0, "mask_margin", self.mask_margin, "must be >= 0")
+        ld = self.loop_delay
+        require(
+            isinstance(ld, int | float) and math.isfinite(ld) and 0 <= ld <= 10,
+            "loop_delay",
+            ld,
+            "must be a number of seconds in [0, 10]",
+        )
         r = self.scan_filter_radius
         require(r > 0, "scan_filter_radius", r, "must be > 0")
         b = self.beta_envelope_share
