@@ -101,8 +101,8 @@ def test_realistic_study_a_with_capped_gains_does_not_crawl(
     realistic_capped: tuple[dict, np.ndarray, np.ndarray],
 ) -> None:
     s, t, q = realistic_capped
-    # after the start-up wait (t > 20 s): the crawl of k = 1 keeps every follower's
-    # mean q at 0.32-0.46 here (docs/results.md); the capped gains keep it near 1
+    # after the start-up wait (t > 20 s): the crawl of k = 1 keeps the followers'
+    # mean q at 0.33-0.53 over this window (docs/results.md); the capped gains near 1
     window = t > 20.0
     assert window.sum() > 100
     assert np.all(q[window].mean(axis=0) > 0.75)
