@@ -191,6 +191,16 @@ class Realism:
     def any(self) -> bool:
         return self.actuation_on or self.camera_on or self.rotation_timing or self.link_on
 
+    @property
+    def loop_delay(self) -> float:
+        """s; the control loop's dead time these values give, for
+        ``controller.loop_delay`` (agent/control/gains.py): the camera's latency, half
+        a frame period of hold, and the motor's lag tau (a first-order lag's phase at
+        the loop's crossover is close to a delay of tau). The link's delay is left out:
+        it delays q, not the loop's own feedback."""
+        hold = 0.5 / self.fps if self.fps > 0 else 0.0
+        return self.latency + hold + self.tau
+
 
 IDEAL = Realism()
 

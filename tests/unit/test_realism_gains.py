@@ -32,6 +32,13 @@ def test_the_bound_keeps_45_degrees_of_phase_margin_and_zero_delay_is_no_cap() -
     assert delay_bounded_gain(0.05, 0.1, 0.2) == 0.05  # a smaller gain is kept
 
 
+def test_the_realistic_profile_names_its_loop_delay() -> None:
+    r = load_scenario(STUDY_A, ["realism=realistic"]).realism
+    assert r.loop_delay == pytest.approx(0.1 + 0.5 / 30 + 0.1)  # latency, half a frame, tau
+    assert round(r.loop_delay, 3) == REALISTIC_DELAY
+    assert load_scenario(STUDY_A).realism.loop_delay == 0.0
+
+
 def test_loop_delay_caps_both_gains_and_its_default_keeps_them() -> None:
     plain = load_scenario(STUDY_A).configs[1]
     capped = load_scenario(STUDY_A, [f"controller.loop_delay={REALISTIC_DELAY}"]).configs[1]
