@@ -162,6 +162,15 @@ def _draw_ball(img: np.ndarray, calib: CameraCalibration, ball: Ball, specular: 
     if box is None:
         return
     u0, v0, u1, v1 = box
+    # np.gradient needs two pixels a side: a silhouette clipped to a one-pixel
+    # stripe at the image's edge widens inwards (the extra pixel's coverage
+    # comes out of the same formula, so nothing is drawn that is not there).
+    if u1 - u0 < 2:
+        u0 = max(0, min(u0, calib.width - 2))
+        u1 = u0 + 2
+    if v1 - v0 < 2:
+        v0 = max(0, min(v0, calib.height - 2))
+        v1 = v0 + 2
     xn_full, yn_full = ray_map(calib)
     xn = xn_full[v0:v1, u0:u1]
     yn = yn_full[v0:v1, u0:u1]

@@ -66,3 +66,19 @@ def test_platoon_follows_with_the_real_detector_in_the_loop() -> None:
     assert sim.world.render is not None and sim.world.render.frames > 500
     # the followers moved on what the detector saw
     assert sim.poses[2, 0] > -1.5
+
+
+def test_a_ball_cut_to_one_pixel_column_at_the_edge_renders() -> None:
+    """A ball leaving the image at its edge clips its box to a one-pixel stripe
+    there; np.gradient refused that and the simulator died mid-run (Study B,
+    realistic profile). The sweep crosses the edge in fine steps at several
+    ranges, so it passes through such stripes (found at 0.466 rad, 1.5 m)."""
+    from drivers.camera.detector import CameraCalibration
+    from drivers.camera.render import render_ball_view
+
+    cal = CameraCalibration.load(CONFIGS / "camera" / "c270_640x480.yaml")
+    for b in np.linspace(0.40, 0.75, 400):
+        for dist in (0.8, 1.5, 3.0):
+            ball = (dist * math.cos(b), dist * math.sin(b), 0.0, 0.05, (0, 0, 255))
+            img = render_ball_view(cal, [ball])
+            assert img.shape == (cal.height, cal.width, 3)
