@@ -61,9 +61,11 @@ from agent.control.perception import compensate_motion, obstacle_distances, rang
 from sim_bridge.backends.inprocess import BatchSim
 from sim_bridge.backends.runloop import settled
 from sim_bridge.backends.stepper import Senses
-from sim_bridge.faults.spec import PROCESS_KINDS
+from sim_bridge.faults.spec import PROCESS_KINDS, active
 from sim_bridge.scenario import LoadedScenario
+from sim_bridge.world import fastpath
 from sim_bridge.world.kinematics import integrate_unicycle
+from sim_bridge.world.monitor_batch import MonitorBatch
 from sim_bridge.world.world import World
 
 EnsembleProgress = Callable[[int, int, float], None]
@@ -162,6 +164,20 @@ def stack_states(states: Sequence[ApcState], sizes: Sequence[int]) -> ApcState:
         )
 
     return ApcState(*(cat(f) for f in fields))
+
+
+def command_faults(
+    s: BatchSim, t: float, u: np.ndarray, w: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``BatchSim.account`` less its ``Monitor.update`` (which the ensemble's
+    :class:`MonitorBatch` did for every run): the ``motor_stuck`` faults and
+    what the fault observer sees. Keep in step with ``BatchSim.account``."""
+    faults = s.ls.scenario.faults
+    if faults:
+        stuck = active(faults, "motor_stuck", s.ls.ids, t)
+        u, w = np.where(stuck, 0.0, u), np.where(stuck, 0.0, w)
+        s.observer.update(t, u)
+    return u, w
 
 
 class RunDiag(Mapping[str, np.ndarray]):
@@ -267,6 +283,12 @@ class EnsembleSim:
         for k, i in enumerate(active):
             groups.setdefault(self.world_of[i], []).append(k)
         self.groups = [(self.sims[active[ks[0]]].ls.world, ks) for ks in groups.values()]
+        self.group_rows = [
+            np.concatenate([np.arange(self.r_at[k], self.r_at[k + 1]) for k in ks])
+            for ks in groups.values()
+        ]
+        """Each course's robot rows, its runs' in ``groups`` order."""
+        self._monitors: MonitorBatch | None = None  # rebuilt at the next step
         self._scans: np.ndarray | None = None  # padded follower scans, rebuilt on a new scan
         self._scan_poses: np.ndarray | None = None
         self.clearance_leaders = [
@@ -287,8 +309,9 @@ class EnsembleSim:
         out[self.f_at[1:] - 1] = last
         return out
 
-    def _los(self, poses: list[np.ndarray]) -> list[np.ndarray]:
-        """Each active run's (M-1,) LOS clearances, one query per course."""
+    def _los(self, poses: list[np.ndarray]) -> tuple[list[np.ndarray], np.ndarray]:
+        """Each active run's (M-1,) LOS clearances, one query per course; and
+        all of them end to end in follower row order (the monitors' input)."""
         out: list[np.ndarray] = [np.empty(0)] * len(poses)
         for world, ks in self.groups:
             a = np.concatenate([poses[k][1:, :2] for k in ks])
@@ -299,7 +322,7 @@ class EnsembleSim:
                 n = len(poses[k]) - 1
                 out[k] = los[at : at + n]
                 at += n
-        return out
+        return out, np.concatenate(out)
 
     def _follower_scans(self, sens: list[Senses]) -> tuple[np.ndarray, np.ndarray]:
         """Every follower's newest scan, NaN-padded to one length (padding is
@@ -336,16 +359,28 @@ class EnsembleSim:
             out[k] = now[j, : len(sens[k].scans[0])]
         return out
 
-    def _clearances(self, poses: list[np.ndarray]) -> None:
-        """Every robot's obstacle clearance for the monitors, one query per course."""
-        for world, ks in self.groups:
-            pts = np.concatenate([poses[k][:, :2] for k in ks])
-            clear = world.clearance(pts)
-            at = 0
-            for k in ks:
-                n = len(poses[k])
-                self.cache[k].hold(pts[at : at + n], clear[at : at + n])
-                at += n
+    def _clearances(self, P: np.ndarray, hold: bool) -> np.ndarray:
+        """Every robot's obstacle clearance for the monitors, one query per
+        course, in robot row order; ``hold``: also hand each run's rows to its
+        monitor's :class:`ClearanceCache` (for a per-run ``Monitor.update``)."""
+        clear = np.empty(len(P))
+        for (world, ks), rows in zip(self.groups, self.group_rows, strict=True):
+            pts = P[rows, :2]
+            clear[rows] = world.clearance(pts)
+            if hold:
+                for k in ks:
+                    rk = slice(self.r_at[k], self.r_at[k + 1])
+                    self.cache[k].hold(P[rk, :2], clear[rk])
+        return clear
+
+    def _monitor_batch(self, sims: list[BatchSim]) -> MonitorBatch | None:
+        """The active runs' monitors as one :class:`MonitorBatch` once each has
+        had its first (per-run) update, on the fast path only; else None."""
+        if self._monitors is None and fastpath.enabled():
+            mons = [s.monitor for s in sims]
+            if all(m._anchor is not None and m._acc is not None for m in mons):
+                self._monitors = MonitorBatch(mons)
+        return self._monitors
 
     # --------------------------------------------------------------- step
 
@@ -354,7 +389,8 @@ class EnsembleSim:
         sims = [self.sims[i] for i in self.active]
         fa, ra = self.f_at, self.r_at
         poses = [s.world.poses for s in sims]
-        sens = [s.world.sense(los=los) for s, los in zip(sims, self._los(poses), strict=True)]
+        los_runs, los_all = self._los(poses)
+        sens = [s.world.sense(los=los) for s, los in zip(sims, los_runs, strict=True)]
         t = sens[0].t
         vis = [s.visibility(se) for s, se in zip(sims, sens, strict=True)]
         rx = [s._received_q(se.step, se.t) for s, se in zip(sims, sens, strict=True)]
@@ -383,7 +419,8 @@ class EnsembleSim:
         lost_in = set(np.searchsorted(fa, np.flatnonzero(newly_lost), side="right") - 1)
         self.state = out.state
         lead_pts = self._leader_points(sens, P)
-        self._clearances(poses)
+        monitors = self._monitor_batch(sims)
+        clear = self._clearances(P, hold=monitors is None)
         u = np.empty(len(P))
         w = np.empty(len(P))
         u[self.fol_rows], w[self.fol_rows] = out.u, out.w
@@ -396,12 +433,17 @@ class EnsembleSim:
             lead = s.leader_step(rx[k][0], lead_pts[k])
             u[ra[k]], w[ra[k]] = lead.u, lead.w
         u, w = clamp_command(u, w, self.u_max, self.w_max)
+        if monitors is not None:
+            monitors.update(t, P, clear, los_all, out.diag, [s.leader.done for s in sims])
         diags = []
         for k, s in enumerate(sims):
             fk, rk = slice(fa[k], fa[k + 1]), slice(ra[k], ra[k + 1])
             s.q_prev = out.q_out[fk]
             diag = cast(dict[str, np.ndarray], RunDiag(out.diag, fk))
-            u[rk], w[rk] = s.account(t, poses[k], sens[k], diag, u[rk], w[rk])
+            if monitors is None:
+                u[rk], w[rk] = s.account(t, poses[k], sens[k], diag, u[rk], w[rk])
+            else:
+                u[rk], w[rk] = command_faults(s, t, u[rk], w[rk])
             diags.append(diag)
         moved = integrate_unicycle(P, u, w, self.dt)
         ended = []

@@ -229,6 +229,12 @@ class Monitor:
             self._anchor[moved] = p[moved]
             self._anchor_t[moved] = t
             last_move = float(self._anchor_t.max())
+        self.judge(t, last_move)
+
+    def judge(self, t: float, last_move: float) -> None:
+        """The stall verdict of one step, from the latest anchor time (split from
+        :meth:`progress` so that :mod:`sim_bridge.world.monitor_batch` can move
+        the anchors of many runs' monitors in one call)."""
         idle = t - last_move
         if not self.goal_reached and idle > self.stall_seconds and not self.stalled:
             self.stalled = True
