@@ -57,6 +57,7 @@ import numpy as np
 
 from agent.control.apc import ApcInput, ApcParams, ApcState, apc_step
 from agent.control.guard import clamp_command
+from agent.control.leader_batch import vfo_batch, vfo_step_batch
 from agent.control.perception import compensate_motion, obstacle_distances, range_bearing
 from sim_bridge.backends.inprocess import BatchSim
 from sim_bridge.backends.runloop import settled
@@ -289,6 +290,7 @@ class EnsembleSim:
         ]
         """Each course's robot rows, its runs' in ``groups`` order."""
         self._monitors: MonitorBatch | None = None  # rebuilt at the next step
+        self.leaders = vfo_batch([s.vfo for s in sims], [s.waypoints for s in sims])
         self._scans: np.ndarray | None = None  # padded follower scans, rebuilt on a new scan
         self._scan_poses: np.ndarray | None = None
         self.clearance_leaders = [
@@ -338,13 +340,17 @@ class EnsembleSim:
         assert self._scan_poses is not None
         return self._scans, self._scan_poses
 
-    def _leader_points(self, sens: list[Senses], P: np.ndarray) -> list[np.ndarray | None]:
+    def _leader_points(
+        self, sens: list[Senses], P: np.ndarray
+    ) -> tuple[list[np.ndarray | None], np.ndarray | None]:
         """Each leader's scan in its frame now (BatchSim.leader_points), in one
-        compensate_motion call over the NaN-padded scans; None where unused."""
+        compensate_motion call over the NaN-padded scans; None where unused.
+        And all of them as one (B, K, 2) array, NaN past each scan's end and
+        for the leaders without one (None if no leader uses one)."""
         out: list[np.ndarray | None] = [None] * len(sens)
         rows = self.clearance_leaders
         if not rows:
-            return out
+            return out, None
         if self._lead_scans is None or any(sens[k].new_scan for k in rows):
             scans = [sens[k].scans[0] for k in rows]
             n = max(max(len(sc) for sc in scans), 1)
@@ -357,7 +363,11 @@ class EnsembleSim:
         now = compensate_motion(self._lead_scans, self._lead_scan_poses, P[self.r_at[rows]])
         for j, k in enumerate(rows):
             out[k] = now[j, : len(sens[k].scans[0])]
-        return out
+        if len(rows) == len(sens):
+            return out, now
+        padded = np.full((len(sens), *now.shape[1:]), np.nan)
+        padded[rows] = now
+        return out, padded
 
     def _clearances(self, P: np.ndarray, hold: bool) -> np.ndarray:
         """Every robot's obstacle clearance for the monitors, one query per
@@ -418,7 +428,15 @@ class EnsembleSim:
         newly_lost = ~visible & ~np.concatenate([s.lost for s in sims])
         lost_in = set(np.searchsorted(fa, np.flatnonzero(newly_lost), side="right") - 1)
         self.state = out.state
-        lead_pts = self._leader_points(sens, P)
+        lead_pts, lead_padded = self._leader_points(sens, P)
+        leads = vfo_step_batch(
+            self.leaders,
+            [s.leader for s in sims],
+            P[self.lead_rows],
+            np.array([q[0][0] for q in rx], dtype=float),
+            lead_pts,
+            lead_padded,
+        )
         monitors = self._monitor_batch(sims)
         clear = self._clearances(P, hold=monitors is None)
         u = np.empty(len(P))
@@ -430,8 +448,8 @@ class EnsembleSim:
                 s.note_lost(t, vis[k], halt[fk])  # with its events
             else:
                 s.halt_prev, s.lost = halt[fk], ~vis[k]
-            lead = s.leader_step(rx[k][0], lead_pts[k])
-            u[ra[k]], w[ra[k]] = lead.u, lead.w
+            s.leader = leads[k].state  # BatchSim.leader_step's vfo_step, batched
+            u[ra[k]], w[ra[k]] = leads[k].u, leads[k].w
         u, w = clamp_command(u, w, self.u_max, self.w_max)
         if monitors is not None:
             monitors.update(t, P, clear, los_all, out.diag, [s.leader.done for s in sims])
