@@ -57,6 +57,10 @@ CASES: dict[str, tuple[str, str]] = {
         "benchmarks.cases.ensemble:ensemble",
         "EnsembleSim vs the same runs alone: 200 short runs (3 robots)",
     ),
+    "sim_ensemble_study": (
+        "benchmarks.cases.ensemble:ensemble_study",
+        "run_ensemble: 1000 short runs + 100 Study A runs, wall time (long, ~10 min)",
+    ),
     "ball": ("benchmarks.cases.vision:ball", "detect_ball at 640x480 and 1280x720"),
     "sip": ("benchmarks.cases.parsers:sip", "ARCOS SIP receive + parse"),
     "rplidar": ("benchmarks.cases.parsers:rplidar", "RPLIDAR scan-node parser"),
@@ -94,7 +98,7 @@ CASES: dict[str, tuple[str, str]] = {
 def is_slow(name: str) -> bool:
     """``runtime_*`` cases start real processes and take a minute or more:
     ``--quick`` leaves them out unless named with ``--only`` (then shortened)."""
-    return name.startswith("runtime_")
+    return name.startswith("runtime_") or name == "sim_ensemble_study"
 
 
 CaseFn = Callable[[Ctx], list[Result]]

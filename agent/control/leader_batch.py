@@ -107,7 +107,7 @@ def vfo_step_batch(
     # scalar rule, per leader; so do the ones vfo_step stops outright.
     switch = alone | ~(dist0 > tol)
     out: list[LeaderOutput | None] = [None] * nb
-    for b in np.flatnonzero(switch):
+    for b in np.flatnonzero(switch).tolist():
         st, p = states[b], vb.params[b]
         if alone[b]:
             out[b] = vfo_step(p, st, poses[b], vb.waypoints[b], float(q_in[b]), scans[b])

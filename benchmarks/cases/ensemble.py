@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks.cases.common import ROOT, Baseline, Ctx, Result, Target, make_result
-from sim_bridge.backends.ensemble import EnsembleSim
+from sim_bridge.backends.ensemble import NO_TRACE, EnsembleSim, run_ensemble
 from sim_bridge.backends.inprocess import BatchSim
 from sim_bridge.scenario import LoadedScenario, load_run
 
@@ -110,6 +110,103 @@ def ensemble(ctx: Ctx) -> list[Result]:
                 "alone_us_per_robot_step": sum(walls) / (steps * 3) * 1e6,
                 "summaries_identical": identical,
                 "headline": f"{speedup:.2f}x throughput (CPU time {speedup_cpu:.2f}x)",
+            },
+        )
+    ]
+
+
+STUDY_A = ROOT / "configs" / "scenarios" / "study_a.yaml"
+
+
+def _study_runs(n_short: int, n_study: int) -> list[LoadedScenario]:
+    """Issue 13's second workload: the short course (3 robots) with seeds and
+    k_d cycling over 0.5, 1, 2, then Study A (5 robots) with seeds, each at
+    its full duration (a run ends at its goal + settle, stall or duration)."""
+    short = [
+        load_run(SHORT, [f"controller.k_d={K_D[i % 3]}"], [], "inprocess", seed=i)
+        for i in range(n_short)
+    ]
+    study = [load_run(STUDY_A, [], [], "inprocess", seed=i) for i in range(n_study)]
+    return short + study
+
+
+def _cpu_alone(ls: LoadedScenario) -> float:
+    c0 = time.process_time()
+    BatchSim(ls, trace_every=NO_TRACE).run()
+    return time.process_time() - c0
+
+
+def ensemble_study(ctx: Ctx) -> list[Result]:
+    """Target (issue 13): 1000 short runs + 100 Study A runs through
+    ``run_ensemble`` in under 10 minutes of wall time on this 2-core machine.
+
+    One process (one core: the machine's other core is the other engineers').
+    ``--quick`` runs a twentieth (50 + 5) and extrapolates, labelled as such.
+    The baseline, for the ratio: 3 short runs and 1 Study A run alone (CPU
+    time, medians), scaled to the workload's run counts: an estimate of the
+    same study run one ``BatchSim`` after another.
+    """
+    import sys
+
+    n_short, n_study = (1000, 100) if not ctx.quick else (50, 5)
+    scale = 1100 / (n_short + n_study)
+    alone_short = float(np.median([_cpu_alone(ls) for ls in _study_runs(3, 0)]))
+    alone_study = _cpu_alone(_study_runs(0, 1)[0])
+    sequential = n_short * alone_short + n_study * alone_study
+    w0 = time.perf_counter()
+    runs = _study_runs(n_short, n_study)
+    load_s = time.perf_counter() - w0
+    last = [0.0]
+
+    def progress(done: int, total: int, t: float) -> None:
+        now = time.perf_counter() - w0
+        if now - last[0] >= 30.0 or done == total:
+            last[0] = now
+            print(
+                f"  sim_ensemble_study: {done}/{total} runs, sim t {t:.0f} s, {now:.0f} s",
+                file=sys.stderr,
+            )
+
+    w1, c1 = time.perf_counter(), time.process_time()
+    got = run_ensemble(runs, progress)
+    wall, cpu = time.perf_counter() - w1, time.process_time() - c1
+    steps = sum(s["fleet"]["steps"] * len(s["robots"]) for s in got)
+    passed = sum(bool(s["fleet"]["passed"]) for s in got)
+    total_wall = (wall + load_s) * scale
+    label = (
+        "measured" if not ctx.quick else f"extrapolated x{scale:g} from {n_short}+{n_study} runs"
+    )
+    return [
+        make_result(
+            name="sim.ensemble.study",
+            title=f"run_ensemble: {n_short} short (3 robots) + {n_study} Study A (5 robots) runs",
+            unit="s",
+            samples=[total_wall],
+            baseline=Baseline(
+                "sequential_estimate",
+                "3 short + 1 Study A run alone (CPU s), scaled to 1000 + 100 runs",
+                sequential * scale,
+                "s",
+            ),
+            ratio_meaning="the study's wall time (loading included) over the sequential estimate",
+            target=Target("<", 600.0, "s wall for 1000 + 100 runs"),
+            extra={
+                "runs": len(got),
+                "scale_to_1000_plus_100": scale,
+                "label": label,
+                "load_s": load_s,
+                "ensemble_wall_s": wall,
+                "ensemble_cpu_s": cpu,
+                "robot_steps": steps,
+                "ensemble_cpu_us_per_robot_step": cpu / steps * 1e6,
+                "alone_cpu_s_short": alone_short,
+                "alone_cpu_s_study_a": alone_study,
+                "speedup_cpu_vs_sequential_estimate": sequential / cpu,
+                "passed": passed,
+                "headline": (
+                    f"{total_wall:.0f} s wall for 1000 + 100 runs "
+                    f"({label}; CPU {cpu * scale:.0f} s)"
+                ),
             },
         )
     ]

@@ -101,8 +101,8 @@ class MonitorBatch:
         for k, m in enumerate(self.monitors):
             m._q_sum = self.q_sum[self.f_at[k] : self.f_at[k + 1]]
         assert all(m._anchor is not None and m._anchor_t is not None for m in self.monitors)
-        self.anchor = np.concatenate([m._anchor for m in self.monitors])  # type: ignore[misc]
-        self.anchor_t = np.concatenate([m._anchor_t for m in self.monitors])  # type: ignore[misc]
+        self.anchor = np.concatenate([m._anchor for m in self.monitors])
+        self.anchor_t = np.concatenate([m._anchor_t for m in self.monitors])
         for k, m in enumerate(self.monitors):
             rk = slice(self.r_at[k], self.r_at[k + 1])
             m._anchor, m._anchor_t = self.anchor[rk], self.anchor_t[rk]

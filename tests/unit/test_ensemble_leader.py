@@ -11,6 +11,7 @@ float, not to a tolerance.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from hypothesis import HealthCheck, given, settings
@@ -21,14 +22,17 @@ from agent.control.leader_batch import vfo_batch, vfo_step_batch
 
 
 def _same(a: float, b: float) -> bool:
-    return (math.isnan(a) and math.isnan(b)) or (a == b and math.copysign(1, a) == math.copysign(1, b))
+    return (math.isnan(a) and math.isnan(b)) or (
+        a == b and math.copysign(1, a) == math.copysign(1, b)
+    )
 
 
 @st.composite
-def leaders(draw: st.DrawFn) -> tuple:
+def leaders(draw: st.DrawFn) -> tuple[Any, ...]:
     rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
     b = draw(st.integers(1, 7))
-    params, wps, states, scans = [], [], [], []
+    params, wps, states = [], [], []
+    scans: list[np.ndarray | None] = []
     poses = np.empty((b, 3))
     q = np.empty(b)
     for i in range(b):
@@ -68,7 +72,7 @@ def leaders(draw: st.DrawFn) -> tuple:
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(leaders())
-def test_batched_vfo_step_is_the_per_leader_call_bit_for_bit(case: tuple) -> None:
+def test_batched_vfo_step_is_the_per_leader_call_bit_for_bit(case: tuple[Any, ...]) -> None:
     params, wps, states, poses, q, scans = case
     got = vfo_step_batch(vfo_batch(params, wps), states, poses, q, scans)
     for b in range(len(states)):
