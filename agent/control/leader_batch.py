@@ -26,6 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agent.control import batch
+from agent.control import batch_jit as kj
 from agent.control.apc import wrap_angle
 from agent.control.leader import (
     LeaderOutput,
@@ -67,6 +69,11 @@ def _clearance_caps(
     """:func:`agent.control.leader.clearance_cap` of each leader's (K, 2) body-frame
     points (NaN rows: padding, never ahead, as the scalar path drops them)."""
     rng = np.hypot(pts[..., 0], pts[..., 1])
+    if batch.jit_loaded():  # clearance_cap's own compiled loop, per leader: the same bits
+        caps = [
+            kj.clearance_min(pts[b], rng[b], radius[b], k[b], margin[b]) for b in range(len(pts))
+        ]
+        return np.array([c if c == np.inf else max(0.0, c) for c in caps], dtype=float)
     with np.errstate(invalid="ignore", divide="ignore"):
         cos_b = pts[..., 0] / np.maximum(rng, 1e-9)
         ahead = cos_b > 1e-6

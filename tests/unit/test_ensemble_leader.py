@@ -17,6 +17,7 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from agent.control import batch
 from agent.control.leader import LeaderState, VfoParams, vfo_step
 from agent.control.leader_batch import vfo_batch, vfo_step_batch
 
@@ -70,9 +71,7 @@ def leaders(draw: st.DrawFn) -> tuple[Any, ...]:
     return params, wps, states, poses, q, scans
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(leaders())
-def test_batched_vfo_step_is_the_per_leader_call_bit_for_bit(case: tuple[Any, ...]) -> None:
+def _check(case: tuple[Any, ...]) -> None:
     params, wps, states, poses, q, scans = case
     got = vfo_step_batch(vfo_batch(params, wps), states, poses, q, scans)
     for b in range(len(states)):
@@ -81,3 +80,19 @@ def test_batched_vfo_step_is_the_per_leader_call_bit_for_bit(case: tuple[Any, ..
         assert _same(g.u, want.u) and _same(g.w, want.w), (b, g, want)
         assert g.state == want.state, (b, g.state, want.state)
         assert g.target == want.target
+
+
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(leaders())
+def test_batched_vfo_step_is_the_per_leader_call_bit_for_bit(case: tuple[Any, ...]) -> None:
+    """With numba's kernels loaded (as in the simulator) where installed."""
+    if batch.jit_enabled():  # loads them
+        assert batch.jit_loaded()
+    _check(case)
+
+
+@settings(max_examples=50, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(leaders())
+def test_batched_vfo_step_on_numpy_kernels_is_the_per_leader_call(case: tuple[Any, ...]) -> None:
+    with batch.numpy_kernels():
+        _check(case)
