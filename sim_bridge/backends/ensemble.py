@@ -16,13 +16,21 @@ that. :class:`EnsembleSim` steps them together instead:
   runs at once;
 * runs on the same course share one line-of-sight query
   (:meth:`sim_bridge.world.world.World.segment_clearance`) and one obstacle
-  clearance query for the monitors (:class:`ClearanceCache`) per step;
+  clearance query for the monitors per step;
+* every run's leader goes through one
+  :func:`agent.control.leader_batch.vfo_step_batch` (bit for bit ``vfo_step``),
+  and every run's monitor through one
+  :meth:`sim_bridge.world.monitor_batch.MonitorBatch.update` (from the second
+  step on, on the fast path; each monitor holds views of its rows, so its
+  summary is read as before; on the reference path, or at the first step, each
+  run's own ``Monitor.update`` through :class:`ClearanceCache`);
 * what is per run stays per run and is the very code a single run uses:
   each run is a ``BatchSim`` (its own ``WorldStepper`` with its random
   generators, LiDAR scans, camera detections and world faults; its own
-  leader, q link with its faults, monitor, fault observer and trace), whose
-  per-run pieces (``visibility``, ``note_lost``, ``leader_step``, ``account``,
-  ``trace_step``, ``summary``) ``BatchSim.step`` calls too.
+  leader state, q link with its faults, monitor state, fault observer and
+  trace), whose per-run pieces (``visibility``, ``note_lost``, ``account`` or
+  its fault half :func:`command_faults`, ``trace_step``, ``summary``)
+  ``BatchSim.step`` calls too.
 
 Every array operation above is elementwise or reduces within one robot, so
 each run's numbers are those of the run alone (``tests/unit/test_ensemble.py``
