@@ -16,13 +16,21 @@ that. :class:`EnsembleSim` steps them together instead:
   runs at once;
 * runs on the same course share one line-of-sight query
   (:meth:`sim_bridge.world.world.World.segment_clearance`) and one obstacle
-  clearance query for the monitors (:class:`ClearanceCache`) per step;
+  clearance query for the monitors per step;
+* every run's leader goes through one
+  :func:`agent.control.leader_batch.vfo_step_batch` (bit for bit ``vfo_step``),
+  and every run's monitor through one
+  :meth:`sim_bridge.world.monitor_batch.MonitorBatch.update` (from the second
+  step on, on the fast path; each monitor holds views of its rows, so its
+  summary is read as before; on the reference path, or at the first step, each
+  run's own ``Monitor.update`` through :class:`ClearanceCache`);
 * what is per run stays per run and is the very code a single run uses:
   each run is a ``BatchSim`` (its own ``WorldStepper`` with its random
   generators, LiDAR scans, camera detections and world faults; its own
-  leader, q link with its faults, monitor, fault observer and trace), whose
-  per-run pieces (``visibility``, ``note_lost``, ``leader_step``, ``account``,
-  ``trace_step``, ``summary``) ``BatchSim.step`` calls too.
+  leader state, q link with its faults, monitor state, fault observer and
+  trace), whose per-run pieces (``visibility``, ``note_lost``, ``account`` or
+  its fault half :func:`command_faults`, ``trace_step``, ``summary``)
+  ``BatchSim.step`` calls too.
 
 Every array operation above is elementwise or reduces within one robot, so
 each run's numbers are those of the run alone (``tests/unit/test_ensemble.py``
@@ -57,13 +65,16 @@ import numpy as np
 
 from agent.control.apc import ApcInput, ApcParams, ApcState, apc_step
 from agent.control.guard import clamp_command
+from agent.control.leader_batch import vfo_batch, vfo_step_batch
 from agent.control.perception import compensate_motion, obstacle_distances, range_bearing
 from sim_bridge.backends.inprocess import BatchSim
 from sim_bridge.backends.runloop import settled
 from sim_bridge.backends.stepper import Senses
-from sim_bridge.faults.spec import PROCESS_KINDS
+from sim_bridge.faults.spec import PROCESS_KINDS, active
 from sim_bridge.scenario import LoadedScenario
+from sim_bridge.world import fastpath
 from sim_bridge.world.kinematics import integrate_unicycle
+from sim_bridge.world.monitor_batch import MonitorBatch
 from sim_bridge.world.world import World
 
 EnsembleProgress = Callable[[int, int, float], None]
@@ -162,6 +173,20 @@ def stack_states(states: Sequence[ApcState], sizes: Sequence[int]) -> ApcState:
         )
 
     return ApcState(*(cat(f) for f in fields))
+
+
+def command_faults(
+    s: BatchSim, t: float, u: np.ndarray, w: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``BatchSim.account`` less its ``Monitor.update`` (which the ensemble's
+    :class:`MonitorBatch` did for every run): the ``motor_stuck`` faults and
+    what the fault observer sees. Keep in step with ``BatchSim.account``."""
+    faults = s.ls.scenario.faults
+    if faults:
+        stuck = active(faults, "motor_stuck", s.ls.ids, t)
+        u, w = np.where(stuck, 0.0, u), np.where(stuck, 0.0, w)
+        s.observer.update(t, u)
+    return u, w
 
 
 class RunDiag(Mapping[str, np.ndarray]):
@@ -267,6 +292,13 @@ class EnsembleSim:
         for k, i in enumerate(active):
             groups.setdefault(self.world_of[i], []).append(k)
         self.groups = [(self.sims[active[ks[0]]].ls.world, ks) for ks in groups.values()]
+        self.group_rows = [
+            np.concatenate([np.arange(self.r_at[k], self.r_at[k + 1]) for k in ks])
+            for ks in groups.values()
+        ]
+        """Each course's robot rows, its runs' in ``groups`` order."""
+        self._monitors: MonitorBatch | None = None  # rebuilt at the next step
+        self.leaders = vfo_batch([s.vfo for s in sims], [s.waypoints for s in sims])
         self._scans: np.ndarray | None = None  # padded follower scans, rebuilt on a new scan
         self._scan_poses: np.ndarray | None = None
         self.clearance_leaders = [
@@ -287,8 +319,9 @@ class EnsembleSim:
         out[self.f_at[1:] - 1] = last
         return out
 
-    def _los(self, poses: list[np.ndarray]) -> list[np.ndarray]:
-        """Each active run's (M-1,) LOS clearances, one query per course."""
+    def _los(self, poses: list[np.ndarray]) -> tuple[list[np.ndarray], np.ndarray]:
+        """Each active run's (M-1,) LOS clearances, one query per course; and
+        all of them end to end in follower row order (the monitors' input)."""
         out: list[np.ndarray] = [np.empty(0)] * len(poses)
         for world, ks in self.groups:
             a = np.concatenate([poses[k][1:, :2] for k in ks])
@@ -299,7 +332,7 @@ class EnsembleSim:
                 n = len(poses[k]) - 1
                 out[k] = los[at : at + n]
                 at += n
-        return out
+        return out, np.concatenate(out)
 
     def _follower_scans(self, sens: list[Senses]) -> tuple[np.ndarray, np.ndarray]:
         """Every follower's newest scan, NaN-padded to one length (padding is
@@ -315,13 +348,17 @@ class EnsembleSim:
         assert self._scan_poses is not None
         return self._scans, self._scan_poses
 
-    def _leader_points(self, sens: list[Senses], P: np.ndarray) -> list[np.ndarray | None]:
+    def _leader_points(
+        self, sens: list[Senses], P: np.ndarray
+    ) -> tuple[list[np.ndarray | None], np.ndarray | None]:
         """Each leader's scan in its frame now (BatchSim.leader_points), in one
-        compensate_motion call over the NaN-padded scans; None where unused."""
+        compensate_motion call over the NaN-padded scans; None where unused.
+        And all of them as one (B, K, 2) array, NaN past each scan's end and
+        for the leaders without one (None if no leader uses one)."""
         out: list[np.ndarray | None] = [None] * len(sens)
         rows = self.clearance_leaders
         if not rows:
-            return out
+            return out, None
         if self._lead_scans is None or any(sens[k].new_scan for k in rows):
             scans = [sens[k].scans[0] for k in rows]
             n = max(max(len(sc) for sc in scans), 1)
@@ -334,18 +371,34 @@ class EnsembleSim:
         now = compensate_motion(self._lead_scans, self._lead_scan_poses, P[self.r_at[rows]])
         for j, k in enumerate(rows):
             out[k] = now[j, : len(sens[k].scans[0])]
-        return out
+        if len(rows) == len(sens):
+            return out, now
+        padded = np.full((len(sens), *now.shape[1:]), np.nan)
+        padded[rows] = now
+        return out, padded
 
-    def _clearances(self, poses: list[np.ndarray]) -> None:
-        """Every robot's obstacle clearance for the monitors, one query per course."""
-        for world, ks in self.groups:
-            pts = np.concatenate([poses[k][:, :2] for k in ks])
-            clear = world.clearance(pts)
-            at = 0
-            for k in ks:
-                n = len(poses[k])
-                self.cache[k].hold(pts[at : at + n], clear[at : at + n])
-                at += n
+    def _clearances(self, P: np.ndarray, hold: bool) -> np.ndarray:
+        """Every robot's obstacle clearance for the monitors, one query per
+        course, in robot row order; ``hold``: also hand each run's rows to its
+        monitor's :class:`ClearanceCache` (for a per-run ``Monitor.update``)."""
+        clear = np.empty(len(P))
+        for (world, ks), rows in zip(self.groups, self.group_rows, strict=True):
+            pts = P[rows, :2]
+            clear[rows] = world.clearance(pts)
+            if hold:
+                for k in ks:
+                    rk = slice(self.r_at[k], self.r_at[k + 1])
+                    self.cache[k].hold(P[rk, :2], clear[rk])
+        return clear
+
+    def _monitor_batch(self, sims: list[BatchSim]) -> MonitorBatch | None:
+        """The active runs' monitors as one :class:`MonitorBatch` once each has
+        had its first (per-run) update, on the fast path only; else None."""
+        if self._monitors is None and fastpath.enabled():
+            mons = [s.monitor for s in sims]
+            if all(m._anchor is not None and m._acc is not None for m in mons):
+                self._monitors = MonitorBatch(mons)
+        return self._monitors
 
     # --------------------------------------------------------------- step
 
@@ -354,7 +407,8 @@ class EnsembleSim:
         sims = [self.sims[i] for i in self.active]
         fa, ra = self.f_at, self.r_at
         poses = [s.world.poses for s in sims]
-        sens = [s.world.sense(los=los) for s, los in zip(sims, self._los(poses), strict=True)]
+        los_runs, los_all = self._los(poses)
+        sens = [s.world.sense(los=los) for s, los in zip(sims, los_runs, strict=True)]
         t = sens[0].t
         vis = [s.visibility(se) for s, se in zip(sims, sens, strict=True)]
         rx = [s._received_q(se.step, se.t) for s, se in zip(sims, sens, strict=True)]
@@ -382,8 +436,17 @@ class EnsembleSim:
         newly_lost = ~visible & ~np.concatenate([s.lost for s in sims])
         lost_in = set(np.searchsorted(fa, np.flatnonzero(newly_lost), side="right") - 1)
         self.state = out.state
-        lead_pts = self._leader_points(sens, P)
-        self._clearances(poses)
+        lead_pts, lead_padded = self._leader_points(sens, P)
+        leads = vfo_step_batch(
+            self.leaders,
+            [s.leader for s in sims],
+            P[self.lead_rows],
+            np.array([q[0][0] for q in rx], dtype=float),
+            lead_pts,
+            lead_padded,
+        )
+        monitors = self._monitor_batch(sims)
+        clear = self._clearances(P, hold=monitors is None)
         u = np.empty(len(P))
         w = np.empty(len(P))
         u[self.fol_rows], w[self.fol_rows] = out.u, out.w
@@ -393,15 +456,20 @@ class EnsembleSim:
                 s.note_lost(t, vis[k], halt[fk])  # with its events
             else:
                 s.halt_prev, s.lost = halt[fk], ~vis[k]
-            lead = s.leader_step(rx[k][0], lead_pts[k])
-            u[ra[k]], w[ra[k]] = lead.u, lead.w
+            s.leader = leads[k].state  # BatchSim.leader_step's vfo_step, batched
+            u[ra[k]], w[ra[k]] = leads[k].u, leads[k].w
         u, w = clamp_command(u, w, self.u_max, self.w_max)
+        if monitors is not None:
+            monitors.update(t, P, clear, los_all, out.diag, [s.leader.done for s in sims])
         diags = []
         for k, s in enumerate(sims):
             fk, rk = slice(fa[k], fa[k + 1]), slice(ra[k], ra[k + 1])
             s.q_prev = out.q_out[fk]
             diag = cast(dict[str, np.ndarray], RunDiag(out.diag, fk))
-            u[rk], w[rk] = s.account(t, poses[k], sens[k], diag, u[rk], w[rk])
+            if monitors is None:
+                u[rk], w[rk] = s.account(t, poses[k], sens[k], diag, u[rk], w[rk])
+            else:
+                u[rk], w[rk] = command_faults(s, t, u[rk], w[rk])
             diags.append(diag)
         moved = integrate_unicycle(P, u, w, self.dt)
         ended = []
