@@ -29,7 +29,7 @@ that. :class:`EnsembleSim` steps them together instead:
   generators, LiDAR scans, camera detections and world faults; its own
   leader state, q link with its faults, monitor state, fault observer and
   trace), whose per-run pieces (``visibility``, ``note_lost``, ``account`` or
-  its fault half :func:`command_faults`, ``trace_step``, ``summary``)
+  its fault half ``command_faults``, ``trace_step``, ``summary``)
   ``BatchSim.step`` calls too.
 
 Every array operation above is elementwise or reduces within one robot, so
@@ -70,7 +70,7 @@ from agent.control.perception import compensate_motion, obstacle_distances, rang
 from sim_bridge.backends.inprocess import BatchSim
 from sim_bridge.backends.runloop import settled
 from sim_bridge.backends.stepper import Senses
-from sim_bridge.faults.spec import PROCESS_KINDS, active
+from sim_bridge.faults.spec import PROCESS_KINDS
 from sim_bridge.scenario import LoadedScenario
 from sim_bridge.world import fastpath
 from sim_bridge.world.kinematics import integrate_unicycle
@@ -173,20 +173,6 @@ def stack_states(states: Sequence[ApcState], sizes: Sequence[int]) -> ApcState:
         )
 
     return ApcState(*(cat(f) for f in fields))
-
-
-def command_faults(
-    s: BatchSim, t: float, u: np.ndarray, w: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """``BatchSim.account`` less its ``Monitor.update`` (which the ensemble's
-    :class:`MonitorBatch` did for every run): the ``motor_stuck`` faults and
-    what the fault observer sees. Keep in step with ``BatchSim.account``."""
-    faults = s.ls.scenario.faults
-    if faults:
-        stuck = active(faults, "motor_stuck", s.ls.ids, t)
-        u, w = np.where(stuck, 0.0, u), np.where(stuck, 0.0, w)
-        s.observer.update(t, u)
-    return u, w
 
 
 class RunDiag(Mapping[str, np.ndarray]):
@@ -469,7 +455,7 @@ class EnsembleSim:
             if monitors is None:
                 u[rk], w[rk] = s.account(t, poses[k], sens[k], diag, u[rk], w[rk])
             else:
-                u[rk], w[rk] = command_faults(s, t, u[rk], w[rk])
+                u[rk], w[rk] = s.command_faults(t, u[rk], w[rk])
             diags.append(diag)
         moved = integrate_unicycle(P, u, w, self.dt)
         ended = []

@@ -306,6 +306,13 @@ class BatchSim:
         """The monitor's check of this step, then the command faults
         (``motor_stuck``) and what the fault observer sees: the (u, w) to apply."""
         self.monitor.update(t, P, diag, self.leader.done, los=sen.los_clearance)
+        return self.command_faults(t, u, w)
+
+    def command_faults(
+        self, t: float, u: np.ndarray, w: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The ``motor_stuck`` faults on (u, w), and what the fault observer sees
+        (the ensemble calls this alone: its MonitorBatch did the monitor's part)."""
         faults = self.ls.scenario.faults
         if faults:
             stuck = active(faults, "motor_stuck", self.ls.ids, t)
