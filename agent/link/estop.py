@@ -41,6 +41,9 @@ class OperatorEstop:
     engaged: bool
     engage_seq: int
     stamp: float
+    arrival: int = 0
+    """The table's publication count when this state was set by a publication
+    (0: learned from an answer): see :meth:`EstopTable.answer`'s ``asked_at``."""
 
 
 class EstopTable:
@@ -51,25 +54,42 @@ class EstopTable:
             raise ValueError("ordering: seq or arrival")
         self.ordering: Ordering = ordering
         self.ops: dict[str, OperatorEstop] = {}
+        self.arrivals = 0
+        """Publications heard so far: a query records it when it is sent."""
 
     def publication(self, msg: EstopMsg) -> str:
         """An e-stop put on the key: the outcome to tally."""
+        self.arrivals += 1
         held = self.ops.get(msg.operator)
         if msg.engaged:
-            return self._latch(msg)
+            return self._latch(msg, self.arrivals)
         if held is None or not held.engaged:
-            return "accepted"  # releasing nothing: harmless
+            # releasing nothing: harmless, but it is news an older answer must not undo
+            if held is not None:
+                self.ops[msg.operator] = OperatorEstop(
+                    False, held.engage_seq, held.stamp, self.arrivals
+                )
+            return "accepted"
         if self.ordering == "seq" and msg.seq <= held.engage_seq:
             return "out_of_order"
-        self.ops[msg.operator] = OperatorEstop(False, msg.seq, msg.stamp)
+        self.ops[msg.operator] = OperatorEstop(False, msg.seq, msg.stamp, self.arrivals)
         return "accepted"
 
-    def answer(self, msg: EstopMsg) -> str:
-        """One message of an answer to our query: engages only."""
+    def answer(self, msg: EstopMsg, asked_at: int | None = None) -> str:
+        """One message of an answer to our query: engages only.
+
+        ``asked_at``: :attr:`arrivals` when the query was sent. In arrival order
+        an answer is the answerer's state from before that moment at best, so a
+        publication of the same operator that arrived here since is newer: the
+        answer must not undo it (found by CI: an answer to a query sent when a
+        robot joined arrived after the operator's release and re-latched the
+        engage it had cleared)."""
         if not msg.engaged:
             return "ignored"
         held = self.ops.get(msg.operator)
         if self.ordering == "arrival":
+            if held is not None and asked_at is not None and held.arrival > asked_at:
+                return "ignored"  # the operator has spoken since we asked
             if held is not None and held.engaged:
                 return "accepted"  # already held: nothing to learn
             return self._latch(msg)
@@ -77,7 +97,7 @@ class EstopTable:
             return self._latch(msg)
         return "accepted" if msg.seq == held.engage_seq and held.engaged else "out_of_order"
 
-    def _latch(self, msg: EstopMsg) -> str:
+    def _latch(self, msg: EstopMsg, arrival: int = 0) -> str:
         """Store ``msg`` as its operator's state. A new operator takes the place of a
         released one; when every entry is engaged the robot is stopped anyway, and
         the newcomer is dropped (counted out_of_order)."""
@@ -86,7 +106,7 @@ class EstopTable:
             if released is None:
                 return "out_of_order"
             del self.ops[released]
-        self.ops[msg.operator] = OperatorEstop(msg.engaged, msg.seq, msg.stamp)
+        self.ops[msg.operator] = OperatorEstop(msg.engaged, msg.seq, msg.stamp, arrival)
         return "accepted"
 
     def answers(self, engaged_only: bool = False) -> list[EstopMsg]:

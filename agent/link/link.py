@@ -445,7 +445,6 @@ class Link:
         queries, replies = f"{k.estop()} (queries)", f"{k.estop()} (replies)"
         self._counters[queries] = DropCounter(queries)
         self._counters[replies] = DropCounter(replies)
-        self._on_reply = self._guarded(replies, self._on_estop_reply)
         if self.estop_authority == "peers":
             # a secure fleet's robots do not answer: the router's register does
             # (agent/link/estop_register.py), and its ACL refuses robots' replies
@@ -566,7 +565,7 @@ class Link:
             query.drop()  # finalises the query at once: the asker need not wait
         return "accepted"
 
-    def _on_estop_reply(self, reply: zenoh.Reply) -> str:
+    def _on_estop_reply(self, reply: zenoh.Reply, asked_at: int | None = None) -> str:
         """Merge one answer, taking ENGAGES only; a release inside an answer is
         counted as ``ignored``.
 
@@ -578,7 +577,9 @@ class Link:
         itself still stopped), and the operator's next release, a publication,
         clears both. In a secure fleet only the router's register answers, and
         an engage learned from it is cleared by the next release that arrives,
-        whatever its seq (agent/link/estop.py)."""
+        whatever its seq (agent/link/estop.py); ``asked_at`` (the table's
+        publication count when the query went out) keeps a late answer from
+        undoing a publication that arrived after we asked."""
         sample = reply.ok
         if sample is None:
             return "malformed"  # an error reply
@@ -586,7 +587,7 @@ class Link:
         if msg is None:
             return "malformed"
         with self._lock:
-            return self._estop.answer(msg)
+            return self._estop.answer(msg, asked_at)
 
     def _query_estop(self, blocking: bool) -> None:
         """Ask every reachable Link for its latched e-stop (not our own session)."""
@@ -595,13 +596,18 @@ class Link:
             "timeout": ESTOP_QUERY_TIMEOUT_S,
             "allowed_destination": zenoh.Locality.REMOTE,
         }
+        with self._lock:
+            asked_at = self._estop.arrivals
+        on_reply = self._guarded(
+            f"{self.keys.estop()} (replies)", lambda r: self._on_estop_reply(r, asked_at)
+        )
         if blocking:
             for reply in self.session.get(self.keys.estop(), **opts):
-                self._on_reply(reply)
+                on_reply(reply)
             with self._lock:
                 self._estop_synced = True
         else:
-            self.session.get(self.keys.estop(), self._on_reply, **opts)
+            self.session.get(self.keys.estop(), on_reply, **opts)
 
     def _on_fleet_alive(self, sample: zenoh.Sample) -> str:
         """A fleet robot's token appeared: re-ask for the e-stop if it is new to us."""
