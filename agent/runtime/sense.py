@@ -113,10 +113,14 @@ class FollowerQReader:
         self.stop = stop
         self.q_waits_missed = 0
         self.follower_silent = False
+        self.last_wait_s = 0.0
+        """The wait budget the last lockstep read was given (the full wait, or the
+        grace once the follower is silent): what a test checks, not a stopwatch."""
 
     def _wait(self, prev_t: float) -> ReceivedQ | None:
         rx = self.link.latest_q()
         wait = Q_SILENT_GRACE_S if self.follower_silent else self.lockstep_wait_s
+        self.last_wait_s = wait
         deadline = time.monotonic() + wait
         while (rx is None or rx.msg.stamp < prev_t - STAMP_EPS) and time.monotonic() < deadline:
             if self.stop.is_set():

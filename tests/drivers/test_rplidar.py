@@ -379,7 +379,11 @@ def test_probe_reports_identity_rate_and_points(fakes):
     assert "model 0x18" in text and "firmware 1.29" in text and "hardware 7" in text
     assert "health good" in text
     rate = float(text.split("rate ")[1].split(" Hz")[0])
-    assert 8.0 < rate < 12.0
+    # against the rate the fake really sent at (its own clock), not the nominal
+    # 10 Hz: on a loaded machine the fake's writer thread itself runs late
+    times = f.rotation_times
+    sent = (len(times) - 1) / (times[-1] - times[0])
+    assert abs(rate - sent) < 0.2 * sent, (rate, sent)
     assert "mean 360" in text
 
 

@@ -110,7 +110,7 @@ class FakeRplidar:
         self.corrupt_bytes_inserted = 0
         self.rotations_sent = 0
         self.rotation_times: list[float] = []
-        """time.monotonic() as each rotation's start node was written (node mode)."""
+        """time.monotonic() as each rotation's start (node or capsule) was written."""
         self.scanning = streaming_at_start
         self.mute = False  # True: stop streaming silently (simulates a glitch)
         self.silent = False
@@ -215,6 +215,7 @@ class FakeRplidar:
         start, self._capsule_start = self._capsule_start, False
         if (k * per) % self.nodes_per_rotation < per:
             self.rotations_sent += 1
+            self.rotation_times.append(time.monotonic())
         self._node_index += per
         return proto.encode_capsule(self._capsule_q6(k) / 64.0, start, body)
 

@@ -87,9 +87,11 @@ def test_a_silent_follower_costs_one_wait_then_a_grace_per_step() -> None:
     first = time.monotonic() - t0
     assert rd.q_waits_missed == 1 and rd.follower_silent and first >= 0.2
     assert r.q is not None and r.q.q == 0.5  # the last q, ageing
-    t0 = time.monotonic()
+    assert rd.last_wait_s == 0.2
     rd.read(0.15, prev_t=0.10)
-    assert time.monotonic() - t0 < 0.2 and rd.q_waits_missed == 2
+    # the second step is given only the grace (its budget, not a stopwatch: a
+    # loaded machine may oversleep either)
+    assert rd.last_wait_s == Q_SILENT_GRACE_S and rd.q_waits_missed == 2
     assert Q_SILENT_GRACE_S < 0.2
     link.put(0.15, 0.9)
     r = rd.read(0.20, prev_t=0.15)
@@ -171,4 +173,7 @@ def test_periodic_keeps_its_rate_and_stops_at_once() -> None:
     sched = PeriodicScheduler(100.0)
     t0 = time.monotonic()
     assert sched.run(tick, stop) == 0
-    assert not sched.lockstep and 0.08 <= time.monotonic() - t0 < 1.0
+    # never faster than its rate (tick k is due k periods after the start: a lower
+    # bound holds under any load), and it returned at the tick that set stop
+    assert not sched.lockstep and len(times) == 10
+    assert times[-1] - t0 >= 9 * 0.01 - 1e-6

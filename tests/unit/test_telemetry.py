@@ -315,11 +315,19 @@ def test_writer_drops_rows_instead_of_blocking_the_caller(tmp_path: Path) -> Non
     rec = rr.RecordingStream("platoon", recording_id="writer-test")
     rec.set_sinks(rr.FileSink(str(tmp_path / "w.rrd")))
     writer = _Writer(rec, lambda where, exc: errors.append(where))
-    assert writer.submit(lambda rec: release.wait(10))  # the SDK "blocks" here
-    time.sleep(0.05)
-    start = time.monotonic()
+    started, finished = threading.Event(), threading.Event()
+
+    def stuck(rec: rr.RecordingStream) -> None:  # the SDK "blocks" here
+        started.set()
+        release.wait(30)
+        finished.set()
+
+    assert writer.submit(stuck)
+    assert started.wait(10)  # the writer thread holds it: the queue is empty again
     accepted = [writer.submit(lambda rec: None) for _ in range(QUEUE_ROWS + 10)]
-    assert time.monotonic() - start < 1.0
+    # every submit returned while the SDK was still stuck (no stopwatch: whatever
+    # the load, a submit that waited for the writer could not return before it)
+    assert not finished.is_set()
     assert accepted.count(False) == 10 and all(accepted[:QUEUE_ROWS])
     assert writer.stop(0.05) is False  # full and stuck: stop gives up, never hangs
     release.set()
@@ -329,12 +337,16 @@ def test_writer_drops_rows_instead_of_blocking_the_caller(tmp_path: Path) -> Non
 
 def test_close_gives_up_on_a_stuck_writer(tmp_path: Path) -> None:
     tel = _file_tel(tmp_path / "stuck.rrd")
-    release = threading.Event()
+    release, finished = threading.Event(), threading.Event()
     assert tel._rec is not None
-    tel._rec.submit(lambda rec: release.wait(10))
-    start = time.monotonic()
+
+    def stuck(rec: object) -> None:
+        release.wait(30)
+        finished.set()
+
+    tel._rec.submit(stuck)
     tel.close(timeout_s=0.2)
-    assert time.monotonic() - start < 1.5
+    assert not finished.is_set()  # close returned while the writer was still stuck
     assert tel.stats["errors"] == 1 and "stuck" in tel.last_error
     assert tel.log_event("f1", 0.0, "after close") is False
     release.set()
