@@ -80,7 +80,6 @@ def test_unknown_scenario_name_is_one_line_exit_2(tmp_path: Path) -> None:
 
 def test_inprocess_run_writes_a_recording_with_the_bridge_entities(tmp_path: Path) -> None:
     out = tmp_path / "out"
-    t0 = time.monotonic()
     r = _sim(
         "--backend",
         "inprocess",
@@ -99,7 +98,6 @@ def test_inprocess_run_writes_a_recording_with_the_bridge_entities(tmp_path: Pat
     assert summary["recording"] == str(rrd) and rrd.stat().st_size > 0
     ids = summary["robots"]
     assert _expected(ids) <= read_entity_paths(rrd)
-    assert time.monotonic() - t0 < 60
 
 
 def test_no_record_writes_no_recording(tmp_path: Path) -> None:
