@@ -192,6 +192,14 @@ class BatchSim:
         self.observer = FaultObserver(
             sc.faults, ls.ids, self.dt, float(min(c.safety.q_timeout for c in ls.configs))
         )
+        # Per-run constants of the step, hoisted (tests/reference/inprocess_v1.py
+        # is the step before; tests/unit/test_step_fast.py holds the two equal).
+        self._filter_any = bool(self.scan_filter[1:].any())
+        self._filter_on = (self.scan_filter[1:] > 0)[:, None, None]
+        self._rear_f = self.rear_mask[1:]
+        self._padded: tuple[list[np.ndarray], tuple[np.ndarray, ...], np.ndarray] | None = None
+        """The followers' scans stacked by ``pad_scans`` (the scans list, its arrays,
+        the stack): a scan lasts ``lidar_every`` steps, the stack is reused until then."""
         self.on_step: StepHook | None = None
         """Called each step with (t, poses, senses, diag, leader) before the world moves
         (platoon-sim's recording / --viewer: sim_bridge/backends/inprocess_telemetry.py)."""
@@ -207,35 +215,51 @@ class BatchSim:
         return self.world.poses
 
     def step(self) -> dict[str, np.ndarray]:
+        """One step of the whole platoon (timing: the module's docstring).
+
+        The same operations on the same values as the step of
+        tests/reference/inprocess_v1.py, less the work whose result that step
+        threw away: the scans are stacked once per LiDAR cycle, the follower mask,
+        the NaN for unseen predecessors and the halt flags are computed only when
+        something calls for them (a stale q, a lost predecessor, a forwarded halt)."""
         P = self.world.poses
         sen = self.world.sense()
         t = sen.t
         Po = P if sen.odom_poses is None else sen.odom_poses  # what the robots' odometry says
-        pts = compensate_motion(pad_scans(sen.scans[1:]), sen.scan_poses[1:], Po[1:])
-        if self.scan_filter[1:].any():
-            on = (self.scan_filter[1:] > 0)[:, None, None]
-            pts = np.where(on, drop_isolated(pts, self.scan_filter[1:]), pts)
+        pts = compensate_motion(self._stacked_scans(sen.scans), sen.scan_poses[1:], Po[1:])
+        if self._filter_any:
+            pts = np.where(self._filter_on, drop_isolated(pts, self.scan_filter[1:]), pts)
         d, beta = range_bearing(sen.rel)
         q_rx, q_stale, halt_rx = self._received_q(sen.step, t)
         # The follower mask only while the follower's q arrives (it is there).
-        rear = np.where(_then(q_stale, False), 0.0, self.rear_mask)
-        d_l, d_r, d_wl, d_wr = obstacle_distances(pts, sen.rel, self.mask_r, rear[1:])
+        if q_stale.any():
+            rear = np.where(_then(q_stale, False), 0.0, self.rear_mask)[1:]
+        else:
+            rear = self._rear_f
+        d_l, d_r, d_wl, d_wr = obstacle_distances(pts, sen.rel, self.mask_r, rear)
         # Lost predecessor: stop translating, send q = 0 (docs/safety.md).
         visible = self.visibility(sen)
-        d = np.where(visible, d, np.nan)
+        seen_all = bool(visible.all())
+        if not seen_all:
+            d = np.where(visible, d, np.nan)
         q_in = _then(q_rx[1:], 1.0)
         out = apc_step(
             self.params, self.state, ApcInput(d, beta, d_l, d_r, d_wl, d_wr, q_in), self.dt
         )
-        halt = halt_mask(visible, q_stale, halt_rx)
-        if halt.any():
-            q_out = np.where(halt, 0.0, out.q_out)
-            out = replace(out, q_out=q_out, diag={**out.diag, "q_out": q_out})
+        if seen_all and not (q_stale[1:].any() or halt_rx[1:].any()):
+            halt = np.zeros(self.m - 1, dtype=bool)  # what halt_mask gives then
+        else:
+            halt = halt_mask(visible, q_stale, halt_rx)
+            if halt.any():
+                q_out = np.where(halt, 0.0, out.q_out)
+                out = replace(out, q_out=q_out, diag={**out.diag, "q_out": q_out})
         self.note_lost(t, visible, halt)
         self.state = out.state
         lead = self.leader_step(q_rx, self.leader_points(sen))
-        u = np.concatenate([[lead.u], out.u])
-        w = np.concatenate([[lead.w], out.w])
+        u = np.empty(self.m)
+        w = np.empty(self.m)
+        u[0], w[0] = lead.u, lead.w
+        u[1:], w[1:] = out.u, out.w
         u, w = clamp_command(u, w, self.u_max, self.w_max)
         if self.recorder is not None:
             self.recorder.record(self, sen, visible, q_rx, q_stale, halt_rx, out, lead, u, w, halt)
@@ -247,6 +271,21 @@ class BatchSim:
         self.world.advance(u, w)
         self.trace_step(t, P, out.diag, u, q_rx)
         return out.diag
+
+    def _stacked_scans(self, scans: list[np.ndarray]) -> np.ndarray:
+        """``pad_scans(scans[1:])``, made once per scan: the same list holding the
+        same arrays (read only here) stacks to the same values."""
+        held = self._padded
+        if (
+            held is not None
+            and held[0] is scans
+            and len(held[1]) == len(scans)
+            and all(a is b for a, b in zip(held[1], scans, strict=True))
+        ):
+            return held[2]
+        stack = pad_scans(scans[1:])
+        self._padded = (scans, tuple(scans), stack)
+        return stack
 
     def trace_step(
         self, t: float, P: np.ndarray, diag: dict[str, np.ndarray], u: np.ndarray, q_rx: np.ndarray
@@ -266,8 +305,10 @@ class BatchSim:
     def note_lost(self, t: float, visible: np.ndarray, halt: np.ndarray) -> None:
         """Remember the halt flags sent and log each newly lost predecessor."""
         self.halt_prev = halt
-        for j in np.flatnonzero(~visible & ~self.lost):
-            self.monitor.event(t, self.ls.ids[j + 1], "lost_predecessor", "predecessor not seen")
+        if not visible.all():  # else no predecessor is newly lost
+            for j in np.flatnonzero(~visible & ~self.lost):
+                rid = self.ls.ids[j + 1]
+                self.monitor.event(t, rid, "lost_predecessor", "predecessor not seen")
         self.lost = ~visible
 
     def leader_points(self, sen: Senses) -> np.ndarray | None:

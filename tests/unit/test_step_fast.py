@@ -1,0 +1,119 @@
+"""BatchSim.step, trimmed (issue 13, part 4), against the step it replaced.
+
+``tests/reference/inprocess_v1.py`` keeps the step as it was, verbatim, in a
+``ReferenceBatchSim``; both step the same scenario side by side and must agree
+bit for bit at every step: every diag array the controller gives, the poses,
+the trace, the monitor's events and the summary (but for the wall time). Runs:
+Study A (5 robots, the first 20 s of the headline benchmark's course: the
+first leg, its disc and the passage) on the default
+kernels and on the pure-numpy ones (numba off), and a short course with the
+faults that take the step's rare branches (a blind camera: lost predecessor,
+halt; dropped q: stale, no follower mask; spurious LiDAR returns: new scans;
+the isolated-return filter on).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from agent.control import batch
+from sim_bridge.backends.inprocess import BatchSim
+from sim_bridge.scenario import LoadedScenario, load_run
+from sim_bridge.world import fastpath
+from tests.reference.inprocess_v1 import ReferenceBatchSim
+
+SC = Path(__file__).resolve().parents[2] / "configs" / "scenarios"
+
+FAULTS = [
+    "kind=camera_blind,robot=f2,start=0.6,end=0.9",
+    "kind=q_drop,robot=f2,start=0.3,p=0.5",
+    "kind=lidar_spurious,robot=f1,start=0.2,p=0.02",
+    "kind=camera_dropout,robot=f1,start=0.4,p=0.2",
+]
+
+CASES: dict[str, tuple[str, list[str], list[str], float, bool]] = {
+    # name: (scenario, --set, --fault, duration, numpy kernels)
+    "study_a": ("study_a.yaml", [], [], 20.0, False),
+    "study_a_numpy": ("study_a.yaml", [], [], 2.0, True),
+    "faults": ("short.yaml", ["controller.scan_filter=isolated"], FAULTS, 2.5, False),
+}
+
+
+def _bits(a: Any) -> tuple[str, tuple[int, ...], bytes]:
+    """An array's dtype, shape and bytes: equal only if equal bit for bit."""
+    arr = np.ascontiguousarray(np.asarray(a))
+    return arr.dtype.str, arr.shape, arr.tobytes()
+
+
+@contextlib.contextmanager
+def _kernels(numpy_only: bool) -> Iterator[None]:
+    if not numpy_only:
+        yield
+        return
+    with batch.numpy_kernels(), fastpath.numpy_kernels():
+        yield
+
+
+def _comparable(summary: dict[str, Any]) -> dict[str, Any]:
+    s = copy.deepcopy(summary)
+    s["fleet"].pop("wall_time")
+    s.pop("realtime_factor")
+    return s
+
+
+def _load(name: str) -> LoadedScenario:
+    path, sets, faults, duration, _ = CASES[name]
+    return load_run(SC / path, sets, faults, "inprocess", duration=duration)
+
+
+@pytest.fixture(scope="module", params=list(CASES))
+def pair(request: Any) -> dict[str, Any]:
+    """Both sims stepped to the end of the case, and the first step they differed."""
+    name = request.param
+    new, ref = BatchSim(_load(name)), ReferenceBatchSim(_load(name))
+    steps = round(CASES[name][3] / new.dt)
+    first_diff: tuple[int, str] | None = None
+    with _kernels(CASES[name][4]):
+        for k in range(steps):
+            a, b = new.step(), ref.step()
+            if first_diff is None:
+                if a.keys() != b.keys():
+                    first_diff = (k, "diag keys")
+                else:
+                    bad = [key for key in a if _bits(a[key]) != _bits(b[key])]
+                    if _bits(new.poses) != _bits(ref.poses):
+                        bad.append("poses")
+                    if bad:
+                        first_diff = (k, ", ".join(bad))
+    return {"name": name, "new": new, "ref": ref, "first_diff": first_diff}
+
+
+def test_every_step_is_the_reference_step_bit_for_bit(pair: dict[str, Any]) -> None:
+    assert pair["first_diff"] is None, f"{pair['name']}: differ at step {pair['first_diff']}"
+
+
+def test_trace_events_and_summary_are_the_reference_ones(pair: dict[str, Any]) -> None:
+    new, ref = pair["new"], pair["ref"]
+    ta, tb = new.trace.arrays(), ref.trace.arrays()
+    assert ta.keys() == tb.keys()
+    for key in ta:
+        assert _bits(ta[key]) == _bits(tb[key]), key
+    assert new.monitor.events == ref.monitor.events
+    assert _comparable(new.summary(1.0)) == _comparable(ref.summary(1.0))
+
+
+def test_the_fault_case_takes_the_rare_branches(pair: dict[str, Any]) -> None:
+    """The fault case is only a check of the branches if it reaches them."""
+    if pair["name"] != "faults":
+        pytest.skip("the fault case only")
+    kinds = {e["kind"] for e in pair["new"].monitor.events}
+    assert "lost_predecessor" in kinds
+    assert pair["new"].world.spurious.sum() > 0
+    assert any(f.counters().get("lost", 0) for f in pair["new"].q_filters.values())
