@@ -92,6 +92,24 @@ def beam_angles(cfg: LidarConfig) -> np.ndarray:
     return -np.pi + 2.0 * np.pi * np.arange(cfg.beams) / cfg.beams
 
 
+_BEAMS: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+"""Per beam count: the beam angles and numpy's cos and sin of them, read-only.
+Why: a run scans with one LiDAR config thousands of times, and these are the
+same values each time (the same calls on the same array: the same bits)."""
+
+
+def _beams(cfg: LidarConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(body angles, cos, sin) of :func:`beam_angles`, made once per beam count."""
+    held = _BEAMS.get(cfg.beams)
+    if held is None:
+        body = beam_angles(cfg)
+        held = (body, np.cos(body), np.sin(body))
+        for a in held:
+            a.flags.writeable = False
+        _BEAMS[cfg.beams] = held
+    return held
+
+
 def _as_poses(poses: np.ndarray, name: str) -> np.ndarray:
     poses = np.asarray(poses, dtype=float)
     if poses.ndim != 2 or poses.shape[1] != 3:
@@ -115,7 +133,7 @@ def simulate_scan(
     poses = _as_poses(poses, "poses")
     m = len(poses)
     radii = rows(radii, m)
-    body = beam_angles(cfg)
+    body, cos, sin = _beams(cfg)
     world_angles = poses[:, 2:3] + body[None, :]  # (M, K)
     discs = np.column_stack([poses[:, 0], poses[:, 1], radii])
     ranges = world.raycast(poses[:, :2], world_angles, cfg.max_range, discs, np.arange(m))
@@ -125,13 +143,14 @@ def simulate_scan(
         ghost = rng.random(ranges.shape) < cfg.spurious_prob
         ranges = np.where(ghost, rng.uniform(0.0, cfg.max_range, ranges.shape), ranges)
     valid = ranges <= cfg.max_range  # inf (no echo) fails too
-    cos, sin = np.cos(body), np.sin(body)
     if fastpath.enabled():
         # Every beam's point at once, then one mask per robot (the same products as
         # masking first; missing echoes are zeroed so inf * 0 never warns).
         r = np.where(valid, ranges, 0.0)
-        xy = np.stack([r * cos, r * sin], axis=-1)  # (M, K, 2)
-        return [xy[i][valid[i]] for i in range(m)]
+        xy = np.empty((*r.shape, 2))  # (M, K, 2), the products written in place
+        np.multiply(r, cos, out=xy[..., 0])
+        np.multiply(r, sin, out=xy[..., 1])
+        return [xy[i, valid[i]] for i in range(m)]
     return [
         np.column_stack([ranges[i, valid[i]] * cos[valid[i]], ranges[i, valid[i]] * sin[valid[i]]])
         for i in range(m)
@@ -168,7 +187,7 @@ def simulate_detection(
     m = len(fol)
     beta = rows(beta_con, m)
     dcon = rows(d_con, m)
-    if not ((beta > 0).all() and (dcon > 0).all()):
+    if m and not (beta.min() > 0 and dcon.min() > 0):  # NaN fails too
         raise ValueError("beta_con, d_con: must be > 0")
 
     dx = pre[:, 0] - fol[:, 0]
@@ -194,10 +213,14 @@ def simulate_detection(
     if cfg.range_noise_std > 0 or cfg.bearing_noise_std > 0:
         r_meas = np.maximum(dist + rng_r, 0.0)
         b_meas = bearing + rng_b
-        rel = np.column_stack([r_meas * np.cos(b_meas), r_meas * np.sin(b_meas)])
+        cx, cy = r_meas * np.cos(b_meas), r_meas * np.sin(b_meas)
     else:
-        rel = np.column_stack([bx, by])  # exact, no polar round trip
-    rel[~visible] = np.nan
+        cx, cy = bx, by  # exact, no polar round trip
+    rel = np.empty((m, 2))  # np.column_stack's result, without its generic path
+    rel[:, 0] = cx
+    rel[:, 1] = cy
+    if not visible.all():
+        rel[~visible] = np.nan
     return rel, visible
 
 

@@ -4,7 +4,9 @@
 # benchmarks/cases/sim.py compare the current BatchSim against, bit for bit. Only
 # this comment, the imports and the class line differ from the original; the
 # functions of agent/control it calls are today's (their own references are
-# tests/reference/*_v1.py), so the two differ only in the step's own code.
+# tests/reference/*_v1.py), so the two differ only in the step's own code and,
+# through the one added __init__, in the world's sensors (ReferenceWorldStepper,
+# tests/reference/sensors_v1.py).
 """BatchSim with the step of commit 56316ce."""
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ from agent.control.perception import (
 from sim_bridge.backends.inprocess import BatchSim
 from sim_bridge.backends.stepper import Senses
 from sim_bridge.faults.spec import active
+from sim_bridge.scenario import LoadedScenario
+from tests.reference.sensors_v1 import ReferenceWorldStepper
 
 
 def _then(a: np.ndarray, last: float | bool) -> np.ndarray:
@@ -44,6 +48,10 @@ def halt_mask(visible: np.ndarray, q_stale: np.ndarray, halt_rx: np.ndarray) -> 
 
 class ReferenceBatchSim(BatchSim):
     """BatchSim whose step is the copy of commit 56316ce."""
+
+    def __init__(self, ls: LoadedScenario, trace_every: int = 10, ticks_dir: object = None) -> None:
+        super().__init__(ls, trace_every, ticks_dir)
+        self.world = ReferenceWorldStepper(ls)  # the same seed, nothing drawn yet
 
     def step(self) -> dict[str, np.ndarray]:
         P = self.world.poses
