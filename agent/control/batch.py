@@ -18,6 +18,7 @@ untouched: the robot never comes here.
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -279,6 +280,34 @@ def obstacle_fits(points: Any, pred: Any) -> bool:
     )
 
 
+_SCRATCH = threading.local()
+"""This thread's work arrays of :func:`obstacle_distances_batch` for the last
+(M, K): the kernels write every element they read, so they serve as np.empty's
+would, without ten allocations a step (thread-local: a sweep may step runs in
+threads)."""
+
+
+def _scratch(m: int, k: int) -> tuple[np.ndarray, ...]:
+    """(offs, code, amb, idx, g, g_i, c, slot, smin) for M rows of K points."""
+    held = getattr(_SCRATCH, "held", None)
+    if held is None or held[0] != (m, k):
+        n = m * k
+        held = (
+            (m, k),
+            np.arange(0, n + 1, k, dtype=np.int64),
+            np.empty(n, dtype=np.int8),
+            np.empty((2, n)),
+            np.empty(n, dtype=np.int64),
+            np.empty((2, n)),
+            np.empty(n, dtype=np.int64),
+            np.empty((2, 2 * n)),
+            np.empty(2 * n, dtype=np.int64),
+            np.empty((m, 4)),
+        )
+        _SCRATCH.held = held
+    return held[1:]
+
+
 def obstacle_distances_batch(
     points: np.ndarray, pred: Any, mask_radius: Any, rear_mask: Any = 0.0
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -291,20 +320,12 @@ def obstacle_distances_batch(
     rel = np.ascontiguousarray(pred, dtype=float)
     mr = rows(mask_radius, m)
     rm = rows(rear_mask, m)
-    offs = np.arange(0, n + 1, k, dtype=np.int64)
-    code = np.empty(n, dtype=np.int8)
-    amb = np.empty((2, n))
-    idx = np.empty(n, dtype=np.int64)
-    g = np.empty((2, n))
-    g_i = np.empty(n, dtype=np.int64)
+    offs, code, amb, idx, g, g_i, c, slot, smin = _scratch(m, k)
     n_amb, n_g = kj.perceive_points(o, offs, rel, mr, code, amb, idx, rm, g, g_i)
     if n_amb:
         h = np.hypot(amb[0, :n_amb], amb[1, :n_amb])
         n_g = kj.perceive_rear(offs, o, code, h, idx, n_amb, mr, rm, g, g_i)
     at = np.arctan2(g[1, :n_g], g[0, :n_g]) if n_g else g[0, :0]
-    c = np.empty((2, 2 * n))
-    slot = np.empty(2 * n, dtype=np.int64)
-    smin = np.empty((m, 4))
     n_c = kj.perceive_sides(offs, o, code, at, g_i, n_g, rel, rm, c, slot, smin)
     hc = np.hypot(c[0, :n_c], c[1, :n_c]) if n_c else c[0, :0]
     out = np.empty((4, m))
