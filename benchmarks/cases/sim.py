@@ -364,6 +364,7 @@ def sim_study_a(ctx: Ctx) -> list[Result]:
         *_breakdown_results("sim.study_a", sim, ctx.pick(500, 50)),
         *_speedup_results(ctx),
         *_control_results(ctx),
+        _step_results(ctx),
     ]
 
 
@@ -452,6 +453,76 @@ def _control_results(ctx: Ctx) -> list[Result]:
     with reference_control():
         out += _breakdown_results("sim.study_a.reference_control", sims["ref"], ctx.pick(500, 50))
     return out
+
+
+@contextlib.contextmanager
+def reference_step_code() -> Any:
+    """Run the block with what a ``ReferenceBatchSim`` (tests/reference/
+    inprocess_v1.py: the step and, through sensors_v1.py, the world's sensors
+    before issue 13 part 4's trim) does not carry itself: agent/control's
+    ``obstacle_distances_batch`` of before (tests/reference/batch_v1.py)."""
+    batch = importlib.import_module("agent.control.batch")
+    saved = batch.obstacle_distances_batch
+    batch.obstacle_distances_batch = importlib.import_module(
+        "tests.reference.batch_v1"
+    ).obstacle_distances_batch
+    try:
+        yield
+    finally:
+        batch.obstacle_distances_batch = saved
+
+
+def _step_results(ctx: Ctx) -> Result:
+    """The single-run step trim (issue 13, part 4: the step's glue, the sensors,
+    the perception's work arrays) against the code before it, in one process: a
+    BatchSim and a ReferenceBatchSim of Study A from the same start stepped in
+    turn one LiDAR cycle each, thread CPU time per cycle (as
+    :func:`_control_results`); ratio reference / fast, median over cycles."""
+    ref_cls = importlib.import_module("tests.reference.inprocess_v1").ReferenceBatchSim
+    sims = {"fast": BatchSim(load_scenario(STUDY_A)), "ref": ref_cls(load_scenario(STUDY_A))}
+    _, every = _cadence(sims["fast"])
+    cycles = ctx.pick(150, 5)
+    ns = time.thread_time_ns
+    cpu = {k: np.empty(cycles) for k in sims}
+    for c in range(-1, cycles):  # cycle -1 warms up
+        for name, sim in sims.items():
+            with reference_step_code() if name == "ref" else contextlib.nullcontext():
+                t0 = ns()
+                for _ in range(every):
+                    sim.step()
+                t1 = ns()
+            if c >= 0:
+                cpu[name][c] = (t1 - t0) / every
+    same = bool(np.array_equal(sims["fast"].poses, sims["ref"].poses))
+    ref = cpu["ref"]
+    ratio = float(np.median(ref / cpu["fast"]))
+    dt = sims["fast"].dt
+    rtf = dt / (float(np.median(cpu["fast"])) / 1e9)
+    return make_result(
+        name="sim.study_a.cpu_step_fast",
+        title="BatchSim study_a CPU per step, the trimmed step vs its reference copy",
+        unit="us",
+        samples=cpu["fast"] / 1e3,
+        baseline=Baseline(
+            "reference_step",
+            "the same steps by tests/reference/inprocess_v1.ReferenceBatchSim, same process",
+            float(np.median(ref)) / 1e3,
+            "us",
+        ),
+        ratio_meaning="speed-up of the whole step: reference CPU over trimmed, median",
+        ratio=ratio,
+        target=Target(">=", 50.0, "x real time (CPU)", stat="value"),
+        value=rtf,
+        extra={
+            "cycles": cycles,
+            "same_trajectory": same,
+            "saved_us_per_step": float(np.median(ref - cpu["fast"])) / 1e3,
+            "realtime_factor_cpu": rtf,
+            "realtime_factor_cpu_reference": dt / (float(np.median(ref)) / 1e9),
+            "headline": f"{rtf:.1f}x real time by CPU, x{ratio:.2f} vs the step before"
+            + ("" if same else " (TRAJECTORIES DIFFER)"),
+        },
+    )
 
 
 _PATHS: list[tuple[str, Callable[[], Any]]] = [
