@@ -23,11 +23,36 @@ import numpy as np
 
 from sim_bridge.faults.spec import BurstDropout, dropout_p
 from sim_bridge.scenario import LoadedScenario
-from sim_bridge.world.kinematics import integrate_unicycle
+from sim_bridge.world import fastpath
+from sim_bridge.world.kinematics import integrate_unicycle, wrap_angle
 from sim_bridge.world.realism import Realism
 from sim_bridge.world.sensors import CameraConfig, simulate_detection, simulate_scan
 
 _EXACT = CameraConfig()
+
+
+def _integrate(poses: np.ndarray, u: np.ndarray, w: np.ndarray, dt: float) -> np.ndarray:
+    """:func:`integrate_unicycle` for (M,) commands, the same bits: with numba its
+    products and sums in two compiled loops (``fastgeom_jit.arc_prepare``,
+    ``arc_finish``) and its three numpy calls between them on arrays laid out as
+    its own (fresh contiguous (M,) arrays), about 6 calls instead of 25; the
+    numpy code itself otherwise (no numba, ``fastpath.numpy_kernels`` or
+    ``reference``)."""
+    m = len(poses)
+    if not (fastpath.jit_enabled() and poses.shape == (m, 3) and u.shape == w.shape == (m,)):
+        return integrate_unicycle(poses, u, w, dt)
+    from sim_bridge.world import fastgeom_jit as fj
+
+    half, safe, mid = np.empty(m), np.empty(m), np.empty(m)
+    small = np.empty(m, dtype=bool)
+    in_range = fj.arc_prepare(poses, u, w, dt, half, safe, mid, small)
+    sin_safe = np.sin(safe)
+    cos_mid, sin_mid = np.cos(mid), np.sin(mid)
+    out = np.empty_like(poses)
+    fj.arc_finish(poses, u, w, dt, half, sin_safe, small, cos_mid, sin_mid, out)
+    if not in_range:
+        out[:, 2] = wrap_angle(out[:, 2].copy())  # th + w dt, as its own array
+    return out
 
 
 @dataclass
@@ -231,7 +256,7 @@ class WorldStepper:
     def advance(self, u: np.ndarray, w: np.ndarray) -> np.ndarray:
         u, w = np.asarray(u, float), np.asarray(w, float)
         if self.actuation is None:
-            return self.moved(integrate_unicycle(self.poses, u, w, self.dt), u, w)
+            return self.moved(_integrate(self.poses, u, w, self.dt), u, w)
         # the motor board, slip: the ground moves by (ug, wg), odometry by its own
         ug, wg = self.actuation.step(u, w)
         self.true_w = wg

@@ -476,3 +476,71 @@ def raycast(
             if nd:
                 best = _nmin(best, _beam_discs(cos[i, b], sin[i, b], nd, wx, wy, cc))
             out[i, b] = math.inf if best > max_range else best
+
+
+# -- the unicycle's exact arc (kinematics.integrate_unicycle), in two passes ------
+#
+# integrate_unicycle is about 25 numpy calls on (M,) arrays; these two loops do
+# its products and sums, element by element in its order, and leave its three
+# transcendental calls (sin of the half angle, cos and sin of the mid heading)
+# to numpy between them, on arrays of the same layout (sim_bridge/backends/
+# stepper.py: _integrate), so the same bits.
+
+_SERIES_BELOW = 1e-4  # kinematics._SERIES_BELOW
+
+
+@_jit
+def arc_prepare(
+    poses: np.ndarray,
+    u: np.ndarray,
+    w: np.ndarray,
+    dt: float,
+    half: np.ndarray,
+    safe: np.ndarray,
+    mid: np.ndarray,
+    small: np.ndarray,
+) -> bool:
+    """half = 0.5 w dt, the argument of _sinc's sin (1 where |half| is small),
+    the mid heading th + half; returns whether every th + w dt is in (-pi, pi]
+    (else the caller wraps it with numpy)."""
+    ok = True
+    for i in range(poses.shape[0]):
+        h = 0.5 * w[i] * dt
+        half[i] = h
+        sm = abs(h) < _SERIES_BELOW
+        small[i] = sm
+        safe[i] = 1.0 if sm else h
+        th = poses[i, 2]
+        mid[i] = th + h
+        a = th + w[i] * dt
+        if not (a > -np.pi and a <= np.pi):
+            ok = False
+    return ok
+
+
+@_jit
+def arc_finish(
+    poses: np.ndarray,
+    u: np.ndarray,
+    w: np.ndarray,
+    dt: float,
+    half: np.ndarray,
+    sin_safe: np.ndarray,
+    small: np.ndarray,
+    cos_mid: np.ndarray,
+    sin_mid: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """The chord u dt sinc(half) along the mid heading, from numpy's sin/cos;
+    theta = th + w dt (in range: arc_prepare said so, or the caller rewraps)."""
+    for i in range(poses.shape[0]):
+        h = half[i]
+        if small[i]:
+            h2 = h * h
+            sinc = 1.0 - h2 / 6.0 + h2 * h2 / 120.0
+        else:
+            sinc = sin_safe[i] / h
+        step = u[i] * dt * sinc
+        out[i, 0] = poses[i, 0] + step * cos_mid[i]
+        out[i, 1] = poses[i, 1] + step * sin_mid[i]
+        out[i, 2] = poses[i, 2] + w[i] * dt

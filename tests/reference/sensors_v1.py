@@ -1,10 +1,11 @@
-# Verbatim copy of simulate_scan and simulate_detection (sim_bridge/world/sensors.py)
-# and of WorldStepper.sense (sim_bridge/backends/stepper.py) at commit 56316ce, before
-# the single-run step was trimmed (issue 13 part 4): ReferenceWorldStepper is the
-# world side of tests/reference/inprocess_v1.py's ReferenceBatchSim, which
-# tests/unit/test_step_fast.py and benchmarks/cases/sim.py compare the current
-# BatchSim against, bit for bit. Only this comment, the imports and the class
-# line differ from the original.
+# Verbatim copies, from before the single-run step was trimmed (issue 13 part 4):
+# simulate_scan and simulate_detection (sim_bridge/world/sensors.py) and
+# WorldStepper.sense (sim_bridge/backends/stepper.py) at commit 56316ce, and
+# WorldStepper.advance at commit 55fbfd8 (the same as at 56316ce).
+# ReferenceWorldStepper is the world side of tests/reference/inprocess_v1.py's
+# ReferenceBatchSim, which tests/unit/test_step_fast.py and benchmarks/cases/sim.py
+# compare the current BatchSim against, bit for bit. Only these comments, the
+# imports and the class line differ from the originals.
 """WorldStepper with the sensors of commit 56316ce."""
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import numpy as np
 from sim_bridge.backends.stepper import _EXACT, Senses, WorldStepper
 from sim_bridge.world import fastpath
 from sim_bridge.world.fastpath import rows
+from sim_bridge.world.kinematics import integrate_unicycle
 from sim_bridge.world.sensors import (
     CameraConfig,
     LidarConfig,
@@ -177,3 +179,14 @@ class ReferenceWorldStepper(WorldStepper):
         return Senses(
             self.k, self.t, new_scan, self.scans, self.scan_poses, rel, visible, los, odom
         )
+
+    # WorldStepper.advance at commit 55fbfd8 (before the compiled arc, stepper._integrate)
+    def advance(self, u: np.ndarray, w: np.ndarray) -> np.ndarray:
+        u, w = np.asarray(u, float), np.asarray(w, float)
+        if self.actuation is None:
+            return self.moved(integrate_unicycle(self.poses, u, w, self.dt), u, w)
+        # the motor board, slip: the ground moves by (ug, wg), odometry by its own
+        ug, wg = self.actuation.step(u, w)
+        self.true_w = wg
+        poses = integrate_unicycle(self.poses, ug, wg, self.dt)
+        return self.moved(poses, self.actuation.odom_u, self.actuation.odom_w)

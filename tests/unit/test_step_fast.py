@@ -117,3 +117,24 @@ def test_the_fault_case_takes_the_rare_branches(pair: dict[str, Any]) -> None:
     assert "lost_predecessor" in kinds
     assert pair["new"].world.spurious.sum() > 0
     assert any(f.counters().get("lost", 0) for f in pair["new"].q_filters.values())
+
+
+def test_the_compiled_arc_is_integrate_unicycle_bit_for_bit() -> None:
+    """stepper._integrate against kinematics.integrate_unicycle on headings at and
+    across +-pi, yaw rates of 0, tiny (the series of sinc) and large, any sign."""
+    from sim_bridge.backends.stepper import _integrate
+    from sim_bridge.world.kinematics import integrate_unicycle
+
+    rng = np.random.default_rng(13)
+    w_pool = np.array([0.0, -0.0, 1e-300, 1e-9, -3e-3, 0.019, 0.02, 0.021, 2.0, -9.0, 50.0])
+    th_pool = np.array([np.pi, -np.pi, np.nextafter(np.pi, 0), np.nextafter(-np.pi, 0), 0.0])
+    for _ in range(400):
+        m = int(rng.integers(1, 8))
+        poses = rng.uniform(-20, 20, (m, 3))
+        poses[:, 2] = np.where(
+            rng.random(m) < 0.5, rng.choice(th_pool, m), rng.uniform(-np.pi, np.pi, m)
+        )
+        u = rng.uniform(-1.5, 1.5, m)
+        w = np.where(rng.random(m) < 0.6, rng.choice(w_pool, m), rng.uniform(-3, 3, m))
+        dt = float(rng.choice([0.01, 0.1, 0.05]))
+        assert _bits(_integrate(poses, u, w, dt)) == _bits(integrate_unicycle(poses, u, w, dt))
