@@ -123,16 +123,20 @@ def prepared_params(p: ApcParams, m: int) -> np.ndarray:
 
 def _fits(st: ApcState, x: ApcInput, m: int) -> bool:
     """The kernels take (m,) arrays of the dtypes BatchSim keeps; anything else
-    (a hand-built state with scalar fields, say) goes to the numpy code."""
-    for v in (st.rho_lo_d, st.rho_hi_d, st.rho_lo_b, st.rho_hi_b):
-        if not (isinstance(v, np.ndarray) and v.shape == (m,) and v.dtype == np.float64):
+    (a hand-built state with scalar fields, say) goes to the numpy code. A
+    state :func:`apc_step_batch` made for m rows (its ``_packed`` blocks still
+    those of its fields) fits by construction and is not checked again."""
+    packed = st.__dict__.get("_packed")
+    if packed is None or packed[0] is not st.rho_lo_d or packed[1].shape != (4, m):
+        for v in (st.rho_lo_d, st.rho_hi_d, st.rho_lo_b, st.rho_hi_b):
+            if not (isinstance(v, np.ndarray) and v.shape == (m,) and v.dtype == np.float64):
+                return False
+        for v in (st.exits_d, st.exits_b):
+            if not (isinstance(v, np.ndarray) and v.shape == (m,) and v.dtype == np.int64):
+                return False
+        s = st.started
+        if not (isinstance(s, np.ndarray) and s.shape == (m,) and s.dtype == np.bool_):
             return False
-    for v in (st.exits_d, st.exits_b):
-        if not (isinstance(v, np.ndarray) and v.shape == (m,) and v.dtype == np.int64):
-            return False
-    s = st.started
-    if not (isinstance(s, np.ndarray) and s.shape == (m,) and s.dtype == np.bool_):
-        return False
     for v in (x.d, x.beta, x.d_l, x.d_r, x.d_wl, x.d_wr, x.q_in):
         if not (isinstance(v, np.ndarray) and v.shape == (m,)):
             return False
