@@ -544,3 +544,34 @@ def arc_finish(
         out[i, 0] = poses[i, 0] + step * cos_mid[i]
         out[i, 1] = poses[i, 1] + step * sin_mid[i]
         out[i, 2] = poses[i, 2] + w[i] * dt
+
+
+# -- the camera's geometry (sensors.simulate_detection), around numpy's trig -----
+
+
+@_jit
+def detect_body(
+    fol: np.ndarray, pre: np.ndarray, c: np.ndarray, s: np.ndarray, bx: np.ndarray, by: np.ndarray
+) -> None:
+    """The predecessor in each follower's body frame: the world offset rotated by
+    -theta with numpy's cos/sin of theta (``c``, ``s``), simulate_detection's
+    expressions element by element."""
+    for i in range(fol.shape[0]):
+        dx = pre[i, 0] - fol[i, 0]
+        dy = pre[i, 1] - fol[i, 1]
+        bx[i] = c[i] * dx + s[i] * dy
+        by[i] = -s[i] * dx + c[i] * dy
+
+
+@_jit
+def detect_visible(
+    bearing: np.ndarray,
+    dist: np.ndarray,
+    beta: np.ndarray,
+    dcon: np.ndarray,
+    los: np.ndarray,
+    visible: np.ndarray,
+) -> None:
+    """|bearing| < beta_con, d < d_con and a clear line of sight (Sec. 3)."""
+    for i in range(bearing.shape[0]):
+        visible[i] = abs(bearing[i]) < beta[i] and dist[i] < dcon[i] and los[i] > 0

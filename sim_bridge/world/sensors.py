@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim_bridge.world import fastpath
+from sim_bridge.world import fastgeom_jit, fastpath
 from sim_bridge.world.fastpath import rows
 from sim_bridge.world.world import World, point_segment_sq
 
@@ -190,18 +190,28 @@ def simulate_detection(
     if m and not (beta.min() > 0 and dcon.min() > 0):  # NaN fails too
         raise ValueError("beta_con, d_con: must be > 0")
 
-    dx = pre[:, 0] - fol[:, 0]
-    dy = pre[:, 1] - fol[:, 1]
+    jit = fastpath.jit_enabled()
     c, s = np.cos(fol[:, 2]), np.sin(fol[:, 2])
-    bx = c * dx + s * dy  # rotate the world-frame offset by -theta
-    by = -s * dx + c * dy
+    if jit:  # the arithmetic below in one loop, the same bits
+        bx, by = np.empty(m), np.empty(m)
+        fastgeom_jit.detect_body(fol, pre, c, s, bx, by)
+    else:
+        dx = pre[:, 0] - fol[:, 0]
+        dy = pre[:, 1] - fol[:, 1]
+        bx = c * dx + s * dy  # rotate the world-frame offset by -theta
+        by = -s * dx + c * dy
     dist = np.hypot(bx, by)
     bearing = np.arctan2(by, bx)  # eq. (3), already wrapped to (-pi, pi]
 
-    visible = (np.abs(bearing) < beta) & (dist < dcon)
     if los_clearance is None:  # the caller may have it already (the monitor needs it too)
         los_clearance = world.segment_clearance(fol[:, :2], pre[:, :2])
-    visible &= np.asarray(los_clearance) > 0
+    los = np.asarray(los_clearance)
+    if jit and los.shape == (m,) and los.dtype == np.float64:
+        visible = np.empty(m, dtype=bool)
+        fastgeom_jit.detect_visible(bearing, dist, beta, dcon, los, visible)
+    else:
+        visible = (np.abs(bearing) < beta) & (dist < dcon)
+        visible &= los > 0
     if cfg.robots_occlude:
         visible &= ~_robots_block(fol[:, :2], pre[:, :2], robot_discs, ignore)
 

@@ -138,3 +138,35 @@ def test_the_compiled_arc_is_integrate_unicycle_bit_for_bit() -> None:
         w = np.where(rng.random(m) < 0.6, rng.choice(w_pool, m), rng.uniform(-3, 3, m))
         dt = float(rng.choice([0.01, 0.1, 0.05]))
         assert _bits(_integrate(poses, u, w, dt)) == _bits(integrate_unicycle(poses, u, w, dt))
+
+
+def test_the_camera_is_the_reference_camera_bit_for_bit() -> None:
+    """sensors.simulate_detection against its copy (tests/reference/sensors_v1.py):
+    random platoons, limits per follower or shared, lines of sight blocked or
+    not, with and without the camera's noise and dropouts, on both kernel paths."""
+    from sim_bridge.world.sensors import CameraConfig, simulate_detection
+    from sim_bridge.world.world import World
+    from tests.reference import sensors_v1
+
+    world = World()
+    rng = np.random.default_rng(31)
+    cams = [CameraConfig(), CameraConfig(0.02, 0.01, 0.1)]
+    for trial in range(300):
+        m = int(rng.integers(1, 7))
+        fol = rng.uniform(-5, 5, (m + 1, 3))
+        fol[:, 2] = rng.uniform(-np.pi, np.pi, m + 1)
+        beta = rng.uniform(0.2, 1.6, m) if trial % 2 else 0.9
+        dcon = rng.uniform(0.5, 6.0, m) if trial % 3 else 4.0
+        los = np.where(rng.random(m) < 0.3, 0.0, rng.uniform(0.01, 2.0, m))
+        cam = cams[trial % 2]
+        seed = int(rng.integers(1 << 30))
+        with _kernels(trial % 5 == 0):
+            got = simulate_detection(
+                world, fol[1:], fol[:-1], beta, dcon, cam, np.random.default_rng(seed),
+                los_clearance=los,
+            )  # fmt: skip
+            want = sensors_v1.simulate_detection(
+                world, fol[1:], fol[:-1], beta, dcon, cam, np.random.default_rng(seed),
+                los_clearance=los,
+            )  # fmt: skip
+        assert _bits(got[0]) == _bits(want[0]) and _bits(got[1]) == _bits(want[1])
