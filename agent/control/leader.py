@@ -195,15 +195,17 @@ def vfo_step(
         i, done = _switch_checked(p, st.waypoint, x, y, th, wps, pts)
     if done:
         return LeaderOutput(0.0, 0.0, LeaderState(i, True), None)
-    gx, gy = wps[i]
+    # Python floats from here on (numpy's results converted exactly): each
+    # operation on a numpy scalar costs several times the float's, the same bits
+    gx, gy = float(wps[i, 0]), float(wps[i, 1])
     ex, ey = gx - x, gy - y
     dist = float(np.hypot(ex, ey))
     # Field magnitude: cruise speed far away, shrinking near the goal only.
     gain = p.k_p if dist * p.k_p < p.cruise_speed else p.cruise_speed / dist
     hx, hy = gain * ex, gain * ey
-    theta_a = np.arctan2(hy, hx)
+    theta_a = float(np.arctan2(hy, hx))
     # d/dt of h for a static goal: h' = -gain * p' (gain treated as locally constant).
-    cos_th, sin_th = np.cos(th), np.sin(th)
+    cos_th, sin_th = float(np.cos(th)), float(np.sin(th))
     hdx = -gain * st.prev_u * cos_th
     hdy = -gain * st.prev_u * sin_th
     hn2 = max(hx * hx + hy * hy, 1e-9)
@@ -216,6 +218,4 @@ def vfo_step(
     s = abs(u) / p.u_max + abs(w) / p.w_max
     scale = 1.0 / s if s > 1.0 else 1.0
     u_cmd = q * float(u * scale)
-    return LeaderOutput(
-        u_cmd, float(w * scale), LeaderState(i, False, u_cmd), (float(gx), float(gy))
-    )
+    return LeaderOutput(u_cmd, float(w * scale), LeaderState(i, False, u_cmd), (gx, gy))
