@@ -455,21 +455,32 @@ def _control_results(ctx: Ctx) -> list[Result]:
     return out
 
 
+_STEP_REFERENCE = [
+    # (module whose name the step reaches, name, verbatim copy from before the trim)
+    ("agent.control.batch", "obstacle_distances_batch", "tests.reference.batch_v1"),
+    ("agent.control.batch", "_fits", "tests.reference.batch_v1"),
+    ("sim_bridge.backends.inprocess", "vfo_step", "tests.reference.leader_v2"),
+]
+"""What a ``ReferenceBatchSim`` (tests/reference/inprocess_v1.py: the step and,
+through sensors_v1.py, the world's sensors and advance before issue 13 part 4's
+trim) does not carry itself, put back by :func:`reference_step_code`."""
+
+
 @contextlib.contextmanager
 def reference_step_code() -> Any:
-    """Run the block with what a ``ReferenceBatchSim`` (tests/reference/
-    inprocess_v1.py: the step and, through sensors_v1.py, the world's sensors
-    before issue 13 part 4's trim) does not carry itself: agent/control's
-    ``obstacle_distances_batch`` of before (tests/reference/batch_v1.py)."""
-    batch = importlib.import_module("agent.control.batch")
-    saved = batch.obstacle_distances_batch
-    batch.obstacle_distances_batch = importlib.import_module(
-        "tests.reference.batch_v1"
-    ).obstacle_distances_batch
+    """Run the block with the functions of :data:`_STEP_REFERENCE` as they were
+    before the single-run trim (agent/control's perception work arrays, the
+    state check of ``apc_step_batch``, the leader's numpy scalars)."""
+    saved = []
+    for mod_name, name, ref in _STEP_REFERENCE:
+        mod = importlib.import_module(mod_name)
+        saved.append((mod, name, getattr(mod, name)))
+        setattr(mod, name, getattr(importlib.import_module(ref), name))
     try:
         yield
     finally:
-        batch.obstacle_distances_batch = saved
+        for mod, name, fn in reversed(saved):
+            setattr(mod, name, fn)
 
 
 def _step_results(ctx: Ctx) -> Result:

@@ -1,8 +1,10 @@
-# Verbatim copy of obstacle_distances_batch (agent/control/batch.py) at commit c2f625d,
-# before its work arrays were kept between calls (issue 13 part 4): what
-# benchmarks/cases/sim.py puts back for the reference step of its single-run
-# comparison. Only this comment and the imports differ from the original.
-"""obstacle_distances_batch of commit c2f625d."""
+# Verbatim copies of obstacle_distances_batch and _fits (agent/control/batch.py)
+# at commit c2f625d (the same as at 56316ce), before the work arrays were kept
+# between calls and a state apc_step_batch made was trusted (issue 13 part 4):
+# what benchmarks/cases/sim.py puts back for the reference step of its
+# single-run comparison. Only this comment and the imports differ from the
+# original.
+"""obstacle_distances_batch and _fits of commit c2f625d."""
 
 from __future__ import annotations
 
@@ -11,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from agent.control import batch_jit as kj
+from agent.control.apc import ApcInput, ApcState
 from agent.control.batch import rows
 
 
@@ -45,3 +48,21 @@ def obstacle_distances_batch(
     out = np.empty((4, m))
     kj.perceive_least(hc, slot, n_c, out)
     return out[0], out[1], out[2], out[3]
+
+
+def _fits(st: ApcState, x: ApcInput, m: int) -> bool:
+    """The kernels take (m,) arrays of the dtypes BatchSim keeps; anything else
+    (a hand-built state with scalar fields, say) goes to the numpy code."""
+    for v in (st.rho_lo_d, st.rho_hi_d, st.rho_lo_b, st.rho_hi_b):
+        if not (isinstance(v, np.ndarray) and v.shape == (m,) and v.dtype == np.float64):
+            return False
+    for v in (st.exits_d, st.exits_b):
+        if not (isinstance(v, np.ndarray) and v.shape == (m,) and v.dtype == np.int64):
+            return False
+    s = st.started
+    if not (isinstance(s, np.ndarray) and s.shape == (m,) and s.dtype == np.bool_):
+        return False
+    for v in (x.d, x.beta, x.d_l, x.d_r, x.d_wl, x.d_wr, x.q_in):
+        if not (isinstance(v, np.ndarray) and v.shape == (m,)):
+            return False
+    return True
