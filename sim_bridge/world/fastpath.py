@@ -36,12 +36,19 @@ def reference() -> Iterator[None]:
 _JIT = [True]
 
 
+_AVAILABLE: list[bool] = []
+"""fastgeom_jit.AVAILABLE, read on the first call (the import stays lazy; a step
+asks about six times, and a function-level import costs ~0.5 us each time)."""
+
+
 def jit_enabled() -> bool:
     """True when the numba kernels (the ``fast`` extra) are installed and neither
     :func:`numpy_kernels` nor :func:`reference` is in force."""
-    from sim_bridge.world.fastgeom_jit import AVAILABLE
+    if not _AVAILABLE:
+        from sim_bridge.world.fastgeom_jit import AVAILABLE
 
-    return AVAILABLE and _JIT[0] and _FAST[0]
+        _AVAILABLE.append(AVAILABLE)
+    return _AVAILABLE[0] and _JIT[0] and _FAST[0]
 
 
 @contextmanager
