@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from agent.control import batch
 from agent.control.apc import ApcInput, ApcParams, ApcState, apc_step
 from agent.control.guard import clamp_command
 from agent.control.leader import LeaderOutput, LeaderState, vfo_params, vfo_step
@@ -197,9 +198,16 @@ class BatchSim:
         self._filter_any = bool(self.scan_filter[1:].any())
         self._filter_on = (self.scan_filter[1:] > 0)[:, None, None]
         self._rear_f = self.rear_mask[1:]
-        self._padded: tuple[list[np.ndarray], tuple[np.ndarray, ...], np.ndarray] | None = None
-        """The followers' scans stacked by ``pad_scans`` (the scans list, its arrays,
-        the stack): a scan lasts ``lidar_every`` steps, the stack is reused until then."""
+        self._padded: tuple[list[np.ndarray], tuple[np.ndarray, ...], np.ndarray, int] | None = None
+        """The scans stacked by ``pad_scans`` (the scans list, its arrays, the stack,
+        the first robot in it): a scan lasts ``lidar_every`` steps, the stack is
+        reused until then."""
+        # The leader's scan goes through the followers' compensate_motion when its
+        # clearance rules use it, no scan filter is on (drop_isolated looks at the
+        # padding) and the batch kernels run (the numpy code keeps its two calls).
+        self._fuse_leader = bool(
+            ls.configs[0].leader.clearance_check and not self.scan_filter.any()
+        )
         self.on_step: StepHook | None = None
         """Called each step with (t, poses, senses, diag, leader) before the world moves
         (platoon-sim's recording / --viewer: sim_bridge/backends/inprocess_telemetry.py)."""
@@ -226,7 +234,15 @@ class BatchSim:
         sen = self.world.sense()
         t = sen.t
         Po = P if sen.odom_poses is None else sen.odom_poses  # what the robots' odometry says
-        pts = compensate_motion(self._stacked_scans(sen.scans), sen.scan_poses[1:], Po[1:])
+        if self._fuse_leader and batch.jit_enabled():
+            # the leader's scan compensated in the followers' call (one more row:
+            # the same element-wise arithmetic, numpy's cos/sin of its headings)
+            every = compensate_motion(self._stacked_scans(sen.scans, 0), sen.scan_poses, Po)
+            pts = every[1:]
+            lead_pts: np.ndarray | None = every[0, : len(sen.scans[0])]
+        else:
+            pts = compensate_motion(self._stacked_scans(sen.scans), sen.scan_poses[1:], Po[1:])
+            lead_pts = self.leader_points(sen)
         if self._filter_any:
             pts = np.where(self._filter_on, drop_isolated(pts, self.scan_filter[1:]), pts)
         d, beta = range_bearing(sen.rel)
@@ -255,7 +271,7 @@ class BatchSim:
                 out = replace(out, q_out=q_out, diag={**out.diag, "q_out": q_out})
         self.note_lost(t, visible, halt)
         self.state = out.state
-        lead = self.leader_step(q_rx, self.leader_points(sen))
+        lead = self.leader_step(q_rx, lead_pts)
         u = np.empty(self.m)
         w = np.empty(self.m)
         u[0], w[0] = lead.u, lead.w
@@ -272,19 +288,20 @@ class BatchSim:
         self.trace_step(t, P, out.diag, u, q_rx)
         return out.diag
 
-    def _stacked_scans(self, scans: list[np.ndarray]) -> np.ndarray:
-        """``pad_scans(scans[1:])``, made once per scan: the same list holding the
-        same arrays (read only here) stacks to the same values."""
+    def _stacked_scans(self, scans: list[np.ndarray], first: int = 1) -> np.ndarray:
+        """``pad_scans(scans[first:])``, made once per scan: the same list holding
+        the same arrays (read only here) stacks to the same values."""
         held = self._padded
         if (
             held is not None
             and held[0] is scans
+            and held[3] == first
             and len(held[1]) == len(scans)
             and all(a is b for a, b in zip(held[1], scans, strict=True))
         ):
             return held[2]
-        stack = pad_scans(scans[1:])
-        self._padded = (scans, tuple(scans), stack)
+        stack = pad_scans(scans[first:])
+        self._padded = (scans, tuple(scans), stack, first)
         return stack
 
     def trace_step(

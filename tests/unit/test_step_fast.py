@@ -9,7 +9,9 @@ first leg, its disc and the passage) on the default
 kernels and on the pure-numpy ones (numba off), and a short course with the
 faults that take the step's rare branches (a blind camera: lost predecessor,
 halt; dropped q: stale, no follower mask; spurious LiDAR returns: new scans;
-the isolated-return filter on).
+the isolated-return filter on), and a doorway where the leader's scan is at
+times longer than every follower's (the leader's row, compensated with the
+followers', pads theirs).
 """
 
 from __future__ import annotations
@@ -43,6 +45,8 @@ CASES: dict[str, tuple[str, list[str], list[str], float, bool]] = {
     "study_a": ("study_a.yaml", [], [], 20.0, False),
     "study_a_numpy": ("study_a.yaml", [], [], 2.0, True),
     "faults": ("short.yaml", ["controller.scan_filter=isolated"], FAULTS, 2.5, False),
+    # the leader's scan at times longer than every follower's (its row pads theirs)
+    "doorway": ("doorway.yaml", [], [], 8.0, False),
 }
 
 
@@ -107,6 +111,18 @@ def test_trace_events_and_summary_are_the_reference_ones(pair: dict[str, Any]) -
         assert _bits(ta[key]) == _bits(tb[key]), key
     assert new.monitor.events == ref.monitor.events
     assert _comparable(new.summary(1.0)) == _comparable(ref.summary(1.0))
+
+
+def test_the_doorway_case_has_the_leaders_scan_longer(pair: dict[str, Any]) -> None:
+    if pair["name"] != "doorway":
+        pytest.skip("the doorway case only")
+    sim = BatchSim(_load("doorway"))
+    longer = 0
+    for _ in range(round(CASES["doorway"][3] / sim.dt)):
+        sim.step()
+        scans = sim.world.scans
+        longer += len(scans[0]) > max(len(s) for s in scans[1:])
+    assert sim._fuse_leader and longer > 0
 
 
 def test_the_fault_case_takes_the_rare_branches(pair: dict[str, Any]) -> None:
