@@ -195,15 +195,16 @@ def vfo_step(
         i, done = _switch_checked(p, st.waypoint, x, y, th, wps, pts)
     if done:
         return LeaderOutput(0.0, 0.0, LeaderState(i, True), None)
-    # Python floats from here on (numpy's results converted exactly): each
-    # operation on a numpy scalar costs several times the float's, the same bits
+    # Python floats from here on (numpy's results converted exactly; theta_a is
+    # only wrapped): each operation on a numpy scalar costs several times the
+    # float's, the same bits
     gx, gy = float(wps[i, 0]), float(wps[i, 1])
     ex, ey = gx - x, gy - y
     dist = float(np.hypot(ex, ey))
     # Field magnitude: cruise speed far away, shrinking near the goal only.
     gain = p.k_p if dist * p.k_p < p.cruise_speed else p.cruise_speed / dist
     hx, hy = gain * ex, gain * ey
-    theta_a = float(np.arctan2(hy, hx))
+    theta_a = np.arctan2(hy, hx)
     # d/dt of h for a static goal: h' = -gain * p' (gain treated as locally constant).
     cos_th, sin_th = float(np.cos(th)), float(np.sin(th))
     hdx = -gain * st.prev_u * cos_th

@@ -121,6 +121,7 @@ def test_the_doorway_case_has_the_leaders_scan_longer(pair: dict[str, Any]) -> N
     for _ in range(round(CASES["doorway"][3] / sim.dt)):
         sim.step()
         scans = sim.world.scans
+        assert scans is not None
         longer += len(scans[0]) > max(len(s) for s in scans[1:])
     assert sim._fuse_leader and longer > 0
 
