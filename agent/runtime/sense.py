@@ -56,6 +56,10 @@ class QLinkFilter(Protocol):
     follower's liveliness. ``counters()``: None when nothing is injected.
     """
 
+    clock_skew: float
+    """Our clock minus the follower's (s): 0 on a robot; a simulation's
+    ``realism.clock`` offsets. The lockstep wait converts by it."""
+
     def receive(self, msg: tuple[float, Any] | None, now: float) -> tuple[float, Any] | None: ...
     def follower_alive(self, alive: bool | None, now: float) -> bool | None: ...
     def counters(self) -> dict[str, int] | None: ...
@@ -63,6 +67,8 @@ class QLinkFilter(Protocol):
 
 class PerfectLink:
     """A robot's link as it is: no injected faults."""
+
+    clock_skew = 0.0
 
     def receive(self, msg: tuple[float, Any] | None, now: float) -> tuple[float, Any] | None:
         return msg
@@ -118,21 +124,27 @@ class FollowerQReader:
         grace once the follower is silent): what a test checks, not a stopwatch."""
 
     def _wait(self, prev_t: float) -> ReceivedQ | None:
+        # the follower stamps its q of the previous step on ITS clock: with the
+        # simulated clock offsets (realism.clock) that is prev_t - skew, which
+        # may lie more than a step behind ours; waiting for our prev_t there
+        # would wait for a step the lockstep bridge never sends, and then take
+        # whichever q the race left (an idle-vs-loaded CI run differed)
+        want = prev_t - self.faults.clock_skew
         rx = self.link.latest_q()
         wait = Q_SILENT_GRACE_S if self.follower_silent else self.lockstep_wait_s
         self.last_wait_s = wait
         deadline = time.monotonic() + wait
-        while (rx is None or rx.msg.stamp < prev_t - STAMP_EPS) and time.monotonic() < deadline:
+        while (rx is None or rx.msg.stamp < want - STAMP_EPS) and time.monotonic() < deadline:
             if self.stop.is_set():
                 break
             time.sleep(0.0002)
             rx = self.link.latest_q()
-        if rx is None or rx.msg.stamp < prev_t - STAMP_EPS:
+        if rx is None or rx.msg.stamp < want - STAMP_EPS:
             self.q_waits_missed += 1
             self.follower_silent = True
             return rx
         self.follower_silent = False
-        return self.link.q_as_of(prev_t) or rx
+        return self.link.q_as_of(want) or rx
 
     def read(self, now: float, prev_t: float | None) -> QReading:
         """``prev_t``: the previous lockstep step's sim time (None: do not wait)."""

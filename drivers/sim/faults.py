@@ -119,6 +119,8 @@ class QFaultFilter:
 
     def __init__(self, cfg: SimFaultsConfig, sender: str) -> None:
         self.cfg = cfg
+        self.clock_skew = cfg.clock_skew
+        """Our clock minus the sender's (s): the lockstep wait converts by it."""
         self.faults = list(cfg.q)
         self._salt = zlib.crc32(sender.encode())
         self._newest: float | None = None

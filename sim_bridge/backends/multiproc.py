@@ -55,6 +55,7 @@ def agent_configs(
     """Write each robot's YAML: the scenario's robot config with sim drivers,
     lockstep at the scenario's step, loopback endpoints and telemetry."""
     from agent.core.config import _read_yaml
+    from sim_bridge.world.camera_timing import detection_hold
 
     base = _read_yaml((ls.path.parent / ls.scenario.robot_config).resolve()) or {}
     cfg_dir = out / "configs"
@@ -81,9 +82,10 @@ def agent_configs(
         }
         data["safety"] = {
             **data.get("safety", {}),
-            # the sim camera reports every step: one missed step is "not seen",
-            # exactly as the in-process backend treats it
-            "detection_timeout": 0.5 * dt,
+            # the sim camera reports every step (or, with realism's frame rate,
+            # every frame): one missed report is "not seen", exactly as the
+            # in-process backend treats it
+            "detection_timeout": detection_hold(ls.realism, dt),
         }
         data["link"] = {
             "mode": "peer",

@@ -26,11 +26,25 @@ import numpy as np
 from sim_bridge.world.realism import Realism
 
 
+def frame_steps(r: Realism, dt: float) -> int:
+    """Sim steps between two frames (1: a frame every step, the ideal camera)."""
+    return 1 if r.fps <= 0 else max(1, round(1.0 / (r.fps * dt)))
+
+
+def detection_hold(r: Realism, dt: float) -> float:
+    """How long (s) a delivered detection stays the one the controller holds: until
+    the next frame's, a frame later. The multi-process agents' ``detection_timeout``
+    (the bridge sends each frame's detection once): half a step short of the next
+    frame, so a frame with no detection is "not seen" at the very step it lands,
+    exactly as the in-process backend holds :attr:`CameraTiming.rel`."""
+    return ((frame_steps(r, dt) if r.camera_on else 1) - 0.5) * dt
+
+
 class CameraTiming:
     """Delays and decimates the (M, 2) detections of M followers."""
 
     def __init__(self, r: Realism, m: int, dt: float) -> None:
-        self.every = 1 if r.fps <= 0 else max(1, round(1.0 / (r.fps * dt)))
+        self.every = frame_steps(r, dt)
         self.delay = max(0, round(r.latency / dt))
         self.blur = r.blur_yaw_rate
         self.pending: deque[tuple[int, np.ndarray, np.ndarray]] = deque()
