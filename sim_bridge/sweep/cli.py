@@ -31,6 +31,8 @@ Axes (each run is one point of their product, times every scenario and seed):
   --grid PATH=start:stop:count   count evenly spaced values, both ends included
   --random PATH=lo:hi --draws N  N uniform draws of every --random path together
   --variant NAME:PATH=V;PATH=V   named sets of overrides swept as one axis
+  --fault-axis NAME:SPEC;SPEC    named sets of faults swept as one axis (a column
+                                 'faults'); 'none:' is the entry without a fault
   --seeds 0-9 | 1,4,7            the scenario seed (sensor noise) of each run
 Scenarios: --scenario NAME|FILE (repeatable; default short) and generated courses
   --course discs,density=0.1,count=20,robots=3   (length, width, free, r_min, r_max,
@@ -44,6 +46,9 @@ Examples:
   platoon-sweep --course discs,density=0.1,count=20 --variant default: \\
       --variant 'literal:controller.q_reading=printed;controller.obstacle_sign=printed;\\
 controller.start_envelope=printed' --out D
+  platoon-sweep --scenario short --fault-axis none: \
+      --fault-axis 'stuck:kind=motor_stuck,robot=f1,start=5,end=15' \
+      --fault-axis 'cut:kind=q_cut,robot=f2,start=5' --seeds 0-4 --out D
   platoon-sweep --file sweep.yaml --out D --engine dask --address tcp://10.0.0.5:8786
   (the same command again resumes; --dry-run lists the runs)
 
@@ -123,6 +128,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="a fault every run injects (platoon-sim --fault; in-process kinds)",
     )
     ap.add_argument(
+        "--fault-axis",
+        action="append",
+        default=[],
+        metavar="NAME:SPECS",
+        help="a named set of faults, specs as --fault takes them, ';' between them "
+        "(repeatable: one axis, column 'faults'; 'none:' = no fault)",
+    )
+    ap.add_argument(
         "--engine",
         choices=("local", "dask"),
         default="local",
@@ -193,6 +206,7 @@ def load_sweep(args: argparse.Namespace) -> Any:
         [*f.get("set", []), *args.overrides],
         [*f.get("faults", []), *args.fault],
         [*f.get("variants", []), *args.variant],
+        [*f.get("fault_axis", []), *args.fault_axis],
     )
 
 
@@ -248,24 +262,49 @@ def _fmt_secs(s: float) -> str:
 
 
 class Progress:
-    """One line per finished batch: runs done, failed, elapsed, ETA from this session's rate."""
+    """One line each time a run finishes (the local engine reports runs inside a batch as
+    they end; dask only whole batches) and one per batch written to the table: runs
+    done, not passed (known once the batch's rows are in), elapsed, ETA from this
+    session's rate."""
 
-    def __init__(self, total: int, quiet: bool) -> None:
+    def __init__(self, total: int, quiet: bool, batch_of: dict[str, int] | None = None) -> None:
         self.total, self.quiet, self.done, self.failed = total, quiet, 0, 0
+        self.batch_of = batch_of or {}
+        """run id -> its batch's number, to tell which batch a set of rows closes."""
+        self.running: dict[int, int] = {}
+        """batch -> runs of it finished but whose rows are not in yet."""
+        self.closed: set[int] = set()
         self.t0 = time.monotonic()
 
+    def shown(self) -> int:
+        return self.done + sum(self.running.values())
+
+    def run_done(self, batch: int, n: int) -> None:
+        """``n`` runs of ``batch`` have finished (a late report of a closed batch is ignored)."""
+        if batch in self.closed or n <= self.running.get(batch, 0):
+            return
+        self.running[batch] = n
+        self._line()
+
     def add(self, rows: list[dict[str, str]]) -> None:
+        batch = self.batch_of.get(rows[0]["run_id"]) if rows else None
+        if batch is not None:
+            self.closed.add(batch)
+            self.running.pop(batch, None)
         self.done += len(rows)
         self.failed += sum(r.get("passed") != "true" for r in rows)
+        self._line()
+
+    def _line(self) -> None:
         if self.quiet:
             return
+        done = self.shown()
         el = time.monotonic() - self.t0
-        eta = el / self.done * (self.total - self.done) if self.done else float("nan")
-        pct = 100.0 * self.done / max(self.total, 1)
+        eta = _fmt_secs(el / done * (self.total - done)) if done else "?"
+        pct = 100.0 * done / max(self.total, 1)
         print(
-            f"[platoon-sweep] {self.done}/{self.total} runs ({pct:.0f}%), "
-            f"{self.failed} not passed, "
-            f"elapsed {_fmt_secs(el)}, ETA {_fmt_secs(eta) if self.done else '?'}",
+            f"[platoon-sweep] {done}/{self.total} runs ({pct:.0f}%), "
+            f"{self.failed} not passed, elapsed {_fmt_secs(el)}, ETA {eta}",
             flush=True,
         )
 
@@ -337,7 +376,12 @@ def _write_inputs(out: Path, sweep: Any, specs: list[Any], argv: list[str] | Non
             "seeds": sweep.seeds,
             "set": sweep.fixed,
             "faults": sweep.faults,
-        },
+        }
+        | (
+            {"fault_axis": {k: list(v) for k, v in sweep.fault_axis.items()}}
+            if sweep.fault_axis
+            else {}
+        ),
     )
     courses = [s for s in sweep.scenarios if s.course]
     if courses:
@@ -381,7 +425,8 @@ def _execute(
             f"on {args.engine} ({where})",
             flush=True,
         )
-    progress = Progress(len(todo), args.quiet)
+    batch_of = {s.run_id: i for i, b in enumerate(work) for s in b}
+    progress = Progress(len(todo), args.quiet, batch_of)
 
     def table() -> list[dict[str, str]]:
         # this sweep's runs in its order, then rows of earlier sweeps into the same D
@@ -400,7 +445,7 @@ def _execute(
     sigs = (signal.SIGTERM, signal.SIGHUP) if main_thread else ()
     prev = {s: signal.signal(s, _exit_on_signal) for s in sigs}
     try:
-        run_all(work, args.engine, workers, args.address, on_rows, args.simulate)
+        run_all(work, args.engine, workers, args.address, on_rows, args.simulate, progress.run_done)
         if rows:
             write_results(out, table(), swept)
     except KeyboardInterrupt:

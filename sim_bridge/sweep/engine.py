@@ -5,12 +5,16 @@ Both hand each worker a batch of :class:`RunSpec` and get back
 ``sim_bridge.sweep.runs.run_batch(batch)``: the same function, the same rows,
 whichever engine ran them. Batches come back as they finish (not in order); the
 caller writes the table after each one, so an interruption loses at most the
-batches still running.
+batches still running. The local engine also reports each run as it finishes inside
+a batch (``on_run(batch, n)``: a queue from the workers, drained by the parent between
+results), so a progress line need not wait for a whole batch; the dask engine reports
+batches only.
 """
 
 from __future__ import annotations
 
 import multiprocessing
+import queue
 import signal
 from collections.abc import Callable
 from functools import partial
@@ -22,6 +26,12 @@ from sim_bridge.sweep.spec import RunSpec
 
 ENGINES = ("local", "dask")
 OnRows = Callable[[list[Row]], None]
+OnRun = Callable[[int, int], None]
+"""``on_run(batch, n)``: ``n`` runs of batch number ``batch`` (its index in ``work``) are done."""
+_RUNS: Any = None
+"""In a local worker: the queue its runs' completions go to (set by _init_worker)."""
+POLL = 0.2
+"""Seconds between the parent's looks at the completions queue while it waits for a batch."""
 
 
 def batches(specs: list[RunSpec], size: int) -> list[list[RunSpec]]:
@@ -34,29 +44,74 @@ def default_batch(n_runs: int, workers: int) -> int:
     return max(1, min(16, n_runs // max(3 * workers, 1)))
 
 
-def _ignore_sigint() -> None:
+def _init_worker(runs: Any) -> None:
     # Ctrl-C reaches the whole process group: the parent alone handles it (it writes
     # the table and terminates the pool); a worker killed mid-run loses only its batch
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    global _RUNS
+    _RUNS = runs
 
 
-def run_local(work: list[list[RunSpec]], workers: int, on_rows: OnRows, simulate: str) -> None:
+def _worker_batch(item: tuple[int, list[RunSpec]], simulate: str) -> list[Row]:
+    """run_batch in a pool worker, each finished run put on the parent's queue."""
+    b, specs = item
+    runs = _RUNS
+
+    def on_run(n: int) -> None:
+        if runs is not None:
+            runs.put((b, n))
+
+    return run_batch(specs, simulate, on_run)
+
+
+def _drain(runs: Any, on_run: OnRun | None) -> None:
+    while True:
+        try:
+            b, n = runs.get_nowait()
+        except queue.Empty:
+            return
+        if on_run is not None:
+            on_run(b, n)
+
+
+def run_local(
+    work: list[list[RunSpec]],
+    workers: int,
+    on_rows: OnRows,
+    simulate: str,
+    on_run: OnRun | None = None,
+) -> None:
     """Each batch through run_batch in a pool of ``workers`` processes (1: in this one)."""
     if workers <= 1 or len(work) <= 1:
-        for b in work:
-            on_rows(run_batch(b, simulate))
+        for i, b in enumerate(work):
+            report = None if on_run is None else partial(on_run, i)
+            on_rows(run_batch(b, simulate, report))
         return
     # spawn, not fork: a forked child of a process with threads (a test runner,
     # Zenoh) can inherit a held lock; spawn costs one import per worker
     ctx = multiprocessing.get_context("spawn")
-    pool = ctx.Pool(min(workers, len(work)), initializer=_ignore_sigint)
+    runs = ctx.Queue()
+    pool = ctx.Pool(min(workers, len(work)), initializer=_init_worker, initargs=(runs,))
     try:
-        for rows in pool.imap_unordered(partial(run_batch, simulate=simulate), work):
+        it = pool.imap_unordered(partial(_worker_batch, simulate=simulate), enumerate(work))
+        while True:
+            try:
+                rows = it.next(timeout=POLL)
+            except multiprocessing.TimeoutError:
+                _drain(runs, on_run)
+                continue
+            except StopIteration:
+                break
+            _drain(runs, on_run)
             on_rows(rows)
         pool.close()
+        pool.join()  # the workers' last reports are in the queue once they have exited
+        _drain(runs, on_run)
     finally:
         pool.terminate()
         pool.join()
+        runs.close()
+        runs.join_thread()
 
 
 def dask_client(address: str) -> Any:
@@ -131,9 +186,12 @@ def run_all(
     address: str | None,
     on_rows: OnRows,
     simulate: str = "ensemble",
+    on_run: OnRun | None = None,
 ) -> None:
+    """Every batch of ``work`` on ``engine``; ``on_rows`` per finished batch, ``on_run``
+    per finished run inside a batch (local engine only)."""
     if engine == "dask":
         assert address is not None
         run_dask(work, address, on_rows, workers, simulate)
     else:
-        run_local(work, workers, on_rows, simulate)
+        run_local(work, workers, on_rows, simulate, on_run)

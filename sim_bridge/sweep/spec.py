@@ -1,14 +1,16 @@
 """What a sweep runs: axes of values over config paths, seeds, scenarios, faults.
 
 Parsed from the command line (``--grid``, ``--random``, ``--seeds``, ``--scenario``,
-``--course``, ``--set``, ``--fault``) or a YAML sweep file with the same keys
+``--course``, ``--set``, ``--fault``, ``--variant``, ``--fault-axis``) or a YAML sweep
+file with the same keys
 (docs/studies.md). Every problem is a :class:`ConfigError` naming the flag or key,
 which ``platoon-sweep`` prints as one line and exits 2.
 
 A sweep expands to a list of :class:`RunSpec`, one per run, in a fixed order
 (scenario, then grid point, then random draw, then seed). Each carries a stable
 ``run_id`` (a hash of the scenario's identity, every value and the seed), the key
-``results.csv`` is resumed by.
+``results.csv`` is resumed by. An axis a sweep does not use adds nothing to the hash,
+so a sweep written before an axis existed keeps its run ids (and its resume).
 """
 
 from __future__ import annotations
@@ -29,6 +31,10 @@ from agent.core.schema import ConfigError
 
 VARIANT = "variant"
 """The column of a ``--variant`` axis: named sets of overrides swept together."""
+FAULTS = "faults"
+"""The column of a ``--fault-axis`` axis: named sets of fault specs (``none``: no fault)."""
+NAMED_AXES = (VARIANT, FAULTS)
+"""Axes whose value in a row is an entry's name, not a config value to ``--set``."""
 MAX_RUNS = 1_000_000
 """More runs than this is a typo (``--seeds 0-99999999``), not a study."""
 
@@ -74,12 +80,13 @@ class RunSpec:
     fixed: tuple[str, ...] = ()
     """``--set`` items every run of the sweep shares."""
     faults: tuple[str, ...] = ()
+    """The run's fault specs: the sweep's ``--fault`` ones, then its ``--fault-axis`` entry's."""
     variant: tuple[str, ...] = ()
     """The ``--set`` items of the run's ``--variant`` (its name is in ``values``)."""
 
     def overrides(self) -> list[str]:
         """The run's ``--set`` items: the fixed ones, the variant's, then the swept values."""
-        swept = [f"{k}={json.dumps(v)}" for k, v in self.values if k != VARIANT]
+        swept = [f"{k}={json.dumps(v)}" for k, v in self.values if k not in NAMED_AXES]
         return [*self.fixed, *self.variant, *swept]
 
 
@@ -94,9 +101,11 @@ class Sweep:
     fixed: list[str] = field(default_factory=list)
     faults: list[str] = field(default_factory=list)
     variants: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    fault_axis: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    """``--fault-axis`` entries: name -> fault specs (``none``: ``()``)."""
 
     def swept_paths(self) -> list[str]:
-        head = [VARIANT] if self.variants else []
+        head = ([VARIANT] if self.variants else []) + ([FAULTS] if self.fault_axis else [])
         return head + [a.path for a in self.grid] + [p for p, _, _ in self.random]
 
     def random_points(self) -> list[tuple[tuple[str, Any], ...]]:
@@ -116,13 +125,17 @@ class Sweep:
         n = len(self.scenarios) * len(self.seeds) * max(self.draws if self.random else 1, 1)
         for a in self.grid:
             n *= len(a.values)
-        return n * max(len(self.variants), 1)
+        return n * max(len(self.variants), 1) * max(len(self.fault_axis), 1)
 
     def runs(self) -> list[RunSpec]:
         """Every run, in a fixed order, each with its stable run id."""
         if self.count() > MAX_RUNS:
             raise ConfigError("sweep", self.count(), f"is more than {MAX_RUNS} runs")
         axes = [[(a.path, v) for v in a.values] for a in self.grid]
+        # the named axes lead, variant first; an unused one is absent from ``values``
+        # (and so from the run id: ids of sweeps without it do not change)
+        if self.fault_axis:
+            axes.insert(0, [(FAULTS, name) for name in self.fault_axis])
         if self.variants:
             axes.insert(0, [(VARIANT, name) for name in self.variants])
         grid_points = list(itertools.product(*axes))
@@ -132,16 +145,21 @@ class Sweep:
                 for draw in self.random_points():
                     for seed in self.seeds:
                         values = tuple(point) + tuple(draw)
-                        var = self.variants.get(str(dict(values).get(VARIANT, "")), ())
+                        named = dict(values)
+                        var = self.variants.get(str(named.get(VARIANT, "")), ())
+                        faults = [
+                            *self.faults,
+                            *self.fault_axis.get(str(named.get(FAULTS, "")), ()),
+                        ]
                         out.append(
                             RunSpec(
                                 len(out),
-                                run_id(sc, values, seed, [*self.fixed, *var], self.faults),
+                                run_id(sc, values, seed, [*self.fixed, *var], faults),
                                 sc,
                                 values,
                                 seed,
                                 tuple(self.fixed),
-                                tuple(self.faults),
+                                tuple(faults),
                                 var,
                             )
                         )
@@ -257,6 +275,28 @@ def parse_variant(item: str, flag: str = "--variant") -> tuple[str, tuple[str, .
     return name, sets
 
 
+def parse_fault_axis(item: str, flag: str = "--fault-axis") -> tuple[str, tuple[str, ...]]:
+    """``NAME:SPEC;SPEC`` (each SPEC as ``--fault`` takes it: ``kind=q_drop,robot=f2,
+    start=10,p=0.5``); ``none:`` is the entry without a fault. Each spec is parsed
+    here (a wrong one is a ConfigError naming the entry); whether its robot exists and
+    the in-process backend injects its kind is checked when the sweep loads its runs."""
+    from sim_bridge.faults.spec import parse_fault_spec
+
+    name, colon, rest = str(item).partition(":")
+    name = name.strip()
+    if not colon or not re.fullmatch(r"[A-Za-z0-9_.+-]+", name):
+        raise ConfigError(
+            flag, item, "is not NAME:SPEC;SPEC (NAME: letters, digits, _.+-; 'none:' no fault)"
+        )
+    specs = tuple(p.strip() for p in rest.split(";") if p.strip())
+    for spec in specs:
+        try:
+            parse_fault_spec(spec)
+        except ConfigError as exc:
+            raise ConfigError(f"{flag} {name}", spec, exc.one_line()) from None
+    return name, specs
+
+
 def parse_seeds(text: str, flag: str = "--seeds") -> list[int | None]:
     """``0-9``, ``1,4,7`` or a mix (``0-4,10``); each in [0, 2**63)."""
     seeds: list[int | None] = []
@@ -350,7 +390,8 @@ SWEEP_KEYS = {
     "seeds": "seeds, e.g. '0-9' or [0, 1, 2]",
     "set": "a list of PATH=VALUE every run shares",
     "variants": "a mapping NAME: {PATH: VALUE, ...} (named sets of overrides)",
-    "faults": "a list of fault specs every run injects",
+    "faults": "a list of fault specs every run injects, or a mapping NAME: [SPEC, ...] "
+    "(an axis, as --fault-axis; NAME: [] is no fault)",
 }
 
 
@@ -381,6 +422,24 @@ def _file_variants(data: dict[str, Any], path: str | Path) -> list[str]:
     ]
 
 
+def _file_faults(data: dict[str, Any], path: str | Path) -> tuple[list[str], list[str]]:
+    """``faults:`` a list (every run injects them) or a mapping NAME: [SPEC, ...] (a fault
+    axis, each entry as ``--fault-axis NAME:SPEC;SPEC``)."""
+    v = data.get("faults")
+    if not isinstance(v, dict):
+        return _file_list(data, "faults", path), []
+    axis = []
+    for n, specs in v.items():
+        if isinstance(specs, str):
+            specs = [specs]
+        if specs is None:
+            specs = []
+        if not isinstance(specs, list) or any(";" in str(s) for s in specs):
+            raise ConfigError(f"faults.{n}", specs, "must be a list of fault specs", str(path))
+        axis.append(f"{n}:" + ";".join(str(s) for s in specs))
+    return [], axis
+
+
 def sweep_from_file(path: str | Path) -> dict[str, Any]:
     """A YAML sweep file as the same items the flags give (keys: :data:`SWEEP_KEYS`)."""
     from agent.core.config import _read_yaml
@@ -392,9 +451,8 @@ def sweep_from_file(path: str | Path) -> dict[str, Any]:
     for k, v in data.items():
         if k not in SWEEP_KEYS:
             raise ConfigError(str(k), v, f"unknown key (one of {sorted(SWEEP_KEYS)})", str(path))
-    items: dict[str, Any] = {
-        k: _file_list(data, k, path) for k in ("scenarios", "courses", "set", "faults")
-    }
+    items: dict[str, Any] = {k: _file_list(data, k, path) for k in ("scenarios", "courses", "set")}
+    items["faults"], items["fault_axis"] = _file_faults(data, path)
     items["grid"] = [
         f"{k}={','.join(json.dumps(x) for x in v) if isinstance(v, list) else v}"
         for k, v in _file_mapping(data, "grid", path).items()
@@ -428,13 +486,23 @@ def _add_scenarios(sw: Sweep, scenarios: list[str], courses: list[str]) -> None:
 
 
 def _add_axes(
-    sw: Sweep, grid: list[str], random: list[str], variants: list[str], fixed: list[str]
+    sw: Sweep,
+    grid: list[str],
+    random: list[str],
+    variants: list[str],
+    fixed: list[str],
+    fault_axis: list[str],
 ) -> None:
     for v in variants:
         name, sets = parse_variant(v)
         if name in sw.variants:
             raise ConfigError("--variant", name, "listed twice")
         sw.variants[name] = sets
+    for f in fault_axis:
+        name, specs = parse_fault_axis(f)
+        if name in sw.fault_axis:
+            raise ConfigError("--fault-axis", name, "listed twice")
+        sw.fault_axis[name] = specs
     sw.grid.extend(parse_grid(g) for g in grid)
     sw.random.extend(parse_random(r) for r in random)
     paths = sw.swept_paths()
@@ -468,6 +536,7 @@ def build_sweep(
     fixed: list[str],
     faults: list[str],
     variants: list[str] | None = None,
+    fault_axis: list[str] | None = None,
 ) -> Sweep:
     """A :class:`Sweep` from the flags' (or a sweep file's) texts; ConfigError on the first
     problem (scenarios, then axes, draws, seeds, faults)."""
@@ -475,7 +544,7 @@ def build_sweep(
 
     sw = Sweep()
     _add_scenarios(sw, scenarios, courses)
-    _add_axes(sw, grid, random, variants or [], fixed)
+    _add_axes(sw, grid, random, variants or [], fixed, fault_axis or [])
     _add_draws(sw, draws, draw_seed)
     if seeds is not None:
         sw.seeds = list(parse_seeds(seeds))

@@ -5,6 +5,7 @@ as the local engine. One uninterrupted in-process sweep is the reference for bot
 
 from __future__ import annotations
 
+import json
 import signal
 import subprocess
 import sys
@@ -130,3 +131,71 @@ def test_each_run_alone_gives_the_ensembles_rows(reference: str, tmp_path: Path)
     argv = [*SWEEP, "--simulate", "each", "--workers", "1", "--quiet", "--out", str(out)]
     assert cli.main(argv) == 0
     assert (out / "results.csv").read_text() == reference
+
+
+OUTCOME = ("passed", "goal_time", "min_d", "max_beta_ratio", "violations", "leader_q_mean")
+
+
+def test_a_fault_axis_sweeps_faults_as_one_named_column(reference: str, tmp_path: Path) -> None:
+    """``--fault-axis none: --fault-axis stuck:...`` through the ensemble: the ``none``
+    entry's run is the reference run (k_d = 0.5, seed 0) and f1's stuck motors make it
+    ask the leader to wait more (the q cascade of eq. 23): a lower mean q to the leader."""
+    out = tmp_path / "D"
+    argv = [
+        *SWEEP[: SWEEP.index("--grid")],
+        "--grid",
+        "controller.k_d=0.5",
+        "--seeds",
+        "0",
+        "--set",
+        "duration=3",
+        "--fault-axis",
+        "none:",
+        "--fault-axis",
+        "stuck:kind=motor_stuck,robot=f1,start=0",
+        "--workers",
+        "1",
+        "--no-plots",
+        "--quiet",
+        "--out",
+        str(out),
+    ]
+    assert cli.main(argv) == 0
+    rows = {r["faults"]: r for r in read_rows(out / "results.csv")}
+    assert sorted(rows) == ["none", "stuck"]
+    ref = next(
+        r for r in read_rows_text(reference) if r["controller.k_d"] == "0.5" and r["seed"] == "0"
+    )
+    assert {k: rows["none"][k] for k in OUTCOME} == {k: ref[k] for k in OUTCOME}
+    assert float(rows["stuck"]["leader_q_mean"]) < float(rows["none"]["leader_q_mean"])
+    assert json.loads((out / "sweep.json").read_text())["fault_axis"] == {
+        "none": [],
+        "stuck": ["kind=motor_stuck,robot=f1,start=0"],
+    }
+
+
+PER_RUN = """
+import json
+from sim_bridge.sweep.engine import run_local
+from sim_bridge.sweep.spec import build_sweep
+
+specs = build_sweep(["short"], [], [], [], None, None, "0-3", ["duration=1"], []).runs()
+events = {0: [], 1: []}
+rows = []
+run_local([specs[:2], specs[2:]], 2, rows.extend, "each", lambda b, n: events[b].append(n))
+ok = sorted(r["run_id"] for r in rows) == sorted(s.run_id for s in specs)
+print(json.dumps({"rows": ok, "events": events}))
+"""
+
+
+def test_the_local_engine_reports_each_run_of_a_batch_as_it_finishes() -> None:
+    """Two worker processes, two batches of two runs (``each``: one BatchSim per run):
+    the parent hears of every run inside its batch, in order, through the workers'
+    queue, and gets both batches' rows. (In a child process: the pool's processes, and
+    multiprocessing's resource tracker, end with it.)"""
+    r = subprocess.run(
+        [sys.executable, "-c", PER_RUN], cwd=REPO, capture_output=True, text=True, timeout=300
+    )
+    assert r.returncode == 0, r.stderr
+    got = json.loads(r.stdout.strip().splitlines()[-1])
+    assert got == {"rows": True, "events": {"0": [1, 2], "1": [1, 2]}}

@@ -20,6 +20,7 @@ from sim_bridge.sweep.courses import WALL, course_scenario, route_of
 from sim_bridge.sweep.results import read_rows, write_results
 from sim_bridge.sweep.spec import (
     build_sweep,
+    parse_fault_axis,
     parse_grid,
     parse_random,
     parse_seeds,
@@ -74,6 +75,148 @@ def test_runs_are_the_product_in_a_fixed_order_with_stable_distinct_ids() -> Non
         ["short"], [], ["controller.k_d=0.5,1"], [], None, None, "0-2", ["duration=6"], []
     )
     assert not {r.run_id for r in a} & {r.run_id for r in other.runs()}  # a changed --set: new runs
+
+
+# ids written by the sweep code before the fault axis existed (the old study's
+# results.csv, /work/wt/sweep/runs_study, and HEAD's spec.py): a sweep that does not
+# use the axis must keep them, or its results.csv would no longer resume
+LITERAL = (
+    "literal:controller.q_reading=printed;controller.obstacle_sign=printed;"
+    "controller.start_envelope=printed"
+)
+OLD_IDS: list[tuple[tuple[Any, ...], list[str]]] = [
+    (
+        ([], ["discs,density=0,first=0"], [], [], None, None, None, [], [], ["default:", LITERAL]),
+        ["e1eefaa6cd55", "278dafc135eb"],
+    ),
+    (
+        (
+            [],
+            ["discs,density=0.05,robots=3,duration=120,first=0"],
+            [],
+            [],
+            None,
+            None,
+            None,
+            [],
+            [],
+            ["default:", LITERAL],
+        ),
+        ["aa0e0286bb9c", "8f51b471f866"],
+    ),
+    (
+        (
+            ["short"],
+            [],
+            ["controller.k_d=0.5,1"],
+            [],
+            None,
+            None,
+            "0-1",
+            ["duration=5"],
+            ["kind=q_drop,robot=f2,start=1,p=0.5"],
+            ["default:", "literal:controller.q_reading=printed"],
+        ),
+        [
+            "edaf0a8077f1",
+            "e028f3482bd1",
+            "529af9695ebf",
+            "8a87544eda56",
+            "2476ae643144",
+            "554ad183cb58",
+            "89e2f7cb1187",
+            "eb0a9d079bb8",
+        ],
+    ),
+]
+
+
+@pytest.mark.parametrize(("args", "ids"), OLD_IDS, ids=["density", "length", "short+fault"])
+def test_sweeps_without_a_fault_axis_keep_their_run_ids(
+    args: tuple[Any, ...], ids: list[str]
+) -> None:
+    assert [r.run_id for r in build_sweep(*args).runs()] == ids
+
+
+def test_a_fault_axis_is_one_named_column_with_its_faults_added_to_the_sweeps() -> None:
+    assert parse_fault_axis("none:") == ("none", ())
+    assert parse_fault_axis(
+        "two:kind=q_drop,robot=f2,start=1,p=0.5; kind=q_cut,robot=f1,start=2"
+    ) == (
+        "two",
+        ("kind=q_drop,robot=f2,start=1,p=0.5", "kind=q_cut,robot=f1,start=2"),
+    )
+    fixed = "kind=lidar_noise,robot=f1,start=0,sigma=0.01"
+    sw = build_sweep(
+        ["short"],
+        [],
+        ["controller.k_d=0.5,1"],
+        [],
+        None,
+        None,
+        "0",
+        [],
+        [fixed],
+        ["default:"],
+        ["none:", "cut:kind=q_cut,robot=f2,start=1"],
+    )
+    runs = sw.runs()
+    assert sw.swept_paths() == ["variant", "faults", "controller.k_d"]
+    assert [(dict(r.values)["faults"], r.faults) for r in runs] == [
+        ("none", (fixed,)),
+        ("none", (fixed,)),
+        ("cut", (fixed, "kind=q_cut,robot=f2,start=1")),
+        ("cut", (fixed, "kind=q_cut,robot=f2,start=1")),
+    ]
+    assert len({r.run_id for r in runs}) == 4
+    assert all(o.startswith("controller.k_d=") for r in runs for o in r.overrides())
+    # the same axis from a sweep file's faults: mapping
+    items = _file_items(
+        "scenarios: [short]\ngrid: {controller.k_d: [0.5, 1]}\nseeds: [0]\n"
+        "variants: {default: {}}\n"
+        "faults: {none: [], cut: ['kind=q_cut,robot=f2,start=1']}\n"
+    )
+    from_file = build_sweep(
+        items["scenarios"],
+        [],
+        items["grid"],
+        [],
+        None,
+        None,
+        items["seeds"],
+        [],
+        [fixed],
+        items["variants"],
+        items["fault_axis"],
+    ).runs()
+    assert [r.run_id for r in from_file] == [r.run_id for r in runs]
+
+
+def _file_items(text: str) -> dict[str, Any]:
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        f = Path(d) / "sweep.yaml"
+        f.write_text(text)
+        return sweep_from_file(f)
+
+
+def test_the_progress_line_counts_runs_inside_a_batch_and_ignores_late_reports(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    p = cli.Progress(4, quiet=False, batch_of={"a": 0, "b": 0, "c": 1, "d": 1})
+    p.run_done(1, 1)
+    p.run_done(1, 1)  # a repeat (the ensemble's 5 s report): no new line
+    p.add([{"run_id": "a", "passed": "true"}, {"run_id": "b", "passed": "false"}])
+    p.run_done(0, 2)  # batch 0's last report arrives after its rows: not counted twice
+    p.run_done(1, 2)
+    lines = capsys.readouterr().out.splitlines()
+    assert [ln.split(" runs")[0] for ln in lines] == [
+        "[platoon-sweep] 1/4",
+        "[platoon-sweep] 3/4",
+        "[platoon-sweep] 4/4",
+    ]
+    assert "1 not passed" in lines[-1] and "ETA 0m00s" in lines[-1]
 
 
 def test_random_draws_are_seeded_and_inside_their_bounds() -> None:
@@ -141,6 +284,12 @@ BAD = [
     (["--grid", "controller.no_such_gain=1"], "no_such_gain"),
     (["--fault", "kind=nonsense"], "kind"),
     (["--variant", "lit"], "--variant"),
+    (["--fault-axis", "kind=q_drop,robot=f2,start=1"], "--fault-axis"),
+    (["--fault-axis", "x:kind=nonsense,robot=f1,start=0"], "--fault-axis x"),
+    (["--fault-axis", "x:kind=q_drop,robot=f2,start=0,p=2"], "--fault-axis x"),
+    (["--fault-axis", "x:kind=q_drop,robot=nobody,start=0"], "robot"),  # when loaded
+    (["--fault-axis", "x:kind=agent_kill,robot=f1,start=1"], "multi-process"),
+    (["--fault-axis", "none:", "--fault-axis", "none:"], "twice"),
     (["--engine", "local", "--address", "tcp://127.0.0.1:1"], "--address"),
     (["--workers", "0"], "--workers"),
 ]
