@@ -4,7 +4,10 @@ For every parameter that takes more than one value (a ``--grid``/``--random`` pa
 a course parameter such as ``course.density``, or ``robots``): the success rate
 (share of runs that passed, with its binomial standard error) and the median goal
 time of the runs that reached the goal, one line per value of the ``variant``
-column when the sweep has one. Written atomically to ``D/plots/<parameter>.png``.
+column (and of the ``faults`` column) when the sweep has one. Written atomically to
+``D/plots/<parameter>.png``. ``D/summary.md`` has the same numbers as tables, with
+the standard errors: of a success rate p over n runs sqrt(p (1 - p) / n), of the
+mean goal time s / sqrt(m) over the m runs that reached the goal.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ from pathlib import Path
 
 from agent.core.files import atomic_output
 from sim_bridge.sweep.results import Row
-from sim_bridge.sweep.spec import VARIANT
+from sim_bridge.sweep.spec import FAULTS, VARIANT
 
 
 def _num(text: str) -> float | None:
@@ -42,11 +45,21 @@ def parameters(rows: list[Row], swept: list[str]) -> list[str]:
     return out
 
 
+def group_of(r: Row, param: str = "") -> str:
+    """The line a row belongs to: its variant, and its fault-axis entry (unless the
+    plot is against the faults column itself); ``all`` when the sweep has neither."""
+    parts = [r.get(VARIANT, "")]
+    if param != FAULTS and r.get(FAULTS, ""):
+        parts.append(f"faults={r[FAULTS]}")
+    return " ".join(p for p in parts if p) or "all"
+
+
 def outcome_by(rows: list[Row], param: str) -> dict[str, list[tuple[str, int, int, float | None]]]:
-    """variant -> [(value, runs, passed, median goal time of runs that reached it)]."""
+    """group (:func:`group_of`) -> [(value, runs, passed, median goal time of runs that
+    reached it)]."""
     groups: dict[str, dict[str, list[Row]]] = defaultdict(lambda: defaultdict(list))
     for r in rows:
-        groups[r.get(VARIANT, "") or "all"][r.get(param, "")].append(r)
+        groups[group_of(r, param)][r.get(param, "")].append(r)
     out: dict[str, list[tuple[str, int, int, float | None]]] = {}
     for var, by_value in groups.items():
         series = []
@@ -80,10 +93,7 @@ def plot_sweep(rows: list[Row], swept: list[str], out: Path) -> list[Path]:
         for var, series in sorted(outcome_by(rows, param).items()):
             xs: list[float | str] = [float(v) if numeric else v for v, *_ in series]
             rate = [p / n for _, n, p, _ in series]
-            err = [
-                math.sqrt(max(r * (1 - r), 0.0) / n)
-                for r, (_, n, _, _) in zip(rate, series, strict=True)
-            ]
+            err = [rate_se(p, n) for _, n, p, _ in series]
             ax1.errorbar(xs, rate, yerr=err, marker="o", capsize=3, label=f"{var}")
             gx = [x for x, s in zip(xs, series, strict=True) if s[3] is not None]
             gy = [s[3] for s in series if s[3] is not None]
@@ -110,10 +120,42 @@ def _count(rs: list[Row], col: str) -> int:
     return sum(r.get(col, "") not in ("", "0", "false") for r in rs)
 
 
+def rate_se(passed: int, n: int) -> float:
+    """The binomial standard error of a success rate passed / n."""
+    p = passed / n
+    return math.sqrt(max(p * (1 - p), 0.0) / n)
+
+
+def mean_se(values: list[float]) -> tuple[float, float] | None:
+    """Mean and its standard error (sample std / sqrt(m); 0 for one value)."""
+    if not values:
+        return None
+    m = sum(values) / len(values)
+    if len(values) == 1:
+        return m, 0.0
+    var = sum((v - m) ** 2 for v in values) / (len(values) - 1)
+    return m, math.sqrt(var / len(values))
+
+
+def not_passed_line(rows: list[Row], group: str) -> str:
+    """Why a group's runs did not pass: stalled (the monitor's no-progress verdict), a
+    hard constraint broken, or still short of the goal at the time limit (neither);
+    a run can be both stalled and in violation."""
+    bad = [r for r in rows if r["passed"] != "true"]
+    stalled = _count(bad, "stall")
+    viol = _count(bad, "violations")
+    late = sum(r.get("stall") != "true" and r.get("violations", "0") in ("", "0") for r in bad)
+    return (
+        f"- {group}: {len(bad)} of {len(rows)} not passed (stalled {stalled}, "
+        f"hard-constraint violations {viol}, still moving at the time limit {late})"
+    )
+
+
 def summary_markdown(rows: list[Row], swept: list[str]) -> str:
     """Per varying parameter, a Markdown table: value, variant, runs, passed, success
-    rate, median goal time, and how many runs broke a hard constraint or stalled
-    (``D/summary.md``; no plotting library needed)."""
+    rate with its standard error, median goal time, mean goal time with its standard
+    error, and how many runs broke a hard constraint or stalled; then why the runs
+    not passed did not (``D/summary.md``; no plotting library needed)."""
     lines = [f"# platoon-sweep summary ({len(rows)} runs)", ""]
     params = parameters(rows, swept) or ["scenario"]
     for param in params:
@@ -121,18 +163,28 @@ def summary_markdown(rows: list[Row], swept: list[str]) -> str:
             f"## against {param}",
             "",
             f"| {param} | variant | runs | passed | rate | median goal time [s] "
-            "| runs with violations | runs stalled |",
-            "|---|---|---|---|---|---|---|---|",
+            "| runs with violations | runs stalled | rate s.e. | mean goal time [s] |",
+            "|---|---|---|---|---|---|---|---|---|---|",
         ]
         by = outcome_by(rows, param)
         for var in sorted(by):
             for value, n, p, med in by[var]:
-                rs = [r for r in rows if (r.get(VARIANT, "") or "all") == var]
+                rs = [r for r in rows if group_of(r, param) == var]
                 rs = [r for r in rs if r.get(param, "") == value]
                 g = "-" if med is None else f"{med:.2f}"
+                times = [t for t in (_num(r["goal_time"]) for r in rs) if t is not None]
+                ms = mean_se(times)
+                mean = "-" if ms is None else f"{ms[0]:.2f} ± {ms[1]:.2f}"
                 lines.append(
                     f"| {value} | {var} | {n} | {p} | {p / n:.2f} | {g} "
-                    f"| {_count(rs, 'violations')} | {_count(rs, 'stall')} |"
+                    f"| {_count(rs, 'violations')} | {_count(rs, 'stall')} "
+                    f"| {rate_se(p, n):.2f} | {mean} |"
                 )
         lines.append("")
+    groups: dict[str, list[Row]] = defaultdict(list)
+    for r in rows:
+        groups[group_of(r)].append(r)
+    lines += ["## runs not passed", ""]
+    lines += [not_passed_line(rs, g) for g, rs in sorted(groups.items())]
+    lines.append("")
     return "\n".join(lines)
