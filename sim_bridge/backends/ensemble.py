@@ -73,6 +73,7 @@ from sim_bridge.backends.stepper import Senses
 from sim_bridge.faults.spec import PROCESS_KINDS
 from sim_bridge.scenario import LoadedScenario
 from sim_bridge.world import fastpath
+from sim_bridge.world.batch_sensing import BatchSensing
 from sim_bridge.world.kinematics import integrate_unicycle
 from sim_bridge.world.monitor_batch import MonitorBatch
 from sim_bridge.world.world import World
@@ -293,6 +294,7 @@ class EnsembleSim:
         self._lead_scans: np.ndarray | None = None  # ... and the leaders' (those that use it)
         self._lead_scan_poses: np.ndarray | None = None
         self.cache = [self._cached[i] for i in active]
+        self.sensing = BatchSensing([s.world for s in sims])
 
     def _from_follower(self, per_run: list[np.ndarray], last: Any) -> np.ndarray:
         """(F,) per follower: what it gets from its own follower, from (M-1,)
@@ -394,11 +396,11 @@ class EnsembleSim:
         fa, ra = self.f_at, self.r_at
         poses = [s.world.poses for s in sims]
         los_runs, los_all = self._los(poses)
-        sens = [s.world.sense(los=los) for s, los in zip(sims, los_runs, strict=True)]
+        P = np.concatenate(poses)
+        sens = self.sensing.sense(P, los_runs)
         t = sens[0].t
         vis = [s.visibility(se) for s, se in zip(sims, sens, strict=True)]
         rx = [s._received_q(se.step, se.t) for s, se in zip(sims, sens, strict=True)]
-        P = np.concatenate(poses)
         Pf = P[self.fol_rows]
         scans, scan_poses = self._follower_scans(sens)
         pts = compensate_motion(scans, scan_poses, Pf)

@@ -476,3 +476,61 @@ def raycast(
             if nd:
                 best = _nmin(best, _beam_discs(cos[i, b], sin[i, b], nd, wx, wy, cc))
             out[i, b] = math.inf if best > max_range else best
+
+
+@_jit
+def raycast_runs(
+    ox: np.ndarray,
+    oy: np.ndarray,
+    cos: np.ndarray,
+    sin: np.ndarray,
+    max_range: float,
+    sx: np.ndarray,
+    sy: np.ndarray,
+    ex: np.ndarray,
+    ey: np.ndarray,
+    ee: np.ndarray,
+    seg_lo: np.ndarray,
+    seg_hi: np.ndarray,
+    origin_inside: np.ndarray,
+    dcx: np.ndarray,
+    dcy: np.ndarray,
+    dr: np.ndarray,
+    disc_lo: np.ndarray,
+    disc_hi: np.ndarray,
+    own: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """:func:`raycast` for the robots of several runs (and courses) in one call
+    (sim_bridge/world/batch_sensing.py): robot i sees the segments
+    ``seg_lo[i]:seg_hi[i]`` of the concatenated courses' segments and the discs
+    ``disc_lo[i]:disc_hi[i]`` (its course's discs, then its own run's robots),
+    but ``own[i]`` (an index into that slice). Each robot's slices are exactly
+    the arrays ``raycast`` is given for its run alone, walked in the same order
+    through the same helpers, so every range is bit for bit that one's.
+    """
+    m, k = cos.shape
+    n_seg = 0
+    n_disc = 0
+    for i in range(m):
+        n_seg = max(n_seg, seg_hi[i] - seg_lo[i])
+        n_disc = max(n_disc, disc_hi[i] - disc_lo[i])
+    sax, say = np.empty(n_seg), np.empty(n_seg)
+    sbx, sby = np.empty(n_seg), np.empty(n_seg)
+    q32 = np.empty(n_seg, dtype=np.float32)
+    wx, wy, cc = np.empty(n_disc), np.empty(n_disc), np.empty(n_disc)
+    for i in range(m):
+        s0, s1 = seg_lo[i], seg_hi[i]
+        d0, d1 = disc_lo[i], disc_hi[i]
+        ns = _seg_candidates(
+            ox[i], oy[i], origin_inside[i], max_range * max_range,
+            sx[s0:s1], sy[s0:s1], ex[s0:s1], ey[s0:s1], ee[s0:s1], sax, say, sbx, sby, q32,
+        )  # fmt: skip
+        nd = _disc_candidates(
+            ox[i], oy[i], max_range, own[i], dcx[d0:d1], dcy[d0:d1], dr[d0:d1], wx, wy, cc
+        )
+        for b in range(k):
+            best = _beam_segments(cos[i, b], sin[i, b], ns, sax, say, sbx, sby, q32)
+            if nd:
+                best = _nmin(best, _beam_discs(cos[i, b], sin[i, b], nd, wx, wy, cc))
+            out[i, b] = math.inf if best > max_range else best

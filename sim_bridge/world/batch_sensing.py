@@ -1,0 +1,302 @@
+"""The sensing of many runs' steps in a few array calls (the ensemble's LiDAR and camera).
+
+Why: an ensemble (``sim_bridge/backends/ensemble.py``) steps B small runs
+together, but each run's :meth:`~sim_bridge.backends.stepper.WorldStepper.sense`
+was still its own ~40 numpy calls on 2-3 rows (camera) and its own ray cast
+(LiDAR): about 40 % of an ensemble's time. :class:`BatchSensing` does, for every
+run it can:
+
+* the LiDAR: every robot of every run whose scan is due in **one**
+  :func:`sim_bridge.world.fastgeom_jit.raycast_runs` call per LiDAR model (beam
+  count, range). Runs on different courses share it: the courses' segments are
+  concatenated and each robot gets its own course's slice; the discs are each
+  run's course discs followed by its own robots, so a robot never sees another
+  run's. Then, per run and in its own order, the run's generator draws the range
+  noise and ghost echoes of ``simulate_scan`` (same calls, same shapes), and the
+  scan points of all runs are formed at once;
+* the camera: every follower's predecessor geometry of ``simulate_detection`` in
+  one pass over all runs, then per run (after its scan draws, as in ``sense``) its
+  camera draws (range, bearing noise, dropout), then the noisy detections of all
+  runs at once; world faults (``camera_dropout``, LiDAR faults) then per run,
+  by the stepper's own methods.
+
+Identity with each run alone: every float is the same elementwise IEEE
+operation on the same operands as in ``simulate_scan`` / ``simulate_detection``
+(numpy's elementwise ``+ - * /``, ``hypot``, ``arctan2``, ``cos``/``sin`` do not
+depend on where in an array an element sits), and each run's generator makes the
+same draws in the same order, so the scans, detections and noise are bit for bit
+the run's own (``tests/unit/test_ensemble_sensing.py``). Without numba (or under
+:func:`~sim_bridge.world.fastpath.numpy_kernels` / ``reference``) the ray cast is
+each run's own ``World.raycast`` call, as ``simulate_scan`` makes it.
+
+Runs it cannot batch keep their own ``sense``: a rendered camera, the
+``realism`` timing models, odometry from the wheels, ``camera.robots_occlude``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from sim_bridge.backends.stepper import Senses, WorldStepper
+from sim_bridge.world import fastgeom_jit, fastpath
+from sim_bridge.world.sensors import LidarConfig, beam_angles
+from sim_bridge.world.world import World
+
+
+def batchable(st: WorldStepper) -> bool:
+    """True when the run's sensing is the plain ``simulate_scan`` +
+    ``simulate_detection`` (+ world faults) that :class:`BatchSensing` does."""
+    return (
+        st.render is None
+        and st.cam_timing is None
+        and st.lidar_timing is None
+        and st.actuation is None
+        and not st.ls.scenario.camera.robots_occlude
+    )
+
+
+def _course_key(world: World) -> tuple[Any, ...]:
+    return (
+        world.segments.tobytes(),
+        world.discs.tobytes(),
+        tuple(p.tobytes() for p in world.polygons),
+        world.bounds,
+    )
+
+
+class RaycastBatch:
+    """One LiDAR model's (beam count, range) ray casts for the robots of several
+    runs: ``worlds[j]`` run j's course, ``radii[j]`` its robots' radii. Built
+    once per ensemble layout; :meth:`ranges` casts every robot of every run at
+    once, each seeing its own course and its own run's robots only."""
+
+    def __init__(
+        self, worlds: Sequence[World], radii: Sequence[np.ndarray], lidar: LidarConfig
+    ) -> None:
+        self.run_worlds = list(worlds)
+        self.radii = [np.asarray(r, dtype=float) for r in radii]
+        self.max_range = float(lidar.max_range)
+        self.body = beam_angles(lidar)
+        self.cos_b, self.sin_b = np.cos(self.body), np.sin(self.body)
+        sizes = [len(r) for r in self.radii]
+        self.at = np.concatenate([[0], np.cumsum(sizes)]).astype(np.intp)
+        """Run j: rows at[j]:at[j + 1] of the arrays :meth:`ranges` takes and gives."""
+        # Courses: each distinct geometry's segments once, concatenated.
+        courses: dict[tuple[Any, ...], int] = {}
+        self.worlds: list[World] = []
+        course_of = []
+        for w in self.run_worlds:
+            c = courses.setdefault(_course_key(w), len(courses))
+            if c == len(self.worlds):
+                self.worlds.append(w)
+            course_of.append(c)
+        fg = [w._fast for w in self.worlds]
+        seg_at = np.concatenate([[0], np.cumsum([g.n_seg for g in fg])]).astype(np.intp)
+        self.sx = np.concatenate([g.sx for g in fg])
+        self.sy = np.concatenate([g.sy for g in fg])
+        self.ex = np.concatenate([g.ex for g in fg])
+        self.ey = np.concatenate([g.ey for g in fg])
+        self.ee = np.concatenate([g.ee_safe for g in fg])
+        n = int(self.at[-1])
+        self.seg_lo = np.empty(n, np.intp)
+        self.seg_hi = np.empty(n, np.intp)
+        # Discs: per run, its course's discs, then its robots (World.raycast's order).
+        nd = [len(self.worlds[c].discs) for c in course_of]
+        d_at = np.concatenate([[0], np.cumsum([a + b for a, b in zip(nd, sizes, strict=True)])])
+        d_at = d_at.astype(np.intp)
+        self.dcx = np.empty(int(d_at[-1]))
+        self.dcy = np.empty(int(d_at[-1]))
+        self.dr = np.empty(int(d_at[-1]))
+        self.disc_lo = np.empty(n, np.intp)
+        self.disc_hi = np.empty(n, np.intp)
+        self.own = np.empty(n, np.intp)
+        robot_slots = []
+        rows: list[list[np.ndarray]] = [[] for _ in self.worlds]
+        for j, c in enumerate(course_of):
+            a, b = int(self.at[j]), int(self.at[j + 1])
+            self.seg_lo[a:b], self.seg_hi[a:b] = seg_at[c], seg_at[c + 1]
+            d0, d1 = int(d_at[j]), int(d_at[j + 1])
+            wd = self.worlds[c].discs
+            self.dcx[d0 : d0 + nd[j]] = wd[:, 0]
+            self.dcy[d0 : d0 + nd[j]] = wd[:, 1]
+            self.dr[d0 : d0 + nd[j]] = wd[:, 2]
+            self.dr[d0 + nd[j] : d1] = self.radii[j]
+            robot_slots.append(np.arange(d0 + nd[j], d1))
+            self.disc_lo[a:b], self.disc_hi[a:b] = d0, d1
+            self.own[a:b] = nd[j] + np.arange(b - a)
+            rows[c].append(np.arange(a, b))
+        self.robot_slots = np.concatenate(robot_slots or [np.empty(0, np.intp)])
+        self.course_rows = [np.concatenate(r) for r in rows]
+
+    def ranges(self, P: np.ndarray) -> np.ndarray:
+        """(R, K) noiseless ranges (``inf``: no echo) of every robot at poses
+        ``P`` (R, 3), runs end to end: what each run's ``simulate_scan`` casts
+        (``World.raycast`` with its robots as discs, each excluding its own),
+        in one compiled call, or, without numba, each run's own call."""
+        angles = P[:, 2:3] + self.body[None, :]
+        out = np.empty(angles.shape)
+        if not fastpath.jit_enabled():
+            for j, w in enumerate(self.run_worlds):
+                a, b = self.at[j], self.at[j + 1]
+                p = P[a:b]
+                discs = np.column_stack([p[:, 0], p[:, 1], self.radii[j]])
+                out[a:b] = w.raycast(p[:, :2], angles[a:b], self.max_range, discs, np.arange(b - a))
+            return out
+        ox = np.ascontiguousarray(P[:, 0])
+        oy = np.ascontiguousarray(P[:, 1])
+        inside = np.empty(len(P), dtype=bool)
+        for w, rows in zip(self.worlds, self.course_rows, strict=True):
+            inside[rows] = w._fast._inside_jit(ox[rows], oy[rows])
+        self.dcx[self.robot_slots] = ox
+        self.dcy[self.robot_slots] = oy
+        fastgeom_jit.raycast_runs(
+            ox, oy, np.cos(angles), np.sin(angles), self.max_range,
+            self.sx, self.sy, self.ex, self.ey, self.ee, self.seg_lo, self.seg_hi, inside,
+            self.dcx, self.dcy, self.dr, self.disc_lo, self.disc_hi, self.own, out,
+        )  # fmt: skip
+        return out
+
+
+class _LidarGroup(RaycastBatch):
+    """The batched runs sharing one LiDAR model, and their rows in the ensemble."""
+
+    def __init__(self, steppers: list[WorldStepper], runs: list[int], r_at: np.ndarray) -> None:
+        sts = [steppers[k] for k in runs]
+        super().__init__(
+            [st.world for st in sts], [st.radii for st in sts], sts[0].ls.scenario.lidar
+        )
+        self.runs = runs
+        self.rows = np.concatenate([np.arange(r_at[k], r_at[k + 1]) for k in runs])
+        """Run j of the group is these rows of the ensemble's robot arrays."""
+
+
+class BatchSensing:
+    """The sensing of the runs whose steppers are ``steppers`` (the ensemble's
+    active runs, in its order), one step at a time via :meth:`sense`."""
+
+    def __init__(self, steppers: Sequence[WorldStepper]) -> None:
+        self.steppers = list(steppers)
+        sizes = [len(st.poses) for st in self.steppers]
+        self.r_at = np.concatenate([[0], np.cumsum(sizes)]).astype(np.intp)
+        self.batched = [k for k, st in enumerate(self.steppers) if batchable(st)]
+        self.alone = [k for k, st in enumerate(self.steppers) if not batchable(st)]
+        by_lidar: dict[tuple[int, float], list[int]] = {}
+        for k in self.batched:
+            lid = self.steppers[k].ls.scenario.lidar
+            by_lidar.setdefault((lid.beams, float(lid.max_range)), []).append(k)
+        self.lidar = [_LidarGroup(self.steppers, ks, self.r_at) for ks in by_lidar.values()]
+        # The camera: every batched run's followers, in run order.
+        b = self.batched
+        nf = [sizes[k] - 1 for k in b]
+        self.f_at = np.concatenate([[0], np.cumsum(nf)]).astype(np.intp)
+        none = [np.empty(0)]
+        fol = [np.arange(self.r_at[k] + 1, self.r_at[k + 1]) for k in b]
+        self.fol = np.concatenate(fol or none).astype(np.intp)
+        self.beta = np.concatenate([self.steppers[k].beta_con for k in b] or none)
+        self.dcon = np.concatenate([self.steppers[k].d_con for k in b] or none)
+        if not ((self.beta > 0).all() and (self.dcon > 0).all()):
+            raise ValueError("beta_con, d_con: must be > 0")
+        cams = [self.steppers[k].ls.scenario.camera for k in b]
+        self.noisy = [c.range_noise_std > 0 or c.bearing_noise_std > 0 for c in cams]
+        self.draws = [j for j, c in enumerate(cams) if self.noisy[j] or c.dropout_prob > 0]
+        """The batched runs (by position in ``batched``) whose camera draws noise."""
+        self.polar = np.repeat(np.asarray(self.noisy, dtype=bool), nf)
+
+    def sense(self, P: np.ndarray, los: list[np.ndarray]) -> list[Senses]:
+        """Every run's :class:`Senses` of this step, as its ``sense(los=los[k])``
+        would give them; ``P`` every run's poses end to end (the steppers' own)."""
+        st_all = self.steppers
+        out: list[Senses | None] = [None] * len(st_all)
+        new = {k for k in self.batched if st_all[k].k % st_all[k].lidar_every == 0}
+        new |= {k for k in self.batched if st_all[k].scans is None}
+        for g in self.lidar:
+            if any(k in new for k in g.runs):
+                self._scan(g, P, new)
+        rel, visible = self._detect(P, los)
+        for j, k in enumerate(self.batched):
+            st = st_all[k]
+            fk = slice(self.f_at[j], self.f_at[j + 1])
+            rel_k, vis_k = rel[fk], visible[fk]
+            if st.dropouts:
+                rel_k, vis_k = st._drop(rel_k, vis_k)
+            assert st.scans is not None
+            out[k] = Senses(
+                st.k, st.t, k in new, st.scans, st.scan_poses, rel_k, vis_k, los[k], None
+            )
+        for k in self.alone:
+            out[k] = st_all[k].sense(los=los[k])
+        return [s for s in out if s is not None]
+
+    def _scan(self, g: _LidarGroup, P: np.ndarray, new: set[int]) -> None:
+        """The group's runs' new scans (a run whose scan is not due keeps its
+        old one: it is cast with the others, its ranges left unused, no draws)."""
+        st_all = self.steppers
+        Pg = P[g.rows]
+        ranges = g.ranges(Pg)
+        for j, k in enumerate(g.runs):
+            if k not in new:
+                continue
+            st = st_all[k]
+            lid = st.ls.scenario.lidar
+            a, b = g.at[j], g.at[j + 1]
+            shape = (b - a, len(g.body))
+            r = ranges[a:b]
+            if lid.range_noise_std > 0:
+                r = np.maximum(r + st.rng.normal(0.0, lid.range_noise_std, shape), 0.0)
+            if lid.spurious_prob > 0:
+                ghost = st.rng.random(shape) < lid.spurious_prob
+                r = np.where(ghost, st.rng.uniform(0.0, lid.max_range, shape), r)
+            ranges[a:b] = r
+        valid = ranges <= g.max_range  # inf (no echo) fails too
+        r = np.where(valid, ranges, 0.0)
+        xy = np.stack([r * g.cos_b, r * g.sin_b], axis=-1)  # simulate_scan's fast form
+        for j, k in enumerate(g.runs):
+            if k not in new:
+                continue
+            st = st_all[k]
+            a, b = int(g.at[j]), int(g.at[j + 1])
+            st.scans = [xy[i][valid[i]] for i in range(a, b)]
+            st.scan_poses = P[self.r_at[k] : self.r_at[k + 1]].copy()
+            if st.lidar_faults:
+                st._lidar_faults(st.scans)
+
+    def _detect(self, P: np.ndarray, los: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """simulate_detection over every batched run's followers at once; each
+        run's generator draws its own camera noise, in its order."""
+        fol = P[self.fol]
+        pre = P[self.fol - 1]
+        dx = pre[:, 0] - fol[:, 0]
+        dy = pre[:, 1] - fol[:, 1]
+        c, s = np.cos(fol[:, 2]), np.sin(fol[:, 2])
+        bx = c * dx + s * dy  # rotate the world-frame offset by -theta
+        by = -s * dx + c * dy
+        dist = np.hypot(bx, by)
+        bearing = np.arctan2(by, bx)  # eq. (3)
+        visible = (np.abs(bearing) < self.beta) & (dist < self.dcon)
+        if self.batched:
+            visible &= np.concatenate([los[k] for k in self.batched]) > 0
+        rel = np.column_stack([bx, by])  # exact, no polar round trip
+        if self.draws:
+            rng_r = np.zeros(len(fol))
+            rng_b = np.zeros(len(fol))
+            for j in self.draws:
+                st = self.steppers[self.batched[j]]
+                cfg = st.ls.scenario.camera
+                fk = slice(self.f_at[j], self.f_at[j + 1])
+                m = fk.stop - fk.start
+                if cfg.range_noise_std > 0:
+                    rng_r[fk] = st.rng.normal(0.0, cfg.range_noise_std, m)
+                if cfg.bearing_noise_std > 0:
+                    rng_b[fk] = st.rng.normal(0.0, cfg.bearing_noise_std, m)
+                if cfg.dropout_prob > 0:
+                    visible[fk] &= st.rng.random(m) >= cfg.dropout_prob
+            if self.polar.any():
+                r_meas = np.maximum(dist + rng_r, 0.0)
+                b_meas = bearing + rng_b
+                noisy = np.column_stack([r_meas * np.cos(b_meas), r_meas * np.sin(b_meas)])
+                rel = np.where(self.polar[:, None], noisy, rel)
+        rel[~visible] = np.nan
+        return rel, visible
