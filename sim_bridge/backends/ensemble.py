@@ -85,6 +85,9 @@ called when a run finishes and every ``progress_every`` s of sim time."""
 NO_TRACE = 2**62
 """A ``trace_every`` no run reaches: no trace samples kept."""
 
+PERCEPTION_ROWS = 32
+"""Followers per obstacle_distances call (see EnsembleSim._obstacle_distances)."""
+
 CHOICES = ("q_reading", "obstacle_sign", "start_envelope")
 """The controller's string choices: one code path per value, so one per ensemble."""
 
@@ -295,17 +298,39 @@ class EnsembleSim:
         self._lead_scan_poses: np.ndarray | None = None
         self.cache = [self._cached[i] for i in active]
         self.sensing = BatchSensing([s.world for s in sims])
+        self._sims = sims
+        self.faulty = [bool(s.ls.scenario.faults) for s in sims]
+        self.faulty_runs = [k for k, f in enumerate(self.faulty) if f]
+        self.q_filtered = [k for k, s in enumerate(sims) if s.q_filters]
+        # Each run's q link state end to end (the runs' own arrays stay current too).
+        self.q_prev_all = np.concatenate([s.q_prev for s in sims])
+        self.halt_prev_all = np.concatenate([s.halt_prev for s in sims])
+        self.lost_all = np.concatenate([s.lost for s in sims])
 
-    def _from_follower(self, per_run: list[np.ndarray], last: Any) -> np.ndarray:
-        """(F,) per follower: what it gets from its own follower, from (M-1,)
-        arrays per run indexed by the receiving robot 0..M-2 (``q_rx``, stale,
+    def _shift(self, cat: np.ndarray, last: Any) -> np.ndarray:
+        """(F,) per follower: what it gets from its own follower, from the
+        (F,) array of what each robot 0..M-2 of each run receives (``q``, stale,
         halt); ``last`` for each run's last follower, which has none (the
         ``np.append(x[1:], last)`` of BatchSim.step, over every run at once)."""
-        cat = np.concatenate(per_run)
         out = np.empty_like(cat)
         out[:-1] = cat[1:]
         out[self.f_at[1:] - 1] = last
         return out
+
+    def _received_q(
+        self, sims: list[BatchSim], sens: list[Senses]
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``BatchSim._received_q`` of every run, end to end: a run without q
+        faults receives its followers' last q and halt flags as sent (what its
+        own call returns), so only the runs with link faults make the call."""
+        q, halt = self.q_prev_all, self.halt_prev_all
+        stale = np.zeros(len(q), dtype=bool)
+        if self.q_filtered:
+            q, halt = q.copy(), halt.copy()
+            for k in self.q_filtered:
+                fk = slice(self.f_at[k], self.f_at[k + 1])
+                q[fk], stale[fk], halt[fk] = sims[k]._received_q(sens[k].step, sens[k].t)
+        return q, stale, halt
 
     def _los(self, poses: list[np.ndarray]) -> tuple[list[np.ndarray], np.ndarray]:
         """Each active run's (M-1,) LOS clearances, one query per course; and
@@ -335,6 +360,27 @@ class EnsembleSim:
             self._scan_poses = np.concatenate([s.scan_poses[1:] for s in sens])
         assert self._scan_poses is not None
         return self._scans, self._scan_poses
+
+    def _obstacle_distances(
+        self, pts: np.ndarray, rel: np.ndarray, rear: np.ndarray
+    ) -> tuple[np.ndarray, ...]:
+        """obstacle_distances over every follower, in blocks of
+        :data:`PERCEPTION_ROWS` rows: each row's four distances depend on its own
+        row only, so the blocks give the same bits; and the compiled perception
+        finds the row of each point behind the robot by a walk from row 0
+        (``agent/control/batch_jit.py``, perceive_rear / perceive_sides), which
+        costs in the square of the rows (4.6 ms a step for 400 followers in one
+        call, 2.4 ms in blocks of 25; measured once, load ~6)."""
+        n = len(pts)
+        if n <= PERCEPTION_ROWS:
+            return obstacle_distances(pts, rel, self.mask_r, rear)
+        mr = np.ascontiguousarray(np.broadcast_to(self.mask_r, (n,)), dtype=float)
+        rear = np.ascontiguousarray(rear, dtype=float)
+        out = np.empty((4, n))
+        for a in range(0, n, PERCEPTION_ROWS):
+            b = min(a + PERCEPTION_ROWS, n)
+            out[:, a:b] = obstacle_distances(pts[a:b], rel[a:b], mr[a:b], rear[a:b])
+        return out[0], out[1], out[2], out[3]
 
     def _leader_points(
         self, sens: list[Senses], P: np.ndarray
@@ -392,79 +438,86 @@ class EnsembleSim:
 
     def step(self) -> list[int]:
         """One step of every active run; returns the runs that ended with it."""
-        sims = [self.sims[i] for i in self.active]
+        sims = self._sims
         fa, ra = self.f_at, self.r_at
         poses = [s.world.poses for s in sims]
         los_runs, los_all = self._los(poses)
         P = np.concatenate(poses)
         sens = self.sensing.sense(P, los_runs)
         t = sens[0].t
-        vis = [s.visibility(se) for s, se in zip(sims, sens, strict=True)]
-        rx = [s._received_q(se.step, se.t) for s, se in zip(sims, sens, strict=True)]
+        faulty = self.faulty
+        vis = [
+            s.visibility(se) if f else se.visible
+            for s, se, f in zip(sims, sens, faulty, strict=True)
+        ]
+        q_recv, stale_recv, halt_recv = self._received_q(sims, sens)
         Pf = P[self.fol_rows]
         scans, scan_poses = self._follower_scans(sens)
         pts = compensate_motion(scans, scan_poses, Pf)
         rel = np.concatenate([se.rel for se in sens])
         d, beta = range_bearing(rel)
-        q_rx = self._from_follower([q[0] for q in rx], 1.0)
-        stale = self._from_follower([q[1] for q in rx], False)
+        q_rx = self._shift(q_recv, 1.0)
+        stale = self._shift(stale_recv, False)
         # The follower mask only while the follower's q arrives (it is there).
         rear = np.where(stale, 0.0, self.rear_mask)
-        d_l, d_r, d_wl, d_wr = obstacle_distances(pts, rel, self.mask_r, rear)
+        d_l, d_r, d_wl, d_wr = self._obstacle_distances(pts, rel, rear)
         visible = np.concatenate(vis)
         d = np.where(visible, d, np.nan)
         out = apc_step(
             self.params, self.state, ApcInput(d, beta, d_l, d_r, d_wl, d_wr, q_rx), self.dt
         )
         # halt_mask, over every run at once
-        halt = ~visible | stale | self._from_follower([q[2] for q in rx], False)
+        halt = ~visible | stale | self._shift(halt_recv, False)
         if halt.any():
             q_out = np.where(halt, 0.0, out.q_out)
             out = replace(out, q_out=q_out, diag={**out.diag, "q_out": q_out})
-        newly_lost = ~visible & ~np.concatenate([s.lost for s in sims])
+        lost = ~visible
+        newly_lost = lost & ~self.lost_all
         lost_in = set(np.searchsorted(fa, np.flatnonzero(newly_lost), side="right") - 1)
         self.state = out.state
         lead_pts, lead_padded = self._leader_points(sens, P)
         leads = vfo_step_batch(
-            self.leaders,
-            [s.leader for s in sims],
-            P[self.lead_rows],
-            np.array([q[0][0] for q in rx], dtype=float),
-            lead_pts,
-            lead_padded,
-        )
+            self.leaders, [s.leader for s in sims], P[self.lead_rows], q_recv[fa[:-1]],
+            lead_pts, lead_padded,
+        )  # fmt: skip
         monitors = self._monitor_batch(sims)
         clear = self._clearances(P, hold=monitors is None)
         u = np.empty(len(P))
         w = np.empty(len(P))
         u[self.fol_rows], w[self.fol_rows] = out.u, out.w
+        u[self.lead_rows] = [lead.u for lead in leads]
+        w[self.lead_rows] = [lead.w for lead in leads]
+        q_out = out.q_out
         for k, s in enumerate(sims):
             fk = slice(fa[k], fa[k + 1])
             if k in lost_in:
                 s.note_lost(t, vis[k], halt[fk])  # with its events
             else:
-                s.halt_prev, s.lost = halt[fk], ~vis[k]
+                s.halt_prev, s.lost = halt[fk], lost[fk]
             s.leader = leads[k].state  # BatchSim.leader_step's vfo_step, batched
-            u[ra[k]], w[ra[k]] = leads[k].u, leads[k].w
+            s.q_prev = q_out[fk]
+        self.lost_all, self.halt_prev_all, self.q_prev_all = lost, halt, q_out
         u, w = clamp_command(u, w, self.u_max, self.w_max)
         if monitors is not None:
             monitors.update(t, P, clear, los_all, out.diag, [s.leader.done for s in sims])
-        diags = []
-        for k, s in enumerate(sims):
-            fk, rk = slice(fa[k], fa[k + 1]), slice(ra[k], ra[k + 1])
-            s.q_prev = out.q_out[fk]
-            diag = cast(dict[str, np.ndarray], RunDiag(out.diag, fk))
-            if monitors is None:
+            for k in self.faulty_runs:  # the others' command_faults change nothing
+                rk = slice(ra[k], ra[k + 1])
+                u[rk], w[rk] = sims[k].command_faults(t, u[rk], w[rk])
+        else:
+            for k, s in enumerate(sims):
+                rk = slice(ra[k], ra[k + 1])
+                diag = cast(dict[str, np.ndarray], RunDiag(out.diag, slice(fa[k], fa[k + 1])))
                 u[rk], w[rk] = s.account(t, poses[k], sens[k], diag, u[rk], w[rk])
-            else:
-                u[rk], w[rk] = s.command_faults(t, u[rk], w[rk])
-            diags.append(diag)
         moved = integrate_unicycle(P, u, w, self.dt)
         ended = []
+        every = sims[0].trace.every
         for k, s in enumerate(sims):
             rk = slice(ra[k], ra[k + 1])
             s.world.moved(moved[rk], u[rk], w[rk])
-            s.trace_step(t, poses[k], diags[k], u[rk], rx[k][0])
+            if s.world.k % every == 0:  # BatchSim.trace_step's own test, without the call
+                fk = slice(fa[k], fa[k + 1])
+                diag = cast(dict[str, np.ndarray], RunDiag(out.diag, fk))
+                s.trace_step(t, poses[k], diag, u[rk], q_recv[fk])
             i = self.active[k]
             self.steps[i] += 1
             if self.steps[i] >= self.n_steps[i] or settled(s.ls, s.monitor):
