@@ -232,24 +232,36 @@ class BatchSensing:
 
     def _scan(self, g: _LidarGroup, P: np.ndarray, new: set[int]) -> None:
         """The group's runs' new scans (a run whose scan is not due keeps its
-        old one: it is cast with the others, its ranges left unused, no draws)."""
+        old one: it is cast with the others, its ranges left unused, no draws).
+
+        Each due run's generator first makes simulate_scan's draws, in its
+        order: ``normal(0, std, (M, K))`` (as ``0.0 + std * standard_normal``,
+        the expression numpy's ``normal`` evaluates), then the ghost echoes'
+        ``random`` and ``uniform``; the arithmetic then runs over all rows."""
         st_all = self.steppers
-        Pg = P[g.rows]
-        ranges = g.ranges(Pg)
+        ranges = g.ranges(P[g.rows])
+        n, k_beams = ranges.shape
+        z = np.zeros((n, k_beams))
+        std = np.zeros(n)
+        ghosts: list[tuple[int, int, np.ndarray, np.ndarray]] = []
         for j, k in enumerate(g.runs):
             if k not in new:
                 continue
             st = st_all[k]
             lid = st.ls.scenario.lidar
-            a, b = g.at[j], g.at[j + 1]
-            shape = (b - a, len(g.body))
-            r = ranges[a:b]
+            a, b = int(g.at[j]), int(g.at[j + 1])
             if lid.range_noise_std > 0:
-                r = np.maximum(r + st.rng.normal(0.0, lid.range_noise_std, shape), 0.0)
+                st.rng.standard_normal(out=z[a:b])
+                std[a:b] = lid.range_noise_std
             if lid.spurious_prob > 0:
-                ghost = st.rng.random(shape) < lid.spurious_prob
-                r = np.where(ghost, st.rng.uniform(0.0, lid.max_range, shape), r)
-            ranges[a:b] = r
+                ghost = st.rng.random((b - a, k_beams)) < lid.spurious_prob
+                ghosts.append((a, b, ghost, st.rng.uniform(0.0, lid.max_range, ghost.shape)))
+        noisy = std > 0
+        if noisy.any():
+            noise = 0.0 + std[:, None] * z
+            ranges = np.where(noisy[:, None], np.maximum(ranges + noise, 0.0), ranges)
+        for a, b, ghost, echo in ghosts:
+            ranges[a:b] = np.where(ghost, echo, ranges[a:b])
         valid = ranges <= g.max_range  # inf (no echo) fails too
         r = np.where(valid, ranges, 0.0)
         xy = np.stack([r * g.cos_b, r * g.sin_b], axis=-1)  # simulate_scan's fast form

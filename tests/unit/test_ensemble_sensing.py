@@ -30,7 +30,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from sim_bridge.backends.stepper import Senses, WorldStepper
-from sim_bridge.scenario import load_run
+from sim_bridge.scenario import LoadedScenario, load_run
 from sim_bridge.world import fastgeom_jit, fastpath
 from sim_bridge.world.batch_sensing import BatchSensing, RaycastBatch
 from sim_bridge.world.sensors import LidarConfig
@@ -159,3 +159,31 @@ def test_batched_sensing_is_each_runs_own_sense(kernel: str) -> None:
             assert np.array_equal(a.spurious, b.spurious), k
     # the mix was a real one: some visible, some not, some noisy scans
     assert any(s.visible.any() for s in got) and any((~s.visible).any() for s in got)
+
+
+def test_an_ensemble_of_fault_free_noisy_runs_is_each_run_alone() -> None:
+    """The whole ensemble on runs without faults (the paths that skip the
+    per-run fault calls) and with noisy sensors, on two courses: each run's
+    summary and trace as alone, bit for bit."""
+    from sim_bridge.backends.ensemble import EnsembleSim
+    from sim_bridge.backends.inprocess import BatchSim
+
+    specs = [("short.yaml", NOISY, 1), ("short.yaml", [], 2), ("corner.yaml", NOISY[1:4], 3)]
+
+    def load(i: int) -> LoadedScenario:
+        path, sets, seed = specs[i]
+        return load_run(SC / path, sets, [], "inprocess", duration=1.5, seed=seed)
+
+    ens = EnsembleSim([load(i) for i in range(len(specs))])
+    got = ens.run()
+    for i in range(len(specs)):
+        sim = BatchSim(load(i))
+        want = sim.run()
+        for s in (want, got[i]):
+            s["fleet"].pop("wall_time")
+            s.pop("realtime_factor")
+        assert got[i] == want, specs[i]
+        mine, trace = ens.sims[i].trace.arrays(), sim.trace.arrays()
+        assert mine.keys() == trace.keys()
+        for key, value in trace.items():
+            assert np.array_equal(mine[key], value, equal_nan=True), (i, key)
