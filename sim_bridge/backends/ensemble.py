@@ -24,13 +24,19 @@ that. :class:`EnsembleSim` steps them together instead:
   step on, on the fast path; each monitor holds views of its rows, so its
   summary is read as before; on the reference path, or at the first step, each
   run's own ``Monitor.update`` through :class:`ClearanceCache`);
+* every run's sensing through one :class:`~sim_bridge.world.batch_sensing.BatchSensing`:
+  the LiDAR ray casts of all runs (all courses) in one compiled call, the
+  camera detections of all runs in one pass, each run's own generator making
+  its own draws in its own order (so its noise is the run's alone);
 * what is per run stays per run and is the very code a single run uses:
   each run is a ``BatchSim`` (its own ``WorldStepper`` with its random
-  generators, LiDAR scans, camera detections and world faults; its own
-  leader state, q link with its faults, monitor state, fault observer and
-  trace), whose per-run pieces (``visibility``, ``note_lost``, ``account`` or
-  its fault half ``command_faults``, ``trace_step``, ``summary``)
-  ``BatchSim.step`` calls too.
+  generators and world faults; its own leader state, q link with its faults,
+  monitor state, fault observer and trace), whose per-run pieces
+  (``visibility``, ``note_lost``, ``account`` or its fault half
+  ``command_faults``, ``trace_step``, ``summary``) ``BatchSim.step`` calls
+  too; the ones that change nothing for a run without faults (its
+  ``_received_q`` without link faults, ``visibility``, ``command_faults``)
+  are done for such runs over all of them at once.
 
 Every array operation above is elementwise or reduces within one robot, so
 each run's numbers are those of the run alone (``tests/unit/test_ensemble.py``
