@@ -293,6 +293,15 @@ class EnsembleSim:
             for ks in groups.values()
         ]
         """Each course's robot rows, its runs' in ``groups`` order."""
+        self.pred_rows = self.fol_rows - 1
+        self.group_fols = [
+            (
+                np.concatenate([np.arange(self.r_at[k] + 1, self.r_at[k + 1]) for k in ks]),
+                np.concatenate([np.arange(self.f_at[k], self.f_at[k + 1]) for k in ks]),
+            )
+            for ks in groups.values()
+        ]
+        """... and its followers' robot rows and their follower positions."""
         self._monitors: MonitorBatch | None = None  # rebuilt at the next step
         self.leaders = vfo_batch([s.vfo for s in sims], [s.waypoints for s in sims])
         self._scans: np.ndarray | None = None  # padded follower scans, rebuilt on a new scan
@@ -338,20 +347,19 @@ class EnsembleSim:
                 q[fk], stale[fk], halt[fk] = sims[k]._received_q(sens[k].step, sens[k].t)
         return q, stale, halt
 
-    def _los(self, poses: list[np.ndarray]) -> tuple[list[np.ndarray], np.ndarray]:
+    def _los(self, P: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
         """Each active run's (M-1,) LOS clearances, one query per course; and
         all of them end to end in follower row order (the monitors' input)."""
-        out: list[np.ndarray] = [np.empty(0)] * len(poses)
-        for world, ks in self.groups:
-            a = np.concatenate([poses[k][1:, :2] for k in ks])
-            b = np.concatenate([poses[k][:-1, :2] for k in ks])
-            los = world.segment_clearance(a, b)
-            at = 0
-            for k in ks:
-                n = len(poses[k]) - 1
-                out[k] = los[at : at + n]
-                at += n
-        return out, np.concatenate(out)
+        fa = self.f_at
+        if len(self.groups) == 1:
+            los_all = self.groups[0][0].segment_clearance(
+                P[self.fol_rows, :2], P[self.pred_rows, :2]
+            )
+        else:
+            los_all = np.empty(len(self.fol_rows))
+            for (world, _), (rows, at) in zip(self.groups, self.group_fols, strict=True):
+                los_all[at] = world.segment_clearance(P[rows, :2], P[rows - 1, :2])
+        return [los_all[fa[k] : fa[k + 1]] for k in range(len(fa) - 1)], los_all
 
     def _follower_scans(self, sens: list[Senses]) -> tuple[np.ndarray, np.ndarray]:
         """Every follower's newest scan, NaN-padded to one length (padding is
@@ -447,8 +455,8 @@ class EnsembleSim:
         sims = self._sims
         fa, ra = self.f_at, self.r_at
         poses = [s.world.poses for s in sims]
-        los_runs, los_all = self._los(poses)
         P = np.concatenate(poses)
+        los_runs, los_all = self._los(P)
         sens = self.sensing.sense(P, los_runs)
         t = sens[0].t
         faulty = self.faulty

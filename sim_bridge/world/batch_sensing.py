@@ -241,30 +241,20 @@ class BatchSensing:
         st_all = self.steppers
         ranges = g.ranges(P[g.rows])
         n, k_beams = ranges.shape
-        z = np.zeros((n, k_beams))
-        std = np.zeros(n)
-        ghosts: list[tuple[int, int, np.ndarray, np.ndarray]] = []
-        for j, k in enumerate(g.runs):
-            if k not in new:
-                continue
-            st = st_all[k]
-            lid = st.ls.scenario.lidar
-            a, b = int(g.at[j]), int(g.at[j + 1])
-            if lid.range_noise_std > 0:
-                st.rng.standard_normal(out=z[a:b])
-                std[a:b] = lid.range_noise_std
-            if lid.spurious_prob > 0:
-                ghost = st.rng.random((b - a, k_beams)) < lid.spurious_prob
-                ghosts.append((a, b, ghost, st.rng.uniform(0.0, lid.max_range, ghost.shape)))
+        z, std, ghosts = self._draws(g, new, k_beams)
         noisy = std > 0
-        if noisy.any():
+        if noisy.all():
+            ranges = np.maximum(ranges + (0.0 + std[:, None] * z), 0.0)
+        elif noisy.any():
             noise = 0.0 + std[:, None] * z
             ranges = np.where(noisy[:, None], np.maximum(ranges + noise, 0.0), ranges)
         for a, b, ghost, echo in ghosts:
             ranges[a:b] = np.where(ghost, echo, ranges[a:b])
         valid = ranges <= g.max_range  # inf (no echo) fails too
         r = np.where(valid, ranges, 0.0)
-        xy = np.stack([r * g.cos_b, r * g.sin_b], axis=-1)  # simulate_scan's fast form
+        xy = np.empty((n, k_beams, 2))  # simulate_scan's fast form, without the stack's copy
+        np.multiply(r, g.cos_b, out=xy[:, :, 0])
+        np.multiply(r, g.sin_b, out=xy[:, :, 1])
         for j, k in enumerate(g.runs):
             if k not in new:
                 continue
@@ -274,6 +264,30 @@ class BatchSensing:
             st.scan_poses = P[self.r_at[k] : self.r_at[k + 1]].copy()
             if st.lidar_faults:
                 st._lidar_faults(st.scans)
+
+    def _draws(
+        self, g: _LidarGroup, new: set[int], k_beams: int
+    ) -> tuple[np.ndarray, np.ndarray, list[tuple[int, int, np.ndarray, np.ndarray]]]:
+        """The due runs' scan draws, each from its own generator in
+        simulate_scan's order: standard normals (and each row's std, 0 for none)
+        and the ghost echoes (rows a:b, which beams, their ranges)."""
+        n = int(g.at[-1])
+        z = np.zeros((n, k_beams))
+        std = np.zeros(n)
+        ghosts: list[tuple[int, int, np.ndarray, np.ndarray]] = []
+        for j, k in enumerate(g.runs):
+            if k not in new:
+                continue
+            st = self.steppers[k]
+            lid = st.ls.scenario.lidar
+            a, b = int(g.at[j]), int(g.at[j + 1])
+            if lid.range_noise_std > 0:
+                st.rng.standard_normal(out=z[a:b])
+                std[a:b] = lid.range_noise_std
+            if lid.spurious_prob > 0:
+                ghost = st.rng.random((b - a, k_beams)) < lid.spurious_prob
+                ghosts.append((a, b, ghost, st.rng.uniform(0.0, lid.max_range, ghost.shape)))
+        return z, std, ghosts
 
     def _detect(self, P: np.ndarray, los: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         """simulate_detection over every batched run's followers at once; each
