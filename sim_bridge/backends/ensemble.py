@@ -94,6 +94,13 @@ NO_TRACE = 2**62
 PERCEPTION_ROWS = 32
 """Followers per obstacle_distances call (see EnsembleSim._obstacle_distances)."""
 
+MAX_BATCH = 200
+"""run_ensemble's default cap on the runs per ensemble. Measured once (short
+runs of 1 s, 1000 of them through run_ensemble, process CPU, load ~3): 9.25 s
+in one ensemble, 5.7-6.1 s in ensembles of 50, 100, 200 or 400: past a few
+hundred runs a larger ensemble costs more per run-step (a larger working set),
+and below that the per-call overhead it saves is already small."""
+
 CHOICES = ("q_reading", "obstacle_sign", "start_envelope")
 """The controller's string choices: one code path per value, so one per ensemble."""
 
@@ -584,7 +591,7 @@ class EnsembleSim:
 def run_ensemble(
     scenarios: Sequence[LoadedScenario],
     progress: EnsembleProgress | None = None,
-    max_batch: int | None = None,
+    max_batch: int | None = MAX_BATCH,
     trace_every: int | None = None,
 ) -> list[dict[str, Any]]:
     """Run every scenario (loaded, overrides applied) in-process; return their
@@ -593,7 +600,8 @@ def run_ensemble(
 
     Runs that differ in ``dt`` or the law's string choices go into separate
     ensembles (see :func:`mix_key`), stepped one after another; ``max_batch``
-    caps the runs per ensemble (None: no cap). ``progress(done, total, t)``
+    caps the runs per ensemble (None: no cap; the default, :data:`MAX_BATCH`,
+    is where one ensemble stops getting cheaper per run). ``progress(done, total, t)``
     counts finished runs over all ensembles. ``trace_every``: None keeps no
     trace (a sweep reads only the summaries; a Study A run's trace at every
     10 steps is about 1 MB, so 1000 runs would hold a gigabyte).
