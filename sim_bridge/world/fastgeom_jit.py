@@ -279,6 +279,97 @@ def robot_contacts_pairs(x: np.ndarray, y: np.ndarray, r: np.ndarray, hit: np.nd
 
 
 @_jit
+def _lower(run: np.ndarray, j: int, v: float) -> None:
+    """``run[j] = fmin(run[j], v)`` as monitor_accumulate writes it."""
+    if v < run[j] or run[j] != run[j]:
+        run[j] = v
+
+
+@_jit
+def _raise(run: np.ndarray, j: int, v: float) -> None:
+    """``run[j] = fmax(run[j], v)`` as monitor_accumulate writes it."""
+    if v > run[j] or run[j] != run[j]:
+        run[j] = v
+
+
+@_jit
+def _contacts(poses: np.ndarray, radii: np.ndarray, clear: np.ndarray, hits: np.ndarray) -> int:
+    """``hits[0] = clear < 0`` and ``hits[1]`` = robot_contacts_pairs's; returns
+    1 if any obstacle hit + 2 if any robot hit."""
+    m = poses.shape[0]
+    flags = 0
+    for i in range(m):
+        hits[1, i] = False
+        h = clear[i] < 0.0
+        hits[0, i] = h
+        if h:
+            flags |= 1
+    for i in range(m):
+        for j in range(i + 1, m):
+            dist = math.hypot(poses[j, 0] - poses[i, 0], poses[j, 1] - poses[i, 1])
+            if dist < radii[j] + radii[i]:
+                hits[1, i] = True
+                hits[1, j] = True
+                flags |= 2
+    return flags
+
+
+@_jit
+def monitor_step(
+    poses: np.ndarray,
+    radii: np.ndarray,
+    d: np.ndarray,
+    beta: np.ndarray,
+    clear: np.ndarray,
+    los: np.ndarray,
+    limits: np.ndarray,
+    min_d: np.ndarray,
+    max_d: np.ndarray,
+    max_beta_ratio: np.ndarray,
+    min_obst: np.ndarray,
+    min_los: np.ndarray,
+    exits_d: np.ndarray,
+    exits_b: np.ndarray,
+    exit_d: np.ndarray,
+    exit_b: np.ndarray,
+    q: np.ndarray,
+    q_sum: np.ndarray,
+    hits: np.ndarray,
+    bad: np.ndarray,
+) -> int:
+    """One Monitor step's array work in one call (monitor_fast.update_fast, for a
+    platoon of at most ``_PAIRS_UP_TO``): what :func:`robot_contacts_pairs`,
+    ``clear < 0``, :func:`monitor_accumulate`, the envelope-exit counts
+    (``exits += exit.astype(bool)``, ``exit`` bools) and ``q_sum += q`` did, in
+    that arithmetic, and the three ``any()`` after them. ``limits`` is (3, M-1):
+    d_col, d_con, beta_con; ``hits`` (2, M) is written: obstacle hit, robot hit;
+    ``bad`` (M-1,) as monitor_accumulate's. Returns ``breaks * 8 + 4 * any(bad) +
+    2 * any(robot hit) + any(obstacle hit)``. The running q minimum stays numpy's
+    ``np.fmin`` (its choice between signed zeros is not restated here)."""
+    flags = _contacts(poses, radii, clear, hits)
+    breaks = 0
+    for j in range(len(d)):
+        dj = d[j]
+        bj = beta[j]
+        far = dj >= limits[1, j]
+        fov = bj >= limits[2, j]
+        blocked = los[j] <= 0.0
+        vis_break = far or fov or blocked
+        breaks += vis_break
+        bad[j] = (dj <= limits[0, j]) or vis_break or hits[0, j + 1] or hits[1, j + 1]
+        flags |= 4 * bad[j]
+        _lower(min_d, j, dj)
+        _raise(max_d, j, dj)
+        _raise(max_beta_ratio, j, bj / limits[2, j])
+        _lower(min_obst, j, clear[j + 1])
+        _lower(min_los, j, los[j])
+        exits_d[j] += exit_d[j]
+        exits_b[j] += exit_b[j]
+        q_sum[j] += q[j]
+    return breaks * 8 + flags
+
+
+@_jit
 def move_anchors(
     p: np.ndarray, anchor: np.ndarray, anchor_t: np.ndarray, t: float, distance: float
 ) -> float:

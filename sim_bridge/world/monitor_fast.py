@@ -50,6 +50,9 @@ class _Running:
         self.envelope_exits_beta = np.zeros(n, dtype=np.int64)
         self.q_out_min = np.ones(n)
         self.bad = np.zeros(n, dtype=bool)
+        # fastgeom_jit.monitor_step's packed limits and its (2, M) hit rows
+        self.limits = np.array((self.d_col, self.d_con, self.beta_con))
+        self.hits = np.zeros((2, n + 1), dtype=bool)
 
     def copy_into(self, followers: list[FollowerStats]) -> None:
         for j, fs in enumerate(followers):
@@ -85,6 +88,11 @@ def update_fast(
     beta = np.abs(np.arctan2(np.sin(beta), np.cos(beta)))
     los = mon.world.segment_clearance(p[1:], p[:-1]) if los is None else np.asarray(los)
     jit = fastpath.jit_enabled()
+    fused = _fusable(diag) if jit and len(p) <= _PAIRS_UP_TO else None
+    if fused is not None:
+        _step_fused(mon, acc, t, poses, d, beta, clear, los, *fused)
+        mon.progress(t, p, leader_done)
+        return
     # Robot-robot collisions (all pairs: eq. 16 is only for neighbours).
     if jit and len(p) <= _PAIRS_UP_TO:
         hit_robot = np.zeros(len(p), dtype=bool)
@@ -119,6 +127,63 @@ def update_fast(
         mon._q_sum += q
     mon.leader_min_clearance = min(mon.leader_min_clearance, float(clear[0]))
     mon.progress(t, p, leader_done)
+
+
+_F8 = np.dtype(np.float64)
+_B1 = np.dtype(np.bool_)
+
+
+def _fusable(
+    diag: dict[str, np.ndarray] | None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """``diag``'s exit_d, exit_b and q_out when the fused kernel takes them as
+    they are: bool exits (what ``astype(bool)`` leaves unchanged), float q."""
+    if diag is None:
+        return None
+    ed, eb, q = diag["exit_d"], diag["exit_b"], diag["q_out"]
+    if not (type(ed) is np.ndarray and type(eb) is np.ndarray and type(q) is np.ndarray):
+        return None
+    return (ed, eb, q) if ed.dtype == _B1 and eb.dtype == _B1 and q.dtype == _F8 else None
+
+
+def _step_fused(
+    mon: Monitor,
+    acc: _Running,
+    t: float,
+    poses: np.ndarray,
+    d: np.ndarray,
+    beta: np.ndarray,
+    clear: np.ndarray,
+    los: np.ndarray,
+    exit_d: np.ndarray,
+    exit_b: np.ndarray,
+    q: np.ndarray,
+) -> None:
+    """The rest of :func:`update_fast` after the geometry, for a small platoon
+    with the batch controller's diag: the contacts, the running statistics, the
+    envelope exits and the q sum in one compiled call
+    (``fastgeom_jit.monitor_step``), then the same events and counts in the
+    same order as the unfused path; the q minimum stays ``np.fmin``."""
+    code = fastgeom_jit.monitor_step(
+        poses, mon.radii, d, beta, clear, los, acc.limits, acc.min_d, acc.max_d,
+        acc.max_beta_ratio, acc.min_obstacle_clearance, acc.min_los_clearance,
+        acc.envelope_exits_d, acc.envelope_exits_beta, exit_d, exit_b, q, mon._q_sum,
+        acc.hits, acc.bad,
+    )  # fmt: skip
+    if code & 7:  # a collision or a broken hard constraint: the rare branches
+        hit_obst, hit_robot = acc.hits[0], acc.hits[1]
+        if code & 1:
+            mon.collisions_obstacle += int(np.sum(hit_obst))
+            for i in np.flatnonzero(hit_obst)[:3]:
+                mon.event(t, mon.ids[i], "collision", "obstacle collision")
+        if code & 2:
+            mon.collisions_robot += int(np.sum(hit_robot)) // 2 or 1
+        if code & 4:
+            checks = (d <= mon.d_col, d >= mon.d_con, beta >= mon.beta_con, los <= 0.0)
+            _violations(mon, t, np.flatnonzero(acc.bad), checks, hit_obst[1:], hit_robot[1:])
+    mon.visibility_breaks += code >> 3
+    np.fmin(acc.q_out_min, q, out=acc.q_out_min)
+    mon.leader_min_clearance = min(mon.leader_min_clearance, float(clear[0]))
 
 
 def _accumulate(

@@ -6,7 +6,8 @@
 # functions of agent/control it calls are today's (their own references are
 # tests/reference/*_v1.py), so the two differ only in the step's own code and,
 # through the one added __init__, in the world's sensors (ReferenceWorldStepper,
-# tests/reference/sensors_v1.py).
+# tests/reference/sensors_v1.py), and (one added account) in the monitor's fast path
+# (tests/reference/monitor_fast_v1.py).
 """BatchSim with the step of commit 56316ce."""
 
 from __future__ import annotations
@@ -29,6 +30,8 @@ from sim_bridge.backends.inprocess import BatchSim
 from sim_bridge.backends.stepper import Senses
 from sim_bridge.faults.spec import active
 from sim_bridge.scenario import LoadedScenario
+from sim_bridge.world import fastpath
+from tests.reference.monitor_fast_v1 import update_fast
 from tests.reference.sensors_v1 import ReferenceWorldStepper
 
 
@@ -52,6 +55,23 @@ class ReferenceBatchSim(BatchSim):
     def __init__(self, ls: LoadedScenario, trace_every: int = 10, ticks_dir: object = None) -> None:
         super().__init__(ls, trace_every, ticks_dir)
         self.world = ReferenceWorldStepper(ls)  # the same seed, nothing drawn yet
+
+    def account(
+        self,
+        t: float,
+        P: np.ndarray,
+        sen: Senses,
+        diag: dict[str, np.ndarray],
+        u: np.ndarray,
+        w: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """BatchSim.account with Monitor.update's fast path as of commit 9138402
+        (tests/reference/monitor_fast_v1.py; added with the fused monitor)."""
+        if fastpath.enabled():
+            update_fast(self.monitor, t, P, diag, self.leader.done, sen.los_clearance)
+        else:
+            self.monitor.update(t, P, diag, self.leader.done, los=sen.los_clearance)
+        return self.command_faults(t, u, w)
 
     def step(self) -> dict[str, np.ndarray]:
         P = self.world.poses
