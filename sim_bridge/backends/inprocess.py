@@ -198,6 +198,11 @@ class BatchSim:
         self._filter_any = bool(self.scan_filter[1:].any())
         self._filter_on = (self.scan_filter[1:] > 0)[:, None, None]
         self._rear_f = self.rear_mask[1:]
+        self._halt_clear: np.ndarray | None = None
+        """The all-False halt flags the step made last (``halt_prev`` is it until a
+        halt is sent): the step then knows no halt arrives without looking."""
+        self._no_stale = np.zeros(self.m - 1, dtype=bool)
+        self._no_stale.flags.writeable = False  # _received_q's q_stale without link faults
         self._padded: tuple[list[np.ndarray], tuple[np.ndarray, ...], np.ndarray, int] | None = None
         """The scans stacked by ``pad_scans`` (the scans list, its arrays, the stack,
         the first robot in it): a scan lasts ``lidar_every`` steps, the stack is
@@ -246,12 +251,7 @@ class BatchSim:
         if self._filter_any:
             pts = np.where(self._filter_on, drop_isolated(pts, self.scan_filter[1:]), pts)
         d, beta = range_bearing(sen.rel)
-        q_rx, q_stale, halt_rx = self._received_q(sen.step, t)
-        # The follower mask only while the follower's q arrives (it is there).
-        if q_stale.any():
-            rear = np.where(_then(q_stale, False), 0.0, self.rear_mask)[1:]
-        else:
-            rear = self._rear_f
+        clean_q, q_rx, q_stale, halt_rx, rear = self._q_now(sen.step, t)
         d_l, d_r, d_wl, d_wr = obstacle_distances(pts, sen.rel, self.mask_r, rear)
         # Lost predecessor: stop translating, send q = 0 (docs/safety.md).
         visible = self.visibility(sen)
@@ -262,14 +262,19 @@ class BatchSim:
         out = apc_step(
             self.params, self.state, ApcInput(d, beta, d_l, d_r, d_wl, d_wr, q_in), self.dt
         )
-        if seen_all and not (q_stale[1:].any() or halt_rx[1:].any()):
+        if seen_all and (clean_q or not (q_stale[1:].any() or halt_rx[1:].any())):
             halt = np.zeros(self.m - 1, dtype=bool)  # what halt_mask gives then
+            self._halt_clear = halt
         else:
             halt = halt_mask(visible, q_stale, halt_rx)
             if halt.any():
                 q_out = np.where(halt, 0.0, out.q_out)
                 out = replace(out, q_out=q_out, diag={**out.diag, "q_out": q_out})
-        self.note_lost(t, visible, halt)
+        if seen_all:  # note_lost's work when every predecessor is seen
+            self.halt_prev = halt
+            self.lost = ~visible
+        else:
+            self.note_lost(t, visible, halt)
         self.state = out.state
         lead = self.leader_step(q_rx, lead_pts)
         u = np.empty(self.m)
@@ -287,6 +292,23 @@ class BatchSim:
         self.world.advance(u, w)
         self.trace_step(t, P, out.diag, u, q_rx)
         return out.diag
+
+    def _q_now(
+        self, k: int, t: float
+    ) -> tuple[bool, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(clean, q_rx, q_stale, halt_rx, the follower mask half-angles) of step k:
+        ``clean`` when no link fault is set and no halt was sent last step, so
+        every q arrives, none is stale and none carries a halt (what
+        :meth:`_received_q` and the any() calls on its flags would say then)."""
+        if not self.q_filters and self.halt_prev is self._halt_clear:
+            return True, self.q_prev, self._no_stale, self.halt_prev, self._rear_f
+        q_rx, q_stale, halt_rx = self._received_q(k, t)
+        # The follower mask only while the follower's q arrives (it is there).
+        if q_stale.any():
+            rear = np.where(_then(q_stale, False), 0.0, self.rear_mask)[1:]
+        else:
+            rear = self._rear_f
+        return False, q_rx, q_stale, halt_rx, rear
 
     def _stacked_scans(self, scans: list[np.ndarray], first: int = 1) -> np.ndarray:
         """``pad_scans(scans[first:])``, made once per scan: the same list holding
