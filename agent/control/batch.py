@@ -146,15 +146,30 @@ def _fits(st: ApcState, x: ApcInput, m: int) -> bool:
 _TWO_PI = 2 * np.pi
 
 
+def _modes(p: ApcParams) -> tuple[float, int]:
+    """(the obstacle term's sign, the q reading's index) the kernels take, kept
+    on ``p`` as :func:`prepared_params` keeps its rows."""
+    modes = p.__dict__.get("_batch_modes")
+    if modes is None:
+        sign = 1.0 if p.obstacle_sign == "printed" else -1.0
+        modes = p.__dict__["_batch_modes"] = (sign, Q_READINGS.index(p.q_reading))
+    return modes
+
+
 def apc_step_batch(p: ApcParams, st: ApcState, x: ApcInput, dt: float) -> ApcOutput:
     """:func:`agent.control.apc.apc_step` on (M,) arrays, the same bits
     (eqs. 8-30): numba loops for the arithmetic, numpy for log, cos, sin and
     mod. The diag values and the new state are rows of two arrays made fresh
     each call."""
-    m = int(np.shape(x.d)[0]) if np.ndim(x.d) == 1 else -1
+    xd = x.d
+    if type(xd) is np.ndarray:
+        m = xd.shape[0] if xd.ndim == 1 else -1
+    else:
+        m = int(np.shape(xd)[0]) if np.ndim(xd) == 1 else -1
     if not jit_enabled() or m < 1 or not _fits(st, x, m):
         return _step(p, st, x, dt, NUMPY)
     prm = prepared_params(p, m)
+    sign, q_reading = _modes(p)
     xin = np.array((x.d, x.beta, x.d_l, x.d_r, x.d_wl, x.d_wr, x.q_in), dtype=float)
     packed = st.__dict__.get("_packed")
     if packed is not None and packed[0] is st.rho_lo_d:
@@ -176,14 +191,26 @@ def apc_step_batch(p: ApcParams, st: ApcState, x: ApcInput, dt: float) -> ApcOut
     np.cos(beta, out=cs[0])
     np.sin(beta, out=cs[1])
     exits = np.empty((2, m), dtype=np.int64)
-    sign = 1.0 if p.obstacle_sign == "printed" else -1.0
-    kj.apc_rest(prm, f, b, obst, rho, cs, dt, sign, Q_READINGS.index(p.q_reading), exits, ex_in)
+    kj.apc_rest(prm, f, b, obst, rho, cs, dt, sign, q_reading, exits, ex_in)
     valid = b[kj.B_VALID]
-    started = st.started | valid if b[kj.B_INIT].any() else st.started
+    # B_INIT is valid & ~started: with none set, started | valid == started, so
+    # the or is taken every step (the same values) instead of asking any() first
+    started = st.started | valid
     lo_d = f[kj.F_LO_D]
-    new = ApcState(lo_d, f[kj.F_HI_D], f[kj.F_LO_B], f[kj.F_HI_B], exits[0], exits[1], started)
-    # the next call reads the envelope and the counters from these blocks, unstacked
-    object.__setattr__(new, "_packed", (lo_d, f[kj.F_LO_D : kj.F_HI_B + 1], exits))
+    # ApcState(...) without the frozen __init__'s seven object.__setattr__ calls
+    # (a plain frozen dataclass: the same fields, the same object); the next call
+    # reads the envelope and the counters from the _packed blocks, unstacked
+    new = object.__new__(ApcState)
+    new.__dict__.update(
+        rho_lo_d=lo_d,
+        rho_hi_d=f[kj.F_HI_D],
+        rho_lo_b=f[kj.F_LO_B],
+        rho_hi_b=f[kj.F_HI_B],
+        exits_d=exits[0],
+        exits_b=exits[1],
+        started=started,
+        _packed=(lo_d, f[kj.F_LO_D : kj.F_HI_B + 1], exits),
+    )
     diag = {
         "valid": valid,
         "d": f[kj.F_D],
