@@ -64,6 +64,13 @@ class FastGeometry:
         self.pts_y = np.concatenate([self.sy, self.qy, self.cy])
         self.has_bounds = self.bounds is not None
         self.bounds_arr = np.asarray(self.bounds if self.bounds is not None else [0.0] * 4, float)
+        # The same constants packed per kind, for the one-call kernels
+        # (fastgeom_jit.clearance_full / segment_clearance_full): fewer arguments.
+        self.poly = np.array([self.pax, self.pay, self.pby, self.pdx, self.pdy], dtype=float)
+        self.segs = np.array(
+            [self.sx, self.sy, self.ex, self.ey, self.ee_safe, self.qx, self.qy], dtype=float
+        )
+        self.disc_rows = np.array([self.cx, self.cy, self.cr], dtype=float)
 
     def _inside_jit(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
         out = np.empty(len(px), dtype=bool)
@@ -93,15 +100,12 @@ class FastGeometry:
 
     def clearance(self, pts: np.ndarray) -> np.ndarray:
         """World._clearance_chunk for (M, 2) points."""
-        px, py = pts[:, 0], pts[:, 1]
-        if fastpath.jit_enabled():
-            inside = self._inside_jit(px, py)
-            out = np.empty(len(pts))
-            fastgeom_jit.clearance(
-                px, py, self.sx, self.sy, self.ex, self.ey, self.ee_safe,
-                self.cx, self.cy, self.cr, inside, out,
+        if fastpath.jit_enabled():  # inside_solid then clearance, in one call
+            return fastgeom_jit.clearance_full(
+                pts, self.has_bounds, self.bounds_arr, self.poly, self.starts, self.segs,
+                self.disc_rows,
             )  # fmt: skip
-            return out
+        px, py = pts[:, 0], pts[:, 1]
         dist = np.full(len(pts), np.inf)
         if self.n_seg:
             wx = px[:, None] - self.sx
@@ -120,16 +124,11 @@ class FastGeometry:
     def segment_clearance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """World._segment_clearance_chunk for (M, 2) segment ends a, b."""
         m = len(a)
-        if fastpath.jit_enabled():
-            ins = self._inside_jit(
-                np.concatenate([a[:, 0], b[:, 0]]), np.concatenate([a[:, 1], b[:, 1]])
-            )
-            out = np.empty(m)
-            fastgeom_jit.segment_clearance(
-                a, b, self.sx, self.sy, self.ex, self.ey, self.ee_safe, self.qx, self.qy,
-                self.cx, self.cy, self.cr, ins[:m] | ins[m:], out,
+        if fastpath.jit_enabled():  # the ends' solid test, then the distances, in one call
+            return fastgeom_jit.segment_clearance_full(
+                a, b, self.has_bounds, self.bounds_arr, self.poly, self.starts, self.segs,
+                self.disc_rows,
             )  # fmt: skip
-            return out
         ax, ay = a[:, 0:1], a[:, 1:2]
         ux, uy = b[:, 0:1] - ax, b[:, 1:2] - ay  # query segment a + t u
         n, nd = self.n_seg, self.n_disc

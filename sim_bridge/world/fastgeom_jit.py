@@ -218,6 +218,74 @@ def segment_clearance(
 
 
 @_jit
+def clearance_full(
+    pts: np.ndarray,
+    has_bounds: bool,
+    bounds: np.ndarray,
+    poly: np.ndarray,
+    starts: np.ndarray,
+    segs: np.ndarray,
+    discs: np.ndarray,
+) -> np.ndarray:
+    """FastGeometry.clearance's two calls (:func:`inside_solid` then
+    :func:`clearance` on ``pts[:, 0]``, ``pts[:, 1]``) in one: the same loops on
+    the same values, the world's constants packed per kind (``poly`` rows pax,
+    pay, pby, pdx, pdy; ``segs`` sx, sy, ex, ey, ee_safe, qx, qy; ``discs`` cx,
+    cy, cr), so a call unboxes 7 arguments instead of 23."""
+    m = pts.shape[0]
+    px = pts[:, 0]
+    py = pts[:, 1]
+    inside = np.empty(m, dtype=np.bool_)
+    inside_solid(
+        px, py, has_bounds, bounds, poly[0], poly[1], poly[2], poly[3], poly[4], starts, inside
+    )
+    out = np.empty(m)
+    clearance(
+        px, py, segs[0], segs[1], segs[2], segs[3], segs[4], discs[0], discs[1], discs[2],
+        inside, out,
+    )  # fmt: skip
+    return out
+
+
+@_jit
+def segment_clearance_full(
+    a: np.ndarray,
+    b: np.ndarray,
+    has_bounds: bool,
+    bounds: np.ndarray,
+    poly: np.ndarray,
+    starts: np.ndarray,
+    segs: np.ndarray,
+    discs: np.ndarray,
+) -> np.ndarray:
+    """FastGeometry.segment_clearance's work in one call: :func:`inside_solid` on
+    the 2 M ends (a's, then b's, as the two concatenates laid them out), either
+    end inside, then :func:`segment_clearance`; constants packed as in
+    :func:`clearance_full`."""
+    m = a.shape[0]
+    xs = np.empty(2 * m)
+    ys = np.empty(2 * m)
+    for i in range(m):
+        xs[i] = a[i, 0]
+        ys[i] = a[i, 1]
+        xs[m + i] = b[i, 0]
+        ys[m + i] = b[i, 1]
+    ins = np.empty(2 * m, dtype=np.bool_)
+    inside_solid(
+        xs, ys, has_bounds, bounds, poly[0], poly[1], poly[2], poly[3], poly[4], starts, ins
+    )
+    ends = np.empty(m, dtype=np.bool_)
+    for i in range(m):
+        ends[i] = ins[i] or ins[m + i]
+    out = np.empty(m)
+    segment_clearance(
+        a, b, segs[0], segs[1], segs[2], segs[3], segs[4], segs[5], segs[6], discs[0],
+        discs[1], discs[2], ends, out,
+    )  # fmt: skip
+    return out
+
+
+@_jit
 def monitor_accumulate(
     d: np.ndarray,
     beta: np.ndarray,

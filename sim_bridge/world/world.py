@@ -271,12 +271,12 @@ class World:
         an obstacle iff ``clearance(p) < r``.
         """
         pts = np.asarray(points, dtype=float).reshape(-1, 2)
-        out = np.empty(len(pts))
         nshape = max(1, len(self.segments) + len(self.discs))
         step = max(1, _CHUNK_ELEMS // nshape)
         chunk = self._fast.clearance if fastpath.enabled() else self._clearance_chunk
         if len(pts) <= step:
             return chunk(pts)
+        out = np.empty(len(pts))
         for i in range(0, len(pts), step):
             out[i : i + step] = chunk(pts[i : i + step])
         return out
@@ -312,7 +312,6 @@ class World:
         """
         a = np.asarray(a, dtype=float).reshape(-1, 2)
         b = np.asarray(b, dtype=float).reshape(-1, 2)
-        out = np.empty(len(a))
         nshape = max(1, len(self.segments) + len(self.discs))
         step = max(1, _CHUNK_ELEMS // (4 * nshape))
         chunk = (
@@ -320,6 +319,7 @@ class World:
         )
         if len(a) <= step:
             return chunk(a, b)
+        out = np.empty(len(a))
         for i in range(0, len(a), step):
             out[i : i + step] = chunk(a[i : i + step], b[i : i + step])
         return out
