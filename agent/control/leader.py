@@ -163,6 +163,34 @@ def _switch_checked(
         i += 1
 
 
+def _switch_with(
+    p: VfoParams,
+    i: int,
+    x: float,
+    y: float,
+    c: float,
+    s: float,
+    wps: np.ndarray,
+    pts: np.ndarray,
+) -> tuple[int, bool, float]:
+    """:func:`_switch_checked` given its ``np.cos(th)``, ``np.sin(th)`` (as floats:
+    :func:`vfo_step` needs them too), returning also its distance to waypoint
+    ``i`` (the ``np.hypot`` vfo_step would take again on the same values)."""
+    while True:
+        last = i >= len(wps) - 1
+        dist = float(np.hypot(wps[i, 0] - x, wps[i, 1] - y))
+        if last:
+            return (i, True, dist) if dist <= p.goal_tolerance else (i, False, dist)
+        if dist > p.waypoint_tolerance:
+            return i, False, dist
+        if dist > p.goal_tolerance:
+            dx, dy = wps[i + 1, 0] - x, wps[i + 1, 1] - y
+            goal = np.array([c * dx + s * dy, -s * dx + c * dy])
+            if not line_clear(pts, goal, p.radius + p.clearance_margin):
+                return i, False, dist
+        i += 1
+
+
 def vfo_step(
     p: VfoParams,
     st: LeaderState,
@@ -180,7 +208,11 @@ def vfo_step(
     wps = np.asarray(waypoints, dtype=float).reshape(-1, 2)
     qf = float(q_in)
     q = (0.0 if qf < 0.0 else 1.0 if qf > 1.0 else qf) if math.isfinite(qf) else 0.0
-    pv = [float(v) for v in pose]
+    # ndarray.tolist gives the same Python floats as float() of each element
+    if type(pose) is np.ndarray and pose.ndim == 1 and pose.dtype == np.float64:
+        pv = pose.tolist()
+    else:
+        pv = [float(v) for v in pose]
     if st.done or len(wps) == 0 or not all(math.isfinite(v) for v in pv):
         return LeaderOutput(0.0, 0.0, LeaderState(st.waypoint, st.done or len(wps) == 0), None)
     x, y, th = pv
@@ -189,10 +221,14 @@ def vfo_step(
         pts = np.asarray(scan, dtype=float).reshape(-1, 2)
         if not (kj.rows_finite(pts) if batch.jit_loaded() else np.isfinite(pts).all()):
             pts = pts[np.all(np.isfinite(pts), axis=1)]
+    # np.cos(th), np.sin(th) and the distance to the waypoint: once each (the
+    # waypoint switch with a scan takes them on the same values)
+    cos_th = sin_th = dist = math.nan
     if pts is None:
         i, done = waypoint_progress(p, st.waypoint, x, y, wps)
     else:
-        i, done = _switch_checked(p, st.waypoint, x, y, th, wps, pts)
+        cos_th, sin_th = float(np.cos(th)), float(np.sin(th))
+        i, done, dist = _switch_with(p, st.waypoint, x, y, cos_th, sin_th, wps, pts)
     if done:
         return LeaderOutput(0.0, 0.0, LeaderState(i, True), None)
     # Python floats from here on (numpy's results converted exactly; theta_a is
@@ -200,13 +236,14 @@ def vfo_step(
     # float's, the same bits
     gx, gy = float(wps[i, 0]), float(wps[i, 1])
     ex, ey = gx - x, gy - y
-    dist = float(np.hypot(ex, ey))
+    if pts is None:
+        dist = float(np.hypot(ex, ey))
+        cos_th, sin_th = float(np.cos(th)), float(np.sin(th))
     # Field magnitude: cruise speed far away, shrinking near the goal only.
     gain = p.k_p if dist * p.k_p < p.cruise_speed else p.cruise_speed / dist
     hx, hy = gain * ex, gain * ey
     theta_a = np.arctan2(hy, hx)
     # d/dt of h for a static goal: h' = -gain * p' (gain treated as locally constant).
-    cos_th, sin_th = float(np.cos(th)), float(np.sin(th))
     hdx = -gain * st.prev_u * cos_th
     hdy = -gain * st.prev_u * sin_th
     hn2 = max(hx * hx + hy * hy, 1e-9)
