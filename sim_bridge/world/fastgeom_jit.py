@@ -286,6 +286,19 @@ def segment_clearance_full(
 
 
 @_jit
+def all_positive(a: np.ndarray, b: np.ndarray) -> bool:
+    """``a.min() > 0 and b.min() > 0`` for non-empty float arrays in one call
+    (a NaN fails, as its min would)."""
+    for i in range(len(a)):
+        if not a[i] > 0:
+            return False
+    for i in range(len(b)):  # noqa: SIM110 - a plain loop for numba (no generators)
+        if not b[i] > 0:
+            return False
+    return True
+
+
+@_jit
 def monitor_accumulate(
     d: np.ndarray,
     beta: np.ndarray,

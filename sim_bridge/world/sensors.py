@@ -187,10 +187,12 @@ def simulate_detection(
     m = len(fol)
     beta = rows(beta_con, m)
     dcon = rows(d_con, m)
-    if m and not (beta.min() > 0 and dcon.min() > 0):  # NaN fails too
+    jit = fastpath.jit_enabled()
+    if m and not (
+        fastgeom_jit.all_positive(beta, dcon) if jit else (beta.min() > 0 and dcon.min() > 0)
+    ):  # NaN fails too
         raise ValueError("beta_con, d_con: must be > 0")
 
-    jit = fastpath.jit_enabled()
     c, s = np.cos(fol[:, 2]), np.sin(fol[:, 2])
     if jit:  # the arithmetic below in one loop, the same bits
         bx, by = np.empty(m), np.empty(m)
