@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from agent.control import batch
+from agent.control import batch_jit as kj
 from agent.control.apc import ApcInput, ApcParams, ApcState, apc_step
 from agent.control.guard import clamp_command
 from agent.control.leader import LeaderOutput, LeaderState, vfo_params, vfo_step
@@ -171,8 +172,9 @@ class BatchSim:
         self.joystick = None  # leader.trace: the recorded joystick trace it replays
         if ls.configs[0].leader.trace is not None:
             self.joystick = read_trace(ls.configs[0].leader.trace)
-        self.u_max = np.array([c.controller.u_max for c in ls.configs])
-        self.w_max = np.array([c.controller.w_max for c in ls.configs])
+        # (M,) contiguous floats: what clamp_command's batch.rows makes of them
+        self.u_max = np.array([c.controller.u_max for c in ls.configs], dtype=float)
+        self.w_max = np.array([c.controller.w_max for c in ls.configs], dtype=float)
         self.q_prev = np.zeros(self.m - 1)  # q sent by follower j to its predecessor, last step
         self.halt_prev = np.zeros(self.m - 1, dtype=bool)  # ... and its halt flag
         # q_drop / q_delay / q_cut: what each predecessor receives of q_prev (docs/safety.md)
@@ -255,10 +257,12 @@ class BatchSim:
         d_l, d_r, d_wl, d_wr = obstacle_distances(pts, sen.rel, self.mask_r, rear)
         # Lost predecessor: stop translating, send q = 0 (docs/safety.md).
         visible = self.visibility(sen)
-        seen_all = bool(visible.all())
+        seen_all = all(visible.tolist())  # bool(visible.all()), without its wrapper
         if not seen_all:
             d = np.where(visible, d, np.nan)
-        q_in = _then(q_rx[1:], 1.0)
+        q_in = np.empty(self.m - 1, dtype=q_rx.dtype)  # _then(q_rx[1:], 1.0), in place
+        q_in[:-1] = q_rx[1:]
+        q_in[-1] = 1.0
         out = apc_step(
             self.params, self.state, ApcInput(d, beta, d_l, d_r, d_wl, d_wr, q_in), self.dt
         )
@@ -281,7 +285,12 @@ class BatchSim:
         w = np.empty(self.m)
         u[0], w[0] = lead.u, lead.w
         u[1:], w[1:] = out.u, out.w
-        u, w = clamp_command(u, w, self.u_max, self.w_max)
+        if batch.jit_loaded():  # clamp_command's own kernel on these (M,) float rows
+            uw = np.empty((2, self.m))
+            kj.clamp_rows(u, w, self.u_max, self.w_max, uw)
+            u, w = uw[0], uw[1]
+        else:
+            u, w = clamp_command(u, w, self.u_max, self.w_max)
         if self.recorder is not None:
             self.recorder.record(self, sen, visible, q_rx, q_stale, halt_rx, out, lead, u, w, halt)
         self.q_prev = out.q_out

@@ -23,6 +23,7 @@ import numpy as np
 
 from sim_bridge.faults.spec import BurstDropout, dropout_p
 from sim_bridge.scenario import LoadedScenario
+from sim_bridge.world import fastgeom_jit as fj
 from sim_bridge.world import fastpath
 from sim_bridge.world.kinematics import integrate_unicycle, wrap_angle
 from sim_bridge.world.realism import Realism
@@ -41,8 +42,6 @@ def _integrate(poses: np.ndarray, u: np.ndarray, w: np.ndarray, dt: float) -> np
     m = len(poses)
     if not (fastpath.jit_enabled() and poses.shape == (m, 3) and u.shape == w.shape == (m,)):
         return integrate_unicycle(poses, u, w, dt)
-    from sim_bridge.world import fastgeom_jit as fj
-
     half, safe, mid = np.empty(m), np.empty(m), np.empty(m)
     small = np.empty(m, dtype=bool)
     in_range = fj.arc_prepare(poses, u, w, dt, half, safe, mid, small)

@@ -73,6 +73,19 @@ class FollowerStats:
     q_out_mean: float = 0.0
 
 
+_FAST: list[Any] = []
+"""monitor_fast.update_fast, imported on the first call (it imports this module;
+a function-level import costs ~0.5 us a step)."""
+
+
+def _update_fast() -> Any:
+    if not _FAST:
+        from sim_bridge.world.monitor_fast import update_fast
+
+        _FAST.append(update_fast)
+    return _FAST[0]
+
+
 @dataclass
 class Monitor:
     world: World
@@ -131,9 +144,7 @@ class Monitor:
         it replaces. Both give the same summary bit for bit. One monitor should
         stay on one path for a whole run."""
         if fastpath.enabled():
-            from sim_bridge.world.monitor_fast import update_fast
-
-            update_fast(self, t, poses, diag, leader_done, los)
+            _update_fast()(self, t, poses, diag, leader_done, los)
         else:
             self._update_reference(t, poses, diag, leader_done, los)
 
