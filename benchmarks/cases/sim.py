@@ -460,22 +460,36 @@ _STEP_REFERENCE = [
     ("agent.control.batch", "obstacle_distances_batch", "tests.reference.batch_v1"),
     ("agent.control.batch", "_fits", "tests.reference.batch_v1"),
     ("sim_bridge.backends.inprocess", "vfo_step", "tests.reference.leader_v2"),
+    # the speed4 pass: apc_step_batch and the world's two queries before it (the
+    # monitor's fast path before it is ReferenceBatchSim's own, monitor_fast_v1.py)
+    ("agent.control.batch", "apc_step_batch", "tests.reference.batch_v2"),
+    ("sim_bridge.world.fastgeom", "FastGeometry.clearance", "tests.reference.fastgeom_v1"),
+    (
+        "sim_bridge.world.fastgeom",
+        "FastGeometry.segment_clearance",
+        "tests.reference.fastgeom_v1",
+    ),
 ]
 """What a ``ReferenceBatchSim`` (tests/reference/inprocess_v1.py: the step and,
 through sensors_v1.py, the world's sensors and advance before issue 13 part 4's
-trim) does not carry itself, put back by :func:`reference_step_code`."""
+trim) does not carry itself, put back by :func:`reference_step_code`
+(``Class.attr``: a method, set back on the class)."""
 
 
 @contextlib.contextmanager
 def reference_step_code() -> Any:
     """Run the block with the functions of :data:`_STEP_REFERENCE` as they were
-    before the single-run trim (agent/control's perception work arrays, the
-    state check of ``apc_step_batch``, the leader's numpy scalars)."""
+    before the single-run trims (agent/control's perception work arrays, the
+    state check of ``apc_step_batch``, the leader's numpy scalars; speed4's
+    ``apc_step_batch`` and the world's clearance queries)."""
     saved = []
-    for mod_name, name, ref in _STEP_REFERENCE:
-        mod = importlib.import_module(mod_name)
-        saved.append((mod, name, getattr(mod, name)))
-        setattr(mod, name, getattr(importlib.import_module(ref), name))
+    for mod_name, dotted, ref in _STEP_REFERENCE:
+        owner: Any = importlib.import_module(mod_name)
+        *cls, name = dotted.split(".")
+        for c in cls:
+            owner = getattr(owner, c)
+        saved.append((owner, name, owner.__dict__[name] if cls else getattr(owner, name)))
+        setattr(owner, name, getattr(importlib.import_module(ref), name))
     try:
         yield
     finally:
