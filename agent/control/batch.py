@@ -277,10 +277,16 @@ def compensate_fits(points: Any, pose_at_scan: Any, pose_now: Any) -> bool:
     m = points.shape[0]
     return (
         points.shape[2] == 2
-        and np.shape(pose_at_scan) == (m, 3)
-        and np.shape(pose_now) == (m, 3)
+        and _shape(pose_at_scan) == (m, 3)
+        and _shape(pose_now) == (m, 3)
         and points.dtype == np.float64
     )
+
+
+def _shape(a: Any) -> tuple[int, ...]:
+    """``np.shape(a)``, read straight off an ndarray (np.shape's dispatch costs
+    ~0.4 us a call, the step makes several)."""
+    return a.shape if type(a) is np.ndarray else np.shape(a)
 
 
 def compensate_fits_one(points: Any, pose_at_scan: Any, pose_now: Any) -> bool:
@@ -306,7 +312,7 @@ def obstacle_fits(points: Any, pred: Any) -> bool:
     return (
         points.shape[2] == 2
         and points.shape[1] > 0
-        and np.shape(pred) == (points.shape[0], 2)
+        and _shape(pred) == (points.shape[0], 2)
         and points.dtype == np.float64
     )
 
