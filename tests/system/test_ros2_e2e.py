@@ -9,6 +9,7 @@ a Twist the rmw_zenoh way on ``/sim/leader/cmd_vel`` for a while, then falls sil
 from __future__ import annotations
 
 import contextlib
+import itertools
 import json
 import os
 import signal
@@ -283,8 +284,14 @@ def test_every_topic_arrives_with_the_rmw_zenoh_attachment_and_decodes(run) -> N
             seqs.append(a.seq)
             assert abs(a.stamp_ns / 1e9 - time.time()) < 600  # epoch time
             TS.deserialize_cdr(payload, typename)
-        if "/cmd_vel/" not in key:  # each publisher counts up by one: nothing lost on loopback
-            assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), key
+        if "/cmd_vel/" not in key:
+            # each publisher numbers its messages in order: never a repeat or a
+            # reorder. Not "no gap": rmw_zenoh publishes KEEP_LAST topics with
+            # Zenoh's DROP congestion control (BLOCK only for RELIABLE +
+            # KEEP_ALL), so a loaded machine may drop one (a CI run lost 3 of f2's
+            # odom), which is what a ROS 2 subscriber would see too.
+            assert all(b > a for a, b in itertools.pairwise(seqs)), key
+            assert seqs[0] >= 1, key
 
 
 def test_content_matches_what_the_platoon_published(run) -> None:
