@@ -487,6 +487,21 @@ def _rear_list(
 
 
 @_jit
+def _row_of(offs: np.ndarray, j: int) -> int:
+    """The row whose points ``offs[row] <= j < offs[row + 1]`` hold point j (the
+    last such row where rows are empty): a binary search, where a walk from row 0
+    cost the square of the rows in an ensemble of hundreds of followers."""
+    lo, hi = 0, offs.shape[0] - 1  # offs[lo] <= j < offs[hi]
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if offs[mid] <= j:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+@_jit
 def perceive_rear(
     offs: np.ndarray,
     o: np.ndarray,
@@ -503,9 +518,7 @@ def perceive_rear(
     :func:`_rear_list`."""
     for k in range(n_amb):
         j = amb_i[k]
-        row = 0
-        while offs[row + 1] <= j:
-            row += 1
+        row = _row_of(offs, j)
         code[j] = 1 if amb_h[k] > mr[row] else 0
     return _rear_list(offs, o, code, rm, g, g_i)
 
@@ -541,9 +554,7 @@ def perceive_sides(
     m = offs.shape[0] - 1
     for k in range(n_g):
         j = g_i[k]
-        row = 0
-        while offs[row + 1] <= j:
-            row += 1
+        row = _row_of(offs, j)
         if abs(g_at[k]) >= np.pi - rm[row]:
             code[j] = 0
     n_c = 0
