@@ -401,19 +401,20 @@ def reference_control() -> Any:
             setattr(ip, name, fn)
 
 
-def _control_results(ctx: Ctx) -> list[Result]:
-    """agent/control's batch fast path against the reference copies, in one
-    process: two BatchSims of Study A from the same start stepped in turn one
-    LiDAR cycle each, thread CPU time per cycle (as :func:`_speedup_results`);
-    then the stage breakdown of the reference run, for the before/after table."""
-    sims = {"fast": BatchSim(load_scenario(STUDY_A)), "ref": BatchSim(load_scenario(STUDY_A))}
+def _interleaved_cpu(
+    ctx: Ctx, sims: dict[str, BatchSim], reference: Callable[[], Any]
+) -> tuple[dict[str, np.ndarray], bool, float]:
+    """Step ``sims["fast"]`` and ``sims["ref"]`` (the latter inside ``reference()``)
+    in turn one LiDAR cycle each, thread CPU time per step of each cycle (cycle -1
+    warms up). Returns the CPU arrays, whether the poses ended equal bit for bit,
+    and the median ratio ref / fast over the cycles."""
     _, every = _cadence(sims["fast"])
     cycles = ctx.pick(150, 5)
     ns = time.thread_time_ns
     cpu = {k: np.empty(cycles) for k in sims}
-    for c in range(-1, cycles):  # cycle -1 warms up
+    for c in range(-1, cycles):
         for name, sim in sims.items():
-            with reference_control() if name == "ref" else contextlib.nullcontext():
+            with reference() if name == "ref" else contextlib.nullcontext():
                 t0 = ns()
                 for _ in range(every):
                     sim.step()
@@ -421,8 +422,17 @@ def _control_results(ctx: Ctx) -> list[Result]:
             if c >= 0:
                 cpu[name][c] = (t1 - t0) / every
     same = bool(np.array_equal(sims["fast"].poses, sims["ref"].poses))
+    return cpu, same, float(np.median(cpu["ref"] / cpu["fast"]))
+
+
+def _control_results(ctx: Ctx) -> list[Result]:
+    """agent/control's batch fast path against the reference copies, in one
+    process: two BatchSims of Study A from the same start stepped in turn one
+    LiDAR cycle each, thread CPU time per cycle (as :func:`_speedup_results`);
+    then the stage breakdown of the reference run, for the before/after table."""
+    sims = {"fast": BatchSim(load_scenario(STUDY_A)), "ref": BatchSim(load_scenario(STUDY_A))}
+    cpu, same, ratio = _interleaved_cpu(ctx, sims, reference_control)
     ref = cpu["ref"]
-    ratio = float(np.median(ref / cpu["fast"]))
     base = Baseline(
         "reference_control",
         "the same steps with agent/control's reference copies (tests/reference), same process",
@@ -440,7 +450,7 @@ def _control_results(ctx: Ctx) -> list[Result]:
             ratio_meaning="speed-up of the whole step: reference-control CPU over fast, median",
             ratio=ratio,
             extra={
-                "cycles": cycles,
+                "cycles": len(ref),
                 "same_trajectory": same,
                 "saved_us_per_step": float(np.median(ref - cpu["fast"])) / 1e3,
                 "realtime_factor_cpu": dt / (float(np.median(cpu["fast"])) / 1e9),
@@ -505,22 +515,8 @@ def _step_results(ctx: Ctx) -> Result:
     :func:`_control_results`); ratio reference / fast, median over cycles."""
     ref_cls = importlib.import_module("tests.reference.inprocess_v1").ReferenceBatchSim
     sims = {"fast": BatchSim(load_scenario(STUDY_A)), "ref": ref_cls(load_scenario(STUDY_A))}
-    _, every = _cadence(sims["fast"])
-    cycles = ctx.pick(150, 5)
-    ns = time.thread_time_ns
-    cpu = {k: np.empty(cycles) for k in sims}
-    for c in range(-1, cycles):  # cycle -1 warms up
-        for name, sim in sims.items():
-            with reference_step_code() if name == "ref" else contextlib.nullcontext():
-                t0 = ns()
-                for _ in range(every):
-                    sim.step()
-                t1 = ns()
-            if c >= 0:
-                cpu[name][c] = (t1 - t0) / every
-    same = bool(np.array_equal(sims["fast"].poses, sims["ref"].poses))
+    cpu, same, ratio = _interleaved_cpu(ctx, sims, reference_step_code)
     ref = cpu["ref"]
-    ratio = float(np.median(ref / cpu["fast"]))
     dt = sims["fast"].dt
     rtf = dt / (float(np.median(cpu["fast"])) / 1e9)
     return make_result(
@@ -539,7 +535,7 @@ def _step_results(ctx: Ctx) -> Result:
         target=Target(">=", 50.0, "x real time (CPU)", stat="value"),
         value=rtf,
         extra={
-            "cycles": cycles,
+            "cycles": len(ref),
             "same_trajectory": same,
             "saved_us_per_step": float(np.median(ref - cpu["fast"])) / 1e3,
             "realtime_factor_cpu": rtf,
@@ -606,7 +602,7 @@ def _speedup_results(ctx: Ctx) -> list[Result]:
                 ratio_meaning="speed-up: reference CPU time over this path's, median over cycles",
                 ratio=ratio,
                 extra={
-                    "cycles": cycles,
+                    "cycles": len(ref),
                     "numba": fastpath.jit_enabled() if name == "fast" else False,
                     "same_trajectory": same,
                     "realtime_factor_cpu": dt / (float(np.median(cpu[name])) / 1e9),
