@@ -91,9 +91,6 @@ called when a run finishes and every ``progress_every`` s of sim time."""
 NO_TRACE = 2**62
 """A ``trace_every`` no run reaches: no trace samples kept."""
 
-PERCEPTION_ROWS = 32
-"""Followers per obstacle_distances call (see EnsembleSim._obstacle_distances)."""
-
 MAX_BATCH = 200
 """run_ensemble's default cap on the runs per ensemble. Measured once (short
 runs of 1 s, 1000 of them through run_ensemble, process CPU, load ~3): 9.25 s
@@ -385,23 +382,10 @@ class EnsembleSim:
     def _obstacle_distances(
         self, pts: np.ndarray, rel: np.ndarray, rear: np.ndarray
     ) -> tuple[np.ndarray, ...]:
-        """obstacle_distances over every follower, in blocks of
-        :data:`PERCEPTION_ROWS` rows: each row's four distances depend on its own
-        row only, so the blocks give the same bits; and the compiled perception
-        finds the row of each point behind the robot by a walk from row 0
-        (``agent/control/batch_jit.py``, perceive_rear / perceive_sides), which
-        costs in the square of the rows (4.6 ms a step for 400 followers in one
-        call, 2.4 ms in blocks of 25; measured once, load ~6)."""
-        n = len(pts)
-        if n <= PERCEPTION_ROWS:
-            return obstacle_distances(pts, rel, self.mask_r, rear)
-        mr = np.ascontiguousarray(np.broadcast_to(self.mask_r, (n,)), dtype=float)
-        rear = np.ascontiguousarray(rear, dtype=float)
-        out = np.empty((4, n))
-        for a in range(0, n, PERCEPTION_ROWS):
-            b = min(a + PERCEPTION_ROWS, n)
-            out[:, a:b] = obstacle_distances(pts[a:b], rel[a:b], mr[a:b], rear[a:b])
-        return out[0], out[1], out[2], out[3]
+        """obstacle_distances over every follower of every run in one call (the
+        compiled perception finds each point's row by binary search; a walk from
+        row 0 once made this cost the square of the rows, and it ran in blocks)."""
+        return obstacle_distances(pts, rel, self.mask_r, rear)
 
     def _leader_points(
         self, sens: list[Senses], P: np.ndarray
