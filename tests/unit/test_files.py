@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import errno
 import json
+import os
 import shutil
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -99,13 +101,24 @@ def _in_tiny_tmpfs(kb: int, script: str, timeout: float) -> subprocess.Completed
     if probe.returncode != 0:
         pytest.skip(f"cannot mount a tmpfs in a namespace: {probe.stderr.decode().strip()}")
     wrapped = f'T=$(mktemp -d) && mount -t tmpfs -o size={kb}k tmpfs "$T" && {script}'
-    return subprocess.run(
+    # its own process group: on a timeout the whole tree goes (platoon-sim run from
+    # a shell watches no parent, so killing the shell alone left it and its
+    # bridge and agents running), and the failure shows what the run printed
+    proc = subprocess.Popen(
         ["unshare", "-rm", "sh", "-c", wrapped],
-        capture_output=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
         text=True,
         cwd=REPO,
-        timeout=timeout,
+        start_new_session=True,
     )
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        out, err = proc.communicate()
+        pytest.fail(f"no end within {timeout} s; stdout: {out[-2000:]!r}; stderr: {err[-3000:]!r}")
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
 
 
 def test_platoon_sim_on_a_full_out_says_so_in_one_line_and_exits_nonzero() -> None:
