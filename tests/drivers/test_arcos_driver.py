@@ -217,6 +217,9 @@ def test_handshake_reads_identity_and_sends_the_real_sequence(fake, boards) -> N
     ]
     assert fake.is_open and fake.enabled and fake.hostbaud == 2
     assert fake.wait_for(lambda: board.odometry() is not None)
+    # the status is the newest SIP's: one sent before the robot took ENABLE still
+    # says disabled (a loaded CI run read it), the next one says enabled
+    assert fake.wait_for(lambda: board.status().motors_enabled)
     st = board.status()
     assert st.connected and st.motors_enabled and st.battery_v == pytest.approx(12.6)
 
