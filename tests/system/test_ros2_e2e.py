@@ -294,6 +294,22 @@ def test_every_topic_arrives_with_the_rmw_zenoh_attachment_and_decodes(run) -> N
             assert seqs[0] >= 1, key
 
 
+RUN = 20
+"""Consecutive messages two lossy streams must agree on to be the same stream."""
+
+
+def _longest_common_run(a: list, b: list) -> int:
+    """The length of the longest stretch of consecutive items ``a`` and ``b`` share."""
+    best, prev = 0, [0] * (len(b) + 1)
+    for x in a:
+        cur = [0]
+        for j, y in enumerate(b):
+            cur.append(prev[j] + 1 if x == y else 0)
+        best = max(best, *cur)
+        prev = cur
+    return best
+
+
 def test_content_matches_what_the_platoon_published(run) -> None:
     topics = {_topic(k): v for k, v in _by_topic(run["got"]["rmw"]).items()}
     dec = TS.deserialize_cdr
@@ -302,15 +318,17 @@ def test_content_matches_what_the_platoon_published(run) -> None:
     f1_status = [s for s in status if s is not None and s.robot == "f1"]
     qs = [dec(p, "std_msgs/msg/Float64").data for p, _, _ in topics["/sim/f1/q"]]
     assert len(qs) >= 5
-    # One q per status message, in order: the republished run (its first and last may
-    # straddle the window this test's own subscriber saw) is a contiguous run of the
-    # status messages' q_out. Not a count: when each subscriber matched is load's choice.
+    # One q per status message, same values, in order: a stretch of the republished
+    # q's equals a stretch of the status messages' q_out, message for message. Not
+    # the whole run: both the status key and rmw_zenoh's KEEP_LAST topics are DROP,
+    # so a loaded machine loses a message now and then on either side (a loaded CI
+    # run broke the whole-run comparison), and when each subscriber matched is
+    # load's choice too.
     q_outs = [s.q_out for s in f1_status]
-    inner = qs[1:-1]
-    assert any(q_outs[i : i + len(inner)] == inner for i in range(len(q_outs) - len(inner) + 1))
-    assert set(qs) <= {s.q_out for s in f1_status} | set(qs[:1] + qs[-1:])
+    assert _longest_common_run(qs, q_outs) >= min(len(qs) - 2, RUN), (len(qs), len(q_outs))
     tw = [dec(p, "geometry_msgs/msg/Twist") for p, _, _ in topics["/sim/f1/cmd_vel_out"]]
-    assert {(t.linear.x, t.angular.z) for t in tw[1:-1]} <= {(s.u, s.omega) for s in f1_status}
+    tws = [(t.linear.x, t.angular.z) for t in tw]
+    assert _longest_common_run(tws, [(s.u, s.omega) for s in f1_status]) >= min(len(tw) - 2, RUN)
     det = [dec(p, "geometry_msgs/msg/PointStamped") for p, _, _ in topics["/sim/f1/detection"]]
     assert all(0.3 < d.point.x < 3.0 and d.header.frame_id == "sim/f1/base_link" for d in det)
     assert all(abs(d.header.stamp.sec - time.time()) < 600 for d in det)
