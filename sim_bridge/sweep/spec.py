@@ -259,15 +259,21 @@ def parse_random(item: str, flag: str = "--random") -> tuple[str, float, float]:
     return key, lo, hi
 
 
-def parse_variant(item: str, flag: str = "--variant") -> tuple[str, tuple[str, ...]]:
-    """``NAME:PATH=V;PATH=V`` (``NAME:`` alone: no overrides, e.g. the default reading)."""
+def _named_parts(item: str, flag: str, form: str) -> tuple[str, tuple[str, ...]]:
+    """``NAME:PART;PART`` split into the name and its non-empty parts; a name that
+    is missing or not letters, digits, ``_.+-`` is a ConfigError saying ``form``."""
     name, colon, rest = str(item).partition(":")
     name = name.strip()
     if not colon or not re.fullmatch(r"[A-Za-z0-9_.+-]+", name):
-        raise ConfigError(
-            flag, item, "is not NAME:PATH=VALUE;PATH=VALUE (NAME: letters, digits, _.+-)"
-        )
-    sets = tuple(p.strip() for p in rest.split(";") if p.strip())
+        raise ConfigError(flag, item, form)
+    return name, tuple(p.strip() for p in rest.split(";") if p.strip())
+
+
+def parse_variant(item: str, flag: str = "--variant") -> tuple[str, tuple[str, ...]]:
+    """``NAME:PATH=V;PATH=V`` (``NAME:`` alone: no overrides, e.g. the default reading)."""
+    name, sets = _named_parts(
+        item, flag, "is not NAME:PATH=VALUE;PATH=VALUE (NAME: letters, digits, _.+-)"
+    )
     for s in sets:
         parse_override(s)
         if "=" not in s:
@@ -282,13 +288,9 @@ def parse_fault_axis(item: str, flag: str = "--fault-axis") -> tuple[str, tuple[
     the in-process backend injects its kind is checked when the sweep loads its runs."""
     from sim_bridge.faults.spec import parse_fault_spec
 
-    name, colon, rest = str(item).partition(":")
-    name = name.strip()
-    if not colon or not re.fullmatch(r"[A-Za-z0-9_.+-]+", name):
-        raise ConfigError(
-            flag, item, "is not NAME:SPEC;SPEC (NAME: letters, digits, _.+-; 'none:' no fault)"
-        )
-    specs = tuple(p.strip() for p in rest.split(";") if p.strip())
+    name, specs = _named_parts(
+        item, flag, "is not NAME:SPEC;SPEC (NAME: letters, digits, _.+-; 'none:' no fault)"
+    )
     for spec in specs:
         try:
             parse_fault_spec(spec)
