@@ -395,6 +395,10 @@ def _report(ls: Any, summary: dict[str, Any], out: Path) -> None:
     print(format_table(summary))
     for reason in summary["fleet"].get("fault_failures", []):
         print(f"FAIL: {reason}")
+    for f in summary.get("process_failures", []):
+        why = f.get("reason") or f"exit {f.get('exit_code')}"
+        err = out / "logs" / f"{f['process']}.err"
+        print(f"FAIL: process {f['process']} ({why}); its stderr: {err}")
     print(f"summary: {out / 'summary.json'}")
 
 

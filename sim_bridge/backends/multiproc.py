@@ -14,6 +14,7 @@ gives its wheels zero), after ``agent_restart`` it is started again.
 from __future__ import annotations
 
 import contextlib
+import copy
 import json
 import os
 import queue
@@ -29,12 +30,23 @@ from typing import Any
 
 import yaml
 
-from agent.core.files import write_atomic, write_json
+from agent.core.files import require_free_space, write_atomic, write_json
 from agent.core.lifetime import child_env
 from sim_bridge.faults.spec import RESPAWN_TAG, sim_faults_section
 from sim_bridge.scenario import LoadedScenario, robot_dict_for
 
 TERM_GRACE_S = 5.0
+
+RUN_MIN_FREE = 64 << 10
+"""Bytes OUT must keep free while a recording run goes on; below it the run stops.
+
+Why: once OUT is full every recording (the ``.rrd`` files, the agents' tick logs)
+is cut anyway, and the run no longer depends only on the control law but on how
+each of five processes and the SDKs inside them behave on a full disk (one CI
+run, issue 16's run 11, did not end in 240 s and was never reproduced). Stopping
+there ends the run in one line, ``no space left on OUT (the run stopped)``,
+whatever a child does with its ENOSPC. 64 KiB is what an agent needs free to open
+its recording (``agent.telemetry.rrd.MIN_FREE_TO_OPEN``)."""
 
 
 def free_port() -> int:
@@ -323,8 +335,11 @@ class _Run:
     # -- supervision --------------------------------------------------------------
 
     def _supervise(self) -> None:
-        """Until the bridge ends or an agent dies on its own."""
+        """Until the bridge ends, an agent dies on its own, or OUT fills up (recording on)."""
         while self.procs["bridge"].poll() is None:
+            if self.rrd_dir is not None:
+                # ENOSPC: the finally of execute() ends every child; one line from the CLI
+                require_free_space(self.out, RUN_MIN_FREE)
             self._respawn()
             self._check_agents()
             if self.failures:
@@ -405,6 +420,11 @@ class _Run:
         return _failed_summary(self.ls, self.failures)
 
     def _summary(self, codes: dict[str, int | None]) -> dict[str, Any]:
+        if self.rrd_dir is not None and (self.failures or codes.get("bridge") != 0):
+            # a process that failed on a full OUT (a bridge with no room for its
+            # summary; its own "no space left" line went to a log on that disk)
+            # failed for that: said so, not as a process failure
+            require_free_space(self.out, RUN_MIN_FREE)
         summary = self._bridge_summary(codes.get("bridge"))
         for rid, code in codes.items():
             # An agent_kill the watch loop had no poll left to see (the run ended first).
@@ -452,22 +472,33 @@ def _tail(path: Path, n: int = 5) -> str:
         return ""
 
 
+FAILED_FLEET: dict[str, Any] = {
+    "collisions": None,
+    "obstacle_collisions": None,
+    "robot_collisions": None,
+    "visibility_breaks": None,
+    "constraint_violations": None,
+    "envelope_exits": None,
+    "reached_goal": False,
+    "goal_time": None,
+    "stall": False,
+    "stall_time": None,
+    "sim_time": None,
+    "wall_time": None,
+    "steps": None,
+    "leader_min_clearance": None,
+    "leader_collided": None,
+    "passed": False,
+    "hard_constraints_ok": None,
+    "fault_failures": [],
+}
+"""The fleet of a run no bridge summary describes: every key of
+``Monitor.summary``'s fleet (so the CLI's table prints it), nothing measured."""
+
+
 def _failed_summary(ls: LoadedScenario, failures: list[dict[str, Any]]) -> dict[str, Any]:
     return {
-        "fleet": {
-            "collisions": None,
-            "visibility_breaks": None,
-            "constraint_violations": None,
-            "envelope_exits": None,
-            "reached_goal": False,
-            "goal_time": None,
-            "stall": False,
-            "sim_time": None,
-            "wall_time": None,
-            "passed": False,
-            "hard_constraints_ok": None,
-            "fault_failures": [],
-        },
+        "fleet": copy.deepcopy(FAILED_FLEET),
         "followers": [],
         "events": [],
         "scenario": ls.scenario.name,

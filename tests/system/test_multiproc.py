@@ -123,6 +123,10 @@ def test_killed_agent_is_reported_and_nothing_is_left_behind(tmp_path) -> None:
     assert any(f["process"] == "f1" for f in s["process_failures"])
     assert not s["fleet"]["passed"]
     assert "agent f1 died" in "".join(lines)
+    # the report prints the failed run (it once raised KeyError on the table, exit 1 all the same)
+    assert proc.stderr is not None
+    assert "Traceback" not in proc.stderr.read()
+    assert any(ln.startswith("FAIL: process f1 (exit -9)") for ln in lines), lines[-5:]
     assert_none_left(pids)
 
 

@@ -214,8 +214,9 @@ READ_RRDS = (
 @pytest.mark.slow
 def test_recordings_on_a_full_out_read_back_up_to_their_last_whole_message() -> None:
     """Recording on, 400 KiB (a whole short run records about 1.1 MB): the disk
-    fills mid-run. The run fails in one line; every recording still opens and
-    holds entities (the reader drops only the incomplete last message)."""
+    fills mid-run. platoon-sim stops the run there (``RUN_MIN_FREE``), in one
+    line, whatever each child does on a full disk; every recording still opens
+    and holds entities (the reader drops only the incomplete last message)."""
     sim = f"{sys.executable} -m sim_bridge.cli --scenario {SHORT} --quiet --step-timeout 20"
     script = (
         f'{sim} --out "$T/run"; echo "exit=$?"; '
@@ -224,6 +225,8 @@ def test_recordings_on_a_full_out_read_back_up_to_their_last_whole_message() -> 
     res = _in_tiny_tmpfs(400, script, timeout=240)
     lines = res.stderr.strip().splitlines()
     assert lines and lines[-1].startswith("platoon-sim: no space left on "), res.stderr
+    # stopped when OUT filled (sim time about 5 s of the course's 20), not at the end
+    assert lines[-1].endswith("(the run stopped)"), res.stderr
     assert "exit=0" not in res.stdout, res.stdout
     rrds = {
         ln.split()[1]: ln.split()[2:] for ln in res.stdout.splitlines() if ln.startswith("rrd ")
