@@ -25,7 +25,9 @@ def no_space(exc: BaseException) -> bool:
 
 MIN_FREE_FOR_RECORDING = 1 << 20
 """Bytes a recording needs free to start (Rerun's file sink blocks its caller
-for good when the disk is full at open: seen with rerun-sdk 0.46)."""
+for good when the disk is full at open: seen with rerun-sdk 0.46, the lowest we
+support; 0.47 raises "No space left" from ``set_sinks`` instead, probed on a full
+tmpfs)."""
 
 
 def require_free_space(
