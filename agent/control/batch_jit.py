@@ -674,6 +674,24 @@ def clearance_min(
 
 
 @_jit
+def clearance_min_rows(
+    points: np.ndarray,
+    rng: np.ndarray,
+    radius: np.ndarray,
+    k_clear: np.ndarray,
+    margin: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """:func:`clearance_min` of each of B leaders' (K, 2) points (``points`` (B, K, 2),
+    ``rng`` (B, K), the parameters (B,)) into ``out`` (B,), clipped below at 0 as
+    clearance_cap's ``max(0.0, cap)`` (NaN too) but ``inf`` kept: one call for an
+    ensemble's leaders instead of one each (agent.control.leader_batch)."""
+    for b in range(points.shape[0]):
+        c = clearance_min(points[b], rng[b], radius[b], k_clear[b], margin[b])
+        out[b] = c if c > 0.0 else 0.0
+
+
+@_jit
 def clamp_rows(
     u: np.ndarray, w: np.ndarray, u_max: np.ndarray, w_max: np.ndarray, out: np.ndarray
 ) -> None:

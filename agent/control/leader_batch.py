@@ -69,11 +69,10 @@ def _clearance_caps(
     """:func:`agent.control.leader.clearance_cap` of each leader's (K, 2) body-frame
     points (NaN rows: padding, never ahead, as the scalar path drops them)."""
     rng = np.hypot(pts[..., 0], pts[..., 1])
-    if batch.jit_loaded():  # clearance_cap's own compiled loop, per leader: the same bits
-        caps = [
-            kj.clearance_min(pts[b], rng[b], radius[b], k[b], margin[b]) for b in range(len(pts))
-        ]
-        return np.array([c if c == np.inf else max(0.0, c) for c in caps], dtype=float)
+    if batch.jit_loaded():  # clearance_cap's own compiled loop over every leader: the same bits
+        caps = np.empty(len(pts))
+        kj.clearance_min_rows(pts, rng, radius, k, margin, caps)
+        return caps
     with np.errstate(invalid="ignore", divide="ignore"):
         cos_b = pts[..., 0] / np.maximum(rng, 1e-9)
         ahead = cos_b > 1e-6
@@ -90,17 +89,21 @@ def vfo_step_batch(
     q_in: np.ndarray,
     scans: Sequence[np.ndarray | None],
     padded: np.ndarray | None = None,
+    has_scan: np.ndarray | None = None,
 ) -> list[LeaderOutput]:
     """``[vfo_step(vb.params[b], states[b], poses[b], vb.waypoints[b], q_in[b],
     scans[b]) for b in range(B)]``, the same bits. ``poses`` (B, 3), ``q_in``
     (B,); ``padded`` optionally the ``scans`` as one (B, K, 2) array, NaN rows
-    past each scan's end and for the leaders without one (``scans[b]`` None)."""
+    past each scan's end and for the leaders without one (``scans[b]`` None);
+    ``has_scan`` optionally (B,) ``scans[b] is not None``, which a caller that
+    knows it passes so that ``scans`` is read only for the leaders that switch."""
     nb = len(states)
     a = vb.arrays
     x, y = poses[:, 0], poses[:, 1]
     wp = np.array([s.waypoint for s in states], dtype=int)
     done = np.array([s.done for s in states], dtype=bool)
-    has_scan = np.array([s is not None for s in scans], dtype=bool)
+    if has_scan is None:
+        has_scan = np.array([s is not None for s in scans], dtype=bool)
     finite = np.isfinite(poses).all(axis=1)
     alone = done | (vb.n_wps == 0) | ~finite
     rows = np.arange(nb)

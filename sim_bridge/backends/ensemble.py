@@ -65,7 +65,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import replace
-from typing import Any, cast
+from typing import Any, cast, overload
 
 import numpy as np
 
@@ -73,13 +73,13 @@ from agent.control.apc import ApcInput, ApcParams, ApcState, apc_step
 from agent.control.guard import clamp_command
 from agent.control.leader_batch import vfo_batch, vfo_step_batch
 from agent.control.perception import compensate_motion, obstacle_distances, range_bearing
-from sim_bridge.backends.inprocess import BatchSim
+from sim_bridge.backends.inprocess import BatchSim, Trace
 from sim_bridge.backends.runloop import settled
 from sim_bridge.backends.stepper import Senses
 from sim_bridge.faults.spec import PROCESS_KINDS
 from sim_bridge.scenario import LoadedScenario
 from sim_bridge.world import fastpath
-from sim_bridge.world.batch_sensing import BatchSensing
+from sim_bridge.world.batch_sensing import BatchSensing, row_slices
 from sim_bridge.world.kinematics import integrate_unicycle
 from sim_bridge.world.monitor_batch import MonitorBatch
 from sim_bridge.world.world import World
@@ -209,6 +209,33 @@ class RunDiag(Mapping[str, np.ndarray]):
         return len(self._diag)
 
 
+class LeaderScans(Sequence["np.ndarray | None"]):
+    """Each leader's scan in its frame now (None for a leader whose clearance
+    rules do not use one), sliced from the padded (L, K, 2) array when read:
+    ``vfo_step_batch`` reads only the few leaders that switch waypoint, so
+    slicing all B every step would be wasted."""
+
+    __slots__ = ("_len", "_now", "_row")
+
+    def __init__(self, now: np.ndarray, row: list[int | None], lens: list[int]) -> None:
+        self._now, self._row, self._len = now, row, lens
+
+    @overload
+    def __getitem__(self, k: int) -> np.ndarray | None: ...
+
+    @overload
+    def __getitem__(self, k: slice) -> list[np.ndarray | None]: ...
+
+    def __getitem__(self, k: int | slice) -> np.ndarray | list[np.ndarray | None] | None:
+        if isinstance(k, slice):
+            return [self[i] for i in range(len(self))[k]]
+        j = self._row[k]
+        return None if j is None else self._now[j, : self._len[k]]
+
+    def __len__(self) -> int:
+        return len(self._row)
+
+
 class ClearanceCache:
     """The world as a run's monitor sees it: ``clearance`` of the points the
     ensemble asked its course about this step (for all runs on it at once)
@@ -253,9 +280,10 @@ class EnsembleSim:
         self.sims = [BatchSim(ls, trace_every) for ls in scenarios]
         self.dt = self.sims[0].dt
         self.summaries: list[dict[str, Any] | None] = [None] * len(self.sims)
-        self.steps = [0] * len(self.sims)
+        self.k = 0
+        """Steps done: every active run's (the runs start together and step together)."""
         self.n_steps = [round(ls.scenario.duration / ls.scenario.dt) for ls in scenarios]
-        self.walls = [0.0] * len(self.sims)
+        self.walls = np.zeros(len(self.sims))
         self.active = list(range(len(self.sims)))
         keys: dict[tuple[Any, ...], int] = {}
         self.world_of = [keys.setdefault(world_key(ls.world), len(keys)) for ls in scenarios]
@@ -277,6 +305,11 @@ class EnsembleSim:
         m = [s.m for s in sims]
         self.r_at = np.concatenate([[0], np.cumsum(m)]).astype(int)
         """... and its robots rows r_at[k]:r_at[k + 1] of the robot arrays."""
+        self.r_sl, self.f_sl = row_slices(self.r_at), row_slices(self.f_at)
+        """Run k's robot rows and follower rows, as slices made once per layout."""
+        self._P = np.concatenate([s.world.poses for s in sims])
+        """Every active run's poses end to end: the last step's integration (each
+        run's ``world.poses`` is a view of its rows), concatenated on a new layout."""
         self.lead_rows = self.r_at[:-1]
         self.fol_rows = np.setdiff1d(np.arange(self.r_at[-1]), self.lead_rows)
         self.params = stack_runs_params([s.params for s in sims], nf)
@@ -314,6 +347,12 @@ class EnsembleSim:
             k for k, s in enumerate(sims) if s.ls.configs[0].leader.clearance_check
         ]
         self._lead_scans: np.ndarray | None = None  # ... and the leaders' (those that use it)
+        self._lead_row: list[int | None] = [None] * len(sims)
+        """Leader k's row in the leaders' padded scans (None: it uses none)."""
+        for j, k in enumerate(self.clearance_leaders):
+            self._lead_row[k] = j
+        self._lead_lens = [0] * len(sims)  # each leader's scan length, set with the scans
+        self._lead_has_scan = np.array([j is not None for j in self._lead_row], dtype=bool)
         self._lead_scan_poses: np.ndarray | None = None
         self.cache = [self._cached[i] for i in active]
         self.sensing = BatchSensing([s.world for s in sims])
@@ -325,6 +364,21 @@ class EnsembleSim:
         self.q_prev_all = np.concatenate([s.q_prev for s in sims])
         self.halt_prev_all = np.concatenate([s.halt_prev for s in sims])
         self.lost_all = np.concatenate([s.lost for s in sims])
+        self.lead_states = [s.leader for s in sims]
+        """Each run's leader state: the ensemble's, written to its BatchSim by :meth:`_sync`."""
+
+    def _sync(self, k: int) -> None:
+        """Hand active run k's BatchSim its q link, halt and lost flags and leader
+        state, which the ensemble keeps end to end: each step for a run whose own
+        methods read them then (``_received_q`` with link faults, ``note_lost``,
+        ``account``), else once when runs end (its summary, a new layout)."""
+        s, fk = self._sims[k], self.f_sl[k]
+        s.q_prev, s.halt_prev, s.lost = (
+            self.q_prev_all[fk],
+            self.halt_prev_all[fk],
+            self.lost_all[fk],
+        )
+        s.leader = self.lead_states[k]
 
     def _shift(self, cat: np.ndarray, last: Any) -> np.ndarray:
         """(F,) per follower: what it gets from its own follower, from the
@@ -368,7 +422,7 @@ class EnsembleSim:
     def _follower_scans(self, sens: list[Senses]) -> tuple[np.ndarray, np.ndarray]:
         """Every follower's newest scan, NaN-padded to one length (padding is
         masked out by obstacle_distances, as pad_scans' is), and its pose."""
-        if self._scans is None or any(s.new_scan for s in sens):
+        if self._scans is None or self.sensing.any_new:
             scans = [sc for s in sens for sc in s.scans[1:]]
             k = max(max((len(sc) for sc in scans), default=0), 1)
             pts = np.full((len(scans), k, 2), np.nan)
@@ -389,16 +443,15 @@ class EnsembleSim:
 
     def _leader_points(
         self, sens: list[Senses], P: np.ndarray
-    ) -> tuple[list[np.ndarray | None], np.ndarray | None]:
+    ) -> tuple[LeaderScans, np.ndarray | None]:
         """Each leader's scan in its frame now (BatchSim.leader_points), in one
         compensate_motion call over the NaN-padded scans; None where unused.
         And all of them as one (B, K, 2) array, NaN past each scan's end and
         for the leaders without one (None if no leader uses one)."""
-        out: list[np.ndarray | None] = [None] * len(sens)
         rows = self.clearance_leaders
         if not rows:
-            return out, None
-        if self._lead_scans is None or any(sens[k].new_scan for k in rows):
+            return LeaderScans(np.empty((0, 0, 2)), [None] * len(sens), [0] * len(sens)), None
+        if self._lead_scans is None or self.sensing.any_new:
             scans = [sens[k].scans[0] for k in rows]
             n = max(max(len(sc) for sc in scans), 1)
             pts = np.full((len(rows), n, 2), np.nan)
@@ -406,15 +459,16 @@ class EnsembleSim:
                 pts[j, : len(sc)] = sc
             self._lead_scans = pts
             self._lead_scan_poses = np.stack([sens[k].scan_poses[0] for k in rows])
+            self._lead_lens = [0] * len(sens)
+            for k, sc in zip(rows, scans, strict=True):
+                self._lead_lens[k] = len(sc)
         assert self._lead_scan_poses is not None
         now = compensate_motion(self._lead_scans, self._lead_scan_poses, P[self.r_at[rows]])
-        for j, k in enumerate(rows):
-            out[k] = now[j, : len(sens[k].scans[0])]
         if len(rows) == len(sens):
-            return out, now
+            return LeaderScans(now, self._lead_row, self._lead_lens), now
         padded = np.full((len(sens), *now.shape[1:]), np.nan)
         padded[rows] = now
-        return out, padded
+        return LeaderScans(now, self._lead_row, self._lead_lens), padded
 
     def _clearances(self, P: np.ndarray, hold: bool) -> np.ndarray:
         """Every robot's obstacle clearance for the monitors, one query per
@@ -444,29 +498,22 @@ class EnsembleSim:
     def step(self) -> list[int]:
         """One step of every active run; returns the runs that ended with it."""
         sims = self._sims
-        fa, ra = self.f_at, self.r_at
-        poses = [s.world.poses for s in sims]
-        P = np.concatenate(poses)
+        fa, f_sl, r_sl = self.f_at, self.f_sl, self.r_sl
+        P = self._P
         los_runs, los_all = self._los(P)
         sens = self.sensing.sense(P, los_runs)
         t = sens[0].t
-        faulty = self.faulty
-        vis = [
-            s.visibility(se) if f else se.visible
-            for s, se, f in zip(sims, sens, faulty, strict=True)
-        ]
+        rel, visible = self._detections(sens)
         q_recv, stale_recv, halt_recv = self._received_q(sims, sens)
         Pf = P[self.fol_rows]
         scans, scan_poses = self._follower_scans(sens)
         pts = compensate_motion(scans, scan_poses, Pf)
-        rel = np.concatenate([se.rel for se in sens])
         d, beta = range_bearing(rel)
         q_rx = self._shift(q_recv, 1.0)
         stale = self._shift(stale_recv, False)
         # The follower mask only while the follower's q arrives (it is there).
         rear = np.where(stale, 0.0, self.rear_mask)
         d_l, d_r, d_wl, d_wr = self._obstacle_distances(pts, rel, rear)
-        visible = np.concatenate(vis)
         d = np.where(visible, d, np.nan)
         out = apc_step(
             self.params, self.state, ApcInput(d, beta, d_l, d_r, d_wl, d_wr, q_rx), self.dt
@@ -478,13 +525,17 @@ class EnsembleSim:
             out = replace(out, q_out=q_out, diag={**out.diag, "q_out": q_out})
         lost = ~visible
         newly_lost = lost & ~self.lost_all
-        lost_in = set(np.searchsorted(fa, np.flatnonzero(newly_lost), side="right") - 1)
+        if newly_lost.any():
+            for k in np.unique(np.searchsorted(fa, np.flatnonzero(newly_lost), side="right") - 1):
+                self._sync(int(k))  # its lost flags of the last step, then its events
+                sims[k].note_lost(t, visible[f_sl[k]], halt[f_sl[k]])
         self.state = out.state
         lead_pts, lead_padded = self._leader_points(sens, P)
         leads = vfo_step_batch(
-            self.leaders, [s.leader for s in sims], P[self.lead_rows], q_recv[fa[:-1]],
-            lead_pts, lead_padded,
+            self.leaders, self.lead_states, P[self.lead_rows], q_recv[fa[:-1]],
+            lead_pts, lead_padded, self._lead_has_scan,
         )  # fmt: skip
+        self.lead_states = [lead.state for lead in leads]  # BatchSim.leader_step's, batched
         monitors = self._monitor_batch(sims)
         clear = self._clearances(P, hold=monitors is None)
         u = np.empty(len(P))
@@ -492,47 +543,59 @@ class EnsembleSim:
         u[self.fol_rows], w[self.fol_rows] = out.u, out.w
         u[self.lead_rows] = [lead.u for lead in leads]
         w[self.lead_rows] = [lead.w for lead in leads]
-        q_out = out.q_out
-        for k, s in enumerate(sims):
-            fk = slice(fa[k], fa[k + 1])
-            if k in lost_in:
-                s.note_lost(t, vis[k], halt[fk])  # with its events
-            else:
-                s.halt_prev, s.lost = halt[fk], lost[fk]
-            s.leader = leads[k].state  # BatchSim.leader_step's vfo_step, batched
-            s.q_prev = q_out[fk]
-        self.lost_all, self.halt_prev_all, self.q_prev_all = lost, halt, q_out
+        self.lost_all, self.halt_prev_all, self.q_prev_all = lost, halt, out.q_out
+        for k in self.q_filtered:  # their _received_q reads them next step
+            self._sync(k)
         u, w = clamp_command(u, w, self.u_max, self.w_max)
         if monitors is not None:
-            monitors.update(t, P, clear, los_all, out.diag, [s.leader.done for s in sims])
+            monitors.update(t, P, clear, los_all, out.diag, [st.done for st in self.lead_states])
             for k in self.faulty_runs:  # the others' command_faults change nothing
-                rk = slice(ra[k], ra[k + 1])
+                rk = r_sl[k]
                 u[rk], w[rk] = sims[k].command_faults(t, u[rk], w[rk])
         else:
             for k, s in enumerate(sims):
-                rk = slice(ra[k], ra[k + 1])
-                diag = cast(dict[str, np.ndarray], RunDiag(out.diag, slice(fa[k], fa[k + 1])))
-                u[rk], w[rk] = s.account(t, poses[k], sens[k], diag, u[rk], w[rk])
+                rk = r_sl[k]
+                self._sync(k)
+                diag = cast(dict[str, np.ndarray], RunDiag(out.diag, f_sl[k]))
+                u[rk], w[rk] = s.account(t, P[rk], sens[k], diag, u[rk], w[rk])
         moved = integrate_unicycle(P, u, w, self.dt)
-        ended = []
-        every = sims[0].trace.every
-        for k, s in enumerate(sims):
-            rk = slice(ra[k], ra[k + 1])
+        for s, rk in zip(sims, r_sl, strict=True):
             s.world.moved(moved[rk], u[rk], w[rk])
-            if s.world.k % every == 0:  # BatchSim.trace_step's own test, without the call
-                fk = slice(fa[k], fa[k + 1])
-                diag = cast(dict[str, np.ndarray], RunDiag(out.diag, fk))
-                s.trace_step(t, poses[k], diag, u[rk], q_recv[fk])
-            i = self.active[k]
-            self.steps[i] += 1
-            if self.steps[i] >= self.n_steps[i] or settled(s.ls, s.monitor):
-                ended.append(i)
-        return ended
+        self._P = moved
+        self.k += 1
+        if self.k % sims[0].trace.every == 0:  # BatchSim.trace_step's test, for every run
+            Trace.add_runs(
+                [s.trace for s in sims], t, P, out.diag, r_sl, f_sl,
+                u[self.lead_rows].tolist(), q_recv[fa[:-1]].tolist(),
+            )  # fmt: skip
+        k = self.k
+        return [
+            i
+            for i, s in zip(self.active, sims, strict=True)
+            if k >= self.n_steps[i] or settled(s.ls, s.monitor)
+        ]
+
+    def _detections(self, sens: list[Senses]) -> tuple[np.ndarray, np.ndarray]:
+        """Every follower's camera ``rel`` and ``visible`` end to end, the latter
+        with each faulty run's own ``visibility`` (its ``camera_blind``)."""
+        got = self.sensing.detections
+        if got is None:
+            rel = np.concatenate([se.rel for se in sens])
+            visible = np.concatenate([se.visible for se in sens])
+        else:
+            rel, visible = got
+        if self.faulty_runs:
+            visible = visible.copy()
+            for k in self.faulty_runs:
+                visible[self.f_sl[k]] = self._sims[k].visibility(sens[k])
+        return rel, visible
 
     def _finish(self, ended: list[int]) -> None:
         """Summarise the runs that ended and take them out of the arrays."""
+        for k in range(len(self.active)):
+            self._sync(k)
         for i in ended:
-            self.summaries[i] = self.sims[i].summary(self.walls[i])
+            self.summaries[i] = self.sims[i].summary(float(self.walls[i]))
         gone = set(ended)
         keep = [
             np.arange(self.f_at[k], self.f_at[k + 1])
@@ -558,9 +621,8 @@ class EnsembleSim:
             active = self.active
             ended = self.step()
             share = (time.perf_counter() - t0) / len(active)
-            for i in active:
-                self.walls[i] += share
-            t = self.steps[active[0]] * self.dt
+            self.walls[active] += share
+            t = self.k * self.dt
             if ended:
                 self._finish(ended)
             if progress is not None and (ended or t >= next_report):

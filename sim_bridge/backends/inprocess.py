@@ -13,7 +13,7 @@ does the same; the world integrates exactly over dt.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -118,6 +118,32 @@ class Trace:
         self.leader_q.append(lq)
         for k in TRACE_KEYS:
             self.diag[k].append(np.asarray(diag[k], dtype=float).copy())
+
+    @staticmethod
+    def add_runs(
+        traces: Sequence[Trace],
+        t: float,
+        poses: np.ndarray,
+        diag: Mapping[str, np.ndarray],
+        robots: Sequence[slice],
+        followers: Sequence[slice],
+        lu: Sequence[float],
+        lq: Sequence[float],
+    ) -> None:
+        """:meth:`add` of several runs stepped end to end (an ensemble's), run r's
+        robots rows ``robots[r]`` of ``poses``, its followers ``followers[r]`` of
+        ``diag``: each key copied once for all runs and each run keeping views of
+        its rows (the same values its own ``add`` copies), so a sample costs a
+        few list appends per run instead of ~35 numpy calls."""
+        held = poses.copy()
+        cols = [(key, np.array(diag[key], dtype=float)) for key in TRACE_KEYS]
+        for tr, rk, fk, u0, q0 in zip(traces, robots, followers, lu, lq, strict=True):
+            tr.t.append(t)
+            tr.poses.append(held[rk])
+            tr.leader_u.append(u0)
+            tr.leader_q.append(q0)
+            for key, col in cols:
+                tr.diag[key].append(col[fk])
 
     def arrays(self) -> dict[str, np.ndarray]:
         out = {

@@ -36,6 +36,7 @@ Runs it cannot batch keep their own ``sense``: a rendered camera, the
 from __future__ import annotations
 
 from collections.abc import Sequence
+from itertools import pairwise
 from typing import Any
 
 import numpy as np
@@ -56,6 +57,12 @@ def batchable(st: WorldStepper) -> bool:
         and st.actuation is None
         and not st.ls.scenario.camera.robots_occlude
     )
+
+
+def row_slices(at: np.ndarray) -> list[slice]:
+    """``slice(at[j], at[j + 1])`` for each j (item j's rows), made once per layout
+    rather than each step."""
+    return [slice(a, b) for a, b in pairwise(int(a) for a in at)]
 
 
 def _course_key(world: World) -> tuple[Any, ...]:
@@ -84,6 +91,7 @@ class RaycastBatch:
         sizes = [len(r) for r in self.radii]
         self.at = np.concatenate([[0], np.cumsum(sizes)]).astype(np.intp)
         """Run j: rows at[j]:at[j + 1] of the arrays :meth:`ranges` takes and gives."""
+        self.at_list: list[int] = self.at.tolist()
         # Courses: each distinct geometry's segments once, concatenated.
         courses: dict[tuple[Any, ...], int] = {}
         self.worlds: list[World] = []
@@ -204,30 +212,44 @@ class BatchSensing:
         self.draws = [j for j, c in enumerate(cams) if self.noisy[j] or c.dropout_prob > 0]
         """The batched runs (by position in ``batched``) whose camera draws noise."""
         self.polar = np.repeat(np.asarray(self.noisy, dtype=bool), nf)
+        self.f_sl = row_slices(self.f_at)
+        """Batched run j's followers: rows ``f_sl[j]`` of the camera arrays."""
+        self.detections: tuple[np.ndarray, np.ndarray] | None = None
+        """After :meth:`sense`, when every run is batched: every follower's ``rel``
+        and ``visible`` end to end (each run's Senses holds its rows), so the
+        ensemble need not concatenate them again; else None."""
+        self.any_new = False
+        """After :meth:`sense`: some run took a new scan this step."""
 
     def sense(self, P: np.ndarray, los: list[np.ndarray]) -> list[Senses]:
         """Every run's :class:`Senses` of this step, as its ``sense(los=los[k])``
         would give them; ``P`` every run's poses end to end (the steppers' own)."""
         st_all = self.steppers
         out: list[Senses | None] = [None] * len(st_all)
-        new = {k for k in self.batched if st_all[k].k % st_all[k].lidar_every == 0}
-        new |= {k for k in self.batched if st_all[k].scans is None}
+        new = {
+            k
+            for k in self.batched
+            if st_all[k].k % st_all[k].lidar_every == 0 or st_all[k].scans is None
+        }
         for g in self.lidar:
-            if any(k in new for k in g.runs):
+            if not new.isdisjoint(g.runs):
                 self._scan(g, P, new)
         rel, visible = self._detect(P, los)
         for j, k in enumerate(self.batched):
             st = st_all[k]
-            fk = slice(self.f_at[j], self.f_at[j + 1])
+            fk = self.f_sl[j]
             rel_k, vis_k = rel[fk], visible[fk]
             if st.dropouts:
                 rel_k, vis_k = st._drop(rel_k, vis_k)
+                rel[fk], visible[fk] = rel_k, vis_k  # the end-to-end arrays say the same
             assert st.scans is not None
             out[k] = Senses(
                 st.k, st.t, k in new, st.scans, st.scan_poses, rel_k, vis_k, los[k], None
             )
         for k in self.alone:
             out[k] = st_all[k].sense(los=los[k])
+        self.detections = None if self.alone else (rel, visible)
+        self.any_new = bool(new) or any(out[k].new_scan for k in self.alone)  # type: ignore[union-attr]
         return [s for s in out if s is not None]
 
     def _scan(self, g: _LidarGroup, P: np.ndarray, new: set[int]) -> None:
@@ -255,13 +277,18 @@ class BatchSensing:
         xy = np.empty((n, k_beams, 2))  # simulate_scan's fast form, without the stack's copy
         np.multiply(r, g.cos_b, out=xy[:, :, 0])
         np.multiply(r, g.sin_b, out=xy[:, :, 1])
+        # Every row's kept points in one boolean index (row by row, the same
+        # values as each row's own ``xy[i][valid[i]]``), each scan a view of its rows.
+        kept = xy[valid]
+        ends = np.concatenate([[0], np.cumsum(valid.sum(axis=1))]).tolist()
+        held = P.copy()
         for j, k in enumerate(g.runs):
             if k not in new:
                 continue
             st = st_all[k]
-            a, b = int(g.at[j]), int(g.at[j + 1])
-            st.scans = [xy[i][valid[i]] for i in range(a, b)]
-            st.scan_poses = P[self.r_at[k] : self.r_at[k + 1]].copy()
+            a, b = g.at_list[j], g.at_list[j + 1]
+            st.scans = [kept[ends[i] : ends[i + 1]] for i in range(a, b)]
+            st.scan_poses = held[self.r_at[k] : self.r_at[k + 1]]
             if st.lidar_faults:
                 st._lidar_faults(st.scans)
 
@@ -280,7 +307,7 @@ class BatchSensing:
                 continue
             st = self.steppers[k]
             lid = st.ls.scenario.lidar
-            a, b = int(g.at[j]), int(g.at[j + 1])
+            a, b = g.at_list[j], g.at_list[j + 1]
             if lid.range_noise_std > 0:
                 st.rng.standard_normal(out=z[a:b])
                 std[a:b] = lid.range_noise_std
