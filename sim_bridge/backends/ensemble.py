@@ -75,7 +75,7 @@ from agent.control.leader_batch import vfo_batch, vfo_step_batch
 from agent.control.perception import compensate_motion, obstacle_distances, range_bearing
 from sim_bridge.backends.inprocess import BatchSim, Trace
 from sim_bridge.backends.runloop import settled
-from sim_bridge.backends.stepper import Senses
+from sim_bridge.backends.stepper import WorldStepper
 from sim_bridge.faults.spec import PROCESS_KINDS
 from sim_bridge.scenario import LoadedScenario
 from sim_bridge.world import fastpath
@@ -355,7 +355,8 @@ class EnsembleSim:
         self._lead_has_scan = np.array([j is not None for j in self._lead_row], dtype=bool)
         self._lead_scan_poses: np.ndarray | None = None
         self.cache = [self._cached[i] for i in active]
-        self.sensing = BatchSensing([s.world for s in sims])
+        self._steppers = [s.world for s in sims]
+        self.sensing = BatchSensing(self._steppers)
         self._sims = sims
         self.faulty = [bool(s.ls.scenario.faults) for s in sims]
         self.faulty_runs = [k for k, f in enumerate(self.faulty) if f]
@@ -390,9 +391,7 @@ class EnsembleSim:
         out[self.f_at[1:] - 1] = last
         return out
 
-    def _received_q(
-        self, sims: list[BatchSim], sens: list[Senses]
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _received_q(self, sims: list[BatchSim]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``BatchSim._received_q`` of every run, end to end: a run without q
         faults receives its followers' last q and halt flags as sent (what its
         own call returns), so only the runs with link faults make the call."""
@@ -402,7 +401,8 @@ class EnsembleSim:
             q, halt = q.copy(), halt.copy()
             for k in self.q_filtered:
                 fk = slice(self.f_at[k], self.f_at[k + 1])
-                q[fk], stale[fk], halt[fk] = sims[k]._received_q(sens[k].step, sens[k].t)
+                st = sims[k].world
+                q[fk], stale[fk], halt[fk] = sims[k]._received_q(st.k, st.t)
         return q, stale, halt
 
     def _los(self, P: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
@@ -419,17 +419,17 @@ class EnsembleSim:
                 los_all[at] = world.segment_clearance(P[rows, :2], P[rows - 1, :2])
         return [los_all[fa[k] : fa[k + 1]] for k in range(len(fa) - 1)], los_all
 
-    def _follower_scans(self, sens: list[Senses]) -> tuple[np.ndarray, np.ndarray]:
+    def _follower_scans(self) -> tuple[np.ndarray, np.ndarray]:
         """Every follower's newest scan, NaN-padded to one length (padding is
         masked out by obstacle_distances, as pad_scans' is), and its pose."""
         if self._scans is None or self.sensing.any_new:
-            scans = [sc for s in sens for sc in s.scans[1:]]
+            scans = [sc for st in self._steppers for sc in (st.scans or [])[1:]]
             k = max(max((len(sc) for sc in scans), default=0), 1)
             pts = np.full((len(scans), k, 2), np.nan)
             for i, sc in enumerate(scans):
                 pts[i, : len(sc)] = sc
             self._scans = pts
-            self._scan_poses = np.concatenate([s.scan_poses[1:] for s in sens])
+            self._scan_poses = np.concatenate([st.scan_poses[1:] for st in self._steppers])
         assert self._scan_poses is not None
         return self._scans, self._scan_poses
 
@@ -441,32 +441,30 @@ class EnsembleSim:
         row 0 once made this cost the square of the rows, and it ran in blocks)."""
         return obstacle_distances(pts, rel, self.mask_r, rear)
 
-    def _leader_points(
-        self, sens: list[Senses], P: np.ndarray
-    ) -> tuple[LeaderScans, np.ndarray | None]:
+    def _leader_points(self, P: np.ndarray) -> tuple[LeaderScans, np.ndarray | None]:
         """Each leader's scan in its frame now (BatchSim.leader_points), in one
         compensate_motion call over the NaN-padded scans; None where unused.
         And all of them as one (B, K, 2) array, NaN past each scan's end and
         for the leaders without one (None if no leader uses one)."""
         rows = self.clearance_leaders
         if not rows:
-            return LeaderScans(np.empty((0, 0, 2)), [None] * len(sens), [0] * len(sens)), None
+            return LeaderScans(np.empty((0, 0, 2)), self._lead_row, self._lead_lens), None
         if self._lead_scans is None or self.sensing.any_new:
-            scans = [sens[k].scans[0] for k in rows]
+            scans = [(self._steppers[k].scans or [])[0] for k in rows]
             n = max(max(len(sc) for sc in scans), 1)
             pts = np.full((len(rows), n, 2), np.nan)
             for j, sc in enumerate(scans):
                 pts[j, : len(sc)] = sc
             self._lead_scans = pts
-            self._lead_scan_poses = np.stack([sens[k].scan_poses[0] for k in rows])
-            self._lead_lens = [0] * len(sens)
+            self._lead_scan_poses = np.stack([self._steppers[k].scan_poses[0] for k in rows])
+            self._lead_lens = [0] * len(self._steppers)
             for k, sc in zip(rows, scans, strict=True):
                 self._lead_lens[k] = len(sc)
         assert self._lead_scan_poses is not None
         now = compensate_motion(self._lead_scans, self._lead_scan_poses, P[self.r_at[rows]])
-        if len(rows) == len(sens):
+        if len(rows) == len(self._steppers):
             return LeaderScans(now, self._lead_row, self._lead_lens), now
-        padded = np.full((len(sens), *now.shape[1:]), np.nan)
+        padded = np.full((len(self._steppers), *now.shape[1:]), np.nan)
         padded[rows] = now
         return LeaderScans(now, self._lead_row, self._lead_lens), padded
 
@@ -501,12 +499,12 @@ class EnsembleSim:
         fa, f_sl, r_sl = self.f_at, self.f_sl, self.r_sl
         P = self._P
         los_runs, los_all = self._los(P)
-        sens = self.sensing.sense(P, los_runs)
-        t = sens[0].t
-        rel, visible = self._detections(sens)
-        q_recv, stale_recv, halt_recv = self._received_q(sims, sens)
+        self.sensing.sense_rows(P, los_runs)
+        t = sims[0].world.t
+        rel, visible = self._detections()
+        q_recv, stale_recv, halt_recv = self._received_q(sims)
         Pf = P[self.fol_rows]
-        scans, scan_poses = self._follower_scans(sens)
+        scans, scan_poses = self._follower_scans()
         pts = compensate_motion(scans, scan_poses, Pf)
         d, beta = range_bearing(rel)
         q_rx = self._shift(q_recv, 1.0)
@@ -530,7 +528,7 @@ class EnsembleSim:
                 self._sync(int(k))  # its lost flags of the last step, then its events
                 sims[k].note_lost(t, visible[f_sl[k]], halt[f_sl[k]])
         self.state = out.state
-        lead_pts, lead_padded = self._leader_points(sens, P)
+        lead_pts, lead_padded = self._leader_points(P)
         leads = vfo_step_batch(
             self.leaders, self.lead_states, P[self.lead_rows], q_recv[fa[:-1]],
             lead_pts, lead_padded, self._lead_has_scan,
@@ -557,10 +555,10 @@ class EnsembleSim:
                 rk = r_sl[k]
                 self._sync(k)
                 diag = cast(dict[str, np.ndarray], RunDiag(out.diag, f_sl[k]))
-                u[rk], w[rk] = s.account(t, P[rk], sens[k], diag, u[rk], w[rk])
+                sen = self.sensing.senses(k)
+                u[rk], w[rk] = s.account(t, P[rk], sen, diag, u[rk], w[rk])
         moved = integrate_unicycle(P, u, w, self.dt)
-        for s, rk in zip(sims, r_sl, strict=True):
-            s.world.moved(moved[rk], u[rk], w[rk])
+        WorldStepper.moved_runs(self._steppers, moved, u, w, r_sl)
         self._P = moved
         self.k += 1
         if self.k % sims[0].trace.every == 0:  # BatchSim.trace_step's test, for every run
@@ -575,11 +573,12 @@ class EnsembleSim:
             if k >= self.n_steps[i] or settled(s.ls, s.monitor)
         ]
 
-    def _detections(self, sens: list[Senses]) -> tuple[np.ndarray, np.ndarray]:
+    def _detections(self) -> tuple[np.ndarray, np.ndarray]:
         """Every follower's camera ``rel`` and ``visible`` end to end, the latter
         with each faulty run's own ``visibility`` (its ``camera_blind``)."""
         got = self.sensing.detections
         if got is None:
+            sens = [self.sensing.senses(k) for k in range(len(self._sims))]
             rel = np.concatenate([se.rel for se in sens])
             visible = np.concatenate([se.visible for se in sens])
         else:
@@ -587,7 +586,7 @@ class EnsembleSim:
         if self.faulty_runs:
             visible = visible.copy()
             for k in self.faulty_runs:
-                visible[self.f_sl[k]] = self._sims[k].visibility(sens[k])
+                visible[self.f_sl[k]] = self._sims[k].visibility(self.sensing.senses(k))
         return rel, visible
 
     def _finish(self, ended: list[int]) -> None:

@@ -16,6 +16,7 @@ draw of the same run without it, and both backends see the same faults.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -272,6 +273,25 @@ class WorldStepper:
             self.lidar_timing.record(self.poses)
         self.k += 1
         return self.poses
+
+    @staticmethod
+    def moved_runs(
+        steppers: Sequence[WorldStepper],
+        poses: np.ndarray,
+        u: np.ndarray,
+        w: np.ndarray,
+        rows: Sequence[slice],
+    ) -> None:
+        """:meth:`moved` of several runs integrated end to end (an ensemble's),
+        run r's robots rows ``rows[r]`` of the float arrays ``poses``, ``u``, ``w``:
+        each run keeps views of its rows, what its own ``moved`` would keep,
+        without a call per run (one that times its LiDAR rotation calls it)."""
+        for st, r in zip(steppers, rows, strict=True):
+            if st.lidar_timing is not None:
+                st.moved(poses[r], u[r], w[r])
+                continue
+            st.poses, st.last_u, st.last_w = poses[r], u[r], w[r]
+            st.k += 1
 
     @property
     def true_w(self) -> np.ndarray:

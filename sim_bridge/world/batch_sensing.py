@@ -214,6 +214,11 @@ class BatchSensing:
         self.polar = np.repeat(np.asarray(self.noisy, dtype=bool), nf)
         self.f_sl = row_slices(self.f_at)
         """Batched run j's followers: rows ``f_sl[j]`` of the camera arrays."""
+        self.position = {k: j for j, k in enumerate(b)}
+        """Run k's position in ``batched``."""
+        self.dropping = [(j, k) for j, k in enumerate(b) if self.steppers[k].dropouts]
+        """The batched runs with ``camera_dropout`` faults: (position, run)."""
+        self._now: tuple[set[int], np.ndarray, np.ndarray, list[np.ndarray], dict[int, Senses]]
         self.detections: tuple[np.ndarray, np.ndarray] | None = None
         """After :meth:`sense`, when every run is batched: every follower's ``rel``
         and ``visible`` end to end (each run's Senses holds its rows), so the
@@ -224,8 +229,15 @@ class BatchSensing:
     def sense(self, P: np.ndarray, los: list[np.ndarray]) -> list[Senses]:
         """Every run's :class:`Senses` of this step, as its ``sense(los=los[k])``
         would give them; ``P`` every run's poses end to end (the steppers' own)."""
+        self.sense_rows(P, los)
+        return [self.senses(k) for k in range(len(self.steppers))]
+
+    def sense_rows(self, P: np.ndarray, los: list[np.ndarray]) -> None:
+        """This step's sensing of every run (its draws, its scans into its
+        stepper), the camera's end to end in :attr:`detections`; run k's
+        :class:`Senses` then from :meth:`senses`, built only for the runs whose
+        own code reads one (an ensemble's runs without faults need none)."""
         st_all = self.steppers
-        out: list[Senses | None] = [None] * len(st_all)
         new = {
             k
             for k in self.batched
@@ -235,22 +247,24 @@ class BatchSensing:
             if not new.isdisjoint(g.runs):
                 self._scan(g, P, new)
         rel, visible = self._detect(P, los)
-        for j, k in enumerate(self.batched):
-            st = st_all[k]
+        for j, k in self.dropping:
             fk = self.f_sl[j]
-            rel_k, vis_k = rel[fk], visible[fk]
-            if st.dropouts:
-                rel_k, vis_k = st._drop(rel_k, vis_k)
-                rel[fk], visible[fk] = rel_k, vis_k  # the end-to-end arrays say the same
-            assert st.scans is not None
-            out[k] = Senses(
-                st.k, st.t, k in new, st.scans, st.scan_poses, rel_k, vis_k, los[k], None
-            )
-        for k in self.alone:
-            out[k] = st_all[k].sense(los=los[k])
+            rel[fk], visible[fk] = st_all[k]._drop(rel[fk], visible[fk])
+        alone = {k: st_all[k].sense(los=los[k]) for k in self.alone}
+        self._now = (new, rel, visible, los, alone)
         self.detections = None if self.alone else (rel, visible)
-        self.any_new = bool(new) or any(out[k].new_scan for k in self.alone)  # type: ignore[union-attr]
-        return [s for s in out if s is not None]
+        self.any_new = bool(new) or any(se.new_scan for se in alone.values())
+
+    def senses(self, k: int) -> Senses:
+        """Run k's :class:`Senses` of the step :meth:`sense_rows` made (its rows
+        of the end-to-end camera arrays: the values its own ``sense`` gives)."""
+        new, rel, visible, los, alone = self._now
+        if k in alone:
+            return alone[k]
+        st = self.steppers[k]
+        fk = self.f_sl[self.position[k]]
+        assert st.scans is not None
+        return Senses(st.k, st.t, k in new, st.scans, st.scan_poses, rel[fk], visible[fk], los[k])
 
     def _scan(self, g: _LidarGroup, P: np.ndarray, new: set[int]) -> None:
         """The group's runs' new scans (a run whose scan is not due keeps its

@@ -83,6 +83,7 @@ class MonitorBatch:
         self.stall_distance = np.concatenate(
             [np.full(s, float(m.stall_distance)) for m, s in zip(self.monitors, sizes, strict=True)]
         )
+        self.stall_seconds = np.array([float(m.stall_seconds) for m in self.monitors])
         accs = []
         for m in self.monitors:
             if m._acc is None:
@@ -205,7 +206,11 @@ class MonitorBatch:
         moved = np.hypot(*(p - self.anchor).T) > self.stall_distance
         self.anchor[moved] = p[moved]
         self.anchor_t[moved] = t
-        last_move = np.maximum.reduceat(self.anchor_t, ra[:-1]).tolist()
+        last = np.maximum.reduceat(self.anchor_t, ra[:-1])
+        # Monitor.judge's idle time over every run at once: only a run idle past
+        # its stall_seconds can stall, so only those make the call.
+        idle = (t - last > self.stall_seconds).tolist()
+        last_move = last.tolist()
         lead_clear = clear[self.lead_rows].tolist()
         for k, mon in enumerate(mons):
             mon.t = t
@@ -215,4 +220,5 @@ class MonitorBatch:
                 mon.goal_reached = True
                 mon.goal_time = round(t, 3)
                 mon.event(t, mon.ids[0], "goal", "leader reached its goal")
-            mon.judge(t, last_move[k])
+            if idle[k]:
+                mon.judge(t, last_move[k])
