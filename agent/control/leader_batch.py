@@ -82,6 +82,20 @@ def _clearance_caps(
     return np.where(cap > 0.0, cap, 0.0)
 
 
+@dataclass(frozen=True)
+class VfoRows:
+    """B leaders' step as (B,) arrays: the commands and the new state, the
+    fields each leader's ``LeaderState`` holds (``clock`` is 0: no trace
+    replay), and the target (NaN where ``vfo_step`` gives None)."""
+
+    u: np.ndarray
+    w: np.ndarray
+    waypoint: np.ndarray
+    done: np.ndarray
+    prev_u: np.ndarray
+    target: np.ndarray
+
+
 def vfo_step_batch(
     vb: VfoBatch,
     states: Sequence[LeaderState],
@@ -93,15 +107,44 @@ def vfo_step_batch(
 ) -> list[LeaderOutput]:
     """``[vfo_step(vb.params[b], states[b], poses[b], vb.waypoints[b], q_in[b],
     scans[b]) for b in range(B)]``, the same bits. ``poses`` (B, 3), ``q_in``
-    (B,); ``padded`` optionally the ``scans`` as one (B, K, 2) array, NaN rows
-    past each scan's end and for the leaders without one (``scans[b]`` None);
-    ``has_scan`` optionally (B,) ``scans[b] is not None``, which a caller that
-    knows it passes so that ``scans`` is read only for the leaders that switch."""
-    nb = len(states)
-    a = vb.arrays
-    x, y = poses[:, 0], poses[:, 1]
+    (B,); ``padded``, ``has_scan``: as :func:`vfo_step_rows` takes them."""
     wp = np.array([s.waypoint for s in states], dtype=int)
     done = np.array([s.done for s in states], dtype=bool)
+    prev_u = np.array([s.prev_u for s in states], dtype=float)
+    r = vfo_step_rows(vb, wp, done, prev_u, poses, q_in, scans, padded, has_scan)
+    tx, ty = r.target[:, 0].tolist(), r.target[:, 1].tolist()
+    return [
+        LeaderOutput(u, w, LeaderState(i, d, pu), None if x != x else (x, y))
+        for u, w, i, d, pu, x, y in zip(
+            r.u.tolist(), r.w.tolist(), r.waypoint.tolist(), r.done.tolist(),
+            r.prev_u.tolist(), tx, ty, strict=True,
+        )
+    ]  # fmt: skip
+
+
+def vfo_step_rows(
+    vb: VfoBatch,
+    waypoint: np.ndarray,
+    done: np.ndarray,
+    prev_u: np.ndarray,
+    poses: np.ndarray,
+    q_in: np.ndarray,
+    scans: Sequence[np.ndarray | None],
+    padded: np.ndarray | None = None,
+    has_scan: np.ndarray | None = None,
+) -> VfoRows:
+    """:func:`vfo_step_batch` on the leaders' states as (B,) arrays (``waypoint``,
+    ``done``, ``prev_u``), its result as arrays too: an ensemble keeps its
+    leaders' states so, and no per-leader object is made but for the few
+    leaders that switch waypoint or stop. ``padded`` optionally the ``scans``
+    as one (B, K, 2) array, NaN rows past each scan's end and for the leaders
+    without one (``scans[b]`` None); ``has_scan`` optionally (B,) ``scans[b] is
+    not None``, which a caller that knows it passes so that ``scans`` is read
+    only for the leaders that switch."""
+    nb = len(waypoint)
+    a = vb.arrays
+    x, y = poses[:, 0], poses[:, 1]
+    wp = np.array(waypoint, dtype=int)
     if has_scan is None:
         has_scan = np.array([s is not None for s in scans], dtype=bool)
     finite = np.isfinite(poses).all(axis=1)
@@ -116,35 +159,44 @@ def vfo_step_batch(
     # A leader within tolerance of its waypoint may switch (or be done): the
     # scalar rule, per leader; so do the ones vfo_step stops outright.
     switch = alone | ~(dist0 > tol)
-    out: list[LeaderOutput | None] = [None] * nb
+    out = VfoRows(
+        np.zeros(nb), np.zeros(nb), wp, np.zeros(nb, dtype=bool), np.zeros(nb),
+        np.full((nb, 2), np.nan),
+    )  # fmt: skip
+    stopped = np.zeros(nb, dtype=bool)
     for b in np.flatnonzero(switch).tolist():
-        st, p = states[b], vb.params[b]
+        p = vb.params[b]
         if alone[b]:
-            out[b] = vfo_step(p, st, poses[b], vb.waypoints[b], float(q_in[b]), scans[b])
+            st = LeaderState(int(wp[b]), bool(done[b]), float(prev_u[b]))
+            o = vfo_step(p, st, poses[b], vb.waypoints[b], float(q_in[b]), scans[b])
+            out.u[b], out.w[b], stopped[b] = o.u, o.w, True
+            wp[b], out.done[b], out.prev_u[b] = o.state.waypoint, o.state.done, o.state.prev_u
+            if o.target is not None:
+                out.target[b] = o.target
             continue
         xb, yb, tb = (float(v) for v in poses[b])
         pts = scans[b]
         if pts is None:
-            i, fin = waypoint_progress(p, st.waypoint, xb, yb, vb.waypoints[b])
+            i, fin = waypoint_progress(p, int(wp[b]), xb, yb, vb.waypoints[b])
         else:
             pts = np.asarray(pts, dtype=float).reshape(-1, 2)
             pts = pts[np.all(np.isfinite(pts), axis=1)]
-            i, fin = _switch_checked(p, st.waypoint, xb, yb, tb, vb.waypoints[b], pts)
-        if fin:
-            out[b] = LeaderOutput(0.0, 0.0, LeaderState(i, True), None)
-        else:
-            wp[b] = i
-    go = np.flatnonzero([o is None for o in out])
+            i, fin = _switch_checked(p, int(wp[b]), xb, yb, tb, vb.waypoints[b], pts)
+        wp[b] = i
+        if fin:  # vfo_step's LeaderOutput(0.0, 0.0, LeaderState(i, True), None)
+            out.done[b] = stopped[b] = True
+    go = np.flatnonzero(~stopped)
     if len(go) == 0:
-        return [o for o in out if o is not None]
-    prev_u = np.array([states[b].prev_u for b in go.tolist()], dtype=float)
+        return out
+    every = len(go) == nb  # then go is every row: the arrays as they are, not copies
     u_cmd, w_out, gx, gy = _law(
-        vb, go, wp[go], poses[go], q_in[go], prev_u, has_scan[go], scans, padded
-    )
-    ul, wl, xl, yl = u_cmd.tolist(), w_out.tolist(), gx.tolist(), gy.tolist()
-    for j, b in enumerate(go.tolist()):
-        out[b] = LeaderOutput(ul[j], wl[j], LeaderState(int(wp[b]), False, ul[j]), (xl[j], yl[j]))
-    return [o for o in out if o is not None]
+        vb, go, wp if every else wp[go], poses if every else poses[go],
+        q_in if every else q_in[go], prev_u if every else prev_u[go],
+        has_scan if every else has_scan[go], scans, padded, every,
+    )  # fmt: skip
+    out.u[go], out.w[go], out.prev_u[go] = u_cmd, w_out, u_cmd
+    out.target[go, 0], out.target[go, 1] = gx, gy
+    return out
 
 
 def _law(
@@ -157,9 +209,11 @@ def _law(
     has_scan: np.ndarray,
     scans: Sequence[np.ndarray | None],
     padded: np.ndarray | None,
+    every: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The field, orientation and pushing laws of vfo_step for the leaders ``go``."""
-    a = {k: v[go] for k, v in vb.arrays.items()}
+    """The field, orientation and pushing laws of vfo_step for the leaders ``go``
+    (``every``: they are all of them, in order)."""
+    a = vb.arrays if every else {k: v[go] for k, v in vb.arrays.items()}
     x, y, th = poses[:, 0], poses[:, 1], poses[:, 2]
     qf = np.asarray(q_in, dtype=float)
     q = np.where(np.isfinite(qf), np.where(qf < 0.0, 0.0, np.where(qf > 1.0, 1.0, qf)), 0.0)
@@ -181,7 +235,7 @@ def _law(
     u = np.where(v > 0.0, v, 0.0)
     if has_scan.any():
         if padded is not None:
-            pts = padded[go]
+            pts = padded if every else padded[go]
         else:
             sel = [scans[b] for b in go.tolist()]
             k = max([len(s) for s in sel if s is not None] + [1])

@@ -71,7 +71,8 @@ import numpy as np
 
 from agent.control.apc import ApcInput, ApcParams, ApcState, apc_step
 from agent.control.guard import clamp_command
-from agent.control.leader_batch import vfo_batch, vfo_step_batch
+from agent.control.leader import LeaderState
+from agent.control.leader_batch import vfo_batch, vfo_step_rows
 from agent.control.perception import compensate_motion, obstacle_distances, range_bearing
 from sim_bridge.backends.inprocess import BatchSim, Trace
 from sim_bridge.backends.runloop import settled
@@ -365,8 +366,11 @@ class EnsembleSim:
         self.q_prev_all = np.concatenate([s.q_prev for s in sims])
         self.halt_prev_all = np.concatenate([s.halt_prev for s in sims])
         self.lost_all = np.concatenate([s.lost for s in sims])
-        self.lead_states = [s.leader for s in sims]
-        """Each run's leader state: the ensemble's, written to its BatchSim by :meth:`_sync`."""
+        # Each run's leader state (waypoint, done, prev_u; no clock: no trace
+        # replay), the ensemble's, written to its BatchSim by _sync.
+        self.lead_wp = np.array([s.leader.waypoint for s in sims], dtype=int)
+        self.lead_done = np.array([s.leader.done for s in sims], dtype=bool)
+        self.lead_prev_u = np.array([s.leader.prev_u for s in sims], dtype=float)
 
     def _sync(self, k: int) -> None:
         """Hand active run k's BatchSim its q link, halt and lost flags and leader
@@ -379,7 +383,9 @@ class EnsembleSim:
             self.halt_prev_all[fk],
             self.lost_all[fk],
         )
-        s.leader = self.lead_states[k]
+        s.leader = LeaderState(
+            int(self.lead_wp[k]), bool(self.lead_done[k]), float(self.lead_prev_u[k])
+        )
 
     def _shift(self, cat: np.ndarray, last: Any) -> np.ndarray:
         """(F,) per follower: what it gets from its own follower, from the
@@ -529,24 +535,24 @@ class EnsembleSim:
                 sims[k].note_lost(t, visible[f_sl[k]], halt[f_sl[k]])
         self.state = out.state
         lead_pts, lead_padded = self._leader_points(P)
-        leads = vfo_step_batch(
-            self.leaders, self.lead_states, P[self.lead_rows], q_recv[fa[:-1]],
-            lead_pts, lead_padded, self._lead_has_scan,
+        lead = vfo_step_rows(
+            self.leaders, self.lead_wp, self.lead_done, self.lead_prev_u, P[self.lead_rows],
+            q_recv[fa[:-1]], lead_pts, lead_padded, self._lead_has_scan,
         )  # fmt: skip
-        self.lead_states = [lead.state for lead in leads]  # BatchSim.leader_step's, batched
+        # BatchSim.leader_step's state, batched
+        self.lead_wp, self.lead_done, self.lead_prev_u = lead.waypoint, lead.done, lead.prev_u
         monitors = self._monitor_batch(sims)
         clear = self._clearances(P, hold=monitors is None)
         u = np.empty(len(P))
         w = np.empty(len(P))
         u[self.fol_rows], w[self.fol_rows] = out.u, out.w
-        u[self.lead_rows] = [lead.u for lead in leads]
-        w[self.lead_rows] = [lead.w for lead in leads]
+        u[self.lead_rows], w[self.lead_rows] = lead.u, lead.w
         self.lost_all, self.halt_prev_all, self.q_prev_all = lost, halt, out.q_out
         for k in self.q_filtered:  # their _received_q reads them next step
             self._sync(k)
         u, w = clamp_command(u, w, self.u_max, self.w_max)
         if monitors is not None:
-            monitors.update(t, P, clear, los_all, out.diag, [st.done for st in self.lead_states])
+            monitors.update(t, P, clear, los_all, out.diag, lead.done.tolist())
             for k in self.faulty_runs:  # the others' command_faults change nothing
                 rk = r_sl[k]
                 u[rk], w[rk] = sims[k].command_faults(t, u[rk], w[rk])
