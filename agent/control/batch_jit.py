@@ -552,9 +552,13 @@ def perceive_sides(
     ``c`` (2, 2N), their slot (4 row + 0 d_l, 1 d_r, 2 d_wl, 3 d_wr) in ``c_slot``.
     ``smin`` (M, 4) is scratch. Returns the number of candidates."""
     m = offs.shape[0] - 1
+    row = 0
     for k in range(n_g):
         j = g_i[k]
-        row = _row_of(offs, j)
+        # _rear_list lists the points in row order: the row is found by walking
+        # on from the last one (the row _row_of finds, in one pass for all points)
+        while offs[row + 1] <= j:
+            row += 1
         if abs(g_at[k]) >= np.pi - rm[row]:
             code[j] = 0
     n_c = 0
