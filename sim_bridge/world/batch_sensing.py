@@ -276,8 +276,34 @@ class BatchSensing:
         ``random`` and ``uniform``; the arithmetic then runs over all rows."""
         st_all = self.steppers
         ranges = g.ranges(P[g.rows])
-        n, k_beams = ranges.shape
+        k_beams = ranges.shape[1]
         z, std, ghosts = self._draws(g, new, k_beams)
+        if fastpath.jit_enabled():
+            kept, ends = self._points_jit(g, ranges, z, std, ghosts)
+        else:
+            kept, ends = self._points(g, ranges, z, std, ghosts)
+        held = P.copy()
+        for j, k in enumerate(g.runs):
+            if k not in new:
+                continue
+            st = st_all[k]
+            a, b = g.at_list[j], g.at_list[j + 1]
+            st.scans = [kept[ends[i] : ends[i + 1]] for i in range(a, b)]
+            st.scan_poses = held[self.r_at[k] : self.r_at[k + 1]]
+            if st.lidar_faults:
+                st._lidar_faults(st.scans)
+
+    @staticmethod
+    def _points(
+        g: _LidarGroup,
+        ranges: np.ndarray,
+        z: np.ndarray,
+        std: np.ndarray,
+        ghosts: list[tuple[int, int, np.ndarray, np.ndarray]],
+    ) -> tuple[np.ndarray, list[int]]:
+        """simulate_scan's arithmetic on the drawn noise, over every row: the
+        kept points of all rows end to end, and where each row's end."""
+        n, k_beams = ranges.shape
         noisy = std > 0
         if noisy.all():
             ranges = np.maximum(ranges + (0.0 + std[:, None] * z), 0.0)
@@ -294,17 +320,30 @@ class BatchSensing:
         # Every row's kept points in one boolean index (row by row, the same
         # values as each row's own ``xy[i][valid[i]]``), each scan a view of its rows.
         kept = xy[valid]
-        ends = np.concatenate([[0], np.cumsum(valid.sum(axis=1))]).tolist()
-        held = P.copy()
-        for j, k in enumerate(g.runs):
-            if k not in new:
-                continue
-            st = st_all[k]
-            a, b = g.at_list[j], g.at_list[j + 1]
-            st.scans = [kept[ends[i] : ends[i + 1]] for i in range(a, b)]
-            st.scan_poses = held[self.r_at[k] : self.r_at[k + 1]]
-            if st.lidar_faults:
-                st._lidar_faults(st.scans)
+        return kept, np.concatenate([[0], np.cumsum(valid.sum(axis=1))]).tolist()
+
+    @staticmethod
+    def _points_jit(
+        g: _LidarGroup,
+        ranges: np.ndarray,
+        z: np.ndarray,
+        std: np.ndarray,
+        ghosts: list[tuple[int, int, np.ndarray, np.ndarray]],
+    ) -> tuple[np.ndarray, list[int]]:
+        """:meth:`_points` in one compiled pass (fastgeom_jit.scan_points): the
+        same element-wise operations, about a tenth of the time of its numpy
+        passes over (N, K) arrays."""
+        n, k_beams = ranges.shape
+        ghost = np.zeros((n, k_beams), dtype=bool)
+        echo = np.zeros((n, k_beams))
+        for a, b, gh, ec in ghosts:
+            ghost[a:b], echo[a:b] = gh, ec
+        kept = np.empty((n * k_beams, 2))
+        ends = np.empty(n + 1, dtype=np.intp)
+        fastgeom_jit.scan_points(
+            ranges, z, std, ghost, echo, g.max_range, g.cos_b, g.sin_b, kept, ends
+        )
+        return kept, ends.tolist()
 
     def _draws(
         self, g: _LidarGroup, new: set[int], k_beams: int

@@ -805,3 +805,41 @@ def raycast_runs(
             if nd:
                 best = _nmin(best, _beam_discs(cos[i, b], sin[i, b], nd, wx, wy, cc))
             out[i, b] = math.inf if best > max_range else best
+
+
+@_jit
+def scan_points(
+    ranges: np.ndarray,
+    z: np.ndarray,
+    std: np.ndarray,
+    ghost: np.ndarray,
+    echo: np.ndarray,
+    max_range: float,
+    cos_b: np.ndarray,
+    sin_b: np.ndarray,
+    kept: np.ndarray,
+    ends: np.ndarray,
+) -> None:
+    """simulate_scan's arithmetic after the ray cast, for the (N, K) ``ranges``
+    of many robots (sim_bridge/world/batch_sensing.py) in one pass: each range
+    ``max(r + (0.0 + std z), 0)`` where ``std`` > 0 (np.maximum's NaN rule),
+    then ``echo`` where ``ghost``, then the points within ``max_range`` as
+    ``r cos``, ``r sin`` of their beam, row after row, into ``kept`` (row i's
+    at ``ends[i]:ends[i + 1]``): numpy's element-wise operations of
+    ``_scan`` on the same operands, in its order, without its ten passes."""
+    n, k = ranges.shape
+    m = 0
+    ends[0] = 0
+    for i in range(n):
+        s = std[i]
+        for b in range(k):
+            r = ranges[i, b]
+            if s > 0:
+                r = _nmax(r + (0.0 + s * z[i, b]), 0.0)
+            if ghost[i, b]:
+                r = echo[i, b]
+            if r <= max_range:
+                kept[m, 0] = r * cos_b[b]
+                kept[m, 1] = r * sin_b[b]
+                m += 1
+        ends[i + 1] = m
