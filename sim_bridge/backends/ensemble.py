@@ -18,8 +18,8 @@ that. :class:`EnsembleSim` steps them together instead:
   (:meth:`sim_bridge.world.world.World.segment_clearance`) and one obstacle
   clearance query for the monitors per step;
 * every run's leader goes through one
-  :func:`agent.control.leader_batch.vfo_step_batch` (bit for bit ``vfo_step``),
-  and every run's monitor through one
+  :func:`agent.control.leader_batch.vfo_step_rows` (bit for bit ``vfo_step``;
+  the leaders' states kept as arrays), and every run's monitor through one
   :meth:`sim_bridge.world.monitor_batch.MonitorBatch.update` (from the second
   step on, on the fast path; each monitor holds views of its rows, so its
   summary is read as before; on the reference path, or at the first step, each
@@ -33,10 +33,17 @@ that. :class:`EnsembleSim` steps them together instead:
   generators and world faults; its own leader state, q link with its faults,
   monitor state, fault observer and trace), whose per-run pieces
   (``visibility``, ``note_lost``, ``account`` or its fault half
-  ``command_faults``, ``trace_step``, ``summary``) ``BatchSim.step`` calls
-  too; the ones that change nothing for a run without faults (its
-  ``_received_q`` without link faults, ``visibility``, ``command_faults``)
-  are done for such runs over all of them at once.
+  ``command_faults``, ``summary``) ``BatchSim.step`` calls too; the ones that
+  change nothing for a run without faults (its ``_received_q`` without link
+  faults, ``visibility``, ``command_faults``) are done for such runs over all
+  of them at once, and so are ``trace_step`` (:meth:`Trace.add_runs`) and
+  the world's ``moved`` (:meth:`WorldStepper.moved_runs`);
+* nothing per run is rebuilt each step that a layout can hold: the poses
+  are carried end to end from the last integration, the row slices made
+  once per layout, a run's :class:`Senses` built only where its own code
+  reads one, and its q link, halt and lost flags and leader state kept end
+  to end, handed to its ``BatchSim`` where its own methods read them
+  (:meth:`EnsembleSim._sync`).
 
 Every array operation above is elementwise or reduces within one robot, so
 each run's numbers are those of the run alone (``tests/unit/test_ensemble.py``
@@ -192,8 +199,8 @@ def stack_states(states: Sequence[ApcState], sizes: Sequence[int]) -> ApcState:
 
 class RunDiag(Mapping[str, np.ndarray]):
     """One run's rows of the ensemble's controller diagnostics, sliced when
-    read: a step reads a few of its ~30 keys (the monitor 3, the trace 16
-    every ``trace_every`` steps), so slicing them all would be wasted."""
+    read: a run's own ``account`` (the per-run monitor path) reads 3 of its
+    ~30 keys, so slicing them all would be wasted."""
 
     __slots__ = ("_diag", "_rows")
 
@@ -362,7 +369,7 @@ class EnsembleSim:
         self.faulty = [bool(s.ls.scenario.faults) for s in sims]
         self.faulty_runs = [k for k, f in enumerate(self.faulty) if f]
         self.q_filtered = [k for k, s in enumerate(sims) if s.q_filters]
-        # Each run's q link state end to end (the runs' own arrays stay current too).
+        # Each run's q link state end to end (its own arrays: _sync).
         self.q_prev_all = np.concatenate([s.q_prev for s in sims])
         self.halt_prev_all = np.concatenate([s.halt_prev for s in sims])
         self.lost_all = np.concatenate([s.lost for s in sims])
