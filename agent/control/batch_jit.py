@@ -552,9 +552,13 @@ def perceive_sides(
     ``c`` (2, 2N), their slot (4 row + 0 d_l, 1 d_r, 2 d_wl, 3 d_wr) in ``c_slot``.
     ``smin`` (M, 4) is scratch. Returns the number of candidates."""
     m = offs.shape[0] - 1
+    row = 0
     for k in range(n_g):
         j = g_i[k]
-        row = _row_of(offs, j)
+        # _rear_list lists the points in row order: the row is found by walking
+        # on from the last one (the row _row_of finds, in one pass for all points)
+        while offs[row + 1] <= j:
+            row += 1
         if abs(g_at[k]) >= np.pi - rm[row]:
             code[j] = 0
     n_c = 0
@@ -671,6 +675,24 @@ def clearance_min(
             m = rng[j] - radius
             best = _mn(best, k_clear * (m - margin) / cos_b)
     return best
+
+
+@_jit
+def clearance_min_rows(
+    points: np.ndarray,
+    rng: np.ndarray,
+    radius: np.ndarray,
+    k_clear: np.ndarray,
+    margin: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """:func:`clearance_min` of each of B leaders' (K, 2) points (``points`` (B, K, 2),
+    ``rng`` (B, K), the parameters (B,)) into ``out`` (B,), clipped below at 0 as
+    clearance_cap's ``max(0.0, cap)`` (NaN too) but ``inf`` kept: one call for an
+    ensemble's leaders instead of one each (agent.control.leader_batch)."""
+    for b in range(points.shape[0]):
+        c = clearance_min(points[b], rng[b], radius[b], k_clear[b], margin[b])
+        out[b] = c if c > 0.0 else 0.0
 
 
 @_jit

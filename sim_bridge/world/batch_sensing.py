@@ -36,6 +36,7 @@ Runs it cannot batch keep their own ``sense``: a rendered camera, the
 from __future__ import annotations
 
 from collections.abc import Sequence
+from itertools import pairwise
 from typing import Any
 
 import numpy as np
@@ -56,6 +57,12 @@ def batchable(st: WorldStepper) -> bool:
         and st.actuation is None
         and not st.ls.scenario.camera.robots_occlude
     )
+
+
+def row_slices(at: np.ndarray) -> list[slice]:
+    """``slice(at[j], at[j + 1])`` for each j (item j's rows), made once per layout
+    rather than each step."""
+    return [slice(a, b) for a, b in pairwise(int(a) for a in at)]
 
 
 def _course_key(world: World) -> tuple[Any, ...]:
@@ -84,6 +91,7 @@ class RaycastBatch:
         sizes = [len(r) for r in self.radii]
         self.at = np.concatenate([[0], np.cumsum(sizes)]).astype(np.intp)
         """Run j: rows at[j]:at[j + 1] of the arrays :meth:`ranges` takes and gives."""
+        self.at_list: list[int] = self.at.tolist()
         # Courses: each distinct geometry's segments once, concatenated.
         courses: dict[tuple[Any, ...], int] = {}
         self.worlds: list[World] = []
@@ -204,31 +212,59 @@ class BatchSensing:
         self.draws = [j for j, c in enumerate(cams) if self.noisy[j] or c.dropout_prob > 0]
         """The batched runs (by position in ``batched``) whose camera draws noise."""
         self.polar = np.repeat(np.asarray(self.noisy, dtype=bool), nf)
+        self.f_sl = row_slices(self.f_at)
+        """Batched run j's followers: rows ``f_sl[j]`` of the camera arrays."""
+        self.position = {k: j for j, k in enumerate(b)}
+        """Run k's position in ``batched``."""
+        self.dropping = [(j, k) for j, k in enumerate(b) if self.steppers[k].dropouts]
+        """The batched runs with ``camera_dropout`` faults: (position, run)."""
+        self._now: tuple[set[int], np.ndarray, np.ndarray, list[np.ndarray], dict[int, Senses]]
+        self.detections: tuple[np.ndarray, np.ndarray] | None = None
+        """After :meth:`sense`, when every run is batched: every follower's ``rel``
+        and ``visible`` end to end (each run's Senses holds its rows), so the
+        ensemble need not concatenate them again; else None."""
+        self.any_new = False
+        """After :meth:`sense`: some run took a new scan this step."""
 
     def sense(self, P: np.ndarray, los: list[np.ndarray]) -> list[Senses]:
         """Every run's :class:`Senses` of this step, as its ``sense(los=los[k])``
         would give them; ``P`` every run's poses end to end (the steppers' own)."""
+        self.sense_rows(P, los)
+        return [self.senses(k) for k in range(len(self.steppers))]
+
+    def sense_rows(self, P: np.ndarray, los: list[np.ndarray]) -> None:
+        """This step's sensing of every run (its draws, its scans into its
+        stepper), the camera's end to end in :attr:`detections`; run k's
+        :class:`Senses` then from :meth:`senses`, built only for the runs whose
+        own code reads one (an ensemble's runs without faults need none)."""
         st_all = self.steppers
-        out: list[Senses | None] = [None] * len(st_all)
-        new = {k for k in self.batched if st_all[k].k % st_all[k].lidar_every == 0}
-        new |= {k for k in self.batched if st_all[k].scans is None}
+        new = {
+            k
+            for k in self.batched
+            if st_all[k].k % st_all[k].lidar_every == 0 or st_all[k].scans is None
+        }
         for g in self.lidar:
-            if any(k in new for k in g.runs):
+            if not new.isdisjoint(g.runs):
                 self._scan(g, P, new)
         rel, visible = self._detect(P, los)
-        for j, k in enumerate(self.batched):
-            st = st_all[k]
-            fk = slice(self.f_at[j], self.f_at[j + 1])
-            rel_k, vis_k = rel[fk], visible[fk]
-            if st.dropouts:
-                rel_k, vis_k = st._drop(rel_k, vis_k)
-            assert st.scans is not None
-            out[k] = Senses(
-                st.k, st.t, k in new, st.scans, st.scan_poses, rel_k, vis_k, los[k], None
-            )
-        for k in self.alone:
-            out[k] = st_all[k].sense(los=los[k])
-        return [s for s in out if s is not None]
+        for j, k in self.dropping:
+            fk = self.f_sl[j]
+            rel[fk], visible[fk] = st_all[k]._drop(rel[fk], visible[fk])
+        alone = {k: st_all[k].sense(los=los[k]) for k in self.alone}
+        self._now = (new, rel, visible, los, alone)
+        self.detections = None if self.alone else (rel, visible)
+        self.any_new = bool(new) or any(se.new_scan for se in alone.values())
+
+    def senses(self, k: int) -> Senses:
+        """Run k's :class:`Senses` of the step :meth:`sense_rows` made (its rows
+        of the end-to-end camera arrays: the values its own ``sense`` gives)."""
+        new, rel, visible, los, alone = self._now
+        if k in alone:
+            return alone[k]
+        st = self.steppers[k]
+        fk = self.f_sl[self.position[k]]
+        assert st.scans is not None
+        return Senses(st.k, st.t, k in new, st.scans, st.scan_poses, rel[fk], visible[fk], los[k])
 
     def _scan(self, g: _LidarGroup, P: np.ndarray, new: set[int]) -> None:
         """The group's runs' new scans (a run whose scan is not due keeps its
@@ -240,8 +276,34 @@ class BatchSensing:
         ``random`` and ``uniform``; the arithmetic then runs over all rows."""
         st_all = self.steppers
         ranges = g.ranges(P[g.rows])
-        n, k_beams = ranges.shape
+        k_beams = ranges.shape[1]
         z, std, ghosts = self._draws(g, new, k_beams)
+        if fastpath.jit_enabled():
+            kept, ends = self._points_jit(g, ranges, z, std, ghosts)
+        else:
+            kept, ends = self._points(g, ranges, z, std, ghosts)
+        held = P.copy()
+        for j, k in enumerate(g.runs):
+            if k not in new:
+                continue
+            st = st_all[k]
+            a, b = g.at_list[j], g.at_list[j + 1]
+            st.scans = [kept[ends[i] : ends[i + 1]] for i in range(a, b)]
+            st.scan_poses = held[self.r_at[k] : self.r_at[k + 1]]
+            if st.lidar_faults:
+                st._lidar_faults(st.scans)
+
+    @staticmethod
+    def _points(
+        g: _LidarGroup,
+        ranges: np.ndarray,
+        z: np.ndarray,
+        std: np.ndarray,
+        ghosts: list[tuple[int, int, np.ndarray, np.ndarray]],
+    ) -> tuple[np.ndarray, list[int]]:
+        """simulate_scan's arithmetic on the drawn noise, over every row: the
+        kept points of all rows end to end, and where each row's end."""
+        n, k_beams = ranges.shape
         noisy = std > 0
         if noisy.all():
             ranges = np.maximum(ranges + (0.0 + std[:, None] * z), 0.0)
@@ -255,15 +317,33 @@ class BatchSensing:
         xy = np.empty((n, k_beams, 2))  # simulate_scan's fast form, without the stack's copy
         np.multiply(r, g.cos_b, out=xy[:, :, 0])
         np.multiply(r, g.sin_b, out=xy[:, :, 1])
-        for j, k in enumerate(g.runs):
-            if k not in new:
-                continue
-            st = st_all[k]
-            a, b = int(g.at[j]), int(g.at[j + 1])
-            st.scans = [xy[i][valid[i]] for i in range(a, b)]
-            st.scan_poses = P[self.r_at[k] : self.r_at[k + 1]].copy()
-            if st.lidar_faults:
-                st._lidar_faults(st.scans)
+        # Every row's kept points in one boolean index (row by row, the same
+        # values as each row's own ``xy[i][valid[i]]``), each scan a view of its rows.
+        kept = xy[valid]
+        return kept, np.concatenate([[0], np.cumsum(valid.sum(axis=1))]).tolist()
+
+    @staticmethod
+    def _points_jit(
+        g: _LidarGroup,
+        ranges: np.ndarray,
+        z: np.ndarray,
+        std: np.ndarray,
+        ghosts: list[tuple[int, int, np.ndarray, np.ndarray]],
+    ) -> tuple[np.ndarray, list[int]]:
+        """:meth:`_points` in one compiled pass (fastgeom_jit.scan_points): the
+        same element-wise operations, about a tenth of the time of its numpy
+        passes over (N, K) arrays."""
+        n, k_beams = ranges.shape
+        ghost = np.zeros((n, k_beams), dtype=bool)
+        echo = np.zeros((n, k_beams))
+        for a, b, gh, ec in ghosts:
+            ghost[a:b], echo[a:b] = gh, ec
+        kept = np.empty((n * k_beams, 2))
+        ends = np.empty(n + 1, dtype=np.intp)
+        fastgeom_jit.scan_points(
+            ranges, z, std, ghost, echo, g.max_range, g.cos_b, g.sin_b, kept, ends
+        )
+        return kept, ends.tolist()
 
     def _draws(
         self, g: _LidarGroup, new: set[int], k_beams: int
@@ -280,7 +360,7 @@ class BatchSensing:
                 continue
             st = self.steppers[k]
             lid = st.ls.scenario.lidar
-            a, b = int(g.at[j]), int(g.at[j + 1])
+            a, b = g.at_list[j], g.at_list[j + 1]
             if lid.range_noise_std > 0:
                 st.rng.standard_normal(out=z[a:b])
                 std[a:b] = lid.range_noise_std
