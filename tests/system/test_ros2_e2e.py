@@ -38,6 +38,53 @@ pytestmark = pytest.mark.slow
 
 FLEET, ROBOTS = "sim", ("leader", "f1", "f2")
 TWIST_KEY = rmw.data_key("rmw_zenoh", "/sim/leader/cmd_vel", "geometry_msgs/msg/Twist")
+GRAPH_PUBS = {"%sim%f1%scan", "%sim%leader%odom", "%tf", "%sim%f2%diagnostics"}
+GRAPH_SUBS = {"%sim%leader%cmd_vel", "%sim%estop"}
+"""Entities of platoon_ros2 a ROS 2 tool must see in the graph (mangled topic names)."""
+
+
+def _graph_entities(tokens: list[str], kind: str) -> set[str]:
+    """The topics of platoon_ros2's ``kind`` ("MP" publishers, "MS" subscriptions)."""
+    tag = f"/{kind}/%/%/platoon_ros2/"
+    return {k.split(tag)[1].split("/")[0] for k in tokens if tag in k}
+
+
+class _Graph:
+    """The ROS 2 graph as a ROS 2 node builds it (rmw_zenoh's graph cache): a
+    liveliness subscriber with history, not one liveliness get (a get on an idle
+    CI run once returned only some of the publishers' tokens within its 2 s)."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self._lock = threading.Lock()
+        self._alive: set[str] = set()
+        self.sub = session.liveliness().declare_subscriber(
+            "@ros2_lv/0/**", self._on_token, history=True
+        )
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._alive.add(str(sample.key_expr))
+            else:
+                self._alive.discard(str(sample.key_expr))
+
+    def tokens(self) -> list[str]:
+        with self._lock:
+            return sorted(self._alive)
+
+    def settled(self, timeout: float) -> list[str]:
+        """The tokens once every entity of GRAPH_PUBS/GRAPH_SUBS is in (they are
+        declared at start-up: the wait only bounds their propagation), or at the
+        timeout, whatever is there: the test asserts on it."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            lv = self.tokens()
+            if _graph_entities(lv, "MP") >= GRAPH_PUBS and _graph_entities(lv, "MS") >= GRAPH_SUBS:
+                return lv
+            time.sleep(0.05)
+        return self.tokens()
+
+
 DRIVE_U = 0.25
 
 
@@ -186,7 +233,9 @@ def run(tmp_path_factory) -> dict[str, Any]:
         bridge, bridge_ep = _start_bridge(cfg, ep, logs, files)
         procs.append(bridge)
         session = _open_session([ep, rmw_ep, bridge_ep])
+        graph = _Graph(session)
         subs = [
+            graph.sub,
             session.declare_subscriber("0/**", _recorder(got, lock, "rmw")),
             session.declare_subscriber(f"{FLEET}/f1/*", _recorder(got, lock, "bridge")),
             session.declare_subscriber(f"platoon/{FLEET}/*/status", _recorder(got, lock, "status")),
@@ -221,7 +270,7 @@ def run(tmp_path_factory) -> dict[str, Any]:
         after = leader_odom()[-1].twist.twist.linear.x
         with lock:
             n_twists = seq
-        lv = [str(r.ok.key_expr) for r in session.liveliness().get("@ros2_lv/0/**", timeout=2.0)]
+        lv = graph.settled(10.0)
         for s in subs:
             s.undeclare()
         twist_pub.undeclare()
@@ -356,10 +405,8 @@ def test_topics_appear_in_the_ros2_graph(run) -> None:
     lv = run["liveliness"]
     nodes = [k for k in lv if "/NN/" in k]
     assert any(k.endswith("/NN/%/%/platoon_ros2") for k in nodes)
-    pubs = {k.split("/MP/%/%/platoon_ros2/")[1].split("/")[0] for k in lv if "/MP/" in k}
-    assert {"%sim%f1%scan", "%sim%leader%odom", "%tf", "%sim%f2%diagnostics"} <= pubs
-    subs = {k.split("/MS/%/%/platoon_ros2/")[1].split("/")[0] for k in lv if "/MS/" in k}
-    assert {"%sim%leader%cmd_vel", "%sim%estop"} <= subs
+    assert _graph_entities(lv, "MP") >= GRAPH_PUBS, lv
+    assert _graph_entities(lv, "MS") >= GRAPH_SUBS, lv
 
 
 def test_bridge_convention_is_plain_cdr_on_namespace_topic(run) -> None:
