@@ -182,6 +182,27 @@ def test_an_unreadable_bridge_summary_is_a_failure_not_a_json_error(tmp_path: Pa
     assert f["process"] == "bridge" and f["reason"].startswith("bridge_summary.json unreadable")
 
 
+def test_a_failed_runs_fleet_has_every_key_of_a_measured_one() -> None:
+    """``FAILED_FLEET`` repeats the keys of ``Monitor.summary``'s fleet (the CLI's
+    table reads them all: a missing one was a KeyError on every failed run)."""
+    from sim_bridge.backends.multiproc import FAILED_FLEET
+    from sim_bridge.world.monitor import Monitor
+    from sim_bridge.world.world import World, WorldConfig
+
+    m = Monitor(
+        World.from_config(WorldConfig()),
+        ["l", "a", "b"],
+        np.full(3, 0.2),
+        np.full(2, 0.5),
+        np.full(2, 4.0),
+        np.full(2, 0.48),
+        stall_seconds=30.0,
+        stall_distance=0.05,
+    )
+    m.update(0.1, np.array([[0.0, 0, 0], [-1.0, 0, 0], [-2.0, 0, 0]]), None, False)
+    assert set(m.summary(0.0)["fleet"]) <= set(FAILED_FLEET)
+
+
 def test_a_run_clears_the_previous_runs_result_files(tmp_path: Path) -> None:
     from types import SimpleNamespace
 
