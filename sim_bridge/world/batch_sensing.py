@@ -161,7 +161,7 @@ class RaycastBatch:
         self.dcx[self.robot_slots] = ox
         self.dcy[self.robot_slots] = oy
         fastgeom_jit.raycast_runs(
-            ox, oy, np.cos(angles), np.sin(angles), self.max_range,
+            ox, oy, angles, np.cos(angles), np.sin(angles), self.max_range,
             self.sx, self.sy, self.ex, self.ey, self.ee, self.seg_lo, self.seg_hi, inside,
             self.dcx, self.dcy, self.dr, self.disc_lo, self.disc_hi, self.own, out,
         )  # fmt: skip

@@ -184,7 +184,8 @@ class FastGeometry:
         out = np.empty(ang.shape)
         d = np.ascontiguousarray(discs, dtype=float).reshape(-1, 3)
         fastgeom_jit.raycast(
-            np.ascontiguousarray(org[:, 0]), np.ascontiguousarray(org[:, 1]), cos, sin,
+            np.ascontiguousarray(org[:, 0]), np.ascontiguousarray(org[:, 1]),
+            np.ascontiguousarray(ang, dtype=float), cos, sin,
             max_range, self.sx, self.sy, self.ex, self.ey, self.ee_safe, inside,
             d[:, 0].copy(), d[:, 1].copy(), d[:, 2].copy(), own, out,
         )  # fmt: skip

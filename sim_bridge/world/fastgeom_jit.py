@@ -522,9 +522,10 @@ def _disc_candidates(
     wx: np.ndarray,
     wy: np.ndarray,
     cc: np.ndarray,
+    rr: np.ndarray,
 ) -> int:
-    """The discs within reach but the robot's own: centre from the origin and
-    |w|^2 - r^2 (negative: the origin is inside)."""
+    """The discs within reach but the robot's own: centre from the origin,
+    |w|^2 - r^2 (negative: the origin is inside) and the radius."""
     nd = 0
     for c in range(len(dcx)):
         reach = math.hypot(dcx[c] - x0, dcy[c] - y0) - dr[c] <= max_range
@@ -532,8 +533,36 @@ def _disc_candidates(
             wx[nd] = dcx[c] - x0
             wy[nd] = dcy[c] - y0
             cc[nd] = wx[nd] * wx[nd] + wy[nd] * wy[nd] - dr[c] * dr[c]
+            rr[nd] = dr[c]
             nd += 1
     return nd
+
+
+@_jit
+def _seg_hit(
+    cb: float, sb: float, ax: float, ay: float, bx: float, by: float, q: np.float32
+) -> np.float32:
+    """World._ray_segments' float32 cone test of one (beam, segment): 1/t, 0 on
+    a cone miss, NaN where it gives NaN."""
+    zero = np.float32(0.0)
+    dx = np.float32(cb)
+    dy = np.float32(sb)
+    c1 = np.float32(ax) * dy - np.float32(ay) * dx
+    c2 = dx * np.float32(by) - dy * np.float32(bx)
+    inv = (c1 + c2) * q
+    if c1 == c1 and c2 == c2 and (c1 < zero or c2 < zero):
+        inv = zero
+    return inv
+
+
+@_jit
+def _seg_range(cb: float, sb: float, ax: float, ay: float, bx: float, by: float) -> float:
+    """The float64 range along the beam to the winning segment (``inf`` if it
+    is not ahead)."""
+    den = cb * (by - ay) - sb * (bx - ax)
+    if not den > 0:
+        return math.inf
+    return (ax * by - ay * bx) / den
 
 
 @_jit
@@ -550,17 +579,10 @@ def _beam_segments(
     """World._ray_segments for one beam: float32 cone test and largest 1/t (the
     first of equal values, as argmax; a NaN is argmax's pick and misses), then
     the winner's range in float64."""
-    zero = np.float32(0.0)
-    dx = np.float32(cb)
-    dy = np.float32(sb)
-    top = zero
+    top = np.float32(0.0)
     j = -1
     for s in range(ns):
-        c1 = np.float32(sax[s]) * dy - np.float32(say[s]) * dx
-        c2 = dx * np.float32(sby[s]) - dy * np.float32(sbx[s])
-        inv = (c1 + c2) * q32[s]
-        if c1 == c1 and c2 == c2 and (c1 < zero or c2 < zero):
-            inv = zero
+        inv = _seg_hit(cb, sb, sax[s], say[s], sbx[s], sby[s], q32[s])
         if inv != inv:
             return math.inf
         if inv > top:
@@ -568,10 +590,33 @@ def _beam_segments(
             j = s
     if j < 0:
         return math.inf
-    den = cb * (sby[j] - say[j]) - sb * (sbx[j] - sax[j])
-    if not den > 0:
-        return math.inf
-    return (sax[j] * sby[j] - say[j] * sbx[j]) / den
+    return _seg_range(cb, sb, sax[j], say[j], sbx[j], sby[j])
+
+
+@_jit
+def _disc_hit(cb: float, sb: float, wx: float, wy: float, cc: float) -> np.float32:
+    """world._ray_discs' float32 root of one (beam, disc): ``inf`` on a miss,
+    NaN where it gives NaN."""
+    zero = np.float32(0.0)
+    dx = np.float32(cb)
+    dy = np.float32(sb)
+    p = np.float32(wx) * dx + np.float32(wy) * dy
+    disc = p * p - np.float32(cc)
+    inside = cc < 0
+    h = np.sqrt(disc if (disc > zero or disc != disc) else zero)
+    t = p + h if inside else p - h
+    if not (disc >= zero and (p > zero or inside)):
+        t = np.float32(np.inf)
+    return t
+
+
+@_jit
+def _disc_range(cb: float, sb: float, wx: float, wy: float, cc: float) -> float:
+    """The float64 range along the beam to the winning disc."""
+    pp = wx * cb + wy * sb
+    dd = pp * pp - cc
+    hh = math.sqrt(dd if (dd > 0 or dd != dd) else 0.0)
+    return _nmax(pp + hh if cc < 0 else pp - hh, 0.0)
 
 
 @_jit
@@ -580,19 +625,10 @@ def _beam_discs(
 ) -> float:
     """world._ray_discs for one beam: float32 search for the nearest root (argmin's
     tie and NaN rule), then the winner's range in float64."""
-    zero = np.float32(0.0)
-    dx = np.float32(cb)
-    dy = np.float32(sb)
     low = np.float32(np.inf)
     j = -1
     for c in range(nd):
-        p = np.float32(wx[c]) * dx + np.float32(wy[c]) * dy
-        disc = p * p - np.float32(cc[c])
-        inside = cc[c] < 0
-        h = np.sqrt(disc if (disc > zero or disc != disc) else zero)
-        t = p + h if inside else p - h
-        if not (disc >= zero and (p > zero or inside)):
-            t = np.float32(np.inf)
+        t = _disc_hit(cb, sb, wx[c], wy[c], cc[c])
         if t != t:
             return math.inf
         if t < low:
@@ -600,16 +636,272 @@ def _beam_discs(
             j = c
     if j < 0:
         return math.inf
-    pp = wx[j] * cb + wy[j] * sb
-    dd = pp * pp - cc[j]
-    hh = math.sqrt(dd if (dd > 0 or dd != dd) else 0.0)
-    return _nmax(pp + hh if cc[j] < 0 else pp - hh, 0.0)
+    return _disc_range(cb, sb, wx[j], wy[j], cc[j])
+
+
+# -- angular culling of the ray cast ---------------------------------------------
+#
+# A beam can hit a segment only inside its cone (the angles between its two ends
+# seen from the origin), and a disc only within asin(r / |w|) of its centre's
+# bearing. When a robot's beams are evenly spaced (every LiDAR scan's are:
+# sensors.beam_angles), each shape's cone is a run of beam indices, so the search
+# visits those beams only: about K beams per robot in all, where the per-beam
+# search visits K x (segments + discs). The ranges are the per-beam search's bit
+# for bit: each beam still meets every shape that can hit it, in index order,
+# through the same float32 expressions and the same tie, NaN and winner rules; a
+# shape a window leaves out would give that beam a cone miss (1/t = 0, or t =
+# inf), which changes nothing. Windows are widened by two beams plus 1e-4 rad
+# (float32's angular error in these tests is below 1e-6 rad), and a shape whose
+# window is unsure (an end at the origin, a near-degenerate cone, a disc holding
+# or nearly holding the origin) is met by every beam. A robot whose inputs are
+# not finite and bounded, or whose beams are not evenly spaced, takes the
+# per-beam search (:func:`_cast_beams`).
+
+_TWO_PI = 2.0 * math.pi
+_PAD = 1e-4
+_BIG = 1e15  # |coordinate| bound under which float32 neither overflows nor loses the sign
+
+
+@_jit
+def _even_step(ang: np.ndarray) -> float:
+    """The spacing of a row of beam angles when they are finite, increasing,
+    evenly spaced to 1e-9 rad and at least 8 to the turn, over less than two
+    turns; 0 when not (then the row is cast beam by beam)."""
+    k = ang.shape[0]
+    if k < 8:
+        return 0.0
+    a0 = ang[0]
+    step = (ang[k - 1] - a0) / (k - 1)
+    if not (step > 0 and step < _TWO_PI / 8 and step * (k - 1) < 2.0 * _TWO_PI):
+        return 0.0
+    for b in range(k):
+        if not abs(ang[b] - (a0 + b * step)) <= 1e-9:
+            return 0.0
+    return step
+
+
+@_jit
+def _window(
+    a0: float, step: float, k: int, lo: float, span: float, pad: float, out: np.ndarray
+) -> int:
+    """The beams b (0 <= b < k, at angle a0 + b step) within [lo - pad, lo +
+    span + pad] on the circle (span + 2 pad < 2 pi), as index ranges
+    [out[2 r], out[2 r + 1]); returns how many (at most 4)."""
+    rel = (lo - a0) % _TWO_PI
+    n = 0
+    for turn in range(-1, 3):
+        w0 = rel + turn * _TWO_PI - pad
+        w1 = rel + turn * _TWO_PI + span + pad
+        b0 = max(0, math.ceil(w0 / step))
+        b1 = min(k, math.floor(w1 / step) + 1)
+        if b1 > b0:
+            out[2 * n] = b0
+            out[2 * n + 1] = b1
+            n += 1
+    return n
+
+
+@_jit
+def _cullable(
+    x0: float,
+    y0: float,
+    cos: np.ndarray,
+    sin: np.ndarray,
+    ns: int,
+    sax: np.ndarray,
+    say: np.ndarray,
+    sbx: np.ndarray,
+    sby: np.ndarray,
+    nd: int,
+    wx: np.ndarray,
+    wy: np.ndarray,
+) -> bool:
+    """Every input of one robot's search finite and bounded (so no NaN can
+    arise and no float32 value overflows)."""
+    if not (abs(x0) < _BIG and abs(y0) < _BIG):
+        return False
+    for b in range(cos.shape[0]):
+        if not (abs(cos[b]) <= 1.0 and abs(sin[b]) <= 1.0):
+            return False
+    for s in range(ns):
+        if not (abs(sax[s]) < _BIG and abs(say[s]) < _BIG):
+            return False
+        if not (abs(sbx[s]) < _BIG and abs(sby[s]) < _BIG):
+            return False
+    for c in range(nd):  # noqa: SIM110 (numba compiles no generator into all())
+        if not (abs(wx[c]) < _BIG and abs(wy[c]) < _BIG):
+            return False
+    return True
+
+
+@_jit
+def _cast_beams(
+    cos: np.ndarray,
+    sin: np.ndarray,
+    max_range: float,
+    ns: int,
+    sax: np.ndarray,
+    say: np.ndarray,
+    sbx: np.ndarray,
+    sby: np.ndarray,
+    q32: np.ndarray,
+    nd: int,
+    wx: np.ndarray,
+    wy: np.ndarray,
+    cc: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """One robot's ranges into ``out`` (K,), beam by beam over every candidate."""
+    for b in range(cos.shape[0]):
+        best = _beam_segments(cos[b], sin[b], ns, sax, say, sbx, sby, q32)
+        if nd:
+            best = _nmin(best, _beam_discs(cos[b], sin[b], nd, wx, wy, cc))
+        out[b] = math.inf if best > max_range else best
+
+
+@_jit
+def _cull_segments(
+    cos: np.ndarray,
+    sin: np.ndarray,
+    a0: float,
+    step: float,
+    ns: int,
+    sax: np.ndarray,
+    say: np.ndarray,
+    sbx: np.ndarray,
+    sby: np.ndarray,
+    q32: np.ndarray,
+    top: np.ndarray,
+    win: np.ndarray,
+    dead: np.ndarray,
+    idx: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """:func:`_beam_segments` of every beam into ``out``, segment by segment over
+    the beams of each one's cone."""
+    k = cos.shape[0]
+    pad = 2.0 * step + _PAD
+    for b in range(k):
+        top[b] = np.float32(0.0)
+        win[b] = -1
+        dead[b] = False
+    for s in range(ns):
+        ax, ay, bx, by, q = sax[s], say[s], sbx[s], sby[s], q32[s]
+        if q == 0:
+            continue  # edge-on: (c1 + c2) 0 is 0 for every beam (inputs are finite)
+        sure = math.hypot(ax, ay) > 1e-9 and math.hypot(bx, by) > 1e-9 and q < 1e30
+        span = math.atan2(ax * by - ay * bx, ax * bx + ay * by)
+        if sure and span > 0 and span < math.pi:
+            n_idx = _window(a0, step, k, math.atan2(ay, ax), span, pad, idx)
+        else:
+            n_idx, idx[0], idx[1] = 1, 0, k
+        for r in range(n_idx):
+            for b in range(idx[2 * r], idx[2 * r + 1]):
+                inv = _seg_hit(cos[b], sin[b], ax, ay, bx, by, q)
+                if inv != inv:
+                    dead[b] = True
+                elif inv > top[b]:
+                    top[b] = inv
+                    win[b] = s
+    for b in range(k):
+        j = win[b]
+        ok = j >= 0 and not dead[b]
+        out[b] = _seg_range(cos[b], sin[b], sax[j], say[j], sbx[j], sby[j]) if ok else math.inf
+
+
+@_jit
+def _cull_discs(
+    cos: np.ndarray,
+    sin: np.ndarray,
+    a0: float,
+    step: float,
+    nd: int,
+    wx: np.ndarray,
+    wy: np.ndarray,
+    cc: np.ndarray,
+    rr: np.ndarray,
+    top: np.ndarray,
+    win: np.ndarray,
+    dead: np.ndarray,
+    idx: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """``out`` lowered to :func:`_beam_discs` of every beam (as _nmin), disc by
+    disc over the beams within each one's half-angle."""
+    k = cos.shape[0]
+    pad = 2.0 * step + _PAD
+    for b in range(k):
+        top[b] = np.float32(np.inf)
+        win[b] = -1
+        dead[b] = False
+    for c in range(nd):
+        d = math.hypot(wx[c], wy[c])
+        sure = cc[c] > 0 and d > 1e-9 and rr[c] > 0 and rr[c] < 0.9 * d
+        half = math.asin(rr[c] / d) if sure else 0.0
+        pad_c = pad + 1e-5 * d / rr[c] if sure else 0.0
+        if sure and half + pad_c < 0.5 * math.pi:
+            lo = math.atan2(wy[c], wx[c]) - half
+            n_idx = _window(a0, step, k, lo, 2.0 * half, pad_c, idx)
+        else:
+            n_idx, idx[0], idx[1] = 1, 0, k
+        for r in range(n_idx):
+            for b in range(idx[2 * r], idx[2 * r + 1]):
+                t = _disc_hit(cos[b], sin[b], wx[c], wy[c], cc[c])
+                if t != t:
+                    dead[b] = True
+                elif t < top[b]:
+                    top[b] = t
+                    win[b] = c
+    for b in range(k):
+        j = win[b]
+        if j >= 0 and not dead[b]:
+            out[b] = _nmin(out[b], _disc_range(cos[b], sin[b], wx[j], wy[j], cc[j]))
+
+
+@_jit
+def _cast_robot(
+    x0: float,
+    y0: float,
+    ang: np.ndarray,
+    cos: np.ndarray,
+    sin: np.ndarray,
+    max_range: float,
+    ns: int,
+    sax: np.ndarray,
+    say: np.ndarray,
+    sbx: np.ndarray,
+    sby: np.ndarray,
+    q32: np.ndarray,
+    nd: int,
+    wx: np.ndarray,
+    wy: np.ndarray,
+    cc: np.ndarray,
+    rr: np.ndarray,
+    top: np.ndarray,
+    win: np.ndarray,
+    dead: np.ndarray,
+    idx: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """One robot's ranges: culled when it may be (see above), else beam by beam."""
+    step = _even_step(ang)
+    if not (step > 0 and _cullable(x0, y0, cos, sin, ns, sax, say, sbx, sby, nd, wx, wy)):
+        _cast_beams(cos, sin, max_range, ns, sax, say, sbx, sby, q32, nd, wx, wy, cc, out)
+        return
+    a0 = ang[0]
+    _cull_segments(cos, sin, a0, step, ns, sax, say, sbx, sby, q32, top, win, dead, idx, out)
+    if nd:
+        _cull_discs(cos, sin, a0, step, nd, wx, wy, cc, rr, top, win, dead, idx, out)
+    for b in range(cos.shape[0]):
+        if out[b] > max_range:
+            out[b] = math.inf
 
 
 @_jit
 def raycast(
     ox: np.ndarray,
     oy: np.ndarray,
+    ang: np.ndarray,
     cos: np.ndarray,
     sin: np.ndarray,
     max_range: float,
@@ -625,29 +917,32 @@ def raycast(
     own: np.ndarray,
     out: np.ndarray,
 ) -> None:
-    """World._raycast_chunk for every robot: (m, k) ranges into ``out``.
+    """World._raycast_chunk for every robot: (m, k) ranges into ``out``, from the
+    beams' angles ``ang`` and numpy's ``cos`` and ``sin`` of them.
 
     The same two stages as the reference: per robot, the candidate segments and
     discs; per beam, the float32 search, then the float64 range of the winner
-    (float32 arithmetic stays float32 here, as in numpy).
+    (float32 arithmetic stays float32 here, as in numpy), culled by angle
+    (_cast_robot).
     """
     m, k = cos.shape
     n_seg, n_disc = len(sx), len(dcx)
     sax, say = np.empty(n_seg), np.empty(n_seg)
     sbx, sby = np.empty(n_seg), np.empty(n_seg)
     q32 = np.empty(n_seg, dtype=np.float32)
-    wx, wy, cc = np.empty(n_disc), np.empty(n_disc), np.empty(n_disc)
+    wx, wy, cc, rr = np.empty(n_disc), np.empty(n_disc), np.empty(n_disc), np.empty(n_disc)
+    top, win = np.empty(k, dtype=np.float32), np.empty(k, dtype=np.intp)
+    dead, idx = np.empty(k, dtype=np.bool_), np.empty(8, dtype=np.intp)
     for i in range(m):
         ns = _seg_candidates(
             ox[i], oy[i], origin_inside[i], max_range * max_range,
             sx, sy, ex, ey, ee, sax, say, sbx, sby, q32,
         )  # fmt: skip
-        nd = _disc_candidates(ox[i], oy[i], max_range, own[i], dcx, dcy, dr, wx, wy, cc)
-        for b in range(k):
-            best = _beam_segments(cos[i, b], sin[i, b], ns, sax, say, sbx, sby, q32)
-            if nd:
-                best = _nmin(best, _beam_discs(cos[i, b], sin[i, b], nd, wx, wy, cc))
-            out[i, b] = math.inf if best > max_range else best
+        nd = _disc_candidates(ox[i], oy[i], max_range, own[i], dcx, dcy, dr, wx, wy, cc, rr)
+        _cast_robot(
+            ox[i], oy[i], ang[i], cos[i], sin[i], max_range, ns, sax, say, sbx, sby, q32,
+            nd, wx, wy, cc, rr, top, win, dead, idx, out[i],
+        )  # fmt: skip
 
 
 # -- the unicycle's exact arc (kinematics.integrate_unicycle), in two passes ------
@@ -753,6 +1048,7 @@ def detect_visible(
 def raycast_runs(
     ox: np.ndarray,
     oy: np.ndarray,
+    ang: np.ndarray,
     cos: np.ndarray,
     sin: np.ndarray,
     max_range: float,
@@ -789,7 +1085,9 @@ def raycast_runs(
     sax, say = np.empty(n_seg), np.empty(n_seg)
     sbx, sby = np.empty(n_seg), np.empty(n_seg)
     q32 = np.empty(n_seg, dtype=np.float32)
-    wx, wy, cc = np.empty(n_disc), np.empty(n_disc), np.empty(n_disc)
+    wx, wy, cc, rr = np.empty(n_disc), np.empty(n_disc), np.empty(n_disc), np.empty(n_disc)
+    top, win = np.empty(k, dtype=np.float32), np.empty(k, dtype=np.intp)
+    dead, idx = np.empty(k, dtype=np.bool_), np.empty(8, dtype=np.intp)
     for i in range(m):
         s0, s1 = seg_lo[i], seg_hi[i]
         d0, d1 = disc_lo[i], disc_hi[i]
@@ -798,13 +1096,12 @@ def raycast_runs(
             sx[s0:s1], sy[s0:s1], ex[s0:s1], ey[s0:s1], ee[s0:s1], sax, say, sbx, sby, q32,
         )  # fmt: skip
         nd = _disc_candidates(
-            ox[i], oy[i], max_range, own[i], dcx[d0:d1], dcy[d0:d1], dr[d0:d1], wx, wy, cc
+            ox[i], oy[i], max_range, own[i], dcx[d0:d1], dcy[d0:d1], dr[d0:d1], wx, wy, cc, rr
         )
-        for b in range(k):
-            best = _beam_segments(cos[i, b], sin[i, b], ns, sax, say, sbx, sby, q32)
-            if nd:
-                best = _nmin(best, _beam_discs(cos[i, b], sin[i, b], nd, wx, wy, cc))
-            out[i, b] = math.inf if best > max_range else best
+        _cast_robot(
+            ox[i], oy[i], ang[i], cos[i], sin[i], max_range, ns, sax, say, sbx, sby, q32,
+            nd, wx, wy, cc, rr, top, win, dead, idx, out[i],
+        )  # fmt: skip
 
 
 @_jit

@@ -117,6 +117,77 @@ def test_lidar_scans_are_the_reference_bit_for_bit(seed: int, m: int) -> None:
             assert r.shape == g.shape and np.array_equal(r, g), name
 
 
+def _hard_origins(world: World, rng: np.random.Generator, m: int) -> np.ndarray:
+    """Ray origins where an angular window is least sure: on a segment's end, on
+    a disc's rim, at a disc's centre, just off a wall, and anywhere."""
+    out = rng.uniform(-7, 7, (m, 2))
+    for i in range(m):
+        pick = rng.integers(5)
+        if pick == 0 and len(world.segments):
+            out[i] = world.segments[rng.integers(len(world.segments)), rng.integers(2)]
+        elif pick in (1, 2) and len(world.discs):
+            c = world.discs[rng.integers(len(world.discs))]
+            a = rng.uniform(0, 2 * np.pi)
+            r = c[2] * (1.0 if pick == 1 else rng.choice([0.0, 0.5, 1.0 - 1e-12, 1.0 + 1e-12]))
+            out[i] = c[:2] + r * np.array([np.cos(a), np.sin(a)])
+        elif pick == 3 and len(world.segments):
+            s = world.segments[rng.integers(len(world.segments))]
+            out[i] = s[0] + rng.uniform(0, 1) * (s[1] - s[0]) + rng.normal(0, 1e-9, 2)
+    return out
+
+
+def _beam_rows(rng: np.random.Generator, m: int) -> np.ndarray:
+    """(m, K) world-frame beam angles: a full turn of K beams at any heading (the
+    LiDAR's), a partial arc, more than a turn, or uneven (the per-beam search)."""
+    k = int(rng.choice([8, 9, 90, 360, 721]))
+    kind = rng.integers(4)
+    span = {0: 2 * np.pi * (k - 1) / k, 1: rng.uniform(0.1, 6.0), 2: rng.uniform(6.3, 12.0)}
+    base = np.linspace(0.0, span.get(int(kind), 1.0), k)
+    if kind == 3:
+        base = np.sort(rng.uniform(-np.pi, np.pi, k))
+    return rng.uniform(-2 * np.pi, 2 * np.pi, (m, 1)) + base[None, :]
+
+
+@settings(max_examples=80, deadline=None)
+@given(seed=st.integers(0, 2**31), m=st.sampled_from([1, 4, 9]))
+def test_culled_ray_cast_is_the_reference_bit_for_bit(seed: int, m: int) -> None:
+    """The compiled cast visits only the beams in each shape's angular window
+    (fastgeom_jit._cast_robot); its ranges must still be the reference's, bit
+    for bit, from the origins and beam layouts where a window is least sure,
+    with robots (discs) among the shapes and each excluding its own."""
+    rng = np.random.default_rng(seed)
+    world = random_world(seed)
+    org = _hard_origins(world, rng, m)
+    ang = _beam_rows(rng, m)
+    robots = np.column_stack([org, rng.uniform(0.05, 0.3, m)])
+    own = np.arange(m)
+
+    def cast() -> np.ndarray:
+        return world.raycast(org, ang, float(rng_range), robots, own)
+
+    rng_range = float(rng.choice([0.5, 3.0, 8.0, 30.0]))
+    ref, fast = _on_every_path(cast)
+    for name, got in fast.items():
+        assert np.array_equal(ref, got, equal_nan=True), name
+
+
+@pytest.mark.skipif(not HAVE_NUMBA, reason="numba (the fast extra) not installed")
+@pytest.mark.parametrize("beams", [16, 90, 360, 1081])
+def test_a_lidar_scan_takes_the_culled_cast(beams: int) -> None:
+    """Every LiDAR scan's beams (sensors.beam_angles at any heading) are even
+    enough for the culled cast, so the test above exercises it; an uneven row
+    is not (it takes the per-beam search)."""
+    from sim_bridge.world import fastgeom_jit
+    from sim_bridge.world.sensors import beam_angles
+
+    body = beam_angles(LidarConfig(beams=beams, max_range=8.0))
+    for theta in (-np.pi, -1.0, 0.0, 2.5, np.pi):
+        assert fastgeom_jit._even_step(theta + body) > 0
+    uneven = body.copy()
+    uneven[3] += 1e-6
+    assert fastgeom_jit._even_step(uneven) == 0
+
+
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 2**31))
 def test_unicycle_step_is_the_reference_bit_for_bit(seed: int) -> None:
