@@ -24,6 +24,7 @@ with this module.
 from __future__ import annotations
 
 import importlib.util
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -562,11 +563,17 @@ def perceive_sides(
         if abs(g_at[k]) >= np.pi - rm[row]:
             code[j] = 0
     n_c = 0
+    k_max = 0
+    for i in range(m):
+        k_max = max(k_max, offs[i + 1] - offs[i])
+    sq = np.empty((2, k_max))  # one row's squares, pass 1 to pass 2
     for i in range(m):
         px, py = rel[i, 0], rel[i, 1]
         pp = _mx(px * px + py * py, 1e-12)
-        _least_squares(offs[i], offs[i + 1], o, code, px, py, pp, smin[i])
-        n_c = _candidates(offs[i], offs[i + 1], 4 * i, o, code, px, py, pp, smin[i], c, c_slot, n_c)
+        _least_squares(offs[i], offs[i + 1], o, code, px, py, pp, smin[i], sq)
+        n_c = _candidates(
+            offs[i], offs[i + 1], 4 * i, o, code, px, py, pp, smin[i], sq, c, c_slot, n_c
+        )
     return n_c
 
 
@@ -580,10 +587,12 @@ def _least_squares(
     py: float,
     pp: float,
     smin: np.ndarray,
+    sq: np.ndarray,
 ) -> None:
     """Pass 1 over one row's points kept so far: the side of the LOS (``code``
     3 left, 4 right, 0 neither: a NaN cross product) and, per slot, the least
-    decided x^2 + y^2 into ``smin`` (4,)."""
+    decided x^2 + y^2 into ``smin`` (4,); each sided point's two squares (to
+    the LOS, to the origin) into ``sq[:, j - j0]`` for pass 2."""
     for k in range(4):
         smin[k] = np.inf
     for j in range(j0, j1):
@@ -602,9 +611,11 @@ def _least_squares(
         t = _np_clip((ox * px + oy * py) / pp, 0.0, 1.0)
         sx, sy = ox - t * px, oy - t * py
         s = sx * sx + sy * sy
+        sq[0, j - j0] = s
         if _decided(s) and s < smin[side]:
             smin[side] = s
         s = ox * ox + oy * oy
+        sq[1, j - j0] = s
         if _decided(s) and s < smin[2 + side]:
             smin[2 + side] = s
 
@@ -620,26 +631,28 @@ def _candidates(
     py: float,
     pp: float,
     smin: np.ndarray,
+    sq: np.ndarray,
     c: np.ndarray,
     c_slot: np.ndarray,
     n_c: int,
 ) -> int:
     """Pass 2 over one row: the points that may hold a slot's least hypot
-    (within 1e-9 of its least square, or undecided), appended to ``c``/``c_slot``."""
+    (within 1e-9 of its least square, or undecided), appended to ``c``/``c_slot``.
+    The squares are pass 1's (``sq``); only a candidate's offset to the LOS is
+    computed again, by the same expressions."""
     for j in range(j0, j1):
         if code[j] < 3:
             continue
         side = code[j] - 3
         ox, oy = o[j, 0], o[j, 1]
-        t = _np_clip((ox * px + oy * py) / pp, 0.0, 1.0)
-        sx, sy = ox - t * px, oy - t * py
-        s = sx * sx + sy * sy
+        s = sq[0, j - j0]
         if not _decided(s) or s <= smin[side] * (1.0 + _REL):
-            c[0, n_c] = sx
-            c[1, n_c] = sy
+            t = _np_clip((ox * px + oy * py) / pp, 0.0, 1.0)
+            c[0, n_c] = ox - t * px
+            c[1, n_c] = oy - t * py
             c_slot[n_c] = slot0 + side
             n_c += 1
-        s = ox * ox + oy * oy
+        s = sq[1, j - j0]
         if not _decided(s) or s <= smin[2 + side] * (1.0 + _REL):
             c[0, n_c] = ox
             c[1, n_c] = oy
@@ -663,35 +676,40 @@ def perceive_least(h: np.ndarray, c_slot: np.ndarray, n_c: int, out: np.ndarray)
 
 
 @_jit
-def clearance_min(
-    points: np.ndarray, rng: np.ndarray, radius: float, k_clear: float, margin: float
-) -> float:
+def clearance_min(points: np.ndarray, radius: float, k_clear: float, margin: float) -> float:
     """The least ``k_clear (m - margin) / cos b`` of agent.control.leader.clearance_cap
-    over the points ahead (``rng``: numpy's hypot of each point); ``inf`` if none."""
+    over the points ahead (``m`` the point's range less ``radius``); ``inf`` if none.
+
+    The range is numpy's hypot (math.hypot is the same libm call), taken only
+    for points with x > 0: for any other (x <= 0 or NaN) ``cos b = x / max(r,
+    1e-9)`` is not > 1e-6, so the point is not ahead whatever its range (half
+    the points of a scan, and hypot is most of the loop's cost)."""
     best = np.inf
     for j in range(points.shape[0]):
-        cos_b = points[j, 0] / _mx(rng[j], 1e-9)
+        x = points[j, 0]
+        if not x > 0:
+            continue
+        r = math.hypot(x, points[j, 1])
+        cos_b = x / _mx(r, 1e-9)
         if cos_b > 1e-6:
-            m = rng[j] - radius
-            best = _mn(best, k_clear * (m - margin) / cos_b)
+            best = _mn(best, k_clear * (r - radius - margin) / cos_b)
     return best
 
 
 @_jit
 def clearance_min_rows(
     points: np.ndarray,
-    rng: np.ndarray,
     radius: np.ndarray,
     k_clear: np.ndarray,
     margin: np.ndarray,
     out: np.ndarray,
 ) -> None:
     """:func:`clearance_min` of each of B leaders' (K, 2) points (``points`` (B, K, 2),
-    ``rng`` (B, K), the parameters (B,)) into ``out`` (B,), clipped below at 0 as
+    the parameters (B,)) into ``out`` (B,), clipped below at 0 as
     clearance_cap's ``max(0.0, cap)`` (NaN too) but ``inf`` kept: one call for an
     ensemble's leaders instead of one each (agent.control.leader_batch)."""
     for b in range(points.shape[0]):
-        c = clearance_min(points[b], rng[b], radius[b], k_clear[b], margin[b])
+        c = clearance_min(points[b], radius[b], k_clear[b], margin[b])
         out[b] = c if c > 0.0 else 0.0
 
 

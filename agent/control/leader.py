@@ -129,10 +129,10 @@ def clearance_cap(points: np.ndarray, p: VfoParams) -> float:
     the points ahead (``inf`` without any), never below 0."""
     if len(points) == 0:
         return np.inf
-    rng = np.hypot(points[:, 0], points[:, 1])
     if batch.jit_loaded():  # the lines below in one loop, the same bits
-        cap = kj.clearance_min(points, rng, p.radius, p.k_clear, p.clearance_margin)
+        cap = kj.clearance_min(points, p.radius, p.k_clear, p.clearance_margin)
         return cap if cap == np.inf else float(max(0.0, cap))
+    rng = np.hypot(points[:, 0], points[:, 1])
     cos_b = points[:, 0] / np.maximum(rng, 1e-9)
     ahead = cos_b > 1e-6
     if not ahead.any():

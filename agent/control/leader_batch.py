@@ -68,11 +68,11 @@ def _clearance_caps(
 ) -> np.ndarray:
     """:func:`agent.control.leader.clearance_cap` of each leader's (K, 2) body-frame
     points (NaN rows: padding, never ahead, as the scalar path drops them)."""
-    rng = np.hypot(pts[..., 0], pts[..., 1])
     if batch.jit_loaded():  # clearance_cap's own compiled loop over every leader: the same bits
         caps = np.empty(len(pts))
-        kj.clearance_min_rows(pts, rng, radius, k, margin, caps)
+        kj.clearance_min_rows(pts, radius, k, margin, caps)
         return caps
+    rng = np.hypot(pts[..., 0], pts[..., 1])
     with np.errstate(invalid="ignore", divide="ignore"):
         cos_b = pts[..., 0] / np.maximum(rng, 1e-9)
         ahead = cos_b > 1e-6

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from agent.control.leader import LeaderState, VfoParams, vfo_step
 from sim_bridge.world.kinematics import integrate_unicycle
@@ -106,3 +108,36 @@ def test_clearance_barrier_stops_only_the_approach() -> None:
     behind = np.array([[-0.35, 0.0]])  # the follower behind never slows the leader
     free = vfo_step(p, LeaderState(), np.zeros(3), np.array([[5.0, 0.0]]), 1.0, behind)
     assert free.u == pytest.approx(p.cruise_speed)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**31), n=st.sampled_from([1, 7, 360]))
+def test_compiled_clearance_cap_is_the_numpy_one_bit_for_bit(seed: int, n: int) -> None:
+    """The compiled clearance cap takes hypot only for points with x > 0 (no
+    other point can be ahead); the cap must still be the numpy code's, bit for
+    bit, per leader and over a batch of leaders, with points behind, on the
+    axis, at the origin, NaN (padding) and at extreme ranges."""
+    from agent.control import batch
+    from agent.control.leader import clearance_cap
+    from agent.control.leader_batch import _clearance_caps
+
+    if not batch.jit_enabled():
+        pytest.skip("numba (the fast extra) not installed")
+    rng = np.random.default_rng(seed)
+    b = 3
+    pts = rng.normal(0, rng.choice([1e-10, 0.3, 3.0, 1e200]), (b, n, 2))
+    pick = rng.random((b, n))
+    pts[pick < 0.1] = np.nan
+    pts[(pick >= 0.1) & (pick < 0.15), 0] = rng.choice([0.0, -0.0, 1e-300, -1e-300])
+    pts[(pick >= 0.15) & (pick < 0.2), 1] = 0.0
+    p = VfoParams()
+    radius = np.full(b, p.radius)
+    k = rng.uniform(0.1, 3.0, b)
+    margin = np.full(b, p.clearance_margin)
+    got = [clearance_cap(pts[i], p) for i in range(b)]
+    rows = _clearance_caps(pts, radius, k, margin)
+    with batch.numpy_kernels():
+        want = [clearance_cap(pts[i], p) for i in range(b)]
+        want_rows = _clearance_caps(pts, radius, k, margin)
+    assert np.array_equal(got, want, equal_nan=True)
+    assert np.array_equal(rows, want_rows, equal_nan=True)
