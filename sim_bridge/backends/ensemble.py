@@ -37,7 +37,8 @@ that. :class:`EnsembleSim` steps them together instead:
   change nothing for a run without faults (its ``_received_q`` without link
   faults, ``visibility``, ``command_faults``) are done for such runs over all
   of them at once, and so are ``trace_step`` (:meth:`Trace.add_runs`) and
-  the world's ``moved`` (:meth:`WorldStepper.moved_runs`);
+  the world's ``moved`` (each run's stepper reads its rows of the ensemble's
+  :class:`~sim_bridge.backends.stepper.SharedRows`);
 * nothing per run is rebuilt each step that a layout can hold: the poses
   are carried end to end from the last integration, the row slices made
   once per layout, a run's :class:`Senses` built only where its own code
@@ -83,7 +84,7 @@ from agent.control.leader_batch import vfo_batch, vfo_step_rows
 from agent.control.perception import compensate_motion, obstacle_distances, range_bearing
 from sim_bridge.backends.inprocess import BatchSim, Trace
 from sim_bridge.backends.runloop import settled
-from sim_bridge.backends.stepper import WorldStepper
+from sim_bridge.backends.stepper import SharedRows
 from sim_bridge.faults.spec import PROCESS_KINDS
 from sim_bridge.scenario import LoadedScenario
 from sim_bridge.world import fastpath
@@ -364,6 +365,16 @@ class EnsembleSim:
         self._lead_scan_poses: np.ndarray | None = None
         self.cache = [self._cached[i] for i in active]
         self._steppers = [s.world for s in sims]
+        self.timed = [k for k, st in enumerate(self._steppers) if st.lidar_timing is not None]
+        self._rows = SharedRows(
+            self._P,
+            np.concatenate([st.last_u for st in self._steppers]),
+            np.concatenate([st.last_w for st in self._steppers]),
+            self.k,
+        )
+        for k, st in enumerate(self._steppers):
+            if st.lidar_timing is None:
+                st.attach(self._rows, self.r_sl[k])
         self.sensing = BatchSensing(self._steppers)
         self._sims = sims
         self.faulty = [bool(s.ls.scenario.faults) for s in sims]
@@ -571,7 +582,11 @@ class EnsembleSim:
                 sen = self.sensing.senses(k)
                 u[rk], w[rk] = s.account(t, P[rk], sen, diag, u[rk], w[rk])
         moved = integrate_unicycle(P, u, w, self.dt)
-        WorldStepper.moved_runs(self._steppers, moved, u, w, r_sl)
+        for k in self.timed:  # a run that times its LiDAR's rotation records each pose
+            self._steppers[k].moved(moved[r_sl[k]], u[r_sl[k]], w[r_sl[k]])
+        rows = self._rows
+        rows.poses, rows.u, rows.w = moved, u, w  # the others' moved, at once
+        rows.k += 1
         self._P = moved
         self.k += 1
         if self.k % sims[0].trace.every == 0:  # BatchSim.trace_step's test, for every run
@@ -606,6 +621,7 @@ class EnsembleSim:
         """Summarise the runs that ended and take them out of the arrays."""
         for k in range(len(self.active)):
             self._sync(k)
+            self._steppers[k].detach()  # its own arrays again, for its summary or a new layout
         for i in ended:
             self.summaries[i] = self.sims[i].summary(float(self.walls[i]))
         gone = set(ended)

@@ -16,7 +16,6 @@ draw of the same run without it, and both backends see the same faults.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -74,7 +73,23 @@ class Senses:
     actuation); None: odometry is exact, the true poses."""
 
 
+class SharedRows:
+    """An ensemble's end-to-end arrays of its last step (every active run's
+    poses and odometry commands) and its step count, which the steppers of its
+    runs read their rows of (:meth:`WorldStepper.attach`): one assignment a step
+    for all runs, where handing each run views of its rows cost a few
+    microseconds a run and a step."""
+
+    __slots__ = ("k", "poses", "u", "w")
+
+    def __init__(self, poses: np.ndarray, u: np.ndarray, w: np.ndarray, k: int) -> None:
+        self.poses, self.u, self.w, self.k = poses, u, w, k
+
+
 class WorldStepper:
+    _shared: SharedRows | None = None
+    """While attached to an ensemble: its arrays, of which this run's are ``_rows``."""
+
     def __init__(self, ls: LoadedScenario) -> None:
         sc = ls.scenario
         self.ls = ls
@@ -274,24 +289,73 @@ class WorldStepper:
         self.k += 1
         return self.poses
 
-    @staticmethod
-    def moved_runs(
-        steppers: Sequence[WorldStepper],
-        poses: np.ndarray,
-        u: np.ndarray,
-        w: np.ndarray,
-        rows: Sequence[slice],
-    ) -> None:
-        """:meth:`moved` of several runs integrated end to end (an ensemble's),
-        run r's robots rows ``rows[r]`` of the float arrays ``poses``, ``u``, ``w``:
-        each run keeps views of its rows, what its own ``moved`` would keep,
-        without a call per run (one that times its LiDAR rotation calls it)."""
-        for st, r in zip(steppers, rows, strict=True):
-            if st.lidar_timing is not None:
-                st.moved(poses[r], u[r], w[r])
-                continue
-            st.poses, st.last_u, st.last_w = poses[r], u[r], w[r]
-            st.k += 1
+    # -- the state an ensemble shares (poses, last_u, last_w, k) ---------------
+    #
+    # Alone, these are the stepper's own attributes. Attached to an ensemble's
+    # SharedRows, each reads its rows of the ensemble's arrays of the last step:
+    # the views ``moved`` would hold, and the step count (runs start and step
+    # together). Setting any of them detaches the stepper first.
+
+    def attach(self, shared: SharedRows, rows: slice) -> None:
+        """Read poses, last_u, last_w and k from ``shared`` (rows ``rows``),
+        which must hold this stepper's current values there."""
+        self._k_off = self.k - shared.k
+        self._rows = rows
+        self._shared = shared
+
+    def detach(self) -> None:
+        """Hold the values read from the ensemble as the stepper's own again."""
+        sh = self._shared
+        if sh is None:
+            return
+        r = self._rows
+        self._shared = None
+        self.poses, self.last_u, self.last_w = sh.poses[r], sh.u[r], sh.w[r]
+        self.k = sh.k + self._k_off
+
+    @property
+    def poses(self) -> np.ndarray:
+        """(M, 3) the true poses."""
+        sh = self._shared
+        return self._poses if sh is None else sh.poses[self._rows]
+
+    @poses.setter
+    def poses(self, value: np.ndarray) -> None:
+        self.detach()
+        self._poses = value
+
+    @property
+    def last_u(self) -> np.ndarray:
+        """(M,) the odometry's u of the last step."""
+        sh = self._shared
+        return self._last_u if sh is None else sh.u[self._rows]
+
+    @last_u.setter
+    def last_u(self, value: np.ndarray) -> None:
+        self.detach()
+        self._last_u = value
+
+    @property
+    def last_w(self) -> np.ndarray:
+        """(M,) the odometry's w of the last step."""
+        sh = self._shared
+        return self._last_w if sh is None else sh.w[self._rows]
+
+    @last_w.setter
+    def last_w(self, value: np.ndarray) -> None:
+        self.detach()
+        self._last_w = value
+
+    @property
+    def k(self) -> int:
+        """Steps done."""
+        sh = self._shared
+        return self._k if sh is None else sh.k + self._k_off
+
+    @k.setter
+    def k(self, value: int) -> None:
+        self.detach()
+        self._k = value
 
     @property
     def true_w(self) -> np.ndarray:
