@@ -36,7 +36,7 @@ that. :class:`EnsembleSim` steps them together instead:
   ``command_faults``, ``summary``) ``BatchSim.step`` calls too; the ones that
   change nothing for a run without faults (its ``_received_q`` without link
   faults, ``visibility``, ``command_faults``) are done for such runs over all
-  of them at once, and so are ``trace_step`` (:meth:`Trace.add_runs`) and
+  of them at once, and so are ``trace_step`` (:meth:`Trace.extend_runs`) and
   the world's ``moved`` (each run's stepper reads its rows of the ensemble's
   :class:`~sim_bridge.backends.stepper.SharedRows`);
 * nothing per run is rebuilt each step that a layout can hold: the poses
@@ -82,7 +82,7 @@ from agent.control.guard import clamp_command
 from agent.control.leader import LeaderState
 from agent.control.leader_batch import vfo_batch, vfo_step_rows
 from agent.control.perception import compensate_motion, obstacle_distances, range_bearing
-from sim_bridge.backends.inprocess import BatchSim, Trace
+from sim_bridge.backends.inprocess import TRACE_KEYS, BatchSim, Trace, TraceSample
 from sim_bridge.backends.runloop import settled
 from sim_bridge.backends.stepper import SharedRows
 from sim_bridge.faults.spec import PROCESS_KINDS
@@ -296,6 +296,8 @@ class EnsembleSim:
         self.active = list(range(len(self.sims)))
         keys: dict[tuple[Any, ...], int] = {}
         self.world_of = [keys.setdefault(world_key(ls.world), len(keys)) for ls in scenarios]
+        self._samples: list[TraceSample] = []
+        """Trace samples of the active runs since the last layout (_finish hands them on)."""
         self._cached = [ClearanceCache(s.monitor.world) for s in self.sims]
         for s, c in zip(self.sims, self._cached, strict=True):
             s.monitor.world = cast(World, c)
@@ -349,6 +351,9 @@ class EnsembleSim:
         ]
         """... and its followers' robot rows and their follower positions."""
         self._monitors: MonitorBatch | None = None  # rebuilt at the next step
+        self.steps_of = np.array([self.n_steps[i] for i in active])
+        self.settle_of = np.array([s.ls.scenario.monitor.settle_seconds for s in sims], dtype=float)
+        """Each active run's step count and settle_seconds (the runs' ends, at once)."""
         self.leaders = vfo_batch([s.vfo for s in sims], [s.waypoints for s in sims])
         self._scans: np.ndarray | None = None  # padded follower scans, rebuilt on a new scan
         self._scan_poses: np.ndarray | None = None
@@ -570,7 +575,7 @@ class EnsembleSim:
             self._sync(k)
         u, w = clamp_command(u, w, self.u_max, self.w_max)
         if monitors is not None:
-            monitors.update(t, P, clear, los_all, out.diag, lead.done.tolist())
+            monitors.update(t, P, clear, los_all, out.diag, lead.done)
             for k in self.faulty_runs:  # the others' command_faults change nothing
                 rk = r_sl[k]
                 u[rk], w[rk] = sims[k].command_faults(t, u[rk], w[rk])
@@ -590,11 +595,17 @@ class EnsembleSim:
         self._P = moved
         self.k += 1
         if self.k % sims[0].trace.every == 0:  # BatchSim.trace_step's test, for every run
-            Trace.add_runs(
-                [s.trace for s in sims], t, P, out.diag, r_sl, f_sl,
-                u[self.lead_rows].tolist(), q_recv[fa[:-1]].tolist(),
-            )  # fmt: skip
+            cols = [np.array(out.diag[key], dtype=float) for key in TRACE_KEYS]
+            sample = TraceSample(t, P.copy(), cols, u[self.lead_rows], q_recv[fa[:-1]].copy())
+            self._samples.append(sample)  # the runs' traces take them in _finish
+        return self._ended(sims, monitors)
+
+    def _ended(self, sims: list[BatchSim], monitors: MonitorBatch | None) -> list[int]:
+        """The runs whose last step this was: their steps done, or settled."""
         k = self.k
+        if monitors is not None:  # every run's settled() at once
+            done = (k >= self.steps_of) | monitors.settled(self.settle_of)
+            return [self.active[j] for j in np.flatnonzero(done).tolist()]
         return [
             i
             for i, s in zip(self.active, sims, strict=True)
@@ -619,6 +630,10 @@ class EnsembleSim:
 
     def _finish(self, ended: list[int]) -> None:
         """Summarise the runs that ended and take them out of the arrays."""
+        Trace.extend_runs([s.trace for s in self._sims], self._samples, self.r_sl, self.f_sl)
+        self._samples = []
+        if self._monitors is not None:
+            self._monitors.flush()  # the scalars it holds, for the summaries and a new batch
         for k in range(len(self.active)):
             self._sync(k)
             self._steppers[k].detach()  # its own arrays again, for its summary or a new layout

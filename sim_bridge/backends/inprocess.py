@@ -13,7 +13,7 @@ does the same; the world integrates exactly over dt.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -98,6 +98,19 @@ def halt_mask(visible: np.ndarray, q_stale: np.ndarray, halt_rx: np.ndarray) -> 
     return ~visible | _then(q_stale[1:], False) | _then(halt_rx[1:], False)
 
 
+@dataclass(frozen=True)
+class TraceSample:
+    """One trace sample of an ensemble's runs end to end (their rows as in
+    :meth:`Trace.extend_runs`): copies, held until the runs' traces take them."""
+
+    t: float
+    poses: np.ndarray
+    diag: list[np.ndarray]
+    """The :data:`TRACE_KEYS` columns, in that order."""
+    lu: np.ndarray
+    lq: np.ndarray
+
+
 @dataclass
 class Trace:
     """Time series of a run (decimated), for plots and tests."""
@@ -120,30 +133,32 @@ class Trace:
             self.diag[k].append(np.asarray(diag[k], dtype=float).copy())
 
     @staticmethod
-    def add_runs(
+    def extend_runs(
         traces: Sequence[Trace],
-        t: float,
-        poses: np.ndarray,
-        diag: Mapping[str, np.ndarray],
+        samples: Sequence[TraceSample],
         robots: Sequence[slice],
         followers: Sequence[slice],
-        lu: Sequence[float],
-        lq: Sequence[float],
     ) -> None:
-        """:meth:`add` of several runs stepped end to end (an ensemble's), run r's
-        robots rows ``robots[r]`` of ``poses``, its followers ``followers[r]`` of
-        ``diag``: each key copied once for all runs and each run keeping views of
-        its rows (the same values its own ``add`` copies), so a sample costs a
-        few list appends per run instead of ~35 numpy calls."""
-        held = poses.copy()
-        cols = [(key, np.array(diag[key], dtype=float)) for key in TRACE_KEYS]
+        """:meth:`add` of several runs stepped end to end (an ensemble's), for
+        each of ``samples`` in order, run r's robots rows ``robots[r]`` of the
+        sample's poses, its followers ``followers[r]`` of its diagnostics, its
+        leader column r of ``lu`` and ``lq``: the samples stacked once, then
+        each run's list extended by views of its rows (the same values its own
+        ``add`` copies), where a call per sample and run cost ~15 list appends."""
+        if not samples:
+            return
+        ts = [s.t for s in samples]
+        poses = np.stack([s.poses for s in samples])
+        cols = [(key, np.stack([s.diag[i] for s in samples])) for i, key in enumerate(TRACE_KEYS)]
+        lu = np.stack([s.lu for s in samples]).T.tolist()
+        lq = np.stack([s.lq for s in samples]).T.tolist()
         for tr, rk, fk, u0, q0 in zip(traces, robots, followers, lu, lq, strict=True):
-            tr.t.append(t)
-            tr.poses.append(held[rk])
-            tr.leader_u.append(u0)
-            tr.leader_q.append(q0)
+            tr.t.extend(ts)
+            tr.poses.extend(poses[:, rk])
+            tr.leader_u.extend(u0)
+            tr.leader_q.extend(q0)
             for key, col in cols:
-                tr.diag[key].append(col[fk])
+                tr.diag[key].extend(col[:, fk])
 
     def arrays(self) -> dict[str, np.ndarray]:
         out = {

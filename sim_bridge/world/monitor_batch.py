@@ -108,6 +108,32 @@ class MonitorBatch:
             rk = slice(self.r_at[k], self.r_at[k + 1])
             m._anchor, m._anchor_t = self.anchor[rk], self.anchor_t[rk]
         self.pi, self.pj, self.big = _pairs(sizes, self.r_at)
+        # The per-run scalars every step changes, held here and written to the
+        # monitors by flush() (before anything reads them: a summary, a new batch).
+        self.t = self.monitors[0].t if self.monitors else 0.0
+        self.steps0 = [m.steps for m in self.monitors]
+        self.n = 0
+        """Steps since this batch was made (each monitor's ``steps`` is steps0 + n)."""
+        self.lead_min = np.array([m.leader_min_clearance for m in self.monitors], dtype=float)
+        self.goal = np.array([m.goal_reached for m in self.monitors], dtype=bool)
+        self.goal_time = np.array(
+            [m.goal_time if m.goal_reached else np.nan for m in self.monitors], dtype=float
+        )
+        self.stalled = np.array([m.stalled for m in self.monitors], dtype=bool)
+
+    def flush(self) -> None:
+        """Write the per-run scalars held here (t, steps, the leader's least
+        clearance) to the monitors: each then holds what its own updates give."""
+        for k, (mon, lm) in enumerate(zip(self.monitors, self.lead_min.tolist(), strict=True)):
+            mon.t = self.t
+            mon.steps = self.steps0[k] + self.n
+            mon.leader_min_clearance = lm
+
+    def settled(self, settle_seconds: np.ndarray) -> np.ndarray:
+        """(B,) runloop.settled of every run after the last update: stalled, or
+        the leader at its goal for ``settle_seconds`` (B,) (the same expression)."""
+        with np.errstate(invalid="ignore"):
+            return self.stalled | (self.goal & (self.t - self.goal_time >= settle_seconds))
 
     def _run_of(self, rows: np.ndarray, at: np.ndarray) -> np.ndarray:
         return np.searchsorted(at, rows, side="right") - 1
@@ -119,7 +145,7 @@ class MonitorBatch:
         clearance: np.ndarray,
         los: np.ndarray,
         diag: dict[str, np.ndarray],
-        leader_done: Sequence[bool],
+        leader_done: Sequence[bool] | np.ndarray,
     ) -> None:
         """One step of every monitor: ``poses`` (R, 3) every run's true poses end
         to end, ``clearance`` (R,) their obstacle clearance (``World.clearance``,
@@ -197,7 +223,7 @@ class MonitorBatch:
                 mons[k].collisions_robot += int(np.sum(hit_robot[ra[k] : ra[k + 1]])) // 2 or 1
 
     def _progress(
-        self, t: float, p: np.ndarray, clear: np.ndarray, leader_done: Sequence[bool]
+        self, t: float, p: np.ndarray, clear: np.ndarray, leader_done: Sequence[bool] | np.ndarray
     ) -> None:
         """The per-run scalars of the step and Monitor.progress."""
         ra, mons = self.r_at, self.monitors
@@ -209,16 +235,21 @@ class MonitorBatch:
         last = np.maximum.reduceat(self.anchor_t, ra[:-1])
         # Monitor.judge's idle time over every run at once: only a run idle past
         # its stall_seconds can stall, so only those make the call.
-        idle = (t - last > self.stall_seconds).tolist()
-        last_move = last.tolist()
-        lead_clear = clear[self.lead_rows].tolist()
-        for k, mon in enumerate(mons):
-            mon.t = t
-            mon.steps += 1
-            mon.leader_min_clearance = min(mon.leader_min_clearance, lead_clear[k])
-            if leader_done[k] and not mon.goal_reached:
-                mon.goal_reached = True
-                mon.goal_time = round(t, 3)
-                mon.event(t, mon.ids[0], "goal", "leader reached its goal")
-            if idle[k]:
-                mon.judge(t, last_move[k])
+        idle = t - last > self.stall_seconds
+        self.t = t
+        self.n += 1
+        lead_clear = clear[self.lead_rows]
+        # min(held, new) as Python's: the new value only where it is smaller
+        np.copyto(self.lead_min, lead_clear, where=lead_clear < self.lead_min)
+        new_goal = np.asarray(leader_done, dtype=bool) & ~self.goal
+        for k in np.flatnonzero(new_goal).tolist():
+            mon = mons[k]
+            mon.goal_reached = True
+            mon.goal_time = round(t, 3)
+            mon.event(t, mon.ids[0], "goal", "leader reached its goal")
+            self.goal[k] = True
+            self.goal_time[k] = mon.goal_time
+        for k in np.flatnonzero(idle).tolist():
+            mons[k].t = t  # what judge's caller has set in Monitor.update
+            mons[k].judge(t, float(last[k]))
+            self.stalled[k] = mons[k].stalled

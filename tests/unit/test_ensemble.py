@@ -137,3 +137,29 @@ def test_run_ensemble_groups_a_mix_and_keeps_the_input_order() -> None:
     assert calls[-1] == (3, 3)
     with pytest.raises(ValueError, match="max_batch"):
         run_ensemble([load([])], max_batch=0)
+
+
+def test_runs_that_end_at_their_goal_or_in_a_stall_end_as_alone() -> None:
+    """Runs that end early (the leader at its goal for settle_seconds, or a
+    stall) leave the ensemble at the step they end alone, with the summary they
+    have alone: the ensemble judges every run's end at once from the monitors'
+    batch, which holds their per-step scalars until the run ends."""
+    runs = [
+        load_run(SC / "short.yaml", [], [], "inprocess", seed=11),
+        load_run(SC / "short.yaml", ["controller.k_d=2.0"], [], "inprocess", seed=12),
+        load_run(
+            SC / "short.yaml",
+            ["monitor.stall_seconds=1.5"],
+            ["kind=motor_stuck,robot=leader,start=0.5,end=60"],
+            "inprocess",
+            seed=13,
+        ),
+    ]
+    alone = [BatchSim(copy.deepcopy(ls)).run() for ls in runs]
+    got = EnsembleSim(runs).run()
+    for a, g in zip(alone, got, strict=True):
+        assert _comparable(g) == _comparable(a)
+    assert got[0]["fleet"]["reached_goal"] and got[1]["fleet"]["reached_goal"]
+    assert got[2]["fleet"]["stall"] and not got[2]["fleet"]["reached_goal"]
+    steps = [g["fleet"]["steps"] for g in got]
+    assert len(set(steps)) == 3 and max(steps) < 6000  # three different early ends
