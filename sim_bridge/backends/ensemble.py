@@ -88,7 +88,7 @@ from sim_bridge.backends.stepper import SharedRows
 from sim_bridge.faults.spec import PROCESS_KINDS
 from sim_bridge.scenario import LoadedScenario
 from sim_bridge.world import fastpath
-from sim_bridge.world.batch_sensing import BatchSensing, row_slices
+from sim_bridge.world.batch_sensing import BatchSensing, RowSlices, row_slices
 from sim_bridge.world.kinematics import integrate_unicycle
 from sim_bridge.world.monitor_batch import MonitorBatch
 from sim_bridge.world.world import World
@@ -434,10 +434,9 @@ class EnsembleSim:
                 q[fk], stale[fk], halt[fk] = sims[k]._received_q(st.k, st.t)
         return q, stale, halt
 
-    def _los(self, P: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
+    def _los(self, P: np.ndarray) -> tuple[RowSlices, np.ndarray]:
         """Each active run's (M-1,) LOS clearances, one query per course; and
         all of them end to end in follower row order (the monitors' input)."""
-        fa = self.f_at
         if len(self.groups) == 1:
             los_all = self.groups[0][0].segment_clearance(
                 P[self.fol_rows, :2], P[self.pred_rows, :2]
@@ -446,7 +445,7 @@ class EnsembleSim:
             los_all = np.empty(len(self.fol_rows))
             for (world, _), (rows, at) in zip(self.groups, self.group_fols, strict=True):
                 los_all[at] = world.segment_clearance(P[rows, :2], P[rows - 1, :2])
-        return [los_all[fa[k] : fa[k + 1]] for k in range(len(fa) - 1)], los_all
+        return RowSlices(los_all, self.f_sl), los_all
 
     def _follower_scans(self) -> tuple[np.ndarray, np.ndarray]:
         """Every follower's newest scan, NaN-padded to one length (padding is

@@ -80,10 +80,12 @@ class SharedRows:
     for all runs, where handing each run views of its rows cost a few
     microseconds a run and a step."""
 
-    __slots__ = ("k", "poses", "u", "w")
+    __slots__ = ("detached", "k", "poses", "u", "w")
 
     def __init__(self, poses: np.ndarray, u: np.ndarray, w: np.ndarray, k: int) -> None:
         self.poses, self.u, self.w, self.k = poses, u, w, k
+        self.detached = 0
+        """How many steppers have stopped reading these arrays."""
 
 
 class WorldStepper:
@@ -310,8 +312,19 @@ class WorldStepper:
             return
         r = self._rows
         self._shared = None
+        sh.detached += 1
         self.poses, self.last_u, self.last_w = sh.poses[r], sh.u[r], sh.w[r]
         self.k = sh.k + self._k_off
+
+    @property
+    def shared(self) -> SharedRows | None:
+        """The ensemble's arrays this stepper reads (None: its own)."""
+        return self._shared
+
+    @property
+    def k_offset(self) -> int:
+        """While attached: ``k`` less the ensemble's step count (else 0)."""
+        return self._k_off if self._shared is not None else 0
 
     @property
     def poses(self) -> np.ndarray:

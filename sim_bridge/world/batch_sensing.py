@@ -37,7 +37,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from itertools import pairwise
-from typing import Any
+from typing import Any, overload
 
 import numpy as np
 
@@ -63,6 +63,30 @@ def row_slices(at: np.ndarray) -> list[slice]:
     """``slice(at[j], at[j + 1])`` for each j (item j's rows), made once per layout
     rather than each step."""
     return [slice(a, b) for a, b in pairwise(int(a) for a in at)]
+
+
+class RowSlices(Sequence[np.ndarray]):
+    """Item j's rows of one end-to-end array (``whole[slices[j]]``), sliced when
+    read: an ensemble's per-run LOS clearances, of which most steps read none
+    one by one (a list of views cost a slice per run and step)."""
+
+    def __init__(self, whole: np.ndarray, slices: Sequence[slice]) -> None:
+        self.whole = whole
+        self.slices = slices
+
+    @overload
+    def __getitem__(self, j: int) -> np.ndarray: ...
+
+    @overload
+    def __getitem__(self, j: slice) -> list[np.ndarray]: ...
+
+    def __getitem__(self, j: int | slice) -> np.ndarray | list[np.ndarray]:
+        if isinstance(j, slice):
+            return [self.whole[sl] for sl in self.slices[j]]
+        return self.whole[self.slices[j]]
+
+    def __len__(self) -> int:
+        return len(self.slices)
 
 
 def _course_key(world: World) -> tuple[Any, ...]:
@@ -218,31 +242,37 @@ class BatchSensing:
         """Run k's position in ``batched``."""
         self.dropping = [(j, k) for j, k in enumerate(b) if self.steppers[k].dropouts]
         """The batched runs with ``camera_dropout`` faults: (position, run)."""
-        self._now: tuple[set[int], np.ndarray, np.ndarray, list[np.ndarray], dict[int, Senses]]
+        self._now: tuple[set[int], np.ndarray, np.ndarray, Sequence[np.ndarray], dict[int, Senses]]
         self.detections: tuple[np.ndarray, np.ndarray] | None = None
         """After :meth:`sense`, when every run is batched: every follower's ``rel``
         and ``visible`` end to end (each run's Senses holds its rows), so the
         ensemble need not concatenate them again; else None."""
         self.any_new = False
         """After :meth:`sense`: some run took a new scan this step."""
+        shared = {id(self.steppers[k].shared) for k in b}
+        one = self.steppers[b[0]].shared if b and len(shared) == 1 else None
+        self._shared = one
+        """The SharedRows every batched run's stepper reads its step count from, if one."""
+        self._k_off = np.array([self.steppers[k].k_offset for k in b], dtype=np.int64)
+        self._every = np.array([self.steppers[k].lidar_every for k in b], dtype=np.int64)
+        self._scanned = False
+        """Every batched run has a scan (then only the cadence makes one due)."""
+        self._detached = one.detached if one is not None else 0
+        """Detachments from it so far: one more, and a run may no longer read it."""
 
-    def sense(self, P: np.ndarray, los: list[np.ndarray]) -> list[Senses]:
+    def sense(self, P: np.ndarray, los: Sequence[np.ndarray]) -> list[Senses]:
         """Every run's :class:`Senses` of this step, as its ``sense(los=los[k])``
         would give them; ``P`` every run's poses end to end (the steppers' own)."""
         self.sense_rows(P, los)
         return [self.senses(k) for k in range(len(self.steppers))]
 
-    def sense_rows(self, P: np.ndarray, los: list[np.ndarray]) -> None:
+    def sense_rows(self, P: np.ndarray, los: Sequence[np.ndarray]) -> None:
         """This step's sensing of every run (its draws, its scans into its
         stepper), the camera's end to end in :attr:`detections`; run k's
         :class:`Senses` then from :meth:`senses`, built only for the runs whose
         own code reads one (an ensemble's runs without faults need none)."""
         st_all = self.steppers
-        new = {
-            k
-            for k in self.batched
-            if st_all[k].k % st_all[k].lidar_every == 0 or st_all[k].scans is None
-        }
+        new = self._due()
         for g in self.lidar:
             if not new.isdisjoint(g.runs):
                 self._scan(g, P, new)
@@ -254,6 +284,23 @@ class BatchSensing:
         self._now = (new, rel, visible, los, alone)
         self.detections = None if self.alone else (rel, visible)
         self.any_new = bool(new) or any(se.new_scan for se in alone.values())
+
+    def _due(self) -> set[int]:
+        """The batched runs whose scan is due this step (``k % lidar_every == 0``,
+        or none yet). Once every one has scanned and all read one ensemble's
+        step count (SharedRows), over all of them at once."""
+        st_all = self.steppers
+        sh = self._shared
+        if sh is not None and self._scanned and sh.detached == self._detached:
+            due = (sh.k + self._k_off) % self._every == 0
+            return {self.batched[j] for j in np.flatnonzero(due).tolist()}
+        new = {
+            k
+            for k in self.batched
+            if st_all[k].k % st_all[k].lidar_every == 0 or st_all[k].scans is None
+        }
+        self._scanned = all(st_all[k].scans is not None or k in new for k in self.batched)
+        return new
 
     def senses(self, k: int) -> Senses:
         """Run k's :class:`Senses` of the step :meth:`sense_rows` made (its rows
@@ -369,7 +416,7 @@ class BatchSensing:
                 ghosts.append((a, b, ghost, st.rng.uniform(0.0, lid.max_range, ghost.shape)))
         return z, std, ghosts
 
-    def _detect(self, P: np.ndarray, los: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    def _detect(self, P: np.ndarray, los: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         """simulate_detection over every batched run's followers at once; each
         run's generator draws its own camera noise, in its order."""
         fol = P[self.fol]
@@ -383,7 +430,11 @@ class BatchSensing:
         bearing = np.arctan2(by, bx)  # eq. (3)
         visible = (np.abs(bearing) < self.beta) & (dist < self.dcon)
         if self.batched:
-            visible &= np.concatenate([los[k] for k in self.batched]) > 0
+            if isinstance(los, RowSlices) and not self.alone:  # every run, in run order
+                cat = los.whole
+            else:
+                cat = np.concatenate([los[k] for k in self.batched])
+            visible &= cat > 0
         rel = np.column_stack([bx, by])  # exact, no polar round trip
         if self.draws:
             rng_r = np.zeros(len(fol))
