@@ -317,7 +317,14 @@ def test_start_fails_when_an_axis_will_not_arm(rig):
     with pytest.raises(DriverInitError, match="right node 1 axis error 0x40"):
         board.start()
     wait_for(lambda: f.axis(0).state == 1, 0.5, "left back to IDLE")
-    assert bytes(sniff.frames(0, proto.Cmd.SET_AXIS_STATE)[-1].data) == b"\x01" + bytes(7)
+    # The fake and the sniffer each hear the frame on their own thread: that the
+    # fake is IDLE does not mean the sniffer has recorded the request yet.
+    idle = b"\x01" + bytes(7)
+    wait_for(
+        lambda: [bytes(m.data) for m in sniff.frames(0, proto.Cmd.SET_AXIS_STATE)][-1:] == [idle],
+        0.5,
+        "the IDLE request to the left axis, last on the bus",
+    )
 
 
 # ------------------------------------------------------------------ base-class contract
