@@ -163,3 +163,26 @@ def test_runs_that_end_at_their_goal_or_in_a_stall_end_as_alone() -> None:
     assert got[2]["fleet"]["stall"] and not got[2]["fleet"]["reached_goal"]
     steps = [g["fleet"]["steps"] for g in got]
     assert len(set(steps)) == 3 and max(steps) < 6000  # three different early ends
+
+
+def test_a_stepper_reads_the_shared_rows_until_it_detaches() -> None:
+    """WorldStepper.attach: poses, odometry and k read from the ensemble's
+    SharedRows (its rows, the step count plus its offset); setting any of
+    them, or detach(), makes them its own again, the values it had read."""
+    from sim_bridge.backends.stepper import SharedRows
+
+    st = BatchSim(_load(0)).world
+    m = len(st.poses)
+    st.k = 7
+    rows = SharedRows(np.zeros((m + 2, 3)), np.zeros(m + 2), np.zeros(m + 2), 5)
+    st.attach(rows, slice(2, 2 + m))
+    assert st.shared is rows and st.k == 7 and st.k_offset == 2
+    moved = np.arange(3.0 * (m + 2)).reshape(-1, 3)
+    rows.poses, rows.u, rows.w = moved, moved[:, 0], moved[:, 1]
+    rows.k += 1
+    assert np.array_equal(st.poses, moved[2:]) and st.k == 8
+    assert np.array_equal(st.last_u, moved[2:, 0]) and np.array_equal(st.last_w, moved[2:, 1])
+    st.last_w = np.ones(m)  # a write detaches: the rest keep the values read
+    assert st.shared is None and rows.detached == 1
+    rows.poses, rows.k = moved * 0, 100
+    assert np.array_equal(st.poses, moved[2:]) and st.k == 8 and (st.last_w == 1).all()
