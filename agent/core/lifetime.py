@@ -6,7 +6,8 @@
 signal (SIGKILL of the parent alone included), the child gets SIGTERM and
 takes its orderly exit path (an agent: motors zeroed, stats written, session
 closed); if it has not ended ``grace_s`` later it runs the :func:`at_hard_exit`
-hooks and exits hard. Two mechanisms:
+hooks and exits hard, after printing every thread's stack to stderr (where
+the orderly exit hung). Two mechanisms:
 
 - ``prctl(PR_SET_PDEATHSIG, SIGTERM)`` (Linux, through ctypes): the kernel
   sends SIGTERM the moment the parent exits. It fires when the *thread* that
@@ -25,6 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import faulthandler
 import os
 import signal
 import sys
@@ -87,6 +89,14 @@ def watch_parent(
         if not kernel:
             os.kill(os.getpid(), signal.SIGTERM)
         time.sleep(grace_s)
+        with contextlib.suppress(Exception):  # where the orderly exit hung, for its log
+            print(
+                f"{name or 'child'}: orderly exit not done in {grace_s:g} s; exiting hard."
+                " Its threads:",
+                file=sys.stderr,
+                flush=True,
+            )
+            faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
         for fn in _before_hard_exit:
             with contextlib.suppress(Exception):
                 fn()

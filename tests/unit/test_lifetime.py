@@ -1,7 +1,7 @@
 """agent/core/lifetime.py: a child started with ``child_env`` ends when its
 parent is SIGKILLed, through the kernel's death signal or, without it, the
 polling thread; one that ignores SIGTERM runs its at_hard_exit hooks and exits
-hard after the grace."""
+hard after the grace, its threads' stacks in its log."""
 
 from __future__ import annotations
 
@@ -36,16 +36,16 @@ PARENT = """
 import subprocess, sys
 from agent.core.lifetime import child_env
 c = subprocess.Popen([sys.executable, "-c", sys.argv[1]], env=child_env(), stdout=subprocess.PIPE,
-                     text=True)
+                     stderr=open(sys.argv[2], "w"), text=True)
 assert c.stdout.readline().strip() == "ready"
 print(c.pid, flush=True)
 sys.stdin.read()  # until killed
 """
 
 
-def _parent_with_child(child_code: str) -> tuple[subprocess.Popen, int]:
+def _parent_with_child(child_code: str, stderr: str) -> tuple[subprocess.Popen, int]:
     parent = subprocess.Popen(
-        [sys.executable, "-c", PARENT, child_code],
+        [sys.executable, "-c", PARENT, child_code, stderr],
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         text=True,
@@ -74,7 +74,8 @@ def test_child_ends_when_its_parent_is_sigkilled(
     code = textwrap.dedent(CHILD).format(
         no_prctl=no_prctl, ignore_term=ignore_term, grace=grace, marker=marker
     )
-    parent, child = _parent_with_child(code)
+    err = tmp_path / "child.err"
+    parent, child = _parent_with_child(code, str(err))
     try:
         time.sleep(0.3)  # the child keeps running while its parent lives
         assert alive(child)
@@ -87,8 +88,15 @@ def test_child_ends_when_its_parent_is_sigkilled(
     assert ended is not None, f"the child outlived its parent by more than {bound} s"
     # the hard exit (and only it) runs the at_hard_exit hooks first
     assert os.path.exists(marker) == ignore_term
+    log = err.read_text()
     if ignore_term:
         assert ended >= grace - 0.2  # it was the hard exit, not SIGTERM
+        # ...and its log says where the orderly exit hung: every thread's stack
+        assert "gone; stopping" in log
+        assert "orderly exit not done in 0.5 s; exiting hard" in log
+        assert "Current thread" in log and "in <module>" in log, log
+    else:
+        assert "exiting hard" not in log
 
 
 def test_not_watched_without_the_variable(monkeypatch: pytest.MonkeyPatch) -> None:
