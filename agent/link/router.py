@@ -27,7 +27,6 @@ import argparse
 import json
 import os
 import re
-import signal
 import sys
 import threading
 from collections.abc import Sequence
@@ -36,6 +35,7 @@ from typing import Any
 import zenoh
 
 from agent.core.cliargs import OneLineParser, add_endpoint_arg
+from agent.core.stop_signals import set_on_signals
 from agent.link.estop_register import EstopRegister
 
 _FILE_KEYS = (
@@ -201,12 +201,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     zenoh.init_log_from_env_or(args.log)
     stop = threading.Event()
-
-    def on_signal(signum: int, _frame: object) -> None:
-        stop.set()
-
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, on_signal)
+    set_on_signals(stop)  # SIGTERM, SIGINT; a handler that takes no lock (see there)
     try:
         session = zenoh.open(conf)
     except zenoh.ZError as exc:

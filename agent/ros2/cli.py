@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import signal
 import sys
 import threading
 import time
@@ -29,6 +28,7 @@ from agent.core.cliargs import (
     positive_float,
 )
 from agent.core.schema import ConfigError
+from agent.core.stop_signals import set_on_signals
 from drivers.ros2.rmw import CONVENTIONS
 
 if TYPE_CHECKING:
@@ -190,8 +190,7 @@ def _serve(
     from agent.ros2.node import Ros2Node
 
     stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+    set_on_signals(stop)  # SIGTERM, SIGINT; a handler that takes no lock (see there)
     node = None
     try:
         node = Ros2Node(session, opts)

@@ -27,7 +27,6 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-import signal
 import sys
 import threading
 import time
@@ -39,6 +38,7 @@ import numpy as np
 
 from agent.core.config import RobotConfig
 from agent.core.sections import build_section, driver_class, load_driver_config
+from agent.core.stop_signals import set_on_signals
 from agent.replay.recorder import open_recorder
 from agent.runtime.act import Actuator, NullTelemetry, TelemetryWriter, TickCounters
 from agent.runtime.scheduler import LockstepScheduler, PeriodicScheduler, Scheduler
@@ -350,12 +350,7 @@ def run_agent(cfg: RobotConfig, stats_path: str | None = None) -> int:
     the orderly close: motors zeroed, STOP/CLOSE sent, session closed.
     """
     stop = threading.Event()
-
-    def on_signal(*_: Any) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    set_on_signals(stop)  # SIGTERM, SIGINT; a handler that takes no lock (see there)
     try:
         rt = AgentRuntime(cfg, stats_path, stop)
     except Exception as exc:

@@ -26,7 +26,6 @@ import json
 import math
 import os
 import select
-import signal
 import struct
 import sys
 import tempfile
@@ -35,6 +34,8 @@ import time
 import tty
 from collections.abc import Callable
 from dataclasses import dataclass
+
+from agent.core.stop_signals import set_on_signals
 
 # Conversion factors of the ARIA parameter files (protocols.md), repeated here on purpose.
 ROBOTS: dict[str, dict[str, float | str]] = {
@@ -502,12 +503,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--watchdog", type=float, default=2.0, help="robot watchdog, s")
     args = ap.parse_args(argv)
     done = threading.Event()
-
-    def on_signal(signum: int, frame: object) -> None:
-        done.set()
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    set_on_signals(done)  # SIGTERM, SIGINT; a handler that takes no lock
     fake = FakeArcos(
         robot=args.robot,
         name=args.name,

@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from agent.core.stop_signals import set_on_signals
 from drivers.ros2 import cdr, rmw
 
 TWIST = "geometry_msgs/msg/Twist"
@@ -133,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
     scan_every = max(1, round(1.0 / (sc.lidar.rate_hz * dt)))
     cam_every = max(1, round(1.0 / (rc.rate_hz * dt)))
     stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    set_on_signals(stop, (signal.SIGTERM,))  # a handler that takes no lock
     base = FakeRos2Base(args.listen)
     trace: list[list[float]] = []
     try:
