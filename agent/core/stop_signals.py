@@ -3,14 +3,14 @@
 Why not ``signal.signal(SIGTERM, lambda *_: stop.set())``: Python runs a
 signal handler in the main thread between two bytecodes, wherever that thread
 is. ``Event.set`` takes the event's lock, and the main thread may hold it at
-that moment: inside the ``set`` of a first handler that a second signal
-interrupts (an orphaned agent gets the kernel's death signal and its
-bridge's SIGTERM together), or inside ``Event.wait`` (the periodic scheduler
-waits on the stop event itself). ``set`` then waits for a lock its own thread
-holds: the process hangs with its motors not zeroed until something kills it.
-A fresh-clone CI run caught one such agent. Its stack, printed by
-:mod:`agent.core.lifetime` before the hard exit, showed four nested handlers
-stuck in ``Event.set``.
+that moment. That happens inside the ``set`` of a first handler that a
+second signal interrupts (an orphaned agent can get several SIGTERMs at once).
+It also happens inside ``Event.wait``, before that call has released the lock
+(the periodic scheduler waits on the stop event itself). ``set`` then waits
+for a lock that its own thread holds. The process hangs with its motors not
+zeroed, until something kills it. A fresh-clone CI run caught one such agent.
+Its stack, printed by :mod:`agent.core.lifetime` before the hard exit, showed
+four nested handlers stuck in ``Event.set``.
 
 Here the handler only writes a byte to a pipe (no lock; a full pipe means a
 byte is already waiting). A daemon thread blocked on the other end sets the
