@@ -488,7 +488,10 @@ def test_last_q_of_a_burst_is_not_the_only_copy(pair):
             foll.publish_q(0.0 if i == 19 else 0.5, stamp=0.0, halt=i == 19)
         assert lossy.dropped == 1  # the newest q's first copy never left
         wait_until(lambda: pred.latest_q() is not None and pred.latest_q().msg.seq == 20)
-        assert pred.latest_q().msg == last and foll.q_resent >= 1
+        assert pred.latest_q().msg == last
+        # the re-send thread counts a copy after its put returns, and the copy may
+        # reach the predecessor before that (CI run 34, loaded, saw 0 here)
+        wait_until(lambda: foll.q_resent >= 1)
         # the copy of a q already latched is a repeat: not received, not out of order
         wait_until(lambda: pred.counters()[key]["accepted"] >= 1)
         time.sleep(3 * foll.cfg.q_resend_ms / 1000)
